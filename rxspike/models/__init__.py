@@ -1,0 +1,1 @@
+"""Dynamical models used by the examples and the agent (pure numpy functions)."""
