@@ -1,0 +1,146 @@
+"""Edges of a Forney-style factor graph: two message streams and a lazy marginal.
+
+An edge is a variable. It has a fixed orientation: the node attached as its *tail* sends the
+``forward`` message, the node attached as its *head* sends the ``backward`` message. An end with
+no node is an *open* (half-)edge end: it emits the flat message once, at the first wave after it
+was created, which is the FFG convention for a variable connected to a single factor.
+
+``edge.marginal`` is created on first access. It is itself a replay-latest stream; it subscribes
+to the two message streams only when it gets its first observer (so unobserved marginals cost
+nothing) and emits the product ``forward * backward`` once per wave, after all messages settled.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+from rxspike.engine.stream import Stream
+from rxspike.errors import RuleError
+
+if TYPE_CHECKING:
+    from rxspike.engine.node import Interface
+    from rxspike.engine.propagation import Propagator
+    from rxspike.gaussian import Gaussian
+
+__all__ = ["Edge"]
+
+
+class Edge:
+    """A variable of dimension ``dim`` with ``forward``/``backward`` message streams.
+
+    Create edges with :meth:`rxspike.engine.FactorGraph.edge`, not directly.
+
+    Attributes:
+        name: Unique name within the graph.
+        dim: Dimension of the variable (messages are ``dim``-variate Gaussians).
+        forward: Stream of messages sent by the tail node (along the edge direction).
+        backward: Stream of messages sent by the head node (against the edge direction).
+        tail: The node interface attached as tail, or ``None`` (open end).
+        head: The node interface attached as head, or ``None`` (open end).
+    """
+
+    def __init__(self, name: str, dim: int, propagator: Propagator, same: Any) -> None:
+        self.name = name
+        self.dim = dim
+        self.forward: Stream[Gaussian] = Stream(f"{name}.forward")
+        self.backward: Stream[Gaussian] = Stream(f"{name}.backward")
+        self.tail: Interface | None = None
+        self.head: Interface | None = None
+        self.opened_tail = False
+        self.opened_head = False
+        self._propagator = propagator
+        self._same = same
+        self._marginal: _Marginal | None = None
+
+    def __repr__(self) -> str:
+        return f"Edge({self.name!r}, dim={self.dim})"
+
+    @property
+    def marginal(self) -> Stream[Gaussian]:
+        """Replay-latest stream of the marginal ``forward * backward`` (one emission per wave)."""
+        if self._marginal is None:
+            self._marginal = _Marginal(self)
+        return self._marginal.stream
+
+    def streams(self) -> list[Stream[Any]]:
+        """The forward, backward and (if created) marginal streams."""
+        streams: list[Stream[Any]] = [self.forward, self.backward]
+        if self._marginal is not None:
+            streams.append(self._marginal.stream)
+        return streams
+
+
+class _Marginal:
+    """The task computing one edge's marginal (second phase of each wave)."""
+
+    __slots__ = (
+        "count",
+        "edge",
+        "failure",
+        "height",
+        "label",
+        "scheduled",
+        "stream",
+        "subscriptions",
+        "wave",
+    )
+
+    def __init__(self, edge: Edge) -> None:
+        self.edge = edge
+        self.label = f"{edge.name}.marginal"
+        self.stream: Stream[Gaussian] = Stream(self.label)
+        self.stream.stale = True
+        self.stream.activate = self._activate
+        self.subscriptions: list[Any] = []
+        self.failure: Exception | None = None
+        self.height = 0
+        self.scheduled = False
+        self.wave = -1
+        self.count = 0
+
+    def _activate(self) -> None:
+        propagator = self.edge._propagator
+        if not self.subscriptions:
+            with propagator.batch():
+                for source in (self.edge.forward, self.edge.backward):
+                    self.subscriptions.append(source.subscribe(self._changed, self._failed))
+        else:
+            propagator.schedule_final(self)
+            propagator.drain()
+
+    def _changed(self, _message: Gaussian) -> None:
+        self.edge._propagator.schedule_final(self)
+
+    def _failed(self, error: Exception) -> None:
+        if self.failure is None:
+            self.failure = error
+        self.edge._propagator.schedule_final(self)
+
+    def run(self) -> None:
+        stream = self.stream
+        if stream.is_stopped:
+            return
+        if self.failure is not None:
+            stream.on_error(self.failure)
+            return
+        if not stream.observers:
+            stream.stale = True
+            stream.value = None
+            return
+        forward, backward = self.edge.forward.value, self.edge.backward.value
+        if forward is None or backward is None:
+            return
+        try:
+            marginal = forward * backward
+        except Exception as exc:
+            error = RuleError(
+                f"marginal of edge {self.edge.name!r}: product of the forward and backward "
+                f"messages failed: {type(exc).__name__}: {exc}"
+            )
+            error.__cause__ = exc
+            stream.on_error(error)
+            return
+        previous = stream.value
+        if previous is not None and self.edge._same(marginal, previous):
+            return
+        stream.on_next(marginal)

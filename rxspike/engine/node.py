@@ -1,0 +1,284 @@
+"""The :class:`Node` base class: interfaces, dependencies and reactive wiring of a factor node.
+
+Writing a node
+--------------
+A node is a factor with named *interfaces*, each attached to one end of an :class:`Edge`. The
+rules (pure functions of Gaussian messages, in :mod:`rxspike.rules`) stay outside the node; the
+node only declares how they are wired. In ``__init__`` a subclass:
+
+1. calls ``super().__init__(name)``;
+2. declares every interface with ``self.declare_interface(iface, edge, end)``, where ``end`` is
+   ``TAIL`` (the edge's forward message leaves the node: an output) or ``HEAD`` (the forward
+   message enters the node: an input). The inbound message of an interface is the edge's forward
+   stream at a ``HEAD`` and its backward stream at a ``TAIL``; the outbound is the other one;
+3. declares every outbound message with
+   ``self.declare_outbound(iface, compute, depends=(...))``. ``compute`` is called with the
+   latest inbound messages of the interfaces listed in ``depends``, positionally and in that
+   order, and returns a :class:`~rxspike.gaussian.Gaussian` of the edge's dimension (or ``None``
+   to emit nothing). ``depends=None`` (default) means all *other* interfaces in declaration order,
+   so a message is never echoed back along its own edge. A rule may also depend on its own
+   interface's inbound message (e.g. a linearised nonlinear node's backward message to its input
+   needs that input's forward message): list it explicitly. ``depends=()`` declares a source,
+   computed whenever :meth:`Node.invalidate` is called (see ``Prior`` and ``Data``).
+
+Parameters a rule needs (matrices, covariances) are attributes of the node, bound in
+``compute`` (``lambda m: linear.forward(m, self.A, self.b)``). Then ``graph.add(node)`` attaches
+it: it checks the edge ends and dimensions (:class:`~rxspike.errors.GraphError` naming node and
+edge), and subscribes to the inbound streams the declared outbounds depend on.
+
+Reactive semantics
+------------------
+An arriving inbound message is stored and every outbound depending on it is scheduled once all
+its dependencies have a message; the graph's propagator runs the computation later, in height
+order (:mod:`rxspike.engine.propagation`). If ``compute`` raises, the outbound stream terminates
+with a :class:`~rxspike.errors.RuleError` naming the node, the interface and the edge; an inbound
+``on_error`` is forwarded (through the same trampoline) on every outbound that depends on it.
+Outbounds nobody listens to are not computed (they go *stale* and are computed on demand when
+something subscribes).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
+
+from rxspike.errors import GraphError, RuleError
+
+if TYPE_CHECKING:
+    from rxspike.engine.edge import Edge
+    from rxspike.engine.graph import FactorGraph
+    from rxspike.engine.stream import Stream
+    from rxspike.gaussian import Gaussian
+
+__all__ = ["HEAD", "TAIL", "Interface", "Node"]
+
+TAIL = "tail"
+HEAD = "head"
+
+
+class Interface:
+    """One edge end of a node.
+
+    Attributes:
+        node: The owning node.
+        name: Interface name, unique within the node (``"in"``, ``"out"``...).
+        edge: The attached edge.
+        end: ``TAIL`` or ``HEAD``.
+        message: Latest inbound message (``None`` before the first one).
+    """
+
+    __slots__ = ("dependents", "edge", "end", "message", "name", "node", "subscription")
+
+    def __init__(self, node: Node, name: str, edge: Edge, end: str) -> None:
+        self.node = node
+        self.name = name
+        self.edge = edge
+        self.end = end
+        self.message: Gaussian | None = None
+        self.dependents: list[_Outbound] = []
+        self.subscription: Any = None
+
+    @property
+    def inbound(self) -> Stream[Gaussian]:
+        """The stream of messages arriving at this interface."""
+        return self.edge.forward if self.end == HEAD else self.edge.backward
+
+    @property
+    def outbound(self) -> Stream[Gaussian]:
+        """The stream of messages this interface sends."""
+        return self.edge.backward if self.end == HEAD else self.edge.forward
+
+    def on_next(self, message: Gaussian) -> None:
+        self.message = message
+        schedule = self.node._schedule
+        for task in self.dependents:
+            if task.ready or task.check_ready():
+                schedule(task)
+
+    def on_error(self, error: Exception) -> None:
+        for task in self.dependents:
+            if task.failure is None:
+                task.failure = error
+            self.node._schedule(task)
+
+    def on_completed(self) -> None:
+        """Completion only happens on disposal; nothing to do."""
+
+
+class _Outbound:
+    """The task computing one outbound message of a node."""
+
+    __slots__ = (
+        "compute",
+        "count",
+        "deps",
+        "dim",
+        "failure",
+        "height",
+        "iface",
+        "label",
+        "ready",
+        "same",
+        "scheduled",
+        "stream",
+        "wave",
+    )
+
+    def __init__(self, iface: Interface, compute: Callable[..., Gaussian | None]) -> None:
+        self.iface = iface
+        self.compute = compute
+        self.deps: tuple[Interface, ...] = ()
+        self.stream = iface.outbound
+        self.dim = iface.edge.dim
+        self.label = self.stream.name
+        self.failure: Exception | None = None
+        self.ready = False
+        self.same: Callable[[Any, Any], bool] = _never_same
+        self.height = 0
+        self.scheduled = False
+        self.wave = -1
+        self.count = 0
+
+    def check_ready(self) -> bool:
+        self.ready = all(dep.message is not None for dep in self.deps)
+        return self.ready
+
+    def run(self) -> None:
+        stream = self.stream
+        if stream.is_stopped:
+            return
+        if self.failure is not None:
+            stream.on_error(self.failure)
+            return
+        if not stream.observers:
+            stream.stale = True
+            stream.value = None
+            return
+        try:
+            message = self.compute(*[dep.message for dep in self.deps])
+            if message is not None and message.dim != self.dim:
+                raise ValueError(f"rule returned dimension {message.dim}, edge has {self.dim}")
+        except Exception as exc:
+            iface = self.iface
+            error = RuleError(
+                f"node {iface.node.name!r}: rule for outbound interface {iface.name!r} "
+                f"(edge {iface.edge.name!r}, {stream.name.rsplit('.', 1)[1]} message) failed: "
+                f"{type(exc).__name__}: {exc}"
+            )
+            error.__cause__ = exc
+            stream.on_error(error)
+            return
+        if message is None:
+            return
+        previous = stream.value
+        if previous is not None and self.same(message, previous):
+            return
+        stream.on_next(message)
+
+
+def _never_same(_a: Any, _b: Any) -> bool:
+    return False
+
+
+class Node:
+    """Base class of factor nodes (see the module docstring for how to write a subclass).
+
+    Args:
+        name: Node name, unique within its graph; used in every error message.
+    """
+
+    def __init__(self, name: str) -> None:
+        if not isinstance(name, str) or not name:
+            raise GraphError(f"node name must be a non-empty string, got {name!r}")
+        self.name = name
+        self.graph: FactorGraph | None = None
+        self._interfaces: dict[str, Interface] = {}
+        self._outbounds: dict[str, _Outbound] = {}
+        self._depends: dict[str, tuple[str, ...] | None] = {}
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.name!r})"
+
+    @property
+    def interfaces(self) -> dict[str, Interface]:
+        """Interfaces by name, in declaration order."""
+        return dict(self._interfaces)
+
+    def declare_interface(self, name: str, edge: Edge, end: str) -> Interface:
+        """Declare interface ``name`` attached to ``end`` (``TAIL`` or ``HEAD``) of ``edge``."""
+        if self.graph is not None:
+            raise GraphError(f"node {self.name!r}: cannot declare interfaces after graph.add")
+        if end not in (TAIL, HEAD):
+            raise GraphError(f"node {self.name!r}: interface {name!r} end must be 'tail' or 'head'")
+        if name in self._interfaces:
+            raise GraphError(f"node {self.name!r}: interface {name!r} declared twice")
+        for other in self._interfaces.values():
+            if other.edge is edge and other.end == end:
+                raise GraphError(
+                    f"node {self.name!r}: the {end} of edge {edge.name!r} is attached twice "
+                    f"(interfaces {other.name!r} and {name!r})"
+                )
+        iface = Interface(self, name, edge, end)
+        self._interfaces[name] = iface
+        return iface
+
+    def declare_outbound(
+        self,
+        name: str,
+        compute: Callable[..., Gaussian | None],
+        depends: Sequence[str] | None = None,
+    ) -> None:
+        """Declare the outbound message of interface ``name``.
+
+        Args:
+            name: A declared interface.
+            compute: ``compute(*messages) -> Gaussian | None``, called with the inbound messages
+                of ``depends`` in that order.
+            depends: Interfaces it needs (``None``: all others; ``()``: a source).
+        """
+        if name not in self._interfaces:
+            raise GraphError(f"node {self.name!r}: outbound {name!r} is not a declared interface")
+        if name in self._outbounds:
+            raise GraphError(f"node {self.name!r}: outbound {name!r} declared twice")
+        self._outbounds[name] = _Outbound(self._interfaces[name], compute)
+        self._depends[name] = None if depends is None else tuple(depends)
+
+    def inbound(self, name: str) -> Gaussian | None:
+        """Latest inbound message at interface ``name`` (``None`` before the first)."""
+        return self._interfaces[name].message
+
+    def invalidate(self, name: str) -> None:
+        """Schedule outbound ``name`` for recomputation and propagate (unless in a batch).
+
+        Sources call this after changing the value their ``compute`` returns.
+        """
+        task = self._outbounds[name]
+        if self.graph is None:
+            return
+        self.graph._check_alive()
+        if task.ready or task.check_ready():
+            self._schedule(task)
+        self.graph._propagator.drain()
+
+    def _schedule(self, task: _Outbound) -> None:
+        assert self.graph is not None
+        self.graph._propagator.schedule(task)
+
+    def _resolve(self) -> None:
+        """Resolve the dependency lists (called by ``graph.add``)."""
+        for name, task in self._outbounds.items():
+            depends = self._depends[name]
+            if depends is None:
+                depends = tuple(other for other in self._interfaces if other != name)
+            for dep in depends:
+                if dep not in self._interfaces:
+                    raise GraphError(
+                        f"node {self.name!r}: outbound {name!r} depends on unknown interface "
+                        f"{dep!r}"
+                    )
+            task.deps = tuple(self._interfaces[dep] for dep in depends)
+            for dep in task.deps:
+                dep.dependents.append(task)
+
+    def _tasks(self) -> list[_Outbound]:
+        return list(self._outbounds.values())

@@ -1,0 +1,206 @@
+"""Glitch-free propagation: a height-ordered trampoline, batch waves and the loop budget.
+
+A *task* recomputes one stream: a node's outbound message, or an edge's marginal. Message tasks
+wait in a heap keyed by the *height* of their stream in the message-dependency graph (a source
+stream has height 0; any other stream has height 1 + the largest height of the streams it is
+computed from). Draining the heap pops the lowest height first, so on a tree every stream is
+computed once per wave, after all its inputs have settled, however many of its inputs changed:
+scheduling a task that is already pending is a no-op (coalescing). Marginal tasks run in a second
+phase, after the message heap is empty, so a marginal is emitted once per wave even on a loopy
+graph. The loop below is the only place computations run: there is no Python recursion along
+the graph.
+
+Heights are computed with Kahn's algorithm whenever the structure changed. Streams on directed
+cycles of the message-dependency graph (loopy factor graphs) get heights in discovery order and
+the graph is flagged loopy; such streams can be rescheduled within a wave, which is loopy belief
+propagation with a flooding schedule ordered by height. Each stream may be computed at most
+``max_iterations`` times per wave; the next attempt emits a :class:`PropagationWarning` naming the
+stream and that stream stops for the rest of the wave, so a non-converging loop always ends.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import warnings
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from typing import Any, Protocol
+
+__all__ = ["PropagationWarning", "Propagator", "Task", "compute_heights"]
+
+
+class PropagationWarning(RuntimeWarning):
+    """A stream reached its per-wave iteration budget (a loopy graph did not converge)."""
+
+
+class Task(Protocol):
+    """What the propagator needs from a unit of computation."""
+
+    label: str
+    height: int
+    scheduled: bool
+    wave: int
+    count: int
+
+    def run(self) -> None:
+        """Recompute the stream and emit the result (or an error) on it."""
+
+
+class Propagator:
+    """The trampoline that owns all pending computations of one graph.
+
+    Args:
+        max_iterations: Per-wave budget of computations of one stream (>= 1).
+        prepare: Called before a drain when :attr:`structure_changed` is set (the graph
+            recomputes the heights and emits the flat messages of open edge ends there).
+    """
+
+    def __init__(self, max_iterations: int, prepare: Callable[[], None]) -> None:
+        self.max_iterations = max_iterations
+        self.structure_changed = True
+        self.wave = 0
+        self.exhausted: list[str] = []
+        self._prepare = prepare
+        self._heap: list[tuple[int, int, Any]] = []
+        self._final: list[Any] = []
+        self._seq = itertools.count()
+        self._batch_depth = 0
+        self._draining = False
+
+    @property
+    def idle(self) -> bool:
+        """No drain is running and no batch is open."""
+        return not self._draining and self._batch_depth == 0
+
+    def schedule(self, task: Task) -> None:
+        """Queue a message task by height (no-op when it is already pending)."""
+        if not task.scheduled:
+            task.scheduled = True
+            heapq.heappush(self._heap, (task.height, next(self._seq), task))
+
+    def schedule_final(self, task: Task) -> None:
+        """Queue a task for the end of the wave (marginals); no-op when already pending."""
+        if not task.scheduled:
+            task.scheduled = True
+            self._final.append(task)
+
+    @contextmanager
+    def batch(self) -> Iterator[None]:
+        """Defer draining until the outermost ``batch`` block exits: one wave for all pushes."""
+        self._batch_depth += 1
+        try:
+            yield
+        finally:
+            self._batch_depth -= 1
+        self.drain()
+
+    def drain(self) -> None:
+        """Run pending tasks until none is left (no-op inside a batch or a running drain)."""
+        if self._draining or self._batch_depth:
+            return
+        self._draining = True
+        try:
+            if self.structure_changed:
+                self.structure_changed = False
+                self._prepare()
+                self._heap = [(task.height, seq, task) for _, seq, task in self._heap]
+                heapq.heapify(self._heap)
+            self.wave += 1
+            self.exhausted = []
+            self._run_wave()
+        finally:
+            self._draining = False
+
+    def clear(self) -> None:
+        """Drop every pending task (used on disposal)."""
+        for _, _, task in self._heap:
+            task.scheduled = False
+        for task in self._final:
+            task.scheduled = False
+        self._heap = []
+        self._final = []
+
+    def _run_wave(self) -> None:
+        heap, pop = self._heap, heapq.heappop
+        wave, budget = self.wave, self.max_iterations
+        while heap or self._final:
+            while heap:
+                task = pop(heap)[2]
+                task.scheduled = False
+                if task.wave != wave:
+                    task.wave = wave
+                    task.count = 0
+                task.count += 1
+                if task.count > budget:
+                    if task.count == budget + 1:
+                        self._warn_exhausted(task)
+                    continue
+                task.run()
+            final, self._final = self._final, []
+            for task in final:
+                task.scheduled = False
+                task.run()
+
+    def _warn_exhausted(self, task: Task) -> None:
+        self.exhausted.append(task.label)
+        warnings.warn(
+            f"stream {task.label!r} reached its budget of {self.max_iterations} computations in "
+            "one wave; it stops for this wave (loopy belief propagation did not converge "
+            "within the suppression tolerance)",
+            PropagationWarning,
+            stacklevel=2,
+        )
+
+
+def compute_heights(
+    tasks: Sequence[Any], deps: Callable[[Any], Sequence[Any]]
+) -> bool:
+    """Assign ``task.height`` for every task with Kahn's algorithm; return True if loopy.
+
+    Args:
+        tasks: Message tasks in registration (discovery) order; each has a ``stream``.
+        deps: Maps a task to the streams it is computed from.
+
+    A task without inputs has height 0; a stream without a producing task counts as height 0.
+    When Kahn's algorithm stalls (a directed cycle), the first unprocessed task in discovery order
+    is processed using the heights of its already-processed inputs only, and the graph is loopy.
+    """
+    producer = {id(task.stream): task for task in tasks}
+    consumers: dict[int, list[Any]] = {}
+    pending: dict[int, int] = {}
+    for task in tasks:
+        count = 0
+        for stream in deps(task):
+            if id(stream) in producer:
+                consumers.setdefault(id(stream), []).append(task)
+                count += 1
+        pending[id(task)] = count
+    done: set[int] = set()
+    queue = [task for task in tasks if pending[id(task)] == 0]
+    loopy = False
+    cursor = 0
+    while len(done) < len(tasks):
+        if not queue:
+            while id(tasks[cursor]) in done:
+                cursor += 1
+            queue.append(tasks[cursor])
+            loopy = True
+        while queue:
+            task = queue.pop()
+            if id(task) in done:
+                continue
+            done.add(id(task))
+            height = -1
+            for stream in deps(task):
+                source = producer.get(id(stream))
+                if source is None:
+                    height = max(height, 0)
+                elif id(source) in done:
+                    height = max(height, source.height)
+            task.height = height + 1
+            for consumer in consumers.get(id(task.stream), ()):
+                pending[id(consumer)] -= 1
+                if pending[id(consumer)] == 0 and id(consumer) not in done:
+                    queue.append(consumer)
+    return loopy

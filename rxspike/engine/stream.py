@@ -1,0 +1,183 @@
+"""Replay-latest message streams: the observables that carry messages along an edge.
+
+:class:`Stream` is a light :class:`reactivex.subject.Subject` subclass. It remembers the latest
+value and replays it to a new subscriber (like ``ReplaySubject(1)``, at a fraction of its cost),
+and it subscribes observers synchronously, without reactivex's ``CurrentThreadScheduler``
+trampoline: the propagation engine (:mod:`rxspike.engine.propagation`) owns its own trampoline,
+so emissions never recurse along the graph anyway.
+
+A stream may be *stale*: its producer skipped a computation because nobody was listening.
+When an observer attaches to a stale stream, the stream calls its ``activate`` hook, which
+schedules the computation, instead of replaying an outdated value.
+
+Streams are not thread-safe: all pushes into one graph must come from one thread.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Generic, TypeVar
+
+from reactivex import abc
+from reactivex.disposable import Disposable
+from reactivex.internal.basic import default_error, noop
+from reactivex.subject import Subject
+
+__all__ = ["Stream"]
+
+_T = TypeVar("_T")
+
+
+class _CallbackObserver(abc.ObserverBase[Any]):
+    """Observer built from callbacks; stops after ``on_error`` / ``on_completed``."""
+
+    __slots__ = ("_on_completed", "_on_error", "_on_next", "is_stopped")
+
+    def __init__(
+        self,
+        on_next: Callable[[Any], None] | None,
+        on_error: Callable[[Exception], None] | None,
+        on_completed: Callable[[], None] | None,
+    ) -> None:
+        self._on_next = on_next or noop
+        self._on_error = on_error or default_error
+        self._on_completed = on_completed or noop
+        self.is_stopped = False
+
+    def on_next(self, value: Any) -> None:
+        if not self.is_stopped:
+            self._on_next(value)
+
+    def on_error(self, error: Exception) -> None:
+        if not self.is_stopped:
+            self.is_stopped = True
+            self._on_error(error)
+
+    def on_completed(self) -> None:
+        if not self.is_stopped:
+            self.is_stopped = True
+            self._on_completed()
+
+
+class _Subscription(abc.DisposableBase):
+    """Removes one observer from one stream when disposed."""
+
+    __slots__ = ("_observer", "_stream")
+
+    def __init__(self, stream: Stream[Any], observer: _CallbackObserver) -> None:
+        self._stream: Stream[Any] | None = stream
+        self._observer = observer
+
+    def dispose(self) -> None:
+        stream = self._stream
+        if stream is None:
+            return
+        self._stream = None
+        self._observer.is_stopped = True
+        observers = stream.observers
+        if self._observer in observers:
+            observers.remove(self._observer)
+
+
+class Stream(Subject[_T], Generic[_T]):
+    """A hot, replay-latest subject carrying messages (or marginals) of one edge direction.
+
+    Args:
+        name: Label used in error and warning messages, e.g. ``"x.forward"``.
+
+    Attributes:
+        name: The label.
+        value: The latest emitted value, or ``None`` before the first emission (and while stale).
+        stale: ``True`` when the producer skipped computing this stream for lack of observers.
+        activate: Hook called when an observer attaches to a stale stream (set by the producer).
+    """
+
+    def __init__(self, name: str) -> None:
+        super().__init__()
+        self.name = name
+        self.value: _T | None = None
+        self.stale = False
+        self.activate: Callable[[], None] | None = None
+
+    def __repr__(self) -> str:
+        return f"Stream({self.name!r})"
+
+    @property
+    def has_observers(self) -> bool:
+        """Whether anything (a node, a marginal or a user) listens to this stream."""
+        return bool(self.observers)
+
+    def on_next(self, value: _T) -> None:
+        """Store ``value`` as the latest and send it to every observer (no-op once stopped)."""
+        if self.is_stopped or self.is_disposed:
+            return
+        self.value = value
+        observers = self.observers
+        if len(observers) == 1:
+            observers[0].on_next(value)
+        else:
+            for observer in tuple(observers):
+                observer.on_next(value)
+
+    def on_error(self, error: Exception) -> None:
+        """Terminate the stream with ``error``; current and later observers receive it."""
+        if self.is_stopped or self.is_disposed:
+            return
+        self.is_stopped = True
+        self.exception = error
+        observers, self.observers = self.observers, []
+        for observer in observers:
+            observer.on_error(error)
+
+    def on_completed(self) -> None:
+        """Complete the stream; current and later observers receive ``on_completed``."""
+        if self.is_stopped or self.is_disposed:
+            return
+        self.is_stopped = True
+        observers, self.observers = self.observers, []
+        for observer in observers:
+            observer.on_completed()
+
+    def subscribe(  # type: ignore[override]
+        self,
+        on_next: abc.ObserverBase[_T] | Callable[[_T], None] | None = None,
+        on_error: Callable[[Exception], None] | None = None,
+        on_completed: Callable[[], None] | None = None,
+        *,
+        scheduler: abc.SchedulerBase | None = None,
+    ) -> abc.DisposableBase:
+        """Subscribe an observer or callbacks, synchronously (same contract as reactivex).
+
+        The latest value, if any, is replayed to the new observer before this returns. Without
+        ``on_error`` an error is raised to the emitter, as in reactivex.
+        """
+        if on_next is not None and callable(getattr(on_next, "on_next", None)):
+            obv: Any = on_next
+            observer = _CallbackObserver(obv.on_next, obv.on_error, obv.on_completed)
+        else:
+            observer = _CallbackObserver(on_next, on_error, on_completed)  # type: ignore[arg-type]
+        return self._attach(observer)
+
+    def _subscribe_core(
+        self, observer: abc.ObserverBase[_T], scheduler: abc.SchedulerBase | None = None
+    ) -> abc.DisposableBase:
+        return self.subscribe(observer)
+
+    def _attach(self, observer: _CallbackObserver) -> abc.DisposableBase:
+        if self.is_disposed:
+            observer.on_completed()
+            return Disposable()
+        if self.is_stopped:
+            if self.exception is not None:
+                observer.on_error(self.exception)
+            else:
+                observer.on_completed()
+            return Disposable()
+        self.observers.append(observer)
+        subscription = _Subscription(self, observer)
+        if self.stale and self.activate is not None:
+            self.stale = False
+            self.activate()
+        elif self.value is not None:
+            observer.on_next(self.value)
+        return subscription

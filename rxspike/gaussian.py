@@ -1,0 +1,677 @@
+"""The Gaussian message type used on every edge of an rxspike factor graph.
+
+A :class:`Gaussian` is an immutable multivariate Gaussian function of ``x`` (shape ``(d,)``; a
+scalar variable has ``d = 1``). It stores the *moment form* (mean ``m`` ``(d,)``, covariance ``V``
+``(d, d)``), the *canonical form* (weighted mean ``xi = W m`` ``(d,)``, precision ``W``
+``(d, d)``), or both; the missing form is computed on first use (diagonally scaled Cholesky,
+symmetrised) and cached.
+
+Which forms exist
+    * ``Gaussian.point(v)``: a point mass (zero covariance). No canonical form.
+    * a moment form with singular covariance: a degenerate Gaussian. No canonical form.
+    * ``Gaussian.flat(d)``: zero precision, the identity of the product. No moment form.
+    * a canonical form with singular PSD precision: *partly flat*. No moment form.
+    * a canonical form with a negative precision eigenvalue: *improper*. No moment form.
+    Asking for a form that does not exist raises :class:`~rxspike.errors.MessageError`;
+    ``has_moments`` / ``has_canonical`` tell without raising. "Singular" is numerical: a matrix
+    whose diagonally scaled Cholesky pivot is below :data:`rxspike.linalg.SINGULAR_TOL` (1e-12)
+    is treated as singular and never inverted.
+
+Improper-message policy
+    * Division ``a / b`` is exact in canonical form (``xi_a - xi_b``, ``W_a - W_b``) and may be
+      improper (a negative precision eigenvalue), as in sum-product backward rules that divide a
+      marginal by a forward message. No check or projection is applied.
+    * ``is_proper`` exposes it (no precision eigenvalue below ``-PSD_TOL`` after diagonal scaling;
+      flat, point and moment-form messages are proper); ``is_normalizable`` tells whether the
+      message is a probability distribution (a moment form exists).
+    * ``project_proper()`` is the *explicit* projection: negative precision eigenvalues are clipped
+      to zero (those directions become flat).
+    * The product of an improper message with anything is allowed (natural parameters add) and is
+      not checked. The result is checked only when a moment form is requested (``mean``, ``cov``,
+      ``sample``, ``logpdf``...): then :class:`MessageError` if it is not normalisable.
+
+Product rules (``a * b`` = equality-node rule), chosen by the forms available:
+    flat * x = x; point * x = the point (two different points: MessageError); if both messages
+    have a canonical form, natural parameters add; a degenerate (singular-covariance) moment form
+    ``(m1, V1)`` times a canonical ``(xi2, W2)`` uses the Kalman-update form
+    ``V = (I + V1 W2)^-1 V1``, ``m = (I + V1 W2)^-1 (m1 + V1 xi2)``; two degenerate moment forms
+    use ``K = V1 (V1 + V2)^-1``, ``m = m1 + K (m2 - m1)``, ``V = K V2``.
+
+Validation (``validate=True``, the default of every constructor): finite values; shapes mean
+``(d,)`` and matrix ``(d, d)``; symmetric within ``max|A - A^T| <= SYMMETRY_RTOL * max|A|``;
+PSD within ``smallest eigenvalue of diag-scaled A >= -PSD_TOL`` (``eigvalsh``). Each failure
+raises MessageError naming the check. ``validate=False`` (for rules whose inputs are already
+valid) only symmetrises and checks finiteness with one reduction; it takes ownership of the
+arrays passed in (they are made read-only, not copied).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from rxspike.errors import MessageError
+from rxspike.linalg import (
+    _scaled_cholesky,
+    pd_inverse_or_none,
+    scaled_min_eigenvalue,
+    symmetrize,
+)
+
+__all__ = ["POINT_RTOL", "PSD_TOL", "SYMMETRY_RTOL", "Gaussian"]
+
+SYMMETRY_RTOL = 1e-9
+PSD_TOL = 1e-9
+POINT_RTOL = 1e-9
+
+_LOG_2PI = math.log(2.0 * math.pi)
+
+# _flag values
+_REGULAR, _POINT, _FLAT = 0, 1, 2
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+def _finite(*arrays: np.ndarray) -> bool:
+    """True if every entry is finite (one reduction per array; NaN/inf propagate)."""
+    for a in arrays:
+        if not math.isfinite(float(np.add.reduce(a, axis=None))):
+            if not np.isfinite(a).all():
+                return False
+    return True
+
+
+def _as_vec(x: Any, what: str) -> np.ndarray:
+    arr = np.array(x, dtype=float)
+    if arr.ndim == 0:
+        arr = arr.reshape(1)
+    if arr.ndim != 1:
+        raise MessageError(f"{what} must be a scalar or a 1-D array, got shape {arr.shape}")
+    if arr.shape[0] == 0:
+        raise MessageError(f"{what} is empty (dimension 0)")
+    return arr
+
+
+def _as_mat(x: Any, dim: int, what: str) -> np.ndarray:
+    arr = np.array(x, dtype=float)
+    if arr.ndim == 0 or (arr.ndim == 1 and arr.shape == (1,)):
+        arr = arr.reshape(1, 1)
+    if arr.shape != (dim, dim):
+        hint = " (pass np.diag(v) for a diagonal matrix)" if arr.ndim == 1 else ""
+        raise MessageError(
+            f"{what} has shape {arr.shape}, expected ({dim}, {dim}) to match the "
+            f"{dim}-dimensional mean{hint}"
+        )
+    return arr
+
+
+def _check_finite(arr: np.ndarray, what: str) -> None:
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise MessageError(f"{what} is not finite: entry {list(idx)} = {arr[idx]}")
+
+
+def _check_sym_psd(arr: np.ndarray, what: str, *, psd: bool) -> np.ndarray:
+    asym = float(np.abs(arr - arr.T).max())
+    top = float(np.abs(arr).max())
+    if asym > SYMMETRY_RTOL * top:
+        raise MessageError(
+            f"{what} is not symmetric: max |A - A^T| = {asym:.3g} "
+            f"(tolerance {SYMMETRY_RTOL:g} * max|A| = {SYMMETRY_RTOL * top:.3g})"
+        )
+    arr = symmetrize(arr)
+    if psd:
+        neg = np.flatnonzero(np.diagonal(arr) < 0.0)
+        if neg.size:
+            i = int(neg[0])
+            raise MessageError(
+                f"{what} is not positive semi-definite: diagonal entry [{i}, {i}] = "
+                f"{arr[i, i]:.3g} < 0"
+            )
+        lam = scaled_min_eigenvalue(arr)
+        if lam < -PSD_TOL:
+            raise MessageError(
+                f"{what} is not positive semi-definite: smallest eigenvalue of the diagonally "
+                f"scaled matrix is {lam:.3g} (tolerance {-PSD_TOL:g})"
+            )
+    return arr
+
+
+def _close(
+    a_loc: np.ndarray,
+    a_mat: np.ndarray,
+    b_loc: np.ndarray,
+    b_mat: np.ndarray,
+    rtol: float,
+    atol: float,
+) -> bool:
+    s = np.sqrt(np.maximum(np.abs(np.diagonal(a_mat)), np.abs(np.diagonal(b_mat))))
+    loc_scale = np.maximum(np.abs(a_loc), np.abs(b_loc)) + s
+    if not (np.abs(a_loc - b_loc) <= atol + rtol * loc_scale).all():
+        return False
+    return bool((np.abs(a_mat - b_mat) <= atol + rtol * np.multiply.outer(s, s)).all())
+
+
+class Gaussian:
+    """An immutable multivariate Gaussian message (moment and/or canonical form).
+
+    ``Gaussian(mean, cov)`` is ``Gaussian.from_moments(mean, cov)``: ``mean`` is a scalar or
+    ``(d,)``, ``cov`` a scalar (``d = 1``) or ``(d, d)``. A singular (even zero) covariance is
+    allowed. See the module docstring for forms, products and the improper-message policy.
+    """
+
+    __slots__ = ("_L", "_V", "_W", "_can", "_d", "_flag", "_m", "_mom", "_proper", "_xi")
+
+    _d: int
+    _m: np.ndarray | None
+    _V: np.ndarray | None
+    _xi: np.ndarray | None
+    _W: np.ndarray | None
+    _mom: bool | None
+    _can: bool | None
+    _flag: int | None
+    _proper: bool | None
+    _L: np.ndarray | None
+
+    def __init__(self, mean: Any, cov: Any, *, validate: bool = True) -> None:
+        m, V = self._prep_moments(mean, cov, validate)
+        self._set(len(m), m, V, None, None, None)
+
+    # ------------------------------------------------------------------ construction
+    @staticmethod
+    def _prep_moments(mean: Any, cov: Any, validate: bool) -> tuple[np.ndarray, np.ndarray]:
+        if not validate and type(mean) is np.ndarray and type(cov) is np.ndarray:
+            if mean.ndim == 1 and cov.ndim == 2:
+                V = symmetrize(cov)
+                if not _finite(mean, V):
+                    raise MessageError("mean or covariance is not finite (NaN or inf)")
+                return _readonly(mean), _readonly(V)
+        m = _as_vec(mean, "mean")
+        V = _as_mat(cov, m.shape[0], "covariance")
+        _check_finite(m, "mean")
+        _check_finite(V, "covariance")
+        if validate:
+            V = _check_sym_psd(V, "covariance", psd=True)
+        else:
+            V = symmetrize(V)
+        return _readonly(m), _readonly(V)
+
+    @staticmethod
+    def _prep_canonical(
+        xi: Any, precision: Any, validate: bool, allow_improper: bool
+    ) -> tuple[np.ndarray, np.ndarray]:
+        if not validate and type(xi) is np.ndarray and type(precision) is np.ndarray:
+            if xi.ndim == 1 and precision.ndim == 2:
+                W = symmetrize(precision)
+                if not _finite(xi, W):
+                    raise MessageError("weighted mean or precision is not finite (NaN or inf)")
+                return _readonly(xi), _readonly(W)
+        x = _as_vec(xi, "weighted mean xi")
+        W = _as_mat(precision, x.shape[0], "precision")
+        _check_finite(x, "weighted mean xi")
+        _check_finite(W, "precision")
+        if validate:
+            W = _check_sym_psd(W, "precision", psd=not allow_improper)
+        else:
+            W = symmetrize(W)
+        return _readonly(x), _readonly(W)
+
+    def _set(
+        self,
+        d: int,
+        m: np.ndarray | None,
+        V: np.ndarray | None,
+        xi: np.ndarray | None,
+        W: np.ndarray | None,
+        flag: int | None,
+    ) -> None:
+        self._d = d
+        self._m = m
+        self._V = V
+        self._xi = xi
+        self._W = W
+        self._mom = True if V is not None else None
+        self._can = True if W is not None else None
+        self._flag = flag
+        self._proper = True if V is not None else None
+        self._L = None
+
+    @classmethod
+    def _raw_moments(cls, m: np.ndarray, V: np.ndarray, flag: int | None = None) -> Gaussian:
+        g = object.__new__(cls)
+        g._set(m.shape[0], _readonly(m), _readonly(V), None, None, flag)
+        return g
+
+    @classmethod
+    def _raw_canonical(cls, xi: np.ndarray, W: np.ndarray) -> Gaussian:
+        g = object.__new__(cls)
+        g._set(xi.shape[0], None, None, _readonly(xi), _readonly(W), None)
+        return g
+
+    @classmethod
+    def from_moments(cls, mean: Any, cov: Any, *, validate: bool = True) -> Gaussian:
+        """Gaussian with mean ``(d,)`` and covariance ``(d, d)`` (scalars allowed for ``d = 1``).
+
+        A singular or zero covariance is allowed (degenerate message / point mass).
+        """
+        m, V = cls._prep_moments(mean, cov, validate)
+        g = object.__new__(cls)
+        g._set(m.shape[0], m, V, None, None, None)
+        return g
+
+    @classmethod
+    def from_canonical(
+        cls, xi: Any, precision: Any, *, allow_improper: bool = False, validate: bool = True
+    ) -> Gaussian:
+        """Gaussian ``exp(-x^T W x / 2 + xi^T x)`` from weighted mean ``xi`` ``(d,)`` and
+        precision ``W`` ``(d, d)``.
+
+        A singular PSD precision is allowed (partly flat message). With ``allow_improper=True``
+        negative precision eigenvalues are accepted (e.g. results of division); otherwise
+        validation rejects them.
+        """
+        x, W = cls._prep_canonical(xi, precision, validate, allow_improper)
+        g = object.__new__(cls)
+        g._set(x.shape[0], None, None, x, W, None)
+        return g
+
+    @classmethod
+    def flat(cls, dim: int) -> Gaussian:
+        """The flat (uninformative) message of dimension ``dim``: zero precision and xi."""
+        if not isinstance(dim, (int, np.integer)) or dim < 1:
+            raise MessageError(f"flat message dimension must be a positive integer, got {dim!r}")
+        d = int(dim)
+        g = object.__new__(cls)
+        g._set(d, None, None, _readonly(np.zeros(d)), _readonly(np.zeros((d, d))), _FLAT)
+        g._mom = False
+        g._proper = True
+        return g
+
+    @classmethod
+    def point(cls, value: Any, *, validate: bool = True) -> Gaussian:
+        """Point mass at ``value`` (scalar or ``(d,)``): zero covariance (observed data)."""
+        if validate or type(value) is not np.ndarray or value.ndim != 1:
+            m = _as_vec(value, "point value")
+            _check_finite(m, "point value")
+        else:
+            m = value
+            if not _finite(m):
+                raise MessageError("point value is not finite (NaN or inf)")
+        g = object.__new__(cls)
+        d = m.shape[0]
+        g._set(d, _readonly(m), _readonly(np.zeros((d, d))), None, None, _POINT)
+        g._can = False
+        return g
+
+    # ------------------------------------------------------------------ form conversion
+    def _moments_ok(self) -> bool:
+        """Make sure the moment form is cached if it exists; return whether it exists."""
+        if self._mom is not None:
+            return self._mom
+        V = pd_inverse_or_none(self._W)  # type: ignore[arg-type]
+        if V is None:
+            self._mom = False
+            return False
+        self._V = _readonly(V)
+        self._m = _readonly(V @ self._xi)
+        self._mom = True
+        return True
+
+    def _canonical_ok(self) -> bool:
+        """Make sure the canonical form is cached if it exists; return whether it exists."""
+        if self._can is not None:
+            return self._can
+        W = pd_inverse_or_none(self._V)  # type: ignore[arg-type]
+        if W is None:
+            self._can = False
+            return False
+        self._W = _readonly(W)
+        self._xi = _readonly(W @ self._m)
+        self._can = True
+        return True
+
+    def _no_moments_error(self, what: str) -> MessageError:
+        if self.is_flat:
+            why = "the message is flat (zero precision)"
+        elif not self.is_proper:
+            why = (
+                "the message is improper (its precision has a negative eigenvalue; "
+                "use project_proper() to clip it)"
+            )
+        else:
+            why = "the precision is singular (the message is partly flat)"
+        return MessageError(f"{what} does not exist: {why}")
+
+    def _no_canonical_error(self, what: str) -> MessageError:
+        why = "it is a point mass" if self.is_point else "its covariance is singular"
+        return MessageError(f"{what} does not exist: {why} (the precision would be infinite)")
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def dim(self) -> int:
+        """Dimension ``d`` of the variable."""
+        return self._d
+
+    @property
+    def mean(self) -> np.ndarray:
+        """Mean ``(d,)`` (read-only). MessageError if flat, partly flat or improper."""
+        if self._mom is not True and not self._moments_ok():
+            raise self._no_moments_error("mean")
+        return self._m  # type: ignore[return-value]
+
+    @property
+    def cov(self) -> np.ndarray:
+        """Covariance ``(d, d)`` (read-only). MessageError if flat, partly flat or improper."""
+        if self._mom is not True and not self._moments_ok():
+            raise self._no_moments_error("covariance")
+        return self._V  # type: ignore[return-value]
+
+    @property
+    def var(self) -> np.ndarray:
+        """Marginal variances, the diagonal of ``cov`` ``(d,)``."""
+        return np.diagonal(self.cov)
+
+    @property
+    def xi(self) -> np.ndarray:
+        """Weighted mean ``W m`` ``(d,)`` (read-only). MessageError for singular covariance."""
+        if self._can is not True and not self._canonical_ok():
+            raise self._no_canonical_error("weighted mean xi")
+        return self._xi  # type: ignore[return-value]
+
+    @property
+    def precision(self) -> np.ndarray:
+        """Precision ``W = V^-1`` ``(d, d)`` (read-only). MessageError for singular covariance."""
+        if self._can is not True and not self._canonical_ok():
+            raise self._no_canonical_error("precision")
+        return self._W  # type: ignore[return-value]
+
+    @property
+    def has_moments(self) -> bool:
+        """Whether the moment form exists (computes and caches it if needed)."""
+        return self._mom is True or self._moments_ok()
+
+    @property
+    def has_canonical(self) -> bool:
+        """Whether the canonical form exists (computes and caches it if needed)."""
+        return self._can is True or self._canonical_ok()
+
+    def _kind(self) -> int:
+        if self._flag is None:
+            if self._W is not None and self._V is None:
+                flat = not self._W.any() and not self._xi.any()  # type: ignore[union-attr]
+                self._flag = _FLAT if flat else _REGULAR
+            elif self._V is not None and self._W is None:
+                self._flag = _REGULAR if self._V.any() else _POINT
+            else:
+                self._flag = _REGULAR
+        return self._flag
+
+    @property
+    def is_point(self) -> bool:
+        """True for a point mass (moment form with zero covariance)."""
+        return self._kind() == _POINT
+
+    @property
+    def is_flat(self) -> bool:
+        """True for the flat message (zero precision and zero weighted mean)."""
+        return self._kind() == _FLAT
+
+    @property
+    def is_proper(self) -> bool:
+        """No negative precision eigenvalue (diag-scaled eigenvalue ``>= -PSD_TOL``).
+
+        Moment-form, point and flat messages are proper; partly flat messages are proper.
+        """
+        if self._proper is None:
+            self._proper = scaled_min_eigenvalue(self._W) >= -PSD_TOL  # type: ignore[arg-type]
+        return self._proper
+
+    @property
+    def is_normalizable(self) -> bool:
+        """True if the message is a probability distribution: a moment form exists (a PD
+        precision, or a given covariance, possibly singular)."""
+        return self.has_moments
+
+    # ------------------------------------------------------------------ algebra
+    def __mul__(self, other: object) -> Gaussian:
+        if not isinstance(other, Gaussian):
+            return NotImplemented
+        a, b = self, other
+        if a._d != b._d:
+            raise MessageError(f"cannot multiply Gaussians of dimensions {a._d} and {b._d}")
+        if a._W is not None and b._W is not None:
+            return Gaussian._raw_canonical(a._xi + b._xi, symmetrize(a._W + b._W))  # type: ignore[operator]
+        ka, kb = a._kind(), b._kind()
+        if ka == _FLAT:
+            return b
+        if kb == _FLAT:
+            return a
+        if ka == _POINT or kb == _POINT:
+            if ka == _POINT and kb == _POINT:
+                pa, pb = a._m, b._m
+                tol = POINT_RTOL * np.maximum(np.abs(pa), np.abs(pb))  # type: ignore[arg-type]
+                if not (np.abs(pa - pb) <= tol).all():  # type: ignore[operator]
+                    raise MessageError(
+                        f"product of two different point masses {pa.tolist()} and "  # type: ignore[union-attr]
+                        f"{pb.tolist()} is zero everywhere"  # type: ignore[union-attr]
+                    )
+            return a if ka == _POINT else b
+        ca, cb = a._canonical_ok(), b._canonical_ok()
+        if ca and cb:
+            return Gaussian._raw_canonical(a._xi + b._xi, symmetrize(a._W + b._W))  # type: ignore[operator]
+        if not ca and not cb:
+            return _product_degenerate_pair(a, b)
+        deg, can = (a, b) if not ca else (b, a)
+        return _product_degenerate_canonical(deg, can)
+
+    def __truediv__(self, other: object) -> Gaussian:
+        if not isinstance(other, Gaussian):
+            return NotImplemented
+        a, b = self, other
+        if a._d != b._d:
+            raise MessageError(f"cannot divide Gaussians of dimensions {a._d} and {b._d}")
+        if not (a._W is not None and b._W is not None):
+            if b.is_point:
+                raise MessageError("cannot divide by a point mass (its precision is infinite)")
+            if b.is_flat or a.is_point:
+                return a
+            if not a._canonical_ok():
+                raise MessageError(
+                    "division needs the canonical form of the numerator, but its covariance "
+                    "is singular"
+                )
+            if not b._canonical_ok():
+                raise MessageError(
+                    "division needs the canonical form of the denominator, but its covariance "
+                    "is singular"
+                )
+        g = Gaussian._raw_canonical(a._xi - b._xi, symmetrize(a._W - b._W))  # type: ignore[operator]
+        return g
+
+    def project_proper(self) -> Gaussian:
+        """Nearest proper message: negative precision eigenvalues are clipped to zero.
+
+        Returns ``self`` if already proper. The clipped directions become flat: the precision is
+        ``U diag(max(lam, 0)) U^T`` and ``xi`` is projected onto the kept eigenvectors.
+        """
+        if self.is_proper:
+            return self
+        lam, U = np.linalg.eigh(self._W)  # type: ignore[arg-type]
+        keep = lam > 0.0
+        Uk = U[:, keep]
+        W = symmetrize((Uk * lam[keep]) @ Uk.T)
+        xi = Uk @ (Uk.T @ self._xi)
+        g = Gaussian._raw_canonical(xi, W)
+        g._proper = True
+        return g
+
+    # ------------------------------------------------------------------ densities
+    def _require_pd(self, what: str) -> None:
+        if not self.has_moments:
+            raise self._no_moments_error(what)
+        if not self.has_canonical:
+            raise MessageError(
+                f"{what} is undefined: the covariance is singular (degenerate Gaussian has no "
+                f"density)"
+            )
+
+    def logdet_cov(self) -> float:
+        """``log det V``; ``-inf`` for a singular covariance; MessageError without moments."""
+        if not self.has_moments:
+            raise self._no_moments_error("log-determinant of the covariance")
+        if self._d == 1:
+            v = float(self._V[0, 0])  # type: ignore[index]
+            return math.log(v) if v > 0.0 else -math.inf
+        for mat, sign in ((self._V, 1.0), (self._W, -1.0)):
+            if mat is not None:
+                fac = _scaled_cholesky(mat)
+                if fac is not None:
+                    s, low = fac
+                    return sign * 2.0 * float(np.log(s).sum() + np.log(np.diagonal(low)).sum())
+        return -math.inf
+
+    def entropy(self) -> float:
+        """Differential entropy in nats; ``-inf`` for a point mass or singular covariance.
+
+        MessageError for flat, partly flat or improper messages.
+        """
+        return 0.5 * (self._d * (1.0 + _LOG_2PI) + self.logdet_cov())
+
+    def logpdf(self, x: Any) -> float | np.ndarray:
+        """Log density at ``x`` of shape ``(d,)`` (returns a float) or ``(n, d)`` (returns
+        ``(n,)``); a scalar is accepted when ``d = 1``. MessageError if the density does not exist
+        (flat, partly flat, improper, point mass or singular covariance)."""
+        self._require_pd("logpdf")
+        arr = np.asarray(x, dtype=float)
+        if arr.ndim == 0 and self._d == 1:
+            arr = arr.reshape(1)
+        if arr.ndim not in (1, 2) or arr.shape[-1] != self._d:
+            raise MessageError(
+                f"logpdf: x has shape {arr.shape}, expected ({self._d},) or (n, {self._d})"
+            )
+        r = arr - self._m
+        W = self._W
+        quad = np.einsum("...i,ij,...j->...", r, W, r)
+        out = -0.5 * (quad + self._d * _LOG_2PI + self.logdet_cov())
+        return float(out) if arr.ndim == 1 else out
+
+    def sample(
+        self, rng: np.random.Generator | int, size: int | tuple[int, ...] | None = None
+    ) -> np.ndarray:
+        """Draw samples: shape ``(d,)`` if ``size`` is None, else ``(*size, d)``.
+
+        ``rng`` is a ``numpy.random.Generator`` or an integer seed. Degenerate covariances are
+        sampled through an eigen-factor (samples stay in the support). MessageError if no moment
+        form exists.
+        """
+        if not self.has_moments:
+            raise self._no_moments_error("sampling")
+        gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        if self._L is None:
+            fac = _scaled_cholesky(self._V)  # type: ignore[arg-type]
+            if fac is not None:
+                s, low = fac
+                self._L = _readonly(low * s[:, None])
+            else:
+                lam, U = np.linalg.eigh(self._V)  # type: ignore[arg-type]
+                self._L = _readonly(U * np.sqrt(np.clip(lam, 0.0, None)))
+        shape: tuple[int, ...]
+        if size is None:
+            shape = ()
+        elif isinstance(size, (int, np.integer)):
+            shape = (int(size),)
+        else:
+            shape = tuple(size)
+        z = gen.standard_normal((*shape, self._d))
+        return self._m + z @ self._L.T
+
+    # ------------------------------------------------------------------ comparison / repr
+    def allclose(self, other: Gaussian, rtol: float = 1e-9, atol: float = 0.0) -> bool:
+        """Whether two messages agree within tolerance, in a form both have.
+
+        Compared in canonical form if both have it cached, else in moment form if both have it,
+        else in whichever form both can produce (False if none). Mean entries are compared with
+        scale ``max(|m1_i|, |m2_i|) + s_i`` and matrix entries with scale ``s_i s_j``, where ``s``
+        is the larger of the two square-rooted diagonals: ``|a - b| <= atol + rtol * scale``.
+        """
+        if self is other:
+            return True
+        if not isinstance(other, Gaussian) or self._d != other._d:
+            return False
+        a, b = self, other
+        if a._W is not None and b._W is not None:
+            return _close(a._xi, a._W, b._xi, b._W, rtol, atol)  # type: ignore[arg-type]
+        if a._V is not None and b._V is not None:
+            return _close(a._m, a._V, b._m, b._V, rtol, atol)  # type: ignore[arg-type]
+        if a.has_canonical and b.has_canonical:
+            return _close(a._xi, a._W, b._xi, b._W, rtol, atol)  # type: ignore[arg-type]
+        if a.has_moments and b.has_moments:
+            return _close(a._m, a._V, b._m, b._V, rtol, atol)  # type: ignore[arg-type]
+        return False
+
+    def __repr__(self) -> str:
+        kind = self._kind()
+        if kind == _FLAT:
+            return f"Gaussian.flat({self._d})"
+        if kind == _POINT:
+            return f"Gaussian.point({self._m.tolist()})"  # type: ignore[union-attr]
+        if self._V is not None:
+            return f"Gaussian(mean={self._m.tolist()}, cov={self._V.tolist()})"  # type: ignore[union-attr]
+        return (
+            f"Gaussian.from_canonical(xi={self._xi.tolist()}, "  # type: ignore[union-attr]
+            f"precision={self._W.tolist()})"  # type: ignore[union-attr]
+        )
+
+
+def _product_degenerate_canonical(deg: Gaussian, can: Gaussian) -> Gaussian:
+    """Product of a moment-form message with singular covariance and a canonical-form message.
+
+    Kalman-update form ``V = (I + V1 W2)^-1 V1``, ``m = (I + V1 W2)^-1 (m1 + V1 xi2)``; no
+    singular matrix is inverted. MessageError if ``I + V1 W2`` is singular or the result is not
+    PSD (the canonical factor is improper on the support of the degenerate one).
+    """
+    m1, V1 = deg._m, deg._V
+    xi2, W2 = can._xi, can._W
+    d = deg._d
+    M = np.eye(d) + V1 @ W2  # type: ignore[operator]
+    rhs = np.empty((d, d + 1))
+    rhs[:, :d] = V1
+    rhs[:, d] = m1 + V1 @ xi2  # type: ignore[operator]
+    try:
+        sol = np.linalg.solve(M, rhs)
+    except np.linalg.LinAlgError:
+        raise MessageError(
+            "product is not normalisable: I + V1 W2 is singular (degenerate message times an "
+            "improper message)"
+        ) from None
+    V = symmetrize(sol[:, :d])
+    if not np.isfinite(sol).all() or (V.any() and scaled_min_eigenvalue(V) < -PSD_TOL):
+        raise MessageError(
+            "product is not normalisable: the improper factor has a negative precision "
+            "direction on the support of the degenerate factor"
+        )
+    return Gaussian._raw_moments(np.ascontiguousarray(sol[:, d]), V)
+
+
+def _product_degenerate_pair(a: Gaussian, b: Gaussian) -> Gaussian:
+    """Product of two moment-form messages (at least one with singular covariance).
+
+    ``K = V1 (V1 + V2)^-1``, ``m = m1 + K (m2 - m1)``, ``V = K V2``; needs ``V1 + V2`` PD, else
+    MessageError (both messages are deterministic along a common direction).
+    """
+    V1, V2 = a._V, b._V
+    S_inv = pd_inverse_or_none(V1 + V2)  # type: ignore[operator]
+    if S_inv is None:
+        raise MessageError(
+            "product of two degenerate Gaussians that are deterministic along a common "
+            "direction (V1 + V2 is singular) is not supported"
+        )
+    K = V1 @ S_inv  # type: ignore[operator]
+    m = a._m + K @ (b._m - a._m)  # type: ignore[operator]
+    return Gaussian._raw_moments(m, symmetrize(K @ V2))
