@@ -77,13 +77,43 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def _finite(*arrays: np.ndarray) -> bool:
-    """True if every entry is finite (one reduction per array; NaN/inf propagate)."""
-    for a in arrays:
-        if not math.isfinite(float(np.add.reduce(a, axis=None))):
-            if not np.isfinite(a).all():
-                return False
-    return True
+def _finite(a: np.ndarray) -> bool:
+    """True if every entry is finite (one reduction; NaN/inf propagate through the sum)."""
+    if math.isfinite(float(np.add.reduce(a, axis=None))):
+        return True
+    return bool(np.isfinite(a).all())  # the sum may overflow for huge finite entries
+
+
+def _fast_matrix(a: np.ndarray, what: str) -> np.ndarray:
+    """Symmetrise ``a`` and check it is finite; cheap for the hot path (no copies if symmetric).
+
+    Sizes 1 and 2 are handled with Python floats, which is several times faster than numpy
+    calls on tiny arrays.
+    """
+    n = a.shape[0]
+    if n == 1:
+        if not math.isfinite(a[0, 0]):
+            raise MessageError(f"{what} is not finite (NaN or inf)")
+        return a
+    if n == 2:
+        (p, q), (r, s) = a.tolist()
+        if not math.isfinite(p + q + r + s):
+            raise MessageError(f"{what} is not finite (NaN or inf)")
+        if q == r:
+            return a
+        o = 0.5 * (q + r)
+        return np.array([[p, o], [o, s]])
+    out = symmetrize(a)
+    if not _finite(out):
+        raise MessageError(f"{what} is not finite (NaN or inf)")
+    return out
+
+
+def _fast_vector(v: np.ndarray, what: str) -> np.ndarray:
+    if not math.isfinite(sum(v.tolist()) if v.shape[0] <= 8 else float(np.add.reduce(v))):
+        if not np.isfinite(v).all():
+            raise MessageError(f"{what} is not finite (NaN or inf)")
+    return v
 
 
 def _as_vec(x: Any, what: str) -> np.ndarray:
@@ -187,11 +217,9 @@ class Gaussian:
     @staticmethod
     def _prep_moments(mean: Any, cov: Any, validate: bool) -> tuple[np.ndarray, np.ndarray]:
         if not validate and type(mean) is np.ndarray and type(cov) is np.ndarray:
-            if mean.ndim == 1 and cov.ndim == 2:
-                V = symmetrize(cov)
-                if not _finite(mean, V):
-                    raise MessageError("mean or covariance is not finite (NaN or inf)")
-                return _readonly(mean), _readonly(V)
+            if mean.ndim == 1 and cov.shape == (mean.shape[0], mean.shape[0]):
+                V = _fast_matrix(cov, "covariance")
+                return _readonly(_fast_vector(mean, "mean")), _readonly(V)
         m = _as_vec(mean, "mean")
         V = _as_mat(cov, m.shape[0], "covariance")
         _check_finite(m, "mean")
@@ -207,11 +235,9 @@ class Gaussian:
         xi: Any, precision: Any, validate: bool, allow_improper: bool
     ) -> tuple[np.ndarray, np.ndarray]:
         if not validate and type(xi) is np.ndarray and type(precision) is np.ndarray:
-            if xi.ndim == 1 and precision.ndim == 2:
-                W = symmetrize(precision)
-                if not _finite(xi, W):
-                    raise MessageError("weighted mean or precision is not finite (NaN or inf)")
-                return _readonly(xi), _readonly(W)
+            if xi.ndim == 1 and precision.shape == (xi.shape[0], xi.shape[0]):
+                W = _fast_matrix(precision, "precision")
+                return _readonly(_fast_vector(xi, "weighted mean xi")), _readonly(W)
         x = _as_vec(xi, "weighted mean xi")
         W = _as_mat(precision, x.shape[0], "precision")
         _check_finite(x, "weighted mean xi")
@@ -300,9 +326,7 @@ class Gaussian:
             m = _as_vec(value, "point value")
             _check_finite(m, "point value")
         else:
-            m = value
-            if not _finite(m):
-                raise MessageError("point value is not finite (NaN or inf)")
+            m = _fast_vector(value, "point value")
         g = object.__new__(cls)
         d = m.shape[0]
         g._set(d, _readonly(m), _readonly(np.zeros((d, d))), None, None, _POINT)
@@ -429,7 +453,7 @@ class Gaussian:
         Moment-form, point and flat messages are proper; partly flat messages are proper.
         """
         if self._proper is None:
-            self._proper = scaled_min_eigenvalue(self._W) >= -PSD_TOL  # type: ignore[arg-type]
+            self._proper = self._mom is True or scaled_min_eigenvalue(self._W) >= -PSD_TOL  # type: ignore[arg-type]
         return self._proper
 
     @property
@@ -445,8 +469,12 @@ class Gaussian:
         a, b = self, other
         if a._d != b._d:
             raise MessageError(f"cannot multiply Gaussians of dimensions {a._d} and {b._d}")
+        if b._flag == _FLAT:
+            return a
+        if a._flag == _FLAT:
+            return b
         if a._W is not None and b._W is not None:
-            return Gaussian._raw_canonical(a._xi + b._xi, symmetrize(a._W + b._W))  # type: ignore[operator]
+            return Gaussian._raw_canonical(a._xi + b._xi, a._W + b._W)  # type: ignore[operator]
         ka, kb = a._kind(), b._kind()
         if ka == _FLAT:
             return b
@@ -464,7 +492,7 @@ class Gaussian:
             return a if ka == _POINT else b
         ca, cb = a._canonical_ok(), b._canonical_ok()
         if ca and cb:
-            return Gaussian._raw_canonical(a._xi + b._xi, symmetrize(a._W + b._W))  # type: ignore[operator]
+            return Gaussian._raw_canonical(a._xi + b._xi, a._W + b._W)  # type: ignore[operator]
         if not ca and not cb:
             return _product_degenerate_pair(a, b)
         deg, can = (a, b) if not ca else (b, a)
@@ -476,6 +504,8 @@ class Gaussian:
         a, b = self, other
         if a._d != b._d:
             raise MessageError(f"cannot divide Gaussians of dimensions {a._d} and {b._d}")
+        if b._flag == _FLAT:
+            return a
         if not (a._W is not None and b._W is not None):
             if b.is_point:
                 raise MessageError("cannot divide by a point mass (its precision is infinite)")
@@ -491,8 +521,8 @@ class Gaussian:
                     "division needs the canonical form of the denominator, but its covariance "
                     "is singular"
                 )
-        g = Gaussian._raw_canonical(a._xi - b._xi, symmetrize(a._W - b._W))  # type: ignore[operator]
-        return g
+        # stored matrices are exactly symmetric, so their sum/difference is too
+        return Gaussian._raw_canonical(a._xi - b._xi, a._W - b._W)  # type: ignore[operator]
 
     def project_proper(self) -> Gaussian:
         """Nearest proper message: negative precision eigenvalues are clipped to zero.

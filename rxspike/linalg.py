@@ -116,10 +116,10 @@ def pd_inverse_or_none(a: np.ndarray) -> np.ndarray | None:
         if den < SINGULAR_TOL:
             return None
         off = -rho / (sp * sr * den)
-        out = np.array([[1.0 / (p * den), off], [off, 1.0 / (r * den)]])
-        if not math.isfinite(out[0, 0] + out[1, 1] + off):
+        w00, w11 = 1.0 / (p * den), 1.0 / (r * den)
+        if not math.isfinite(w00 + w11 + off):
             return None
-        return out
+        return np.array([[w00, off], [off, w11]])
     fac = _scaled_cholesky(a)
     if fac is None:
         return None

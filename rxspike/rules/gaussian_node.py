@@ -1,0 +1,68 @@
+"""Gaussian node ``f(out, in) = N(out; in, Sigma)`` with a fixed covariance ``Sigma`` ``(d, d)``.
+
+The node is symmetric in ``out`` and ``in``, so both rules add the noise covariance to the
+inbound message (a convolution). They never invert a possibly singular matrix:
+
+- moment form (including point masses and singular covariances): ``N(m, V + Sigma)``;
+- canonical form without moments (flat, partly flat, improper):
+  ``W' = (I + W Sigma)^-1 W``, ``xi' = (I + W Sigma)^-1 xi`` (``I + W Sigma`` is invertible for
+  PSD ``W`` and ``Sigma``).
+
+``Sigma`` must already be a valid PSD matrix (see :func:`rxspike.linalg.as_covariance`); it may be
+singular (zero noise).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rxspike.errors import MessageError
+from rxspike.gaussian import Gaussian
+from rxspike.linalg import symmetrize
+
+__all__ = ["backward", "convolve", "forward"]
+
+
+def convolve(msg: Gaussian, cov: np.ndarray, shift: np.ndarray | None = None) -> Gaussian:
+    """Message of ``y = x + e + shift`` with ``x ~ msg`` and independent ``e ~ N(0, cov)``.
+
+    ``cov`` is ``(d, d)`` PSD, ``shift`` ``(d,)`` or None. A flat message stays flat. An improper
+    ``msg`` is accepted when the convolution integral converges (every eigenvalue of
+    ``I + W cov`` positive); the result may then be improper. Otherwise MessageError.
+    """
+    d = msg.dim
+    if cov.shape != (d, d):
+        raise MessageError(f"noise covariance has shape {cov.shape}, expected ({d}, {d})")
+    if msg.has_moments:
+        m = msg.mean if shift is None else msg.mean + shift
+        return Gaussian.from_moments(m, msg.cov + cov, validate=False)
+    if msg.is_flat:
+        return msg
+    xi, W = msg.xi, msg.precision
+    M = np.eye(d) + W @ cov
+    if not msg.is_proper and not (np.linalg.eigvals(M).real > 0.0).all():
+        raise MessageError(
+            "cannot add noise to an improper message: the convolution integral diverges "
+            "(I + W Sigma has a non-positive eigenvalue)"
+        )
+    rhs = np.empty((d, d + 1))
+    rhs[:, :d] = W
+    rhs[:, d] = xi
+    sol = np.linalg.solve(M, rhs)
+    W_out = symmetrize(sol[:, :d])
+    xi_out = sol[:, d] if shift is None else sol[:, d] + W_out @ shift
+    return Gaussian.from_canonical(xi_out, W_out, validate=False)
+
+
+def forward(m_in: Gaussian, Sigma: np.ndarray) -> Gaussian:
+    """Message toward ``out``: the inbound ``in`` message with ``Sigma`` added (see module)."""
+    return convolve(m_in, Sigma)
+
+
+def backward(m_out: Gaussian, Sigma: np.ndarray) -> Gaussian:
+    """Message toward ``in``: the inbound ``out`` message with ``Sigma`` added.
+
+    Works for a point-mass ``out`` (gives ``N(y, Sigma)``) and for a partly flat ``out``
+    (singular precision) without inverting it.
+    """
+    return convolve(m_out, Sigma)

@@ -1,0 +1,90 @@
+"""Deterministic linear node ``out = A in + b`` with ``A`` ``(k, d)`` and ``b`` ``(k,)``.
+
+Forward (toward ``out``), for an inbound ``in`` message with moments ``(m, V)``:
+``N(A m + b, A V A^T)`` (degenerate if ``k > rank A``). Without moments (flat, partly flat,
+improper) the message is transformed exactly in canonical form when ``A`` is square and
+invertible (``W' = A^-T W A^-1``, ``xi' = A^-T xi + W' b``); a flat message through a surjective
+``A`` stays flat; other cases raise MessageError.
+
+Backward (toward ``in``), in precision form ``W_in = A^T W_out A``,
+``xi_in = A^T (xi_out - W_out b)``: no inverse of ``A`` or of ``W_out`` is needed, so it works for
+non-square or rank-deficient ``A`` and for partly flat or improper ``out`` messages (the result is
+then partly flat / improper). An ``out`` message without a canonical form (point mass or singular
+covariance) is mapped back exactly through ``A^-1`` when ``A`` is square and invertible
+(``N(A^-1 (m - b), A^-1 V A^-T)``); otherwise the backward message is a degenerate constraint that
+no Gaussian form represents and MessageError is raised (add observation noise, e.g. with
+:mod:`rxspike.rules.linear_gaussian`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rxspike.errors import MessageError
+from rxspike.gaussian import Gaussian
+
+__all__ = ["backward", "check_shape", "forward", "invertible_inverse"]
+
+_COND_TOL = 1e-12
+
+
+def invertible_inverse(A: np.ndarray) -> np.ndarray | None:
+    """Inverse of a square ``A`` whose singular values satisfy ``s_min > 1e-12 s_max``, else
+    None (non-square, singular or numerically singular)."""
+    if A.shape[0] != A.shape[1]:
+        return None
+    s = np.linalg.svd(A, compute_uv=False)
+    if not s[-1] > _COND_TOL * s[0]:
+        return None
+    return np.linalg.inv(A)
+
+
+def check_shape(A: np.ndarray, dim: int, side: int, what: str) -> None:
+    """MessageError unless ``A`` is 2-D with ``A.shape[side] == dim`` (side 1: in, 0: out)."""
+    if A.ndim != 2 or A.shape[side] != dim:
+        raise MessageError(
+            f"linear.{what}: matrix A has shape {A.shape}, incompatible with a {dim}-dimensional "
+            f"{'in' if side == 1 else 'out'} message"
+        )
+
+
+def forward(m_in: Gaussian, A: np.ndarray, b: np.ndarray | None = None) -> Gaussian:
+    """Message toward ``out`` for ``out = A in + b`` (see module docstring)."""
+    check_shape(A, m_in.dim, 1, "forward")
+    if m_in.has_moments:
+        m = A @ m_in.mean
+        if b is not None:
+            m = m + b
+        return Gaussian.from_moments(m, A @ m_in.cov @ A.T, validate=False)
+    A_inv = invertible_inverse(A)
+    if A_inv is not None:
+        W = A_inv.T @ m_in.precision @ A_inv
+        xi = A_inv.T @ m_in.xi
+        if b is not None:
+            xi = xi + W @ b
+        return Gaussian.from_canonical(xi, W, validate=False)
+    if m_in.is_flat and np.linalg.matrix_rank(A) == A.shape[0]:
+        return Gaussian.flat(A.shape[0])
+    raise MessageError(
+        f"linear.forward: the in message has no moment form (flat, partly flat or improper) and "
+        f"A {A.shape} is not invertible; the out message is not representable"
+    )
+
+
+def backward(m_out: Gaussian, A: np.ndarray, b: np.ndarray | None = None) -> Gaussian:
+    """Message toward ``in`` for ``out = A in + b`` (see module docstring)."""
+    check_shape(A, m_out.dim, 0, "backward")
+    if m_out.has_canonical:
+        W = m_out.precision
+        xi = m_out.xi if b is None else m_out.xi - W @ b
+        return Gaussian.from_canonical(A.T @ xi, A.T @ (W @ A), validate=False)
+    A_inv = invertible_inverse(A)
+    if A_inv is None:
+        kind = "a point mass" if m_out.is_point else "degenerate (singular covariance)"
+        raise MessageError(
+            f"linear.backward: the out message is {kind}, so it has no precision form, and A "
+            f"{A.shape} is not invertible; the backward message is a degenerate constraint "
+            f"that cannot be represented (add observation noise, e.g. a linear_gaussian node)"
+        )
+    m = m_out.mean if b is None else m_out.mean - b
+    return Gaussian.from_moments(A_inv @ m, A_inv @ m_out.cov @ A_inv.T, validate=False)

@@ -1,0 +1,398 @@
+"""Tests of rxspike.gaussian.Gaussian and rxspike.linalg.
+
+Tolerances. Algorithms work on diagonally scaled matrices, so errors are governed by the condition
+number ``kappa`` of the *correlation* matrix ``C = S^-1 V S^-1`` (not by the spread of variances,
+which here is 1e-12..1e12). A backward-stable inversion perturbs the scaled matrix by O(d eps),
+so forms compared after inversions agree to ``TOL_C * d * kappa * eps`` in scaled units (entry
+(i, j) of a matrix relative to ``sqrt(A_ii A_jj)``, a mean entry relative to its standard
+deviation plus its magnitude). ``TOL_C = 200`` is a safety constant for the few chained
+operations in each check.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.stats
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rxspike.errors import MessageError
+from rxspike.gaussian import Gaussian
+from rxspike.linalg import psd_inverse, safe_cholesky, solve_psd
+
+EPS = np.finfo(float).eps
+TOL_C = 200.0
+SETTINGS = settings(max_examples=60, deadline=None)
+
+
+# ---------------------------------------------------------------- generators / metrics
+def random_cov(rng: np.random.Generator, d: int, log_sd: np.ndarray, kappa: float) -> np.ndarray:
+    """Covariance with standard deviations 10**log_sd and correlation condition <= ~kappa."""
+    q, _ = np.linalg.qr(rng.standard_normal((d, d)))
+    lam = np.geomspace(1.0, 1.0 / kappa, d)
+    c = (q * lam) @ q.T
+    dc = np.sqrt(np.diagonal(c))
+    c = c / np.multiply.outer(dc, dc)
+    sd = 10.0**log_sd
+    return c * np.multiply.outer(sd, sd)
+
+
+def scaled_inv(a: np.ndarray) -> np.ndarray:
+    """Oracle inverse: numpy's LU inverse of the correlation matrix, rescaled."""
+    s = np.sqrt(np.diagonal(a))
+    return np.linalg.inv(a / np.multiply.outer(s, s)) / np.multiply.outer(s, s)
+
+
+def corr_cond(a: np.ndarray) -> float:
+    s = np.sqrt(np.abs(np.diagonal(a)))
+    return float(np.linalg.cond(a / np.multiply.outer(s, s)))
+
+
+@st.composite
+def gaussians(draw, d=None, log_sd=(-6.0, 6.0), kappa_max=1e3):
+    """Random proper Gaussian with variances 1e-12..1e12 and bounded correlation condition."""
+    d = draw(st.integers(1, 3)) if d is None else d
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    lsd = rng.uniform(*log_sd, size=d)
+    kappa = 10.0 ** rng.uniform(0.0, math.log10(kappa_max))
+    V = random_cov(rng, d, lsd, kappa)
+    m = 10.0**lsd * rng.uniform(-5.0, 5.0, size=d)
+    return Gaussian(m, V)
+
+
+def scaled_err(a_loc, a_mat, b_loc, b_mat, scale_mat=None) -> float:
+    """Largest scaled difference (see module docstring)."""
+    ref = b_mat if scale_mat is None else scale_mat
+    s = np.sqrt(np.abs(np.diagonal(ref)))
+    e_mat = np.abs(a_mat - b_mat) / np.multiply.outer(s, s)
+    e_loc = np.abs(a_loc - b_loc) / (s + np.abs(b_loc))
+    return float(max(e_mat.max(), e_loc.max()))
+
+
+def moment_err(a: Gaussian, b: Gaussian) -> float:
+    return scaled_err(a.mean, a.cov, b.mean, b.cov)
+
+
+def canon_err(a: Gaussian, b: Gaussian, scale_mat=None) -> float:
+    return scaled_err(a.xi, a.precision, b.xi, b.precision, scale_mat)
+
+
+def tol(d: int, *covs: np.ndarray) -> float:
+    kappa = max(corr_cond(c) for c in covs)
+    return TOL_C * d * kappa * EPS
+
+
+# ---------------------------------------------------------------- algebra properties
+@SETTINGS
+@given(gaussians())
+def test_moment_canonical_round_trip(g):
+    back = Gaussian.from_canonical(g.xi, g.precision)
+    assert moment_err(back, g) <= tol(g.dim, g.cov)
+    # precision really is the inverse (scaled residual of V W - I)
+    s = np.sqrt(np.diagonal(g.cov))
+    resid = (g.cov @ g.precision - np.eye(g.dim)) * s[None, :] / s[:, None]
+    assert np.abs(resid).max() <= tol(g.dim, g.cov)
+
+
+def test_round_trip_extreme_diagonal():
+    g = Gaussian([1e-6, 2e6, 0.5], np.diag([1e-12, 1e12, 1.0]))
+    np.testing.assert_allclose(g.precision, np.diag([1e12, 1e-12, 1.0]), rtol=1e-14)
+    back = Gaussian.from_canonical(g.xi, g.precision)
+    np.testing.assert_allclose(back.cov, g.cov, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(back.mean, g.mean, rtol=1e-12, atol=0)
+
+
+@SETTINGS
+@given(st.integers(1, 3).flatmap(lambda d: st.tuples(gaussians(d), gaussians(d))))
+def test_product_commutative_and_matches_closed_form(pair):
+    a, b = pair
+    ab, ba = a * b, b * a
+    assert canon_err(ab, ba) == 0.0  # natural parameters add: exactly commutative
+    Wa, Wb = scaled_inv(a.cov), scaled_inv(b.cov)
+    W = Wa + Wb
+    xi = Wa @ a.mean + Wb @ b.mean
+    ref = Gaussian.from_canonical(xi, (W + W.T) / 2)
+    assert canon_err(ab, ref) <= tol(a.dim, a.cov, b.cov)
+    assert moment_err(ab, ref) <= tol(a.dim, a.cov, b.cov, ab.cov) * 10
+
+
+@SETTINGS
+@given(st.integers(1, 3).flatmap(lambda d: st.tuples(gaussians(d), gaussians(d), gaussians(d))))
+def test_product_associative(triple):
+    a, b, c = triple
+    left, right = (a * b) * c, a * (b * c)
+    t = tol(a.dim, a.cov, b.cov, c.cov)
+    assert canon_err(left, right) <= t
+    assert moment_err(left, right) <= t * corr_cond(left.cov)
+
+
+@SETTINGS
+@given(st.integers(1, 3).flatmap(lambda d: st.tuples(gaussians(d), gaussians(d))))
+def test_division_undoes_product(pair):
+    a, b = pair
+    q = (a * b) / b
+    # subtraction error is eps * (|W_a| + |W_b|) entry-wise, so scale by W_a + W_b diagonals
+    scale = np.diag(np.diagonal(a.precision) + np.diagonal(b.precision))
+    assert canon_err(q, a, scale_mat=scale) <= tol(a.dim, a.cov, b.cov)
+
+
+@SETTINGS
+@given(gaussians())
+def test_flat_is_identity(g):
+    f = Gaussian.flat(g.dim)
+    assert (g * f) is g and (f * g) is g
+    gc = Gaussian.from_canonical(g.xi, g.precision)
+    prod = gc * f
+    assert np.array_equal(prod.xi, gc.xi) and np.array_equal(prod.precision, gc.precision)
+    assert (g / f) is g
+
+
+# ---------------------------------------------------------------- special messages
+def test_point_mass_products():
+    p = Gaussian.point([1.0, -2.0])
+    g = Gaussian([0.0, 0.0], [[2.0, 0.3], [0.3, 1.0]])
+    improper = Gaussian.from_canonical([1.0, 0.0], [[-1.0, 0.0], [0.0, 2.0]], allow_improper=True)
+    for other in (g, Gaussian.flat(2), improper, Gaussian.from_canonical(g.xi, g.precision)):
+        for prod in (p * other, other * p):
+            assert prod.is_point
+            np.testing.assert_array_equal(prod.mean, [1.0, -2.0])
+            np.testing.assert_array_equal(prod.cov, np.zeros((2, 2)))
+    assert (p * Gaussian.point([1.0, -2.0])).is_point
+    with pytest.raises(MessageError, match="different point masses"):
+        p * Gaussian.point([1.0, -1.0])
+    with pytest.raises(MessageError, match="point mass"):
+        _ = p.precision
+    with pytest.raises(MessageError, match="divide by a point mass"):
+        g / p
+    assert p.entropy() == -math.inf
+
+
+def test_flat_message_has_no_moments():
+    f = Gaussian.flat(2)
+    assert f.is_flat and f.is_proper and not f.is_normalizable and not f.has_moments
+    with pytest.raises(MessageError, match="flat"):
+        _ = f.mean
+    with pytest.raises(MessageError, match="flat"):
+        f.sample(np.random.default_rng(0))
+    assert (Gaussian.point([3.0, 4.0]) * f).is_point
+    with pytest.raises(MessageError, match="positive integer"):
+        Gaussian.flat(0)
+
+
+def test_partly_flat_times_proper_matches_limit():
+    # precision diag(2, 0): flat along x2. Oracle: replace the 0 by a tiny precision.
+    pf = Gaussian.from_canonical([1.0, 0.0], [[2.0, 0.0], [0.0, 0.0]])
+    assert pf.is_proper and not pf.has_moments
+    with pytest.raises(MessageError, match="partly flat"):
+        _ = pf.cov
+    g = Gaussian([0.5, -1.0], [[1.0, 0.4], [0.4, 2.0]])
+    prod = pf * g
+    W = np.array([[2.0, 0.0], [0.0, 0.0]]) + np.linalg.inv(g.cov)
+    m = np.linalg.solve(W, np.array([1.0, 0.0]) + np.linalg.solve(g.cov, g.mean))
+    np.testing.assert_allclose(prod.mean, m, rtol=1e-12)
+    np.testing.assert_allclose(prod.cov, np.linalg.inv(W), rtol=1e-12)
+
+
+@pytest.mark.parametrize("scale", [1e-12, 1.0, 1e12])
+def test_degenerate_covariance_products(scale):
+    # V1 rank one (x1 = x2 exactly); oracle: V1 - V1 (V1+V2)^-1 V1 and matching mean
+    V1 = scale * np.array([[1.0, 1.0], [1.0, 1.0]])
+    V2 = scale * np.array([[2.0, 0.5], [0.5, 1.0]])
+    m1, m2 = np.sqrt(scale) * np.array([1.0, 1.0]), np.sqrt(scale) * np.array([0.0, 3.0])
+    a = Gaussian(m1, V1)
+    assert not a.has_canonical and a.is_proper and a.is_normalizable
+    K = V1 @ np.linalg.inv(V1 + V2)
+    V_ref = V1 - K @ V1
+    m_ref = m1 + K @ (m2 - m1)
+    for b in (
+        Gaussian(m2, V2),
+        Gaussian.from_canonical(np.linalg.solve(V2, m2), np.linalg.inv(V2)),
+    ):
+        for prod in (a * b, b * a):
+            np.testing.assert_allclose(prod.cov, V_ref, rtol=1e-9, atol=1e-12 * scale)
+            np.testing.assert_allclose(prod.mean, m_ref, rtol=1e-9, atol=1e-12 * np.sqrt(scale))
+            assert abs(prod.mean[0] - prod.mean[1]) <= 1e-12 * np.sqrt(scale)  # stays on support
+    # degenerate * degenerate sharing no deterministic direction
+    b = Gaussian(m2, scale * np.array([[1.0, -1.0], [-1.0, 1.0]]))  # x1 + x2 fixed
+    prod = a * b
+    np.testing.assert_allclose(prod.cov, np.zeros((2, 2)), atol=1e-12 * scale)
+    target = (m2[0] + m2[1]) / 2  # x1 = x2 and x1 + x2 = sum(m2)
+    np.testing.assert_allclose(prod.mean, [target, target], rtol=1e-9)
+    with pytest.raises(MessageError, match="common"):
+        a * Gaussian(m2, V1)
+
+
+def test_degenerate_times_partly_flat_kalman_form():
+    a = Gaussian([1.0, 1.0], [[1.0, 1.0], [1.0, 1.0]])  # x1 = x2 ~ N(1, 1)
+    pf = Gaussian.from_canonical([3.0, 0.0], [[1.0, 0.0], [0.0, 0.0]])  # x1 ~ N(3, 1), x2 flat
+    prod = a * pf
+    # along the line x1 = x2 = t: N(t; 1, 1) N(t; 3, 1) = N(t; 2, 1/2)
+    np.testing.assert_allclose(prod.mean, [2.0, 2.0], rtol=1e-12)
+    np.testing.assert_allclose(prod.cov, 0.5 * np.ones((2, 2)), rtol=1e-12)
+    bad = Gaussian.from_canonical([0.0, 0.0], [[-2.0, 0.0], [0.0, 0.0]], allow_improper=True)
+    with pytest.raises(MessageError, match="not normalisable"):
+        _ = a * bad
+
+
+def test_improper_division_and_projection():
+    marginal = Gaussian([0.0, 1.0], [[1.0, 0.2], [0.2, 0.5]])
+    forward = Gaussian([0.3, 0.0], [[0.5, 0.0], [0.0, 4.0]])  # more precise in x1
+    q = marginal / forward
+    assert not q.is_proper and not q.is_normalizable and not q.has_moments
+    with pytest.raises(MessageError, match="improper"):
+        _ = q.mean
+    # the exact natural-parameter difference is kept
+    np.testing.assert_allclose(q.precision, marginal.precision - forward.precision, rtol=1e-12)
+    # multiplying back gives the marginal, although q is improper
+    back = q * forward
+    assert back.allclose(marginal, rtol=1e-12)
+    p = q.project_proper()
+    assert p.is_proper
+    lam_q = np.linalg.eigvalsh(q.precision)
+    lam_p = np.linalg.eigvalsh(p.precision)
+    assert lam_p.min() >= -1e-12 * np.abs(lam_q).max()
+    # positive eigen-directions kept unchanged
+    np.testing.assert_allclose(lam_p.max(), lam_q.max(), rtol=1e-12)
+    assert marginal.project_proper() is marginal
+
+
+# ---------------------------------------------------------------- densities and sampling
+@SETTINGS
+@given(gaussians(log_sd=(-2.0, 2.0), kappa_max=1e2))
+def test_logpdf_and_entropy_vs_scipy(g):
+    ref = scipy.stats.multivariate_normal(g.mean, g.cov)
+    rng = np.random.default_rng(1)
+    x = g.mean + rng.standard_normal((5, g.dim)) * np.sqrt(g.var)
+    np.testing.assert_allclose(g.logpdf(x), ref.logpdf(x), rtol=1e-9, atol=1e-9)
+    assert math.isclose(g.logpdf(x[0]), float(ref.logpdf(x[0])), rel_tol=1e-9, abs_tol=1e-9)
+    assert math.isclose(g.entropy(), float(ref.entropy()), rel_tol=1e-9, abs_tol=1e-9)
+    gc = Gaussian.from_canonical(g.xi, g.precision)
+    assert math.isclose(gc.entropy(), float(ref.entropy()), rel_tol=1e-9, abs_tol=1e-9)
+
+
+def test_logpdf_entropy_extreme_scales_vs_univariate():
+    sd = np.array([1e-6, 1.0, 1e6])
+    g = Gaussian([1e-6, 0.0, -3e6], np.diag(sd**2))
+    x = np.array([2e-6, 0.5, 1e6])
+    ref = scipy.stats.norm(g.mean, sd)
+    assert math.isclose(g.logpdf(x), float(ref.logpdf(x).sum()), rel_tol=1e-12)
+    assert math.isclose(g.entropy(), float(ref.entropy().sum()), rel_tol=1e-12)
+
+
+def test_sampling_moments_monte_carlo():
+    V = np.array([[2.0, -0.6, 0.1], [-0.6, 1.0, 0.2], [0.1, 0.2, 0.5]])
+    g = Gaussian([1.0, -2.0, 0.5], V)
+    n = 200_000
+    x = g.sample(np.random.default_rng(42), size=n)
+    assert x.shape == (n, 3)
+    se = np.sqrt(np.diagonal(V) / n)
+    assert (np.abs(x.mean(0) - g.mean) < 5 * se).all()
+    # sample covariance entries have standard error sqrt((V_ii V_jj + V_ij^2) / n)
+    se_cov = np.sqrt((np.outer(np.diagonal(V), np.diagonal(V)) + V**2) / n)
+    assert (np.abs(np.cov(x.T) - V) < 5 * se_cov).all()
+    assert g.sample(7).shape == (3,)
+    assert np.array_equal(g.sample(np.random.default_rng(3)), g.sample(np.random.default_rng(3)))
+
+
+def test_sampling_degenerate_stays_on_support():
+    g = Gaussian([1.0, 1.0], [[1.0, 1.0], [1.0, 1.0]])
+    x = g.sample(np.random.default_rng(0), size=(100, 2))
+    assert x.shape == (100, 2, 2)
+    np.testing.assert_allclose(x[..., 0], x[..., 1], atol=1e-12)
+    assert abs(x[..., 0].std() - 1.0) < 0.15
+    with pytest.raises(MessageError, match="singular"):
+        g.logpdf([1.0, 1.0])
+    assert g.entropy() == -math.inf
+
+
+# ---------------------------------------------------------------- validation
+@pytest.mark.parametrize(
+    ("mean", "cov", "match"),
+    [
+        ([np.nan, 0.0], np.eye(2), "mean is not finite"),
+        ([0.0, 0.0], [[1.0, np.inf], [np.inf, 1.0]], "covariance is not finite"),
+        ([0.0, 0.0], np.eye(3), r"covariance has shape \(3, 3\), expected \(2, 2\)"),
+        ([[0.0, 0.0]], np.eye(2), "mean must be"),
+        ([0.0, 0.0], [1.0, 1.0], "np.diag"),
+        ([0.0, 0.0], [[1.0, 0.3], [0.0, 1.0]], "not symmetric: max"),
+        ([0.0, 0.0], -np.eye(2), "not positive semi-definite: diagonal"),
+        ([0.0, 0.0], [[1.0, 2.0], [2.0, 1.0]], "not positive semi-definite: smallest eigenvalue"),
+        ([], np.zeros((0, 0)), "empty"),
+    ],
+)
+def test_validation_errors_name_the_check(mean, cov, match):
+    with pytest.raises(MessageError, match=match):
+        Gaussian(mean, cov)
+
+
+def test_validation_canonical_and_fast_path():
+    with pytest.raises(MessageError, match="precision is not positive semi-definite"):
+        Gaussian.from_canonical([0.0, 0.0], [[1.0, 0.0], [0.0, -1.0]])
+    g = Gaussian.from_canonical([0.0, 0.0], [[1.0, 0.0], [0.0, -1.0]], allow_improper=True)
+    assert not g.is_proper
+    with pytest.raises(MessageError, match="weighted mean xi is not finite"):
+        Gaussian.from_canonical([np.nan, 0.0], np.eye(2))
+    with pytest.raises(MessageError, match="point value is not finite"):
+        Gaussian.point([np.inf])
+    # validate=False still refuses NaN and symmetrises
+    with pytest.raises(MessageError, match="not finite"):
+        Gaussian.from_moments(np.array([0.0, np.nan]), np.eye(2), validate=False)
+    with pytest.raises(MessageError, match="not finite"):
+        Gaussian.from_canonical(np.zeros(3), np.full((3, 3), np.nan), validate=False)
+    f = Gaussian.from_moments(np.zeros(2), np.array([[1.0, 0.2], [0.4, 1.0]]), validate=False)
+    np.testing.assert_allclose(f.cov, [[1.0, 0.3], [0.3, 1.0]], rtol=1e-15)
+    assert f.cov[0, 1] == f.cov[1, 0]
+    # tiny asymmetry relative to the largest entry passes validation
+    Gaussian([0.0, 0.0], [[1e12, 1.0], [1.0 + 1e-4, 1.0]])
+    with pytest.raises(MessageError, match="dimensions 2 and 1"):
+        Gaussian([0.0, 0.0], np.eye(2)) * Gaussian(0.0, 1.0)
+
+
+def test_immutable_and_scalar_construction():
+    g = Gaussian(2.0, 4.0)
+    assert g.dim == 1 and g.mean.shape == (1,) and g.cov.shape == (1, 1)
+    np.testing.assert_array_equal(g.var, [4.0])
+    with pytest.raises(ValueError, match="read-only"):
+        g.mean[0] = 1.0
+    with pytest.raises(AttributeError):
+        g.extra = 1  # __slots__
+    assert "Gaussian(mean=[2.0]" in repr(g)
+    assert repr(Gaussian.flat(2)) == "Gaussian.flat(2)"
+
+
+def test_allclose_scaled_comparison():
+    a = Gaussian([0.0, 1e6], np.diag([1e-12, 1e12]))
+    b = Gaussian([1e-16, 1e6 + 1e-4], np.diag([1e-12 * (1 + 1e-11), 1e12]))
+    assert a.allclose(b, rtol=1e-9)
+    c = Gaussian([1e-3, 1e6], np.diag([1e-12, 1e12]))  # mean off by 1e9 standard deviations
+    assert not a.allclose(c, rtol=1e-9)
+    assert a.allclose(Gaussian.from_canonical(a.xi, a.precision), rtol=1e-12)
+    assert not a.allclose(Gaussian.flat(2))
+    assert Gaussian.flat(2).allclose(Gaussian.flat(2))
+
+
+# ---------------------------------------------------------------- linalg
+def test_safe_cholesky_and_inverse_extreme_diagonal():
+    rng = np.random.default_rng(5)
+    V = random_cov(rng, 4, np.array([-6.0, -2.0, 3.0, 6.0]), 50.0)
+    L = safe_cholesky(V)
+    s = np.sqrt(np.diagonal(V))
+    assert np.abs((L @ L.T - V) / np.outer(s, s)).max() < 1e-13
+    Vi = psd_inverse(V)
+    assert np.abs((V @ Vi - np.eye(4)) * s[None, :] / s[:, None]).max() < 1e-11
+    b = rng.standard_normal(4)
+    x = solve_psd(V, b)
+    # backward error: residual relative to |V| |x| (round-off of the product itself)
+    assert (np.abs(V @ x - b) / (np.abs(V) @ np.abs(x))).max() < 1e-12
+    # singular PSD: jitter fallback gives an approximate factor
+    S = np.array([[1.0, 1.0], [1.0, 1.0]])
+    Ls = safe_cholesky(S)
+    np.testing.assert_allclose(Ls @ Ls.T, S, atol=1e-6)
+    with pytest.raises(MessageError, match="not positive semi-definite"):
+        safe_cholesky(np.array([[1.0, 2.0], [2.0, 1.0]]), what="test matrix")
+    with pytest.raises(MessageError, match="not invertible"):
+        psd_inverse(S, what="S")

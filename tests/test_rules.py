@@ -1,0 +1,336 @@
+"""Tests of the pure message-passing rules in rxspike.rules against independent oracles.
+
+Oracles: dense joint-Gaussian conditioning computed here with numpy (posterior = forward message
+times backward message on an edge), moments of sums, Monte Carlo with seeded generators, and a
+textbook Kalman filter. Deterministic oracles are compared at rtol 1e-9 (the test problems have
+condition numbers below 1e3, so the expected error is ~1e-13); Monte Carlo at 5 standard errors.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rxspike.errors import MessageError
+from rxspike.gaussian import Gaussian
+from rxspike.linalg import as_covariance, as_matrix, as_vector
+from rxspike.rules import (
+    addition,
+    data,
+    equality,
+    gaussian_node,
+    linear,
+    linear_gaussian,
+    prior,
+)
+
+RTOL = 1e-9
+
+
+def rand_cov(rng: np.random.Generator, d: int, scale: float = 1.0) -> np.ndarray:
+    X = rng.standard_normal((d, d + 2))
+    return scale * (X @ X.T / (d + 2) + 0.1 * np.eye(d))
+
+
+def rand_gauss(rng: np.random.Generator, d: int, scale: float = 1.0) -> Gaussian:
+    return Gaussian(np.sqrt(scale) * rng.standard_normal(d), rand_cov(rng, d, scale))
+
+
+def condition(m0, V0, A, b, my, Vy):
+    """Posterior of x ~ N(m0, V0) given observation A x + b + e = my, e ~ N(0, Vy)."""
+    S = A @ V0 @ A.T + Vy
+    K = V0 @ A.T @ np.linalg.inv(S)
+    return m0 + K @ (my - A @ m0 - b), V0 - K @ A @ V0
+
+
+def assert_moments(g: Gaussian, mean, cov, rtol=RTOL, atol=1e-12):
+    scale = max(1.0, float(np.abs(cov).max()))
+    np.testing.assert_allclose(g.mean, mean, rtol=rtol, atol=atol * scale)
+    np.testing.assert_allclose(g.cov, cov, rtol=rtol, atol=atol * scale)
+
+
+# ---------------------------------------------------------------- equality
+def test_equality_outbound_and_leave_one_out():
+    rng = np.random.default_rng(0)
+    msgs = [rand_gauss(rng, 2) for _ in range(5)]
+    msgs[2] = Gaussian.flat(2)
+    W = sum(np.linalg.inv(m.cov) for m in msgs if not m.is_flat)
+    xi = sum(np.linalg.solve(m.cov, m.mean) for m in msgs if not m.is_flat)
+    out = equality.outbound(*msgs)
+    assert_moments(out, np.linalg.solve(W, xi), np.linalg.inv(W))
+    loo = equality.leave_one_out(msgs)
+    assert len(loo) == 5
+    for i, g in enumerate(loo):
+        naive = equality.outbound(*(m for j, m in enumerate(msgs) if j != i))
+        assert g.allclose(naive, rtol=1e-12)
+    assert equality.leave_one_out(msgs[:1])[0].is_flat
+    two = equality.leave_one_out(msgs[:2])
+    assert two[0] is msgs[1] and two[1] is msgs[0]
+    with pytest.raises(MessageError, match="at least one"):
+        equality.outbound()
+
+
+# ---------------------------------------------------------------- gaussian node
+def test_gaussian_node_forward_backward():
+    rng = np.random.default_rng(1)
+    g, Sigma = rand_gauss(rng, 3), rand_cov(rng, 3)
+    fw = gaussian_node.forward(g, Sigma)
+    assert_moments(fw, g.mean, g.cov + Sigma)
+    # backward from a point mass: N(y, Sigma)
+    bw = gaussian_node.backward(Gaussian.point([1.0, 2.0, 3.0]), Sigma)
+    assert_moments(bw, [1.0, 2.0, 3.0], Sigma)
+    # and it is the likelihood: prior * bw == conditioning on y = x + e
+    m0, V0 = rng.standard_normal(3), rand_cov(rng, 3)
+    post = Gaussian(m0, V0) * bw
+    assert_moments(
+        post, *condition(m0, V0, np.eye(3), np.zeros(3), np.array([1.0, 2.0, 3.0]), Sigma)
+    )
+    assert gaussian_node.forward(Gaussian.flat(3), Sigma).is_flat
+    with pytest.raises(MessageError, match="shape"):
+        gaussian_node.forward(g, np.eye(2))
+
+
+def test_gaussian_node_backward_partly_flat_matches_limit():
+    # out message flat along x2; oracle: huge variance along x2 (limit), compared in canonical form
+    Sigma = np.array([[0.5, 0.1], [0.1, 0.3]])
+    pf = Gaussian.from_canonical([2.0, 0.0], [[4.0, 0.0], [0.0, 0.0]])
+    bw = gaussian_node.backward(pf, Sigma)
+    assert not bw.has_moments and bw.is_proper
+    big = 1e10
+    lim = Gaussian([0.5, 0.0], np.diag([0.25, big]))
+    ref = Gaussian(lim.mean, lim.cov + Sigma)
+    np.testing.assert_allclose(bw.precision, ref.precision, atol=1e-8)
+    np.testing.assert_allclose(bw.xi, ref.xi, atol=1e-8)
+    # a singular noise covariance (zero noise) is fine too
+    same = gaussian_node.backward(pf, np.zeros((2, 2)))
+    np.testing.assert_allclose(same.precision, pf.precision, rtol=1e-15)
+
+
+def test_gaussian_node_improper_inbound():
+    Sigma = np.eye(2)
+    # mildly improper: W + Sigma^-1 still PD, integral converges -> exact formula
+    q = Gaussian.from_canonical([0.0, 1.0], [[-0.5, 0.0], [0.0, 1.0]], allow_improper=True)
+    out = gaussian_node.forward(q, Sigma)
+    # oracle in precision form: (W^-1 + Sigma)^-1 for the diagonal case, per coordinate
+    w = np.array([-0.5, 1.0])
+    w_out = 1.0 / (1.0 / w + 1.0)
+    np.testing.assert_allclose(np.diagonal(out.precision), w_out, rtol=1e-12)
+    np.testing.assert_allclose(out.xi, w_out * np.array([0.0, 1.0]) / w, rtol=1e-12)
+    bad = Gaussian.from_canonical([0.0, 0.0], [[-2.0, 0.0], [0.0, 1.0]], allow_improper=True)
+    with pytest.raises(MessageError, match="diverges"):
+        gaussian_node.forward(bad, Sigma)
+
+
+# ---------------------------------------------------------------- linear
+@settings(max_examples=40, deadline=None)
+@given(
+    st.integers(1, 3),
+    st.integers(1, 3),
+    st.integers(0, 2**32 - 1),
+    st.sampled_from([1e-6, 1.0, 1e6]),
+)
+def test_linear_backward_times_prior_is_conditioning(k, d, seed, scale):
+    """prior(x) * linear.backward(N(my, Vy)) equals dense conditioning, any A shape."""
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((k, d))
+    b = rng.standard_normal(k)
+    m0, V0 = np.sqrt(scale) * rng.standard_normal(d), rand_cov(rng, d, scale)
+    my, Vy = rng.standard_normal(k), rand_cov(rng, k, scale)
+    post = Gaussian(m0, V0) * linear.backward(Gaussian(my, Vy), A, b)
+    m_ref, V_ref = condition(m0, V0, A, b, my, Vy)
+    assert_moments(post, m_ref, V_ref, rtol=1e-8, atol=1e-10)
+
+
+def test_linear_forward_moments_and_monte_carlo():
+    rng = np.random.default_rng(2)
+    g = rand_gauss(rng, 2)
+    A = np.array([[1.0, 2.0], [0.5, -1.0], [3.0, 0.0]])  # 3x2: degenerate out message
+    b = np.array([0.1, 0.2, 0.3])
+    fw = linear.forward(g, A, b)
+    assert_moments(fw, A @ g.mean + b, A @ g.cov @ A.T)
+    assert not fw.has_canonical  # rank 2 in 3-D
+    x = g.sample(np.random.default_rng(3), size=100_000)
+    y = x @ A.T + b
+    se = np.sqrt(np.diagonal(fw.cov) / len(y))
+    assert (np.abs(y.mean(0) - fw.mean) < 5 * se).all()
+    np.testing.assert_allclose(np.cov(y.T), fw.cov, rtol=0.03, atol=0.03 * fw.cov.max())
+
+
+def test_linear_partly_flat_and_point_cases():
+    A = np.array([[2.0, 1.0], [0.0, 1.0]])
+    b = np.array([1.0, -1.0])
+    A_inv = np.linalg.inv(A)
+    # forward of a partly flat message through invertible A: transform the density exactly
+    pf = Gaussian.from_canonical([1.0, 0.0], [[2.0, 0.0], [0.0, 0.0]])
+    fw = linear.forward(pf, A, b)
+    y = np.array([0.3, -0.7])
+    x = A_inv @ (y - b)
+    # log-density (up to a constant) agrees: -y'Wy/2 + xi'y vs -x'W x/2 + xi'x
+    lhs = -0.5 * y @ fw.precision @ y + fw.xi @ y
+    rhs = -0.5 * x @ pf.precision @ x + pf.xi @ x
+    y0 = np.zeros(2)
+    x0 = A_inv @ (y0 - b)
+    lhs0 = -0.5 * y0 @ fw.precision @ y0 + fw.xi @ y0
+    rhs0 = -0.5 * x0 @ pf.precision @ x0 + pf.xi @ x0
+    assert np.isclose(lhs - lhs0, rhs - rhs0, rtol=1e-12)
+    assert linear.forward(Gaussian.flat(2), np.array([[1.0, 1.0]])).is_flat
+    with pytest.raises(MessageError, match="not invertible"):
+        linear.forward(pf, np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]]))
+    # backward of a point mass through invertible A: the point A^-1 (y - b)
+    pt = linear.backward(Gaussian.point(y), A, b)
+    assert pt.is_point
+    np.testing.assert_allclose(pt.mean, x, rtol=1e-12)
+    with pytest.raises(MessageError, match="point mass"):
+        linear.backward(Gaussian.point([1.0]), np.array([[1.0, 0.0]]))
+    # backward of a partly flat out message through rank-deficient A
+    bw = linear.backward(Gaussian.from_canonical([1.0, 0.0], np.diag([1.0, 0.0])), np.ones((2, 2)))
+    np.testing.assert_allclose(bw.precision, np.ones((2, 2)), rtol=1e-15)
+    np.testing.assert_allclose(bw.xi, [1.0, 1.0], rtol=1e-15)
+    with pytest.raises(MessageError, match="shape"):
+        linear.forward(pf, np.ones((2, 3)))
+
+
+# ---------------------------------------------------------------- linear gaussian
+def test_linear_gaussian_forward_and_backward():
+    rng = np.random.default_rng(4)
+    A = rng.standard_normal((2, 3))
+    b = rng.standard_normal(2)
+    Q = rand_cov(rng, 2)
+    g = rand_gauss(rng, 3)
+    fw = linear_gaussian.forward(g, A, b, Q)
+    assert_moments(fw, A @ g.mean + b, A @ g.cov @ A.T + Q)
+    # Monte Carlo of the generative process
+    gen = np.random.default_rng(5)
+    x = g.sample(gen, size=100_000)
+    y = x @ A.T + b + Gaussian(np.zeros(2), Q).sample(gen, size=100_000)
+    se = np.sqrt(np.diagonal(fw.cov) / len(y))
+    assert (np.abs(y.mean(0) - fw.mean) < 5 * se).all()
+    # backward: point mass (Kalman update) and Gaussian out message, vs conditioning
+    for my, Vy in (
+        (np.array([0.5, -1.0]), np.zeros((2, 2))),
+        (rng.standard_normal(2), rand_cov(rng, 2)),
+    ):
+        out_msg = Gaussian(my, Vy)
+        bw = linear_gaussian.backward(out_msg, A, b, Q)
+        composed = linear.backward(gaussian_node.backward(out_msg, Q), A, b)
+        assert bw.allclose(composed, rtol=1e-14)
+        post = g * bw
+        assert_moments(post, *condition(g.mean, g.cov, A, b, my, Vy + Q))
+
+
+def test_linear_gaussian_forward_without_moments():
+    rng = np.random.default_rng(6)
+    A = rng.standard_normal((2, 2))
+    Q = rand_cov(rng, 2)
+    fw = linear_gaussian.forward(Gaussian.flat(2), A, None, Q)
+    np.testing.assert_allclose(fw.precision, np.zeros((2, 2)), atol=1e-12)
+    # partly flat in, non-square A (1x2): compare to the huge-variance limit
+    A1 = np.array([[1.0, 0.5]])
+    Q1 = np.array([[0.2]])
+    pf = Gaussian.from_canonical([1.0, 0.0], np.diag([2.0, 0.0]))
+    out = linear_gaussian.forward(pf, A1, np.array([0.3]), Q1)
+    assert out.is_flat or np.abs(out.precision).max() < 1e-12  # flat direction maps onto out
+    A2 = np.array([[1.0, 0.0]])  # observes only the informative coordinate
+    out2 = linear_gaussian.forward(pf, A2, np.array([0.3]), Q1)
+    assert_moments(out2, [0.5 + 0.3], [[0.5 + 0.2]])
+
+
+# ---------------------------------------------------------------- addition
+def test_addition_rules_moments_and_monte_carlo():
+    rng = np.random.default_rng(7)
+    g1, g2, go = rand_gauss(rng, 2), rand_gauss(rng, 2), rand_gauss(rng, 2)
+    out = addition.out(g1, g2)
+    assert_moments(out, g1.mean + g2.mean, g1.cov + g2.cov)
+    gen = np.random.default_rng(8)
+    s = g1.sample(gen, size=100_000) + g2.sample(gen, size=100_000)
+    se = np.sqrt(np.diagonal(out.cov) / len(s))
+    assert (np.abs(s.mean(0) - out.mean) < 5 * se).all()
+    np.testing.assert_allclose(np.cov(s.T), out.cov, rtol=0.03, atol=0.03 * out.cov.max())
+    assert_moments(addition.in1(go, g2), go.mean - g2.mean, go.cov + g2.cov)
+    assert_moments(addition.in2(go, g1), go.mean - g1.mean, go.cov + g1.cov)
+    # in1 is the likelihood of x1 given x1 + x2 = y: prior(x1) * in1 == conditioning
+    y = np.array([0.4, -0.2])
+    post = g1 * addition.in1(Gaussian.point(y), g2)
+    assert_moments(post, *condition(g1.mean, g1.cov, np.eye(2), g2.mean, y, g2.cov))
+    assert addition.out(Gaussian.flat(2), g2).is_flat
+
+
+def test_addition_partly_flat_and_errors():
+    pf = Gaussian.from_canonical([1.0, 0.0], np.diag([2.0, 0.0]))
+    g = Gaussian([1.0, 2.0], np.diag([0.5, 0.1]))
+    out = addition.out(pf, g)
+    # x1 ~ N(0.5, 0.5) + N(1, 0.5) = N(1.5, 1); x2 flat
+    np.testing.assert_allclose(out.precision, np.diag([1.0, 0.0]), atol=1e-15)
+    np.testing.assert_allclose(out.xi, [1.5, 0.0], atol=1e-15)
+    with pytest.raises(MessageError, match="neither inbound message"):
+        addition.out(pf, pf)
+    with pytest.raises(MessageError, match="dimensions differ"):
+        addition.out(g, Gaussian(0.0, 1.0))
+
+
+# ---------------------------------------------------------------- prior / data / parameters
+def test_prior_and_data_rules():
+    g = Gaussian([0.0], [[1.0]])
+    assert prior.out(g) is g
+    assert_moments(prior.out([1.0, 2.0], np.eye(2)), [1.0, 2.0], np.eye(2))
+    with pytest.raises(MessageError, match="prior 's0': covariance is not symmetric"):
+        prior.out([0.0, 0.0], [[1.0, 0.5], [0.0, 1.0]], name="s0")
+    with pytest.raises(MessageError, match="prior 's0': a covariance is required"):
+        prior.out([0.0], name="s0")
+    p = data.out([1.0, 2.0], 2, name="y_t")
+    assert p.is_point
+    np.testing.assert_array_equal(p.mean, [1.0, 2.0])
+    assert data.out(None, 3).is_flat and data.out(None, 3).dim == 3
+    assert data.out(0.5, 1).mean.shape == (1,)
+    with pytest.raises(MessageError, match=r"data node 'y_t': observation has shape \(3,\)"):
+        data.out([1.0, 2.0, 3.0], 2, name="y_t")
+    with pytest.raises(MessageError, match=r"data node 'y_t': observation entry \[1\] is nan"):
+        data.validate_observation([1.0, np.nan], 2, "y_t")
+    with pytest.raises(MessageError, match="not numeric"):
+        data.validate_observation("abc", 1, "y_t")
+
+
+def test_parameter_validators():
+    assert as_matrix(2.0, "A").shape == (1, 1)
+    assert as_vector(2.0, "b").shape == (1,)
+    with pytest.raises(MessageError, match="parameter 'A' has shape"):
+        as_matrix(np.ones((2, 3)), "A", shape=(2, 2))
+    with pytest.raises(MessageError, match="parameter 'b' contains NaN"):
+        as_vector([np.nan], "b")
+    with pytest.raises(MessageError, match="parameter 'Q' is not symmetric"):
+        as_covariance([[1.0, 0.1], [0.0, 1.0]], "Q")
+    with pytest.raises(MessageError, match="parameter 'Q' is not positive semi-definite"):
+        as_covariance([[1.0, 3.0], [3.0, 1.0]], "Q")
+    np.testing.assert_array_equal(as_covariance(np.zeros((2, 2)), "Q", dim=2), np.zeros((2, 2)))
+
+
+# ---------------------------------------------------------------- end to end
+def test_kalman_filter_matches_textbook():
+    """Forward filtering with linear_gaussian rules equals the textbook Kalman filter,
+    including steps with missing observations (flat data messages)."""
+    rng = np.random.default_rng(9)
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    Q = np.diag([1e-4, 1e-2])
+    C = np.array([[1.0, 0.0]])
+    R = np.array([[0.05]])
+    msg = Gaussian([0.0, 0.0], np.eye(2))
+    m, P = np.zeros(2), np.eye(2)
+    x = np.zeros(2)
+    for t in range(200):
+        x = A @ x + rng.multivariate_normal(np.zeros(2), Q)
+        y = C @ x + rng.normal(0.0, np.sqrt(R[0, 0]), 1)
+        obs = None if t % 7 == 3 else y
+        msg = linear_gaussian.forward(msg, A, None, Q) * linear_gaussian.backward(
+            data.out(obs, 1), C, None, R
+        )
+        m, P = A @ m, A @ P @ A.T + Q
+        if obs is not None:
+            S = C @ P @ C.T + R
+            K = P @ C.T @ np.linalg.inv(S)
+            m, P = (
+                m + K @ (y - C @ m),
+                (np.eye(2) - K @ C) @ P @ (np.eye(2) - K @ C).T + K @ R @ K.T,
+            )
+    assert_moments(msg, m, P, rtol=1e-8, atol=1e-12)
