@@ -93,7 +93,7 @@ class BuiltConnection:
 
     @property
     def drive_encoders(self) -> np.ndarray:
-        """``K``, shape ``(n_post, k)``: post current per unit of decoded value (gain * e / scale)."""
+        """``K = gain e / scale``, shape ``(n_post, k)``: post current per decoded unit."""
         return self.post.scaled_encoders
 
     @property

@@ -1,4 +1,4 @@
-"""NEF population: a description (:class:`Ensemble`) and its built parameters (:class:`BuiltEnsemble`).
+"""NEF population: a description (:class:`Ensemble`) and its built form (:class:`BuiltEnsemble`).
 
 Layers as in nengo: the description holds distributions and options, :func:`build_ensemble`
 draws and solves everything once (seeded), and simulators only read the built arrays.

@@ -50,7 +50,9 @@ class LstsqL2:
         if not (np.all(np.isfinite(a)) and np.all(np.isfinite(y))):
             raise BuildError("LstsqL2: activities and targets must be finite")
         m, n = a.shape
-        sigma = self.reg * float(a.max(initial=0.0))
+        if not np.any(a):
+            raise BuildError("LstsqL2: every neuron is silent on every evaluation point")
+        sigma = self.reg * float(a.max())
         lam = m * sigma**2
         try:
             if m >= n:

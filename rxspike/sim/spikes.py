@@ -1,0 +1,96 @@
+"""Spike-train storage and exact read-outs of exponentially filtered spike trains."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from os import PathLike
+
+import numpy as np
+
+__all__ = ["SpikeTrains", "filtered_mean"]
+
+
+@dataclass(frozen=True, eq=False)
+class SpikeTrains:
+    """Spike times of ``batch x n_neurons`` neurons, stored flat (CSR layout).
+
+    ``times[offsets[r]:offsets[r + 1]]`` are the spike times (s, increasing) of row
+    ``r = b * n_neurons + i`` (batch element ``b``, neuron ``i``).
+    """
+
+    times: np.ndarray
+    offsets: np.ndarray
+    batch: int
+    n_neurons: int
+
+    @classmethod
+    def from_counts(cls, times: np.ndarray, counts: np.ndarray) -> SpikeTrains:
+        """Wrap flat ``times`` sorted by (batch, neuron, time); ``counts`` has shape ``(b, n)``."""
+        counts = np.asarray(counts)
+        offsets = np.zeros(counts.size + 1, dtype=np.int64)
+        np.cumsum(counts.ravel(), out=offsets[1:])
+        return cls(np.asarray(times, dtype=float), offsets, counts.shape[0], counts.shape[1])
+
+    @property
+    def counts(self) -> np.ndarray:
+        """Spikes per neuron, shape ``(batch, n_neurons)``."""
+        return np.diff(self.offsets).reshape(self.batch, self.n_neurons)
+
+    @property
+    def n_spikes(self) -> int:
+        return int(self.offsets[-1])
+
+    def neuron(self, b: int, i: int) -> np.ndarray:
+        """Spike times of neuron ``i`` in batch element ``b``."""
+        r = b * self.n_neurons + i
+        return self.times[self.offsets[r] : self.offsets[r + 1]]
+
+    def count_between(self, t0: float, t1: float) -> np.ndarray:
+        """Spikes in ``[t0, t1)`` per neuron, shape ``(batch, n_neurons)``."""
+        rows = np.repeat(np.arange(self.batch * self.n_neurons), np.diff(self.offsets))
+        inside = (self.times >= t0) & (self.times < t1)
+        out = np.bincount(rows[inside], minlength=self.batch * self.n_neurons)
+        return out.reshape(self.batch, self.n_neurons)
+
+    def in_time_order(self, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """Events of batch element ``b`` in time order: ``(times, neuron_indices)``.
+
+        Draining a priority queue of the neurons' next spikes gives the same sequence; a stable
+        sort of the merged trains produces it in one call (ties keep the lower neuron first).
+        """
+        lo, hi = self.offsets[b * self.n_neurons], self.offsets[(b + 1) * self.n_neurons]
+        times = self.times[lo:hi]
+        neurons = np.repeat(
+            np.arange(self.n_neurons),
+            np.diff(self.offsets[b * self.n_neurons : (b + 1) * self.n_neurons + 1]),
+        )
+        order = np.argsort(times, kind="stable")
+        return times[order], neurons[order]
+
+    def to_npz(self, path: str | PathLike) -> None:
+        """Save to ``.npz`` (no pickle)."""
+        np.savez(path, times=self.times, offsets=self.offsets, shape=[self.batch, self.n_neurons])
+
+    @classmethod
+    def from_npz(cls, path: str | PathLike) -> SpikeTrains:
+        with np.load(path, allow_pickle=False) as f:
+            b, n = (int(v) for v in f["shape"])
+            return cls(f["times"], f["offsets"], b, n)
+
+
+def filtered_mean(trains: SpikeTrains, t0: float, t1: float, tau: float) -> np.ndarray:
+    """Time average over ``[t0, t1]`` of each neuron's filtered spike train (Hz), ``(b, n)``.
+
+    The filter is ``k(t) = exp(-t / tau) / tau`` (unit area; ``tau = 0`` is the spike train
+    itself, i.e. the count in the window over its length). Exact: a spike at ``s`` contributes
+    ``(exp(-max(t0 - s, 0) / tau) - exp(-(t1 - s) / tau)) / (t1 - t0)`` for ``s < t1``.
+    """
+    s = trains.times
+    if tau == 0:
+        contrib = ((s >= t0) & (s < t1)).astype(float)
+    else:
+        before = np.exp(-np.maximum(t0 - s, 0.0) / tau)
+        contrib = np.where(s < t1, before - np.exp(-np.maximum(t1 - s, 0.0) / tau), 0.0)
+    rows = np.repeat(np.arange(trains.batch * trains.n_neurons), np.diff(trains.offsets))
+    total = np.bincount(rows, weights=contrib, minlength=trains.batch * trains.n_neurons)
+    return total.reshape(trains.batch, trains.n_neurons) / (t1 - t0)
