@@ -1,0 +1,478 @@
+"""The :class:`Tracer` and its sinks (in memory, JSON lines, Chrome Trace Event format).
+
+A tracer is off by default: producers hold ``tracer = None`` and their hot path is only
+``if tracer is not None: tracer.message(...)``. Producers call
+
+* ``tracer.message(edge, direction, node, message, wave=...)`` once per emitted message;
+* ``tracer.spikes(population, neurons, times, batch=..., evaluation=...)`` once per population
+  and evaluation, with the spikes as arrays (never one call per spike);
+
+and the tracer stamps each record with a sequence number, the wall time and the current
+:attr:`Tracer.step`, then hands it to every sink. :meth:`Tracer.attach` hooks a tracer onto a
+graph, a node or any object with a ``set_tracer`` method (the engine, the simulator, the agent).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import IO, Any, Protocol
+
+import numpy as np
+
+from rxspike.tracing.events import (
+    DIRECTIONS,
+    MessageEvent,
+    SpikeBatch,
+    SpikeEvent,
+    header_record,
+    summarize_message,
+)
+
+__all__ = [
+    "MESSAGE_PID",
+    "SPIKE_PID",
+    "ChromeTraceSink",
+    "JsonlSink",
+    "MemorySink",
+    "Sink",
+    "Tracer",
+    "open_sink",
+]
+
+MESSAGE_PID = 1
+"""Chrome-trace process holding the messages (one thread per edge, wall-clock time)."""
+SPIKE_PID = 2
+"""Chrome-trace process holding the spikes (one thread per population, simulated time)."""
+
+
+class Sink(Protocol):
+    """Where a :class:`Tracer` sends its records."""
+
+    def start(self, start_unix: float) -> None:
+        """Called once by the tracer before the first record (``start_unix``: epoch seconds)."""
+
+    def message(self, event: MessageEvent) -> None:
+        """Take one message event."""
+
+    def spikes(self, batch: SpikeBatch) -> None:
+        """Take the spikes of one recording call."""
+
+    def close(self) -> None:
+        """Flush and release resources; called once by :meth:`Tracer.close`."""
+
+
+class MemorySink:
+    """Keeps every record in a list, in recording order."""
+
+    def __init__(self) -> None:
+        self.records: list[MessageEvent | SpikeBatch] = []
+        self.start_unix: float | None = None
+
+    def start(self, start_unix: float) -> None:
+        self.start_unix = start_unix
+
+    def message(self, event: MessageEvent) -> None:
+        self.records.append(event)
+
+    def spikes(self, batch: SpikeBatch) -> None:
+        self.records.append(batch)
+
+    def close(self) -> None:
+        """Nothing to release; the records stay available."""
+
+    @property
+    def messages(self) -> list[MessageEvent]:
+        """All message events, in recording order."""
+        return [r for r in self.records if isinstance(r, MessageEvent)]
+
+    @property
+    def spike_batches(self) -> list[SpikeBatch]:
+        """All spike records (one per ``tracer.spikes`` call), in recording order."""
+        return [r for r in self.records if isinstance(r, SpikeBatch)]
+
+    def events(self) -> Iterator[MessageEvent | SpikeEvent]:
+        """Every event in recording order, spike batches expanded into :class:`SpikeEvent`."""
+        for record in self.records:
+            if isinstance(record, SpikeBatch):
+                yield from record.events()
+            else:
+                yield record
+
+
+class _FileSink:
+    """Common part of the file sinks: a text file opened at :meth:`start`, closed once."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._file: IO[str] | None = None
+
+    def start(self, start_unix: float) -> None:
+        self._file = self.path.open("w", encoding="utf-8")
+        self._begin(start_unix)
+
+    def _begin(self, start_unix: float) -> None:
+        raise NotImplementedError
+
+    def _write(self, text: str) -> None:
+        if self._file is None:
+            raise RuntimeError(f"trace sink {self.path}: not started or already closed")
+        self._file.write(text)
+
+    def close(self) -> None:
+        if self._file is None:
+            return
+        try:
+            self._end()
+        finally:
+            self._file.close()
+            self._file = None
+
+    def _end(self) -> None:
+        """Write the trailer (nothing by default)."""
+
+
+class JsonlSink(_FileSink):
+    """JSON lines: a header line, then one record per line (schema in :mod:`.events`)."""
+
+    def _begin(self, start_unix: float) -> None:
+        self._write(json.dumps(header_record(start_unix)) + "\n")
+
+    def message(self, event: MessageEvent) -> None:
+        self._write(json.dumps(event.to_json()) + "\n")
+
+    def spikes(self, batch: SpikeBatch) -> None:
+        self._write(json.dumps(batch.to_json()) + "\n")
+
+
+class ChromeTraceSink(_FileSink):
+    """Chrome Trace Event format (JSON object with ``traceEvents``), opens in Perfetto.
+
+    Process :data:`MESSAGE_PID` has one thread per edge; every message is an instant event
+    (``"ph": "i"``, thread scope) named ``"<edge>.<direction>"`` at its wall time, with the full
+    :meth:`MessageEvent.to_json` record as ``args``. Process :data:`SPIKE_PID` has one thread per
+    population; every spike is an instant event named ``"spike"`` whose ``args`` hold
+    ``population, neuron, t, batch, evaluation, seq, wall, step``. Its timestamp is on a
+    simulated-time axis on which evaluations are laid end to end: an evaluation starts where the
+    latest spike of the earlier evaluations was, so ``ts = 1e6 * (origin + t)``. Thread and
+    process names are metadata events (``"ph": "M"``). All ``ts`` are microseconds.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        super().__init__(path)
+        self._tids: dict[tuple[int, str], int] = {}
+        self._origins: dict[int, float] = {}
+        self._sim_end = 0.0
+        self._first = True
+
+    def _event(self, text: str) -> None:
+        self._write(text if self._first else ",\n" + text)
+        self._first = False
+
+    def _begin(self, start_unix: float) -> None:
+        header = json.dumps(header_record(start_unix))
+        self._write('{"otherData": ' + header + ',\n"traceEvents": [\n')
+        for pid, name in ((MESSAGE_PID, "messages (wall clock)"),
+                          (SPIKE_PID, "spikes (simulated time)")):
+            self._event(json.dumps({"name": "process_name", "ph": "M", "ts": 0, "pid": pid,
+                                    "tid": 0, "args": {"name": name}}))
+
+    def _tid(self, pid: int, name: str) -> int:
+        key = (pid, name)
+        tid = self._tids.get(key)
+        if tid is None:
+            tid = self._tids[key] = 1 + sum(1 for p, _ in self._tids if p == pid)
+            self._event(json.dumps({"name": "thread_name", "ph": "M", "ts": 0, "pid": pid,
+                                    "tid": tid, "args": {"name": name}}))
+        return tid
+
+    def message(self, event: MessageEvent) -> None:
+        tid = self._tid(MESSAGE_PID, event.edge)
+        self._event(json.dumps({
+            "name": f"{event.edge}.{event.direction}", "cat": "message", "ph": "i", "s": "t",
+            "ts": event.wall * 1e6, "pid": MESSAGE_PID, "tid": tid, "args": event.to_json(),
+        }))
+
+    def spikes(self, batch: SpikeBatch) -> None:
+        if len(batch) == 0:
+            return
+        tid = self._tid(SPIKE_PID, batch.population)
+        origin = self._origins.setdefault(batch.evaluation, self._sim_end)
+        self._sim_end = max(self._sim_end, origin + float(batch.times.max()))
+        shared = (
+            f'"population": {json.dumps(batch.population)}, "batch": {batch.batch}, '
+            f'"evaluation": {batch.evaluation}, "seq": {batch.seq}, "wall": {batch.wall!r}, '
+            f'"step": {json.dumps(batch.step)}'
+        )
+        head = f'{{"name": "spike", "cat": "spike", "ph": "i", "s": "t", "pid": {SPIKE_PID}, '
+        lines = [
+            f'{head}"tid": {tid}, "ts": {(origin + t) * 1e6!r}, '
+            f'"args": {{"neuron": {n}, "t": {t!r}, {shared}}}}}'
+            for n, t in zip(batch.neurons.tolist(), batch.times.tolist(), strict=True)
+        ]
+        self._event(",\n".join(lines))
+
+    def _end(self) -> None:
+        self._write('\n],\n"displayTimeUnit": "ms"}\n')
+
+
+def open_sink(path: str | Path) -> JsonlSink | ChromeTraceSink:
+    """A file sink chosen by suffix: ``.jsonl`` gives JSON lines, ``.json`` a Chrome trace."""
+    suffix = Path(path).suffix.lower()
+    if suffix == ".jsonl":
+        return JsonlSink(path)
+    if suffix == ".json":
+        return ChromeTraceSink(path)
+    raise ValueError(
+        f"trace path {str(path)!r}: use a .jsonl suffix (JSON lines) or .json (Chrome trace)"
+    )
+
+
+def _as_1d(values: Any, dtype: type, what: str, population: str) -> np.ndarray:
+    arr = np.asarray(values)
+    if arr.ndim != 1:
+        raise ValueError(
+            f"tracer.spikes: {what} of population {population!r} must be 1-D, got shape "
+            f"{arr.shape}"
+        )
+    if arr.size and not np.issubdtype(arr.dtype, np.number):
+        raise ValueError(f"tracer.spikes: {what} of population {population!r} must be numeric")
+    out = np.array(arr, dtype=dtype)
+    out.flags.writeable = False
+    return out
+
+
+class Tracer:
+    """Records message and spike events and sends them to sinks.
+
+    Args:
+        sinks: Where records go; none given means one :class:`MemorySink`.
+
+    Attributes:
+        sinks: The sinks, in the order given.
+        step: Stamped on every record that does not pass its own ``step`` (set it from the run
+            loop); None by default.
+
+    Use it as a context manager (``with Tracer(...) as tracer:``) or call :meth:`close`, which
+    detaches it from everything it was attached to and flushes and closes the sinks.
+    """
+
+    def __init__(self, *sinks: Sink) -> None:
+        self.sinks: tuple[Sink, ...] = sinks if sinks else (MemorySink(),)
+        self.step: int | None = None
+        self.start_unix = time.time()
+        self._t0 = time.perf_counter()
+        self._seq = 0
+        self._evaluation = -1
+        self._detachers: list[Callable[[], None]] = []
+        self._closed = False
+        for sink in self.sinks:
+            sink.start(self.start_unix)
+
+    @classmethod
+    def to_file(cls, path: str | Path, *extra: Sink) -> Tracer:
+        """A tracer writing to ``path`` (see :func:`open_sink`) and to the ``extra`` sinks."""
+        return cls(open_sink(path), *extra)
+
+    # ------------------------------------------------------------------ recording
+    @property
+    def memory(self) -> MemorySink:
+        """The first :class:`MemorySink` among the sinks (LookupError if there is none)."""
+        for sink in self.sinks:
+            if isinstance(sink, MemorySink):
+                return sink
+        raise LookupError("this tracer has no MemorySink")
+
+    @property
+    def closed(self) -> bool:
+        """Whether :meth:`close` was called."""
+        return self._closed
+
+    def _stamp(self) -> tuple[int, float]:
+        if self._closed:
+            raise RuntimeError("the tracer is closed; create a new one to record more events")
+        seq = self._seq
+        self._seq += 1
+        return seq, time.perf_counter() - self._t0
+
+    def message(
+        self,
+        edge: str,
+        direction: str,
+        node: str,
+        message: Any,
+        *,
+        wave: int | None = None,
+        step: int | None = None,
+    ) -> MessageEvent:
+        """Record one emitted message (a :class:`~rxspike.gaussian.Gaussian`) and return it.
+
+        ``direction`` is ``"forward"``, ``"backward"`` or ``"marginal"``; ``node`` names the
+        sender (``""`` for marginals). See :func:`~rxspike.tracing.events.summarize_message`.
+        """
+        if direction not in DIRECTIONS:
+            raise ValueError(
+                f"tracer.message: edge {edge!r}: direction must be one of {DIRECTIONS}, "
+                f"got {direction!r}"
+            )
+        form, mean, var, logdet = summarize_message(message)
+        seq, wall = self._stamp()
+        event = MessageEvent(
+            seq, wall, str(edge), direction, str(node), int(message.dim), form, mean, var,
+            logdet, self.step if step is None else step, wave,
+        )
+        for sink in self.sinks:
+            sink.message(event)
+        return event
+
+    def next_evaluation(self) -> int:
+        """Start a new simulator evaluation and return its id (0, 1, 2, ...)."""
+        self._evaluation += 1
+        return self._evaluation
+
+    def spikes(
+        self,
+        population: str,
+        neurons: Any,
+        times: Any,
+        *,
+        batch: int = 0,
+        evaluation: int | None = None,
+        step: int | None = None,
+    ) -> SpikeBatch:
+        """Record spikes given as parallel 1-D arrays and return the record.
+
+        Args:
+            population: Population name.
+            neurons: Neuron indices (integers >= 0), shape ``(n,)``.
+            times: Simulated spike times in seconds (finite), shape ``(n,)``.
+            batch: Batch index of these spikes.
+            evaluation: Evaluation id; None means the latest :meth:`next_evaluation` (which is
+                called first if it never was).
+        """
+        population = str(population)
+        n = _as_1d(neurons, np.int64, "neurons", population)
+        t = _as_1d(times, np.float64, "times", population)
+        if n.shape != t.shape:
+            raise ValueError(
+                f"tracer.spikes: population {population!r}: neurons and times have different "
+                f"lengths ({n.size} and {t.size})"
+            )
+        if n.size and (n.min() < 0 or not np.array_equal(n, np.asarray(neurons))):
+            raise ValueError(
+                f"tracer.spikes: population {population!r}: neuron indices must be integers >= 0"
+            )
+        if not np.all(np.isfinite(t)):
+            raise ValueError(f"tracer.spikes: population {population!r}: times must be finite")
+        if evaluation is None:
+            evaluation = self._evaluation if self._evaluation >= 0 else self.next_evaluation()
+        seq, wall = self._stamp()
+        record = SpikeBatch(
+            seq, wall, population, n, t, int(batch), int(evaluation),
+            self.step if step is None else step,
+        )
+        for sink in self.sinks:
+            sink.spikes(record)
+        return record
+
+    def spike_trains(
+        self, population: str, trains: Any, *, evaluation: int | None = None
+    ) -> list[SpikeBatch]:
+        """Record a :class:`rxspike.sim.spikes.SpikeTrains` (CSR layout): one record per batch
+        element, each with the neuron indices and times of all its spikes."""
+        counts = np.asarray(trains.counts)
+        rows = np.repeat(np.arange(counts.size) % trains.n_neurons, counts.ravel())
+        bounds = np.concatenate(([0], np.cumsum(counts.sum(axis=1))))
+        return [
+            self.spikes(
+                population, rows[bounds[b] : bounds[b + 1]],
+                trains.times[bounds[b] : bounds[b + 1]], batch=b, evaluation=evaluation,
+            )
+            for b in range(trains.batch)
+        ]
+
+    # ------------------------------------------------------------------ attaching
+    def attach(self, target: Any, *, marginals: bool = False) -> None:
+        """Record what ``target`` emits until :meth:`close` (or :meth:`detach_all`).
+
+        * An object with ``set_tracer(tracer)`` (engine graph or node, simulator, agent) gets
+          ``target.set_tracer(self)`` now and ``target.set_tracer(None)`` on detach: that is the
+          zero-overhead hook.
+        * Otherwise a :class:`rxspike.engine.FactorGraph` or :class:`rxspike.engine.Node` is
+          observed through its streams: the tracer subscribes to every forward and backward
+          stream of the graph (or every outbound stream of the node), and with
+          ``marginals=True`` to every edge's marginal. Subscribing counts as listening, so
+          streams that nobody else observed (open edge ends, marginals) are computed while
+          traced. The value a stream replays at subscription is not recorded.
+
+        Raises:
+            TypeError: ``target`` is none of these.
+        """
+        setter = getattr(target, "set_tracer", None)
+        if callable(setter):
+            setter(self)
+            self._detachers.append(lambda: setter(None))
+            return
+        from rxspike.engine import FactorGraph, Node
+
+        if isinstance(target, FactorGraph):
+            for edge in list(target.edges.values()):
+                tail = "" if edge.tail is None else edge.tail.node.name
+                head = "" if edge.head is None else edge.head.node.name
+                self._observe(edge.forward, edge.name, "forward", tail)
+                self._observe(edge.backward, edge.name, "backward", head)
+                if marginals:
+                    self._observe(edge.marginal, edge.name, "marginal", "")
+        elif isinstance(target, Node):
+            for iface in target.interfaces.values():
+                direction = "forward" if iface.outbound is iface.edge.forward else "backward"
+                self._observe(iface.outbound, iface.edge.name, direction, target.name)
+                if marginals:
+                    self._observe(iface.edge.marginal, iface.edge.name, "marginal", "")
+        else:
+            raise TypeError(
+                f"Tracer.attach: cannot trace a {type(target).__name__}: expected a FactorGraph, "
+                "a Node or an object with a set_tracer(tracer) method"
+            )
+
+    def _observe(self, stream: Any, edge: str, direction: str, node: str) -> None:
+        skip = [stream.value is not None]  # the replayed latest value is not an emission
+
+        def on_next(message: Any) -> None:
+            if skip[0]:
+                skip[0] = False
+                return
+            self.message(edge, direction, node, message)
+
+        def on_error(_error: Exception) -> None:
+            """Errors reach the graph's own subscribers; the tracer records messages only."""
+
+        subscription = stream.subscribe(on_next, on_error)
+        skip[0] = False
+        self._detachers.append(subscription.dispose)
+
+    def detach_all(self) -> None:
+        """Undo every :meth:`attach` (the tracer stays open)."""
+        detachers, self._detachers = self._detachers, []
+        for detach in reversed(detachers):
+            detach()
+
+    # ------------------------------------------------------------------ lifetime
+    def close(self) -> None:
+        """Detach, then flush and close every sink (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.detach_all()
+        finally:
+            for sink in self.sinks:
+                sink.close()
+
+    def __enter__(self) -> Tracer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
