@@ -11,6 +11,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from rxspike._version import __version__
+from rxspike.demo import add_demo, add_trace, cmd_demo, cmd_trace
 
 __all__ = ["build_parser", "main"]
 
@@ -115,6 +116,8 @@ def _cmd_mountain_car(args: argparse.Namespace) -> int:
 
 _SUBCOMMANDS: dict[str, tuple[Callable, Callable[[argparse.Namespace], int]]] = {
     "mountain-car": (_add_mountain_car, _cmd_mountain_car),
+    "demo": (add_demo, cmd_demo),
+    "trace": (add_trace, cmd_trace),
 }
 
 
