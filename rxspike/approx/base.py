@@ -35,14 +35,19 @@ Function-calling protocol (both methods):
 from __future__ import annotations
 
 import functools
+import math
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from rxspike.approx.conditioning import BackwardMessages, backward_messages
 from rxspike.errors import MessageError
+from rxspike.gaussian import Gaussian
 
 __all__ = [
+    "Approximation",
     "JointStatistics",
     "batched",
     "call_function",
@@ -77,16 +82,22 @@ def function_name(f: object) -> str:
 
 
 @functools.lru_cache(maxsize=64)
-def block_layout(sizes: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, tuple[slice, ...]]:
-    """For input sizes ``(d_1, ..., d_N)``: the ``(N, d)`` 0/1 membership matrix, the ``(d,)``
-    block index of every joint coordinate and the slices of the blocks (cached, read-only)."""
+def block_layout(
+    sizes: tuple[int, ...],
+) -> tuple[np.ndarray, np.ndarray, tuple[slice, ...], np.ndarray, np.ndarray]:
+    """Cached, read-only layout arrays for input sizes ``(d_1, ..., d_N)`` (``d = sum``):
+    the ``(N, d)`` 0/1 membership matrix, the ``(d,)`` block index of every stacked coordinate,
+    the blocks' slices, the ``(2d+1,)`` owner of the unscented factor rows (block index, then
+    ``-1``) and ``(2d+1,)`` unit signs."""
     index = np.repeat(np.arange(len(sizes)), sizes)
     member = (index[None, :] == np.arange(len(sizes))[:, None]).astype(float)
     ends = np.cumsum(sizes)
-    slices = tuple(slice(int(e - s), int(e)) for s, e in zip(sizes, ends))
-    index.flags.writeable = False
-    member.flags.writeable = False
-    return member, index, slices
+    slices = tuple(slice(int(e - s), int(e)) for s, e in zip(sizes, ends, strict=True))
+    owner = np.concatenate([index, np.full(index.shape[0] + 1, -1)])
+    signs = np.ones(owner.shape[0])
+    for arr in (index, member, owner, signs):
+        arr.flags.writeable = False
+    return member, index, slices, owner, signs
 
 
 def stack_inputs(
@@ -117,7 +128,7 @@ def stack_inputs(
     m = np.concatenate(ms) if len(ms) > 1 else ms[0]
     joint = np.zeros((d, d))
     start = 0
-    for k, (size, cov) in enumerate(zip(sizes, covs)):
+    for k, (size, cov) in enumerate(zip(sizes, covs, strict=True)):
         block = np.asarray(cov, dtype=float)
         if block.size != size * size:
             raise MessageError(
@@ -125,13 +136,14 @@ def stack_inputs(
             )
         joint[start : start + size, start : start + size] = block.reshape(size, size)
         start += size
-    if not (np.isfinite(m).all() and np.isfinite(joint).all()):
-        bad = [k for k, (mu, cov) in enumerate(zip(ms, covs)) if not np.isfinite(mu).all()
-               or not np.isfinite(np.asarray(cov, dtype=float)).all()]
-        raise MessageError(
-            f"input(s) {bad}: mean or covariance contains NaN or inf (a flat or partly flat "
-            f"message cannot be pushed through a nonlinear function)"
-        )
+    if not (math.isfinite(float(m.sum())) and math.isfinite(float(joint.sum()))):
+        bad = [k for k, sl in enumerate(block_layout(sizes)[2])
+               if not (np.isfinite(m[sl]).all() and np.isfinite(joint[sl, sl]).all())]
+        if bad:
+            raise MessageError(
+                f"input(s) {bad}: mean or covariance contains NaN or inf (a flat or partly flat "
+                f"message cannot be pushed through a nonlinear function)"
+            )
     return sizes, m, joint
 
 
@@ -143,7 +155,7 @@ def call_function(
     Returns the values, shape ``(n, d_out)``. Raises :class:`MessageError` naming ``f`` if it
     raises, returns a wrong or inconsistent shape, or returns NaN/inf.
     """
-    _, _, slices = block_layout(sizes)
+    slices = block_layout(sizes)[2]
     n = points.shape[0]
     points.flags.writeable = False
     args = [points[:, sl] for sl in slices]
@@ -175,7 +187,7 @@ def call_function(
             f"function {function_name(f)!r} raised {type(exc).__name__}: {exc} (called with "
             f"input shapes {[a.shape for a in args] if is_batched(f) else list(sizes)})"
         ) from exc
-    if not np.isfinite(values).all():
+    if not math.isfinite(float(values.sum())) and not np.isfinite(values).all():
         row = int(np.flatnonzero(~np.isfinite(values).all(axis=1))[0])
         raise MessageError(
             f"function {function_name(f)!r} returned NaN or inf {values[row].tolist()} at input "
@@ -196,9 +208,11 @@ class JointStatistics:
         cross: ``(d, p)`` input-output cross-covariance ``C``.
         slope: ``(p, d)`` statistical-linearisation matrix ``A = C^T V^+`` (the Jacobian for
             linearisation); zero in input directions of zero variance for the unscented transform.
-        explained: ``(N, p, p)`` ``E_k = A_k V_k A_k^T``, the output covariance explained by input k.
-        residual: ``(p, p)`` ``R = V_out - sum_k E_k``, computed as its own (PSD) sum, not as a
-            difference.
+        factors, owner, signs: ``(r, p)``, ``(r,)``, ``(r,)``: the output covariance as a
+            signed sum of outer products, ``V_out = sum_i signs_i f_i f_i^T`` (rows ``f_i``).
+            Rows with ``owner_i = k`` are explained linearly by input k (they sum to
+            ``E_k = A_k V_k A_k^T``); rows with ``owner_i = -1`` form the residual ``R``. Signs
+            are +1 except for a negative unscented centre weight (``alpha < 1``).
     """
 
     sizes: tuple[int, ...]
@@ -208,8 +222,22 @@ class JointStatistics:
     cov_out: np.ndarray
     cross: np.ndarray
     slope: np.ndarray
-    explained: np.ndarray
-    residual: np.ndarray
+    factors: np.ndarray
+    owner: np.ndarray
+    signs: np.ndarray
+
+    @property
+    def explained(self) -> np.ndarray:
+        """``(N, p, p)`` output covariance explained linearly by each input, ``E_k``."""
+        member = self.owner[None, :] == np.arange(self.n_inputs)[:, None]
+        weighted = self.factors * self.signs[:, None]
+        return np.einsum("kr,ra,rb->kab", member.astype(float), weighted, self.factors)
+
+    @property
+    def residual(self) -> np.ndarray:
+        """``(p, p)`` output covariance not explained linearly by any input, ``R``."""
+        rows = self.owner < 0
+        return (self.factors[rows] * self.signs[rows, None]).T @ self.factors[rows]
 
     @property
     def n_inputs(self) -> int:
@@ -235,3 +263,129 @@ class JointStatistics:
     def membership(self) -> np.ndarray:
         """``(N, d)`` 0/1 matrix: row k marks the coordinates of input k (read-only)."""
         return block_layout(self.sizes)[0]
+
+
+class Approximation(ABC):
+    """Base of the delta-node approximation methods (:class:`~rxspike.approx.Unscented`,
+    :class:`~rxspike.approx.Linearization`).
+
+    Subclasses implement :meth:`statistics`; the backward (conditioning) and inverse rules are
+    shared. Improper backward messages (negative precision eigenvalues) are returned exactly by
+    default and counted in :attr:`improper_count`; with ``project_improper=True`` they are
+    projected to the nearest proper message (negative eigenvalues clipped to zero) and still
+    counted.
+    """
+
+    def __init__(self, *, project_improper: bool = False) -> None:
+        self.project_improper = bool(project_improper)
+        self.improper_count = 0
+        """Number of improper backward messages this method has produced so far."""
+
+    @abstractmethod
+    def statistics(
+        self,
+        f: Callable[..., np.ndarray],
+        means: Sequence[np.ndarray],
+        covs: Sequence[np.ndarray],
+    ) -> JointStatistics:
+        """Joint statistics of ``(inputs, f(inputs))`` for input messages ``N(means[k], covs[k])``.
+
+        ``f`` follows the calling protocol of :mod:`rxspike.approx.base`. The forward message is
+        ``N(stats.mean_out, stats.cov_out)``; pass the result to :meth:`backward` for the
+        backward messages (no further evaluation of ``f``).
+        """
+
+    def backward(
+        self,
+        stats: JointStatistics,
+        *,
+        xi: np.ndarray | None = None,
+        precision: np.ndarray | None = None,
+        mean: np.ndarray | None = None,
+        cov: np.ndarray | None = None,
+    ) -> BackwardMessages:
+        """Backward messages to all inputs given the output's backward message.
+
+        Give the output's message as ``(xi, precision)`` (canonical; flat or partly flat
+        allowed) or ``(mean, cov)`` (moments; point mass allowed). See
+        :func:`rxspike.approx.conditioning.backward_messages`; improper results are counted in
+        :attr:`improper_count` and projected only if ``project_improper`` is set.
+        """
+        result = backward_messages(
+            stats, xi=xi, precision=precision, mean=mean, cov=cov, project=self.project_improper
+        )
+        self.improper_count += result.n_improper
+        return result
+
+    def inverse(
+        self,
+        inverse: Callable[..., np.ndarray],
+        out_mean: np.ndarray,
+        out_cov: np.ndarray,
+        other_means: Sequence[np.ndarray] = (),
+        other_covs: Sequence[np.ndarray] = (),
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Backward message to input k through a known inverse ``in_k = inverse(out, *others)``.
+
+        The output's backward message ``N(out_mean, out_cov)`` and the forward messages of the
+        other inputs (in interface order, input k left out) are pushed through ``inverse`` with
+        this method, as RxInfer's ``DeltaMeta(inverse=...)`` does. ``inverse`` follows the
+        calling protocol. Returns the message's ``(mean (d_k,), cov (d_k, d_k))``.
+        """
+        stats = self.statistics(inverse, [out_mean, *other_means], [out_cov, *other_covs])
+        return stats.mean_out, stats.cov_out
+
+    # ------------------------------------------------------------ Gaussian-message wrappers
+    def evaluate(self, f: Callable[..., np.ndarray], inputs: Sequence[Gaussian]) -> JointStatistics:
+        """:meth:`statistics` for input messages given as :class:`~rxspike.gaussian.Gaussian`.
+
+        Raises MessageError naming the input if one has no moment form (flat, partly flat or
+        improper input messages cannot be pushed through a nonlinear function).
+        """
+        means, covs = [], []
+        for k, g in enumerate(inputs):
+            if not g.has_moments:
+                raise MessageError(
+                    f"input {k} of {function_name(f)!r}: the forward message {g!r} has no "
+                    f"moment form (flat, partly flat or improper)"
+                )
+            means.append(g.mean)
+            covs.append(g.cov)
+        return self.statistics(f, means, covs)
+
+    @staticmethod
+    def forward_message(stats: JointStatistics) -> Gaussian:
+        """The forward (out) message ``N(mean_out, cov_out)`` (covariance may be singular)."""
+        return Gaussian.from_moments(stats.mean_out, stats.cov_out, validate=False)
+
+    def backward_message_list(
+        self, stats: JointStatistics, out_backward: Gaussian
+    ) -> tuple[Gaussian, ...]:
+        """Backward messages to all inputs as canonical-form Gaussians (possibly improper,
+        unless ``project_improper``). The output's message is used in moment form when it has one
+        (point masses, singular covariances), else in canonical form (flat, partly flat)."""
+        if out_backward.has_moments:
+            res = self.backward(stats, mean=out_backward.mean, cov=out_backward.cov)
+        else:
+            res = self.backward(stats, xi=out_backward.xi, precision=out_backward.precision)
+        return tuple(
+            Gaussian.from_canonical(x, w, allow_improper=True, validate=False)
+            for x, w in zip(res.xi, res.precision, strict=True)
+        )
+
+    def inverse_message(
+        self,
+        inverse: Callable[..., np.ndarray],
+        out_backward: Gaussian,
+        others: Sequence[Gaussian] = (),
+    ) -> Gaussian:
+        """:meth:`inverse` for Gaussian messages: ``out_backward`` must have a moment form
+        (MessageError otherwise; a node should send a flat message when ``out_backward`` is
+        flat); ``others`` are the forward messages of the other inputs in interface order."""
+        if not out_backward.has_moments:
+            raise MessageError(
+                f"inverse {function_name(inverse)!r}: the output's backward message "
+                f"{out_backward!r} has no moment form and cannot be pushed through the inverse"
+            )
+        stats = self.evaluate(inverse, [out_backward, *others])
+        return self.forward_message(stats)
