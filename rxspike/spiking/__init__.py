@@ -1,0 +1,41 @@
+"""Spiking (NEF/LIF) realisations of nonlinear factor functions, evaluated event by event.
+
+:func:`build_spiking_function` turns any ``f(x) = linear @ x + combine @ sum_k term_k(x)`` into
+LIF populations simulated by :mod:`rxspike.sim`; :func:`build_mountain_car` configures it as the
+paper's Mountain Car transition ``g(s, u)``. The result is a batched function for the
+unscented transform (:mod:`rxspike.approx`). See docs/spiking-node.md.
+"""
+
+from __future__ import annotations
+
+from rxspike.spiking.function import (
+    FORMS,
+    BuiltPiece,
+    Evaluation,
+    OutputPopulation,
+    Piece,
+    Readout,
+    SpikingFunction,
+    SpikingFunctionSpec,
+    Term,
+    build_spiking_function,
+)
+from rxspike.spiking.io import load_spiking_function, save_spiking_function
+from rxspike.spiking.mountain_car import build_mountain_car, mountain_car_spec
+
+__all__ = [
+    "FORMS",
+    "BuiltPiece",
+    "Evaluation",
+    "OutputPopulation",
+    "Piece",
+    "Readout",
+    "SpikingFunction",
+    "SpikingFunctionSpec",
+    "Term",
+    "build_mountain_car",
+    "build_spiking_function",
+    "load_spiking_function",
+    "mountain_car_spec",
+    "save_spiking_function",
+]
