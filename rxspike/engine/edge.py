@@ -3,7 +3,9 @@
 An edge is a variable. It has a fixed orientation: the node attached as its *tail* sends the
 ``forward`` message, the node attached as its *head* sends the ``backward`` message. An end with
 no node is an *open* (half-)edge end: it emits the flat message once, at the first wave after it
-was created, which is the FFG convention for a variable connected to a single factor.
+was created, which is the FFG convention for a variable connected to a single factor. A node
+may still be attached to such an end later (incremental building): the flat message stands on
+that stream until the new node sends its first message.
 
 ``edge.marginal`` is created on first access. It is itself a replay-latest stream; it subscribes
 to the two message streams only when it gets its first observer (so unobserved marginals cost

@@ -42,6 +42,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
+from rxspike.engine.stream import DirectObserver
 from rxspike.errors import GraphError, RuleError
 
 if TYPE_CHECKING:
@@ -56,8 +57,8 @@ TAIL = "tail"
 HEAD = "head"
 
 
-class Interface:
-    """One edge end of a node.
+class Interface(DirectObserver):
+    """One edge end of a node (and the observer of its inbound stream).
 
     Attributes:
         node: The owning node.
@@ -67,7 +68,17 @@ class Interface:
         message: Latest inbound message (``None`` before the first one).
     """
 
-    __slots__ = ("dependents", "edge", "end", "message", "name", "node", "subscription")
+    __slots__ = (
+        "dependents",
+        "edge",
+        "end",
+        "is_stopped",
+        "message",
+        "name",
+        "node",
+        "schedule",
+        "subscription",
+    )
 
     def __init__(self, node: Node, name: str, edge: Edge, end: str) -> None:
         self.node = node
@@ -77,6 +88,8 @@ class Interface:
         self.message: Gaussian | None = None
         self.dependents: list[_Outbound] = []
         self.subscription: Any = None
+        self.schedule: Callable[[Any], None] = _unattached
+        self.is_stopped = False
 
     @property
     def inbound(self) -> Stream[Gaussian]:
@@ -89,20 +102,26 @@ class Interface:
         return self.edge.backward if self.end == HEAD else self.edge.forward
 
     def on_next(self, message: Gaussian) -> None:
+        if self.is_stopped:
+            return
         self.message = message
-        schedule = self.node._schedule
+        schedule = self.schedule
         for task in self.dependents:
             if task.ready or task.check_ready():
                 schedule(task)
 
     def on_error(self, error: Exception) -> None:
+        if self.is_stopped:
+            return
+        self.is_stopped = True
         for task in self.dependents:
             if task.failure is None:
                 task.failure = error
-            self.node._schedule(task)
+            self.schedule(task)
 
     def on_completed(self) -> None:
-        """Completion only happens on disposal; nothing to do."""
+        """Completion only happens on disposal."""
+        self.is_stopped = True
 
 
 class _Outbound:
@@ -110,13 +129,16 @@ class _Outbound:
 
     __slots__ = (
         "compute",
+        "consumers",
         "count",
+        "dep_streams",
         "deps",
         "dim",
         "failure",
         "height",
         "iface",
         "label",
+        "pending",
         "ready",
         "same",
         "scheduled",
@@ -128,6 +150,9 @@ class _Outbound:
         self.iface = iface
         self.compute = compute
         self.deps: tuple[Interface, ...] = ()
+        self.dep_streams: tuple[Stream[Gaussian], ...] = ()
+        self.consumers: list[_Outbound] | None = None
+        self.pending = 0
         self.stream = iface.outbound
         self.dim = iface.edge.dim
         self.label = self.stream.name
@@ -180,6 +205,10 @@ def _never_same(_a: Any, _b: Any) -> bool:
     return False
 
 
+def _unattached(_task: Any) -> None:
+    raise GraphError("node is not attached to a graph (call graph.add(node) first)")
+
+
 class Node:
     """Base class of factor nodes (see the module docstring for how to write a subclass).
 
@@ -204,8 +233,19 @@ class Node:
         """Interfaces by name, in declaration order."""
         return dict(self._interfaces)
 
-    def declare_interface(self, name: str, edge: Edge, end: str) -> Interface:
-        """Declare interface ``name`` attached to ``end`` (``TAIL`` or ``HEAD``) of ``edge``."""
+    def declare_interface(
+        self, name: str, edge: Edge, end: str, dim: int | None = None
+    ) -> Interface:
+        """Declare interface ``name`` attached to ``end`` (``TAIL`` or ``HEAD``) of ``edge``.
+
+        ``dim``, when given, is the dimension the node's parameters imply; a different
+        ``edge.dim`` raises GraphError naming the node and the edge.
+        """
+        if dim is not None and dim != edge.dim:
+            raise GraphError(
+                f"node {self.name!r}: interface {name!r} needs dimension {dim}, "
+                f"but edge {edge.name!r} has dimension {edge.dim}"
+            )
         if self.graph is not None:
             raise GraphError(f"node {self.name!r}: cannot declare interfaces after graph.add")
         if end not in (TAIL, HEAD):
@@ -277,6 +317,7 @@ class Node:
                         f"{dep!r}"
                     )
             task.deps = tuple(self._interfaces[dep] for dep in depends)
+            task.dep_streams = tuple(dep.inbound for dep in task.deps)
             for dep in task.deps:
                 dep.dependents.append(task)
 

@@ -12,8 +12,10 @@ the graph.
 
 Heights are computed with Kahn's algorithm whenever the structure changed. Streams on directed
 cycles of the message-dependency graph (loopy factor graphs) get heights in discovery order and
-the graph is flagged loopy; such streams can be rescheduled within a wave, which is loopy belief
-propagation with a flooding schedule ordered by height. Each stream may be computed at most
+the graph is flagged loopy; the streams that close the cycles start from the flat message (see
+:func:`compute_heights` and ``FactorGraph._prepare``). Streams on cycles can be rescheduled within
+a wave, which is loopy belief propagation with a flooding schedule ordered by height; it ends
+when every emission is suppressed as unchanged (converged). Each stream may be computed at most
 ``max_iterations`` times per wave; the next attempt emits a :class:`PropagationWarning` naming the
 stream and that stream stops for the rest of the wave, so a non-converging loop always ends.
 """
@@ -95,6 +97,16 @@ class Propagator:
             self._batch_depth -= 1
         self.drain()
 
+    @contextmanager
+    def hold(self) -> Iterator[None]:
+        """Like :meth:`batch` but without draining at exit (pending work waits for the next
+        push, batch or subscription); used while a node is being attached."""
+        self._batch_depth += 1
+        try:
+            yield
+        finally:
+            self._batch_depth -= 1
+
     def drain(self) -> None:
         """Run pending tasks until none is left (no-op inside a batch or a running drain)."""
         if self._draining or self._batch_depth:
@@ -153,54 +165,64 @@ class Propagator:
         )
 
 
-def compute_heights(
-    tasks: Sequence[Any], deps: Callable[[Any], Sequence[Any]]
-) -> bool:
-    """Assign ``task.height`` for every task with Kahn's algorithm; return True if loopy.
+def compute_heights(tasks: Sequence[Any], producer: Callable[[Any], Any]) -> list[Any]:
+    """Assign ``task.height`` for every task with Kahn's algorithm; return the back streams.
 
     Args:
-        tasks: Message tasks in registration (discovery) order; each has a ``stream``.
-        deps: Maps a task to the streams it is computed from.
+        tasks: Message tasks in registration (discovery) order; each has ``dep_streams`` (the
+            streams it is computed from) and scratch attributes ``pending`` and ``consumers``.
+        producer: Maps a stream to the task computing it, or None (open end, source-less).
 
     A task without inputs has height 0; a stream without a producing task counts as height 0.
     When Kahn's algorithm stalls (a directed cycle), the first unprocessed task in discovery order
-    is processed using the heights of its already-processed inputs only, and the graph is loopy.
+    is processed using the heights of its already-processed inputs only; its inputs that were not
+    processed yet are *back streams* (returned, in discovery order; empty: no directed cycle).
     """
-    producer = {id(task.stream): task for task in tasks}
-    consumers: dict[int, list[Any]] = {}
-    pending: dict[int, int] = {}
     for task in tasks:
-        count = 0
-        for stream in deps(task):
-            if id(stream) in producer:
-                consumers.setdefault(id(stream), []).append(task)
-                count += 1
-        pending[id(task)] = count
-    done: set[int] = set()
-    queue = [task for task in tasks if pending[id(task)] == 0]
-    loopy = False
+        task.consumers = []
+        task.height = -1
+    ready = []
+    for task in tasks:
+        pending = 0
+        for stream in task.dep_streams:
+            source = producer(stream)
+            if source is not None:
+                source.consumers.append(task)
+                pending += 1
+        task.pending = pending
+        if pending == 0:
+            ready.append(task)
+    back: list[Any] = []
     cursor = 0
-    while len(done) < len(tasks):
-        if not queue:
-            while id(tasks[cursor]) in done:
+    remaining = len(tasks)
+    while remaining:
+        if not ready:
+            while tasks[cursor].height >= 0:
                 cursor += 1
-            queue.append(tasks[cursor])
-            loopy = True
-        while queue:
-            task = queue.pop()
-            if id(task) in done:
+            forced = tasks[cursor]
+            ready.append(forced)
+            for stream in forced.dep_streams:
+                source = producer(stream)
+                if source is not None and source.height < 0:
+                    back.append(stream)
+        while ready:
+            task = ready.pop()
+            if task.height >= 0:
                 continue
-            done.add(id(task))
+            remaining -= 1
             height = -1
-            for stream in deps(task):
-                source = producer.get(id(stream))
+            for stream in task.dep_streams:
+                source = producer(stream)
                 if source is None:
-                    height = max(height, 0)
-                elif id(source) in done:
-                    height = max(height, source.height)
+                    if height < 0:
+                        height = 0
+                elif source.height > height:
+                    height = source.height
             task.height = height + 1
-            for consumer in consumers.get(id(task.stream), ()):
-                pending[id(consumer)] -= 1
-                if pending[id(consumer)] == 0 and id(consumer) not in done:
-                    queue.append(consumer)
-    return loopy
+            for consumer in task.consumers:
+                consumer.pending -= 1
+                if consumer.pending == 0 and consumer.height < 0:
+                    ready.append(consumer)
+    for task in tasks:
+        task.consumers = None
+    return back

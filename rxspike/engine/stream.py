@@ -7,8 +7,9 @@ trampoline: the propagation engine (:mod:`rxspike.engine.propagation`) owns its 
 so emissions never recurse along the graph anyway.
 
 A stream may be *stale*: its producer skipped a computation because nobody was listening.
-When an observer attaches to a stale stream, the stream calls its ``activate`` hook, which
-schedules the computation, instead of replaying an outdated value.
+When an observer attaches to a stale stream, or to one that has no value yet, the stream calls
+its ``activate`` hook (set by the producer), which schedules the computation and propagates,
+instead of replaying an outdated value.
 
 Streams are not thread-safe: all pushes into one graph must come from one thread.
 """
@@ -16,6 +17,7 @@ Streams are not thread-safe: all pushes into one graph must come from one thread
 from __future__ import annotations
 
 from collections.abc import Callable
+from contextlib import nullcontext
 from typing import Any, Generic, TypeVar
 
 from reactivex import abc
@@ -23,9 +25,21 @@ from reactivex.disposable import Disposable
 from reactivex.internal.basic import default_error, noop
 from reactivex.subject import Subject
 
-__all__ = ["Stream"]
+__all__ = ["DirectObserver", "Stream"]
 
 _T = TypeVar("_T")
+_NO_LOCK: Any = nullcontext()
+
+
+class DirectObserver(abc.ObserverBase[Any]):
+    """Base of observers that a :class:`Stream` attaches as they are, without a wrapper.
+
+    A subclass implements ``on_next``, ``on_error`` and ``on_completed``, has an ``is_stopped``
+    attribute and honours it (the stream's subscription sets it on disposal). The engine's node
+    interfaces use it to save one call per message.
+    """
+
+    __slots__ = ()
 
 
 class _CallbackObserver(abc.ObserverBase[Any]):
@@ -64,7 +78,7 @@ class _Subscription(abc.DisposableBase):
 
     __slots__ = ("_observer", "_stream")
 
-    def __init__(self, stream: Stream[Any], observer: _CallbackObserver) -> None:
+    def __init__(self, stream: Stream[Any], observer: Any) -> None:
         self._stream: Stream[Any] | None = stream
         self._observer = observer
 
@@ -89,11 +103,18 @@ class Stream(Subject[_T], Generic[_T]):
         name: The label.
         value: The latest emitted value, or ``None`` before the first emission (and while stale).
         stale: ``True`` when the producer skipped computing this stream for lack of observers.
-        activate: Hook called when an observer attaches to a stale stream (set by the producer).
+        activate: Hook called when an observer attaches to a stale or empty stream.
     """
 
     def __init__(self, name: str) -> None:
-        super().__init__()
+        # The attributes Subject.__init__ would set, without its two locks (Streams are
+        # single-threaded and every locking method is overridden here).
+        self.lock = _NO_LOCK
+        self._subscribe = None
+        self.is_stopped = False
+        self.is_disposed = False
+        self.observers: list[abc.ObserverBase[_T]] = []
+        self.exception: Exception | None = None
         self.name = name
         self.value: _T | None = None
         self.stale = False
@@ -138,6 +159,13 @@ class Stream(Subject[_T], Generic[_T]):
         for observer in observers:
             observer.on_completed()
 
+    def dispose(self) -> None:
+        """Drop every observer; later subscribers are completed immediately."""
+        self.is_disposed = True
+        self.is_stopped = True
+        self.observers = []
+        self.value = None
+
     def subscribe(  # type: ignore[override]
         self,
         on_next: abc.ObserverBase[_T] | Callable[[_T], None] | None = None,
@@ -151,6 +179,8 @@ class Stream(Subject[_T], Generic[_T]):
         The latest value, if any, is replayed to the new observer before this returns. Without
         ``on_error`` an error is raised to the emitter, as in reactivex.
         """
+        if isinstance(on_next, DirectObserver):
+            return self._attach(on_next)  # type: ignore[arg-type]
         if on_next is not None and callable(getattr(on_next, "on_next", None)):
             obv: Any = on_next
             observer = _CallbackObserver(obv.on_next, obv.on_error, obv.on_completed)
@@ -163,7 +193,7 @@ class Stream(Subject[_T], Generic[_T]):
     ) -> abc.DisposableBase:
         return self.subscribe(observer)
 
-    def _attach(self, observer: _CallbackObserver) -> abc.DisposableBase:
+    def _attach(self, observer: Any) -> abc.DisposableBase:
         if self.is_disposed:
             observer.on_completed()
             return Disposable()
@@ -175,9 +205,10 @@ class Stream(Subject[_T], Generic[_T]):
             return Disposable()
         self.observers.append(observer)
         subscription = _Subscription(self, observer)
-        if self.stale and self.activate is not None:
-            self.stale = False
-            self.activate()
-        elif self.value is not None:
+        if self.value is None or self.stale:
+            if self.activate is not None:
+                self.stale = False
+                self.activate()
+        else:
             observer.on_next(self.value)
         return subscription

@@ -1,0 +1,200 @@
+"""The :class:`FactorGraph`: owns edges, nodes and the propagator of one model."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any, TypeVar
+
+from rxspike.engine.edge import Edge
+from rxspike.engine.node import TAIL, Node, _Outbound
+from rxspike.engine.propagation import Propagator, compute_heights
+from rxspike.errors import GraphError
+from rxspike.gaussian import Gaussian
+
+__all__ = ["FactorGraph"]
+
+_N = TypeVar("_N", bound=Node)
+
+
+class FactorGraph:
+    """A Forney-style factor graph with reactive, glitch-free message propagation.
+
+    Args:
+        rtol: Relative tolerance of emission suppression: a computed message (or marginal) that
+            is ``allclose(previous, rtol, atol)`` to the previous one on its stream is not
+            emitted, so nothing downstream recomputes. This also ends loopy iterations.
+        atol: Absolute tolerance of suppression (in the units of the message's parameters).
+        max_iterations: Per-wave budget of computations of one stream; on a tree every stream
+            is computed at most once per wave, so this only bounds loopy graphs.
+        suppress: Whether to suppress unchanged emissions (the comparison costs about as much
+            as a cheap rule). Turn it off only for tree-shaped graphs whose every wave brings
+            new data (e.g. a filter time slice); loopy graphs need it to stop iterating.
+
+    Attributes:
+        edges: Edges by name.
+        nodes: Nodes by name.
+        is_loopy: Whether the message-dependency graph has directed cycles (set at a wave).
+    """
+
+    def __init__(
+        self,
+        *,
+        rtol: float = 1e-10,
+        atol: float = 0.0,
+        max_iterations: int = 1000,
+        suppress: bool = True,
+    ) -> None:
+        if not (rtol >= 0 and atol >= 0):
+            raise GraphError(f"rtol and atol must be >= 0, got rtol={rtol!r}, atol={atol!r}")
+        if int(max_iterations) < 1:
+            raise GraphError(f"max_iterations must be >= 1, got {max_iterations!r}")
+        self.rtol = float(rtol)
+        self.atol = float(atol)
+        self.suppress = bool(suppress)
+        self.edges: dict[str, Edge] = {}
+        self.nodes: dict[str, Node] = {}
+        self.is_loopy = False
+        self._tasks: list[_Outbound] = []
+        self._producers: dict[int, _Outbound] = {}
+        self._propagator = Propagator(int(max_iterations), self._prepare)
+        self._disposed = False
+
+    def __repr__(self) -> str:
+        return f"FactorGraph({len(self.nodes)} nodes, {len(self.edges)} edges)"
+
+    @property
+    def exhausted(self) -> list[str]:
+        """Streams that hit the iteration budget in the last wave."""
+        return list(self._propagator.exhausted)
+
+    def edge(self, name: str, dim: int) -> Edge:
+        """Create an edge (a variable) of dimension ``dim``."""
+        self._check_alive()
+        if not isinstance(name, str) or not name:
+            raise GraphError(f"edge name must be a non-empty string, got {name!r}")
+        if name in self.edges:
+            raise GraphError(f"edge {name!r} already exists")
+        if isinstance(dim, bool) or int(dim) != dim or dim < 1:
+            raise GraphError(f"edge {name!r}: dim must be a positive integer, got {dim!r}")
+        edge = Edge(name, int(dim), self._propagator, self._same)
+        self.edges[name] = edge
+        self._propagator.structure_changed = True
+        return edge
+
+    def add(self, node: _N) -> _N:
+        """Attach ``node`` to its edges, subscribe it to its inbound streams and return it."""
+        self._check_alive()
+        if not isinstance(node, Node):
+            raise GraphError(f"graph.add expects a Node, got {type(node).__name__}")
+        if node.graph is not None:
+            raise GraphError(f"node {node.name!r} already belongs to a graph")
+        if node.name in self.nodes:
+            raise GraphError(f"node name {node.name!r} already used in this graph")
+        ifaces = list(node._interfaces.values())
+        for iface in ifaces:
+            self._check_end(node, iface.edge, iface.end)
+        node._resolve()
+        node.graph = self
+        self.nodes[node.name] = node
+        for iface in ifaces:
+            iface.schedule = self._propagator.schedule
+            if iface.end == TAIL:
+                iface.edge.tail = iface
+            else:
+                iface.edge.head = iface
+        for task in node._tasks():
+            task.same = self._same
+            self._producers[id(task.stream)] = task
+            task.stream.activate = _on_demand(self._propagator, task)
+            self._tasks.append(task)
+        self._propagator.structure_changed = True
+        with self._propagator.hold():
+            for iface in ifaces:
+                if iface.dependents:
+                    iface.subscription = iface.inbound.subscribe(iface)
+            for task in node._tasks():
+                if not task.deps:
+                    self._propagator.schedule(task)
+        return node
+
+    @contextmanager
+    def batch(self) -> Iterator[None]:
+        """Defer propagation until the block exits, so several pushes form one wave."""
+        self._check_alive()
+        with self._propagator.batch():
+            yield
+
+    def dispose(self) -> None:
+        """Unsubscribe every node, complete every stream and drop pending work.
+
+        Afterwards nothing is emitted; pushes and new edges/nodes raise GraphError; subscribing
+        to a stream of the graph completes immediately.
+        """
+        if self._disposed:
+            return
+        self._disposed = True
+        self._propagator.clear()
+        for node in self.nodes.values():
+            for iface in node._interfaces.values():
+                if iface.subscription is not None:
+                    iface.subscription.dispose()
+                    iface.subscription = None
+        for edge in self.edges.values():
+            if edge._marginal is not None:
+                for subscription in edge._marginal.subscriptions:
+                    subscription.dispose()
+            for stream in edge.streams():
+                stream.on_completed()
+                stream.dispose()
+
+    @property
+    def disposed(self) -> bool:
+        """Whether :meth:`dispose` was called."""
+        return self._disposed
+
+    def _check_alive(self) -> None:
+        if self._disposed:
+            raise GraphError("the factor graph was disposed")
+
+    def _check_end(self, node: Node, edge: Edge, end: str) -> None:
+        if self.edges.get(edge.name) is not edge:
+            raise GraphError(f"node {node.name!r}: edge {edge.name!r} belongs to another graph")
+        attached = edge.tail if end == TAIL else edge.head
+        if attached is not None:
+            raise GraphError(
+                f"node {node.name!r}: the {end} of edge {edge.name!r} is already attached to "
+                f"node {attached.node.name!r}"
+            )
+
+    def _same(self, new: Any, previous: Any) -> bool:
+        if new is previous:
+            return True
+        return self.suppress and bool(new.allclose(previous, rtol=self.rtol, atol=self.atol))
+
+    def _prepare(self) -> None:
+        """Recompute heights; emit flat messages on open ends and on streams closing cycles."""
+        producers = self._producers
+        back = compute_heights(self._tasks, lambda stream: producers.get(id(stream)))
+        self.is_loopy = self.is_loopy or bool(back)
+        for stream in back:  # loopy BP starts the messages that close cycles from flat
+            if stream.value is None:
+                stream.on_next(Gaussian.flat(producers[id(stream)].dim))
+        for edge in self.edges.values():
+            if edge.tail is None and not edge.opened_tail:
+                edge.opened_tail = True
+                edge.forward.on_next(Gaussian.flat(edge.dim))
+            if edge.head is None and not edge.opened_head:
+                edge.opened_head = True
+                edge.backward.on_next(Gaussian.flat(edge.dim))
+
+
+def _on_demand(propagator: Propagator, task: _Outbound) -> Any:
+    """Hook run when a stale outbound stream gets an observer: compute it now."""
+
+    def activate() -> None:
+        if task.ready or task.check_ready():
+            propagator.schedule(task)
+        propagator.drain()
+
+    return activate

@@ -1,0 +1,249 @@
+"""Concrete factor nodes: reactive wiring of the pure rules in :mod:`rxspike.rules`.
+
+Edge ends: an *input* interface is attached as the edge's head, an *output* as its tail, so the
+forward direction of every edge follows the generative direction (prior -> transition ->
+observation -> data).
+"""
+
+from __future__ import annotations
+
+import weakref
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from rxspike.engine.edge import Edge
+from rxspike.engine.node import HEAD, TAIL, Node
+from rxspike.errors import GraphError, MessageError
+from rxspike.gaussian import Gaussian
+from rxspike.linalg import as_covariance, as_matrix, as_vector
+from rxspike.rules import addition, equality, gaussian_node, linear, linear_gaussian
+
+__all__ = ["Addition", "Data", "Equality", "GaussianNode", "Linear", "LinearGaussian", "Prior"]
+
+
+# Parameter arrays validated by a node are frozen (read-only) and remembered, so that passing a
+# node's validated parameter (``node.A``, ``node.Q``...) to another node skips re-validation.
+_VALIDATED: dict[int, tuple[weakref.ref[np.ndarray], str]] = {}
+
+
+def _known(value: Any, kind: str) -> bool:
+    if type(value) is not np.ndarray or value.flags.writeable:
+        return False
+    entry = _VALIDATED.get(id(value))
+    return entry is not None and entry[0]() is value and entry[1] == kind
+
+
+def _frozen(arr: np.ndarray, kind: str) -> np.ndarray:
+    arr.flags.writeable = False
+    key = id(arr)
+    _VALIDATED[key] = (weakref.ref(arr, lambda _ref: _VALIDATED.pop(key, None)), kind)
+    return arr
+
+
+def _matrix(node: str, what: str, value: Any, out: Edge, inp: Edge) -> np.ndarray:
+    """Coerce a ``(out.dim, inp.dim)`` parameter; GraphError naming the edges on a mismatch."""
+    arr = value if _known(value, "matrix") else as_matrix(value, f"{node}.{what}")
+    if arr.shape != (out.dim, inp.dim):
+        raise GraphError(
+            f"node {node!r}: {what} has shape {arr.shape}, but edges {out.name!r} (dim "
+            f"{out.dim}) and {inp.name!r} (dim {inp.dim}) need ({out.dim}, {inp.dim})"
+        )
+    return arr if arr is value else _frozen(arr, "matrix")
+
+
+def _covariance(node: str, what: str, value: Any, edge: Edge) -> np.ndarray:
+    if _known(value, "covariance"):
+        arr = value
+    else:
+        arr = as_matrix(value, f"{node}.{what}")
+    if arr.shape != (edge.dim, edge.dim):
+        raise GraphError(
+            f"node {node!r}: {what} has shape {arr.shape}, but edge {edge.name!r} has "
+            f"dimension {edge.dim}"
+        )
+    if arr is value:
+        return arr
+    return _frozen(as_covariance(arr, f"{node}.{what}"), "covariance")
+
+
+def _offset(node: str, value: Any, edge: Edge) -> np.ndarray | None:
+    if value is None:
+        return None
+    arr = value if _known(value, "vector") else as_vector(value, f"{node}.b")
+    if arr.shape != (edge.dim,):
+        raise GraphError(
+            f"node {node!r}: b has shape {arr.shape}, but edge {edge.name!r} has dimension "
+            f"{edge.dim}"
+        )
+    return arr if arr is value else _frozen(arr, "vector")
+
+
+class Prior(Node):
+    """A settable source: sends ``message`` forward on ``out`` (the node is the edge's tail).
+
+    ``prior.push(message)`` replaces the message and propagates (one wave unless inside
+    ``graph.batch()``). Before the first message nothing is sent.
+    """
+
+    def __init__(self, name: str, out: Edge, message: Gaussian | None = None) -> None:
+        super().__init__(name)
+        self.declare_interface("out", out, TAIL)
+        self.declare_outbound("out", self._current, depends=())
+        self._dim = out.dim
+        self._message: Gaussian | None = None
+        if message is not None:
+            self._message = self._checked(message)
+
+    @property
+    def message(self) -> Gaussian | None:
+        """The current prior message."""
+        return self._message
+
+    def _checked(self, message: Gaussian) -> Gaussian:
+        if not isinstance(message, Gaussian):
+            raise MessageError(
+                f"Prior {self.name!r}: expected a Gaussian, got {type(message).__name__}"
+            )
+        if message.dim != self._dim:
+            raise MessageError(
+                f"Prior {self.name!r}: message has dimension {message.dim}, "
+                f"edge {self._interfaces['out'].edge.name!r} has dimension {self._dim}"
+            )
+        return message
+
+    def _current(self) -> Gaussian | None:
+        return self._message
+
+    def push(self, message: Gaussian) -> None:
+        """Set the prior message (MessageError, raised here, for a wrong type or dimension)."""
+        self._message = self._checked(message)
+        self.invalidate("out")
+
+
+class Data(Node):
+    """Observed data: sends a point mass backward on ``inp`` (the node is the edge's head).
+
+    ``data.push(value)`` sends ``Gaussian.point(value)``; ``data.push(None)`` sends the flat
+    message, so a missing observation leaves the rest of the graph unconstrained (skipped).
+    ``value`` is a scalar (for a 1-D edge) or an array of shape ``(dim,)``. Bad data (wrong shape,
+    NaN or inf) raises :class:`~rxspike.errors.MessageError` naming the node at the push, and
+    nothing is emitted.
+    """
+
+    def __init__(self, name: str, inp: Edge, value: Any = None) -> None:
+        super().__init__(name)
+        self.declare_interface("in", inp, HEAD)
+        self.declare_outbound("in", self._current, depends=())
+        self._dim = inp.dim
+        self._flat = Gaussian.flat(inp.dim)
+        self._message: Gaussian | None = None
+        if value is not None:
+            self._message = self._as_message(value)
+
+    def _as_message(self, value: Any) -> Gaussian:
+        if value is None:
+            return self._flat
+        try:
+            arr = np.array(value, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise MessageError(f"Data {self.name!r}: observation is not numeric: {exc}") from None
+        if arr.ndim == 0:
+            arr = arr.reshape(1)
+        if arr.shape != (self._dim,):
+            raise MessageError(
+                f"Data {self.name!r}: observation has shape {np.shape(value)}, expected "
+                f"({self._dim},) for edge {self._interfaces['in'].edge.name!r}"
+            )
+        if not np.isfinite(arr).all():
+            raise MessageError(
+                f"Data {self.name!r}: observation {arr.tolist()} is not finite (NaN or inf); "
+                "push None for a missing observation"
+            )
+        return Gaussian.point(arr, validate=False)
+
+    def _current(self) -> Gaussian | None:
+        return self._message
+
+    def push(self, value: Any) -> None:
+        """Observe ``value`` (``None``: missing, sends the flat message) and propagate."""
+        self._message = self._as_message(value)
+        self.invalidate("in")
+
+
+class Equality(Node):
+    """Equality (branching) node ``delta(x_1 - x_2) ... delta(x_1 - x_n)``, n >= 2.
+
+    ``inputs`` are attached as heads (the edges point into the node), ``outputs`` as tails. The
+    outbound message on each interface is the product of the inbound messages on all others.
+    Interfaces are named ``in0, in1, ...`` and ``out0, out1, ...``.
+    """
+
+    def __init__(self, name: str, inputs: Sequence[Edge], outputs: Sequence[Edge]) -> None:
+        super().__init__(name)
+        edges = [*inputs, *outputs]
+        if len(edges) < 2:
+            raise GraphError(f"Equality {name!r}: needs at least 2 edges, got {len(edges)}")
+        dim = edges[0].dim
+        for i, edge in enumerate(inputs):
+            self.declare_interface(f"in{i}", edge, HEAD, dim)
+        for i, edge in enumerate(outputs):
+            self.declare_interface(f"out{i}", edge, TAIL, dim)
+        for iface in self._interfaces:
+            self.declare_outbound(iface, equality.outbound)
+
+
+class GaussianNode(Node):
+    """``out ~ N(in, cov)``: additive Gaussian noise of covariance ``cov`` ``(d, d)``."""
+
+    def __init__(self, name: str, inp: Edge, out: Edge, cov: Any) -> None:
+        super().__init__(name)
+        self.cov = _covariance(name, "cov", cov, inp)
+        self.declare_interface("in", inp, HEAD)
+        self.declare_interface("out", out, TAIL, inp.dim)
+        self.declare_outbound("out", lambda m: gaussian_node.forward(m, self.cov))
+        self.declare_outbound("in", lambda m: gaussian_node.backward(m, self.cov))
+
+
+class Linear(Node):
+    """``out = A in + b``: deterministic linear map, ``A`` ``(d_out, d_in)``, ``b`` ``(d_out,)``."""
+
+    def __init__(self, name: str, inp: Edge, out: Edge, A: Any, b: Any = None) -> None:
+        super().__init__(name)
+        self.A = _matrix(name, "A", A, out, inp)
+        self.b = _offset(name, b, out)
+        self.declare_interface("in", inp, HEAD)
+        self.declare_interface("out", out, TAIL)
+        self.declare_outbound("out", lambda m: linear.forward(m, self.A, self.b))
+        self.declare_outbound("in", lambda m: linear.backward(m, self.A, self.b))
+
+
+class LinearGaussian(Node):
+    """``out ~ N(A in + b, Q)`` (fused linear map and Gaussian noise).
+
+    ``A`` ``(d_out, d_in)``, ``Q`` ``(d_out, d_out)`` PSD, ``b`` ``(d_out,)`` or None.
+    """
+
+    def __init__(self, name: str, inp: Edge, out: Edge, A: Any, Q: Any, b: Any = None) -> None:
+        super().__init__(name)
+        self.A = _matrix(name, "A", A, out, inp)
+        self.Q = _covariance(name, "Q", Q, out)
+        self.b = _offset(name, b, out)
+        self.declare_interface("in", inp, HEAD)
+        self.declare_interface("out", out, TAIL)
+        self.declare_outbound("out", lambda m: linear_gaussian.forward(m, self.A, self.b, self.Q))
+        self.declare_outbound("in", lambda m: linear_gaussian.backward(m, self.A, self.b, self.Q))
+
+
+class Addition(Node):
+    """``out = in1 + in2`` (all three edges of the same dimension)."""
+
+    def __init__(self, name: str, in1: Edge, in2: Edge, out: Edge) -> None:
+        super().__init__(name)
+        self.declare_interface("in1", in1, HEAD)
+        self.declare_interface("in2", in2, HEAD, in1.dim)
+        self.declare_interface("out", out, TAIL, in1.dim)
+        self.declare_outbound("out", addition.out, depends=("in1", "in2"))
+        self.declare_outbound("in1", addition.in1, depends=("out", "in2"))
+        self.declare_outbound("in2", addition.in2, depends=("out", "in1"))
