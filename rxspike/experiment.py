@@ -281,7 +281,13 @@ def run_episode(
         observation, _ = env.reset(seed=seed)
         controller.reset(observation)
         for k in range(int(steps)):
-            u = float(controller.act())
+            action = np.atleast_1d(np.asarray(controller.act(), dtype=float))
+            if action.size != 1:
+                raise ValueError(
+                    f"run_episode: controller {result.controller!r} returned an action of "
+                    f"shape {action.shape} at step {k + 1}; the Mountain Car takes one control"
+                )
+            u = float(action[0])
             if not np.isfinite(u):
                 raise ValueError(
                     f"run_episode: controller {result.controller!r} returned a non-finite "

@@ -1,0 +1,142 @@
+"""The nonlinear (delta) node ``out = f(in_0, ..., in_{k-1})`` in the reactive engine.
+
+The mathematics lives in :mod:`rxspike.approx` (unscented transform, linearisation, conditioning);
+this module only wires it to streams, ReactiveMP style:
+
+* ``out`` (forward) depends on the forward messages of all inputs: the approximation's joint
+  statistics of (inputs, output) are computed from them, *once*, and kept;
+* ``in_i`` (backward), without an inverse, depends on all input messages (including ``in_i``'s
+  own: the joint is conditioned on the output's backward message, then the input's marginal is
+  divided by its forward message) and on ``out``'s backward message. It reuses the kept joint
+  statistics when the input messages are the same objects that produced them, so ``f`` is
+  evaluated once per wave for the forward and all backward messages (an expensive ``f``, such
+  as a spiking network, runs once per message). The backward messages of all inputs are computed
+  together and kept for the wave;
+* ``in_i`` with ``inverse[i]`` given depends on ``out`` and the other inputs only: the backward
+  message (joint with the other inputs' forward messages) is pushed through the inverse.
+
+Improper messages: a backward message can be improper (negative precision in some direction,
+from the division); it is sent as it is, exactly, unless the approximation was created with
+``project_improper=True``. :attr:`Nonlinear.improper_count` counts them. A flat backward message
+on ``out`` gives flat backward messages to the inputs. An input forward message without a
+moment form (flat or improper) cannot be pushed through ``f``: the rule fails with a
+:class:`~rxspike.errors.RuleError` naming the node, sent through ``on_error``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from rxspike.approx import Unscented
+from rxspike.approx.base import Approximation, JointStatistics
+from rxspike.engine.edge import Edge
+from rxspike.engine.node import HEAD, TAIL, Node
+from rxspike.errors import GraphError
+from rxspike.gaussian import Gaussian
+
+__all__ = ["Nonlinear"]
+
+
+class Nonlinear(Node):
+    """Deterministic nonlinear factor ``delta(out - f(in_0, ..., in_{k-1}))``.
+
+    Args:
+        name: Node name (used in every error message).
+        inputs: Input edges, attached as heads; interfaces ``in0, in1, ...``.
+        out: Output edge, attached as tail; interface ``out``.
+        f: ``f(x_0, ..., x_{k-1}) -> y`` on arrays of shapes ``(d_i,)`` returning ``(out.dim,)``;
+            or, when ``f.batched`` is true (see :func:`rxspike.approx.batched`), on arrays of
+            shapes ``(n, d_i)`` returning ``(n, out.dim)``: all sigma points in one call.
+        method: The approximation, :class:`~rxspike.approx.Unscented` (default, ``alpha = 1``)
+            or :class:`~rxspike.approx.Linearization`.
+        inverse: Optional inverse per input (a sequence with ``None`` for inputs without one):
+            ``inverse[i](y, x_others...) -> x_i`` with the other inputs in interface order.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        inputs: Sequence[Edge],
+        out: Edge,
+        f: Callable[..., np.ndarray],
+        method: Approximation | None = None,
+        inverse: Sequence[Callable[..., np.ndarray] | None] | None = None,
+    ) -> None:
+        super().__init__(name)
+        inputs = list(inputs)
+        if not inputs:
+            raise GraphError(f"Nonlinear {name!r}: needs at least one input edge")
+        if not callable(f):
+            raise GraphError(f"Nonlinear {name!r}: f must be callable, got {type(f).__name__}")
+        if inverse is not None and len(inverse) != len(inputs):
+            raise GraphError(
+                f"Nonlinear {name!r}: {len(inverse)} inverses given for {len(inputs)} inputs"
+            )
+        self.f = f
+        self.method = method if method is not None else Unscented()
+        self.inverse = list(inverse) if inverse is not None else [None] * len(inputs)
+        self.evaluations = 0
+        self.improper_count = 0
+        self._stats: JointStatistics | None = None
+        self._stats_inputs: tuple[Gaussian, ...] = ()
+        self._backward: tuple[Gaussian, ...] = ()
+        self._backward_key: tuple[object, ...] = ()
+
+        names = [f"in{i}" for i in range(len(inputs))]
+        for iface, edge in zip(names, inputs, strict=True):
+            self.declare_interface(iface, edge, HEAD)
+        self.declare_interface("out", out, TAIL)
+        self.declare_outbound("out", self._forward, depends=names)
+        for i, iface in enumerate(names):
+            if self.inverse[i] is None:
+                self.declare_outbound(iface, self._backward_rule(i), depends=[*names, "out"])
+            else:
+                others = [n for n in names if n != iface]
+                self.declare_outbound(iface, self._inverse_rule(i), depends=["out", *others])
+
+    def _statistics(self, messages: tuple[Gaussian, ...]) -> JointStatistics:
+        cached = self._stats_inputs
+        if self._stats is not None and len(cached) == len(messages):
+            if all(a is b for a, b in zip(cached, messages, strict=True)):
+                return self._stats
+        stats = self.method.evaluate(self.f, messages)
+        self.evaluations += 1
+        self._stats, self._stats_inputs = stats, messages
+        return stats
+
+    def _forward(self, *messages: Gaussian) -> Gaussian:
+        stats = self._statistics(messages)
+        return self.method.forward_message(stats)
+
+    def _backward_rule(self, index: int) -> Callable[..., Gaussian]:
+        def rule(*messages: Gaussian) -> Gaussian:
+            *inputs, out_backward = messages
+            stats = self._statistics(tuple(inputs))
+            key = (stats, out_backward)
+            if len(self._backward_key) != 2 or any(
+                a is not b for a, b in zip(self._backward_key, key, strict=True)
+            ):
+                if out_backward.is_flat:
+                    self._backward = tuple(Gaussian.flat(m.dim) for m in inputs)
+                else:
+                    before = self.method.improper_count
+                    self._backward = self.method.backward_message_list(stats, out_backward)
+                    self.improper_count += self.method.improper_count - before
+                self._backward_key = key
+            return self._backward[index]
+
+        return rule
+
+    def _inverse_rule(self, index: int) -> Callable[..., Gaussian]:
+        inverse = self.inverse[index]
+        assert inverse is not None
+
+        def rule(out_backward: Gaussian, *others: Gaussian) -> Gaussian:
+            dim = self._interfaces[f"in{index}"].edge.dim
+            if out_backward.is_flat:
+                return Gaussian.flat(dim)
+            return self.method.inverse_message(inverse, out_backward, others)
+
+        return rule
