@@ -14,6 +14,8 @@ Per horizon step ``k = 1..T`` (names ``k`` in the graph)::
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from rxspike.agent.model import GoalSchedule, StateSpaceModel
 from rxspike.agent.slices import add_observation, add_transition
 from rxspike.approx.base import Approximation
@@ -84,17 +86,22 @@ class PlanningGraph:
             self._controls.append(control.marginal)
             self._states.append(s_k.marginal)
             state = following
+        self.error: Exception | None = None
         for k, stream in enumerate(self._controls):
-            stream.subscribe(self._setter(self.latest_controls, k))
+            stream.subscribe(self._setter(self.latest_controls, k), self._failed)
         for k, stream in enumerate(self._states):
-            stream.subscribe(self._setter(self.latest_states, k))
+            stream.subscribe(self._setter(self.latest_states, k), self._failed)
 
     @staticmethod
-    def _setter(target: list[Gaussian | None], k: int):  # noqa: ANN205 - tiny closure
+    def _setter(target: list[Gaussian | None], k: int) -> Callable[[Gaussian], None]:
         def set_value(message: Gaussian) -> None:
             target[k] = message
 
         return set_value
+
+    def _failed(self, error: Exception) -> None:
+        if self.error is None:
+            self.error = error
 
     @property
     def evaluations(self) -> int:
@@ -105,12 +112,17 @@ class PlanningGraph:
         """Plan from the state belief ``p(s_t | y_1:t)`` at time ``t``.
 
         Returns the control posteriors ``q(u_{t+1}), ..., q(u_{t+T})`` (one wave of the graph).
+        A rule that failed in the graph (it reached the marginal streams through ``on_error``)
+        is raised here, a :class:`~rxspike.errors.RuleError` naming the node; the graph is then
+        unusable (its streams have terminated) and the agent must be rebuilt.
         """
         variances = self.goal.variances(t, self.horizon)
         with self.graph.batch():
             self.state_prior.push(belief)
             for node, variance in zip(self.goals, variances, strict=True):
                 node.push(self.goal.message(float(variance)))
+        if self.error is not None:
+            raise self.error
         missing = [k + 1 for k, q in enumerate(self.latest_controls) if q is None]
         if missing:
             raise GraphError(f"PlanningGraph: no control posterior for steps {missing}")

@@ -39,15 +39,24 @@ class StateFilter:
         y = add_observation(g, "y", state, model, method)
         self.data = g.add(Data("y.data", y))
         self._posterior: Gaussian | None = None
-        state.marginal.subscribe(self._set)
+        self.error: Exception | None = None
+        state.marginal.subscribe(self._set, self._failed)
 
     def _set(self, message: Gaussian) -> None:
         self._posterior = message
 
-    def update(self, belief: Gaussian, action: np.ndarray, observation: np.ndarray | None) -> Gaussian:
+    def _failed(self, error: Exception) -> None:
+        if self.error is None:
+            self.error = error
+
+    def update(
+        self, belief: Gaussian, action: np.ndarray, observation: np.ndarray | None
+    ) -> Gaussian:
         """One step: predict ``belief`` through the transition under ``action`` (shape
         ``(du,)``), then condition on ``observation`` (``(dy,)``; ``None``: missing, predict
-        only). Returns the posterior ``p(s_t | y_1:t)``."""
+        only). Returns the posterior ``p(s_t | y_1:t)``.
+
+        A rule that failed in the graph is raised here (a RuleError naming the node)."""
         action = np.atleast_1d(np.asarray(action, dtype=float))
         if action.shape != (self.model.control_dim,) or not np.isfinite(action).all():
             raise GraphError(
@@ -59,6 +68,8 @@ class StateFilter:
             self.prior.push(belief)
             self.control.push(Gaussian.point(action))
             self.data.push(observation)
+        if self.error is not None:
+            raise self.error
         if self._posterior is None:
             raise GraphError("StateFilter: the wave produced no posterior")
         return self._posterior

@@ -1,0 +1,238 @@
+"""The active-inference agent: its messages against an independent numpy oracle, and the
+paper's Mountain Car experiment (acceptance runs of issue 6)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import rxspike  # noqa: F401  (registers the environment)
+from rxspike.agent import (
+    ActiveInferenceAgent,
+    GoalSchedule,
+    StateSpaceModel,
+    mountain_car_agent,
+)
+from rxspike.envs import ENV_ID
+from rxspike.experiment import NaiveController, run_episode
+from rxspike.gaussian import Gaussian
+
+
+# --- an independent oracle: textbook UT + Gaussian BP along the planning chain -----------------
+def _physics(z: np.ndarray) -> np.ndarray:
+    """The paper's g on rows (x, v, u), written out here independently of rxspike."""
+    x, v, u = z[:, 0], z[:, 1], z[:, 2]
+    q = 1 + 5 * x**2
+    fg = np.where(x < 0, -0.05 * (2 * x + 1), -0.05 * (q**-0.5 + x**2 * q**-1.5 + x**4 / 16))
+    v2 = v + fg - 0.1 * v + 0.04 * np.tanh(u)
+    return np.stack([x + v2, v2], axis=1)
+
+
+def _ut(m: np.ndarray, V: np.ndarray, f) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """alpha = 1, beta = 2, kappa = 0: points m +- sqrt(d) L, weights 0 (centre) and 1/(2d)."""
+    d = m.size
+    s = np.sqrt(np.diag(V))
+    s[s == 0] = 1.0
+    L = np.linalg.cholesky(V / np.outer(s, s) + 1e-300 * np.eye(d)) * s[:, None] * np.sqrt(d)
+    pts = np.vstack([m, m + L.T, m - L.T])
+    wm = np.r_[0.0, np.full(2 * d, 1 / (2 * d))]
+    wc = wm.copy()
+    wc[0] += 2.0
+    Y = f(pts)
+    my = wm @ Y
+    Vy = (wc * (Y - my).T) @ (Y - my)
+    C = (wc * (pts - m).T) @ (Y - my)
+    return my, Vy, C
+
+
+def _oracle_plan(m0, V0, t, T, goal, Q=1e-4, R=1e-4):
+    """q(u_1..T) by one forward and one backward sweep (exact BP on the chain, UT at g)."""
+    gm = np.array([goal, 0.0])
+    variances = [1e-8 if t + k >= T else 1e8 for k in range(1, T + 1)]
+    fw, ms, Vs = [], m0, V0
+    for k in range(T):
+        mz, Vz = np.r_[ms, 0.0], np.zeros((3, 3))
+        Vz[:2, :2], Vz[2, 2] = Vs, 1e12
+        my, Vy, C = _ut(mz, Vz, _physics)
+        fw.append((mz, Vz, my, Vy, C))
+        Vf, Vg = Vy + Q * np.eye(2), (variances[k] + R) * np.eye(2)
+        K = Vf @ np.linalg.inv(Vf + Vg)
+        ms, Vs = my + K @ (gm - my), Vf - K @ Vf
+    controls = [None] * T
+    mb, Vb = gm, (variances[-1] + R) * np.eye(2)
+    for k in range(T - 1, -1, -1):
+        mz, Vz, my, Vy, C = fw[k]
+        K = C @ np.linalg.inv(Vy + Vb + Q * np.eye(2))
+        mzp, Vzp = mz + K @ (mb - my), Vz - K @ C.T
+        controls[k] = (mzp[2], Vzp[2, 2])
+        if k == 0:
+            break
+        Wm, Wf = np.linalg.inv(Vzp[:2, :2]), np.linalg.inv(Vz[:2, :2])
+        Wg = np.eye(2) / (variances[k - 1] + R)
+        W = Wm - Wf + Wg
+        Vb = np.linalg.inv(W)
+        mb = Vb @ (Wm @ mzp[:2] - Wf @ mz[:2] + Wg @ gm)
+    return controls
+
+
+@pytest.mark.parametrize(
+    ("mean", "var", "t"),
+    [((-0.5, 0.0), 1e-12, 0), ((-0.9, -0.02), 5e-5, 7), ((0.2, 0.03), 5e-5, 15)],
+)
+def test_planning_graph_matches_numpy_oracle(mean, var, t):
+    agent = mountain_car_agent("reference", horizon=20, goal=0.5)
+    agent.reset()
+    agent.belief = Gaussian(np.array(mean), var * np.eye(2))
+    agent.t = t
+    controls = agent.plan()
+    oracle = _oracle_plan(np.array(mean), var * np.eye(2), t, 20, 0.5)
+    # the first control is what the agent executes: the oracle's UT and BP are exact algebra
+    m1, v1 = oracle[0]
+    assert controls[0].mean[0] == pytest.approx(m1, rel=1e-6)
+    assert controls[0].cov[0, 0] == pytest.approx(v1, rel=1e-6)
+    for q, (m, v) in zip(controls[1:], oracle[1:], strict=True):
+        assert q.mean[0] == pytest.approx(m, rel=1e-5, abs=1e-3 * np.sqrt(v))
+
+
+def test_state_filter_matches_numpy_ukf_step():
+    agent = mountain_car_agent("reference")
+    agent.reset()
+    belief = Gaussian(np.array([-0.4, 0.01]), np.array([[2e-4, 5e-5], [5e-5, 1e-4]]))
+    u, y = 0.7, np.array([-0.38, 0.015])
+    post = agent.filter.update(belief, np.array([u]), y)
+    mz, Vz = np.r_[belief.mean, u], np.zeros((3, 3))
+    Vz[:2, :2] = belief.cov
+    my, Vy, _ = _ut(mz, Vz, _physics)
+    P = Vy + 1e-4 * np.eye(2)
+    K = P @ np.linalg.inv(P + 1e-4 * np.eye(2))
+    np.testing.assert_allclose(post.mean, my + K @ (y - my), rtol=1e-9)
+    np.testing.assert_allclose(post.cov, P - K @ P, rtol=1e-8)
+
+
+def test_planning_graph_is_built_once_and_evaluates_g_once_per_slice():
+    agent = mountain_car_agent("reference", horizon=10)
+    agent.reset()
+    graph = agent.planner.graph
+    action = agent.act()
+    assert agent.planner.evaluations == 10  # forward and backward share the evaluations
+    agent.act()  # the same belief again: every message is unchanged, nothing is recomputed
+    assert agent.planner.evaluations == 10
+    agent.observe(action, np.array([-0.49, 0.01]))
+    agent.act()
+    assert agent.planner.graph is graph
+    assert agent.planner.evaluations == 20
+
+
+def _episode(controller, steps=100, seed=0, **env_kwargs):
+    env = gym.make(ENV_ID, goal=0.5, max_episode_steps=steps, **env_kwargs)
+    result = run_episode(env, controller, steps, progress=False, seed=seed)
+    env.close()
+    return result
+
+
+def _swings_left_first(result, below=-0.9):
+    x = np.array(result.positions)
+    first = result.first_step_at["0.4"]
+    return x[: first - 1].min() <= below
+
+
+@pytest.fixture(scope="module")
+def reference_run():
+    return _episode(mountain_car_agent("reference", horizon=20, goal=0.5))
+
+
+def test_reference_agent_solves_mountain_car(reference_run):
+    r = reference_run
+    assert r.first_step_at["0.4"] is not None and r.first_step_at["0.4"] <= 22
+    assert r.first_step_at["0.5"] is not None and r.first_step_at["0.5"] <= 24
+    assert _swings_left_first(r)
+    assert max(abs(f) for f in r.forces) <= 0.04
+
+
+def test_spiking_agent_matches_reference(reference_run):
+    r = _episode(mountain_car_agent("spiking", horizon=20, goal=0.5, seed=0))
+    for key in ("0.4", "0.5"):
+        assert r.first_step_at[key] is not None
+        assert abs(r.first_step_at[key] - reference_run.first_step_at[key]) <= 3
+    assert _swings_left_first(r)
+    assert max(abs(f) for f in r.forces) <= 0.04
+
+
+def test_naive_policy_never_reaches_goal():
+    r = _episode(NaiveController())
+    assert r.max_position < 0.3
+
+
+def test_force_rule_reaches_and_holds_goal():
+    r = _episode(mountain_car_agent("reference", action_rule="force"))
+    assert r.first_step_at["0.5"] is not None and r.first_step_at["0.5"] <= 26
+    assert 0.45 <= r.positions[-1] <= 0.60
+
+
+@pytest.mark.parametrize("kind", ["reference", "spiking"])
+def test_long_horizon_reaches_goal(kind):
+    r = _episode(mountain_car_agent(kind, horizon=50))
+    assert r.first_step_at["0.5"] is not None and r.first_step_at["0.5"] <= 53
+
+
+@pytest.mark.parametrize("kind", ["reference", "spiking"])
+def test_noisy_observations_all_seeds_reach_goal(kind):
+    agent = mountain_car_agent(kind, seed=0)
+    for seed in range(10):
+        r = _episode(agent, obs_noise=1e-4, seed=seed)
+        assert r.first_step_at["0.4"] is not None, f"seed {seed}"
+
+
+def test_same_seed_same_actions():
+    a = _episode(mountain_car_agent("spiking", seed=3), steps=15)
+    b = _episode(mountain_car_agent("spiking", seed=3), steps=15)
+    assert a.actions == b.actions
+
+
+# --- the agent is generic: another gymnasium control task, the user's own model ----------------
+class _PointMass(gym.Env):
+    """A user's environment (not rxspike's): a damped point mass with a bounded thruster."""
+
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float64)
+    action_space = gym.spaces.Box(-np.inf, np.inf, (1,), np.float64)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.s = np.array([0.0, 0.0])
+        return self.s.copy(), {}
+
+    def step(self, action):
+        x, v = self.s
+        v = 0.9 * v + 0.05 * np.tanh(float(action[0]))
+        self.s = np.array([x + v, v])
+        return self.s.copy(), -abs(self.s[0] - 1.0), False, False, {}
+
+
+def _point_mass(s, u):
+    v = 0.9 * s[1] + 0.05 * np.tanh(u[0])
+    return np.array([s[0] + v, v])
+
+
+def test_agent_drives_a_user_defined_gymnasium_task():
+    model = StateSpaceModel(
+        _point_mass, state_dim=2, control_dim=1, transition_noise=1e-6, observation_noise=1e-6
+    )
+    agent = ActiveInferenceAgent(
+        model,
+        GoalSchedule(mean=[1.0, 0.0], far_variance=1e4, near_variance=1e-2, deadline=15),
+        initial_belief=Gaussian([0.0, 0.0], 1e-8 * np.eye(2)),
+        horizon=10,
+        control_prior=Gaussian([0.0], [[4.0]]),
+    )
+    env = _PointMass()
+    obs, _ = env.reset(seed=0)
+    agent.reset(obs)
+    positions = []
+    for _ in range(40):
+        action = agent.act()
+        obs, *_ = env.step(action)
+        agent.observe(action, obs)
+        positions.append(obs[0])
+    assert np.all(np.abs(np.array(positions[-10:]) - 1.0) < 0.03)
+    assert abs(obs[1]) < 0.02
