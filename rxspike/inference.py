@@ -1,6 +1,6 @@
-"""Linear-Gaussian state-space inference on factor graphs: a streaming filter slice and a chain.
+"""State-space inference on factor graphs: streaming filter slices and a linear chain.
 
-Model (shapes: state ``d``, observation ``k``)::
+Linear-Gaussian model (shapes: state ``d``, observation ``k``)::
 
     x_0 ~ prior
     x_t ~ N(A x_{t-1}, Q)      t = 1..N     A (d, d), Q (d, d)
@@ -13,21 +13,37 @@ of ``x``: the Kalman filter. :func:`build_chain` builds the whole ``N``-slice ch
 equality node per slice) and :func:`smooth` runs one wave on it: the sum-product messages of a
 chain are the forward (filter) and backward (information filter) passes, so the marginals are
 the RTS-smoothed posteriors, in O(N).
+
+:class:`NonlinearFilterSlice` is the same streaming slice for a nonlinear model
+``x_t ~ N(f(x_{t-1}[, u_t]), Q)``, ``y_t ~ N(h(x_t), R)`` (or ``N(C x_t, R)``), with
+:class:`~rxspike.engine.nonlinear_node.Nonlinear` nodes: with the unscented transform it is the
+(additive-noise) unscented Kalman filter, with linearisation the extended Kalman filter.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from rxspike.engine import Data, Edge, Equality, FactorGraph, LinearGaussian, Prior
+from rxspike.approx.base import Approximation
+from rxspike.engine import (
+    Data,
+    Edge,
+    Equality,
+    FactorGraph,
+    GaussianNode,
+    LinearGaussian,
+    Prior,
+)
+from rxspike.engine.nonlinear_node import Nonlinear
 from rxspike.errors import GraphError, MessageError
 from rxspike.gaussian import Gaussian
+from rxspike.linalg import as_covariance, as_matrix
 
-__all__ = ["Chain", "FilterSlice", "build_chain", "smooth"]
+__all__ = ["Chain", "FilterSlice", "NonlinearFilterSlice", "build_chain", "smooth"]
 
 
 def _model(A: Any, Q: Any, C: Any, R: Any, prior: Gaussian) -> tuple[np.ndarray, ...]:
@@ -43,7 +59,41 @@ def _model(A: Any, Q: Any, C: Any, R: Any, prior: Gaussian) -> tuple[np.ndarray,
     return A, Q, C, R
 
 
-class FilterSlice:
+class _StreamingSlice:
+    """Common part of the filter slices: read the marginal of ``state`` after each wave."""
+
+    graph: FactorGraph
+    state: Edge
+    posterior: Gaussian
+
+    def _watch(self, state: Edge, prior: Gaussian) -> None:
+        self.state = state
+        self.posterior = prior
+        self._error: Exception | None = None
+        self._latest: Gaussian | None = None
+        self._subscription = state.marginal.subscribe(self._on_marginal, self._on_error)
+
+    def _on_marginal(self, marginal: Gaussian) -> None:
+        self._latest = marginal
+
+    def _on_error(self, error: Exception) -> None:
+        self._error = error
+
+    def _read(self) -> Gaussian:
+        if self._error is not None:
+            raise self._error
+        if self._latest is None:
+            raise GraphError(f"filter slice: the marginal of {self.state.name!r} was not computed")
+        self.posterior = self._latest
+        return self._latest
+
+    def dispose(self) -> None:
+        """Release the slice's graph."""
+        self._subscription.dispose()
+        self.graph.dispose()
+
+
+class FilterSlice(_StreamingSlice):
     """One time slice of the state-space model, reused for every observation (Kalman filter).
 
     Args:
@@ -70,17 +120,7 @@ class FilterSlice:
         g.add(LinearGaussian("transition", x_prev, x, A, Q))
         g.add(LinearGaussian("observation", x, y, C, R))
         self.data_node = g.add(Data("data", y))
-        self.state: Edge = x
-        self.posterior = prior
-        self._error: Exception | None = None
-        self._latest: Gaussian | None = None
-        self._subscription = x.marginal.subscribe(self._on_marginal, self._on_error)
-
-    def _on_marginal(self, marginal: Gaussian) -> None:
-        self._latest = marginal
-
-    def _on_error(self, error: Exception) -> None:
-        self._error = error
+        self._watch(x, prior)
 
     def step(self, observation: Any) -> Gaussian:
         """Condition on ``observation`` (``(k,)``, or None = missing) and return the posterior.
@@ -90,17 +130,122 @@ class FilterSlice:
         with self.graph.batch():
             self.prior_node.push(self.posterior)
             self.data_node.push(observation)
-        if self._error is not None:
-            raise self._error
-        if self._latest is None:
-            raise GraphError("filter slice: the marginal of 'x' was not computed")
-        self.posterior = self._latest
-        return self._latest
+        return self._read()
 
-    def dispose(self) -> None:
-        """Release the slice's graph."""
-        self._subscription.dispose()
-        self.graph.dispose()
+
+class NonlinearFilterSlice(_StreamingSlice):
+    """One time slice of a nonlinear state-space model, reused for every observation.
+
+    Model (state ``d``, control ``c``, observation ``k``)::
+
+        x_t ~ N(f(x_{t-1}, u_t), Q)     (``f(x_{t-1})`` without controls)
+        y_t ~ N(h(x_t), R)   or   y_t ~ N(C x_t, R)
+
+    Graph: ``Prior -> x_prev -> Nonlinear(f) [<- u <- Prior] -> fx -> GaussianNode(Q) -> x``, then
+    ``x -> Nonlinear(h) -> hx -> GaussianNode(R) -> y -> Data`` for a callable ``h``, or
+    ``x -> LinearGaussian(C, R) -> y -> Data`` for a matrix ``C``. Each :meth:`step` is one batch
+    wave: the transition node evaluates ``f`` once (forward message only), the observation node
+    evaluates ``h`` once (forward statistics reused for the backward message to ``x``), and the
+    marginal of ``x`` is the filtered posterior. With :class:`~rxspike.approx.Unscented` this is
+    the unscented Kalman filter with additive noise (sigma points of the joint ``(x_{t-1}, u_t)``
+    for the prediction, of the predicted ``x_t`` for the update).
+
+    Args:
+        f: Transition ``f(x)`` or ``f(x, u)`` (calling protocol of :mod:`rxspike.approx.base`;
+            batched if ``f.batched``), returning ``(d,)``.
+        Q: Transition noise covariance ``(d, d)`` (PSD; may be singular).
+        observation: A callable ``h(x) -> (k,)`` or a matrix ``C`` ``(k, d)``.
+        R: Observation noise covariance ``(k, k)``.
+        prior: Belief about ``x_0`` (a Gaussian with a moment form, dimension ``d``).
+        method: The approximation (default ``Unscented()``: ``alpha=1, beta=2, kappa=0``),
+            shared by the transition and observation nodes.
+        control_dim: ``c`` if ``f`` takes a control, else None.
+        graph: Optional graph to build in (default: a new ``FactorGraph(suppress=False)``).
+
+    Attributes:
+        graph, prior_node, control_node, data_node: The graph and its sources (``control_node``
+            is None without controls).
+        transition, observation: The nonlinear nodes (``observation`` is None for a matrix
+            ``C``); their ``evaluations`` count the calls of ``f`` and ``h``.
+        state: Edge ``x`` whose marginal is the filtered posterior.
+        posterior: The latest filtered posterior (``prior`` before the first step).
+
+    An improper message in the slice (possible only with negative unscented weights) is passed on
+    exactly, as the :class:`~rxspike.engine.nonlinear_node.Nonlinear` node does; a posterior
+    without a moment form then makes the next step fail with a RuleError naming the node.
+    """
+
+    def __init__(
+        self,
+        f: Callable[..., np.ndarray],
+        Q: Any,
+        observation: Callable[..., np.ndarray] | Any,
+        R: Any,
+        prior: Gaussian,
+        *,
+        method: Approximation | None = None,
+        control_dim: int | None = None,
+        graph: FactorGraph | None = None,
+    ) -> None:
+        if not isinstance(prior, Gaussian):
+            raise MessageError(f"prior must be a Gaussian, got {type(prior).__name__}")
+        d = prior.dim
+        Q = as_covariance(Q, "Q", dim=d)
+        R = as_covariance(R, "R")
+        k = R.shape[0]
+        g = FactorGraph(suppress=False) if graph is None else graph
+        self.graph = g
+        x_prev, fx, x = g.edge("x_prev", d), g.edge("fx", d), g.edge("x", d)
+        inputs = [x_prev]
+        self.prior_node = g.add(Prior("prior", x_prev))
+        self.control_node: Prior | None = None
+        if control_dim is not None:
+            if int(control_dim) < 1:
+                raise GraphError(f"control_dim must be >= 1, got {control_dim!r}")
+            u = g.edge("u", int(control_dim))
+            inputs.append(u)
+            self.control_node = g.add(Prior("control", u))
+        self.transition = g.add(Nonlinear("transition", inputs, fx, f, method))
+        g.add(GaussianNode("process_noise", fx, x, Q))
+        y = g.edge("y", k)
+        self.observation: Nonlinear | None = None
+        if callable(observation):
+            hx = g.edge("hx", k)
+            self.observation = g.add(
+                Nonlinear("observation", [x], hx, observation, self.transition.method)
+            )
+            g.add(GaussianNode("observation_noise", hx, y, R))
+        else:
+            C = as_matrix(observation, "C", shape=(k, d))
+            g.add(LinearGaussian("observation", x, y, C, R))
+        self.data_node = g.add(Data("data", y))
+        self._watch(x, prior)
+
+    def step(self, observation: Any, control: Gaussian | Any = None) -> Gaussian:
+        """Condition on ``observation`` (``(k,)``, or None = missing) and return the posterior.
+
+        ``control`` (required with ``control_dim``) is ``u_t``: an array ``(c,)`` (known, a point
+        mass) or a Gaussian (uncertain). Raises MessageError for bad data or a missing control,
+        or the RuleError that reached the marginal (e.g. a failing ``f``, naming the node).
+        """
+        if self.control_node is not None:
+            if control is None:
+                raise MessageError("nonlinear filter: f takes a control, but none was given")
+            if not isinstance(control, Gaussian):
+                control = Gaussian.point(control)
+            if control.dim != self.control_node.interfaces["out"].edge.dim:
+                raise MessageError(
+                    f"nonlinear filter: control has dimension {control.dim}, edge 'u' has "
+                    f"dimension {self.control_node.interfaces['out'].edge.dim}"
+                )
+        elif control is not None:
+            raise MessageError("nonlinear filter: a control was given, but f takes none")
+        with self.graph.batch():
+            self.prior_node.push(self.posterior)
+            if self.control_node is not None:
+                self.control_node.push(control)
+            self.data_node.push(observation)
+        return self._read()
 
 
 @dataclass

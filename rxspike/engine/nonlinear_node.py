@@ -8,19 +8,25 @@ this module only wires it to streams, ReactiveMP style:
 * ``in_i`` (backward), without an inverse, depends on all input messages (including ``in_i``'s
   own: the joint is conditioned on the output's backward message, then the input's marginal is
   divided by its forward message) and on ``out``'s backward message. It reuses the kept joint
-  statistics when the input messages are the same objects that produced them, so ``f`` is
+  statistics while the input messages are the same objects that produced them, so ``f`` is
   evaluated once per wave for the forward and all backward messages (an expensive ``f``, such
-  as a spiking network, runs once per message). The backward messages of all inputs are computed
-  together and kept for the wave;
-* ``in_i`` with ``inverse[i]`` given depends on ``out`` and the other inputs only: the backward
-  message (joint with the other inputs' forward messages) is pushed through the inverse.
+  as a spiking network, runs once per message), and not at all in a wave where only ``out``'s
+  backward message changed. The backward messages of all inputs are computed together and kept;
+* ``in_i`` with ``inverse[i]`` given depends on ``out`` and the other inputs only (not on its own
+  forward message, which may then be flat): the output's backward message, jointly with the
+  other inputs' forward messages, is pushed through the inverse (RxInfer's ``inverse=``).
 
 Improper messages: a backward message can be improper (negative precision in some direction,
 from the division); it is sent as it is, exactly, unless the approximation was created with
 ``project_improper=True``. :attr:`Nonlinear.improper_count` counts them. A flat backward message
-on ``out`` gives flat backward messages to the inputs. An input forward message without a
-moment form (flat or improper) cannot be pushed through ``f``: the rule fails with a
-:class:`~rxspike.errors.RuleError` naming the node, sent through ``on_error``.
+on ``out`` gives flat backward messages to the inputs (without evaluating ``f``).
+
+Errors: ``f`` (or an inverse) that raises, returns NaN/inf, or returns a shape other than the
+output edge's dimension, and an input forward message without a moment form (flat or improper:
+it cannot be pushed through ``f``), make the rule fail; the engine sends a
+:class:`~rxspike.errors.RuleError` naming the node and the edge through ``on_error`` of the
+outbound streams, with the :class:`~rxspike.errors.MessageError` of :mod:`rxspike.approx` as
+its ``__cause__``. A failing evaluation is also kept, so a bad ``f`` is called once per wave.
 """
 
 from __future__ import annotations
@@ -30,10 +36,10 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from rxspike.approx import Unscented
-from rxspike.approx.base import Approximation, JointStatistics
+from rxspike.approx.base import Approximation, JointStatistics, function_name
 from rxspike.engine.edge import Edge
 from rxspike.engine.node import HEAD, TAIL, Node
-from rxspike.errors import GraphError
+from rxspike.errors import GraphError, MessageError
 from rxspike.gaussian import Gaussian
 
 __all__ = ["Nonlinear"]
@@ -52,7 +58,13 @@ class Nonlinear(Node):
         method: The approximation, :class:`~rxspike.approx.Unscented` (default, ``alpha = 1``)
             or :class:`~rxspike.approx.Linearization`.
         inverse: Optional inverse per input (a sequence with ``None`` for inputs without one):
-            ``inverse[i](y, x_others...) -> x_i`` with the other inputs in interface order.
+            ``inverse[i](y, x_others...) -> x_i`` with the other inputs in interface order,
+            same calling protocol as ``f``.
+
+    Attributes:
+        evaluations: Number of evaluations of the approximation on ``f`` (one evaluation is one
+            call of a batched ``f``, or ``2d + 1`` calls of a per-point ``f`` for the UT).
+        improper_count: Number of improper backward messages this node has produced.
     """
 
     def __init__(
@@ -70,17 +82,29 @@ class Nonlinear(Node):
             raise GraphError(f"Nonlinear {name!r}: needs at least one input edge")
         if not callable(f):
             raise GraphError(f"Nonlinear {name!r}: f must be callable, got {type(f).__name__}")
+        if method is not None and not isinstance(method, Approximation):
+            raise GraphError(
+                f"Nonlinear {name!r}: method must be an rxspike.approx.Approximation "
+                f"(Unscented or Linearization), got {type(method).__name__}"
+            )
         if inverse is not None and len(inverse) != len(inputs):
             raise GraphError(
                 f"Nonlinear {name!r}: {len(inverse)} inverses given for {len(inputs)} inputs"
             )
+        for i, inv in enumerate(inverse or ()):
+            if inv is not None and not callable(inv):
+                raise GraphError(f"Nonlinear {name!r}: inverse[{i}] must be callable or None")
         self.f = f
         self.method = method if method is not None else Unscented()
         self.inverse = list(inverse) if inverse is not None else [None] * len(inputs)
         self.evaluations = 0
         self.improper_count = 0
-        self._stats: JointStatistics | None = None
+        self._dims = [edge.dim for edge in inputs]
+        self._out_dim = out.dim
+        # latest evaluation: the input messages it was made from, and its result or failure
         self._stats_inputs: tuple[Gaussian, ...] = ()
+        self._stats: JointStatistics | None = None
+        self._stats_error: Exception | None = None
         self._backward: tuple[Gaussian, ...] = ()
         self._backward_key: tuple[object, ...] = ()
 
@@ -97,14 +121,29 @@ class Nonlinear(Node):
                 self.declare_outbound(iface, self._inverse_rule(i), depends=["out", *others])
 
     def _statistics(self, messages: tuple[Gaussian, ...]) -> JointStatistics:
+        """Joint statistics for these input messages; ``f`` is evaluated only for new ones."""
         cached = self._stats_inputs
-        if self._stats is not None and len(cached) == len(messages):
-            if all(a is b for a, b in zip(cached, messages, strict=True)):
-                return self._stats
-        stats = self.method.evaluate(self.f, messages)
-        self.evaluations += 1
-        self._stats, self._stats_inputs = stats, messages
-        return stats
+        if len(cached) != len(messages) or any(
+            a is not b for a, b in zip(cached, messages, strict=True)
+        ):
+            self._stats, self._stats_error = None, None
+            self._stats_inputs = messages
+            self.evaluations += 1
+            try:
+                stats = self.method.evaluate(self.f, messages)
+                if stats.dim_out != self._out_dim:
+                    raise MessageError(
+                        f"function {function_name(self.f)!r} returned outputs of dimension "
+                        f"{stats.dim_out}, but the output edge has dimension {self._out_dim}"
+                    )
+            except Exception as exc:
+                self._stats_error = exc
+            else:
+                self._stats = stats
+        if self._stats_error is not None:
+            raise self._stats_error
+        assert self._stats is not None
+        return self._stats
 
     def _forward(self, *messages: Gaussian) -> Gaussian:
         stats = self._statistics(messages)
@@ -113,17 +152,16 @@ class Nonlinear(Node):
     def _backward_rule(self, index: int) -> Callable[..., Gaussian]:
         def rule(*messages: Gaussian) -> Gaussian:
             *inputs, out_backward = messages
+            if out_backward.is_flat:
+                return Gaussian.flat(self._dims[index])
             stats = self._statistics(tuple(inputs))
             key = (stats, out_backward)
             if len(self._backward_key) != 2 or any(
                 a is not b for a, b in zip(self._backward_key, key, strict=True)
             ):
-                if out_backward.is_flat:
-                    self._backward = tuple(Gaussian.flat(m.dim) for m in inputs)
-                else:
-                    before = self.method.improper_count
-                    self._backward = self.method.backward_message_list(stats, out_backward)
-                    self.improper_count += self.method.improper_count - before
+                before = self.method.improper_count
+                self._backward = self.method.backward_message_list(stats, out_backward)
+                self.improper_count += self.method.improper_count - before
                 self._backward_key = key
             return self._backward[index]
 
@@ -132,11 +170,17 @@ class Nonlinear(Node):
     def _inverse_rule(self, index: int) -> Callable[..., Gaussian]:
         inverse = self.inverse[index]
         assert inverse is not None
+        dim = self._dims[index]
 
         def rule(out_backward: Gaussian, *others: Gaussian) -> Gaussian:
-            dim = self._interfaces[f"in{index}"].edge.dim
             if out_backward.is_flat:
                 return Gaussian.flat(dim)
-            return self.method.inverse_message(inverse, out_backward, others)
+            message = self.method.inverse_message(inverse, out_backward, others)
+            if message.dim != dim:
+                raise MessageError(
+                    f"inverse {function_name(inverse)!r} returned outputs of dimension "
+                    f"{message.dim}, but input edge in{index} has dimension {dim}"
+                )
+            return message
 
         return rule
