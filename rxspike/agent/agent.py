@@ -75,6 +75,7 @@ class ActiveInferenceAgent:
         self.t = 0
         self.belief: Gaussian | None = initial_belief
         self.controls: list[Gaussian] = []
+        self.tracer: object | None = None
 
     def reset(self, observation: np.ndarray | None = None) -> None:
         """Start an episode at ``t = 0`` from ``initial_belief`` (or from ``observation``)."""
@@ -97,6 +98,8 @@ class ActiveInferenceAgent:
         """Control posteriors ``q(u_{t+1}), ..., q(u_{t+T})`` from the current belief."""
         if self.belief is None:
             raise GraphError("ActiveInferenceAgent: call reset() before planning")
+        if self.tracer is not None:
+            self.tracer.step = self.t
         self.controls = self.planner.plan(self.belief, self.t)
         return self.controls
 
@@ -113,6 +116,16 @@ class ActiveInferenceAgent:
             raise GraphError("ActiveInferenceAgent: call reset() before observe()")
         self.belief = self.filter.update(self.belief, np.atleast_1d(action), observation)
         self.t += 1
+
+    def set_tracer(self, tracer: object | None) -> None:
+        """Record every message of both graphs and every spike of a spiking transition into
+        ``tracer`` (a :class:`rxspike.tracing.Tracer`; None: stop). Events are stamped with
+        the agent's step ``t``."""
+        self.tracer = tracer
+        for target in (self.planner.graph, self.filter.graph, self.model.transition):
+            setter = getattr(target, "set_tracer", None)
+            if callable(setter):
+                setter(tracer)
 
     def planned_positions(self) -> np.ndarray | None:
         """Means of the first state component over the last plan (for drawing), or None."""

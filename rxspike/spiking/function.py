@@ -48,6 +48,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -235,6 +236,7 @@ class SpikingFunction:
     backend: str = "auto"
     voltage_rng: np.random.Generator | None = None
     name: str = "spiking function"
+    tracer: Any = field(default=None, compare=False, repr=False)
 
     batched = True
     """Calling protocol flag of :mod:`rxspike.approx.base`: one call evaluates all points."""
@@ -325,6 +327,8 @@ class SpikingFunction:
         n = x.shape[0]
         sel, sat, jobs = self.route(x)
         results = self._simulate_terms(jobs)
+        if self.tracer is not None:
+            self._trace(jobs, results)
         terms = np.zeros((n, len(self.pieces), self.dim_sum))
         for (t, _, rows, _), res in zip(jobs, results, strict=True):
             terms[rows, t] = res.decoded
@@ -337,7 +341,27 @@ class SpikingFunction:
         values = x @ self.linear.T + z @ self.combine.T + self.offset
         return Evaluation(values, z, terms, sel, sat, input_spikes, out_spikes, deliveries, updates)
 
+    def set_tracer(self, tracer: Any) -> None:
+        """Record the spikes of every evaluation into ``tracer`` (None: stop): populations
+        are named ``"<term>[<piece>]"``, batch indices are the evaluated points."""
+        object.__setattr__(self, "tracer", tracer)
+
+    def population_names(self) -> list[str]:
+        """Names of the term populations, as used in traces."""
+        return [
+            f"{name}[{k}]"
+            for name, ps in zip(self.term_names, self.pieces, strict=True)
+            for k in range(len(ps))
+        ]
+
     # -- internals ------------------------------------------------------------------------
+
+    def _trace(self, jobs: list, results: list) -> None:
+        evaluation = self.tracer.next_evaluation()
+        for (t, k, rows, _), res in zip(jobs, results, strict=True):
+            self.tracer.spike_trains(
+                f"{self.term_names[t]}[{k}]", res.spikes, evaluation=evaluation, batch_ids=rows
+            )
 
     def _check_points(self, points: np.ndarray) -> np.ndarray:
         x = np.asarray(points, dtype=float)

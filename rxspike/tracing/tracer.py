@@ -378,19 +378,26 @@ class Tracer:
         return record
 
     def spike_trains(
-        self, population: str, trains: Any, *, evaluation: int | None = None
+        self,
+        population: str,
+        trains: Any,
+        *,
+        evaluation: int | None = None,
+        batch_ids: Any = None,
     ) -> list[SpikeBatch]:
         """Record a :class:`rxspike.sim.spikes.SpikeTrains` (CSR layout): one record per batch
-        element, each with the neuron indices and times of all its spikes."""
+        element, each with the neuron indices and times of all its spikes. ``batch_ids``
+        ``(batch,)`` relabels the batch elements (e.g. the sigma points a population saw)."""
         counts = np.asarray(trains.counts)
         rows = np.repeat(np.arange(counts.size) % trains.n_neurons, counts.ravel())
         bounds = np.concatenate(([0], np.cumsum(counts.sum(axis=1))))
+        ids = range(trains.batch) if batch_ids is None else [int(b) for b in batch_ids]
         return [
             self.spikes(
                 population, rows[bounds[b] : bounds[b + 1]],
-                trains.times[bounds[b] : bounds[b + 1]], batch=b, evaluation=evaluation,
+                trains.times[bounds[b] : bounds[b + 1]], batch=label, evaluation=evaluation,
             )
-            for b in range(trains.batch)
+            for b, label in enumerate(ids)
         ]
 
     # ------------------------------------------------------------------ attaching
