@@ -54,6 +54,7 @@ import numpy as np
 
 from rxspike.errors import MessageError
 from rxspike.linalg import (
+    SINGULAR_TOL,
     _scaled_cholesky,
     pd_inverse_or_none,
     scaled_min_eigenvalue,
@@ -68,13 +69,88 @@ POINT_RTOL = 1e-9
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
+# read-only zero covariances of point masses, shared by dimension (arrays are immutable)
+_ZEROS: dict[int, np.ndarray] = {}
+
 # _flag values
 _REGULAR, _POINT, _FLAT = 0, 1, 2
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
-    a.flags.writeable = False
+    a.setflags(write=False)  # twice as fast as ``a.flags.writeable = False``
     return a
+
+
+def _pair(x0: float, x1: float) -> np.ndarray:
+    """A read-only ``(2,)`` array."""
+    out = np.array((x0, x1))
+    out.setflags(write=False)
+    return out
+
+
+def _sym2(a00: float, a01: float, a11: float) -> np.ndarray:
+    """A read-only, exactly symmetric ``(2, 2)`` array."""
+    out = np.array(((a00, a01), (a01, a11)))
+    out.setflags(write=False)
+    return out
+
+
+def _raw2(loc: tuple[float, float], mat: tuple[float, float, float], canonical: bool) -> Gaussian:
+    """Unvalidated 2-D Gaussian from Python floats: ``loc`` is the mean (or xi), ``mat`` the upper
+    triangle ``(a00, a01, a11)`` of the covariance (or precision). Checks finiteness (matrix
+    first, with the same MessageError as ``validate=False`` constructors)."""
+    a00, a01, a11 = mat
+    x0, x1 = loc
+    if not math.isfinite(a00 + a01 + a11):
+        if not (math.isfinite(a00) and math.isfinite(a01) and math.isfinite(a11)):
+            what = "precision" if canonical else "covariance"
+            raise MessageError(f"{what} is not finite (NaN or inf)")
+    if not math.isfinite(x0 + x1) and not (math.isfinite(x0) and math.isfinite(x1)):
+        what = "weighted mean xi" if canonical else "mean"
+        raise MessageError(f"{what} is not finite (NaN or inf)")
+    g = object.__new__(Gaussian)
+    if canonical:
+        flag = _REGULAR if (a00 or a01 or a11 or x0 or x1) else _FLAT
+        g._set(2, None, None, _pair(x0, x1), _sym2(a00, a01, a11), flag)
+    else:
+        flag = _REGULAR if (a00 or a01 or a11) else _POINT
+        g._set(2, _pair(x0, x1), _sym2(a00, a01, a11), None, None, flag)
+        if flag == _POINT:
+            g._can = False
+    return g
+
+
+def _inverse_apply(mat: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(A^-1, A^-1 v)`` for a symmetric PD ``A`` (``pd_inverse_or_none`` semantics), read-only.
+
+    Dimensions 1 and 2 work on Python floats (one array construction per result)."""
+    n = mat.shape[0]
+    if n == 2:
+        (p, q), (_, r) = mat.tolist()
+        if not (p > 0.0 and r > 0.0):
+            return None
+        sp, sr = math.sqrt(p), math.sqrt(r)
+        rho = q / (sp * sr)
+        den = 1.0 - rho * rho
+        if den < SINGULAR_TOL:
+            return None
+        off = -rho / (sp * sr * den)
+        w00, w11 = 1.0 / (p * den), 1.0 / (r * den)
+        if not math.isfinite(w00 + w11 + off):
+            return None
+        v0, v1 = vec.tolist()
+        return _sym2(w00, off, w11), _pair(w00 * v0 + off * v1, off * v0 + w11 * v1)
+    inv = pd_inverse_or_none(mat)
+    if inv is None:
+        return None
+    return _readonly(inv), _readonly(inv @ vec)
+
+
+def _nonzero(a: np.ndarray) -> bool:
+    """``a.any()`` (NaN counts as nonzero); Python floats for up to 4 entries."""
+    if a.size <= 4:
+        return any(a.ravel().tolist())
+    return bool(a.any())
 
 
 def _finite(a: np.ndarray) -> bool:
@@ -181,11 +257,51 @@ def _close(
     rtol: float,
     atol: float,
 ) -> bool:
+    if a_loc.shape[0] <= 2:  # Python floats, locations first (early exit)
+        return _close_small(
+            a_loc.tolist(), a_mat.tolist(), b_loc.tolist(), b_mat.tolist(), rtol, atol
+        )
     s = np.sqrt(np.maximum(np.abs(np.diagonal(a_mat)), np.abs(np.diagonal(b_mat))))
     loc_scale = np.maximum(np.abs(a_loc), np.abs(b_loc)) + s
     if not (np.abs(a_loc - b_loc) <= atol + rtol * loc_scale).all():
         return False
     return bool((np.abs(a_mat - b_mat) <= atol + rtol * np.multiply.outer(s, s)).all())
+
+
+def _close_small(
+    a_loc: list[float],
+    a_mat: list[list[float]],
+    b_loc: list[float],
+    b_mat: list[list[float]],
+    rtol: float,
+    atol: float,
+) -> bool:
+    """:func:`_close` on Python floats (dimensions 1 and 2), unrolled; same comparisons."""
+    if len(a_loc) == 1:
+        x, y = a_loc[0], b_loc[0]
+        p, q = a_mat[0][0], b_mat[0][0]
+        s0 = math.sqrt(max(abs(p), abs(q)))
+        return abs(x - y) <= atol + rtol * (max(abs(x), abs(y)) + s0) and abs(
+            p - q
+        ) <= atol + rtol * (s0 * s0)
+    x0, x1 = a_loc
+    y0, y1 = b_loc
+    (p00, p01), (p10, p11) = a_mat
+    (q00, q01), (q10, q11) = b_mat
+    s0 = math.sqrt(max(abs(p00), abs(q00)))
+    s1 = math.sqrt(max(abs(p11), abs(q11)))
+    if not (
+        abs(x0 - y0) <= atol + rtol * (max(abs(x0), abs(y0)) + s0)
+        and abs(x1 - y1) <= atol + rtol * (max(abs(x1), abs(y1)) + s1)
+    ):
+        return False
+    off = atol + rtol * (s0 * s1)
+    return (
+        abs(p00 - q00) <= atol + rtol * (s0 * s0)
+        and abs(p01 - q01) <= off
+        and abs(p10 - q10) <= off
+        and abs(p11 - q11) <= atol + rtol * (s1 * s1)
+    )
 
 
 class Gaussian:
@@ -329,7 +445,10 @@ class Gaussian:
             m = _fast_vector(value, "point value")
         g = object.__new__(cls)
         d = m.shape[0]
-        g._set(d, _readonly(m), _readonly(np.zeros((d, d))), None, None, _POINT)
+        zeros = _ZEROS.get(d)
+        if zeros is None:
+            zeros = _ZEROS[d] = _readonly(np.zeros((d, d)))
+        g._set(d, _readonly(m), zeros, None, None, _POINT)
         g._can = False
         return g
 
@@ -338,12 +457,11 @@ class Gaussian:
         """Make sure the moment form is cached if it exists; return whether it exists."""
         if self._mom is not None:
             return self._mom
-        V = pd_inverse_or_none(self._W)  # type: ignore[arg-type]
-        if V is None:
+        res = _inverse_apply(self._W, self._xi)  # type: ignore[arg-type]
+        if res is None:
             self._mom = False
             return False
-        self._V = _readonly(V)
-        self._m = _readonly(V @ self._xi)
+        self._V, self._m = res
         self._mom = True
         return True
 
@@ -351,12 +469,11 @@ class Gaussian:
         """Make sure the canonical form is cached if it exists; return whether it exists."""
         if self._can is not None:
             return self._can
-        W = pd_inverse_or_none(self._V)  # type: ignore[arg-type]
-        if W is None:
+        res = _inverse_apply(self._V, self._m)  # type: ignore[arg-type]
+        if res is None:
             self._can = False
             return False
-        self._W = _readonly(W)
-        self._xi = _readonly(W @ self._m)
+        self._W, self._xi = res
         self._can = True
         return True
 
@@ -428,10 +545,10 @@ class Gaussian:
     def _kind(self) -> int:
         if self._flag is None:
             if self._W is not None and self._V is None:
-                flat = not self._W.any() and not self._xi.any()  # type: ignore[union-attr]
+                flat = not _nonzero(self._W) and not _nonzero(self._xi)  # type: ignore[arg-type]
                 self._flag = _FLAT if flat else _REGULAR
             elif self._V is not None and self._W is None:
-                self._flag = _REGULAR if self._V.any() else _POINT
+                self._flag = _REGULAR if _nonzero(self._V) else _POINT
             else:
                 self._flag = _REGULAR
         return self._flag

@@ -35,6 +35,7 @@ __all__ = [
     "pd_inverse_or_none",
     "psd_inverse",
     "safe_cholesky",
+    "sandwich2",
     "scaled_min_eigenvalue",
     "solve_psd",
     "symmetrize",
@@ -256,3 +257,13 @@ def as_covariance(a: object, name: str, *, dim: int | None = None, tol: float = 
             f"eigenvalue {lam:.3g} (tolerance {-tol:g})"
         )
     return arr
+
+
+def sandwich2(a: list[list[float]], v: list[list[float]]) -> tuple[float, float, float]:
+    """Upper triangle ``(s00, s01, s11)`` of ``A V A^T`` for ``(2, 2)`` nested lists ``A``, ``V``
+    (``V`` symmetric), on Python floats: the result is exactly symmetric."""
+    (a00, a01), (a10, a11) = a
+    (v00, v01), (_, v11) = v
+    p00, p01 = a00 * v00 + a01 * v01, a00 * v01 + a01 * v11
+    p10, p11 = a10 * v00 + a11 * v01, a10 * v01 + a11 * v11
+    return p00 * a00 + p01 * a01, p00 * a10 + p01 * a11, p10 * a10 + p11 * a11

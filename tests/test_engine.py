@@ -413,3 +413,28 @@ def test_dispose_stops_everything():
     edges[0].marginal.subscribe(late.append, on_completed=lambda: late.append("done"))
     assert late == ["done"]
     g.dispose()  # idempotent
+
+
+def test_large_wave_pauses_and_restores_the_garbage_collector():
+    import gc
+
+    from rxspike.engine.propagation import GC_PAUSE_TASKS
+
+    for enabled in (True, False):
+        g = FactorGraph()
+        seen: list[bool] = []
+        sources = []
+        for i in range(GC_PAUSE_TASKS + 1):
+            x = g.edge(f"x{i}", 1)
+            sources.append(g.add(Prior(f"p{i}", x)))
+            x.marginal.subscribe(lambda _q, seen=seen: seen.append(gc.isenabled()))
+        (gc.enable if enabled else gc.disable)()
+        try:
+            with g.batch():
+                for i, prior in enumerate(sources):
+                    prior.push(Gaussian([float(i)], [[1.0]]))
+            assert gc.isenabled() == enabled  # restored after the wave
+        finally:
+            gc.enable()
+            g.dispose()
+        assert len(seen) == len(sources) and not any(seen)  # paused during the wave

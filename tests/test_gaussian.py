@@ -396,3 +396,49 @@ def test_safe_cholesky_and_inverse_extreme_diagonal():
         safe_cholesky(np.array([[1.0, 2.0], [2.0, 1.0]]), what="test matrix")
     with pytest.raises(MessageError, match="not invertible"):
         psd_inverse(S, what="S")
+
+
+def _allclose_oracle(a: Gaussian, b: Gaussian, rtol: float, atol: float) -> bool:
+    """The documented criterion, evaluated with numpy in moment form."""
+    s = np.sqrt(np.maximum(np.abs(np.diag(a.cov)), np.abs(np.diag(b.cov))))
+    loc_ok = np.abs(a.mean - b.mean) <= atol + rtol * (np.maximum(abs(a.mean), abs(b.mean)) + s)
+    mat_ok = np.abs(a.cov - b.cov) <= atol + rtol * np.outer(s, s)
+    return bool(loc_ok.all() and mat_ok.all())
+
+
+@pytest.mark.parametrize("d", [1, 2, 3])
+def test_allclose_small_dimension_fast_path_matches_oracle(d):
+    rng = np.random.default_rng(11 + d)
+    rtol = 1e-6
+    agree = {True: 0, False: 0}
+    for _ in range(300):
+        L = rng.standard_normal((d, d))
+        V = L @ L.T + 0.1 * np.eye(d)
+        m = rng.standard_normal(d) * 10.0 ** rng.integers(-3, 4)
+        a = Gaussian(m, V)
+        # perturbations straddling the tolerance (about 0.3 to 3 times rtol, relative)
+        scale = rtol * 10.0 ** rng.uniform(-0.5, 0.5)
+        dm = scale * (np.abs(m) + np.sqrt(np.diag(V))) * rng.choice([-1.0, 0.0, 1.0], d)
+        E = rng.choice([-1.0, 0.0, 1.0], (d, d))
+        dV = scale * np.sqrt(np.outer(np.diag(V), np.diag(V))) * (E + E.T) / 2
+        b = Gaussian(m + dm, V + dV)
+        expected = _allclose_oracle(a, b, rtol, 0.0)
+        assert a.allclose(b, rtol=rtol) == expected
+        agree[expected] += 1
+    assert agree[True] > 20 and agree[False] > 20  # both outcomes were exercised
+
+
+def test_two_dimensional_conversions_match_numpy_inverse():
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        L = rng.standard_normal((2, 2))
+        V = L @ L.T + 1e-3 * np.eye(2)
+        m = rng.standard_normal(2)
+        g = Gaussian(m, V)
+        W = np.linalg.inv(V)
+        np.testing.assert_allclose(g.precision, W, rtol=1e-9, atol=1e-12 * np.abs(W).max())
+        np.testing.assert_allclose(g.xi, W @ m, rtol=1e-9, atol=1e-12 * np.abs(W @ m).max())
+        h = Gaussian.from_canonical(W @ m, W)
+        np.testing.assert_allclose(h.cov, V, rtol=1e-9, atol=1e-12 * np.abs(V).max())
+        np.testing.assert_allclose(h.mean, m, rtol=1e-9, atol=1e-12 * np.abs(m).max())
+        assert not g.xi.flags.writeable and not h.cov.flags.writeable

@@ -334,3 +334,67 @@ def test_kalman_filter_matches_textbook():
                 (np.eye(2) - K @ C) @ P @ (np.eye(2) - K @ C).T + K @ R @ K.T,
             )
     assert_moments(msg, m, P, rtol=1e-8, atol=1e-12)
+
+
+def test_linear_gaussian_point_backward_with_frozen_parameters():
+    """Frozen (read-only) A, Q take a cached path; it must equal the generic composition and
+    the closed form (A^T Q^-1 (y - b), A^T Q^-1 A)."""
+    rng = np.random.default_rng(3)
+    for k, d in ((2, 2), (1, 2), (3, 2), (2, 3)):
+        A = rng.standard_normal((k, d))
+        L = rng.standard_normal((k, k))
+        Q = L @ L.T + 0.5 * np.eye(k)
+        b = rng.standard_normal(k)
+        frozen_A, frozen_Q = A.copy(), Q.copy()
+        frozen_A.flags.writeable = False
+        frozen_Q.flags.writeable = False
+        y = Gaussian.point(rng.standard_normal(k))
+        for off in (None, b):
+            fast = linear_gaussian.backward(y, frozen_A, off, frozen_Q)
+            slow = linear_gaussian.backward(y, A, off, Q)  # writable: generic path
+            Qi = np.linalg.inv(Q)
+            r = y.mean if off is None else y.mean - off
+            W = A.T @ Qi @ A
+            np.testing.assert_allclose(fast.precision, W, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(fast.xi, A.T @ Qi @ r, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(fast.precision, slow.precision, rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(fast.xi, slow.xi, rtol=1e-12, atol=1e-14)
+        # a different frozen Q of the same values is a different cache entry, same result
+        other_Q = Q.copy() * 2.0
+        other_Q.flags.writeable = False
+        twice = linear_gaussian.backward(y, frozen_A, None, other_Q)
+        np.testing.assert_allclose(
+            twice.precision, A.T @ np.linalg.inv(2.0 * Q) @ A, rtol=1e-9, atol=1e-12
+        )
+    # a singular frozen Q falls back to the generic path (and its error)
+    Z = np.zeros((2, 2))
+    Z.flags.writeable = False
+    eye = np.eye(2)
+    eye.flags.writeable = False
+    out = linear_gaussian.backward(Gaussian.point([1.0, 2.0]), eye, None, Z)
+    assert out.is_point and np.allclose(out.mean, [1.0, 2.0])
+
+
+@pytest.mark.parametrize("with_b", [False, True])
+def test_linear_two_by_two_float_path_matches_numpy(with_b):
+    rng = np.random.default_rng(8)
+    for _ in range(20):
+        A = rng.standard_normal((2, 2))
+        b = rng.standard_normal(2) if with_b else None
+        L = rng.standard_normal((2, 2))
+        V = L @ L.T + 0.1 * np.eye(2)
+        m = rng.standard_normal(2)
+        Q = np.diag(rng.uniform(0.1, 2.0, 2))
+        msg = Gaussian(m, V)
+        shift = np.zeros(2) if b is None else b
+        fwd = linear.forward(msg, A, b)
+        np.testing.assert_allclose(fwd.mean, A @ m + shift, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(fwd.cov, A @ V @ A.T, rtol=1e-12, atol=1e-14)
+        lg = linear_gaussian.forward(msg, A, b, Q)
+        np.testing.assert_allclose(lg.cov, A @ V @ A.T + Q, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(lg.mean, A @ m + shift, rtol=1e-12, atol=1e-14)
+        W, xi = msg.precision, msg.xi
+        bwd = linear.backward(msg, A, b)
+        np.testing.assert_allclose(bwd.precision, A.T @ W @ A, rtol=1e-12, atol=1e-13)
+        expected_xi = A.T @ (xi - W @ shift)
+        np.testing.assert_allclose(bwd.xi, expected_xi, rtol=1e-12, atol=1e-13)

@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager
 from typing import Any, TypeVar
 
 from rxspike.engine.edge import Edge
@@ -59,6 +58,9 @@ class FactorGraph:
         self._producers: dict[int, _Outbound] = {}
         self._propagator = Propagator(int(max_iterations), self._prepare)
         self._disposed = False
+        # one bound method each, shared by every edge, interface and task (fewer objects)
+        self._same_method = self._same
+        self._schedule = self._propagator.schedule
 
     def __repr__(self) -> str:
         return f"FactorGraph({len(self.nodes)} nodes, {len(self.edges)} edges)"
@@ -77,7 +79,7 @@ class FactorGraph:
             raise GraphError(f"edge {name!r} already exists")
         if isinstance(dim, bool) or int(dim) != dim or dim < 1:
             raise GraphError(f"edge {name!r}: dim must be a positive integer, got {dim!r}")
-        edge = Edge(name, int(dim), self._propagator, self._same)
+        edge = Edge(name, int(dim), self._propagator, self._same_method)
         self.edges[name] = edge
         self._propagator.structure_changed = True
         return edge
@@ -97,33 +99,37 @@ class FactorGraph:
         node._resolve()
         node.graph = self
         self.nodes[node.name] = node
+        schedule, same, propagator = self._schedule, self._same_method, self._propagator
         for iface in ifaces:
-            iface.schedule = self._propagator.schedule
+            iface.schedule = schedule
             if iface.end == TAIL:
                 iface.edge.tail = iface
             else:
                 iface.edge.head = iface
-        for task in node._tasks():
-            task.same = self._same
+        tasks = node._tasks()
+        for task in tasks:
+            task.same = same
+            task.propagator = propagator
             self._producers[id(task.stream)] = task
-            task.stream.activate = _on_demand(self._propagator, task)
-            self._tasks.append(task)
-        self._propagator.structure_changed = True
-        with self._propagator.hold():
+            task.stream.activate = task  # computes the stale stream on demand (Task.__call__)
+        self._tasks.extend(tasks)
+        propagator.structure_changed = True
+        with propagator.hold():
             for iface in ifaces:
-                if iface.dependents:
-                    iface.subscription = iface.inbound.subscribe(iface)
-            for task in node._tasks():
+                if iface.dependents:  # a DirectObserver, attached as it is (no wrapper)
+                    iface.subscription = iface.inbound._attach(iface, False)
+            for task in tasks:
                 if not task.deps:
-                    self._propagator.schedule(task)
+                    schedule(task)
         return node
 
-    @contextmanager
-    def batch(self) -> Iterator[None]:
-        """Defer propagation until the block exits, so several pushes form one wave."""
+    def batch(self) -> AbstractContextManager[None]:
+        """Defer propagation until the block exits, so several pushes form one wave.
+
+        Use as ``with graph.batch():``; the wave runs when the block exits without an exception
+        (GraphError here if the graph was disposed)."""
         self._check_alive()
-        with self._propagator.batch():
-            yield
+        return self._propagator.batch()
 
     def dispose(self) -> None:
         """Unsubscribe every node, complete every stream and drop pending work.
@@ -138,8 +144,7 @@ class FactorGraph:
         for node in self.nodes.values():
             for iface in node._interfaces.values():
                 if iface.subscription is not None:
-                    iface.subscription.dispose()
-                    iface.subscription = None
+                    iface.detach()
         for edge in self.edges.values():
             if edge._marginal is not None:
                 for subscription in edge._marginal.subscriptions:
@@ -187,14 +192,3 @@ class FactorGraph:
             if edge.head is None and not edge.opened_head:
                 edge.opened_head = True
                 edge.backward.on_next(Gaussian.flat(edge.dim))
-
-
-def _on_demand(propagator: Propagator, task: _Outbound) -> Any:
-    """Hook run when a stale outbound stream gets an observer: compute it now."""
-
-    def activate() -> None:
-        if task.ready or task.check_ready():
-            propagator.schedule(task)
-        propagator.drain()
-
-    return activate

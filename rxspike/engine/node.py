@@ -48,6 +48,7 @@ from rxspike.errors import GraphError, RuleError
 if TYPE_CHECKING:
     from rxspike.engine.edge import Edge
     from rxspike.engine.graph import FactorGraph
+    from rxspike.engine.propagation import Propagator
     from rxspike.engine.stream import Stream
     from rxspike.gaussian import Gaussian
 
@@ -87,7 +88,7 @@ class Interface(DirectObserver):
         self.end = end
         self.message: Gaussian | None = None
         self.dependents: list[_Outbound] = []
-        self.subscription: Any = None
+        self.subscription: Stream[Gaussian] | None = None  # the inbound stream, once attached
         self.schedule: Callable[[Any], None] = _unattached
         self.is_stopped = False
 
@@ -105,10 +106,14 @@ class Interface(DirectObserver):
         if self.is_stopped:
             return
         self.message = message
-        schedule = self.schedule
         for task in self.dependents:
             if task.ready or task.check_ready():
-                schedule(task)
+                stream = task.stream
+                if stream.observers or stream.is_stopped or task.failure is not None:
+                    self.schedule(task)
+                else:  # what ``task.run`` would do, without a trip through the heap
+                    stream.stale = True
+                    stream.value = None
 
     def on_error(self, error: Exception) -> None:
         if self.is_stopped:
@@ -122,6 +127,13 @@ class Interface(DirectObserver):
     def on_completed(self) -> None:
         """Completion only happens on disposal."""
         self.is_stopped = True
+
+    def detach(self) -> None:
+        """Stop observing the inbound stream (used on disposal)."""
+        self.is_stopped = True
+        stream, self.subscription = self.subscription, None
+        if stream is not None and self in stream.observers:
+            stream.observers.remove(self)
 
 
 class _Outbound:
@@ -139,6 +151,7 @@ class _Outbound:
         "iface",
         "label",
         "pending",
+        "propagator",
         "ready",
         "same",
         "scheduled",
@@ -163,10 +176,24 @@ class _Outbound:
         self.scheduled = False
         self.wave = -1
         self.count = 0
+        self.propagator: Propagator | None = None
+
+    def __call__(self) -> None:
+        """The ``activate`` hook of the outbound stream (set by ``graph.add``): a stale or empty
+        stream got an observer, so compute it now (once its dependencies have messages)."""
+        propagator = self.propagator
+        assert propagator is not None
+        if self.ready or self.check_ready():
+            propagator.schedule(self)
+        propagator.drain()
 
     def check_ready(self) -> bool:
-        self.ready = all(dep.message is not None for dep in self.deps)
-        return self.ready
+        for dep in self.deps:
+            if dep.message is None:
+                self.ready = False
+                return False
+        self.ready = True
+        return True
 
     def run(self) -> None:
         stream = self.stream
@@ -306,19 +333,24 @@ class Node:
 
     def _resolve(self) -> None:
         """Resolve the dependency lists (called by ``graph.add``)."""
+        interfaces = self._interfaces
         for name, task in self._outbounds.items():
             depends = self._depends[name]
             if depends is None:
-                depends = tuple(other for other in self._interfaces if other != name)
-            for dep in depends:
-                if dep not in self._interfaces:
-                    raise GraphError(
-                        f"node {self.name!r}: outbound {name!r} depends on unknown interface "
-                        f"{dep!r}"
-                    )
-            task.deps = tuple(self._interfaces[dep] for dep in depends)
-            task.dep_streams = tuple(dep.inbound for dep in task.deps)
-            for dep in task.deps:
+                deps = tuple([iface for other, iface in interfaces.items() if other != name])
+            else:
+                for dep in depends:
+                    if dep not in interfaces:
+                        raise GraphError(
+                            f"node {self.name!r}: outbound {name!r} depends on unknown "
+                            f"interface {dep!r}"
+                        )
+                deps = tuple([interfaces[dep] for dep in depends])
+            task.deps = deps
+            task.dep_streams = tuple(
+                [d.edge.forward if d.end == HEAD else d.edge.backward for d in deps]
+            )
+            for dep in deps:
                 dep.dependents.append(task)
 
     def _tasks(self) -> list[_Outbound]:

@@ -7,6 +7,7 @@ observation -> data).
 
 from __future__ import annotations
 
+import math
 import weakref
 from collections.abc import Sequence
 from typing import Any
@@ -80,6 +81,17 @@ def _offset(node: str, value: Any, edge: Edge) -> np.ndarray | None:
     return arr if arr is value else _frozen(arr, "vector")
 
 
+_FLATS: dict[int, Gaussian] = {}
+
+
+def _flat(dim: int) -> Gaussian:
+    """The flat message of dimension ``dim``, shared (Gaussians are immutable)."""
+    flat = _FLATS.get(dim)
+    if flat is None:
+        flat = _FLATS[dim] = Gaussian.flat(dim)
+    return flat
+
+
 class Prior(Node):
     """A settable source: sends ``message`` forward on ``out`` (the node is the edge's tail).
 
@@ -137,7 +149,7 @@ class Data(Node):
         self.declare_interface("in", inp, HEAD)
         self.declare_outbound("in", self._current, depends=())
         self._dim = inp.dim
-        self._flat = Gaussian.flat(inp.dim)
+        self._flat = _flat(inp.dim)
         self._message: Gaussian | None = None
         if value is not None:
             self._message = self._as_message(value)
@@ -156,7 +168,7 @@ class Data(Node):
                 f"Data {self.name!r}: observation has shape {np.shape(value)}, expected "
                 f"({self._dim},) for edge {self._interfaces['in'].edge.name!r}"
             )
-        if not np.isfinite(arr).all():
+        if not math.isfinite(sum(arr.tolist())) and not np.isfinite(arr).all():
             raise MessageError(
                 f"Data {self.name!r}: observation {arr.tolist()} is not finite (NaN or inf); "
                 "push None for a missing observation"
@@ -202,8 +214,14 @@ class GaussianNode(Node):
         self.cov = _covariance(name, "cov", cov, inp)
         self.declare_interface("in", inp, HEAD)
         self.declare_interface("out", out, TAIL, inp.dim)
-        self.declare_outbound("out", lambda m: gaussian_node.forward(m, self.cov))
-        self.declare_outbound("in", lambda m: gaussian_node.backward(m, self.cov))
+        self.declare_outbound("out", self._forward)
+        self.declare_outbound("in", self._backward)
+
+    def _forward(self, m: Gaussian) -> Gaussian:
+        return gaussian_node.forward(m, self.cov)
+
+    def _backward(self, m: Gaussian) -> Gaussian:
+        return gaussian_node.backward(m, self.cov)
 
 
 class Linear(Node):
@@ -215,8 +233,14 @@ class Linear(Node):
         self.b = _offset(name, b, out)
         self.declare_interface("in", inp, HEAD)
         self.declare_interface("out", out, TAIL)
-        self.declare_outbound("out", lambda m: linear.forward(m, self.A, self.b))
-        self.declare_outbound("in", lambda m: linear.backward(m, self.A, self.b))
+        self.declare_outbound("out", self._forward)
+        self.declare_outbound("in", self._backward)
+
+    def _forward(self, m: Gaussian) -> Gaussian:
+        return linear.forward(m, self.A, self.b)
+
+    def _backward(self, m: Gaussian) -> Gaussian:
+        return linear.backward(m, self.A, self.b)
 
 
 class LinearGaussian(Node):
@@ -232,8 +256,14 @@ class LinearGaussian(Node):
         self.b = _offset(name, b, out)
         self.declare_interface("in", inp, HEAD)
         self.declare_interface("out", out, TAIL)
-        self.declare_outbound("out", lambda m: linear_gaussian.forward(m, self.A, self.b, self.Q))
-        self.declare_outbound("in", lambda m: linear_gaussian.backward(m, self.A, self.b, self.Q))
+        self.declare_outbound("out", self._forward)
+        self.declare_outbound("in", self._backward)
+
+    def _forward(self, m: Gaussian) -> Gaussian:
+        return linear_gaussian.forward(m, self.A, self.b, self.Q)
+
+    def _backward(self, m: Gaussian) -> Gaussian:
+        return linear_gaussian.backward(m, self.A, self.b, self.Q)
 
 
 class Addition(Node):

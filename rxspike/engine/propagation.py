@@ -22,6 +22,7 @@ stream and that stream stops for the rest of the wave, so a non-converging loop 
 
 from __future__ import annotations
 
+import gc
 import heapq
 import itertools
 import warnings
@@ -29,7 +30,16 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any, Protocol
 
-__all__ = ["PropagationWarning", "Propagator", "Task", "compute_heights"]
+__all__ = [
+    "GC_PAUSE_TASKS",
+    "PropagationWarning",
+    "Propagator",
+    "Task",
+    "compute_heights",
+    "paused_gc",
+]
+
+GC_PAUSE_TASKS = 512
 
 
 class PropagationWarning(RuntimeWarning):
@@ -69,6 +79,8 @@ class Propagator:
         self._seq = itertools.count()
         self._batch_depth = 0
         self._draining = False
+        self._batch = _Batch(self, True)
+        self._hold = _Batch(self, False)
 
     @property
     def idle(self) -> bool:
@@ -87,30 +99,34 @@ class Propagator:
             task.scheduled = True
             self._final.append(task)
 
-    @contextmanager
-    def batch(self) -> Iterator[None]:
-        """Defer draining until the outermost ``batch`` block exits: one wave for all pushes."""
-        self._batch_depth += 1
-        try:
-            yield
-        finally:
-            self._batch_depth -= 1
-        self.drain()
+    def batch(self) -> _Batch:
+        """Defer draining until the outermost ``batch`` block exits: one wave for all pushes.
 
-    @contextmanager
-    def hold(self) -> Iterator[None]:
+        (A context manager; the wave runs only when the block exits without an exception.)"""
+        return self._batch
+
+    def hold(self) -> _Batch:
         """Like :meth:`batch` but without draining at exit (pending work waits for the next
         push, batch or subscription); used while a node is being attached."""
-        self._batch_depth += 1
-        try:
-            yield
-        finally:
-            self._batch_depth -= 1
+        return self._hold
 
     def drain(self) -> None:
-        """Run pending tasks until none is left (no-op inside a batch or a running drain)."""
+        """Run pending tasks until none is left (no-op inside a batch or a running drain).
+
+        A large wave (at least :data:`GC_PAUSE_TASKS` pending tasks when it starts, e.g. the
+        first wave of a long chain) runs with Python's cyclic garbage collector paused (see
+        :func:`paused_gc`): a wave allocates messages, which hold no reference cycles, and each
+        collection would rescan the whole graph. Collection resumes when the wave ends.
+        """
         if self._draining or self._batch_depth:
             return
+        if len(self._heap) >= GC_PAUSE_TASKS and gc.isenabled():
+            with paused_gc():
+                self._drain()
+        else:
+            self._drain()
+
+    def _drain(self) -> None:
         self._draining = True
         try:
             if self.structure_changed:
@@ -165,6 +181,46 @@ class Propagator:
         )
 
 
+@contextmanager
+def paused_gc() -> Iterator[None]:
+    """Pause Python's cyclic garbage collector for the block (re-enabled at exit, even on an
+    exception, if it was enabled before).
+
+    Safe for single-threaded code that creates few reference cycles, such as building a large
+    graph or running one wave: reference counting still frees acyclic objects at once, cyclic
+    garbage is only collected later. It saves the repeated full rescans of all live objects
+    that the collector's generation thresholds trigger while a graph of ~10^5 objects is built.
+    """
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
+class _Batch:
+    """Reusable (re-entrant) context manager of :meth:`Propagator.batch` / ``hold``: a class
+    instead of a generator-based ``contextmanager``, which costs several microseconds per use."""
+
+    __slots__ = ("_drain", "_propagator")
+
+    def __init__(self, propagator: Propagator, drain: bool) -> None:
+        self._propagator = propagator
+        self._drain = drain
+
+    def __enter__(self) -> None:
+        self._propagator._batch_depth += 1
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> bool:
+        propagator = self._propagator
+        propagator._batch_depth -= 1
+        if exc_type is None and self._drain:
+            propagator.drain()
+        return False
+
+
 def compute_heights(tasks: Sequence[Any], producer: Callable[[Any], Any]) -> list[Any]:
     """Assign ``task.height`` for every task with Kahn's algorithm; return the back streams.
 
@@ -182,10 +238,12 @@ def compute_heights(tasks: Sequence[Any], producer: Callable[[Any], Any]) -> lis
         task.consumers = []
         task.height = -1
     ready = []
+    sources_of: dict[int, list[Any]] = {}  # id(task) -> producer of each input (looked up once)
     for task in tasks:
+        sources = [producer(stream) for stream in task.dep_streams]
+        sources_of[id(task)] = sources
         pending = 0
-        for stream in task.dep_streams:
-            source = producer(stream)
+        for source in sources:
             if source is not None:
                 source.consumers.append(task)
                 pending += 1
@@ -201,8 +259,7 @@ def compute_heights(tasks: Sequence[Any], producer: Callable[[Any], Any]) -> lis
                 cursor += 1
             forced = tasks[cursor]
             ready.append(forced)
-            for stream in forced.dep_streams:
-                source = producer(stream)
+            for stream, source in zip(forced.dep_streams, sources_of[id(forced)], strict=True):
                 if source is not None and source.height < 0:
                     back.append(stream)
         while ready:
@@ -211,8 +268,7 @@ def compute_heights(tasks: Sequence[Any], producer: Callable[[Any], Any]) -> lis
                 continue
             remaining -= 1
             height = -1
-            for stream in task.dep_streams:
-                source = producer(stream)
+            for source in sources_of[id(task)]:
                 if source is None:
                     if height < 0:
                         height = 0

@@ -193,18 +193,23 @@ class Stream(Subject[_T], Generic[_T]):
     ) -> abc.DisposableBase:
         return self.subscribe(observer)
 
-    def _attach(self, observer: Any) -> abc.DisposableBase:
+    def _attach(self, observer: Any, disposable: bool = True) -> Any:
+        """Attach ``observer`` (replaying the latest value) and return its subscription.
+
+        With ``disposable=False`` no subscription object is made: returns this stream if the
+        observer was attached (the caller removes it from ``observers`` itself), ``None`` if the
+        stream had terminated (the observer got ``on_error`` / ``on_completed``)."""
         if self.is_disposed:
             observer.on_completed()
-            return Disposable()
+            return Disposable() if disposable else None
         if self.is_stopped:
             if self.exception is not None:
                 observer.on_error(self.exception)
             else:
                 observer.on_completed()
-            return Disposable()
+            return Disposable() if disposable else None
         self.observers.append(observer)
-        subscription = _Subscription(self, observer)
+        subscription = _Subscription(self, observer) if disposable else self
         if self.value is None or self.stale:
             if self.activate is not None:
                 self.stale = False

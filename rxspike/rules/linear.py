@@ -21,7 +21,8 @@ from __future__ import annotations
 import numpy as np
 
 from rxspike.errors import MessageError
-from rxspike.gaussian import Gaussian
+from rxspike.gaussian import Gaussian, _raw2
+from rxspike.linalg import sandwich2
 
 __all__ = ["backward", "check_shape", "forward", "invertible_inverse"]
 
@@ -52,6 +53,14 @@ def forward(m_in: Gaussian, A: np.ndarray, b: np.ndarray | None = None) -> Gauss
     """Message toward ``out`` for ``out = A in + b`` (see module docstring)."""
     check_shape(A, m_in.dim, 1, "forward")
     if m_in.has_moments:
+        if A.shape == (2, 2):  # Python floats: ~5x fewer numpy calls
+            a = A.tolist()
+            m0, m1 = m_in.mean.tolist()
+            y0, y1 = a[0][0] * m0 + a[0][1] * m1, a[1][0] * m0 + a[1][1] * m1
+            if b is not None:
+                b0, b1 = b.tolist()
+                y0, y1 = y0 + b0, y1 + b1
+            return _raw2((y0, y1), sandwich2(a, m_in.cov.tolist()), False)
         m = A @ m_in.mean
         if b is not None:
             m = m + b
@@ -75,6 +84,16 @@ def backward(m_out: Gaussian, A: np.ndarray, b: np.ndarray | None = None) -> Gau
     """Message toward ``in`` for ``out = A in + b`` (see module docstring)."""
     check_shape(A, m_out.dim, 0, "backward")
     if m_out.has_canonical:
+        if A.shape == (2, 2):  # Python floats: ~5x fewer numpy calls
+            (a00, a01), (a10, a11) = A.tolist()
+            w = m_out.precision.tolist()
+            x0, x1 = m_out.xi.tolist()
+            if b is not None:
+                b0, b1 = b.tolist()
+                x0 -= w[0][0] * b0 + w[0][1] * b1
+                x1 -= w[1][0] * b0 + w[1][1] * b1
+            at = [[a00, a10], [a01, a11]]
+            return _raw2((a00 * x0 + a10 * x1, a01 * x0 + a11 * x1), sandwich2(at, w), True)
         W = m_out.precision
         xi = m_out.xi if b is None else m_out.xi - W @ b
         return Gaussian.from_canonical(A.T @ xi, A.T @ (W @ A), validate=False)

@@ -17,14 +17,21 @@ Backward: ``linear.backward(gaussian_node.backward(m_out, Q), A, b)``, i.e. add 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from rxspike.errors import MessageError
-from rxspike.gaussian import Gaussian
-from rxspike.linalg import pd_inverse_or_none, symmetrize
+from rxspike.gaussian import Gaussian, _raw2
+from rxspike.linalg import pd_inverse_or_none, sandwich2, symmetrize
 from rxspike.rules import gaussian_node, linear
 
 __all__ = ["backward", "forward"]
+
+# (A, Q) -> (A^T Q^-1, A^T Q^-1 A) for frozen (read-only) parameter arrays, which cannot change:
+# the backward message of a point-mass observation has a constant precision.
+_POINT_CACHE: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+_POINT_CACHE_SIZE = 256
 
 
 def _range_inverse(P: np.ndarray, xi: np.ndarray) -> np.ndarray:
@@ -51,6 +58,16 @@ def forward(m_in: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray) 
     """Message toward ``out`` (see module docstring)."""
     linear.check_shape(A, m_in.dim, 1, "forward")
     if m_in.has_moments:
+        if A.shape == (2, 2) and Q.shape == (2, 2):  # Python floats: ~5x fewer numpy calls
+            a = A.tolist()
+            m0, m1 = m_in.mean.tolist()
+            s00, s01, s11 = sandwich2(a, m_in.cov.tolist())
+            (q00, q01), (q10, q11) = Q.tolist()
+            y0, y1 = a[0][0] * m0 + a[0][1] * m1, a[1][0] * m0 + a[1][1] * m1
+            if b is not None:
+                b0, b1 = b.tolist()
+                y0, y1 = y0 + b0, y1 + b1
+            return _raw2((y0, y1), (s00 + q00, s01 + 0.5 * (q01 + q10), s11 + q11), False)
         m = A @ m_in.mean
         if b is not None:
             m = m + b
@@ -77,5 +94,48 @@ def forward(m_in: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray) 
 
 
 def backward(m_out: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray) -> Gaussian:
-    """Message toward ``in``: ``linear.backward(gaussian_node.backward(m_out, Q), A, b)``."""
+    """Message toward ``in``: ``linear.backward(gaussian_node.backward(m_out, Q), A, b)``.
+
+    For a point-mass ``out`` at ``y`` and PD ``Q`` this is ``(A^T Q^-1 (y - b), A^T Q^-1 A)``;
+    with frozen (read-only) ``A`` and ``Q`` (node parameters) ``A^T Q^-1`` and the precision are
+    computed once and shared by all such messages.
+    """
+    if m_out.is_point and not (A.flags.writeable or Q.flags.writeable):
+        k = m_out.dim
+        if A.ndim == 2 and A.shape[0] == k and Q.shape == (k, k):
+            entry = _point_factors(A, Q)
+            if entry is not None:
+                H, W = entry[2], entry[3]
+                y = m_out.mean if b is None else m_out.mean - b
+                if H.shape == (2, 2):  # Python floats; W is shared (read-only, checked once)
+                    (h00, h01), (h10, h11) = H.tolist()
+                    y0, y1 = y.tolist()
+                    x0, x1 = h00 * y0 + h01 * y1, h10 * y0 + h11 * y1
+                    if math.isfinite(x0 + x1):
+                        return Gaussian._raw_canonical(np.array((x0, x1)), W)
+                return Gaussian.from_canonical(H @ y, W, validate=False)
     return linear.backward(gaussian_node.backward(m_out, Q), A, b)
+
+
+def _point_factors(
+    A: np.ndarray, Q: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """Cached ``(A, Q, A^T Q^-1, A^T Q^-1 A)``, or None if ``Q`` is not safely PD."""
+    key = (id(A), id(Q))
+    entry = _POINT_CACHE.get(key)
+    if entry is not None and entry[0] is A and entry[1] is Q:
+        return entry
+    Q_inv = pd_inverse_or_none(symmetrize(Q))
+    if Q_inv is None:
+        return None
+    H = A.T @ Q_inv
+    W = symmetrize(H @ A)
+    if not (np.isfinite(H).all() and np.isfinite(W).all()):
+        return None
+    H.setflags(write=False)
+    W.setflags(write=False)
+    if len(_POINT_CACHE) >= _POINT_CACHE_SIZE:
+        _POINT_CACHE.clear()
+    entry = (A, Q, H, W)
+    _POINT_CACHE[key] = entry
+    return entry
