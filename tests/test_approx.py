@@ -20,6 +20,7 @@ from rxspike.approx import (
     condition_joint,
     project_proper,
     scaled_sqrt,
+    small,
 )
 from rxspike.errors import MessageError
 from rxspike.gaussian import Gaussian
@@ -562,3 +563,99 @@ def test_bad_inputs_raise_message_error():
         def bad_jac(x):
             return np.zeros(5)
         Linearization(jacobian=bad_jac).statistics(f, [np.zeros(1)], [np.eye(1)])
+
+
+# ------------------------------------------------------------------ compiled small-node path
+def _spd_scaled(rng, sd):
+    """Random correlation matrix scaled by standard deviations ``sd`` (any magnitudes)."""
+    corr = random_spd(rng, len(sd))
+    dinv = 1.0 / np.sqrt(np.diag(corr))
+    return corr * np.outer(dinv, dinv) * np.outer(sd, sd)
+
+
+def _small_cases():
+    """(label, method, f, means, covs, backward kwargs): the Mountain Car node in the agent's
+    regime (state variances 1e-4..1e-12, control 1e12, goal variance 1e8 / 1e-8 plus transition
+    noise 1e-4, moment and canonical form), a nonlinear f with 1 to 4 inputs, linearisation,
+    and a negative centre weight (kernel moments, numpy conditioning)."""
+    rng = np.random.default_rng(7)
+    g = batched(transition)
+    cases = []
+    for sd_s in (1e-2, 1e-6):
+        for goal_var in (1e8, 1e-8):
+            v_b = (goal_var + 1e-4) * np.eye(2)
+            m_b = np.array([0.5, 0.0])
+            means = [np.array([-0.5, 0.01]), np.zeros(1)]
+            covs = [_spd_scaled(rng, [sd_s, 2 * sd_s]), np.array([[1e12]])]
+            cases.append((f"car-{sd_s}-{goal_var}-mom", Unscented(), g, means, covs,
+                          {"mean": m_b, "cov": v_b}))
+            w_b = np.linalg.inv(v_b)
+            cases.append((f"car-{sd_s}-{goal_var}-can", Unscented(), g, means, covs,
+                          {"xi": w_b @ m_b, "precision": w_b}))
+
+    @batched
+    def h(*xs):
+        z = np.concatenate(xs, axis=-1)
+        return np.stack([np.sin(z.sum(-1)), np.tanh(z[..., 0]) * z[..., -1] + z[..., 0],
+                         np.cos(z[..., -1])], -1)[..., : 2 + (z.shape[-1] > 2)]
+
+    for sizes in [(1,), (2,), (2, 1), (1, 1, 1, 1), (3, 1), (2, 2)]:
+        means = [0.3 * rng.standard_normal(k) for k in sizes]
+        covs = [_spd_scaled(rng, 10.0 ** rng.uniform(-6, 3, k)) for k in sizes]
+        p = 2 + (sum(sizes) > 2)
+        v_b = random_spd(rng, p, 0.05, 0.5)
+        kw = {"mean": rng.standard_normal(p), "cov": v_b}
+        cases.append((f"h-{sizes}", Unscented(), h, means, covs, kw))
+        cases.append((f"h-{sizes}-lin", Linearization(), h, means, covs, kw))
+        cases.append((f"h-{sizes}-alpha", Unscented(alpha=0.5), h, means, covs, kw))
+    return cases
+
+
+SMALL_CASES = _small_cases()
+
+
+@pytest.mark.skipif(not small.AVAILABLE, reason="numba not installed")
+@pytest.mark.parametrize("case", SMALL_CASES, ids=[c[0] for c in SMALL_CASES])
+def test_compiled_small_path_matches_numpy_path(monkeypatch, case):
+    """The compiled kernels for small nodes and the numpy code are the same algorithm: every
+    statistic and backward message agrees to rounding (relative 1e-12 of the largest entry),
+    also at variances 1e-12..1e12 where the plain (non-square-root) form fails."""
+    _, method, f, means, covs, kw = case
+    fast = method.statistics(f, means, covs)
+    fast_bw = method.backward(fast, **kw)
+    monkeypatch.setattr(small, "ENABLED", False)
+    slow = method.statistics(f, means, covs)
+    slow_bw = method.backward(slow, **kw)
+    for name in ("mean_in", "cov_in", "mean_out", "cov_out", "cross", "slope", "factors"):
+        assert rel_err(getattr(fast, name), getattr(slow, name)) < 1e-12, name
+    assert np.array_equal(fast.owner, slow.owner) and np.array_equal(fast.signs, slow.signs)
+    assert fast_bw.improper == slow_bw.improper
+    for a, b in zip(fast_bw.xi + fast_bw.precision, slow_bw.xi + slow_bw.precision,
+                    strict=True):
+        assert a.shape == b.shape and rel_err(a, b) < 1e-12
+
+
+@pytest.mark.skipif(not small.AVAILABLE, reason="numba not installed")
+def test_mountain_car_node_takes_the_compiled_path(monkeypatch):
+    """The agent's transition node (d = 3, p = 2) runs one kernel per step; a singular backward
+    covariance (point mass) falls back to the numpy path, which reports the hard constraint."""
+    calls = []
+    for name in ("stack_sigma_points", "ut_moments", "backward_rooted"):
+        kernel = getattr(small, name)
+        monkeypatch.setattr(small, name, lambda *a, _k=kernel, _n=name: calls.append(_n) or _k(*a))
+    ut = Unscented()
+    stats = ut.evaluate(batched(transition),
+                        [Gaussian([-0.5, 0.0], 1e-12 * np.eye(2)), Gaussian(0.0, 1e12)])
+    ut.backward_message_list(stats, Gaussian([0.5, 0.0], (1e-8 + 1e-4) * np.eye(2)))
+    assert calls == ["stack_sigma_points", "ut_moments", "backward_rooted"]
+    with pytest.raises(MessageError, match="hard constraint"):
+        ut.backward_message_list(stats, Gaussian.point([0.5, 0.0]))
+
+
+@pytest.mark.parametrize("goal_var", [1e8, 1e-8])
+@pytest.mark.parametrize("form", ["moments", "canonical"])
+def test_agent_regime_numpy_path(monkeypatch, goal_var, form):
+    """The numpy path (no compiled kernels) passes the agent-regime checks too."""
+    monkeypatch.setattr(small, "ENABLED", False)
+    test_agent_regime_gives_finite_psd_messages(goal_var, form)
+    test_gaussian_wrappers_match_array_api()

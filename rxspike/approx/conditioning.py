@@ -50,12 +50,16 @@ precision eigenvalues are clipped to zero (see :func:`project_proper`).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from rxspike.approx import small as _small
+from rxspike.approx import sqrt as _sqrt
+from rxspike.approx.layout import block_layout
 from rxspike.approx.sqrt import scaled_sqrt
 from rxspike.errors import MessageError
 
@@ -323,6 +327,42 @@ def project_proper(xi: np.ndarray, precision: np.ndarray) -> tuple[np.ndarray, n
     return kept @ (kept.T @ xi), (w + w.T) * 0.5
 
 
+@functools.lru_cache(maxsize=64)
+def _block_ends(sizes: tuple[int, ...]) -> np.ndarray:
+    """``(N,)`` int64 end index of every input block in the stacked vector (cached, left writable
+    so the compiled kernel sees one array type; nothing modifies it)."""
+    return np.cumsum(np.array(sizes, dtype=np.int64))
+
+
+def _small_backward(
+    stats: JointStatistics, canonical: bool, vec: np.ndarray, mat: np.ndarray, project: bool
+) -> BackwardMessages | None:
+    """The square-root path of :func:`backward_messages` by the compiled kernel
+    :func:`rxspike.approx.small.backward_rooted`, for input and output dimensions up to
+    :data:`rxspike.approx.sqrt.SMALL`, all-positive factor signs and a PD backward precision or
+    covariance; ``None`` otherwise (numpy path)."""
+    d = stats.mean_in.shape[0]
+    if not _small.ENABLED or stats.dim_out > _sqrt.SMALL or d > _sqrt.SMALL:
+        return None
+    layout = block_layout(stats.sizes)
+    if stats.owner is not layout[3] and stats.owner is not layout[1]:
+        return None  # not the owners of Unscented / Linearization
+    if stats.signs is not layout[4] and not stats.signs.min() > 0.0:
+        return None
+    ok, xi_full, w_full = _small.backward_rooted(
+        _small.plain(stats.factors), _small.plain(stats.slope), _small.plain(stats.mean_in),
+        _small.frozen(stats.mean_out), _block_ends(stats.sizes), canonical, _small.frozen(vec),
+        _small.frozen(mat),
+    )
+    if not ok:
+        return None
+    slices = stats.slices
+    return BackwardMessages(
+        tuple(xi_full[sl] for sl in slices), tuple(w_full[sl, sl] for sl in slices),
+        (False,) * len(slices), project,
+    )
+
+
 def backward_messages(
     stats: JointStatistics,
     *,
@@ -353,6 +393,9 @@ def backward_messages(
         MessageError: bad shapes/NaN, or a singular system (see module docstring).
     """
     canonical, vec, mat = _incoming(stats.dim_out, xi, precision, mean, cov)
+    fast = _small_backward(stats, canonical, vec, mat, project)
+    if fast is not None:
+        return fast
     n = stats.n_inputs
     index = stats.block_index
     mask = (stats.owner[None, :] != np.arange(n)[:, None]).astype(float)

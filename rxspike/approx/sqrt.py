@@ -8,11 +8,13 @@ import numpy as np
 
 from rxspike.errors import MessageError
 
-__all__ = ["PSD_TOL", "SINGULAR_TOL", "SMALL", "cholesky_small", "scaled_sqrt"]
+__all__ = ["PSD_TOL", "SINGULAR_TOL", "SMALL", "cholesky_small", "scaled_sqrt", "sqrt_lists"]
 
 SMALL = 4
 """Matrices up to this size are factorised in plain Python (numpy's per-call overhead of
-~10 us per ``linalg`` call dominates at these sizes)."""
+~10 us per ``linalg`` call dominates at these sizes), and nodes whose stacked input and output
+dimensions are at most this run the compiled kernels of :mod:`rxspike.approx.small` (read at
+call time)."""
 
 PSD_TOL = 1e-9
 """Smallest eigenvalue of the diagonally scaled (unit-diagonal) covariance below ``-PSD_TOL``
@@ -54,6 +56,29 @@ def cholesky_small(a: list[list[float]]) -> tuple[list[list[float]], list[list[f
     return low, inv
 
 
+def sqrt_lists(
+    rows: list[list[float]],
+) -> tuple[list[float], list[list[float]], list[list[float]]] | None:
+    """The regular case of :func:`scaled_sqrt` for a small covariance given as lists.
+
+    Returns ``(s, L, L^-1)`` with ``V = diag(s) L L^T diag(s)`` (``L`` lower triangular; for a
+    diagonal ``V`` one identity list is returned as both ``L`` and ``L^-1``), or ``None`` if
+    ``V`` is not numerically positive definite (a zero, negative or NaN variance, or a squared
+    scaled pivot below :data:`SINGULAR_TOL`): then :func:`scaled_sqrt` decides.
+    """
+    d = len(rows)
+    sd = [math.sqrt(rows[i][i]) if rows[i][i] > 0.0 else 0.0 for i in range(d)]
+    if not all(sd):
+        return None
+    if not any(rows[i][j] for i in range(d) for j in range(i)):  # diagonal
+        eye = [[1.0 if i == j else 0.0 for j in range(d)] for i in range(d)]
+        return sd, eye, eye
+    fac = cholesky_small([[rows[i][j] / (sd[i] * sd[j]) for j in range(d)] for i in range(d)])
+    if fac is None:
+        return None
+    return sd, fac[0], fac[1]
+
+
 def scaled_sqrt(
     cov: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
@@ -82,19 +107,13 @@ def scaled_sqrt(
     """
     d = cov.shape[0]
     if d <= SMALL:
-        rows = cov.tolist()
-        sd = [math.sqrt(rows[i][i]) if rows[i][i] > 0.0 else 0.0 for i in range(d)]
-        if all(sd):
-            if not any(rows[i][j] for i in range(d) for j in range(i)):  # diagonal
-                s = np.array(sd)
+        fast = sqrt_lists(cov.tolist())
+        if fast is not None:
+            s = np.array(fast[0])
+            if fast[1] is fast[2]:  # diagonal
                 eye = np.eye(d)
                 return s, eye, eye, 1.0 / s, True
-            fac = cholesky_small(
-                [[rows[i][j] / (sd[i] * sd[j]) for j in range(d)] for i in range(d)]
-            )
-            if fac is not None:
-                s = np.array(sd)
-                return s, np.array(fac[0]), np.array(fac[1]).T, 1.0 / s, True
+            return s, np.array(fast[1]), np.array(fast[2]).T, 1.0 / s, True
     diag = np.diagonal(cov)
     if (diag < 0.0).any():
         i = int(np.flatnonzero(diag < 0.0)[0])

@@ -30,6 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rxspike.approx import small as _small
+from rxspike.approx import sqrt as _sqrt
 from rxspike.approx.base import (
     Approximation,
     JointStatistics,
@@ -127,47 +129,64 @@ class Unscented(Approximation):
         Raises:
             MessageError: bad/non-finite inputs, a non-PSD covariance, or a bad ``f`` (named).
         """
-        sizes, m, v = stack_inputs(means, covs)
-        d = m.shape[0]
-        c = self.alpha * self.alpha * (d + self.kappa)
+        small = _small.small_inputs(means, covs, _sqrt.SMALL) if _small.ENABLED else None
+        if small is not None:  # small: compiled kernels (same algorithm as below)
+            sizes = small[0]
+            c, wc0 = self._weights(sum(sizes))
+            finite, ok, m, v, s, low, inv, points = _small.stack_sigma_points(
+                small[1], small[2], math.sqrt(c)
+            )
+            if ok and finite:
+                values = call_function(f, points, sizes)
+                if values.shape[1] <= _sqrt.SMALL:
+                    moments = _small.ut_moments(_small.plain(values), s, low, inv, c, wc0)
+                    return self._evaluation(sizes, m, v, points, values, c, wc0, *moments)
+                return self._evaluation(sizes, m, v, points, values, c, wc0,
+                                        *_moments(values, s, low, inv.T, 1.0 / s, c, wc0))
+        if small is None or not finite:
+            sizes, m, v = stack_inputs(means, covs)
+            c, wc0 = self._weights(m.shape[0])
         s, root, root_inv_t, s_inv, _ = scaled_sqrt(v)
-        sqrt_c = math.sqrt(c)
-        offsets = (root * s[:, None]).T * sqrt_c
-        points = np.empty((2 * d + 1, d))
-        points[0] = m
-        points[1 : d + 1] = m + offsets
-        points[d + 1 :] = m - offsets
+        offsets = (root * s[:, None]).T * math.sqrt(c)
+        points = np.concatenate([m[None, :], m + offsets, m - offsets])
         values = call_function(f, points, sizes)
-        p = values.shape[1]
-        y0, plus, minus = values[0], values[1 : d + 1], values[d + 1 :]
-        w = 0.5 / c
-        curv = plus + minus - 2.0 * y0
-        dy0 = -w * curv.sum(axis=0)
-        mean_out = y0 - dy0
-        sym = curv + 2.0 * dy0
-        delta = plus - minus
-        wc0 = 1.0 - d / c + 1.0 - self.alpha * self.alpha + self.beta
-        dmat = delta * (w * sqrt_c)
-        factors = np.empty((2 * d + 1, p))
-        factors[:d] = dmat
-        factors[d : 2 * d] = sym * math.sqrt(0.5 * w)
-        factors[2 * d] = dy0 * math.sqrt(abs(wc0))
+        return self._evaluation(sizes, m, v, points, values, c, wc0,
+                                *_moments(values, s, root, root_inv_t, s_inv, c, wc0))
+
+    def _weights(self, d: int) -> tuple[float, float]:
+        """``(c, Wc_0)`` for a stacked input of dimension ``d``."""
+        c = self.alpha * self.alpha * (d + self.kappa)
+        return c, 1.0 - d / c + 1.0 - self.alpha * self.alpha + self.beta
+
+    @staticmethod
+    def _evaluation(
+        sizes: tuple[int, ...],
+        m: np.ndarray,
+        v: np.ndarray,
+        points: np.ndarray,
+        values: np.ndarray,
+        c: float,
+        wc0: float,
+        mean_out: np.ndarray,
+        cov_out: np.ndarray,
+        cross: np.ndarray,
+        slope: np.ndarray,
+        factors: np.ndarray,
+    ) -> SigmaEvaluation:
         layout = block_layout(sizes)
         if wc0 >= 0.0:
-            signs, cov_out = layout[4], factors.T @ factors
+            signs = layout[4]
         else:
-            signs = np.ones(2 * d + 1)
+            signs = np.ones(factors.shape[0])
             signs[-1] = -1.0
-            cov_out = (factors * signs[:, None]).T @ factors
-            cov_out = (cov_out + cov_out.T) * 0.5
         return SigmaEvaluation(
             sizes=sizes,
             mean_in=m,
             cov_in=v,
             mean_out=mean_out,
             cov_out=cov_out,
-            cross=s[:, None] * (root @ dmat),
-            slope=(s_inv[:, None] * (root_inv_t @ dmat)).T,
+            cross=cross,
+            slope=slope,
             factors=factors,
             owner=layout[3],
             signs=signs,
@@ -176,3 +195,41 @@ class Unscented(Approximation):
             spread=c,
             weight0_cov=wc0,
         )
+
+
+def _moments(
+    values: np.ndarray,
+    s: np.ndarray,
+    root: np.ndarray,
+    root_inv_t: np.ndarray,
+    s_inv: np.ndarray,
+    c: float,
+    wc0: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """numpy UT moments ``(mean_out, cov_out, cross, slope, factors)`` from the ``(2d+1, p)``
+    values at the sigma points, for ``V = diag(s) root root^T diag(s)`` (module docstring)."""
+    d = s.shape[0]
+    p = values.shape[1]
+    y0, plus, minus = values[0], values[1 : d + 1], values[d + 1 :]
+    w = 0.5 / c
+    curv = plus + minus - 2.0 * y0
+    dy0 = -w * curv.sum(axis=0)
+    dmat = (plus - minus) * (w * math.sqrt(c))
+    factors = np.empty((2 * d + 1, p))
+    factors[:d] = dmat
+    factors[d : 2 * d] = (curv + 2.0 * dy0) * math.sqrt(0.5 * w)
+    factors[2 * d] = dy0 * math.sqrt(abs(wc0))
+    if wc0 >= 0.0:
+        cov_out = factors.T @ factors
+    else:
+        signed = factors.copy()
+        signed[-1] *= -1.0
+        cov_out = signed.T @ factors
+        cov_out = (cov_out + cov_out.T) * 0.5
+    return (
+        y0 - dy0,
+        cov_out,
+        s[:, None] * (root @ dmat),
+        (s_inv[:, None] * (root_inv_t @ dmat)).T,
+        factors,
+    )
