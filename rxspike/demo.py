@@ -35,6 +35,7 @@ from typing import IO, TYPE_CHECKING, Any
 import numpy as np
 
 from rxspike.tracing import MessageEvent, SpikeBatch, Tracer, open_sink
+from rxspike.tracing.tracer import SPIKE_POLICIES
 
 if TYPE_CHECKING:
     from rxspike.experiment import Controller, EpisodeResult
@@ -337,6 +338,7 @@ def run_demo(
     width: int | None = None,
     delay: float = 0.0,
     top: int = 6,
+    trace_spikes: str = "center",
 ) -> EpisodeResult:
     """Drive ``controller`` for ``steps`` steps of Mountain Car parking and show it live.
 
@@ -348,6 +350,9 @@ def run_demo(
             messages and spikes; if it has ``planned_positions()`` (returning the planned future
             positions, or None) the plan is drawn.
         trace_path: Also write the trace here (``.json``: Chrome trace, ``.jsonl``: JSON lines).
+        trace_spikes: Which spikes the trace file keeps (:data:`rxspike.tracing.SPIKE_POLICIES`;
+            default ``center``: the centre sigma point of the first evaluation of each step, so
+            a 100-step spiking run writes tens of MB rather than GB). Every message is kept.
         stream: Output (default ``sys.stdout``).
         on_step: Called as ``on_step(step, tracer)`` after each step, before drawing: a place to
             record extra events (tests use it for synthetic spikes).
@@ -378,7 +383,7 @@ def run_demo(
     view = LiveSink()
     sinks: list[Any] = [view]
     if trace_path is not None:
-        sinks.append(open_sink(trace_path))
+        sinks.append(open_sink(trace_path, trace_spikes))
     planned = getattr(inner, "planned_positions", None)
 
     with Tracer(*sinks) as tracer:
@@ -438,6 +443,9 @@ def add_demo(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="controller (default: spiking)")
     p.add_argument("--trace", metavar="PATH", default=None,
                    help="write a trace: .json (Chrome trace, opens in Perfetto) or .jsonl")
+    p.add_argument("--trace-spikes", choices=SPIKE_POLICIES, default="center",
+                   help="spikes kept in the trace file (default: center, the centre sigma "
+                        "point of the first evaluation of each step)")
     p.add_argument("--horizon", type=int, default=20, help="planning horizon T (default: 20)")
     p.add_argument("--goal", type=float, default=0.5, help="goal position (default: 0.5)")
     p.add_argument("--seed", type=int, default=None, help="seed of environment and controller")
@@ -458,7 +466,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         raise _command_error(f"--steps must be >= 0, got {args.steps}")
     try:
         run_demo(args.steps, args.controller, args.trace, sys.stdout, goal=args.goal,
-                 horizon=args.horizon, seed=args.seed, delay=max(args.delay, 0.0))
+                 horizon=args.horizon, seed=args.seed, delay=max(args.delay, 0.0),
+                 trace_spikes=args.trace_spikes)
     except (ValueError, NotImplementedError, OSError) as exc:
         raise _command_error(str(exc)) from exc
     if args.trace is not None:

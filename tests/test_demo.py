@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import io
+import json
 import os
 import re
 import select
@@ -161,26 +162,22 @@ def test_non_terminal_prints_one_line_per_step_and_writes_trace(tmp_path: Path) 
     assert [e.step for e in messages] == [1, 2, 2, 3, 3, 3]  # stamped by the run loop
 
 
-def test_demo_under_a_pseudo_terminal_shows_car_and_raster(tmp_path: Path) -> None:
-    pty = pytest.importorskip("pty")
+def run_in_pty(code: str, pty, rows: int = 50, cols: int = 90) -> str:
+    """Run ``python -c code`` with a pseudo-terminal of ``rows`` x ``cols`` as its stdout and
+    return everything it wrote to the terminal."""
     import fcntl
     import struct
     import termios
 
-    trace = tmp_path / "demo.json"
-    code = HOOK + (
-        "from rxspike.demo import run_demo\n"
-        f"run_demo(3, 'naive', {str(trace)!r}, on_step=hook)\n"
-    )
     master, slave = pty.openpty()
-    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 50, 90, 0, 0))
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", rows, cols, 0, 0))
     proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL,
                             stdout=slave, stderr=subprocess.PIPE)
     os.close(slave)
     chunks = []
     try:
         while True:
-            ready, _, _ = select.select([master], [], [], 60)
+            ready, _, _ = select.select([master], [], [], 120)
             if not ready:
                 break
             try:
@@ -192,9 +189,19 @@ def test_demo_under_a_pseudo_terminal_shows_car_and_raster(tmp_path: Path) -> No
             chunks.append(data)
     finally:
         os.close(master)
-        stderr = proc.communicate(timeout=60)[1]
+        stderr = proc.communicate(timeout=120)[1]
     assert proc.returncode == 0, stderr.decode()
-    raw = b"".join(chunks).decode()
+    return b"".join(chunks).decode()
+
+
+def test_demo_under_a_pseudo_terminal_shows_car_and_raster(tmp_path: Path) -> None:
+    pty = pytest.importorskip("pty")
+    trace = tmp_path / "demo.json"
+    code = HOOK + (
+        "from rxspike.demo import run_demo\n"
+        f"run_demo(3, 'naive', {str(trace)!r}, on_step=hook)\n"
+    )
+    raw = run_in_pty(code, pty)
     assert raw.count("\x1b[H") == 3  # one redraw per step
     screen = ANSI.sub("", raw.split("\x1b[H")[-1]).replace("\r", "").splitlines()
     assert screen[0].startswith("rxspike demo | naive | step 3/3")
@@ -234,3 +241,42 @@ def test_subcommands(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     with pytest.raises(_CommandError, match="missing"):
         bad = parser.parse_args(["trace", "summarize", str(tmp_path / "missing.json")])
         bad._run(bad)
+
+
+def test_spiking_agent_demo_under_a_pseudo_terminal(tmp_path: Path) -> None:
+    """The real thing: the spiking agent drives the car; the raster shows its populations."""
+    pty = pytest.importorskip("pty")
+    code = "from rxspike.demo import run_demo\nrun_demo(3, 'spiking', seed=0)\n"
+    raw = run_in_pty(code, pty, rows=60, cols=100)
+    assert raw.count("\x1b[H") == 3
+    screen = ANSI.sub("", raw.split("\x1b[H")[-1]).replace("\r", "").splitlines()
+    assert screen[0].startswith("rxspike demo | spiking | step 3/3")
+    cars = [c for line in hill_lines(screen) for c, ch in enumerate(line) if ch == CAR]
+    assert len(cars) == 1
+    text = "\n".join(screen)
+    populations = [p for p in ("gravity[0]", "gravity[1]", "friction[0]", "engine[0]")
+                   if f"{p}:" in text]
+    assert populations, "no population raster on screen"
+    rows = raster_rows(screen, populations[0])
+    assert rows and any("|" in row for row in rows.values())
+
+
+def test_spiking_demo_without_terminal_writes_chrome_trace(tmp_path: Path) -> None:
+    """`rxspike demo --steps 3 --trace out.json` with stdout redirected (the issue's check)."""
+    trace = tmp_path / "out.json"
+    proc = subprocess.run(
+        [sys.executable, "-m", "rxspike.cli", "demo", "--steps", "3", "--trace", str(trace)],
+        capture_output=True, text=True, timeout=300, check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert [line.split()[1] for line in lines if line.startswith("step")] == \
+        ["1/3", "2/3", "3/3"]
+    doc = json.loads(trace.read_text())
+    events = doc["traceEvents"]
+    assert all({"name", "ph", "ts", "pid", "tid"} <= set(e) for e in events)
+    cats = {e.get("cat") for e in events if e["ph"] != "M"}
+    assert {"message", "spike"} <= cats
+    summary = summarize(trace)
+    assert summary.spikes_per_population and sum(summary.spikes_per_population.values()) > 100
+    assert summary.messages_per_edge["u1"] >= 3  # the first control's messages, every step

@@ -183,9 +183,11 @@ def test_attach_to_graph_records_each_emission_with_its_sender() -> None:
     graph, prior, data = small_chain()
     tracer = Tracer()
     tracer.attach(graph)
-    before = len(tracer.memory.messages)
+    # a user listens to both marginals, so every message of the chain is computed
+    graph.edges["x"].marginal.subscribe(lambda _m: None)
+    graph.edges["y"].marginal.subscribe(lambda _m: None)
     prior.push(Gaussian(0.5, 2.0))
-    new = tracer.memory.messages[before:]
+    new = tracer.memory.messages
     assert [(e.edge, e.direction, e.node) for e in new] == [
         ("x", "forward", "prior"), ("y", "forward", "scale")]
     # closed form of y = 2 x + 1 with x ~ N(0.5, 2)
@@ -194,10 +196,13 @@ def test_attach_to_graph_records_each_emission_with_its_sender() -> None:
     data.push(3.0)
     new = tracer.memory.messages[before:]
     assert [(e.edge, e.direction, e.node) for e in new] == [
-        ("y", "backward", "obs"), ("x", "backward", "scale")]
+        ("y", "backward", "obs"), ("x", "backward", "scale"),
+        ("y", "marginal", ""), ("x", "marginal", "")]
     # backward through y = 2 x + 1 from the point mass y = 3: x = 1 exactly
     assert new[1].mean == pytest.approx((1.0,)) and new[1].var == (0.0,)
     assert new[1].logdet is None
+    assert new[3].mean == pytest.approx((1.0,))  # the point mass fixes the marginal of x
+    assert len({e.wave for e in new}) == 1  # one push, one wave
     tracer.close()
     count = len(tracer.memory.messages)
     prior.push(Gaussian(0.0, 1.0))  # detached on close: nothing recorded, nothing raised
@@ -206,18 +211,18 @@ def test_attach_to_graph_records_each_emission_with_its_sender() -> None:
 
 def test_attach_to_node_records_only_its_outbound_messages() -> None:
     graph, prior, data = small_chain()
+    graph.edges["x"].marginal.subscribe(lambda _m: None)
+    graph.edges["y"].marginal.subscribe(lambda _m: None)
     scale = graph.nodes["scale"]
     with Tracer() as tracer:
-        tracer.attach(scale, marginals=False)
-        # Nobody listened to x.backward (a Prior has no inbound): subscribing activates it,
-        # and the backward message of a flat y message is flat.
-        assert [(e.edge, e.direction, e.form) for e in tracer.memory.messages] == [
-            ("x", "backward", "flat")]
+        tracer.attach(scale)
+        # attaching subscribes to nothing: no message is computed or recorded by it
+        assert tracer.memory.messages == []
         prior.push(Gaussian(0.0, 1.0))
         data.push(1.0)
-    later = tracer.memory.messages[1:]
-    assert {e.node for e in later} == {"scale"}
-    assert Counter((e.edge, e.direction) for e in later) == {
+    recorded = tracer.memory.messages
+    assert {e.node for e in recorded} == {"scale"}
+    assert Counter((e.edge, e.direction) for e in recorded) == {
         ("y", "forward"): 1, ("x", "backward"): 1}
 
 

@@ -14,9 +14,9 @@ agree to rounding, also at variances from 1e-12 to 1e12.
 
 A kernel reports through its first result whether its fast case applies (a numerically PD
 covariance / backward message); if not, the caller takes the numpy path, which also produces the
-error messages. Compiled lazily on first use (plain ``njit``, no on-disk cache); the compile time
-(about 2 to 6 s once per process on the shared development machine, mostly numba's start-up and
-the backward kernel) is reported by ``benchmarks/unscented.py``.
+error messages. Compiled lazily on first use and cached on disk (:mod:`rxspike._jit`): the first
+run after an install compiles (2 to 6 s on the shared development machine, mostly the backward
+kernel; reported by ``benchmarks/unscented.py``), later processes load the cached code.
 """
 
 from __future__ import annotations
@@ -26,12 +26,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from rxspike._jit import AVAILABLE as _NUMBA
+from rxspike._jit import jit
 from rxspike.approx.sqrt import SINGULAR_TOL
-
-try:  # numba is a core dependency, but keep the numpy path usable without it
-    import numba
-except ImportError:  # pragma: no cover - depends on the install
-    numba = None
 
 __all__ = [
     "AVAILABLE",
@@ -45,15 +42,14 @@ __all__ = [
     "ut_moments",
 ]
 
-AVAILABLE = numba is not None
+AVAILABLE = _NUMBA
 """Whether numba could be imported."""
 
 ENABLED = AVAILABLE
 """Use the compiled kernels for small nodes (read at call time)."""
 
 
-def _jit(fn):  # type: ignore[no-untyped-def]
-    return numba.njit(cache=False, nogil=True)(fn) if numba is not None else fn
+_jit = jit
 
 
 def plain(a: np.ndarray, dtype: type = np.float64) -> np.ndarray:

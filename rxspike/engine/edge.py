@@ -53,6 +53,7 @@ class Edge:
         self._propagator = propagator
         self._same = same
         self._marginal: _Marginal | None = None
+        self._tracer: Any = None
 
     def __repr__(self) -> str:
         return f"Edge({self.name!r}, dim={self.dim})"
@@ -62,7 +63,15 @@ class Edge:
         """Replay-latest stream of the marginal ``forward * backward`` (one emission per wave)."""
         if self._marginal is None:
             self._marginal = _Marginal(self)
+            self._marginal.tracer = self._tracer
         return self._marginal.stream
+
+    def set_tracer(self, tracer: Any) -> None:
+        """Record this edge's marginals into ``tracer`` (None: stop); the messages on the
+        edge are recorded by the nodes that send them (:meth:`Node.set_tracer`)."""
+        self._tracer = tracer
+        if self._marginal is not None:
+            self._marginal.tracer = tracer
 
     def streams(self) -> list[Stream[Any]]:
         """The forward, backward and (if created) marginal streams."""
@@ -84,6 +93,7 @@ class _Marginal:
         "scheduled",
         "stream",
         "subscriptions",
+        "tracer",
         "wave",
     )
 
@@ -94,6 +104,7 @@ class _Marginal:
         self.stream.stale = True
         self.stream.activate = self._activate
         self.subscriptions: list[Any] = []
+        self.tracer: Any = None
         self.failure: Exception | None = None
         self.height = 0
         self.scheduled = False
@@ -145,4 +156,6 @@ class _Marginal:
         previous = stream.value
         if previous is not None and self.edge._same(marginal, previous):
             return
+        if self.tracer is not None:
+            self.tracer.message(self.edge.name, "marginal", "", marginal, wave=self.wave)
         stream.on_next(marginal)

@@ -58,6 +58,7 @@ class FactorGraph:
         self._producers: dict[int, _Outbound] = {}
         self._propagator = Propagator(int(max_iterations), self._prepare)
         self._disposed = False
+        self._tracer: Any = None
         # one bound method each, shared by every edge, interface and task (fewer objects)
         self._same_method = self._same
         self._schedule = self._propagator.schedule
@@ -81,6 +82,8 @@ class FactorGraph:
             raise GraphError(f"edge {name!r}: dim must be a positive integer, got {dim!r}")
         edge = Edge(name, int(dim), self._propagator, self._same_method)
         self.edges[name] = edge
+        if self._tracer is not None:
+            edge.set_tracer(self._tracer)
         self._propagator.structure_changed = True
         return edge
 
@@ -99,6 +102,8 @@ class FactorGraph:
         node._resolve()
         node.graph = self
         self.nodes[node.name] = node
+        if self._tracer is not None:
+            node.set_tracer(self._tracer)
         schedule, same, propagator = self._schedule, self._same_method, self._propagator
         for iface in ifaces:
             iface.schedule = schedule
@@ -130,6 +135,16 @@ class FactorGraph:
         (GraphError here if the graph was disposed)."""
         self._check_alive()
         return self._propagator.batch()
+
+    def set_tracer(self, tracer: Any) -> None:
+        """Record every message emission and every marginal of this graph into ``tracer`` (a
+        :class:`rxspike.tracing.Tracer`; None: stop), including nodes and edges added later.
+        Tracing off costs one attribute test per emission."""
+        self._tracer = tracer
+        for node in self.nodes.values():
+            node.set_tracer(tracer)
+        for edge in self.edges.values():
+            edge.set_tracer(tracer)
 
     def dispose(self) -> None:
         """Unsubscribe every node, complete every stream and drop pending work.

@@ -156,6 +156,7 @@ class _Outbound:
         "same",
         "scheduled",
         "stream",
+        "tracer",
         "wave",
     )
 
@@ -174,6 +175,7 @@ class _Outbound:
         self.same: Callable[[Any, Any], bool] = _never_same
         self.height = 0
         self.scheduled = False
+        self.tracer: Any = None
         self.wave = -1
         self.count = 0
         self.propagator: Propagator | None = None
@@ -225,6 +227,15 @@ class _Outbound:
         previous = stream.value
         if previous is not None and self.same(message, previous):
             return
+        if self.tracer is not None:
+            iface = self.iface
+            self.tracer.message(
+                iface.edge.name,
+                "backward" if iface.end == HEAD else "forward",
+                iface.node.name,
+                message,
+                wave=self.wave,
+            )
         stream.on_next(message)
 
 
@@ -309,6 +320,13 @@ class Node:
             raise GraphError(f"node {self.name!r}: outbound {name!r} declared twice")
         self._outbounds[name] = _Outbound(self._interfaces[name], compute)
         self._depends[name] = None if depends is None else tuple(depends)
+
+    def set_tracer(self, tracer: Any) -> None:
+        """Record every message this node emits into ``tracer`` (a
+        :class:`rxspike.tracing.Tracer`; None: stop). Off (None) costs one attribute test per
+        emission."""
+        for task in self._outbounds.values():
+            task.tracer = tracer
 
     def inbound(self, name: str) -> Gaussian | None:
         """Latest inbound message at interface ``name`` (``None`` before the first)."""

@@ -168,6 +168,7 @@ class Propagator:
             final, self._final = self._final, []
             for task in final:
                 task.scheduled = False
+                task.wave = wave
                 task.run()
 
     def _warn_exhausted(self, task: Task) -> None:

@@ -1,20 +1,21 @@
 """numba versions of the simulator kernels (same algorithms as ``_numpy_kernels``).
 
-Imported only when numba is installed. Compiled lazily on first call (plain ``njit``, no on-disk
-cache, so a read-only install works); compile time is reported by ``benchmarks/nef_sim.py``.
+Imported only when numba is installed. Compiled lazily on first call and cached on disk
+(:mod:`rxspike._jit`); compile time is reported by ``benchmarks/nef_sim.py``.
 """
 
 from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
+
+from rxspike._jit import jit
 
 __all__ = ["constant_trains", "network_post"]
 
 
-@numba.njit(cache=False, nogil=True)
+@jit
 def constant_trains(j, v0, tau_rc, tau_ref, t_end, t0, tau_s):  # pragma: no cover - jitted
     rows = j.shape[0]
     t1 = np.empty(rows)
@@ -70,12 +71,12 @@ def constant_trains(j, v0, tau_rc, tau_ref, t_end, t0, tau_s):  # pragma: no cov
     return times, counts, act
 
 
-@numba.njit(cache=False, nogil=True)
+@jit
 def _voltage(beta, c, d, x, tau_s, tau_rc):  # pragma: no cover - jitted
     return beta + c * math.exp(-x / tau_s) + d * math.exp(-x / tau_rc)
 
 
-@numba.njit(cache=False, nogil=True)
+@jit
 def _first_crossing(v, beta, c, dt, e_s, e_rc, tau_s, tau_rc, tol):  # pragma: no cover
     """First tau in (0, dt] with V(tau) >= 1, or -1.0 (see the numpy version)."""
     d = v - beta - c
@@ -118,7 +119,7 @@ def _first_crossing(v, beta, c, dt, e_s, e_rc, tau_s, tau_rc, tol):  # pragma: n
     return x
 
 
-@numba.njit(cache=False, nogil=True)
+@jit
 def network_post(
     ev_t, ev_off, s, k_enc, beta, v0, tau_rc, tau_ref, tau_s, t_end, tol, cap
 ):  # pragma: no cover - jitted

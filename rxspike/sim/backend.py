@@ -11,7 +11,7 @@ __all__ = ["BACKENDS", "available_backends", "kernels"]
 
 BACKENDS = ("auto", "numpy", "numba")
 
-try:  # numba is optional (extra "fast")
+try:  # numba is a core dependency; the numpy kernels serve installs without it
     from rxspike.sim import _numba_kernels
 except ImportError:  # pragma: no cover - depends on the install
     _numba_kernels = None

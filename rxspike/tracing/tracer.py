@@ -34,6 +34,7 @@ from rxspike.tracing.events import (
 __all__ = [
     "MESSAGE_PID",
     "SPIKE_PID",
+    "SPIKE_POLICIES",
     "ChromeTraceSink",
     "JsonlSink",
     "MemorySink",
@@ -102,12 +103,40 @@ class MemorySink:
                 yield record
 
 
-class _FileSink:
-    """Common part of the file sinks: a text file opened at :meth:`start`, closed once."""
+SPIKE_POLICIES = ("all", "first", "center", "none")
+"""Which spikes a file sink writes: ``all``; ``first``: all points of the first evaluation of
+each step; ``center``: only batch element 0 (the UT's centre sigma point) of the first evaluation
+of each step; ``none``. A spiking agent fires about 3,500 spikes per point and ~150 evaluations
+per step, so ``all`` writes hundreds of MB for a short run."""
 
-    def __init__(self, path: str | Path) -> None:
+
+class _FileSink:
+    """Common part of the file sinks: a text file opened at :meth:`start`, closed once.
+
+    Args:
+        path: The file.
+        spikes: One of :data:`SPIKE_POLICIES`.
+    """
+
+    def __init__(self, path: str | Path, spikes: str = "all") -> None:
+        if spikes not in SPIKE_POLICIES:
+            raise ValueError(
+                f"trace sink {path}: spikes must be one of {SPIKE_POLICIES}, got {spikes!r}"
+            )
         self.path = Path(path)
+        self.spike_policy = spikes
+        self._first_evaluation: dict[int | None, int] = {}
         self._file: IO[str] | None = None
+
+    def _keep(self, batch: SpikeBatch) -> bool:
+        """Whether ``batch`` passes the spike policy."""
+        policy = self.spike_policy
+        if policy == "all":
+            return True
+        if policy == "none":
+            return False
+        first = self._first_evaluation.setdefault(batch.step, batch.evaluation)
+        return batch.evaluation == first and (policy == "first" or batch.batch == 0)
 
     def start(self, start_unix: float) -> None:
         self._file = self.path.open("w", encoding="utf-8")
@@ -144,7 +173,8 @@ class JsonlSink(_FileSink):
         self._write(json.dumps(event.to_json()) + "\n")
 
     def spikes(self, batch: SpikeBatch) -> None:
-        self._write(json.dumps(batch.to_json()) + "\n")
+        if self._keep(batch):
+            self._write(json.dumps(batch.to_json()) + "\n")
 
 
 class ChromeTraceSink(_FileSink):
@@ -160,8 +190,8 @@ class ChromeTraceSink(_FileSink):
     process names are metadata events (``"ph": "M"``). All ``ts`` are microseconds.
     """
 
-    def __init__(self, path: str | Path) -> None:
-        super().__init__(path)
+    def __init__(self, path: str | Path, spikes: str = "all") -> None:
+        super().__init__(path, spikes)
         self._tids: dict[tuple[int, str], int] = {}
         self._origins: dict[int, float] = {}
         self._sim_end = 0.0
@@ -196,7 +226,7 @@ class ChromeTraceSink(_FileSink):
         }))
 
     def spikes(self, batch: SpikeBatch) -> None:
-        if len(batch) == 0:
+        if len(batch) == 0 or not self._keep(batch):
             return
         tid = self._tid(SPIKE_PID, batch.population)
         origin = self._origins.setdefault(batch.evaluation, self._sim_end)
@@ -218,13 +248,14 @@ class ChromeTraceSink(_FileSink):
         self._write('\n],\n"displayTimeUnit": "ms"}\n')
 
 
-def open_sink(path: str | Path) -> JsonlSink | ChromeTraceSink:
-    """A file sink chosen by suffix: ``.jsonl`` gives JSON lines, ``.json`` a Chrome trace."""
+def open_sink(path: str | Path, spikes: str = "all") -> JsonlSink | ChromeTraceSink:
+    """A file sink chosen by suffix: ``.jsonl`` gives JSON lines, ``.json`` a Chrome trace;
+    ``spikes`` is the sink's spike policy (:data:`SPIKE_POLICIES`)."""
     suffix = Path(path).suffix.lower()
     if suffix == ".jsonl":
-        return JsonlSink(path)
+        return JsonlSink(path, spikes)
     if suffix == ".json":
-        return ChromeTraceSink(path)
+        return ChromeTraceSink(path, spikes)
     raise ValueError(
         f"trace path {str(path)!r}: use a .jsonl suffix (JSON lines) or .json (Chrome trace)"
     )
@@ -401,64 +432,29 @@ class Tracer:
         ]
 
     # ------------------------------------------------------------------ attaching
-    def attach(self, target: Any, *, marginals: bool = False) -> None:
+    def attach(self, target: Any) -> None:
         """Record what ``target`` emits until :meth:`close` (or :meth:`detach_all`).
 
-        * An object with ``set_tracer(tracer)`` (engine graph or node, simulator, agent) gets
-          ``target.set_tracer(self)`` now and ``target.set_tracer(None)`` on detach: that is the
-          zero-overhead hook.
-        * Otherwise a :class:`rxspike.engine.FactorGraph` or :class:`rxspike.engine.Node` is
-          observed through its streams: the tracer subscribes to every forward and backward
-          stream of the graph (or every outbound stream of the node), and with
-          ``marginals=True`` to every edge's marginal. Subscribing counts as listening, so
-          streams that nobody else observed (open edge ends, marginals) are computed while
-          traced. The value a stream replays at subscription is not recorded.
+        ``target`` is anything with a ``set_tracer(tracer)`` method: an engine
+        :class:`~rxspike.engine.FactorGraph` (every message and marginal it computes, nodes added
+        later included), a :class:`~rxspike.engine.Node` (its outbound messages), a spiking
+        function (its spikes) or an agent (both of its graphs and its spiking transition). It
+        gets ``target.set_tracer(self)`` now and ``target.set_tracer(None)`` on detach. Only
+        what the engine actually computes is recorded: attaching does not subscribe to any
+        stream, so it changes nothing in what is computed.
 
         Raises:
-            TypeError: ``target`` is none of these.
+            TypeError: ``target`` has no ``set_tracer``.
         """
         setter = getattr(target, "set_tracer", None)
-        if callable(setter):
-            setter(self)
-            self._detachers.append(lambda: setter(None))
-            return
-        from rxspike.engine import FactorGraph, Node
-
-        if isinstance(target, FactorGraph):
-            for edge in list(target.edges.values()):
-                tail = "" if edge.tail is None else edge.tail.node.name
-                head = "" if edge.head is None else edge.head.node.name
-                self._observe(edge.forward, edge.name, "forward", tail)
-                self._observe(edge.backward, edge.name, "backward", head)
-                if marginals:
-                    self._observe(edge.marginal, edge.name, "marginal", "")
-        elif isinstance(target, Node):
-            for iface in target.interfaces.values():
-                direction = "forward" if iface.outbound is iface.edge.forward else "backward"
-                self._observe(iface.outbound, iface.edge.name, direction, target.name)
-                if marginals:
-                    self._observe(iface.edge.marginal, iface.edge.name, "marginal", "")
-        else:
+        if not callable(setter):
             raise TypeError(
-                f"Tracer.attach: cannot trace a {type(target).__name__}: expected a FactorGraph, "
-                "a Node or an object with a set_tracer(tracer) method"
+                f"Tracer.attach: cannot trace a {type(target).__name__}: expected an object "
+                "with a set_tracer(tracer) method (a FactorGraph, a Node, a spiking function, "
+                "an agent)"
             )
-
-    def _observe(self, stream: Any, edge: str, direction: str, node: str) -> None:
-        skip = [stream.value is not None]  # the replayed latest value is not an emission
-
-        def on_next(message: Any) -> None:
-            if skip[0]:
-                skip[0] = False
-                return
-            self.message(edge, direction, node, message)
-
-        def on_error(_error: Exception) -> None:
-            """Errors reach the graph's own subscribers; the tracer records messages only."""
-
-        subscription = stream.subscribe(on_next, on_error)
-        skip[0] = False
-        self._detachers.append(subscription.dispose)
+        setter(self)
+        self._detachers.append(lambda: setter(None))
 
     def detach_all(self) -> None:
         """Undo every :meth:`attach` (the tracer stays open)."""

@@ -1,0 +1,105 @@
+"""What tracing costs: the agent with tracing off against a build without the hooks, and on.
+
+The "no hooks" build is made in this run from the engine's own source: the
+``if self.tracer is not None: ...`` blocks are cut out of ``_Outbound.run`` and
+``_Marginal.run`` (and the spiking function's evaluate) and the edited functions replace the
+originals, so both variants run the same code but for the hook. Prints one JSON object:
+the fastest episode per variant over several alternating repeats, and the slowdown of
+tracing-off against no-hooks (goal <= 5%).
+
+    python benchmarks/tracing.py --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import json
+import textwrap
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import rxspike  # noqa: F401
+from rxspike.agent import mountain_car_agent
+from rxspike.engine import edge as edge_module
+from rxspike.engine import node as node_module
+from rxspike.envs import ENV_ID
+from rxspike.experiment import run_episode
+from rxspike.spiking import function as function_module
+from rxspike.tracing import Tracer
+
+
+def _without_hook(cls: type, name: str) -> object:
+    """``cls.name`` recompiled with its ``if self.tracer is not None:`` block removed."""
+    source = textwrap.dedent(inspect.getsource(getattr(cls, name)))
+    lines, out, skip_indent = source.splitlines(), [], None
+    for line in lines:
+        indent = len(line) - len(line.lstrip())
+        if skip_indent is not None:
+            if line.strip() and indent <= skip_indent:
+                skip_indent = None
+            else:
+                continue
+        if line.strip() == "if self.tracer is not None:":
+            skip_indent = indent
+            continue
+        out.append(line)
+    assert len(out) < len(lines), f"{cls.__name__}.{name} has no tracer hook"
+    namespace = dict(vars(inspect.getmodule(cls)))
+    exec("\n".join(out), namespace)  # the engine's own source, minus the hook
+    return namespace[name]
+
+
+PATCHES = [
+    (node_module._Outbound, "run"),
+    (edge_module._Marginal, "run"),
+    (function_module.SpikingFunction, "evaluate"),
+]
+
+
+def episode(kind: str, steps: int, tracer: Tracer | None) -> float:
+    agent = mountain_car_agent(kind, seed=0)
+    if tracer is not None:
+        agent.set_tracer(tracer)
+    env = gym.make(ENV_ID, goal=0.5, max_episode_steps=steps)
+    start = time.perf_counter()
+    run_episode(env, agent, steps, progress=False, seed=0)
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--steps", type=int, default=100)
+    args = parser.parse_args()
+    originals = {(cls, name): getattr(cls, name) for cls, name in PATCHES}
+    stripped = {(cls, name): _without_hook(cls, name) for cls, name in PATCHES}
+    results: dict[str, dict[str, float]] = {}
+    for kind in ("reference", "spiking"):
+        episode(kind, 5, None)  # warm up (numba kernels, caches)
+        times: dict[str, list[float]] = {"no_hooks": [], "tracing_off": [], "tracing_on": []}
+        for _ in range(args.repeats):
+            for (cls, name), fn in stripped.items():
+                setattr(cls, name, fn)
+            times["no_hooks"].append(episode(kind, args.steps, None))
+            for (cls, name), fn in originals.items():
+                setattr(cls, name, fn)
+            times["tracing_off"].append(episode(kind, args.steps, None))
+            with Tracer() as tracer:
+                times["tracing_on"].append(episode(kind, args.steps, tracer))
+        med = {k: float(np.min(v)) for k, v in times.items()}  # least-disturbed run
+        results[kind] = {
+            "no_hooks_s": round(med["no_hooks"], 4),
+            "tracing_off_s": round(med["tracing_off"], 4),
+            "tracing_on_memory_s": round(med["tracing_on"], 4),
+            "off_slowdown": round(med["tracing_off"] / med["no_hooks"] - 1.0, 4),
+        }
+    results["goal_off_slowdown_max"] = 0.05
+    print(json.dumps(results) if args.json else results)
+
+
+if __name__ == "__main__":
+    main()
