@@ -29,9 +29,10 @@ def _python_blocks(path: Path) -> list[str]:
 
 
 @pytest.mark.parametrize("path", DOCS, ids=lambda p: p.name)
-def test_python_blocks_run(path, capsys):
+def test_python_blocks_run(path, tmp_path, monkeypatch):
     blocks = _python_blocks(path)
     assert blocks, f"{path.name} has no python example"
+    monkeypatch.chdir(tmp_path)  # examples that write files write them here
     namespace: dict = {}
     for block in blocks:  # blocks of one page share a namespace, in order
         exec(compile(block, str(path), "exec"), namespace)
