@@ -22,6 +22,7 @@ from rxspike.spiking.function import (
 )
 from rxspike.spiking.io import load_spiking_function, save_spiking_function
 from rxspike.spiking.mountain_car import build_mountain_car, mountain_car_spec
+from rxspike.spiking.node import spiking_node
 
 __all__ = [
     "FORMS",
@@ -38,4 +39,5 @@ __all__ = [
     "load_spiking_function",
     "mountain_car_spec",
     "save_spiking_function",
+    "spiking_node",
 ]

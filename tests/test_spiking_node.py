@@ -1,0 +1,64 @@
+"""The spiking transition node in a reactive graph, against the same graph with the analytic g."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rxspike.approx import batched
+from rxspike.engine import FactorGraph, GaussianNode, Prior
+from rxspike.engine.evidence import Evidence
+from rxspike.engine.nonlinear_node import Nonlinear
+from rxspike.gaussian import Gaussian
+from rxspike.models.mountain_car import transition
+from rxspike.spiking import build_mountain_car, spiking_node
+from rxspike.tracing import Tracer
+
+
+def _graph(make_node):
+    g = FactorGraph()
+    s0, u, sf, s1 = g.edge("s0", 2), g.edge("u", 1), g.edge("s1.f", 2), g.edge("s1", 2)
+    prior = g.add(Prior("s0.prior", s0, Gaussian([-0.6, 0.02], 1e-4 * np.eye(2))))
+    g.add(Prior("u.prior", u, Gaussian([0.0], [[1e12]])))
+    node = g.add(make_node(s0, u, sf))
+    g.add(GaussianNode("s1.noise", sf, s1, 1e-4 * np.eye(2)))
+    goal = g.add(Evidence("s1.goal", s1, Gaussian([-0.5, 0.06], 1e-3 * np.eye(2))))
+    seen = {}
+    s1.forward.subscribe(lambda m: seen.__setitem__("fwd", m))
+    s0.marginal.subscribe(lambda m: seen.__setitem__("s0", m))
+    u.marginal.subscribe(lambda m: seen.__setitem__("u", m))
+    return g, node, prior, goal, seen
+
+
+@pytest.fixture(scope="module")
+def function():
+    return build_mountain_car(seed=0)
+
+
+def test_spiking_node_messages_agree_with_the_analytic_node(function):
+    _, node, _, _, spk = _graph(lambda s, u, o: spiking_node("g", [s, u], o, function))
+    _, _, _, _, ref = _graph(lambda s, u, o: Nonlinear("g", [s, u], o, batched(transition)))
+    assert node.evaluations == 1  # forward and both backward messages from one batch
+    # forward: the spiking g is within ~0.15% of the force spans of the analytic g
+    np.testing.assert_allclose(spk["fwd"].mean, ref["fwd"].mean, atol=2e-3)
+    np.testing.assert_allclose(spk["fwd"].cov, ref["fwd"].cov, rtol=0.05, atol=1e-6)
+    # backward: the control posterior sees the same pull towards the goal
+    assert np.sign(spk["u"].mean[0]) == np.sign(ref["u"].mean[0])
+    assert spk["u"].mean[0] == pytest.approx(ref["u"].mean[0], rel=0.1)
+    np.testing.assert_allclose(spk["s0"].mean, ref["s0"].mean, atol=1e-3)
+
+
+def test_spiking_node_runs_the_simulator_once_per_input_change(function):
+    g, node, prior, goal, _ = _graph(lambda s, u, o: spiking_node("g", [s, u], o, function))
+    with Tracer() as tracer:
+        g.set_tracer(tracer)
+        function.set_tracer(tracer)
+        goal.push(Gaussian([-0.4, 0.07], 1e-3 * np.eye(2)))  # only the backward side changes
+        assert node.evaluations == 1 and not tracer.memory.spike_batches
+        prior.push(Gaussian([-0.7, 0.0], 1e-4 * np.eye(2)))  # a new input: one new batch
+        assert node.evaluations == 2
+    function.set_tracer(None)
+    batches = tracer.memory.spike_batches
+    assert {b.evaluation for b in batches} == {batches[0].evaluation}
+    assert sorted({b.batch for b in batches}) == list(range(7))  # all 7 sigma points, one call
+    assert sum(len(b) for b in batches) > 1000
