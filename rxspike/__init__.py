@@ -20,6 +20,7 @@ from rxspike.engine import (
     Data,
     Edge,
     Equality,
+    Evidence,
     FactorGraph,
     GaussianNode,
     Linear,
@@ -27,7 +28,6 @@ from rxspike.engine import (
     Node,
     Prior,
 )
-from rxspike.engine.evidence import Evidence
 from rxspike.engine.nonlinear_node import Nonlinear
 from rxspike.envs import ENV_ID, MountainCarParkingEnv, register_envs
 from rxspike.errors import BuildError, GraphError, MessageError, RuleError, SimulationError

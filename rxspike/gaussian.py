@@ -54,8 +54,8 @@ import numpy as np
 
 from rxspike.errors import MessageError
 from rxspike.linalg import (
-    SINGULAR_TOL,
     _scaled_cholesky,
+    inverse2,
     pd_inverse_or_none,
     scaled_min_eigenvalue,
     symmetrize,
@@ -127,17 +127,10 @@ def _inverse_apply(mat: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, np.nda
     n = mat.shape[0]
     if n == 2:
         (p, q), (_, r) = mat.tolist()
-        if not (p > 0.0 and r > 0.0):
+        inv = inverse2(p, q, r)
+        if inv is None:
             return None
-        sp, sr = math.sqrt(p), math.sqrt(r)
-        rho = q / (sp * sr)
-        den = 1.0 - rho * rho
-        if den < SINGULAR_TOL:
-            return None
-        off = -rho / (sp * sr * den)
-        w00, w11 = 1.0 / (p * den), 1.0 / (r * den)
-        if not math.isfinite(w00 + w11 + off):
-            return None
+        w00, off, w11 = inv
         v0, v1 = vec.tolist()
         return _sym2(w00, off, w11), _pair(w00 * v0 + off * v1, off * v0 + w11 * v1)
     inv = pd_inverse_or_none(mat)

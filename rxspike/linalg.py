@@ -32,6 +32,7 @@ __all__ = [
     "as_covariance",
     "as_matrix",
     "as_vector",
+    "inverse2",
     "pd_inverse_or_none",
     "psd_inverse",
     "safe_cholesky",
@@ -91,6 +92,25 @@ def _scaled_cholesky(a: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     return s, low
 
 
+def inverse2(p: float, q: float, r: float) -> tuple[float, float, float] | None:
+    """Inverse ``(w00, w01, w11)`` of the symmetric 2x2 matrix ``[[p, q], [q, r]]`` on Python
+    floats, through its correlation form (so diagonals spanning 1e-12..1e12 stay accurate);
+    None when it is not numerically positive definite (correlation ``1 - rho^2`` below
+    :data:`SINGULAR_TOL`) or the inverse overflows."""
+    if not (p > 0.0 and r > 0.0):
+        return None
+    sp, sr = math.sqrt(p), math.sqrt(r)
+    rho = q / (sp * sr)
+    den = 1.0 - rho * rho
+    if den < SINGULAR_TOL:
+        return None
+    off = -rho / (sp * sr * den)
+    w00, w11 = 1.0 / (p * den), 1.0 / (r * den)
+    if not math.isfinite(w00 + w11 + off):
+        return None
+    return w00, off, w11
+
+
 def pd_inverse_or_none(a: np.ndarray) -> np.ndarray | None:
     """Inverse of a symmetric positive-definite ``(n, n)`` matrix, or ``None``.
 
@@ -109,17 +129,10 @@ def pd_inverse_or_none(a: np.ndarray) -> np.ndarray | None:
         return np.array([[inv]])
     if n == 2:
         (p, q), (_, r) = a.tolist()
-        if not (p > 0.0 and r > 0.0):
+        inv = inverse2(p, q, r)
+        if inv is None:
             return None
-        sp, sr = math.sqrt(p), math.sqrt(r)
-        rho = q / (sp * sr)
-        den = 1.0 - rho * rho
-        if den < SINGULAR_TOL:
-            return None
-        off = -rho / (sp * sr * den)
-        w00, w11 = 1.0 / (p * den), 1.0 / (r * den)
-        if not math.isfinite(w00 + w11 + off):
-            return None
+        w00, off, w11 = inv
         return np.array([[w00, off], [off, w11]])
     fac = _scaled_cholesky(a)
     if fac is None:

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from rxspike.approx import batched
-from rxspike.engine import FactorGraph, GaussianNode, Prior
-from rxspike.engine.evidence import Evidence
+from rxspike.engine import Evidence, FactorGraph, GaussianNode, Prior
 from rxspike.engine.nonlinear_node import Nonlinear
 from rxspike.gaussian import Gaussian
 from rxspike.models.mountain_car import transition

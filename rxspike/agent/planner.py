@@ -19,8 +19,7 @@ from collections.abc import Callable
 from rxspike.agent.model import GoalSchedule, StateSpaceModel
 from rxspike.agent.slices import add_observation, add_transition
 from rxspike.approx.base import Approximation
-from rxspike.engine import Equality, FactorGraph, Prior
-from rxspike.engine.evidence import Evidence
+from rxspike.engine import Equality, Evidence, FactorGraph, Prior
 from rxspike.engine.nonlinear_node import Nonlinear
 from rxspike.engine.stream import Stream
 from rxspike.errors import GraphError

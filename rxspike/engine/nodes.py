@@ -21,7 +21,16 @@ from rxspike.gaussian import Gaussian
 from rxspike.linalg import as_covariance, as_matrix, as_vector
 from rxspike.rules import addition, equality, gaussian_node, linear, linear_gaussian
 
-__all__ = ["Addition", "Data", "Equality", "GaussianNode", "Linear", "LinearGaussian", "Prior"]
+__all__ = [
+    "Addition",
+    "Data",
+    "Equality",
+    "Evidence",
+    "GaussianNode",
+    "Linear",
+    "LinearGaussian",
+    "Prior",
+]
 
 
 # Parameter arrays validated by a node are frozen (read-only) and remembered, so that passing a
@@ -92,36 +101,35 @@ def _flat(dim: int) -> Gaussian:
     return flat
 
 
-class Prior(Node):
-    """A settable source: sends ``message`` forward on ``out`` (the node is the edge's tail).
+class _Settable(Node):
+    """A source that sends a settable Gaussian message on its only interface ``iface``."""
 
-    ``prior.push(message)`` replaces the message and propagates (one wave unless inside
-    ``graph.batch()``). Before the first message nothing is sent.
-    """
-
-    def __init__(self, name: str, out: Edge, message: Gaussian | None = None) -> None:
+    def __init__(self, name: str, edge: Edge, end: str, message: Gaussian | None) -> None:
         super().__init__(name)
-        self.declare_interface("out", out, TAIL)
-        self.declare_outbound("out", self._current, depends=())
-        self._dim = out.dim
+        self._iface = "out" if end == TAIL else "in"
+        self.declare_interface(self._iface, edge, end)
+        self.declare_outbound(self._iface, self._current, depends=())
+        self._dim = edge.dim
         self._message: Gaussian | None = None
         if message is not None:
             self._message = self._checked(message)
 
     @property
     def message(self) -> Gaussian | None:
-        """The current prior message."""
+        """The current message."""
         return self._message
 
     def _checked(self, message: Gaussian) -> Gaussian:
+        kind = type(self).__name__
         if not isinstance(message, Gaussian):
             raise MessageError(
-                f"Prior {self.name!r}: expected a Gaussian, got {type(message).__name__}"
+                f"{kind} {self.name!r}: expected a Gaussian, got {type(message).__name__}"
             )
         if message.dim != self._dim:
+            edge = self._interfaces[self._iface].edge.name
             raise MessageError(
-                f"Prior {self.name!r}: message has dimension {message.dim}, "
-                f"edge {self._interfaces['out'].edge.name!r} has dimension {self._dim}"
+                f"{kind} {self.name!r}: message has dimension {message.dim}, "
+                f"edge {edge!r} has dimension {self._dim}"
             )
         return message
 
@@ -129,9 +137,33 @@ class Prior(Node):
         return self._message
 
     def push(self, message: Gaussian) -> None:
-        """Set the prior message (MessageError, raised here, for a wrong type or dimension)."""
+        """Set the message (MessageError, raised here, for a wrong type or dimension) and
+        propagate (one wave unless inside ``graph.batch()``)."""
         self._message = self._checked(message)
-        self.invalidate("out")
+        self.invalidate(self._iface)
+
+
+class Prior(_Settable):
+    """A settable source: sends ``message`` forward on ``out`` (the node is the edge's tail).
+
+    ``prior.push(message)`` replaces the message and propagates (one wave unless inside
+    ``graph.batch()``). Before the first message nothing is sent.
+    """
+
+    def __init__(self, name: str, out: Edge, message: Gaussian | None = None) -> None:
+        super().__init__(name, out, TAIL, message)
+
+
+class Evidence(_Settable):
+    """A settable Gaussian factor at the head of ``inp``: sends ``message`` backward on it.
+
+    The counterpart of :class:`Prior` at the other end of an edge: a factor ``N(x | m, V)`` on a
+    variable, such as the goal prior ``p'(y_k)`` on a future observation in active inference.
+    ``evidence.push(message)`` replaces it and propagates; a flat message removes the factor.
+    """
+
+    def __init__(self, name: str, inp: Edge, message: Gaussian | None = None) -> None:
+        super().__init__(name, inp, HEAD, message)
 
 
 class Data(Node):
