@@ -68,6 +68,8 @@ def mountain_car_agent(
     initial_state: tuple[float, float] = (-0.5, 0.0),
     initial_variance: float = 1e-12,
     control_variance: float = 1e12,
+    transition_noise: float | np.ndarray = 1e-4,
+    observation_noise: float | np.ndarray = 1e-4,
     method: Unscented | None = None,
     spiking_options: dict | None = None,
 ) -> ActiveInferenceAgent:
@@ -86,6 +88,8 @@ def mountain_car_agent(
         far_variance, near_variance: Goal variances before and from the deadline.
         initial_state, initial_variance: ``p(s_0) = N(initial_state, initial_variance I)``.
         control_variance: ``p(u_k) = N(0, control_variance)``.
+        transition_noise, observation_noise: The model's ``Q`` and ``R`` (scalars mean
+            multiples of the identity; the paper: 1e-4 I both).
         method: The UT (default ``Unscented(alpha=1, beta=2, kappa=0)``).
         spiking_options: Keyword arguments of :func:`rxspike.spiking.build_mountain_car`.
     """
@@ -98,7 +102,7 @@ def mountain_car_agent(
         from rxspike.spiking import build_mountain_car
 
         g = build_mountain_car(seed=seed, **(spiking_options or {}))
-    model = mountain_car_model(g)
+    model = mountain_car_model(g, transition_noise, observation_noise)
     schedule = GoalSchedule(
         mean=np.array([goal, 0.0]),
         far_variance=far_variance,
