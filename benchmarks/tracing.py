@@ -81,13 +81,17 @@ def main() -> None:
     for kind in ("reference", "spiking"):
         episode(kind, 5, None)  # warm up (numba kernels, caches)
         times: dict[str, list[float]] = {"no_hooks": [], "tracing_off": [], "tracing_on": []}
-        for _ in range(args.repeats):
-            for (cls, name), fn in stripped.items():
-                setattr(cls, name, fn)
-            times["no_hooks"].append(episode(kind, args.steps, None))
+        for repeat in range(args.repeats):
+            # alternate the order (ABBA) so that drift on a shared machine cancels out
+            for variant in (
+                ("no_hooks", "tracing_off") if repeat % 2 == 0 else ("tracing_off", "no_hooks")
+            ):
+                patch = stripped if variant == "no_hooks" else originals
+                for (cls, name), fn in patch.items():
+                    setattr(cls, name, fn)
+                times[variant].append(episode(kind, args.steps, None))
             for (cls, name), fn in originals.items():
                 setattr(cls, name, fn)
-            times["tracing_off"].append(episode(kind, args.steps, None))
             with Tracer() as tracer:
                 times["tracing_on"].append(episode(kind, args.steps, tracer))
         med = {k: float(np.min(v)) for k, v in times.items()}  # least-disturbed run

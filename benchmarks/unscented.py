@@ -56,8 +56,12 @@ def cases() -> list[Case]:
 
 
 def textbook(
-    f: Callable[..., np.ndarray], case: Case, backward: bool, alpha: float = 1.0,
-    beta: float = 2.0, kappa: float = 0.0,
+    f: Callable[..., np.ndarray],
+    case: Case,
+    backward: bool,
+    alpha: float = 1.0,
+    beta: float = 2.0,
+    kappa: float = 0.0,
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """Textbook UT pass in plain numpy: forward moments, and with ``backward`` the (xi, W)
     messages to s and u; returns ``[(m_y, V_y)]`` or the two messages."""
@@ -105,6 +109,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--passes", type=int, default=2000)
     parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument(
+        "--json", action="store_true", help="accepted for symmetry: the output is JSON"
+    )
     args = parser.parse_args()
     g = batched(transition)
     ut = Unscented()
