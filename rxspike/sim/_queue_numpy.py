@@ -60,10 +60,10 @@ def crossing(
     one extremum, at ``t_e = ln(-d tau_s / (c tau_rc)) / (1/tau_rc - 1/tau_s)`` (a maximum iff
     ``c (1/tau_s - 1/tau_rc) < 0``; found from the coefficients, so it is not lost when the
     exponentials at a distant horizon underflow). The end point and the extremum give a bracket
-    on which ``V`` is monotone; safeguarded Newton (bisection whenever a step leaves the
-    bracket) from the bracket's left end stops when the step or the bracket is ``<= tol`` (s).
-    ``guess`` (``tau``, e.g. from the previous prediction) replaces the start when it lies
-    inside the bracket.
+    on which ``V`` is monotone and which always keeps the root. Newton steps; a step leaving the
+    bracket is replaced by false position, every third fallback in a row by bisection. Stops
+    when the Newton step at an iterate or the bracket is ``<= tol`` (s). Start: false position,
+    or ``guess`` (``tau``, e.g. from the previous prediction) when it lies inside the bracket.
     """
     out = np.full(v0.shape, np.inf)
     pure = c == 0.0
@@ -93,27 +93,39 @@ def crossing(
     hit = (v_end >= 1.0) | (is_max & (v_ext >= 1.0))
     lo = np.where(is_min, t_ec, 0.0)[hit]
     hi = np.where(is_max, t_ec, hh)[hit]
+    f_lo = np.where(is_min, v_ext, v)[hit] - 1.0
+    f_hi = np.where(is_max, v_ext, v_end)[hit] - 1.0
     idx, b, cc, d = idx[hit], b[hit], cc[hit], d[hit]
-    x = lo.copy()
+    x = lo - f_lo * (hi - lo) / (f_hi - f_lo)  # false position (f_lo < 0 <= f_hi)
     if guess is not None:
         g = guess[idx]
         inside = (g > lo) & (g < hi)
         x[inside] = g[inside]
+    fallback = np.zeros(x.shape, dtype=np.int64)
     for _ in range(MAX_ITER):
         es, erc = np.exp(-x / tau_s), np.exp(-x / tau_rc)
         f = b + cc * es + d * erc - 1.0
         fp = -(cc * es / tau_s + d * erc / tau_rc)
-        lo = np.where(f < 0, x, lo)
-        hi = np.where(f >= 0, x, hi)
+        neg = f < 0
+        lo, f_lo = np.where(neg, x, lo), np.where(neg, f, f_lo)
+        hi, f_hi = np.where(neg, hi, x), np.where(neg, f_hi, f)
         with np.errstate(divide="ignore", invalid="ignore"):
-            xn = x - f / fp
-        xn = np.where((xn > lo) & (xn < hi), xn, 0.5 * (lo + hi))
-        done = (np.abs(xn - x) <= tol) | (hi - lo <= tol)
+            newton = x - f / fp
+            regula = lo - f_lo * (hi - lo) / (f_hi - f_lo)
+        ok_n = (newton > lo) & (newton < hi)
+        ok_r = (regula >= lo) & (regula <= hi)
+        fallback = np.where(ok_n, 0, fallback + 1)
+        xn = np.where(ok_n, newton, np.where(ok_r & (fallback % 3 != 0), regula, 0.5 * (lo + hi)))
+        close = np.abs(newton - x) <= tol
+        done = close | (hi - lo <= tol) | (f == 0)
+        xn = np.where((f == 0) | (close & ~ok_n), x, xn)
         out[idx[done]] = xn[done]
         if np.all(done):
             break
         keep = ~done
-        idx, b, cc, d, lo, hi, x = (a[keep] for a in (idx, b, cc, d, lo, hi, xn))
+        idx, b, cc, d, lo, hi, f_lo, f_hi, x, fallback = (
+            a[keep] for a in (idx, b, cc, d, lo, hi, f_lo, f_hi, xn, fallback)
+        )
     else:
         out[idx] = x
     return out

@@ -46,8 +46,9 @@ def _positive_time(value: float, what: str, *, allow_zero: bool = False) -> floa
     value = float(value)
     ok = np.isfinite(value) and (value >= 0 if allow_zero else value > 0)
     if not ok:
-        raise SimulationError(f"{what} must be finite and {'>= 0' if allow_zero else '> 0'}, "
-                              f"got {value}")
+        raise SimulationError(
+            f"{what} must be finite and {'>= 0' if allow_zero else '> 0'}, got {value}"
+        )
     return value
 
 
@@ -71,8 +72,7 @@ class Population:
         bias = np.asarray(self.bias, dtype=float)
         if bias.ndim != 1 or bias.size == 0:
             raise SimulationError(
-                f"population {self.name!r}: bias must have shape (n,) with n >= 1, "
-                f"got {bias.shape}"
+                f"population {self.name!r}: bias must have shape (n,) with n >= 1, got {bias.shape}"
             )
         if not np.all(np.isfinite(bias)):
             raise SimulationError(f"population {self.name!r}: bias contains non-finite values")
@@ -140,9 +140,7 @@ class Connection:
         dense = self.weights is not None
         low = self.encoders is not None or self.decoders is not None
         if dense == low or (low and (self.encoders is None or self.decoders is None)):
-            raise SimulationError(
-                f"{label}: give either weights or both encoders and decoders"
-            )
+            raise SimulationError(f"{label}: give either weights or both encoders and decoders")
         for attr in ("weights", "encoders", "decoders"):
             val = getattr(self, attr)
             if val is None:
@@ -452,8 +450,15 @@ def _run_numpy(
             if not self_fed:
                 sl = slice(j, j + 1)
                 st.pred[sl] = qnp.predict(
-                    st.t[sl], st.v[sl], st.u[sl], st.ref[sl], st.beta[sl], st.tau_rc,
-                    st.tau_s, t_end, tol,
+                    st.t[sl],
+                    st.v[sl],
+                    st.u[sl],
+                    st.ref[sl],
+                    st.beta[sl],
+                    st.tau_rc,
+                    st.tau_s,
+                    t_end,
+                    tol,
                 )
                 n_upd += 1
                 refresh(p)
