@@ -55,6 +55,7 @@ import numpy as np
 from rxspike.errors import MessageError
 from rxspike.linalg import (
     _scaled_cholesky,
+    check_symmetric_psd,
     inverse2,
     pd_inverse_or_none,
     scaled_min_eigenvalue,
@@ -217,29 +218,7 @@ def _check_finite(arr: np.ndarray, what: str) -> None:
 
 
 def _check_sym_psd(arr: np.ndarray, what: str, *, psd: bool) -> np.ndarray:
-    asym = float(np.abs(arr - arr.T).max())
-    top = float(np.abs(arr).max())
-    if asym > SYMMETRY_RTOL * top:
-        raise MessageError(
-            f"{what} is not symmetric: max |A - A^T| = {asym:.3g} "
-            f"(tolerance {SYMMETRY_RTOL:g} * max|A| = {SYMMETRY_RTOL * top:.3g})"
-        )
-    arr = symmetrize(arr)
-    if psd:
-        neg = np.flatnonzero(np.diagonal(arr) < 0.0)
-        if neg.size:
-            i = int(neg[0])
-            raise MessageError(
-                f"{what} is not positive semi-definite: diagonal entry [{i}, {i}] = "
-                f"{arr[i, i]:.3g} < 0"
-            )
-        lam = scaled_min_eigenvalue(arr)
-        if lam < -PSD_TOL:
-            raise MessageError(
-                f"{what} is not positive semi-definite: smallest eigenvalue of the diagonally "
-                f"scaled matrix is {lam:.3g} (tolerance {-PSD_TOL:g})"
-            )
-    return arr
+    return check_symmetric_psd(arr, what, sym_tol=SYMMETRY_RTOL, psd_tol=PSD_TOL, psd=psd)
 
 
 def _close(

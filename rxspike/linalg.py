@@ -32,6 +32,7 @@ __all__ = [
     "as_covariance",
     "as_matrix",
     "as_vector",
+    "check_symmetric_psd",
     "inverse2",
     "pd_inverse_or_none",
     "psd_inverse",
@@ -248,26 +249,39 @@ def as_covariance(a: object, name: str, *, dim: int | None = None, tol: float = 
     arr = as_matrix(a, name, shape=None if dim is None else (dim, dim))
     if arr.shape[0] != arr.shape[1]:
         raise MessageError(f"parameter {name!r} must be square, got shape {arr.shape}")
+    return check_symmetric_psd(arr, f"parameter {name!r}", sym_tol=tol, psd_tol=tol)
+
+
+def check_symmetric_psd(
+    arr: np.ndarray, what: str, *, sym_tol: float, psd_tol: float, psd: bool = True
+) -> np.ndarray:
+    """Check a square matrix and return it symmetrised; MessageError naming ``what`` otherwise.
+
+    Symmetric: ``max|A - A^T| <= sym_tol * max|A|``. PSD (if ``psd``): no negative diagonal
+    entry, and the smallest eigenvalue of the diagonally scaled matrix is ``>= -psd_tol``.
+    """
     asym = float(np.abs(arr - arr.T).max())
     top = float(np.abs(arr).max())
-    if asym > tol * top:
+    if asym > sym_tol * top:
         raise MessageError(
-            f"parameter {name!r} is not symmetric: max |A - A^T| = {asym:.3g} "
-            f"(tolerance {tol:g} * max|A| = {tol * top:.3g})"
+            f"{what} is not symmetric: max |A - A^T| = {asym:.3g} "
+            f"(tolerance {sym_tol:g} * max|A| = {sym_tol * top:.3g})"
         )
     arr = symmetrize(arr)
+    if not psd:
+        return arr
     neg = np.flatnonzero(np.diagonal(arr) < 0.0)
     if neg.size:
         i = int(neg[0])
         raise MessageError(
-            f"parameter {name!r} is not positive semi-definite: diagonal entry [{i}, {i}] = "
+            f"{what} is not positive semi-definite: diagonal entry [{i}, {i}] = "
             f"{arr[i, i]:.3g} < 0"
         )
     lam = scaled_min_eigenvalue(arr)
-    if lam < -tol:
+    if lam < -psd_tol:
         raise MessageError(
-            f"parameter {name!r} is not positive semi-definite: smallest diagonally scaled "
-            f"eigenvalue {lam:.3g} (tolerance {-tol:g})"
+            f"{what} is not positive semi-definite: smallest eigenvalue of the diagonally "
+            f"scaled matrix is {lam:.3g} (tolerance {-psd_tol:g})"
         )
     return arr
 

@@ -261,17 +261,34 @@ def test_improper_division_and_projection():
 
 
 # ---------------------------------------------------------------- densities and sampling
+def _scaled_logpdf(mean, cov, x):
+    """Oracle in the correlation-scaled form (accurate to ~kappa(corr) * eps, kappa <= 1e2 here):
+    log N(x | m, V) with V = S R S, S = diag(sqrt(diag V))."""
+    s = np.sqrt(np.diag(cov))
+    corr = cov / np.outer(s, s)
+    z = (np.atleast_2d(x) - mean) / s
+    quad = np.einsum("ij,ij->i", z @ np.linalg.inv(corr), z)
+    logdet = 2.0 * np.log(s).sum() + np.linalg.slogdet(corr)[1]
+    return -0.5 * (quad + logdet + mean.size * np.log(2.0 * np.pi)), logdet
+
+
 @SETTINGS
 @given(gaussians(log_sd=(-2.0, 2.0), kappa_max=1e2))
 def test_logpdf_and_entropy_vs_scipy(g):
     ref = scipy.stats.multivariate_normal(g.mean, g.cov)
     rng = np.random.default_rng(1)
     x = g.mean + rng.standard_normal((5, g.dim)) * np.sqrt(g.var)
-    np.testing.assert_allclose(g.logpdf(x), ref.logpdf(x), rtol=1e-9, atol=1e-9)
-    assert math.isclose(g.logpdf(x[0]), float(ref.logpdf(x[0])), rel_tol=1e-9, abs_tol=1e-9)
-    assert math.isclose(g.entropy(), float(ref.entropy()), rel_tol=1e-9, abs_tol=1e-9)
+    oracle, logdet = _scaled_logpdf(g.mean, g.cov, x)
+    np.testing.assert_allclose(g.logpdf(x), oracle, rtol=1e-9, atol=1e-9)
+    assert math.isclose(g.logpdf(x[0]), oracle[0], rel_tol=1e-9, abs_tol=1e-9)
+    entropy = 0.5 * (logdet + g.dim * (1.0 + np.log(2.0 * np.pi)))
+    assert math.isclose(g.entropy(), entropy, rel_tol=1e-9, abs_tol=1e-9)
     gc = Gaussian.from_canonical(g.xi, g.precision)
-    assert math.isclose(gc.entropy(), float(ref.entropy()), rel_tol=1e-9, abs_tol=1e-9)
+    assert math.isclose(gc.entropy(), entropy, rel_tol=1e-9, abs_tol=1e-9)
+    # scipy factors the unscaled covariance: its own error grows with the full condition number
+    tol = max(1e-9, 100.0 * np.linalg.cond(g.cov) * np.finfo(float).eps)
+    np.testing.assert_allclose(g.logpdf(x), ref.logpdf(x), rtol=tol, atol=tol)
+    assert math.isclose(g.entropy(), float(ref.entropy()), rel_tol=tol, abs_tol=tol)
 
 
 def test_logpdf_entropy_extreme_scales_vs_univariate():
