@@ -131,14 +131,7 @@ class _Marginal:
 
     def run(self) -> None:
         stream = self.stream
-        if stream.is_stopped:
-            return
-        if self.failure is not None:
-            stream.on_error(self.failure)
-            return
-        if not stream.observers:
-            stream.stale = True
-            stream.value = None
+        if not stream.begin_update(self.failure):
             return
         forward, backward = self.edge.forward.value, self.edge.backward.value
         if forward is None or backward is None:

@@ -199,14 +199,7 @@ class _Outbound:
 
     def run(self) -> None:
         stream = self.stream
-        if stream.is_stopped:
-            return
-        if self.failure is not None:
-            stream.on_error(self.failure)
-            return
-        if not stream.observers:
-            stream.stale = True
-            stream.value = None
+        if not stream.begin_update(self.failure):
             return
         try:
             message = self.compute(*[dep.message for dep in self.deps])

@@ -120,6 +120,24 @@ class Stream(Subject[_T], Generic[_T]):
         self.stale = False
         self.activate: Callable[[], None] | None = None
 
+    def begin_update(self, failure: Exception | None) -> bool:
+        """Called by the task that produces this stream: whether to compute a new value now.
+
+        False (and nothing to compute) when the stream has terminated, when ``failure`` is set
+        (it is sent as ``on_error`` here), or when nobody listens (the stream goes stale and
+        is computed on demand when an observer attaches).
+        """
+        if self.is_stopped:
+            return False
+        if failure is not None:
+            self.on_error(failure)
+            return False
+        if not self.observers:
+            self.stale = True
+            self.value = None
+            return False
+        return True
+
     def __repr__(self) -> str:
         return f"Stream({self.name!r})"
 
