@@ -251,13 +251,15 @@ def progress_line(frame: DemoFrame) -> str:
 
 
 class LiveSink:
-    """A tracer sink for the live view: message counts per edge and the latest evaluation's
-    spikes per population (all batch elements merged)."""
+    """A tracer sink for the live view: message counts per edge and, per population, the
+    spikes of one input point of the latest evaluation (the lowest batch index the population
+    saw: the UT's centre sigma point when it is there), so a raster row is one neuron under one
+    input rather than several inputs overlaid."""
 
     def __init__(self) -> None:
         self.counts: Counter[str] = Counter()
         self.evaluation: int | None = None
-        self._spikes: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+        self._spikes: dict[str, tuple[int, list[tuple[np.ndarray, np.ndarray]]]] = {}
 
     def start(self, start_unix: float) -> None:
         """Nothing to prepare."""
@@ -269,17 +271,22 @@ class LiveSink:
         if self.evaluation is None or batch.evaluation > self.evaluation:
             self.evaluation = batch.evaluation
             self._spikes = {}
-        if batch.evaluation == self.evaluation:
-            self._spikes.setdefault(batch.population, []).append((batch.neurons, batch.times))
+        if batch.evaluation != self.evaluation:
+            return
+        kept = self._spikes.get(batch.population)
+        if kept is None or batch.batch < kept[0]:
+            self._spikes[batch.population] = (batch.batch, [(batch.neurons, batch.times)])
+        elif batch.batch == kept[0]:
+            kept[1].append((batch.neurons, batch.times))
 
     def close(self) -> None:
         """Nothing to release."""
 
     def latest(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """Spikes of the latest evaluation: population -> (neurons, times)."""
+        """Spikes kept from the latest evaluation: population -> (neurons, times)."""
         return {
             pop: (np.concatenate([n for n, _ in parts]), np.concatenate([t for _, t in parts]))
-            for pop, parts in self._spikes.items()
+            for pop, (_, parts) in self._spikes.items()
         }
 
 

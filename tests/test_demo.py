@@ -20,6 +20,7 @@ from rxspike.demo import (
     PLAN,
     SPIKE,
     DemoFrame,
+    LiveSink,
     add_demo,
     add_trace,
     cmd_demo,
@@ -27,7 +28,7 @@ from rxspike.demo import (
     render_text,
     run_demo,
 )
-from rxspike.tracing import read_trace, summarize
+from rxspike.tracing import Tracer, read_trace, summarize
 
 ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
 
@@ -280,3 +281,20 @@ def test_spiking_demo_without_terminal_writes_chrome_trace(tmp_path: Path) -> No
     summary = summarize(trace)
     assert summary.spikes_per_population and sum(summary.spikes_per_population.values()) > 100
     assert summary.messages_per_edge["u1"] >= 3  # the first control's messages, every step
+
+
+def test_live_raster_keeps_one_input_point_per_population() -> None:
+    view = LiveSink()
+    with Tracer(view) as tracer:
+        tracer.next_evaluation()
+        tracer.spikes("pop", [0, 1], [0.01, 0.02], batch=3)
+        tracer.spikes("pop", [2], [0.03], batch=1)   # a lower batch index replaces batch 3
+        tracer.spikes("pop", [3], [0.04], batch=1)   # same point: accumulated
+        tracer.spikes("other", [5], [0.05], batch=6)
+        neurons, times = view.latest()["pop"]
+        assert neurons.tolist() == [2, 3] and times.tolist() == [0.03, 0.04]
+        assert view.latest()["other"][0].tolist() == [5]
+        tracer.next_evaluation()
+        tracer.spikes("pop", [9], [0.001], batch=4)   # a new evaluation starts afresh
+        assert view.latest()["pop"][0].tolist() == [9]
+        assert "other" not in view.latest()
