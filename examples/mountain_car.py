@@ -23,6 +23,7 @@ from rxspike.experiment import EpisodeResult, NaiveController, run_episode
 
 
 def episode(controller, goal: float, steps: int) -> EpisodeResult:
+    """One noiseless episode (the environment's seed only matters with observation noise)."""
     env = gym.make(ENV_ID, goal=goal, max_episode_steps=steps)
     return run_episode(env, controller, steps, progress=False, seed=0)
 
@@ -62,7 +63,7 @@ def main() -> None:
     parser.add_argument("--goal", type=float, default=0.5)
     parser.add_argument("--horizon", type=int, default=20)
     parser.add_argument("--steps", type=int, default=100)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="build seed of the spiking network")
     args = parser.parse_args()
     args.out_dir.mkdir(parents=True, exist_ok=True)
     results = {

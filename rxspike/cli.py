@@ -10,14 +10,12 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 
+from rxspike._args import non_negative_int, plot_path
 from rxspike._version import __version__
 from rxspike.demo import add_demo, add_trace, cmd_demo, cmd_trace
+from rxspike.errors import CommandError
 
 __all__ = ["build_parser", "main"]
-
-
-class _CommandError(Exception):
-    """An expected failure of a subcommand: printed as one line, exit status 2."""
 
 
 def _add_mountain_car(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -39,7 +37,7 @@ def _add_mountain_car(sub: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument("--steps", type=int, default=100, help="episode length (default: 100)")
     p.add_argument(
         "--seed",
-        type=int,
+        type=non_negative_int,
         default=None,
         help="seed for the environment (observation noise) and the controller",
     )
@@ -63,6 +61,7 @@ def _add_mountain_car(sub: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument("--json", metavar="PATH", default=None, help="write the episode record here")
     p.add_argument(
         "--plot",
+        type=plot_path,
         metavar="PATH",
         default=None,
         help="save a position/engine-force figure here (needs matplotlib)",
@@ -78,7 +77,7 @@ def _cmd_mountain_car(args: argparse.Namespace) -> int:
     from rxspike.experiment import make_controller, plot_episode, run_episode
 
     if args.steps < 0:
-        raise _CommandError(f"--steps must be >= 0, got {args.steps}")
+        raise CommandError(f"--steps must be >= 0, got {args.steps}")
     try:
         controller = make_controller(
             args.controller,
@@ -91,8 +90,8 @@ def _cmd_mountain_car(args: argparse.Namespace) -> int:
         env = gym.make(
             ENV_ID, goal=args.goal, obs_noise=args.obs_noise, max_episode_steps=max(args.steps, 1)
         )
-    except (ValueError, NotImplementedError) as exc:
-        raise _CommandError(str(exc)) from exc
+    except ValueError as exc:
+        raise CommandError(str(exc)) from exc
     try:
         result = run_episode(
             env,
@@ -108,8 +107,8 @@ def _cmd_mountain_car(args: argparse.Namespace) -> int:
             result.to_json(args.json)
         if args.plot is not None:
             plot_episode(result, args.plot)
-    except (ImportError, OSError) as exc:
-        raise _CommandError(str(exc)) from exc
+    except (ImportError, OSError, ValueError) as exc:
+        raise CommandError(str(exc)) from exc
     print(result.summary())
     return 0
 
@@ -139,9 +138,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse ``argv`` (default ``sys.argv[1:]``), run the subcommand, return the exit status.
 
-    Expected failures (bad values, a controller that is not available yet, missing matplotlib,
-    an unwritable output file) print ``rxspike <command>: error: ...`` to stderr and return 2;
-    errors during the episode itself propagate with their traceback.
+    Expected failures (bad values, missing matplotlib, an unwritable output file) print
+    ``rxspike <command>: error: ...`` to stderr and return 2; errors during the episode itself
+    propagate with their traceback.
     """
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -150,7 +149,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         return args._run(args)
-    except _CommandError as exc:
+    except CommandError as exc:
         print(f"rxspike {args._name}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -34,6 +34,8 @@ from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
+from rxspike._args import non_negative_int
+from rxspike.errors import CommandError
 from rxspike.tracing import MessageEvent, SpikeBatch, Tracer, open_sink
 from rxspike.tracing.tracer import SPIKE_POLICIES
 
@@ -455,28 +457,23 @@ def add_demo(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         "point of the first evaluation of each step)")
     p.add_argument("--horizon", type=int, default=20, help="planning horizon T (default: 20)")
     p.add_argument("--goal", type=float, default=0.5, help="goal position (default: 0.5)")
-    p.add_argument("--seed", type=int, default=None, help="seed of environment and controller")
+    p.add_argument("--seed", type=non_negative_int, default=None,
+                   help="seed of environment and controller")
     p.add_argument("--delay", type=float, default=0.05,
                    help="seconds between live frames (default: 0.05)")
     return p
 
 
-def _command_error(message: str) -> Exception:
-    from rxspike.cli import _CommandError
-
-    return _CommandError(message)
-
-
 def cmd_demo(args: argparse.Namespace) -> int:
     """Run ``rxspike demo``."""
     if args.steps < 0:
-        raise _command_error(f"--steps must be >= 0, got {args.steps}")
+        raise CommandError(f"--steps must be >= 0, got {args.steps}")
     try:
         run_demo(args.steps, args.controller, args.trace, sys.stdout, goal=args.goal,
                  horizon=args.horizon, seed=args.seed, delay=max(args.delay, 0.0),
                  trace_spikes=args.trace_spikes)
-    except (ValueError, NotImplementedError, OSError) as exc:
-        raise _command_error(str(exc)) from exc
+    except (ValueError, OSError) as exc:
+        raise CommandError(str(exc)) from exc
     if args.trace is not None:
         print(f"trace written to {args.trace}")
     return 0
@@ -489,7 +486,8 @@ def add_trace(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     actions = p.add_subparsers(dest="trace_command", metavar="ACTION", required=True)
     s = actions.add_parser("summarize", help="message counts per edge, spikes per population")
     s.add_argument("path", help="trace file (.json or .jsonl)")
-    s.add_argument("--top", type=int, default=None, help="show only the N busiest edges")
+    s.add_argument("--top", type=non_negative_int, default=None,
+                   help="show only the N busiest edges")
     q = actions.add_parser("plot", help="spike raster and message timeline (needs matplotlib)")
     q.add_argument("path", help="trace file (.json or .jsonl)")
     q.add_argument("--out", required=True, metavar="FILE.png", help="image to write")
@@ -507,5 +505,5 @@ def cmd_trace(args: argparse.Namespace) -> int:
             plot_trace(args.path, args.out)
             print(f"figure written to {args.out}")
     except (ValueError, OSError, ImportError) as exc:
-        raise _command_error(str(exc)) from exc
+        raise CommandError(str(exc)) from exc
     return 0

@@ -6,7 +6,14 @@ the offending piece of a model without a debugger.
 
 from __future__ import annotations
 
-__all__ = ["BuildError", "GraphError", "MessageError", "RuleError", "SimulationError"]
+__all__ = [
+    "BuildError",
+    "CommandError",
+    "GraphError",
+    "MessageError",
+    "RuleError",
+    "SimulationError",
+]
 
 
 class MessageError(ValueError):
@@ -35,3 +42,7 @@ class BuildError(ValueError):
 
 class SimulationError(RuntimeError):
     """The event-driven simulator was given inputs it cannot simulate."""
+
+
+class CommandError(Exception):
+    """An expected failure of a command-line subcommand: printed as one line, exit status 2."""

@@ -13,7 +13,6 @@ Step ``k`` of the result is the state after the ``k``-th action (counted from 1)
 
 from __future__ import annotations
 
-import importlib
 import json
 import sys
 import time
@@ -101,14 +100,11 @@ def make_controller(
 ) -> Controller:
     """Build a controller by name (one of :data:`CONTROLLERS`).
 
-    ``"naive"`` ignores the other arguments. ``"spiking"`` and ``"reference"`` are built by
-    ``rxspike.agent.make_controller(name, horizon=..., goal=..., action_rule=..., seed=...)``,
-    imported on first use; if that module or function does not exist yet a NotImplementedError
-    says so.
+    ``"naive"`` ignores the other arguments; ``"spiking"`` and ``"reference"`` are the
+    active-inference agents of :func:`rxspike.agent.make_controller`.
 
     Raises:
         ValueError: unknown ``name`` or ``action_rule``, or a non-positive ``horizon``.
-        NotImplementedError: the active-inference controllers are not available yet.
     """
     if name not in CONTROLLERS:
         raise ValueError(f"make_controller: unknown controller {name!r}; choose from {CONTROLLERS}")
@@ -120,20 +116,11 @@ def make_controller(
         raise ValueError(f"make_controller: horizon must be a positive integer, got {horizon!r}")
     if name == "naive":
         return NaiveController()
-    try:
-        agent = importlib.import_module("rxspike.agent")
-    except ModuleNotFoundError as exc:
-        if exc.name != "rxspike.agent":
-            raise
-        raise NotImplementedError(
-            f"controller {name!r} is not available yet: module rxspike.agent is missing"
-        ) from exc
-    factory = getattr(agent, "make_controller", None)
-    if factory is None:
-        raise NotImplementedError(
-            f"controller {name!r} is not available yet: rxspike.agent has no make_controller"
-        )
-    return factory(name, horizon=int(horizon), goal=float(goal), action_rule=action_rule, seed=seed)
+    from rxspike.agent import make_controller as make_agent  # the agent imports this module
+
+    return make_agent(
+        name, horizon=int(horizon), goal=float(goal), action_rule=action_rule, seed=seed
+    )
 
 
 @dataclass

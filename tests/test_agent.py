@@ -236,3 +236,13 @@ def test_agent_drives_a_user_defined_gymnasium_task():
         positions.append(obs[0])
     assert np.all(np.abs(np.array(positions[-10:]) - 1.0) < 0.03)
     assert abs(obs[1]) < 0.02
+
+
+def test_state_filter_returns_an_unchanged_posterior():
+    """A filter at its fixed point (same belief, action and observation) still answers."""
+    agent = mountain_car_agent("reference")
+    agent.reset()
+    belief = Gaussian(np.array([-0.4, 0.01]), 1e-4 * np.eye(2))
+    first = agent.filter.update(belief, np.array([0.3]), np.array([-0.38, 0.02]))
+    second = agent.filter.update(belief, np.array([0.3]), np.array([-0.38, 0.02]))
+    assert second.allclose(first, rtol=1e-12)

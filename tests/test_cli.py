@@ -159,14 +159,10 @@ def test_plot_without_matplotlib_is_a_clear_error(
     assert not png.exists()
 
 
-def test_missing_agent_module_is_a_clear_error(
-    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
-) -> None:
-    monkeypatch.setitem(sys.modules, "rxspike.agent", None)
-    assert main(["mountain-car", "--controller", "spiking", "--steps", "5"]) == 2
-    assert "not available yet" in capsys.readouterr().err
-    with pytest.raises(NotImplementedError, match="reference"):
-        make_controller("reference")
+def test_active_inference_controllers_come_from_the_agent() -> None:
+    controller = make_controller("reference", horizon=7, goal=0.45)
+    assert controller.name == "reference" and controller.horizon == 7
+    assert controller.goal.mean.tolist() == [0.45, 0.0]
 
 
 def test_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
@@ -267,3 +263,24 @@ def test_progress_bar_only_on_a_tty() -> None:
     bar = _ProgressBar(2, True, forced)
     bar.update(2, 0.0)
     assert "[" + "#" * 30 + "] 2/2" in forced.getvalue()
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["demo", "--steps", "2", "--horizon", "0"],
+        ["trace", "summarize", "/nonexistent/trace.json"],
+        ["mountain-car", "--controller", "naive", "--seed", "-1"],
+        ["mountain-car", "--controller", "naive", "--plot", "figure.xyz"],
+    ],
+)
+def test_module_entry_point_reports_errors_in_one_line(args, tmp_path: Path) -> None:
+    """`python -m rxspike` and `python -m rxspike.cli`: a clear message and exit status 2."""
+    for module in ("rxspike", "rxspike.cli"):
+        proc = subprocess.run(
+            [sys.executable, "-m", module, *args], capture_output=True, text=True,
+            cwd=tmp_path, timeout=120, check=False,
+        )
+        assert proc.returncode == 2, proc.stderr
+        assert "Traceback" not in proc.stderr
+        assert "error:" in proc.stderr.splitlines()[-1]

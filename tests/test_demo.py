@@ -223,7 +223,7 @@ def cli_parser() -> argparse.ArgumentParser:
 
 
 def test_subcommands(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from rxspike.cli import _CommandError
+    from rxspike.errors import CommandError
 
     parser = cli_parser()
     path = tmp_path / "t.json"
@@ -236,10 +236,10 @@ def test_subcommands(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     args = parser.parse_args(["trace", "summarize", str(path)])
     assert args._run(args) == 0
     assert capsys.readouterr().out.startswith("0 messages on 0 edges, 0 spikes")
-    with pytest.raises(_CommandError, match="--steps"):
+    with pytest.raises(CommandError, match="--steps"):
         bad = parser.parse_args(["demo", "--steps", "-1", "--controller", "naive"])
         bad._run(bad)
-    with pytest.raises(_CommandError, match="missing"):
+    with pytest.raises(CommandError, match="missing"):
         bad = parser.parse_args(["trace", "summarize", str(tmp_path / "missing.json")])
         bad._run(bad)
 

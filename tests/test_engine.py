@@ -438,3 +438,30 @@ def test_large_wave_pauses_and_restores_the_garbage_collector():
             gc.enable()
             g.dispose()
         assert len(seen) == len(sources) and not any(seen)  # paused during the wave
+
+
+def test_a_raising_subscriber_does_not_freeze_the_graph():
+    """An exception in a user's callback reaches the pusher after the wave has completed; the
+    other streams are still updated in that wave and in later ones."""
+    g = FactorGraph()
+    x, y = g.edge("x", 1), g.edge("y", 1)
+    prior = g.add(Prior("p", x))
+    g.add(GaussianNode("n", x, y, [[1.0]]))
+    g.add(Data("d", y))
+    seen_x, calls = [], []
+
+    def flaky(message):
+        calls.append(message)
+        if len(calls) == 1:
+            raise RuntimeError("user callback failed")
+
+    y.forward.subscribe(flaky)
+    x.marginal.subscribe(seen_x.append)
+    g.nodes["d"].push(1.0)
+    with pytest.raises(RuntimeError, match="user callback failed"):
+        prior.push(Gaussian(0.5, 1.0))
+    assert len(seen_x) == 1  # the other marginal was still emitted in the failing wave
+    prior.push(Gaussian(2.0, 1.0))
+    assert len(seen_x) == 2 and len(calls) == 2
+    # x's marginal: the prior N(2, 1) times the backward message N(1, 1) from y = 1
+    assert seen_x[-1].mean[0] == pytest.approx(1.5)

@@ -435,3 +435,19 @@ def test_filter_errors_reach_on_error() -> None:
     assert len(got) == 1 and isinstance(got[0], RuleError) and "node 'transition'" in str(got[0])
     with pytest.raises(MessageError, match="'Q'"):
         nonlinear_filter(np.sin, [[0.1, 0.0]], [[1.0]], [[0.1]], prior)
+
+
+def test_negative_centre_weight_never_sends_a_negative_variance():
+    """beta = -3 makes the UT's centre covariance weight negative: for cos(3x) the signed sum
+    is indefinite, which must be an error naming the node, not a message with var < 0."""
+    g = FactorGraph()
+    x, fx, y = g.edge("x", 1), g.edge("fx", 1), g.edge("y", 1)
+    g.add(Prior("p", x, Gaussian(0.0, 4.0)))
+    g.add(Nonlinear("cos3", [x], fx, lambda v: np.cos(3 * v), Unscented(beta=-3.0)))
+    g.add(GaussianNode("n", fx, y, [[1e-3]]))
+    errors, values = [], []
+    y.forward.subscribe(values.append, errors.append)
+    assert not values
+    assert len(errors) == 1 and "cos3" in str(errors[0]) and "positive semi-definite" in str(
+        errors[0]
+    )

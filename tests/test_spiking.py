@@ -363,3 +363,19 @@ def test_metadata_is_json(g, tmp_path):
     with np.load(tmp_path / "m.npz", allow_pickle=False) as f:
         meta = json.loads(str(f["meta"]))
     assert meta["n_pieces"] == [2, 1, 1] and meta["input_sizes"] == [2, 1]
+
+
+def test_save_and_load_use_exactly_the_given_path(tmp_path):
+    """A path without the .npz suffix round-trips (numpy would otherwise append one)."""
+    from rxspike.nef import Ensemble, build_ensemble
+    from rxspike.nef.ensemble import BuiltEnsemble
+
+    g = build_mountain_car(seed=1)
+    save_spiking_function(g, tmp_path / "network")
+    assert (tmp_path / "network").exists() and not (tmp_path / "network.npz").exists()
+    pts = np.array([[-0.5, 0.0, 1.0], [0.3, 0.02, -2.0]])
+    np.testing.assert_array_equal(load_spiking_function(tmp_path / "network").evaluate(pts).values,
+                                  g.evaluate(pts).values)
+    ens = build_ensemble(Ensemble(n_neurons=20, dimensions=1), seed=2)
+    ens.to_npz(tmp_path / "ensemble")
+    np.testing.assert_array_equal(BuiltEnsemble.from_npz(tmp_path / "ensemble").gain, ens.gain)

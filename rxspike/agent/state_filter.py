@@ -29,7 +29,10 @@ class StateFilter:
 
     def __init__(self, model: StateSpaceModel, method: Approximation) -> None:
         self.model = model
-        self.graph = FactorGraph()
+        # every update brings a new prior, action and observation, so nothing is suppressed:
+        # a posterior equal to the previous one (a parked car, a filter at its fixed point) is
+        # still emitted and returned
+        self.graph = FactorGraph(suppress=False)
         g = self.graph
         previous = g.edge("s_prev", model.state_dim)
         control = g.edge("u", model.control_dim)

@@ -45,7 +45,8 @@ import numpy as np
 from rxspike.approx.conditioning import BackwardMessages, backward_messages
 from rxspike.approx.layout import block_layout
 from rxspike.errors import MessageError
-from rxspike.gaussian import Gaussian
+from rxspike.gaussian import PSD_TOL, Gaussian
+from rxspike.linalg import scaled_min_eigenvalue
 
 __all__ = [
     "Approximation",
@@ -337,8 +338,22 @@ class Approximation(ABC):
 
     @staticmethod
     def forward_message(stats: JointStatistics) -> Gaussian:
-        """The forward (out) message ``N(mean_out, cov_out)`` (covariance may be singular)."""
-        return Gaussian.from_moments(stats.mean_out, stats.cov_out, validate=False)
+        """The forward (out) message ``N(mean_out, cov_out)`` (covariance may be singular).
+
+        With a negative centre weight (an unscented transform with ``1 - alpha^2 + beta`` plus
+        ``lambda / (d + lambda)`` below zero) the covariance is a signed sum and can come out
+        indefinite; that is not a Gaussian, so it raises MessageError instead of sending a
+        message with a negative variance.
+        """
+        cov = stats.cov_out
+        if np.any(stats.signs < 0) and scaled_min_eigenvalue(cov) < -PSD_TOL:
+            raise MessageError(
+                "the unscented forward covariance is not positive semi-definite (a negative "
+                f"centre weight; smallest scaled eigenvalue {scaled_min_eigenvalue(cov):.3g}): "
+                "use alpha, beta, kappa with a non-negative centre weight, e.g. the defaults "
+                "alpha=1, beta=2, kappa=0"
+            )
+        return Gaussian.from_moments(stats.mean_out, cov, validate=False)
 
     def backward_message_list(
         self, stats: JointStatistics, out_backward: Gaussian

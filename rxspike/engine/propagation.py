@@ -150,8 +150,13 @@ class Propagator:
         self._final = []
 
     def _run_wave(self) -> None:
+        """Run every pending task. Rule errors never escape a task (they travel as
+        ``on_error``); an exception raised by a subscriber's own callback does not abort the
+        wave either: the wave completes, so every stream stays consistent, and then the first
+        such exception is re-raised to the caller that pushed."""
         heap, pop = self._heap, heapq.heappop
         wave, budget = self.wave, self.max_iterations
+        failure: BaseException | None = None
         while heap or self._final:
             while heap:
                 task = pop(heap)[2]
@@ -164,12 +169,20 @@ class Propagator:
                     if task.count == budget + 1:
                         self._warn_exhausted(task)
                     continue
-                task.run()
+                try:
+                    task.run()
+                except Exception as exc:  # a subscriber's callback raised
+                    failure = failure or exc
             final, self._final = self._final, []
             for task in final:
                 task.scheduled = False
                 task.wave = wave
-                task.run()
+                try:
+                    task.run()
+                except Exception as exc:
+                    failure = failure or exc
+        if failure is not None:
+            raise failure
 
     def _warn_exhausted(self, task: Task) -> None:
         self.exhausted.append(task.label)

@@ -18,6 +18,7 @@ from os import PathLike
 
 import numpy as np
 
+from rxspike._npz import save_npz
 from rxspike.errors import BuildError
 from rxspike.nef.connection import Decoders, function_decoders
 from rxspike.nef.dists import (
@@ -169,7 +170,7 @@ class BuiltEnsemble:
     def to_npz(self, path: str | PathLike) -> None:
         """Save all arrays (and the LIF constants) to an ``.npz`` file (no pickle)."""
         lif = self.lif
-        np.savez(
+        save_npz(
             path,
             encoders=self.encoders,
             gain=self.gain,
@@ -211,8 +212,14 @@ def _domain(spec: Ensemble) -> tuple[np.ndarray, np.ndarray]:
         low, high = spec.domain
     except (TypeError, ValueError) as exc:
         raise BuildError("Ensemble.domain must be a pair (low, high)") from exc
-    low = np.broadcast_to(np.asarray(low, dtype=float), (d,)).copy()
-    high = np.broadcast_to(np.asarray(high, dtype=float), (d,)).copy()
+    try:
+        low = np.broadcast_to(np.asarray(low, dtype=float), (d,)).copy()
+        high = np.broadcast_to(np.asarray(high, dtype=float), (d,)).copy()
+    except ValueError as exc:
+        raise BuildError(
+            f"Ensemble.domain bounds must be scalars or have {d} entries (the dimensions), "
+            f"got ({low!r}, {high!r})"
+        ) from exc
     if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(high > low)):
         raise BuildError(f"Ensemble.domain needs finite low < high, got ({low}, {high})")
     return (low + high) / 2.0, (high - low) / 2.0 * np.sqrt(d)

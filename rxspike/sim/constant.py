@@ -14,6 +14,7 @@ from os import PathLike
 
 import numpy as np
 
+from rxspike._npz import save_npz
 from rxspike.errors import SimulationError
 from rxspike.nef.dists import as_generator
 from rxspike.nef.ensemble import BuiltEnsemble
@@ -60,7 +61,7 @@ class ConstantResult:
 
     def to_npz(self, path: str | PathLike) -> None:
         """Save all arrays to ``.npz`` (no pickle)."""
-        np.savez(
+        save_npz(
             path,
             times=self.spikes.times,
             offsets=self.spikes.offsets,

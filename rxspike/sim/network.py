@@ -17,6 +17,7 @@ from os import PathLike
 
 import numpy as np
 
+from rxspike._npz import save_npz
 from rxspike.errors import SimulationError
 from rxspike.nef.connection import BuiltConnection
 from rxspike.nef.dists import as_generator
@@ -54,7 +55,7 @@ class NetworkResult:
 
     def to_npz(self, path: str | PathLike) -> None:
         """Save the post arrays and the pre spikes to ``.npz`` (no pickle)."""
-        np.savez(
+        save_npz(
             path,
             pre_times=self.pre.spikes.times,
             pre_offsets=self.pre.spikes.offsets,

@@ -321,8 +321,10 @@ def simulate_queue(
         max_events: raise SimulationError once more spikes plus deliveries than this were
             processed (runaway recurrent excitation), instead of running on.
 
-    Initial state: drives 0, no neuron refractory. Ties: at equal times crossings go before
-    deliveries, crossings in order of (population, neuron), deliveries in order of emission.
+    Initial state: drives 0, no neuron refractory. Ties: a spike's zero-delay deliveries are
+    applied as part of that spike, before any other crossing at the same time; otherwise, at
+    equal times, crossings go before delayed deliveries, crossings in order of (population,
+    neuron), deliveries in order of emission.
     """
     t_end = _positive_time(t_end, "t_end")
     if not (np.isfinite(tol) and tol > 0):

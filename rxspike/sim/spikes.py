@@ -7,6 +7,8 @@ from os import PathLike
 
 import numpy as np
 
+from rxspike._npz import save_npz
+
 __all__ = ["SpikeTrains", "filtered_mean"]
 
 
@@ -69,7 +71,7 @@ class SpikeTrains:
 
     def to_npz(self, path: str | PathLike) -> None:
         """Save to ``.npz`` (no pickle)."""
-        np.savez(path, times=self.times, offsets=self.offsets, shape=[self.batch, self.n_neurons])
+        save_npz(path, times=self.times, offsets=self.offsets, shape=[self.batch, self.n_neurons])
 
     @classmethod
     def from_npz(cls, path: str | PathLike) -> SpikeTrains:

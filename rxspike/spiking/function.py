@@ -279,18 +279,21 @@ class SpikingFunction:
 
     def with_form(self, form: str) -> SpikingFunction:
         """The same populations evaluated by the other realisation (``direct``/``network``)."""
-        return replace(self, form=form)
+        return replace(self, form=form, tracer=None)
 
     def with_backend(self, backend: str) -> SpikingFunction:
         """The same function simulated by other kernels (``auto``, ``numpy``, ``numba``)."""
-        return replace(self, backend=backend)
+        return replace(self, backend=backend, tracer=None)
 
     def with_voltage_rng(self, rng: np.random.Generator | None) -> SpikingFunction:
         """A copy that redraws all initial voltages ``U(0, 1)`` per evaluation from ``rng``
-        (None: back to the fixed build-time voltages)."""
+        (None: back to the fixed build-time voltages). The copy uses ``rng`` itself, not a copy
+        of it: two functions given the same Generator draw from one stream.
+
+        Copies made by the ``with_*`` methods start without a tracer."""
         if rng is not None and not isinstance(rng, np.random.Generator):
             raise BuildError(f"{self.name}: voltage_rng must be a numpy Generator or None")
-        return replace(self, voltage_rng=rng)
+        return replace(self, voltage_rng=rng, tracer=None)
 
     def __call__(self, *inputs: np.ndarray) -> np.ndarray:
         """Batched evaluation: one array ``(n, d_k)`` per input (``(n,)`` if ``d_k = 1``),

@@ -16,6 +16,7 @@ from os import PathLike
 
 import numpy as np
 
+from rxspike._npz import save_npz
 from rxspike.errors import BuildError
 from rxspike.nef import BuiltEnsemble, Decoders, LIFParams
 from rxspike.spiking.function import BuiltPiece, Readout, SpikingFunction
@@ -90,7 +91,7 @@ def save_spiking_function(sf: SpikingFunction, path: str | PathLike) -> None:
     if sf.output is not None:
         arrays.update(_ensemble_arrays("out", sf.output))
         arrays["out_v0"] = sf.output_v0
-    np.savez(path, **arrays)
+    save_npz(path, **arrays)
 
 
 def load_spiking_function(path: str | PathLike) -> SpikingFunction:
