@@ -465,3 +465,22 @@ def test_a_raising_subscriber_does_not_freeze_the_graph():
     assert len(seen_x) == 2 and len(calls) == 2
     # x's marginal: the prior N(2, 1) times the backward message N(1, 1) from y = 1
     assert seen_x[-1].mean[0] == pytest.approx(1.5)
+
+
+def test_a_failing_push_inside_a_batch_still_propagates_the_others():
+    g = FactorGraph()
+    x, y = g.edge("x", 1), g.edge("y", 1)
+    prior = g.add(Prior("p", x, Gaussian(0.0, 1.0)))
+    g.add(GaussianNode("n", x, y, [[1.0]]))
+    data = g.add(Data("d", y))
+    means = []
+    y.forward.subscribe(lambda m: means.append(m.mean[0]))
+    assert means == [0.0]
+    with pytest.raises(MessageError, match="'d'"):
+        with g.batch():
+            prior.push(Gaussian(10.0, 1.0))
+            data.push(float("nan"))
+    assert means == [0.0, 10.0]  # applied at the end of the failed batch, not later
+    other = g.edge("z", 1)
+    g.add(Prior("q", other, Gaussian(3.0, 1.0)))
+    assert means == [0.0, 10.0]

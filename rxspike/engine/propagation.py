@@ -102,7 +102,8 @@ class Propagator:
     def batch(self) -> _Batch:
         """Defer draining until the outermost ``batch`` block exits: one wave for all pushes.
 
-        (A context manager; the wave runs only when the block exits without an exception.)"""
+        (A context manager. The wave also runs when the block exits with an exception, so the
+        pushes that succeeded before it are propagated; the exception then propagates.)"""
         return self._batch
 
     def hold(self) -> _Batch:
@@ -230,7 +231,9 @@ class _Batch:
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> bool:
         propagator = self._propagator
         propagator._batch_depth -= 1
-        if exc_type is None and self._drain:
+        if self._drain:
+            # also after an exception (e.g. a bad push): the pushes that succeeded have changed
+            # their sources, so they are propagated now rather than leaking into a later wave
             propagator.drain()
         return False
 
