@@ -56,6 +56,11 @@ def _model(A: Any, Q: Any, C: Any, R: Any, prior: Gaussian) -> tuple[np.ndarray,
             raise GraphError(f"state-space model: {what} has shape {M.shape}, expected {shape}")
     if prior.dim != d:
         raise MessageError(f"prior has dimension {prior.dim}, the state has dimension {d}")
+    for what, M in (("A", A), ("C", C)):
+        if not np.isfinite(M).all():
+            raise MessageError(f"state-space model: {what} contains NaN or inf")
+    Q = as_covariance(Q, "Q")  # finite, symmetric, PSD: MessageError naming it, at creation
+    R = as_covariance(R, "R")
     return A, Q, C, R
 
 

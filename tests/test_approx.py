@@ -79,8 +79,11 @@ def linear_case(rng, sizes=(2, 1, 3), p=2):
 def test_linear_function_gives_exact_messages(method, kind):
     rng = np.random.default_rng(1)
     blocks, b, means, covs, f = linear_case(rng)
-    w_b = {"regular": random_spd(rng, 2), "partly_flat": np.diag([3.0, 0.0]),
-           "flat": np.zeros((2, 2))}[kind]
+    w_b = {
+        "regular": random_spd(rng, 2),
+        "partly_flat": np.diag([3.0, 0.0]),
+        "flat": np.zeros((2, 2)),
+    }[kind]
     xi_b = w_b @ rng.standard_normal(2)
     (m_y, v_y, c), msgs, (pm, pv) = linear_oracle(blocks, b, means, covs, xi_b, w_b)
     stats = method.statistics(f, means, covs)
@@ -112,8 +115,9 @@ def test_linear_point_mass_backward_is_exact_conditioning(method):
     a, m, v = np.hstack(blocks), np.concatenate(means), block_diag(*covs)
     gain = v @ a.T @ np.linalg.inv(a @ v @ a.T)
     post_m, post_v = m + gain @ (y_obs - a @ m - b), v - gain @ a @ v
-    for sl, mk, vk, xi_o, w_o in zip(stats.slices, means, covs, point.xi, point.precision,
-                                     strict=True):
+    for sl, mk, vk, xi_o, w_o in zip(
+        stats.slices, means, covs, point.xi, point.precision, strict=True
+    ):
         marg = np.linalg.inv(post_v[sl, sl])
         assert rel_err(w_o, marg - np.linalg.inv(vk)) < 1e-9
         assert rel_err(xi_o, marg @ post_m[sl] - np.linalg.solve(vk, mk)) < 1e-9
@@ -158,8 +162,7 @@ def test_backward_equals_marginalise_then_divide(sizes):
     m_b = rng.standard_normal(2)
     res = ut.backward(stats, mean=m_b, cov=v_b)
     mx, vx, _, _ = condition_joint(stats, mean=m_b, cov=v_b)
-    for sl, mk, vk, xi_o, w_o in zip(stats.slices, means, covs, res.xi, res.precision,
-                                     strict=True):
+    for sl, mk, vk, xi_o, w_o in zip(stats.slices, means, covs, res.xi, res.precision, strict=True):
         marg_w = np.linalg.inv(vx[sl, sl])
         w_lit = marg_w - np.linalg.inv(vk)
         xi_lit = marg_w @ mx[sl] - np.linalg.solve(vk, mk)
@@ -218,8 +221,9 @@ def quad_moments(f, mu, var, n=120):
     return mean, w @ (y - mean) ** 2, w @ ((x - mu) * (y - mean))
 
 
-@pytest.mark.parametrize("f, exact", [(np.sin, sin_moments),
-                                      (np.tanh, lambda m, v: quad_moments(np.tanh, m, v))])
+@pytest.mark.parametrize(
+    "f, exact", [(np.sin, sin_moments), (np.tanh, lambda m, v: quad_moments(np.tanh, m, v))]
+)
 @pytest.mark.parametrize("mu", [-0.7, 0.2, 1.1])
 def test_scalar_forward_moments_converge_at_fourth_order(f, exact, mu):
     """The UT (alpha=1, d=1: points mu +- sd) matches the Taylor series through third order, so
@@ -279,8 +283,16 @@ def grid_posterior(f, mu, var, m_b, v_b):
 
 @pytest.mark.parametrize(
     "f, df, d2f, mu, sd",
-    [(np.tanh, lambda x: 1 - np.tanh(x) ** 2, lambda x: -2 * np.tanh(x) * (1 - np.tanh(x) ** 2),
-      0.4, 0.05), (lambda x: x**3, lambda x: 3 * x**2, lambda x: 6 * x, 0.8, 0.03)],
+    [
+        (
+            np.tanh,
+            lambda x: 1 - np.tanh(x) ** 2,
+            lambda x: -2 * np.tanh(x) * (1 - np.tanh(x) ** 2),
+            0.4,
+            0.05,
+        ),
+        (lambda x: x**3, lambda x: 3 * x**2, lambda x: 6 * x, 0.8, 0.03),
+    ],
     ids=["tanh", "cube"],
 )
 def test_scalar_backward_matches_integrated_posterior(f, df, d2f, mu, sd):
@@ -330,8 +342,11 @@ def test_agent_regime_gives_finite_psd_messages(goal_var, form):
     w_u, xi_u = res.precision[1][0, 0], res.xi[1][0]
     assert w_u > 0 and xi_u / w_u > 0
     # the posterior marginals from the RTS conditioning are finite and PSD
-    kw = {"mean": goal, "cov": goal_var * np.eye(2)} if form == "moments" else {
-        "xi": goal / goal_var, "precision": np.eye(2) / goal_var}
+    kw = (
+        {"mean": goal, "cov": goal_var * np.eye(2)}
+        if form == "moments"
+        else {"xi": goal / goal_var, "precision": np.eye(2) / goal_var}
+    )
     _, vx, _, vy = condition_joint(stats, **kw)
     for v in (vx, vy):
         assert np.isfinite(v).all()
@@ -376,8 +391,11 @@ def test_project_proper_clips_negative_eigenvalues():
     xi_p, w_p = project_proper(xi, w)
     assert np.allclose(w_p, 2.0 * np.outer(q[:, 0], q[:, 0]), atol=1e-14)
     assert np.allclose(xi_p, 2.0 * mean_kept * q[:, 0], atol=1e-14)
-    assert np.allclose(Gaussian.from_canonical(xi, w, allow_improper=True).project_proper()
-                       .precision, w_p, atol=1e-14)
+    assert np.allclose(
+        Gaussian.from_canonical(xi, w, allow_improper=True).project_proper().precision,
+        w_p,
+        atol=1e-14,
+    )
 
 
 # ------------------------------------------------------------------ sigma points, scaled sqrt
@@ -430,8 +448,10 @@ def test_linearization_finite_difference_and_user_jacobian():
         return np.array([np.tanh(s[0]) * u[0], s[1] ** 2 + np.sin(u[0])])
 
     def jac(s, u):
-        return [np.array([[(1 - np.tanh(s[0]) ** 2) * u[0], 0.0], [0.0, 2 * s[1]]]),
-                np.array([[np.tanh(s[0])], [np.cos(u[0])]])]
+        return [
+            np.array([[(1 - np.tanh(s[0]) ** 2) * u[0], 0.0], [0.0, 2 * s[1]]]),
+            np.array([[np.tanh(s[0])], [np.cos(u[0])]]),
+        ]
 
     fd = Linearization().statistics(f, means, covs)
     exact = Linearization(jacobian=jac).statistics(f, means, covs)
@@ -445,8 +465,9 @@ def test_linearization_finite_difference_and_user_jacobian():
 def test_inverse_path_is_exact_for_linear_inverse(method):
     """out = x + 2 z, inverse for x: out - 2 z. Message to x: N(m_b - 2 m_z, V_b + 4 V_z)."""
     inv = batched(lambda out, z: out - 2.0 * z)
-    m, v = method.inverse(inv, np.array([1.0]), np.array([[0.3]]), [np.array([0.2])],
-                          [np.array([[0.1]])])
+    m, v = method.inverse(
+        inv, np.array([1.0]), np.array([[0.3]]), [np.array([0.2])], [np.array([[0.1]])]
+    )
     assert np.allclose(m, [0.6], rtol=1e-12) and np.allclose(v, [[0.7]], rtol=1e-12)
     g = method.inverse_message(inv, Gaussian(1.0, 0.3), [Gaussian(0.2, 0.1)])
     assert g.allclose(Gaussian(0.6, 0.7))
@@ -491,8 +512,9 @@ def counting(f, is_batched):
 @pytest.mark.parametrize("method", METHODS, ids=IDS)
 def test_batched_f_is_called_once_for_forward_and_all_backward(method):
     g, calls = counting(transition, True)
-    stats = method.statistics(g, [np.array([-0.5, 0.0]), np.zeros(1)],
-                              [1e-4 * np.eye(2), np.array([[1.0]])])
+    stats = method.statistics(
+        g, [np.array([-0.5, 0.0]), np.zeros(1)], [1e-4 * np.eye(2), np.array([[1.0]])]
+    )
     method.forward_message(stats)
     method.backward(stats, mean=np.array([0.5, 0.0]), cov=1e-4 * np.eye(2))
     method.backward(stats, xi=np.zeros(2), precision=np.eye(2))
@@ -507,10 +529,12 @@ def test_unbatched_f_is_called_per_point_with_1d_arrays():
         seen.append((s.shape, u.shape))
         return transition(s, u)
 
-    batched_stats = Unscented().statistics(batched(transition), [np.array([-0.5, 0.0]),
-                                           np.zeros(1)], [1e-4 * np.eye(2), np.eye(1)])
-    stats = Unscented().statistics(f, [np.array([-0.5, 0.0]), np.zeros(1)],
-                                   [1e-4 * np.eye(2), np.eye(1)])
+    batched_stats = Unscented().statistics(
+        batched(transition), [np.array([-0.5, 0.0]), np.zeros(1)], [1e-4 * np.eye(2), np.eye(1)]
+    )
+    stats = Unscented().statistics(
+        f, [np.array([-0.5, 0.0]), np.zeros(1)], [1e-4 * np.eye(2), np.eye(1)]
+    )
     assert seen == [((2,), (1,))] * 7
     assert np.allclose(stats.cov_out, batched_stats.cov_out, rtol=1e-14, atol=0)
 
@@ -528,9 +552,14 @@ def raising_f(x):
 
 
 @pytest.mark.parametrize("method", METHODS, ids=IDS)
-@pytest.mark.parametrize("bad, match", [(nan_f, r"nan_f.*NaN"),
-                                        (wrong_shape_f, r"wrong_shape_f.*shape"),
-                                        (raising_f, r"raising_f.*ZeroDivisionError.*boom")])
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        (nan_f, r"nan_f.*NaN"),
+        (wrong_shape_f, r"wrong_shape_f.*shape"),
+        (raising_f, r"raising_f.*ZeroDivisionError.*boom"),
+    ],
+)
 @pytest.mark.parametrize("as_batched", [True, False])
 def test_bad_function_raises_message_error_naming_it(method, bad, match, as_batched):
     f = batched(bad) if as_batched else bad
@@ -560,8 +589,10 @@ def test_bad_inputs_raise_message_error():
     with pytest.raises(MessageError, match="alpha"):
         Unscented(alpha=0.0)
     with pytest.raises(MessageError, match=r"jacobian .*bad_jac"):
+
         def bad_jac(x):
             return np.zeros(5)
+
         Linearization(jacobian=bad_jac).statistics(f, [np.zeros(1)], [np.eye(1)])
 
 
@@ -587,17 +618,34 @@ def _small_cases():
             m_b = np.array([0.5, 0.0])
             means = [np.array([-0.5, 0.01]), np.zeros(1)]
             covs = [_spd_scaled(rng, [sd_s, 2 * sd_s]), np.array([[1e12]])]
-            cases.append((f"car-{sd_s}-{goal_var}-mom", Unscented(), g, means, covs,
-                          {"mean": m_b, "cov": v_b}))
+            cases.append(
+                (
+                    f"car-{sd_s}-{goal_var}-mom",
+                    Unscented(),
+                    g,
+                    means,
+                    covs,
+                    {"mean": m_b, "cov": v_b},
+                )
+            )
             w_b = np.linalg.inv(v_b)
-            cases.append((f"car-{sd_s}-{goal_var}-can", Unscented(), g, means, covs,
-                          {"xi": w_b @ m_b, "precision": w_b}))
+            cases.append(
+                (
+                    f"car-{sd_s}-{goal_var}-can",
+                    Unscented(),
+                    g,
+                    means,
+                    covs,
+                    {"xi": w_b @ m_b, "precision": w_b},
+                )
+            )
 
     @batched
     def h(*xs):
         z = np.concatenate(xs, axis=-1)
-        return np.stack([np.sin(z.sum(-1)), np.tanh(z[..., 0]) * z[..., -1] + z[..., 0],
-                         np.cos(z[..., -1])], -1)[..., : 2 + (z.shape[-1] > 2)]
+        return np.stack(
+            [np.sin(z.sum(-1)), np.tanh(z[..., 0]) * z[..., -1] + z[..., 0], np.cos(z[..., -1])], -1
+        )[..., : 2 + (z.shape[-1] > 2)]
 
     for sizes in [(1,), (2,), (2, 1), (1, 1, 1, 1), (3, 1), (2, 2)]:
         means = [0.3 * rng.standard_normal(k) for k in sizes]
@@ -630,8 +678,7 @@ def test_compiled_small_path_matches_numpy_path(monkeypatch, case):
         assert rel_err(getattr(fast, name), getattr(slow, name)) < 1e-12, name
     assert np.array_equal(fast.owner, slow.owner) and np.array_equal(fast.signs, slow.signs)
     assert fast_bw.improper == slow_bw.improper
-    for a, b in zip(fast_bw.xi + fast_bw.precision, slow_bw.xi + slow_bw.precision,
-                    strict=True):
+    for a, b in zip(fast_bw.xi + fast_bw.precision, slow_bw.xi + slow_bw.precision, strict=True):
         assert a.shape == b.shape and rel_err(a, b) < 1e-12
 
 
@@ -644,8 +691,9 @@ def test_mountain_car_node_takes_the_compiled_path(monkeypatch):
         kernel = getattr(small, name)
         monkeypatch.setattr(small, name, lambda *a, _k=kernel, _n=name: calls.append(_n) or _k(*a))
     ut = Unscented()
-    stats = ut.evaluate(batched(transition),
-                        [Gaussian([-0.5, 0.0], 1e-12 * np.eye(2)), Gaussian(0.0, 1e12)])
+    stats = ut.evaluate(
+        batched(transition), [Gaussian([-0.5, 0.0], 1e-12 * np.eye(2)), Gaussian(0.0, 1e12)]
+    )
     ut.backward_message_list(stats, Gaussian([0.5, 0.0], (1e-8 + 1e-4) * np.eye(2)))
     assert calls == ["stack_sigma_points", "ut_moments", "backward_rooted"]
     with pytest.raises(MessageError, match="hard constraint"):
