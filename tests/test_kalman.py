@@ -235,9 +235,9 @@ def test_smoother_empty_and_errors():
 
 def test_operators_validate_the_model_when_created():
     A, C, prior = np.eye(2), np.eye(2), Gaussian(np.zeros(2), np.eye(2))
-    with pytest.raises(MessageError, match="'Q'.*positive semi-definite"):
+    with pytest.raises(MessageError, match=r"'Q'.*positive semi-definite"):
         kalman_filter(A, -np.eye(2), C, np.eye(2), prior)
-    with pytest.raises(MessageError, match="'R'.*symmetric"):
+    with pytest.raises(MessageError, match=r"'R'.*symmetric"):
         rts_smoother(A, np.eye(2), C, np.array([[1.0, 0.5], [0.0, 1.0]]), prior)
     with pytest.raises(MessageError, match="A contains NaN"):
         kalman_filter(np.full((2, 2), np.nan), np.eye(2), C, np.eye(2), prior)

@@ -231,7 +231,11 @@ def test_linear_gaussian_forward_without_moments():
     Q1 = np.array([[0.2]])
     pf = Gaussian.from_canonical([1.0, 0.0], np.diag([2.0, 0.0]))
     out = linear_gaussian.forward(pf, A1, np.array([0.3]), Q1)
-    assert out.is_flat or np.abs(out.precision).max() < 1e-12  # flat direction maps onto out
+    # the flat direction maps onto out, so out is flat: no precision and no linear tilt
+    # (the non-invertible path computes it as a difference, so zero up to round-off)
+    assert out.is_flat or (
+        np.abs(out.precision).max() < 1e-12 and np.abs(out.xi).max() < 1e-12
+    )
     A2 = np.array([[1.0, 0.0]])  # observes only the informative coordinate
     out2 = linear_gaussian.forward(pf, A2, np.array([0.3]), Q1)
     assert_moments(out2, [0.5 + 0.3], [[0.5 + 0.2]])
@@ -398,3 +402,18 @@ def test_linear_two_by_two_float_path_matches_numpy(with_b):
         np.testing.assert_allclose(bwd.precision, A.T @ W @ A, rtol=1e-12, atol=1e-13)
         expected_xi = A.T @ (xi - W @ shift)
         np.testing.assert_allclose(bwd.xi, expected_xi, rtol=1e-12, atol=1e-13)
+
+
+@pytest.mark.parametrize(("w", "q"), [(1e-6, 1e-12), (1.0, 1e-12), (1e6, 1e-3)])
+def test_linear_gaussian_forward_of_partly_flat_message_has_no_cancellation(w, q):
+    """A partly flat in-message W = diag(w, 0) through A (invertible) with a tiny Q: exact
+    answer W' = (A W^+ A^T + Q)^-1 on the observed direction, written out here."""
+    A = np.array([[2.0, 0.5], [0.0, 1.0]])
+    m = Gaussian.from_canonical(np.array([3.0 * w, 0.0]), np.diag([w, 0.0]))
+    out = linear_gaussian.forward(m, A, None, q * np.eye(2))
+    # in-message: x0 ~ N(3, 1/w), x1 flat. out = A x + e: the observed combination is
+    # out0 - 0.5 out1 = 2 x0 + (e0 - 0.5 e1), variance 4/w + 1.25 q, along u = (1, -0.5)
+    u = np.array([1.0, -0.5])
+    lam = 1.0 / (4.0 / w + 1.25 * q)
+    np.testing.assert_allclose(out.precision, lam * np.outer(u, u), rtol=1e-9, atol=1e-12 * lam)
+    np.testing.assert_allclose(out.xi, lam * u * 6.0, rtol=1e-9)

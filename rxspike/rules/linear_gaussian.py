@@ -2,7 +2,9 @@
 ``(k, k)`` PSD, ``b`` ``(k,)``.
 
 Forward: ``N(A m + b, A V A^T + Q)`` for an ``in`` message with moments. Without moments (flat,
-partly flat or improper ``in``) and PD ``Q``, the exact marginalisation in canonical form is used:
+partly flat or improper ``in``) and an invertible ``A``, the message is mapped exactly through
+``A`` and convolved with ``Q`` in canonical form (``W (I + Q W)^-1``, no cancellation); with a
+non-invertible ``A`` and PD ``Q``, the exact marginalisation in canonical form is used:
 ``P = W + A^T Q^-1 A``, ``W' = Q^-1 - Q^-1 A P^-1 A^T Q^-1``, ``xi' = Q^-1 A P^-1 xi + W' b``.
 For an improper ``in`` this is exact when ``P`` is PD (the integral over ``in`` converges), else
 MessageError. For a proper partly flat ``in``, a singular ``P`` means some flat directions are
@@ -73,7 +75,9 @@ def forward(m_in: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray) 
             m = m + b
         return Gaussian.from_moments(m, A @ m_in.cov @ A.T + Q, validate=False)
     Q_inv = pd_inverse_or_none(Q)
-    if Q_inv is None:
+    if Q_inv is None or linear.invertible_inverse(A) is not None:
+        # invertible A: map the canonical form exactly (A^-T W A^-1), then convolve with Q in
+        # the subtraction-free form W (I + Q W)^-1, which keeps tiny precisions next to a tiny Q
         return gaussian_node.forward(linear.forward(m_in, A, b), Q)
     QiA = Q_inv @ A
     P = symmetrize(m_in.precision + A.T @ QiA)
