@@ -54,6 +54,7 @@ import numpy as np
 
 from rxspike.errors import MessageError
 from rxspike.linalg import (
+    SINGULAR_TOL,
     _scaled_cholesky,
     check_symmetric_psd,
     inverse2,
@@ -219,6 +220,27 @@ def _check_finite(arr: np.ndarray, what: str) -> None:
 
 def _check_sym_psd(arr: np.ndarray, what: str, *, psd: bool) -> np.ndarray:
     return check_symmetric_psd(arr, what, sym_tol=SYMMETRY_RTOL, psd_tol=PSD_TOL, psd=psd)
+
+
+def _check_in_support(point: np.ndarray, msg: Gaussian) -> None:
+    """MessageError unless ``point`` lies in the support ``m + range(V)`` of a degenerate
+    (singular-covariance) message: outside it the product is zero everywhere."""
+    V, m = msg._V, msg._m
+    s = np.sqrt(np.maximum(np.diagonal(V), 0.0))  # type: ignore[call-overload]
+    scale = np.where(s > 0.0, s, 1.0)
+    lam, U = np.linalg.eigh(V / np.outer(scale, scale))  # type: ignore[operator]
+    null = U[:, lam <= SINGULAR_TOL * max(float(lam[-1]), 1.0)]
+    if null.size == 0:
+        return
+    r = (point - m) / scale  # type: ignore[operator]
+    reach = np.abs(null.T @ r).max()
+    size = max(float(np.abs(point).max()), float(np.abs(m).max()), 1.0)  # type: ignore[arg-type]
+    if reach > 1e-9 * size:
+        raise MessageError(
+            f"product of the point mass {point.tolist()} with a degenerate message "
+            f"(singular covariance) whose support does not contain it is zero everywhere "
+            f"(off the support by {reach:.3g} in scaled units)"
+        )
 
 
 def _close(
@@ -578,7 +600,11 @@ class Gaussian:
                         f"product of two different point masses {pa.tolist()} and "  # type: ignore[union-attr]
                         f"{pb.tolist()} is zero everywhere"  # type: ignore[union-attr]
                     )
-            return a if ka == _POINT else b
+                return a
+            point, other = (a, b) if ka == _POINT else (b, a)
+            if other._V is not None and not other._canonical_ok():
+                _check_in_support(point._m, other)  # type: ignore[arg-type]
+            return point
         ca, cb = a._canonical_ok(), b._canonical_ok()
         if ca and cb:
             return Gaussian._raw_canonical(a._xi + b._xi, a._W + b._W)  # type: ignore[operator]

@@ -459,3 +459,15 @@ def test_two_dimensional_conversions_match_numpy_inverse():
         np.testing.assert_allclose(h.cov, V, rtol=1e-9, atol=1e-12 * np.abs(V).max())
         np.testing.assert_allclose(h.mean, m, rtol=1e-9, atol=1e-12 * np.abs(m).max())
         assert not g.xi.flags.writeable and not h.cov.flags.writeable
+
+
+def test_point_mass_outside_a_degenerate_support_is_an_error():
+    """N(0, diag(1, 0)) pins x1 = 0; a point with x1 = 5 has zero product with it."""
+    g = Gaussian([0.0, 0.0], np.diag([1.0, 0.0]))
+    assert (g * Gaussian.point([0.3, 0.0])).is_point
+    with pytest.raises(MessageError, match="support"):
+        g * Gaussian.point([0.3, 5.0])
+    line = Gaussian([0.0, 0.0], np.ones((2, 2)))  # supported on x0 = x1
+    np.testing.assert_array_equal((Gaussian.point([2.0, 2.0]) * line).mean, [2.0, 2.0])
+    with pytest.raises(MessageError, match="support"):
+        Gaussian.point([2.0, 2.1]) * line
