@@ -257,15 +257,24 @@ def check_symmetric_psd(
 ) -> np.ndarray:
     """Check a square matrix and return it symmetrised; MessageError naming ``what`` otherwise.
 
-    Symmetric: ``max|A - A^T| <= sym_tol * max|A|``. PSD (if ``psd``): no negative diagonal
-    entry, and the smallest eigenvalue of the diagonally scaled matrix is ``>= -psd_tol``.
+    Symmetric: ``|A_ij - A_ji| <= sym_tol * sqrt(|A_ii A_jj|)`` (relative to the entries' own
+    scale, so an asymmetry inside a 1e-12 block is seen next to a 1e12 variance), or
+    ``<= sym_tol * max|A|`` where a diagonal entry is zero. PSD (if ``psd``): no negative
+    diagonal entry, a zero diagonal entry has an exactly zero row (Cauchy-Schwarz), and the
+    smallest eigenvalue of the diagonally scaled matrix is ``>= -psd_tol``.
     """
-    asym = float(np.abs(arr - arr.T).max())
+    diff = np.abs(arr - arr.T)
     top = float(np.abs(arr).max())
-    if asym > sym_tol * top:
+    root = np.sqrt(np.abs(np.diagonal(arr)))
+    scale = np.outer(root, root)
+    bound = np.where(scale > 0.0, sym_tol * scale, sym_tol * top)
+    if (diff > bound).any():
+        ratio = np.divide(diff, bound, out=np.where(diff > 0.0, np.inf, 0.0), where=bound > 0.0)
+        i, j = (int(k) for k in np.unravel_index(np.argmax(ratio), diff.shape))
         raise MessageError(
-            f"{what} is not symmetric: max |A - A^T| = {asym:.3g} "
-            f"(tolerance {sym_tol:g} * max|A| = {sym_tol * top:.3g})"
+            f"{what} is not symmetric: max |A - A^T| relative to its tolerance is at "
+            f"[{i}, {j}]: {diff[i, j]:.3g} (tolerance {sym_tol:g} * sqrt(|A[{i}, {i}] "
+            f"A[{j}, {j}]|) = {bound[i, j]:.3g})"
         )
     arr = symmetrize(arr)
     if not psd:
@@ -277,6 +286,15 @@ def check_symmetric_psd(
             f"{what} is not positive semi-definite: diagonal entry [{i}, {i}] = "
             f"{arr[i, i]:.3g} < 0"
         )
+    zero = np.flatnonzero(np.diagonal(arr) == 0.0)
+    for i in zero:
+        nonzero = np.flatnonzero(arr[i])
+        if nonzero.size:
+            j = int(nonzero[0])
+            raise MessageError(
+                f"{what} is not positive semi-definite: diagonal entry [{i}, {i}] is 0 but "
+                f"[{i}, {j}] = {arr[i, j]:.3g} (a zero variance needs a zero row)"
+            )
     lam = scaled_min_eigenvalue(arr)
     if lam < -psd_tol:
         raise MessageError(

@@ -471,3 +471,15 @@ def test_point_mass_outside_a_degenerate_support_is_an_error():
     np.testing.assert_array_equal((Gaussian.point([2.0, 2.0]) * line).mean, [2.0, 2.0])
     with pytest.raises(MessageError, match="support"):
         Gaussian.point([2.0, 2.1]) * line
+
+
+@pytest.mark.parametrize(
+    ("cov", "match"),
+    [
+        ([[0.0, 1e-3], [1e-3, 1e12]], "zero variance needs a zero row"),
+        ([[1e-12, 5e-4], [-5e-4, 1e12]], "not symmetric"),  # asymmetric at the 1e-12 scale
+    ],
+)
+def test_validation_at_mixed_scales(cov, match):
+    with pytest.raises(MessageError, match=match):
+        Gaussian([0.0, 0.0], cov)
