@@ -417,3 +417,15 @@ def test_linear_gaussian_forward_of_partly_flat_message_has_no_cancellation(w, q
     lam = 1.0 / (4.0 / w + 1.25 * q)
     np.testing.assert_allclose(out.precision, lam * np.outer(u, u), rtol=1e-9, atol=1e-12 * lam)
     np.testing.assert_allclose(out.xi, lam * u * 6.0, rtol=1e-9)
+
+
+def test_invertibility_does_not_depend_on_units():
+    from rxspike.rules.linear import invertible_inverse
+
+    A = np.diag([1e6, 1e-7])  # invertible whatever the units of the two variables
+    np.testing.assert_allclose(invertible_inverse(A) @ A, np.eye(2), atol=1e-12)
+    assert invertible_inverse(np.array([[1.0, 2.0], [2.0, 4.0]])) is None  # rank 1
+    assert invertible_inverse(np.ones((2, 3))) is None
+    # a point-mass backward message through the badly scaled A is a point mass
+    out = linear.backward(Gaussian.point([2e6, 3e-7]), A, None)
+    np.testing.assert_allclose(out.mean, [2.0, 3.0])

@@ -30,14 +30,27 @@ _COND_TOL = 1e-12
 
 
 def invertible_inverse(A: np.ndarray) -> np.ndarray | None:
-    """Inverse of a square ``A`` whose singular values satisfy ``s_min > 1e-12 s_max``, else
-    None (non-square, singular or numerically singular)."""
+    """Inverse of a square ``A``, or None (non-square, singular or numerically singular).
+
+    The test is made on the equilibrated matrix ``B = D_r A D_c`` (rows, then columns scaled to
+    unit max-norm), whose singular values must satisfy ``s_min > 1e-12 s_max``: so it does not
+    depend on the units of the variables (``diag(1e6, 1e-7)`` is invertible). The inverse is
+    ``D_c B^-1 D_r``.
+    """
     if A.shape[0] != A.shape[1]:
         return None
-    s = np.linalg.svd(A, compute_uv=False)
+    rows = np.abs(A).max(axis=1)
+    if not (rows > 0.0).all():
+        return None
+    B = A / rows[:, None]
+    cols = np.abs(B).max(axis=0)
+    if not (cols > 0.0).all():
+        return None
+    B = B / cols[None, :]
+    s = np.linalg.svd(B, compute_uv=False)
     if not s[-1] > _COND_TOL * s[0]:
         return None
-    return np.linalg.inv(A)
+    return (np.linalg.inv(B) / cols[:, None]) / rows[None, :]
 
 
 def check_shape(A: np.ndarray, dim: int, side: int, what: str) -> None:
