@@ -189,7 +189,9 @@ def plot_trace(path: str | Path, out_png: str | Path) -> None:
             ax_m.scatter([e.wall for e in sel], [row[e.edge] for e in sel], s=12, marker="|",
                          color=color, label=direction)
     if edges:
-        ax_m.set_yticks(range(len(edges)), edges)
+        every = max(1, -(-len(edges) // 30))  # at most ~30 readable labels
+        shown = list(range(0, len(edges), every))
+        ax_m.set_yticks(shown, [edges[i] for i in shown])
         ax_m.legend(loc="best", fontsize="small")
     ax_m.set_xlabel("wall time (s)")
     ax_m.set_title(f"messages ({len(messages)} on {len(edges)} edges)")
