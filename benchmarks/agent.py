@@ -18,9 +18,8 @@ import time
 import gymnasium as gym
 import numpy as np
 
-import rxspike  # noqa: F401  (registers the environment)
-from rxspike.agent import mountain_car_agent
-from rxspike.envs import ENV_ID
+import rxspike.mountain_car  # noqa: F401  (registers the environment)
+from rxspike.mountain_car import ENV_ID, mountain_car_agent
 
 
 def run(kind: str, horizon: int, steps: int) -> dict:

@@ -18,7 +18,7 @@ import warnings
 
 import numpy as np
 
-from rxspike.models import mountain_car as mc
+from rxspike.mountain_car import physics as mc
 from rxspike.nef import Ensemble, build_connection, build_ensemble
 from rxspike.sim import available_backends, simulate_constant, simulate_network
 

@@ -26,8 +26,9 @@ import numpy as np
 import scipy.sparse
 
 from rxspike.approx import Unscented
-from rxspike.models import mountain_car as mc
-from rxspike.spiking import SpikingFunction, build_mountain_car
+from rxspike.mountain_car import build_mountain_car
+from rxspike.mountain_car import physics as mc
+from rxspike.spiking import SpikingFunction
 
 _INHIBIT = -50.0  # current (normalised) holding a gated-off population silent in nengo
 

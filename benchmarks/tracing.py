@@ -21,12 +21,11 @@ import time
 import gymnasium as gym
 import numpy as np
 
-import rxspike  # noqa: F401
-from rxspike.agent import mountain_car_agent
+import rxspike.mountain_car  # noqa: F401  (registers the environment)
 from rxspike.engine import edge as edge_module
 from rxspike.engine import node as node_module
-from rxspike.envs import ENV_ID
-from rxspike.experiment import run_episode
+from rxspike.mountain_car import ENV_ID, mountain_car_agent
+from rxspike.mountain_car.experiment import run_episode
 from rxspike.spiking import function as function_module
 from rxspike.tracing import Tracer
 

@@ -4,7 +4,7 @@ The agent's planning graph has one such node per time slice: inputs ``s`` (2-D, 
 ``1e-4`` or ``1e-12`` scale, correlated) and ``u`` (1-D, prior variance ``1e12``), output the next
 state (2-D); the backward message comes from a goal of variance ``1e8`` or ``1e-8`` plus the
 transition noise ``1e-4`` (moment form, as the Gaussian noise node sends it). ``f`` is
-``rxspike.models.mountain_car.transition``, batched (one call for the 7 sigma points). The four
+``rxspike.mountain_car.physics.transition``, batched (one call for the 7 sigma points). The four
 combinations are cycled. Prints ONE JSON object; times are microseconds per pass, medians over
 ``--repeats`` runs of ``--passes`` passes:
 
@@ -37,7 +37,7 @@ import numpy as np
 
 from rxspike.approx import Unscented, batched, small
 from rxspike.gaussian import Gaussian
-from rxspike.models.mountain_car import transition
+from rxspike.mountain_car.physics import transition
 
 Case = tuple[Gaussian, Gaussian, Gaussian]
 

@@ -16,10 +16,9 @@ import gymnasium as gym
 import numpy as np
 from matplotlib.figure import Figure
 
-import rxspike  # noqa: F401  (registers the environment)
-from rxspike.agent import mountain_car_agent
-from rxspike.envs import ENV_ID
-from rxspike.experiment import EpisodeResult, NaiveController, run_episode
+import rxspike.mountain_car  # noqa: F401  (registers the environment)
+from rxspike.mountain_car import ENV_ID, mountain_car_agent
+from rxspike.mountain_car.experiment import EpisodeResult, NaiveController, run_episode
 
 
 def episode(controller, goal: float, steps: int) -> EpisodeResult:

@@ -1,6 +1,6 @@
 """An unscented Kalman filter on a stream: ``observations.pipe(nonlinear_filter(...))``.
 
-The Mountain Car (``rxspike.models.mountain_car.transition``) is driven by a fixed control
+The Mountain Car (``rxspike.mountain_car.physics.transition``) is driven by a fixed control
 sequence; only its position is observed, with noise, and the filter tracks position and velocity.
 The transition is one ``Nonlinear`` node with the unscented transform (alpha=1, beta=2, kappa=0),
 evaluated once per observation on all 7 sigma points (``batched``). Observation 5 is missing
@@ -15,7 +15,7 @@ from reactivex import operators as ops
 
 from rxspike.approx import Unscented, batched
 from rxspike.gaussian import Gaussian
-from rxspike.models.mountain_car import transition
+from rxspike.mountain_car.physics import transition
 from rxspike.operators import nonlinear_filter
 
 

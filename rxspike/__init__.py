@@ -9,8 +9,10 @@ The main layers (each a subpackage, importable on its own):
 * :mod:`rxspike.approx`: unscented transform and linearisation for nonlinear nodes;
 * :mod:`rxspike.nef` and :mod:`rxspike.sim`: NEF populations of LIF neurons and the
   event-driven simulator; :mod:`rxspike.spiking`: spiking realisations of functions;
-* :mod:`rxspike.agent`: the active-inference agent; :mod:`rxspike.envs`: the Mountain Car
-  parking environment; :mod:`rxspike.tracing`: message and spike traces.
+* :mod:`rxspike.agent`: the active-inference agent; :mod:`rxspike.tracing`: message and spike
+  traces;
+* :mod:`rxspike.mountain_car`: the paper's application (physics, gymnasium environment, spiking
+  transition, agent factory, demo), built on the layers above.
 """
 
 from rxspike._version import __version__
@@ -29,15 +31,11 @@ from rxspike.engine import (
     Prior,
 )
 from rxspike.engine.nonlinear_node import Nonlinear
-from rxspike.envs import ENV_ID, MountainCarParkingEnv, register_envs
 from rxspike.errors import BuildError, GraphError, MessageError, RuleError, SimulationError
 from rxspike.gaussian import Gaussian
 from rxspike.operators import kalman_filter, kalman_smoother, nonlinear_filter, rts_smoother
 
-register_envs()
-
 __all__ = [
-    "ENV_ID",
     "Addition",
     "BuildError",
     "Data",
@@ -52,7 +50,6 @@ __all__ = [
     "LinearGaussian",
     "Linearization",
     "MessageError",
-    "MountainCarParkingEnv",
     "Node",
     "Nonlinear",
     "Prior",
@@ -64,6 +61,5 @@ __all__ = [
     "kalman_filter",
     "kalman_smoother",
     "nonlinear_filter",
-    "register_envs",
     "rts_smoother",
 ]

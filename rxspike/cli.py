@@ -12,14 +12,14 @@ from collections.abc import Callable, Sequence
 
 from rxspike._args import non_negative_int, plot_path
 from rxspike._version import __version__
-from rxspike.demo import add_demo, add_trace, cmd_demo, cmd_trace
 from rxspike.errors import CommandError
+from rxspike.mountain_car.demo import add_demo, add_trace, cmd_demo, cmd_trace
 
 __all__ = ["build_parser", "main"]
 
 
 def _add_mountain_car(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    from rxspike.experiment import ACTION_RULES, CONTROLLERS
+    from rxspike.mountain_car.experiment import ACTION_RULES, CONTROLLERS
 
     p = sub.add_parser(
         "mountain-car",
@@ -73,8 +73,8 @@ def _add_mountain_car(sub: argparse._SubParsersAction) -> argparse.ArgumentParse
 def _cmd_mountain_car(args: argparse.Namespace) -> int:
     import gymnasium as gym
 
-    from rxspike.envs import ENV_ID, register_envs
-    from rxspike.experiment import make_controller, plot_episode, run_episode
+    from rxspike.mountain_car import ENV_ID, register_envs
+    from rxspike.mountain_car.experiment import make_controller, plot_episode, run_episode
 
     if args.steps < 0:
         raise CommandError(f"--steps must be >= 0, got {args.steps}")

@@ -7,16 +7,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import rxspike  # noqa: F401  (registers the environment)
-from rxspike.agent import (
-    ActiveInferenceAgent,
-    GoalSchedule,
-    StateSpaceModel,
-    mountain_car_agent,
-)
-from rxspike.envs import ENV_ID
-from rxspike.experiment import NaiveController, run_episode
+import rxspike.mountain_car  # noqa: F401  (registers the environment)
+from rxspike.agent import ActiveInferenceAgent, GoalSchedule, StateSpaceModel
 from rxspike.gaussian import Gaussian
+from rxspike.mountain_car import ENV_ID, mountain_car_agent
+from rxspike.mountain_car.experiment import NaiveController, run_episode
 
 
 # --- an independent oracle: textbook UT + Gaussian BP along the planning chain -----------------

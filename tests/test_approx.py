@@ -24,7 +24,7 @@ from rxspike.approx import (
 )
 from rxspike.errors import MessageError
 from rxspike.gaussian import Gaussian
-from rxspike.models.mountain_car import transition
+from rxspike.mountain_car.physics import transition
 
 METHODS = [Unscented(), Linearization()]
 IDS = ["unscented", "linearization"]

@@ -14,8 +14,8 @@ import pytest
 
 from rxspike import __version__
 from rxspike.cli import main
-from rxspike.envs import ENV_ID, register_envs
-from rxspike.experiment import (
+from rxspike.mountain_car import ENV_ID, register_envs
+from rxspike.mountain_car.experiment import (
     EpisodeResult,
     NaiveController,
     _ProgressBar,

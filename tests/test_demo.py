@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rxspike.demo import (
+from rxspike.mountain_car.demo import (
     CAR,
     PLAN,
     SPIKE,
@@ -199,7 +199,7 @@ def test_demo_under_a_pseudo_terminal_shows_car_and_raster(tmp_path: Path) -> No
     pty = pytest.importorskip("pty")
     trace = tmp_path / "demo.json"
     code = HOOK + (
-        "from rxspike.demo import run_demo\n"
+        "from rxspike.mountain_car.demo import run_demo\n"
         f"run_demo(3, 'naive', {str(trace)!r}, on_step=hook)\n"
     )
     raw = run_in_pty(code, pty)
@@ -247,7 +247,7 @@ def test_subcommands(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
 def test_spiking_agent_demo_under_a_pseudo_terminal(tmp_path: Path) -> None:
     """The real thing: the spiking agent drives the car; the raster shows its populations."""
     pty = pytest.importorskip("pty")
-    code = "from rxspike.demo import run_demo\nrun_demo(3, 'spiking', seed=0)\n"
+    code = "from rxspike.mountain_car.demo import run_demo\nrun_demo(3, 'spiking', seed=0)\n"
     raw = run_in_pty(code, pty, rows=60, cols=100)
     assert raw.count("\x1b[H") == 3
     screen = ANSI.sub("", raw.split("\x1b[H")[-1]).replace("\r", "").splitlines()

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from rxspike.envs import ENV_ID, MountainCarParkingEnv, register_envs
-from rxspike.envs.render import CAR_COLOR, PLAN_COLOR, render_frame
-from rxspike.experiment import NaiveController, run_episode
-from rxspike.models.mountain_car import transition
+from rxspike.mountain_car import ENV_ID, MountainCarParkingEnv, register_envs
+from rxspike.mountain_car.experiment import NaiveController, run_episode
+from rxspike.mountain_car.physics import transition
+from rxspike.mountain_car.render import CAR_COLOR, PLAN_COLOR, render_frame
 
 
 def paper_step(x: float, v: float, u: float) -> tuple[float, float]:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rxspike.errors import SimulationError
-from rxspike.models import mountain_car as mc
+from rxspike.mountain_car import physics as mc
 from rxspike.nef import (
     BuiltConnection,
     Decoders,

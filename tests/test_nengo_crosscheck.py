@@ -11,7 +11,7 @@ with warnings.catch_warnings():
     warnings.simplefilter("ignore", DeprecationWarning)  # nengo 4.1.0 imports numpy.core
     nengo = pytest.importorskip("nengo")
 
-from rxspike.models import mountain_car as mc
+from rxspike.mountain_car import physics as mc
 from rxspike.nef import Ensemble, LstsqL2, build_ensemble, gain_bias, max_rates_intercepts, rates
 from rxspike.sim import simulate_constant
 

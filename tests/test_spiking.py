@@ -1,6 +1,6 @@
 """Spiking transition: the NEF realisation of g evaluated by the event simulator.
 
-Oracles: the analytic Mountain Car forces (rxspike.models.mountain_car), the static rate-based
+Oracles: the analytic Mountain Car forces (rxspike.mountain_car.physics), the static rate-based
 decode of the same populations, the unscented transform of the analytic g, and a fresh build in
 another process.
 """
@@ -16,17 +16,16 @@ import pytest
 
 from rxspike.approx import Unscented, batched, is_batched
 from rxspike.errors import BuildError, SimulationError
-from rxspike.models import mountain_car as mc
+from rxspike.mountain_car import build_mountain_car, mountain_car_spec
+from rxspike.mountain_car import physics as mc
 from rxspike.sim import simulate_constant
 from rxspike.spiking import (
     OutputPopulation,
     Piece,
     SpikingFunctionSpec,
     Term,
-    build_mountain_car,
     build_spiking_function,
     load_spiking_function,
-    mountain_car_spec,
     save_spiking_function,
 )
 
@@ -262,7 +261,8 @@ def test_save_load_roundtrip(g, tmp_path):
 
 _CHILD = """
 import sys, numpy as np
-from rxspike.spiking import build_mountain_car, save_spiking_function
+from rxspike.spiking import save_spiking_function
+from rxspike.mountain_car import build_mountain_car
 g = build_mountain_car(seed=11, backend="numpy")
 save_spiking_function(g, sys.argv[1])
 pts = np.array([[-0.5, 0.01, 0.3], [0.2, -0.05, 5.0]])

@@ -9,8 +9,9 @@ from rxspike.approx import batched
 from rxspike.engine import Evidence, FactorGraph, GaussianNode, Prior
 from rxspike.engine.nonlinear_node import Nonlinear
 from rxspike.gaussian import Gaussian
-from rxspike.models.mountain_car import transition
-from rxspike.spiking import build_mountain_car, spiking_node
+from rxspike.mountain_car import build_mountain_car
+from rxspike.mountain_car.physics import transition
+from rxspike.spiking import spiking_node
 from rxspike.tracing import Tracer
 
 

@@ -5,18 +5,10 @@ from __future__ import annotations
 from rxspike.agent.actions import ActionRule, ExpectedEffect, posterior_mean
 from rxspike.agent.agent import ActiveInferenceAgent
 from rxspike.agent.model import GoalSchedule, StateSpaceModel
-from rxspike.agent.mountain_car import (
-    TRANSITIONS,
-    engine_force_rule,
-    make_controller,
-    mountain_car_agent,
-    mountain_car_model,
-)
 from rxspike.agent.planner import PlanningGraph
 from rxspike.agent.state_filter import StateFilter
 
 __all__ = [
-    "TRANSITIONS",
     "ActionRule",
     "ActiveInferenceAgent",
     "ExpectedEffect",
@@ -24,9 +16,5 @@ __all__ = [
     "PlanningGraph",
     "StateFilter",
     "StateSpaceModel",
-    "engine_force_rule",
-    "make_controller",
-    "mountain_car_agent",
-    "mountain_car_model",
     "posterior_mean",
 ]

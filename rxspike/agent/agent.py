@@ -28,7 +28,8 @@ class ActiveInferenceAgent:
     """Plans by message passing on the paper's extended generative model.
 
     Every modelling choice is a parameter, with the paper's values as defaults where it
-    gives them (the Mountain Car configuration is :func:`rxspike.agent.mountain_car_agent`).
+    gives them (the paper's Mountain Car configuration is
+    :func:`rxspike.mountain_car.mountain_car_agent`).
 
     Args:
         model: The generative model (transition, noises, observation).

@@ -21,7 +21,6 @@ from rxspike.spiking.function import (
     build_spiking_function,
 )
 from rxspike.spiking.io import load_spiking_function, save_spiking_function
-from rxspike.spiking.mountain_car import build_mountain_car, mountain_car_spec
 from rxspike.spiking.node import spiking_node
 
 __all__ = [
@@ -34,10 +33,8 @@ __all__ = [
     "SpikingFunction",
     "SpikingFunctionSpec",
     "Term",
-    "build_mountain_car",
     "build_spiking_function",
     "load_spiking_function",
-    "mountain_car_spec",
     "save_spiking_function",
     "spiking_node",
 ]

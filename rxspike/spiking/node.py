@@ -16,7 +16,6 @@ from rxspike.approx.base import Approximation
 from rxspike.engine.edge import Edge
 from rxspike.engine.nonlinear_node import Nonlinear
 from rxspike.spiking.function import SpikingFunction
-from rxspike.spiking.mountain_car import build_mountain_car
 
 __all__ = ["spiking_node"]
 
@@ -25,24 +24,19 @@ def spiking_node(
     name: str,
     inputs: Sequence[Edge],
     out: Edge,
-    function: SpikingFunction | None = None,
+    function: SpikingFunction,
     method: Approximation | None = None,
-    *,
-    seed: int | None = 0,
 ) -> Nonlinear:
     """A :class:`~rxspike.engine.nonlinear_node.Nonlinear` node evaluated by spiking neurons.
 
     Args:
         name: Node name.
-        inputs: Input edges in the function's input order (the Mountain Car: ``s`` (2), ``u`` (1)).
+        inputs: Input edges in the function's input order (for a transition: ``s`` then ``u``).
         out: Output edge.
-        function: A built spiking function; default the paper's Mountain Car transition
-            built from ``seed`` (:func:`~rxspike.spiking.build_mountain_car`).
+        function: A built spiking function (:func:`~rxspike.spiking.build_spiking_function`;
+            the paper's Mountain Car transition is :func:`rxspike.mountain_car.build_mountain_car`).
         method: The approximation; default ``Unscented()`` (alpha = 1).
-        seed: Build seed when ``function`` is None.
 
     Add it to a graph with ``graph.add(...)``; ``node.evaluations`` counts simulator runs.
     """
-    if function is None:
-        function = build_mountain_car(seed=seed)
     return Nonlinear(name, inputs, out, function, method if method is not None else Unscented())

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rxspike.models.mountain_car import (
+from rxspike.mountain_car.physics import (
     ENGINE_FORCE_LIMIT,
     engine_force,
     friction_force,

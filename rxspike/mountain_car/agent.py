@@ -11,7 +11,7 @@ from rxspike.agent.agent import ActiveInferenceAgent
 from rxspike.agent.model import GoalSchedule, StateSpaceModel
 from rxspike.approx import Unscented, batched
 from rxspike.gaussian import Gaussian
-from rxspike.models.mountain_car import ENGINE_FORCE_LIMIT, engine_force, transition
+from rxspike.mountain_car.physics import ENGINE_FORCE_LIMIT, engine_force, transition
 
 __all__ = [
     "TRANSITIONS",
@@ -99,7 +99,7 @@ def mountain_car_agent(
         raise ValueError(f"action_rule must be 'mean' or 'force', got {action_rule!r}")
     g = None
     if transition_kind == "spiking":
-        from rxspike.spiking import build_mountain_car
+        from rxspike.mountain_car import build_mountain_car
 
         g = build_mountain_car(seed=seed, **(spiking_options or {}))
     model = mountain_car_model(g, transition_noise, observation_noise)
@@ -129,7 +129,7 @@ def make_controller(
     action_rule: str = "mean",
     seed: int | None = None,
 ) -> ActiveInferenceAgent:
-    """The factory used by the CLI (:func:`rxspike.experiment.make_controller`)."""
+    """The factory used by the CLI (:func:`rxspike.mountain_car.experiment.make_controller`)."""
     return mountain_car_agent(
         name,
         horizon=horizon,

@@ -1,6 +1,6 @@
 """Numpy rasteriser for the Mountain Car landscape (no pygame, no matplotlib).
 
-The picture shows the landscape ``height(x)`` of :mod:`rxspike.models.mountain_car` over
+The picture shows the landscape ``height(x)`` of :mod:`rxspike.mountain_car.physics` over
 ``x`` in ``[-2, 2]``, the goal flag, optional planned positions as small dots, and the car as a
 filled disc resting on the surface at ``(x, height(x))``.
 
@@ -18,7 +18,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from rxspike.models.mountain_car import height as landscape_height
+from rxspike.mountain_car.physics import height as landscape_height
 
 __all__ = [
     "CAR_COLOR",

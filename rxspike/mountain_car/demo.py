@@ -1,18 +1,18 @@
 """Live terminal view of a Mountain Car run: hill, car, plan, force, messages and spikes.
 
 :func:`render_text` draws one frame as plain text from plain data (:class:`DemoFrame`);
-:func:`run_demo` drives a controller through :func:`rxspike.experiment.run_episode`, records
-messages and spikes with a :class:`~rxspike.tracing.Tracer` (optionally to a trace file) and
-redraws the frame after every step with ANSI escape codes when the stream is a terminal, or
-prints one progress line per step when it is not.
+:func:`run_demo` drives a controller through :func:`rxspike.mountain_car.experiment.run_episode`,
+records messages and spikes with a :class:`~rxspike.tracing.Tracer` (optionally to a trace file) and
+redraws the frame after every step with ANSI escape codes when the stream is a terminal, or prints
+one progress line per step when it is not.
 
-Text layout (``width`` columns): the hill uses the picture layout of :mod:`rxspike.envs.render`
-on a character grid: position ``x`` in ``[X_MIN, X_MAX]`` maps linearly onto columns
-``0 .. width - 1`` (``round``), the landscape height fills rows ``2 .. hill_rows - 1`` (row 0 at
-the top), and the car ``@``, the planned positions ``o`` and the goal flag ``F`` sit one row
-above the surface (the car hides the flag, the flag hides the plan). The raster has one row
-per subsampled neuron and one column per time bin of the latest evaluation; ``|`` marks a
-bin with at least one spike, ``.`` an empty one.
+Text layout (``width`` columns): the hill uses the picture layout of
+:mod:`rxspike.mountain_car.render` on a character grid: position ``x`` in ``[X_MIN, X_MAX]`` maps
+linearly onto columns ``0 .. width - 1`` (``round``), the landscape height fills rows ``2 ..
+hill_rows - 1`` (row 0 at the top), and the car ``@``, the planned positions ``o`` and the goal flag
+``F`` sit one row above the surface (the car hides the flag, the flag hides the plan). The raster
+has one row per subsampled neuron and one column per time bin of the latest evaluation; ``|`` marks
+a bin with at least one spike, ``.`` an empty one.
 
 This module also holds the ``rxspike demo`` and ``rxspike trace`` subcommands
 (:func:`add_demo` / :func:`cmd_demo`, :func:`add_trace` / :func:`cmd_trace`).
@@ -40,7 +40,7 @@ from rxspike.tracing import MessageEvent, SpikeBatch, Tracer, open_sink
 from rxspike.tracing.tracer import SPIKE_POLICIES
 
 if TYPE_CHECKING:
-    from rxspike.experiment import Controller, EpisodeResult
+    from rxspike.mountain_car.experiment import Controller, EpisodeResult
 
 __all__ = [
     "CAR",
@@ -106,8 +106,8 @@ class DemoFrame:
 
 @lru_cache(maxsize=1)
 def _hill_model() -> tuple[float, float, float, float, Callable[[Any], np.ndarray]]:
-    from rxspike.envs.render import X_MAX, X_MIN
-    from rxspike.models.mountain_car import height
+    from rxspike.mountain_car.physics import height
+    from rxspike.mountain_car.render import X_MAX, X_MIN
 
     h_min = float(height(-0.5))
     h_max = float(max(height(X_MIN), height(X_MAX)))
@@ -216,7 +216,7 @@ def render_text(
         raise ValueError(f"render_text: hill_rows must be an integer >= 4, got {hill_rows!r}")
     if not (math.isfinite(frame.position) and math.isfinite(frame.force)):
         raise ValueError("render_text: position and force must be finite")
-    from rxspike.models.mountain_car import ENGINE_FORCE_LIMIT
+    from rxspike.mountain_car.physics import ENGINE_FORCE_LIMIT
 
     half = 10
     filled = round(min(abs(frame.force) / ENGINE_FORCE_LIMIT, 1.0) * half)
@@ -353,8 +353,9 @@ def run_demo(
 
     Args:
         steps: Number of steps (>= 0).
-        controller: A controller name for :func:`rxspike.experiment.make_controller` (built with
-            ``horizon``, ``goal`` and ``seed``) or a controller object. If it has
+        controller: A controller name for
+            :func:`rxspike.mountain_car.experiment.make_controller` (built with ``horizon``,
+            ``goal`` and ``seed``) or a controller object. If it has
             ``set_tracer(tracer)`` it is attached to the demo's tracer, so it records its
             messages and spikes; if it has ``planned_positions()`` (returning the planned future
             positions, or None) the plan is drawn.
@@ -373,13 +374,13 @@ def run_demo(
         top: Number of edges in the message-count table.
 
     Returns:
-        The :class:`~rxspike.experiment.EpisodeResult` of the episode.
+        The :class:`~rxspike.mountain_car.experiment.EpisodeResult` of the episode.
     """
     import gymnasium as gym
 
-    from rxspike.envs import ENV_ID, register_envs
-    from rxspike.experiment import make_controller, run_episode
-    from rxspike.models.mountain_car import engine_force
+    from rxspike.mountain_car import ENV_ID, register_envs
+    from rxspike.mountain_car.experiment import make_controller, run_episode
+    from rxspike.mountain_car.physics import engine_force
 
     if int(steps) != steps or steps < 0:
         raise ValueError(f"run_demo: steps must be a non-negative integer, got {steps!r}")
@@ -438,7 +439,7 @@ def run_demo(
 # ---------------------------------------------------------------------- subcommands
 def add_demo(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Declare ``rxspike demo``."""
-    from rxspike.experiment import CONTROLLERS
+    from rxspike.mountain_car.experiment import CONTROLLERS
 
     p = sub.add_parser(
         "demo",

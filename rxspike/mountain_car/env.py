@@ -1,6 +1,6 @@
 """The paper's Mountain Car parking problem as a gymnasium environment.
 
-Dynamics (one step, dt = 1, from :func:`rxspike.models.mountain_car.transition`)::
+Dynamics (one step, dt = 1, from :func:`rxspike.mountain_car.physics.transition`)::
 
     v_t = v_{t-1} + F_g(x_{t-1}) - 0.1 v_{t-1} + 0.04 tanh(u_t)
     x_t = x_{t-1} + v_t
@@ -29,8 +29,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from rxspike.envs.render import render_frame
-from rxspike.models.mountain_car import engine_force, transition
+from rxspike.mountain_car.physics import engine_force, transition
+from rxspike.mountain_car.render import render_frame
 
 __all__ = ["ACTION_BOUND", "INITIAL_STATE", "MountainCarParkingEnv"]
 
@@ -180,3 +180,23 @@ class MountainCarParkingEnv(gym.Env):
         if self.render_mode is None:
             return None
         return render_frame(float(self._state[0]), goal=self.goal, plan=self._plan)
+
+
+ENV_ID = "rxspike/MountainCarParking-v0"
+"""Gymnasium id of the Mountain Car parking environment."""
+
+
+def register_envs() -> None:
+    """Register ``rxspike/MountainCarParking-v0`` with gymnasium; calling it again does nothing.
+
+    Importing this module (or :mod:`rxspike.mountain_car`) calls it.
+    """
+    if ENV_ID not in gym.registry:
+        gym.register(
+            id=ENV_ID,
+            entry_point="rxspike.mountain_car.env:MountainCarParkingEnv",
+            max_episode_steps=100,
+        )
+
+
+register_envs()

@@ -23,7 +23,7 @@ from typing import IO, Any, Protocol, runtime_checkable
 import gymnasium as gym
 import numpy as np
 
-from rxspike.models.mountain_car import ENGINE_FORCE_LIMIT
+from rxspike.mountain_car.physics import ENGINE_FORCE_LIMIT
 
 __all__ = [
     "ACTION_RULES",
@@ -116,7 +116,7 @@ def make_controller(
         raise ValueError(f"make_controller: horizon must be a positive integer, got {horizon!r}")
     if name == "naive":
         return NaiveController()
-    from rxspike.agent import make_controller as make_agent  # the agent imports this module
+    from rxspike.mountain_car import make_controller as make_agent  # the agent imports this module
 
     return make_agent(
         name, horizon=int(horizon), goal=float(goal), action_rule=action_rule, seed=seed
@@ -248,7 +248,7 @@ def run_episode(
 
     Args:
         env: an environment whose ``info`` has ``state`` and ``engine_force`` (as
-            :class:`rxspike.envs.MountainCarParkingEnv`), possibly wrapped.
+            :class:`rxspike.mountain_car.MountainCarParkingEnv`), possibly wrapped.
         controller: see :class:`Controller`.
         steps: number of actions to execute (>= 0).
         progress: draw a progress bar on stderr; None means only when stderr is a TTY.

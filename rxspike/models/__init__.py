@@ -1,1 +1,0 @@
-"""Dynamical models used by the examples and the agent (pure numpy functions)."""
