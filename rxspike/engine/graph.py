@@ -6,8 +6,10 @@ from contextlib import AbstractContextManager
 from typing import Any, TypeVar
 
 from rxspike.engine.edge import Edge
+from rxspike.engine.free_energy import FreeEnergy, FreeEnergyTerms
 from rxspike.engine.node import TAIL, Node, _Outbound
 from rxspike.engine.propagation import Propagator, compute_heights
+from rxspike.engine.stream import Stream
 from rxspike.errors import GraphError
 from rxspike.gaussian import Gaussian
 
@@ -59,6 +61,7 @@ class FactorGraph:
         self._propagator = Propagator(int(max_iterations), self._prepare)
         self._disposed = False
         self._tracer: Any = None
+        self._free_energy: FreeEnergy | None = None
         # one bound method each, shared by every edge, interface and task (fewer objects)
         self._same_method = self._same
         self._schedule = self._propagator.schedule
@@ -70,6 +73,29 @@ class FactorGraph:
     def exhausted(self) -> list[str]:
         """Streams that hit the iteration budget in the last wave."""
         return list(self._propagator.exhausted)
+
+    @property
+    def free_energy(self) -> Stream[float]:
+        """Replay-latest stream of the Bethe free energy (nats), one float per wave after the
+        marginals settled (see :mod:`rxspike.engine.free_energy`).
+
+        Subscribing makes every message of the graph computed from then on (the free energy
+        needs all of them). A node or edge whose free energy is undefined ends the stream with a
+        RuleError naming it, through ``on_error``."""
+        return self._free_energy_task().stream
+
+    @property
+    def free_energy_terms(self) -> Stream[FreeEnergyTerms]:
+        """Like :attr:`free_energy`, emitting the per-node and per-edge breakdown
+        (:class:`~rxspike.engine.free_energy.FreeEnergyTerms`)."""
+        return self._free_energy_task().terms
+
+    def _free_energy_task(self) -> FreeEnergy:
+        if self._free_energy is None:
+            self._free_energy = FreeEnergy(self)
+            if self._disposed:
+                self._free_energy.dispose()
+        return self._free_energy
 
     def edge(self, name: str, dim: int) -> Edge:
         """Create an edge (a variable) of dimension ``dim``."""
@@ -84,6 +110,8 @@ class FactorGraph:
         self.edges[name] = edge
         if self._tracer is not None:
             edge.set_tracer(self._tracer)
+        if self._free_energy is not None and self._free_energy.watched:
+            self._free_energy.watch_all()
         self._propagator.structure_changed = True
         return edge
 
@@ -156,6 +184,8 @@ class FactorGraph:
             return
         self._disposed = True
         self._propagator.clear()
+        if self._free_energy is not None:
+            self._free_energy.dispose()
         for node in self.nodes.values():
             for iface in node._interfaces.values():
                 if iface.subscription is not None:

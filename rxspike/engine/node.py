@@ -232,6 +232,10 @@ class _Outbound:
         stream.on_next(message)
 
 
+class Pending(GraphError):
+    """An inbound message the free energy needs has not arrived yet (nothing is emitted)."""
+
+
 def _never_same(_a: Any, _b: Any) -> bool:
     return False
 
@@ -324,6 +328,25 @@ class Node:
     def inbound(self, name: str) -> Gaussian | None:
         """Latest inbound message at interface ``name`` (``None`` before the first)."""
         return self._interfaces[name].message
+
+    def energy_terms(self) -> tuple[float, float] | None:
+        """``(U_a, H[q_a])``: the node's average energy and the entropy of its local joint belief
+        (nats), from the latest inbound messages on its edges (see :mod:`rxspike.rules.energy`);
+        ``None`` when the factor is constant (a flat source) and drops out of the free energy.
+
+        Used by ``graph.free_energy``. A node type without free-energy rules raises GraphError;
+        a subclass implements this to take part in the free energy."""
+        raise GraphError(
+            f"node {self.name!r}: {type(self).__name__} defines no free-energy rule "
+            "(implement energy_terms)"
+        )
+
+    def _latest(self, name: str) -> Gaussian:
+        """The latest message on the inbound stream of interface ``name`` (free energy)."""
+        message = self._interfaces[name].inbound.value
+        if message is None:
+            raise Pending(f"node {self.name!r}: no inbound message on {name!r} yet")
+        return message
 
     def invalidate(self, name: str) -> None:
         """Schedule outbound ``name`` for recomputation and propagate (unless in a batch).

@@ -19,7 +19,7 @@ from rxspike.engine.node import HEAD, TAIL, Node
 from rxspike.errors import GraphError, MessageError
 from rxspike.gaussian import Gaussian
 from rxspike.linalg import as_covariance, as_matrix, as_vector
-from rxspike.rules import addition, equality, gaussian_node, linear, linear_gaussian
+from rxspike.rules import addition, energy, equality, gaussian_node, linear, linear_gaussian
 
 __all__ = [
     "Addition",
@@ -93,6 +93,32 @@ def _offset(node: str, value: Any, edge: Edge) -> np.ndarray | None:
 _FLATS: dict[int, Gaussian] = {}
 
 
+class _NoiseEnergy:
+    """``(Q^-1, log det Q)`` of a frozen noise covariance, computed on first use (free energy).
+
+    ``Q = 0`` makes the factor deterministic (``precision`` is None); a singular non-zero ``Q``
+    has no finite free energy (MessageError naming the node)."""
+
+    __slots__ = ("deterministic", "logdet", "precision")
+
+    def __init__(self, node: str, Q: np.ndarray) -> None:
+        self.precision: np.ndarray | None = None
+        self.logdet = 0.0
+        self.deterministic = not Q.any()
+        if self.deterministic:
+            return
+        sign, logdet = np.linalg.slogdet(Q)
+        scale = np.sqrt(np.diagonal(Q))
+        if sign <= 0 or not (scale > 0).all() or np.linalg.cond(Q / np.outer(scale, scale)) > 1e12:
+            raise MessageError(
+                f"node {node!r}: free energy of a Gaussian factor needs a positive definite "
+                "noise covariance (or exactly zero: deterministic)"
+            )
+        self.precision = np.linalg.inv(Q)
+        self.precision = 0.5 * (self.precision + self.precision.T)
+        self.logdet = float(logdet)
+
+
 def _flat(dim: int) -> Gaussian:
     """The flat message of dimension ``dim``, shared (Gaussians are immutable)."""
     flat = _FLATS.get(dim)
@@ -135,6 +161,28 @@ class _Settable(Node):
 
     def _current(self) -> Gaussian | None:
         return self._message
+
+    def energy_terms(self) -> tuple[float, float] | None:
+        """The message as a factor ``N(x; m, V)`` (normalised), with the edge's other message.
+
+        A flat (or unset) message is a constant factor: None. A point mass clamps the edge:
+        ``(0, 0)``. A message that is not a normalisable density with a PD covariance (partly
+        flat, improper, degenerate) raises MessageError."""
+        message = self._message
+        if message is None or message.is_flat:
+            return None
+        if message.is_point:
+            return 0.0, 0.0
+        if not (message.has_moments and message.has_canonical):
+            raise MessageError(
+                f"{type(self).__name__} {self.name!r}: the message {message!r} is not a density "
+                "with a positive definite covariance; its free energy is undefined"
+            )
+        other = self._latest(self._iface)
+        W = message.precision
+        return energy.gaussian_factor(
+            [(other, np.eye(self._dim))], -message.mean, W, message.logdet_cov()
+        )
 
     def push(self, message: Gaussian) -> None:
         """Set the message (MessageError, raised here, for a wrong type or dimension) and
@@ -210,6 +258,13 @@ class Data(Node):
     def _current(self) -> Gaussian | None:
         return self._message
 
+    def energy_terms(self) -> tuple[float, float] | None:
+        """An observation clamps its edge: ``(0, 0)``; a missing one is a constant factor: None."""
+        message = self._message
+        if message is None or message is self._flat:
+            return None
+        return 0.0, 0.0
+
     def push(self, value: Any) -> None:
         """Observe ``value`` (``None``: missing, sends the flat message) and propagate."""
         self._message = self._as_message(value)
@@ -237,6 +292,10 @@ class Equality(Node):
         for iface in self._interfaces:
             self.declare_outbound(iface, equality.outbound)
 
+    def energy_terms(self) -> tuple[float, float]:
+        """``(0, H)``: minus the entropy of the shared variable's belief."""
+        return energy.equality([self._latest(name) for name in self._interfaces])
+
 
 class GaussianNode(Node):
     """``out ~ N(in, cov)``: additive Gaussian noise of covariance ``cov`` ``(d, d)``."""
@@ -254,6 +313,11 @@ class GaussianNode(Node):
 
     def _backward(self, m: Gaussian) -> Gaussian:
         return gaussian_node.backward(m, self.cov)
+
+    def energy_terms(self) -> tuple[float, float]:
+        """``(U, H)`` of ``N(out; in, cov)`` with the inbound messages (``cov = 0``:
+        deterministic)."""
+        return _noise_terms(self, self.cov, None, None)
 
 
 class Linear(Node):
@@ -273,6 +337,12 @@ class Linear(Node):
 
     def _backward(self, m: Gaussian) -> Gaussian:
         return linear.backward(m, self.A, self.b)
+
+    def energy_terms(self) -> tuple[float, float]:
+        """``(0, H)``: minus the entropy of the belief on ``in`` (deterministic node)."""
+        return energy.deterministic_linear(
+            [(self._latest("in"), self.A)], self.b, self._latest("out")
+        )
 
 
 class LinearGaussian(Node):
@@ -297,6 +367,11 @@ class LinearGaussian(Node):
     def _backward(self, m: Gaussian) -> Gaussian:
         return linear_gaussian.backward(m, self.A, self.b, self.Q)
 
+    def energy_terms(self) -> tuple[float, float]:
+        """``(U, H)`` of ``N(out; A in + b, Q)`` with the inbound messages (``Q = 0``:
+        deterministic)."""
+        return _noise_terms(self, self.Q, self.A, self.b)
+
 
 class Addition(Node):
     """``out = in1 + in2`` (all three edges of the same dimension)."""
@@ -309,3 +384,35 @@ class Addition(Node):
         self.declare_outbound("out", addition.out, depends=("in1", "in2"))
         self.declare_outbound("in1", addition.in1, depends=("out", "in2"))
         self.declare_outbound("in2", addition.in2, depends=("out", "in1"))
+
+    def energy_terms(self) -> tuple[float, float]:
+        """``(0, H)``: minus the entropy of the joint belief on ``(in1, in2)``."""
+        return energy.deterministic_linear(
+            [(self._latest("in1"), None), (self._latest("in2"), None)], None, self._latest("out")
+        )
+
+
+# id(Q) -> (Q, its free-energy constants): frozen parameter arrays are shared by many nodes
+_NOISE: dict[int, tuple[np.ndarray, _NoiseEnergy]] = {}
+
+
+def _noise_terms(
+    node: Node, Q: np.ndarray, A: np.ndarray | None, b: np.ndarray | None
+) -> tuple[float, float]:
+    entry = _NOISE.get(id(Q))
+    if entry is None or entry[0] is not Q:
+        entry = (Q, _NoiseEnergy(node.name, Q))
+        if not Q.flags.writeable:  # frozen (validated) parameters cannot change
+            if len(_NOISE) >= 256:
+                _NOISE.clear()
+            _NOISE[id(Q)] = entry
+    noise = entry[1]
+    m_in, m_out = node._latest("in"), node._latest("out")
+    if noise.precision is None:
+        return energy.deterministic_linear([(m_in, A)], b, m_out)
+    k = Q.shape[0]
+    G_in = -np.eye(k) if A is None else -A
+    offset = np.zeros(k) if b is None else -b
+    return energy.gaussian_factor(
+        [(m_in, G_in), (m_out, np.eye(k))], offset, noise.precision, noise.logdet
+    )

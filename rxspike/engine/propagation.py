@@ -7,7 +7,7 @@ computed from). Draining the heap pops the lowest height first, so on a tree eve
 computed once per wave, after all its inputs have settled, however many of its inputs changed:
 scheduling a task that is already pending is a no-op (coalescing). Marginal tasks run in a second
 phase, after the message heap is empty, so a marginal is emitted once per wave even on a loopy
-graph. The loop below is the only place computations run: there is no Python recursion along
+graph; the free energy runs in a third phase, after the marginals. The loop below is the only place computations run: there is no Python recursion along
 the graph.
 
 Heights are computed with Kahn's algorithm whenever the structure changed. Streams on directed
@@ -76,6 +76,7 @@ class Propagator:
         self._prepare = prepare
         self._heap: list[tuple[int, int, Any]] = []
         self._final: list[Any] = []
+        self._last: list[Any] = []
         self._seq = itertools.count()
         self._batch_depth = 0
         self._draining = False
@@ -98,6 +99,12 @@ class Propagator:
         if not task.scheduled:
             task.scheduled = True
             self._final.append(task)
+
+    def schedule_last(self, task: Task) -> None:
+        """Queue a task for after the marginals (the free energy); no-op when already pending."""
+        if not task.scheduled:
+            task.scheduled = True
+            self._last.append(task)
 
     def batch(self) -> _Batch:
         """Defer draining until the outermost ``batch`` block exits: one wave for all pushes.
@@ -145,10 +152,11 @@ class Propagator:
         """Drop every pending task (used on disposal)."""
         for _, _, task in self._heap:
             task.scheduled = False
-        for task in self._final:
+        for task in self._final + self._last:
             task.scheduled = False
         self._heap = []
         self._final = []
+        self._last = []
 
     def _run_wave(self) -> None:
         """Run every pending task. Rule errors never escape a task (they travel as
@@ -158,7 +166,7 @@ class Propagator:
         heap, pop = self._heap, heapq.heappop
         wave, budget = self.wave, self.max_iterations
         failure: BaseException | None = None
-        while heap or self._final:
+        while heap or self._final or self._last:
             while heap:
                 task = pop(heap)[2]
                 task.scheduled = False
@@ -175,6 +183,8 @@ class Propagator:
                 except Exception as exc:  # a subscriber's callback raised
                     failure = failure or exc
             final, self._final = self._final, []
+            if not final and not heap:  # messages and marginals settled: the last phase
+                final, self._last = self._last, []
             for task in final:
                 task.scheduled = False
                 task.wave = wave
