@@ -9,8 +9,8 @@ combinations are cycled. Prints ONE JSON object; times are microseconds per pass
 ``--repeats`` runs of ``--passes`` passes:
 
 - ``f_us``: the batched ``f`` alone on 7 points;
-- ``forward_us`` / ``forward_backward_us``: ``Unscented().evaluate`` + ``forward_message``
-  (+ ``backward_message_list``), the calls the reactive node makes, returning Gaussian messages;
+- ``forward_us`` / ``forward_backward_us``: ``rules.nonlinear.statistics`` + ``forward``
+  (+ ``backward``), the calls the reactive node makes, returning Gaussian messages;
   with the compiled small-node kernels (:mod:`rxspike.approx.small`) when numba is available;
 - ``numpy_forward_us`` / ``numpy_forward_backward_us``: the same with the kernels disabled
   (``rxspike.approx.small.ENABLED = False``: the numpy path);
@@ -38,6 +38,7 @@ import numpy as np
 from rxspike.approx import Unscented, batched, small
 from rxspike.gaussian import Gaussian
 from rxspike.models.mountain_car import transition
+from rxspike.rules import nonlinear
 
 Case = tuple[Gaussian, Gaussian, Gaussian]
 
@@ -118,16 +119,16 @@ def main() -> None:
     data = cases()
 
     def forward(case: Case) -> Gaussian:
-        return ut.forward_message(ut.evaluate(g, case[:2]))
+        return nonlinear.forward(nonlinear.statistics(ut, g, case[:2]))
 
     def forward_backward(case: Case) -> tuple[Gaussian, tuple[Gaussian, ...]]:
-        stats = ut.evaluate(g, case[:2])
-        return ut.forward_message(stats), ut.backward_message_list(stats, case[2])
+        stats = nonlinear.statistics(ut, g, case[:2])
+        return nonlinear.forward(stats), nonlinear.backward(ut, stats, case[2])[0]
 
     start = time.perf_counter()
     forward_backward(data[0])
     compile_s = time.perf_counter() - start
-    points = ut.evaluate(g, data[0][:2]).points
+    points = nonlinear.statistics(ut, g, data[0][:2]).points
 
     def bench(run: Callable[[Case], Any]) -> float:
         return per_pass_us(run, data, args.passes, args.repeats)

@@ -25,6 +25,7 @@ from rxspike.approx import (
 from rxspike.errors import MessageError
 from rxspike.gaussian import Gaussian
 from rxspike.models.mountain_car import transition
+from rxspike.rules import nonlinear
 
 METHODS = [Unscented(), Linearization()]
 IDS = ["unscented", "linearization"]
@@ -333,7 +334,7 @@ def test_agent_regime_gives_finite_psd_messages(goal_var, form):
         res = ut.backward(stats, mean=goal, cov=goal_var * np.eye(2))
     else:
         res = ut.backward(stats, xi=goal / goal_var, precision=np.eye(2) / goal_var)
-    assert res.n_improper == 0 and ut.improper_count == 0
+    assert res.n_improper == 0
     for xi_k, w_k in zip(res.xi, res.precision, strict=True):
         assert np.isfinite(xi_k).all() and np.isfinite(w_k).all()
         lam = np.linalg.eigvalsh(w_k)
@@ -375,11 +376,11 @@ def test_improper_results_are_counted_and_optionally_projected():
     xi_b, w_b = np.array([30.0]), np.array([[100.0]])
     exact = Unscented(beta=-1.0)
     res = exact.backward(exact.statistics(f, means, covs), xi=xi_b, precision=w_b)
-    assert res.improper == (True,) and exact.improper_count == 1 and not res.projected
+    assert res.improper == (True,) and res.n_improper == 1 and not res.projected
     assert res.precision[0][0, 0] < 0
     proj = Unscented(beta=-1.0, project_improper=True)
     res_p = proj.backward(proj.statistics(f, means, covs), xi=xi_b, precision=w_b)
-    assert res_p.improper == (True,) and proj.improper_count == 1 and res_p.projected
+    assert res_p.improper == (True,) and res_p.n_improper == 1 and res_p.projected
     assert not res_p.precision[0].any() and not res_p.xi[0].any()  # 1-D: becomes flat
 
 
@@ -469,10 +470,10 @@ def test_inverse_path_is_exact_for_linear_inverse(method):
         inv, np.array([1.0]), np.array([[0.3]]), [np.array([0.2])], [np.array([[0.1]])]
     )
     assert np.allclose(m, [0.6], rtol=1e-12) and np.allclose(v, [[0.7]], rtol=1e-12)
-    g = method.inverse_message(inv, Gaussian(1.0, 0.3), [Gaussian(0.2, 0.1)])
+    g = nonlinear.inverse(method, inv, Gaussian(1.0, 0.3), [Gaussian(0.2, 0.1)])
     assert g.allclose(Gaussian(0.6, 0.7))
     with pytest.raises(MessageError, match="no moment form"):
-        method.inverse_message(inv, Gaussian.flat(1), [Gaussian(0.2, 0.1)])
+        nonlinear.inverse(method, inv, Gaussian.flat(1), [Gaussian(0.2, 0.1)])
 
 
 # ------------------------------------------------------------------ Gaussian wrappers
@@ -480,21 +481,21 @@ def test_gaussian_wrappers_match_array_api():
     ut = Unscented()
     g = batched(transition)
     ins = [Gaussian([-0.5, 0.0], 1e-12 * np.eye(2)), Gaussian(0.0, 1e12)]
-    stats = ut.evaluate(g, ins)
-    fwd = ut.forward_message(stats)
+    stats = nonlinear.statistics(ut, g, ins)
+    fwd = nonlinear.forward(stats)
     assert np.array_equal(fwd.mean, stats.mean_out)
     bw = Gaussian.from_canonical([0.5e8, 0.0], 1e8 * np.eye(2))
-    msgs = ut.backward_message_list(stats, bw)
+    msgs, _ = nonlinear.backward(ut, stats, bw)
     ref = ut.backward(stats, xi=bw.xi, precision=bw.precision)
     for m, x, w in zip(msgs, ref.xi, ref.precision, strict=True):
         assert rel_err(m.xi, x) < 1e-9 and rel_err(m.precision, w) < 1e-9
-    flat = ut.backward_message_list(stats, Gaussian.flat(2))
+    flat, _ = nonlinear.backward(ut, stats, Gaussian.flat(2))
     assert all(m.is_flat for m in flat)
     # a point mass on the next state pins x_t - v_t = x_{t-1} exactly: a hard constraint on s
     with pytest.raises(MessageError, match="hard constraint"):
-        ut.backward_message_list(stats, Gaussian.point([0.5, 0.0]))
+        nonlinear.backward(ut, stats, Gaussian.point([0.5, 0.0]))
     with pytest.raises(MessageError, match="input 1"):
-        ut.evaluate(g, [ins[0], Gaussian.flat(1)])
+        nonlinear.statistics(ut, g, [ins[0], Gaussian.flat(1)])
 
 
 # ------------------------------------------------------------------ calling protocol, bad f
@@ -515,7 +516,7 @@ def test_batched_f_is_called_once_for_forward_and_all_backward(method):
     stats = method.statistics(
         g, [np.array([-0.5, 0.0]), np.zeros(1)], [1e-4 * np.eye(2), np.array([[1.0]])]
     )
-    method.forward_message(stats)
+    nonlinear.forward(stats)
     method.backward(stats, mean=np.array([0.5, 0.0]), cov=1e-4 * np.eye(2))
     method.backward(stats, xi=np.zeros(2), precision=np.eye(2))
     assert len(calls) == 1
@@ -691,13 +692,13 @@ def test_mountain_car_node_takes_the_compiled_path(monkeypatch):
         kernel = getattr(small, name)
         monkeypatch.setattr(small, name, lambda *a, _k=kernel, _n=name: calls.append(_n) or _k(*a))
     ut = Unscented()
-    stats = ut.evaluate(
-        batched(transition), [Gaussian([-0.5, 0.0], 1e-12 * np.eye(2)), Gaussian(0.0, 1e12)]
+    stats = nonlinear.statistics(
+        ut, batched(transition), [Gaussian([-0.5, 0.0], 1e-12 * np.eye(2)), Gaussian(0.0, 1e12)]
     )
-    ut.backward_message_list(stats, Gaussian([0.5, 0.0], (1e-8 + 1e-4) * np.eye(2)))
+    nonlinear.backward(ut, stats, Gaussian([0.5, 0.0], (1e-8 + 1e-4) * np.eye(2)))
     assert calls == ["stack_sigma_points", "ut_moments", "backward_rooted"]
     with pytest.raises(MessageError, match="hard constraint"):
-        ut.backward_message_list(stats, Gaussian.point([0.5, 0.0]))
+        nonlinear.backward(ut, stats, Gaussian.point([0.5, 0.0]))
 
 
 @pytest.mark.parametrize("goal_var", [1e8, 1e-8])

@@ -45,8 +45,6 @@ import numpy as np
 from rxspike.approx.conditioning import BackwardMessages, backward_messages
 from rxspike.approx.layout import block_layout
 from rxspike.errors import MessageError
-from rxspike.gaussian import PSD_TOL, Gaussian
-from rxspike.linalg import scaled_min_eigenvalue
 
 __all__ = [
     "Approximation",
@@ -254,15 +252,15 @@ class Approximation(ABC):
 
     Subclasses implement :meth:`statistics`; the backward (conditioning) and inverse rules are
     shared. Improper backward messages (negative precision eigenvalues) are returned exactly by
-    default and counted in :attr:`improper_count`; with ``project_improper=True`` they are
-    projected to the nearest proper message (negative eigenvalues clipped to zero) and still
-    counted.
+    default and flagged in :class:`~rxspike.approx.conditioning.BackwardMessages`; with
+    ``project_improper=True`` they are projected to the nearest proper message (negative
+    eigenvalues clipped to zero) and still flagged. An approximation holds settings only (no
+    counters, no cache), so one instance can serve any number of nodes; the rules on Gaussian
+    messages are in :mod:`rxspike.rules.nonlinear`.
     """
 
     def __init__(self, *, project_improper: bool = False) -> None:
         self.project_improper = bool(project_improper)
-        self.improper_count = 0
-        """Number of improper backward messages this method has produced so far."""
 
     @abstractmethod
     def statistics(
@@ -291,14 +289,13 @@ class Approximation(ABC):
 
         Give the output's message as ``(xi, precision)`` (canonical; flat or partly flat
         allowed) or ``(mean, cov)`` (moments; point mass allowed). See
-        :func:`rxspike.approx.conditioning.backward_messages`; improper results are counted in
-        :attr:`improper_count` and projected only if ``project_improper`` is set.
+        :func:`rxspike.approx.conditioning.backward_messages`; improper results are flagged
+        (``result.improper``, ``result.n_improper``) and projected only if ``project_improper``
+        is set.
         """
-        result = backward_messages(
+        return backward_messages(
             stats, xi=xi, precision=precision, mean=mean, cov=cov, project=self.project_improper
         )
-        self.improper_count += result.n_improper
-        return result
 
     def inverse(
         self,
@@ -317,72 +314,3 @@ class Approximation(ABC):
         """
         stats = self.statistics(inverse, [out_mean, *other_means], [out_cov, *other_covs])
         return stats.mean_out, stats.cov_out
-
-    # ------------------------------------------------------------ Gaussian-message wrappers
-    def evaluate(self, f: Callable[..., np.ndarray], inputs: Sequence[Gaussian]) -> JointStatistics:
-        """:meth:`statistics` for input messages given as :class:`~rxspike.gaussian.Gaussian`.
-
-        Raises MessageError naming the input if one has no moment form (flat, partly flat or
-        improper input messages cannot be pushed through a nonlinear function).
-        """
-        means, covs = [], []
-        for k, g in enumerate(inputs):
-            if not g.has_moments:
-                raise MessageError(
-                    f"input {k} of {function_name(f)!r}: the forward message {g!r} has no "
-                    f"moment form (flat, partly flat or improper)"
-                )
-            means.append(g.mean)
-            covs.append(g.cov)
-        return self.statistics(f, means, covs)
-
-    @staticmethod
-    def forward_message(stats: JointStatistics) -> Gaussian:
-        """The forward (out) message ``N(mean_out, cov_out)`` (covariance may be singular).
-
-        With a negative centre weight (an unscented transform with ``1 - alpha^2 + beta`` plus
-        ``lambda / (d + lambda)`` below zero) the covariance is a signed sum and can come out
-        indefinite; that is not a Gaussian, so it raises MessageError instead of sending a
-        message with a negative variance.
-        """
-        cov = stats.cov_out
-        if np.any(stats.signs < 0) and scaled_min_eigenvalue(cov) < -PSD_TOL:
-            raise MessageError(
-                "the unscented forward covariance is not positive semi-definite (a negative "
-                f"centre weight; smallest scaled eigenvalue {scaled_min_eigenvalue(cov):.3g}): "
-                "use alpha, beta, kappa with a non-negative centre weight, e.g. the defaults "
-                "alpha=1, beta=2, kappa=0"
-            )
-        return Gaussian.from_moments(stats.mean_out, cov, validate=False)
-
-    def backward_message_list(
-        self, stats: JointStatistics, out_backward: Gaussian
-    ) -> tuple[Gaussian, ...]:
-        """Backward messages to all inputs as canonical-form Gaussians (possibly improper,
-        unless ``project_improper``). The output's message is used in moment form when it has one
-        (point masses, singular covariances), else in canonical form (flat, partly flat)."""
-        if out_backward.has_moments:
-            res = self.backward(stats, mean=out_backward.mean, cov=out_backward.cov)
-        else:
-            res = self.backward(stats, xi=out_backward.xi, precision=out_backward.precision)
-        return tuple(
-            Gaussian.from_canonical(x, w, allow_improper=True, validate=False)
-            for x, w in zip(res.xi, res.precision, strict=True)
-        )
-
-    def inverse_message(
-        self,
-        inverse: Callable[..., np.ndarray],
-        out_backward: Gaussian,
-        others: Sequence[Gaussian] = (),
-    ) -> Gaussian:
-        """:meth:`inverse` for Gaussian messages: ``out_backward`` must have a moment form
-        (MessageError otherwise; a node should send a flat message when ``out_backward`` is
-        flat); ``others`` are the forward messages of the other inputs in interface order."""
-        if not out_backward.has_moments:
-            raise MessageError(
-                f"inverse {function_name(inverse)!r}: the output's backward message "
-                f"{out_backward!r} has no moment form and cannot be pushed through the inverse"
-            )
-        stats = self.evaluate(inverse, [out_backward, *others])
-        return self.forward_message(stats)

@@ -87,8 +87,8 @@ class FreeEnergy:
         "scheduled",
         "stream",
         "terms",
-        "wave",
         "watched",
+        "wave",
     )
 
     def __init__(self, graph: FactorGraph) -> None:

@@ -1,7 +1,8 @@
 """The nonlinear (delta) node ``out = f(in_0, ..., in_{k-1})`` in the reactive engine.
 
-The mathematics lives in :mod:`rxspike.approx` (unscented transform, linearisation, conditioning);
-this module only wires it to streams, ReactiveMP style:
+The rules live in :mod:`rxspike.rules.nonlinear` (on top of the sigma points, linearisation and
+conditioning of :mod:`rxspike.approx`); this module only wires them to streams and keeps the
+node's own state (its counters and the cached joint statistics), ReactiveMP style:
 
 * ``out`` (forward) depends on the forward messages of all inputs: the approximation's joint
   statistics of (inputs, output) are computed from them, *once*, and kept;
@@ -18,7 +19,8 @@ this module only wires it to streams, ReactiveMP style:
 
 Improper messages: a backward message can be improper (negative precision in some direction,
 from the division); it is sent as it is, exactly, unless the approximation was created with
-``project_improper=True``. :attr:`Nonlinear.improper_count` counts them. A flat backward message
+``project_improper=True``. :attr:`Nonlinear.improper_count` (a counter of the node, not of the
+shared approximation) counts them. A flat backward message
 on ``out`` gives flat backward messages to the inputs (without evaluating ``f``).
 
 Errors: ``f`` (or an inverse) that raises, returns NaN/inf, or returns a shape other than the
@@ -41,6 +43,7 @@ from rxspike.engine.edge import Edge
 from rxspike.engine.node import HEAD, TAIL, Node
 from rxspike.errors import GraphError, MessageError
 from rxspike.gaussian import Gaussian
+from rxspike.rules import nonlinear
 
 __all__ = ["Nonlinear"]
 
@@ -130,12 +133,7 @@ class Nonlinear(Node):
             self._stats_inputs = messages
             self.evaluations += 1
             try:
-                stats = self.method.evaluate(self.f, messages)
-                if stats.dim_out != self._out_dim:
-                    raise MessageError(
-                        f"function {function_name(self.f)!r} returned outputs of dimension "
-                        f"{stats.dim_out}, but the output edge has dimension {self._out_dim}"
-                    )
+                stats = nonlinear.statistics(self.method, self.f, messages, self._out_dim)
             except Exception as exc:
                 self._stats_error = exc
             else:
@@ -146,8 +144,7 @@ class Nonlinear(Node):
         return self._stats
 
     def _forward(self, *messages: Gaussian) -> Gaussian:
-        stats = self._statistics(messages)
-        return self.method.forward_message(stats)
+        return nonlinear.forward(self._statistics(messages))
 
     def _backward_rule(self, index: int) -> Callable[..., Gaussian]:
         def rule(*messages: Gaussian) -> Gaussian:
@@ -159,9 +156,8 @@ class Nonlinear(Node):
             if len(self._backward_key) != 2 or any(
                 a is not b for a, b in zip(self._backward_key, key, strict=True)
             ):
-                before = self.method.improper_count
-                self._backward = self.method.backward_message_list(stats, out_backward)
-                self.improper_count += self.method.improper_count - before
+                self._backward, improper = nonlinear.backward(self.method, stats, out_backward)
+                self.improper_count += improper
                 self._backward_key = key
             return self._backward[index]
 
@@ -175,7 +171,7 @@ class Nonlinear(Node):
         def rule(out_backward: Gaussian, *others: Gaussian) -> Gaussian:
             if out_backward.is_flat:
                 return Gaussian.flat(dim)
-            message = self.method.inverse_message(inverse, out_backward, others)
+            message = nonlinear.inverse(self.method, inverse, out_backward, others)
             if message.dim != dim:
                 raise MessageError(
                     f"inverse {function_name(inverse)!r} returned outputs of dimension "
@@ -184,3 +180,10 @@ class Nonlinear(Node):
             return message
 
         return rule
+
+    def energy_terms(self) -> tuple[float, float]:
+        """``(0, H)``: minus the entropy of the belief on the free inputs, from the same joint
+        statistics as the messages (an approximation; see
+        :func:`rxspike.rules.nonlinear.energy`). Reuses the cached evaluation of ``f``."""
+        inputs = tuple(self._latest(f"in{i}") for i in range(len(self._dims)))
+        return nonlinear.energy(self._statistics(inputs), inputs, self._latest("out"))

@@ -7,8 +7,8 @@ computed from). Draining the heap pops the lowest height first, so on a tree eve
 computed once per wave, after all its inputs have settled, however many of its inputs changed:
 scheduling a task that is already pending is a no-op (coalescing). Marginal tasks run in a second
 phase, after the message heap is empty, so a marginal is emitted once per wave even on a loopy
-graph; the free energy runs in a third phase, after the marginals. The loop below is the only place computations run: there is no Python recursion along
-the graph.
+graph; the free energy runs in a third phase, after the marginals. The loop below is the only
+place computations run: there is no Python recursion along the graph.
 
 Heights are computed with Kahn's algorithm whenever the structure changed. Streams on directed
 cycles of the message-dependency graph (loopy factor graphs) get heights in discovery order and

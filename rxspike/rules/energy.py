@@ -57,7 +57,9 @@ def _logdet_pd(P: np.ndarray, what: str) -> tuple[float, np.ndarray]:
     try:
         low = np.linalg.cholesky(P * s[:, None] * s[None, :])
     except np.linalg.LinAlgError:
-        raise MessageError(f"{what} is not positive definite (not a normalisable Gaussian)") from None
+        raise MessageError(
+            f"{what} is not positive definite (not a normalisable Gaussian)"
+        ) from None
     diag = np.diagonal(low)
     if diag.min() < 1e-7:
         raise MessageError(f"{what} is singular (not a normalisable Gaussian)")
@@ -108,7 +110,7 @@ def gaussian_factor(
     precision: np.ndarray,
     logdet_cov: float,
 ) -> tuple[float, float]:
-    """``(U, H)`` of a Gaussian factor ``f(z) = N(r; 0, Q)`` with residual ``r = sum_j G_j z_j + c``.
+    """``(U, H)`` of a Gaussian factor ``f(z) = N(r; 0, Q)``, residual ``r = sum_j G_j z_j + c``.
 
     Args:
         blocks: ``(message_j, G_j)`` per variable: the inbound message on variable ``z_j``
@@ -167,21 +169,14 @@ def deterministic_linear(
 
     Args:
         inputs: ``(m_j, A_j)`` per input (``A_j`` ``(k, d_j)``; None: the identity).
-        offset: ``b`` ``(k,)`` or None.
+        offset: ``b`` ``(k,)`` or None (the entropy does not depend on it).
         out: The inbound (backward) message on ``out``.
     """
-    k = out.dim
-    c = np.zeros(k) if offset is None else np.array(offset, dtype=float)
-    xis, Ws, Gs = [], [], []
+    Ws, Gs = [], []
     for message, A in inputs:
-        G = np.eye(message.dim) if A is None else A
-        if message.is_point:
-            c = c + G @ message.mean
-        else:
-            xi, W = _canonical(message, "deterministic node")
-            xis.append(xi)
-            Ws.append(W)
-            Gs.append(G)
+        if not message.is_point:  # a clamped input only shifts the belief: no entropy change
+            Ws.append(_canonical(message, "deterministic node")[1])
+            Gs.append(np.eye(message.dim) if A is None else A)
     if not Gs:
         return 0.0, 0.0
     if out.is_point:
@@ -189,7 +184,7 @@ def deterministic_linear(
             "the output of a deterministic node is clamped (a point mass) while an input is free: "
             "the free energy has no finite value"
         )
-    xo, Wo = _canonical(out, "deterministic node")
+    _, Wo = _canonical(out, "deterministic node")
     G = Gs[0] if len(Gs) == 1 else np.hstack(Gs)
     WG = Wo @ G
     P = G.T @ WG

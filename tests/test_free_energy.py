@@ -1,0 +1,238 @@
+"""Bethe free energy as a stream: exact -log p(y) on linear Gaussian chains (oracle: an
+independent numpy Kalman filter's innovations), quadrature for the nonlinear node, point-mass
+and flat edges, the breakdown, and errors."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import integrate
+
+from rxspike import Data, Equality, FactorGraph, Gaussian, LinearGaussian, Prior
+from rxspike.approx import Linearization, Unscented, batched
+from rxspike.engine import Node
+from rxspike.errors import RuleError
+from rxspike.inference import FilterSlice, NonlinearFilterSlice, build_chain
+
+
+def _system(rng: np.random.Generator, d: int, k: int):
+    A = rng.normal(size=(d, d))
+    A *= 0.95 / max(1.0, float(np.abs(np.linalg.eigvals(A)).max()))
+    L = rng.normal(size=(d, d))
+    Q = 0.1 * (L @ L.T) + 0.05 * np.eye(d)
+    C = rng.normal(size=(k, d))
+    M = rng.normal(size=(k, k))
+    R = 0.2 * (M @ M.T) + 0.1 * np.eye(k)
+    P0 = rng.normal(size=(d, d))
+    prior = Gaussian(rng.normal(size=d), P0 @ P0.T + np.eye(d))
+    return A, Q, C, R, prior
+
+
+def _simulate(rng, A, Q, C, R, prior, n, missing):
+    x = prior.sample(rng)
+    ys = []
+    for t in range(n):
+        x = rng.multivariate_normal(A @ x, Q)
+        y = rng.multivariate_normal(C @ x, R)
+        ys.append(None if t in missing else y)
+    return ys
+
+
+def _kalman_neg_log_evidence(A, Q, C, R, prior, ys) -> list[float]:
+    """Independent oracle: per-step -log p(y_t | y_1:t-1) from the innovations."""
+    m, V = prior.mean.copy(), prior.cov.copy()
+    out = []
+    for y in ys:
+        m = A @ m
+        V = A @ V @ A.T + Q
+        if y is None:
+            out.append(0.0)
+            continue
+        S = C @ V @ C.T + R
+        r = y - C @ m
+        _, logdet = np.linalg.slogdet(2 * np.pi * S)
+        out.append(0.5 * (r @ np.linalg.solve(S, r) + logdet))
+        K = np.linalg.solve(S, C @ V).T
+        m = m + K @ r
+        V = V - K @ S @ K.T
+    return out
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_chain_and_filter_free_energy_equal_minus_log_evidence(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    d, k = int(rng.integers(1, 5)), int(rng.integers(1, 5))
+    A, Q, C, R, prior = _system(rng, d, k)
+    n = 12
+    missing = set(rng.choice(n, size=3, replace=False).tolist())
+    ys = _simulate(rng, A, Q, C, R, prior, n, missing)
+    per_step = _kalman_neg_log_evidence(A, Q, C, R, prior, ys)
+    expected = sum(per_step)
+
+    chain = build_chain(A, Q, C, R, prior, n)
+    smoothed: list[float] = []
+    chain.graph.free_energy.subscribe(smoothed.append)
+    with chain.graph.batch():
+        for node, y in zip(chain.data, ys, strict=True):
+            node.push(y)
+    assert len(smoothed) == 1
+    assert abs(smoothed[0] - expected) <= 1e-8 * abs(expected)
+
+    filt = FilterSlice(A, Q, C, R, prior)
+    filtered: list[float] = []
+    filt.graph.free_energy.subscribe(filtered.append)
+    for y in ys:
+        filt.step(y)
+    assert len(filtered) == n  # one value per wave, none before the first observation
+    for value, ref in zip(filtered, per_step, strict=True):
+        assert abs(value - ref) <= 1e-8 * max(abs(ref), 1.0)
+    assert abs(sum(filtered) - expected) <= 1e-8 * abs(expected)
+
+
+def test_breakdown_sums_to_total_and_clamps_points() -> None:
+    A, Q, C, R = np.eye(2), 0.1 * np.eye(2), np.eye(2), np.eye(2)
+    filt = FilterSlice(A, Q, C, R, Gaussian(np.zeros(2), np.eye(2)))
+    terms = []
+    filt.graph.free_energy_terms.subscribe(terms.append)
+    filt.step(np.array([0.3, -0.2]))
+    (record,) = terms
+    parts = sum(u - h for u, h in record.nodes.values())
+    parts += sum(c * h for c, h in record.edges.values())
+    assert math.isclose(parts, record.total, rel_tol=1e-12)
+    assert set(record.nodes) == {"prior", "transition", "observation", "data"}
+    assert record.nodes["data"] == (0.0, 0.0)
+    assert "y" not in record.edges  # a point-mass edge has no entropy term
+    assert set(record.edges) == {"x_prev", "x"}
+    filt.step(None)  # missing: the data node drops out, the flat y edge too
+    assert "data" not in terms[-1].nodes and abs(terms[-1].total) < 1e-12
+
+
+def test_readme_graph_free_energy() -> None:
+    """The README's explicit graph (an open end on x1a): F = -log N(y; C m, C (A V A^T + Q) C^T + R)."""
+    A = np.array([[1.0, 0.5], [0.0, 1.0]])
+    Q, C, R = 0.1 * np.eye(2), np.array([[1.0, 0.0]]), np.array([[0.5]])
+    prior = Gaussian(np.array([0.0, 1.0]), np.eye(2))
+    g = FactorGraph()
+    x0, x1, x1a, x1b, y1 = (
+        g.edge(n, d) for n, d in [("x0", 2), ("x1", 2), ("x1a", 2), ("x1b", 2), ("y1", 1)]
+    )
+    g.add(Prior("x0.prior", x0, prior))
+    g.add(LinearGaussian("transition", x0, x1, A, Q))
+    g.add(Equality("x1.eq", [x1], [x1a, x1b]))
+    g.add(LinearGaussian("observation", x1b, y1, C, R))
+    data = g.add(Data("y1.data", y1))
+    values: list[float] = []
+    g.free_energy.subscribe(values.append)
+    data.push(0.7)
+    ref = _kalman_neg_log_evidence(A, Q, C, R, prior, [np.array([0.7])])[0]
+    assert values and math.isclose(values[-1], ref, rel_tol=1e-10)
+
+
+def test_nonlinear_node_linear_f_is_exact() -> None:
+    """With a linear f, both approximations are exact: F matches the Kalman filter."""
+    A = np.array([[0.9, 0.1], [-0.2, 0.8]])
+    Q, C, R = 0.2 * np.eye(2), np.array([[1.0, 0.5]]), np.array([[0.3]])
+    prior = Gaussian(np.array([0.5, -0.5]), np.eye(2))
+    ys = [np.array([0.4]), None, np.array([-0.1])]
+    ref = _kalman_neg_log_evidence(A, Q, C, R, prior, ys)
+    for method in (Unscented(), Linearization()):
+        filt = NonlinearFilterSlice(lambda x: A @ x, Q, C, R, prior, method=method)
+        values: list[float] = []
+        filt.graph.free_energy.subscribe(values.append)
+        for y in ys:
+            filt.step(y)
+        np.testing.assert_allclose(values, ref, rtol=1e-9, atol=1e-12)
+
+
+def test_nonlinear_observation_close_to_quadrature() -> None:
+    """y ~ N(sin x, r), x ~ N(m, v): the UT free energy approximates -log p(y) (quadrature)."""
+    m, v, r, y = 0.3, 0.05, 0.1, 0.45
+    f = batched(np.sin)
+    g = FactorGraph()
+    x, hx, obs = g.edge("x", 1), g.edge("hx", 1), g.edge("y", 1)
+    from rxspike.engine import GaussianNode
+    from rxspike.engine.nonlinear_node import Nonlinear
+
+    g.add(Prior("prior", x, Gaussian(m, v)))
+    g.add(Nonlinear("h", [x], hx, f, Unscented()))
+    g.add(GaussianNode("noise", hx, obs, r))
+    data = g.add(Data("data", obs))
+    values: list[float] = []
+    g.free_energy.subscribe(values.append)
+    data.push(y)
+
+    def integrand(t: float) -> float:
+        return math.exp(-0.5 * (t - m) ** 2 / v - 0.5 * (y - math.sin(t)) ** 2 / r) / (
+            2 * math.pi * math.sqrt(v * r)
+        )
+
+    evidence, _ = integrate.quad(integrand, m - 12 * math.sqrt(v), m + 12 * math.sqrt(v))
+    assert abs(values[-1] - (-math.log(evidence))) < 0.01
+
+
+def test_known_control_point_mass_is_clamped() -> None:
+    """f(x, u) = A x + B u with a known (point) control: still exact."""
+    A, B = np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([0.0, 0.1])
+    Q, C, R = 0.05 * np.eye(2), np.eye(2), 0.2 * np.eye(2)
+    prior = Gaussian(np.zeros(2), np.eye(2))
+    u = 0.7
+    filt = NonlinearFilterSlice(
+        lambda x, uu: A @ x + B * uu[0], Q, C, R, prior, control_dim=1, method=Linearization()
+    )
+    values: list[float] = []
+    filt.graph.free_energy.subscribe(values.append)
+    y = np.array([0.1, 0.2])
+    filt.step(y, np.array([u]))
+    m_pred = B * u
+    S = C @ (A @ prior.cov @ A.T + Q) @ C.T + R
+    res = y - C @ m_pred
+    ref = 0.5 * (res @ np.linalg.solve(S, res) + np.linalg.slogdet(2 * np.pi * S)[1])
+    assert math.isclose(values[-1], ref, rel_tol=1e-9)
+
+
+def test_node_without_rule_and_improper_prior_reach_on_error() -> None:
+    class Opaque(Node):
+        def __init__(self, name, inp):
+            super().__init__(name)
+            self.declare_interface("in", inp, "head")
+            self.declare_outbound("in", lambda: Gaussian.flat(1), depends=())
+
+    g = FactorGraph()
+    e = g.edge("e", 1)
+    g.add(Prior("p", e, Gaussian(0.0, 1.0)))
+    g.add(Opaque("opaque", e))
+    errors: list[Exception] = []
+    g.free_energy.subscribe(lambda _v: None, errors.append)
+    assert errors and isinstance(errors[0], RuleError) and "'opaque'" in str(errors[0])
+
+    g2 = FactorGraph()
+    x, y = g2.edge("x", 2), g2.edge("y", 1)
+    # a flat prior on x, of which y sees one coordinate only: the evidence is not defined
+    g2.add(Prior("flat", x, Gaussian.flat(2)))
+    g2.add(LinearGaussian("obs", x, y, [[1.0, 0.0]], 1.0))
+    data = g2.add(Data("data", y))
+    errors2: list[Exception] = []
+    g2.free_energy.subscribe(lambda _v: None, errors2.append)
+    data.push(0.5)
+    assert errors2 and "'obs'" in str(errors2[0])
+
+
+def test_free_energy_follows_nodes_added_later_and_dispose() -> None:
+    g = FactorGraph()
+    x = g.edge("x", 1)
+    g.add(Prior("p", x, Gaussian(0.0, 2.0)))
+    values: list[float] = []
+    g.free_energy.subscribe(values.append)
+    y = g.edge("y", 1)
+    g.add(LinearGaussian("obs", x, y, 1.0, 1.0))
+    g.add(Data("d", y, 1.0))
+    g.add(Prior("kick", g.edge("z", 1)))  # an unset prior on a fresh edge is a constant factor
+    with g.batch():
+        pass
+    assert math.isclose(values[-1], -float(Gaussian(0.0, 3.0).logpdf(1.0)), rel_tol=1e-12)
+    g.dispose()
+    completed: list[bool] = []
+    g.free_energy.subscribe(lambda _v: None, None, lambda: completed.append(True))
+    assert completed == [True]
