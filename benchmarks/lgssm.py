@@ -9,9 +9,17 @@ from a seeded simulation. Prints ONE JSON object (``--json``) or a readable summ
 - ``smooth_ms``: rxspike batch smoother (``rts_smoother``: builds the 1000-slice chain graph and
   runs one wave, graph construction included);
 - ``numpy_filter_ms``: a plain numpy Kalman filter on the same data in the same run;
-- ``max_abs_diff``: max |rxspike filter mean - numpy filter mean| over all steps.
+- ``build_ms``: building the 1000-slice chain graph alone (part of ``smooth_ms``);
+- ``free_energy_ms``: the extra time of the streaming filter (a :class:`FilterSlice` stepped
+  directly) when ``graph.free_energy`` is subscribed, against the same loop without it;
+  ``free_energy_overhead`` is that extra divided by ``filter_ms``;
+- ``filter_ratio``, ``smooth_ratio``: ``filter_ms`` and ``smooth_ms`` over ``numpy_filter_ms``;
+- ``max_abs_diff``: max |rxspike filter mean - numpy filter mean| over all steps;
+- ``free_energy_rel_err``: |sum of the per-step free energies + log p(y_1:N)| / |log p(y_1:N)|,
+  with ``log p`` from the numpy filter's innovations.
 
-Times are medians over ``--repeats`` runs (RxInfer reports 11.2 ms / 91.5 ms on an M4 Max).
+Times are medians over ``--repeats`` rounds; each round runs every variant once, one after the
+other, so machine load affects them alike (RxInfer reports 11.2 ms / 91.5 ms on an M4 Max).
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ import numpy as np
 import reactivex
 
 from rxspike.gaussian import Gaussian
+from rxspike.inference import FilterSlice, build_chain
 from rxspike.operators import kalman_filter, rts_smoother
 
 
@@ -69,6 +78,41 @@ def numpy_filter(ys: list[np.ndarray]) -> list[np.ndarray]:
     return means
 
 
+def numpy_log_evidence(ys: list[np.ndarray]) -> float:
+    """``log p(y_1:N)`` from the innovations of a plain numpy Kalman filter (the oracle)."""
+    A, P, B, Q, prior = model()
+    m, V = prior.mean.copy(), prior.cov.copy()
+    total = 0.0
+    for y in ys:
+        m = A @ m
+        V = A @ V @ A.T + P
+        S = B @ V @ B.T + Q
+        r = y - B @ m
+        total -= 0.5 * (r @ np.linalg.solve(S, r) + np.linalg.slogdet(2 * np.pi * S)[1])
+        K = np.linalg.solve(S, B @ V).T
+        m = m + K @ r
+        V = V - K @ S @ K.T
+    return total
+
+
+def slice_filter(ys: list[np.ndarray], free_energy: bool) -> list[float]:
+    """The filter slice stepped directly, with or without its free energy subscribed."""
+    A, P, B, Q, prior = model()
+    filt = FilterSlice(A, P, B, Q, prior)
+    values: list[float] = []
+    if free_energy:
+        filt.graph.free_energy.subscribe(values.append)
+    for y in ys:
+        filt.step(y)
+    filt.dispose()
+    return values
+
+
+def build(n: int) -> None:
+    A, P, B, Q, prior = model()
+    build_chain(A, P, B, Q, prior, n).graph.dispose()
+
+
 def rx_filter(ys: list[np.ndarray]) -> list[Gaussian]:
     A, P, B, Q, prior = model()
     out: list[Gaussian] = []
@@ -83,13 +127,15 @@ def rx_smoother(ys: list[np.ndarray]) -> list[Gaussian]:
     return out[0]
 
 
-def median_ms(fn: Callable[[], Any], repeats: int) -> tuple[float, Any]:
-    times, result = [], None
+def interleaved_ms(fns: dict[str, Callable[[], Any]], repeats: int) -> dict[str, float]:
+    """Median wall time (ms) of each function; each round calls all of them once, in turn."""
+    times: dict[str, list[float]] = {name: [] for name in fns}
     for _ in range(repeats):
-        start = time.perf_counter()
-        result = fn()
-        times.append((time.perf_counter() - start) * 1e3)
-    return statistics.median(times), result
+        for name, fn in fns.items():
+            start = time.perf_counter()
+            fn()
+            times[name].append((time.perf_counter() - start) * 1e3)
+    return {name: statistics.median(values) for name, values in times.items()}
 
 
 def main() -> None:
@@ -101,16 +147,36 @@ def main() -> None:
     args = parser.parse_args()
     ys = simulate(args.n, args.seed)
     rx_filter(ys[:10])  # warm-up (imports, caches)
-    filter_ms, filtered = median_ms(lambda: rx_filter(ys), args.repeats)
-    smooth_ms, smoothed = median_ms(lambda: rx_smoother(ys), args.repeats)
-    numpy_ms, reference = median_ms(lambda: numpy_filter(ys), args.repeats)
+    slice_filter(ys[:10], True)
+    filtered, smoothed = rx_filter(ys), rx_smoother(ys)
+    reference = numpy_filter(ys)
+    ms = interleaved_ms(
+        {
+            "numpy": lambda: numpy_filter(ys),
+            "filter": lambda: rx_filter(ys),
+            "smooth": lambda: rx_smoother(ys),
+            "build": lambda: build(args.n),
+            "slice": lambda: slice_filter(ys, False),
+            "slice_fe": lambda: slice_filter(ys, True),
+        },
+        args.repeats,
+    )
     diff = max(float(np.abs(g.mean - m).max()) for g, m in zip(filtered, reference, strict=True))
+    log_evidence = numpy_log_evidence(ys)
+    fe_err = abs(sum(slice_filter(ys, True)) + log_evidence) / abs(log_evidence)
+    fe_ms = ms["slice_fe"] - ms["slice"]
     result = {
         "n_obs": args.n,
-        "filter_ms": round(filter_ms, 2),
-        "smooth_ms": round(smooth_ms, 2),
-        "numpy_filter_ms": round(numpy_ms, 2),
+        "filter_ms": round(ms["filter"], 2),
+        "smooth_ms": round(ms["smooth"], 2),
+        "numpy_filter_ms": round(ms["numpy"], 2),
+        "build_ms": round(ms["build"], 2),
+        "free_energy_ms": round(fe_ms, 2),
+        "filter_ratio": round(ms["filter"] / ms["numpy"], 3),
+        "smooth_ratio": round(ms["smooth"] / ms["numpy"], 3),
+        "free_energy_overhead": round(fe_ms / ms["filter"], 3),
         "max_abs_diff": diff,
+        "free_energy_rel_err": fe_err,
     }
     if len(smoothed) != args.n:
         raise SystemExit(f"smoother returned {len(smoothed)} marginals for {args.n} observations")

@@ -29,19 +29,13 @@ from typing import Any
 import numpy as np
 
 from rxspike.approx.base import Approximation
-from rxspike.engine import (
-    Data,
-    Edge,
-    Equality,
-    FactorGraph,
-    GaussianNode,
-    LinearGaussian,
-    Prior,
-)
-from rxspike.engine.nonlinear_node import Nonlinear
+from rxspike.engine import Data, Edge, Equality, FactorGraph, LinearGaussian, Prior
+from rxspike.engine.latest import Latest
+from rxspike.engine.propagation import paused_gc
 from rxspike.errors import GraphError, MessageError
 from rxspike.gaussian import Gaussian
 from rxspike.linalg import as_covariance, as_matrix
+from rxspike.slices import OneSlice
 
 __all__ = ["Chain", "FilterSlice", "NonlinearFilterSlice", "build_chain", "smooth"]
 
@@ -64,81 +58,41 @@ def _model(A: Any, Q: Any, C: Any, R: Any, prior: Gaussian) -> tuple[np.ndarray,
     return A, Q, C, R
 
 
-class _StreamingSlice:
-    """Common part of the filter slices: read the marginal of ``state`` after each wave."""
-
-    graph: FactorGraph
-    state: Edge
-    posterior: Gaussian
-
-    def _watch(self, state: Edge, prior: Gaussian) -> None:
-        self.state = state
-        self.posterior = prior
-        self._error: Exception | None = None
-        self._latest: Gaussian | None = None
-        self._subscription = state.marginal.subscribe(self._on_marginal, self._on_error)
-
-    def _on_marginal(self, marginal: Gaussian) -> None:
-        self._latest = marginal
-
-    def _on_error(self, error: Exception) -> None:
-        self._error = error
-
-    def _read(self) -> Gaussian:
-        if self._error is not None:
-            raise self._error
-        if self._latest is None:
-            raise GraphError(f"filter slice: the marginal of {self.state.name!r} was not computed")
-        self.posterior = self._latest
-        return self._latest
-
-    def dispose(self) -> None:
-        """Release the slice's graph."""
-        self._subscription.dispose()
-        self.graph.dispose()
-
-
-class FilterSlice(_StreamingSlice):
+class FilterSlice(OneSlice):
     """One time slice of the state-space model, reused for every observation (Kalman filter).
 
     Args:
         A, Q, C, R: Model matrices (see the module docstring).
         prior: Belief about the state before the first observation (``x_0``).
-        graph: Optional graph to build in (default: a new ``FactorGraph(suppress=False)``).
+        free_energy: Also record each step's free energy ``-log p(y_t | y_1:t-1)`` in
+            :attr:`free_energy`.
 
     Attributes:
         graph, prior_node, data_node: The slice's graph and its two sources.
         state: Edge ``x`` whose marginal is the filtered posterior.
         posterior: The latest filtered posterior (``prior`` before the first step).
+
+    Graph: ``x_prev.prior -> x_prev -> x.transition -> x -> y.obs -> y -> y.data`` (see
+    :class:`~rxspike.slices.OneSlice`).
     """
 
     def __init__(
-        self, A: Any, Q: Any, C: Any, R: Any, prior: Gaussian, *, graph: FactorGraph | None = None
+        self, A: Any, Q: Any, C: Any, R: Any, prior: Gaussian, *, free_energy: bool = False
     ) -> None:
         A, Q, C, R = _model(A, Q, C, R, prior)
-        # every wave brings a new observation and a new prior: suppression would only cost
-        g = FactorGraph(suppress=False) if graph is None else graph
-        d, k = A.shape[0], C.shape[0]
-        x_prev, x, y = g.edge("x_prev", d), g.edge("x", d), g.edge("y", k)
-        self.graph = g
-        self.prior_node = g.add(Prior("prior", x_prev))
-        g.add(LinearGaussian("transition", x_prev, x, A, Q))
-        g.add(LinearGaussian("observation", x, y, C, R))
-        self.data_node = g.add(Data("data", y))
-        self._watch(x, prior)
+        super().__init__(A, Q, C, R, A.shape[0], free_energy=free_energy)
+        self.posterior = prior
 
-    def step(self, observation: Any) -> Gaussian:
+    def step(self, observation: Any) -> Gaussian:  # type: ignore[override]
         """Condition on ``observation`` (``(k,)``, or None = missing) and return the posterior.
 
         Raises MessageError for bad data, or the RuleError that reached the marginal.
         """
-        with self.graph.batch():
-            self.prior_node.push(self.posterior)
-            self.data_node.push(observation)
-        return self._read()
+        self.posterior = super().step(self.posterior, observation)
+        return self.posterior
 
 
-class NonlinearFilterSlice(_StreamingSlice):
+class NonlinearFilterSlice(OneSlice):
     """One time slice of a nonlinear state-space model, reused for every observation.
 
     Model (state ``d``, control ``c``, observation ``k``)::
@@ -146,14 +100,15 @@ class NonlinearFilterSlice(_StreamingSlice):
         x_t ~ N(f(x_{t-1}, u_t), Q)     (``f(x_{t-1})`` without controls)
         y_t ~ N(h(x_t), R)   or   y_t ~ N(C x_t, R)
 
-    Graph: ``Prior -> x_prev -> Nonlinear(f) [<- u <- Prior] -> fx -> GaussianNode(Q) -> x``, then
-    ``x -> Nonlinear(h) -> hx -> GaussianNode(R) -> y -> Data`` for a callable ``h``, or
-    ``x -> LinearGaussian(C, R) -> y -> Data`` for a matrix ``C``. Each :meth:`step` is one batch
-    wave: the transition node evaluates ``f`` once (forward message only), the observation node
-    evaluates ``h`` once (forward statistics reused for the backward message to ``x``), and the
-    marginal of ``x`` is the filtered posterior. With :class:`~rxspike.approx.Unscented` this is
-    the unscented Kalman filter with additive noise (sigma points of the joint ``(x_{t-1}, u_t)``
-    for the prediction, of the predicted ``x_t`` for the update).
+    Graph (:class:`~rxspike.slices.OneSlice`): ``x_prev.prior -> x_prev -> x.g(f) [<- u <-
+    u.control] -> x.f -> x.noise(Q) -> x``, then ``x -> y.h(h) -> y.h -> y.noise(R) -> y ->
+    y.data`` for a callable ``h``, or ``x -> y.obs(C, R) -> y -> y.data`` for a matrix ``C``.
+    Each :meth:`step` is one batch wave: the transition node evaluates ``f`` once (forward message
+    only), the observation node evaluates ``h`` once (forward statistics reused for the backward
+    message to ``x``), and the marginal of ``x`` is the filtered posterior. With
+    :class:`~rxspike.approx.Unscented` this is the unscented Kalman filter with additive noise
+    (sigma points of the joint ``(x_{t-1}, u_t)`` for the prediction, of the predicted ``x_t`` for
+    the update).
 
     Args:
         f: Transition ``f(x)`` or ``f(x, u)`` (calling protocol of :mod:`rxspike.approx.base`;
@@ -165,7 +120,7 @@ class NonlinearFilterSlice(_StreamingSlice):
         method: The approximation (default ``Unscented()``: ``alpha=1, beta=2, kappa=0``),
             shared by the transition and observation nodes.
         control_dim: ``c`` if ``f`` takes a control, else None.
-        graph: Optional graph to build in (default: a new ``FactorGraph(suppress=False)``).
+        free_energy: Also record each step's free energy in :attr:`free_energy`.
 
     Attributes:
         graph, prior_node, control_node, data_node: The graph and its sources (``control_node``
@@ -190,67 +145,45 @@ class NonlinearFilterSlice(_StreamingSlice):
         *,
         method: Approximation | None = None,
         control_dim: int | None = None,
-        graph: FactorGraph | None = None,
+        free_energy: bool = False,
     ) -> None:
         if not isinstance(prior, Gaussian):
             raise MessageError(f"prior must be a Gaussian, got {type(prior).__name__}")
         d = prior.dim
         Q = as_covariance(Q, "Q", dim=d)
         R = as_covariance(R, "R")
-        k = R.shape[0]
-        g = FactorGraph(suppress=False) if graph is None else graph
-        self.graph = g
-        x_prev, fx, x = g.edge("x_prev", d), g.edge("fx", d), g.edge("x", d)
-        inputs = [x_prev]
-        self.prior_node = g.add(Prior("prior", x_prev))
-        self.control_node: Prior | None = None
-        if control_dim is not None:
-            if int(control_dim) < 1:
-                raise GraphError(f"control_dim must be >= 1, got {control_dim!r}")
-            u = g.edge("u", int(control_dim))
-            inputs.append(u)
-            self.control_node = g.add(Prior("control", u))
-        self.transition = g.add(Nonlinear("transition", inputs, fx, f, method))
-        g.add(GaussianNode("process_noise", fx, x, Q))
-        y = g.edge("y", k)
-        self.observation: Nonlinear | None = None
-        if callable(observation):
-            hx = g.edge("hx", k)
-            self.observation = g.add(
-                Nonlinear("observation", [x], hx, observation, self.transition.method)
-            )
-            g.add(GaussianNode("observation_noise", hx, y, R))
-        else:
-            C = as_matrix(observation, "C", shape=(k, d))
-            g.add(LinearGaussian("observation", x, y, C, R))
-        self.data_node = g.add(Data("data", y))
-        self._watch(x, prior)
+        if not callable(observation):
+            observation = as_matrix(observation, "C", shape=(R.shape[0], d))
+        super().__init__(
+            f,
+            Q,
+            observation,
+            R,
+            d,
+            control_dim=control_dim,
+            method=method,
+            free_energy=free_energy,
+        )
+        self.posterior = prior
 
-    def step(self, observation: Any, control: Gaussian | Any = None) -> Gaussian:
+    def step(self, observation: Any, control: Gaussian | Any = None) -> Gaussian:  # type: ignore[override]
         """Condition on ``observation`` (``(k,)``, or None = missing) and return the posterior.
 
         ``control`` (required with ``control_dim``) is ``u_t``: an array ``(c,)`` (known, a point
         mass) or a Gaussian (uncertain). Raises MessageError for bad data or a missing control,
         or the RuleError that reached the marginal (e.g. a failing ``f``, naming the node).
         """
-        if self.control_node is not None:
-            if control is None:
-                raise MessageError("nonlinear filter: f takes a control, but none was given")
-            if not isinstance(control, Gaussian):
-                control = Gaussian.point(control)
-            if control.dim != self.control_node.interfaces["out"].edge.dim:
+        if control is not None and not isinstance(control, Gaussian):
+            control = Gaussian.point(control)
+        if control is not None and self.control_node is not None:
+            dim = self.control_node.interfaces["out"].edge.dim
+            if control.dim != dim:
                 raise MessageError(
                     f"nonlinear filter: control has dimension {control.dim}, edge 'u' has "
-                    f"dimension {self.control_node.interfaces['out'].edge.dim}"
+                    f"dimension {dim}"
                 )
-        elif control is not None:
-            raise MessageError("nonlinear filter: a control was given, but f takes none")
-        with self.graph.batch():
-            self.prior_node.push(self.posterior)
-            if self.control_node is not None:
-                self.control_node.push(control)
-            self.data_node.push(observation)
-        return self._read()
+        self.posterior = super().step(self.posterior, observation, control)
+        return self.posterior
 
 
 @dataclass
@@ -280,13 +213,20 @@ def build_chain(A: Any, Q: Any, C: Any, R: Any, prior: Gaussian, n: int) -> Chai
     A, Q, C, R = _model(A, Q, C, R, prior)
     if int(n) < 1:
         raise GraphError(f"chain length must be >= 1, got {n!r}")
+    with paused_gc():  # ~10 objects per slice and no reference cycles worth collecting
+        return _chain(A, Q, C, R, prior, int(n))
+
+
+def _chain(
+    A: np.ndarray, Q: np.ndarray, C: np.ndarray, R: np.ndarray, prior: Gaussian, n: int
+) -> Chain:
     d, k = A.shape[0], C.shape[0]
     g = FactorGraph()
     x = g.edge("x0", d)
     prior_node = g.add(Prior("prior", x, prior))
     data: list[Data] = []
     states: list[Edge] = []
-    for t in range(1, int(n) + 1):
+    for t in range(1, n + 1):
         s, x_next, o, y = (
             g.edge(f"s{t}", d),
             g.edge(f"x{t}", d),
@@ -312,26 +252,17 @@ def smooth(
     ``observations[t]`` is ``(k,)`` or None (missing). Raises MessageError for bad data and the
     RuleError of a failing rule.
     """
-    chain = build_chain(A, Q, C, R, prior, len(observations))
-    results: list[Gaussian | None] = [None] * len(chain.states)
-    errors: list[Exception] = []
-    try:
-        with chain.graph.batch():
-            for node, value in zip(chain.data, observations, strict=True):
-                node.push(value)
-            for t, edge in enumerate(chain.states):
-                edge.marginal.subscribe(_store(results, t), errors.append)
-        if errors:
-            raise errors[0]
-        if any(r is None for r in results):
-            raise GraphError("smoother: some marginals were not computed")
-        return results  # type: ignore[return-value]
-    finally:
-        chain.graph.dispose()
-
-
-def _store(results: list[Gaussian | None], t: int) -> Any:
-    def on_next(marginal: Gaussian) -> None:
-        results[t] = marginal
-
-    return on_next
+    # one large wave over ~10 objects per slice: the cyclic collector would rescan them all
+    with paused_gc():
+        chain = build_chain(A, Q, C, R, prior, len(observations))
+        try:
+            with chain.graph.batch():
+                for node, value in zip(chain.data, observations, strict=True):
+                    node.push(value)
+                marginals = [
+                    Latest[Gaussian](edge.marginal, f"the marginal of {edge.name!r}")
+                    for edge in chain.states
+                ]
+            return [marginal.get() for marginal in marginals]
+        finally:
+            chain.graph.dispose()

@@ -113,7 +113,7 @@ def nonlinear_filter(
     One reactive time slice (:class:`~rxspike.inference.NonlinearFilterSlice`) is built per
     subscription, not per step; each observation is one batch wave in which ``f`` and ``h`` are
     evaluated once each. A failing ``f`` or ``h`` reaches ``on_error`` as a RuleError naming the
-    node (``'transition'`` or ``'observation'``).
+    node (``'x.g'`` for ``f``, ``'y.h'`` for ``h``).
     """
     us: list[Gaussian] | None = None
     control_dim: int | None = None

@@ -101,12 +101,12 @@ def test_breakdown_sums_to_total_and_clamps_points() -> None:
     parts = sum(u - h for u, h in record.nodes.values())
     parts += sum(c * h for c, h in record.edges.values())
     assert math.isclose(parts, record.total, rel_tol=1e-12)
-    assert set(record.nodes) == {"prior", "transition", "observation", "data"}
-    assert record.nodes["data"] == (0.0, 0.0)
+    assert set(record.nodes) == {"x_prev.prior", "x.transition", "y.obs", "y.data"}
+    assert record.nodes["y.data"] == (0.0, 0.0)
     assert "y" not in record.edges  # a point-mass edge has no entropy term
     assert set(record.edges) == {"x_prev", "x"}
     filt.step(None)  # missing: the data node drops out, the flat y edge too
-    assert "data" not in terms[-1].nodes and abs(terms[-1].total) < 1e-12
+    assert "y.data" not in terms[-1].nodes and abs(terms[-1].total) < 1e-12
 
 
 def test_readme_graph_free_energy() -> None:

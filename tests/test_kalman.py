@@ -136,7 +136,7 @@ def test_filter_errors_reach_on_error():
     source.pipe(kalman_filter(A, Q, C, R, prior)).subscribe(got.append, errors.append)
     assert len(got) == 1
     assert len(errors) == 1 and isinstance(errors[0], MessageError)
-    assert "not finite" in str(errors[0]) and "'data'" in str(errors[0])
+    assert "not finite" in str(errors[0]) and "'y.data'" in str(errors[0])
     # wrong shape
     errors.clear()
     reactivex.from_iterable([np.ones(3)]).pipe(kalman_filter(A, Q, C, R, prior)).subscribe(

@@ -432,7 +432,7 @@ def test_linear_model_matches_kalman_filter(method, linear_h: bool) -> None:
 def test_filter_errors_reach_on_error() -> None:
     prior = Gaussian([0.0], [[1.0]])
     got = _run(nonlinear_filter(_bad_raise, [[0.1]], [[1.0]], [[0.1]], prior), [1.0])
-    assert len(got) == 1 and isinstance(got[0], RuleError) and "node 'transition'" in str(got[0])
+    assert len(got) == 1 and isinstance(got[0], RuleError) and "node 'x.g'" in str(got[0])
     with pytest.raises(MessageError, match="'Q'"):
         nonlinear_filter(np.sin, [[0.1, 0.0]], [[1.0]], [[0.1]], prior)
 
@@ -448,6 +448,6 @@ def test_negative_centre_weight_never_sends_a_negative_variance():
     errors, values = [], []
     y.forward.subscribe(values.append, errors.append)
     assert not values
-    assert len(errors) == 1 and "cos3" in str(errors[0]) and "positive semi-definite" in str(
-        errors[0]
+    assert (
+        len(errors) == 1 and "cos3" in str(errors[0]) and "positive semi-definite" in str(errors[0])
     )

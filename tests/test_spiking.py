@@ -374,8 +374,9 @@ def test_save_and_load_use_exactly_the_given_path(tmp_path):
     save_spiking_function(g, tmp_path / "network")
     assert (tmp_path / "network").exists() and not (tmp_path / "network.npz").exists()
     pts = np.array([[-0.5, 0.0, 1.0], [0.3, 0.02, -2.0]])
-    np.testing.assert_array_equal(load_spiking_function(tmp_path / "network").evaluate(pts).values,
-                                  g.evaluate(pts).values)
+    np.testing.assert_array_equal(
+        load_spiking_function(tmp_path / "network").evaluate(pts).values, g.evaluate(pts).values
+    )
     ens = build_ensemble(Ensemble(n_neurons=20, dimensions=1), seed=2)
     ens.to_npz(tmp_path / "ensemble")
     np.testing.assert_array_equal(BuiltEnsemble.from_npz(tmp_path / "ensemble").gain, ens.gain)

@@ -14,16 +14,15 @@ Per horizon step ``k = 1..T`` (names ``k`` in the graph)::
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 from rxspike.agent.model import GoalSchedule, StateSpaceModel
-from rxspike.agent.slices import add_observation, add_transition
 from rxspike.approx.base import Approximation
 from rxspike.engine import Equality, Evidence, FactorGraph, Prior
+from rxspike.engine.latest import Latest
 from rxspike.engine.nonlinear_node import Nonlinear
 from rxspike.engine.stream import Stream
 from rxspike.errors import GraphError
 from rxspike.gaussian import Gaussian
+from rxspike.slices import add_observation, add_transition
 
 __all__ = ["PlanningGraph"]
 
@@ -68,39 +67,35 @@ class PlanningGraph:
         self.state_prior = g.add(Prior("s0.prior", state))
         self.transitions: list[Nonlinear] = []
         self.goals: list[Evidence] = []
-        self._controls: list[Stream[Gaussian]] = []
-        self._states: list[Stream[Gaussian]] = []
-        self.latest_controls: list[Gaussian | None] = [None] * self.horizon
-        self.latest_states: list[Gaussian | None] = [None] * self.horizon
+        controls: list[Stream[Gaussian]] = []
+        states: list[Stream[Gaussian]] = []
         for k in range(1, self.horizon + 1):
             control = g.edge(f"u{k}", model.control_dim)
             g.add(Prior(f"u{k}.prior", control, control_prior))
-            s_k, node = add_transition(g, f"s{k}", state, control, model, method)
+            s_k, node = add_transition(
+                g, f"s{k}", state, control, model.transition, model.transition_noise, method
+            )
             self.transitions.append(node)
             following = g.edge(f"s{k}.next", model.state_dim)
             to_obs = g.edge(f"s{k}.obs", model.state_dim)
             g.add(Equality(f"s{k}.eq", [s_k], [following, to_obs]))
-            y_k = add_observation(g, f"y{k}", to_obs, model, method)
+            y_k = add_observation(
+                g, f"y{k}", to_obs, model.observation, model.observation_noise, method
+            )
             self.goals.append(g.add(Evidence(f"y{k}.goal", y_k)))
-            self._controls.append(control.marginal)
-            self._states.append(s_k.marginal)
+            controls.append(control.marginal)
+            states.append(s_k.marginal)
             state = following
-        self.error: Exception | None = None
-        for k, stream in enumerate(self._controls):
-            stream.subscribe(self._setter(self.latest_controls, k), self._failed)
-        for k, stream in enumerate(self._states):
-            stream.subscribe(self._setter(self.latest_states, k), self._failed)
+        self._controls = [Latest[Gaussian](q, f"q(u{k + 1})") for k, q in enumerate(controls)]
+        self._states = [Latest[Gaussian](q, f"q(s{k + 1})") for k, q in enumerate(states)]
 
-    @staticmethod
-    def _setter(target: list[Gaussian | None], k: int) -> Callable[[Gaussian], None]:
-        def set_value(message: Gaussian) -> None:
-            target[k] = message
-
-        return set_value
-
-    def _failed(self, error: Exception) -> None:
-        if self.error is None:
-            self.error = error
+    @property
+    def error(self) -> Exception | None:
+        """The first error that reached a control or state marginal (the graph is unusable)."""
+        for latest in (*self._controls, *self._states):
+            if latest.error is not None:
+                return latest.error
+        return None
 
     @property
     def evaluations(self) -> int:
@@ -120,16 +115,17 @@ class PlanningGraph:
             self.state_prior.push(belief)
             for node, variance in zip(self.goals, variances, strict=True):
                 node.push(self.goal.message(float(variance)))
-        if self.error is not None:
-            raise self.error
-        missing = [k + 1 for k, q in enumerate(self.latest_controls) if q is None]
+        error = self.error
+        if error is not None:
+            raise error
+        missing = [k + 1 for k, q in enumerate(self._controls) if q.value is None]
         if missing:
             raise GraphError(f"PlanningGraph: no control posterior for steps {missing}")
-        return list(self.latest_controls)  # type: ignore[arg-type]
+        return [q.get() for q in self._controls]
 
     def predicted_states(self) -> list[Gaussian]:
         """The planned state marginals ``q(s_{t+1}), ..., q(s_{t+T})`` of the last plan."""
-        return [q for q in self.latest_states if q is not None]
+        return [q.value for q in self._states if q.value is not None]
 
     def dispose(self) -> None:
         """Release the graph's subscriptions."""
