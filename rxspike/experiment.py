@@ -134,6 +134,8 @@ class EpisodeResult:
         positions, velocities: true state after each step.
         forces: engine force F_a actually applied at each step.
         actions: control u executed at each step.
+        free_energy: the controller's free energy after each step (nats; the surprise of the
+            observation under its model, from its state filter), None where it has none.
         wall_s: wall-clock time of the whole loop (controller and environment), seconds.
     """
 
@@ -144,6 +146,7 @@ class EpisodeResult:
     velocities: list[float] = field(default_factory=list)
     forces: list[float] = field(default_factory=list)
     actions: list[float] = field(default_factory=list)
+    free_energy: list[float | None] = field(default_factory=list)
     wall_s: float = 0.0
 
     @property
@@ -173,7 +176,8 @@ class EpisodeResult:
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON record: exactly the keys controller, horizon, goal, positions, velocities,
-        forces, actions, first_step_at, min_position, max_position, wall_s."""
+        forces, actions, free_energy (null entries where undefined), first_step_at,
+        min_position, max_position, wall_s."""
         return {
             "controller": self.controller,
             "horizon": self.horizon,
@@ -182,6 +186,7 @@ class EpisodeResult:
             "velocities": list(self.velocities),
             "forces": list(self.forces),
             "actions": list(self.actions),
+            "free_energy": list(self.free_energy),
             "first_step_at": self.first_step_at,
             "min_position": self.min_position,
             "max_position": self.max_position,
@@ -287,6 +292,7 @@ def run_episode(
             result.forces.append(float(info["engine_force"]))
             result.actions.append(u)
             controller.observe(u, observation)
+            result.free_energy.append(_free_energy(controller))
             bar.update(k + 1, float(state[0]))
             if terminated or truncated:
                 break
@@ -296,8 +302,15 @@ def run_episode(
     return result
 
 
+def _free_energy(controller: Controller) -> float | None:
+    """The controller's free energy of its last update (``controller.free_energy``), if any."""
+    value = getattr(controller, "free_energy", None)
+    return None if value is None else float(value)
+
+
 def plot_episode(result: EpisodeResult, path: str | Path) -> None:
-    """Save a two-panel figure: position per step with the goal line, engine force per step.
+    """Save a figure: position per step with the goal line, engine force per step, and (when the
+    controller reported one) the free energy per step.
 
     Needs matplotlib (the ``plot`` extra); raises ImportError saying so if it is missing.
     """
@@ -308,8 +321,11 @@ def plot_episode(result: EpisodeResult, path: str | Path) -> None:
             "plotting needs matplotlib: install it with `pip install rxspike[plot]`"
         ) from exc
     steps = np.arange(1, result.steps + 1)
-    fig = Figure(figsize=(7, 5), constrained_layout=True)
-    ax_x, ax_f = fig.subplots(2, 1, sharex=True)
+    energies = [np.nan if v is None else v for v in result.free_energy]
+    panels = 3 if np.isfinite(energies).any() else 2
+    fig = Figure(figsize=(7, 5 if panels == 2 else 7), constrained_layout=True)
+    axes = fig.subplots(panels, 1, sharex=True)
+    ax_x, ax_f = axes[0], axes[1]
     ax_x.plot(steps, result.positions, color="tab:orange", label="position x")
     if result.goal is not None:
         ax_x.axhline(result.goal, color="tab:green", linestyle="--", label=f"goal {result.goal}")
@@ -322,5 +338,8 @@ def plot_episode(result: EpisodeResult, path: str | Path) -> None:
         ax_f.axhline(bound, color="grey", linewidth=0.8, linestyle=":")
     ax_f.set_ylim(-1.15 * ENGINE_FORCE_LIMIT, 1.15 * ENGINE_FORCE_LIMIT)
     ax_f.set_ylabel("engine force $F_a$")
-    ax_f.set_xlabel("step")
+    if panels == 3:
+        axes[2].plot(steps, energies, color="tab:purple")
+        axes[2].set_ylabel("free energy (nats)")
+    axes[-1].set_xlabel("step")
     fig.savefig(path)

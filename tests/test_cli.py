@@ -31,6 +31,7 @@ KEYS = {
     "velocities",
     "forces",
     "actions",
+    "free_energy",
     "first_step_at",
     "min_position",
     "max_position",

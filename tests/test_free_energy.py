@@ -236,3 +236,48 @@ def test_free_energy_follows_nodes_added_later_and_dispose() -> None:
     completed: list[bool] = []
     g.free_energy.subscribe(lambda _v: None, None, lambda: completed.append(True))
     assert completed == [True]
+
+
+def test_episode_records_state_filter_free_energy(tmp_path) -> None:
+    """The agent's per-step free energy is the surprise of y_t: against the closed form
+    -log N(y_t; g(m, u_t), J V J^T + Q + R) from the recorded beliefs (UT error: tiny)."""
+    import json
+
+    import gymnasium as gym
+
+    from rxspike.agent import mountain_car_agent
+    from rxspike.envs import ENV_ID, register_envs
+    from rxspike.experiment import plot_episode, run_episode
+    from rxspike.models.mountain_car import transition
+
+    register_envs()
+    agent = mountain_car_agent("reference", horizon=4)
+    beliefs, observed = [], []
+    original = agent.observe
+
+    def observe(action, observation):
+        beliefs.append(agent.belief)
+        observed.append((np.atleast_1d(action), observation))
+        original(action, observation)
+
+    agent.observe = observe  # type: ignore[method-assign]
+    env = gym.make(ENV_ID, obs_noise=1e-4, max_episode_steps=3)
+    result = run_episode(env, agent, 3, progress=False, seed=1)
+    assert len(result.free_energy) == 3
+    noise = 2e-4 * np.eye(2)
+    for value, belief, (u, y) in zip(result.free_energy, beliefs, observed, strict=True):
+        m, V = belief.mean, belief.cov
+        eps = 1e-6
+        J = np.column_stack(
+            [
+                (transition(m + eps * e, u) - transition(m - eps * e, u)) / (2 * eps)
+                for e in np.eye(2)
+            ]
+        )
+        ref = -float(Gaussian(transition(m, u), J @ V @ J.T + noise).logpdf(y))
+        assert value is not None and abs(value - ref) < 1e-6 * abs(ref)
+    assert json.loads(result.to_json())["free_energy"] == result.free_energy
+    pytest.importorskip("matplotlib")
+    plot_episode(result, tmp_path / "episode.png")
+    assert (tmp_path / "episode.png").stat().st_size > 0
+    agent.dispose()

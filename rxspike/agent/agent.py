@@ -135,6 +135,13 @@ class ActiveInferenceAgent:
         return np.array([q.mean[0] for q in states])
 
     @property
+    def free_energy(self) -> float | None:
+        """The state filter's free energy of the last :meth:`observe` (nats): the surprise of
+        the observation under the agent's model, ``~ -log p(y_t | y_1:t-1, u_t)`` (sigma points:
+        an approximation); None before the first step or where undefined."""
+        return self.filter.free_energy
+
+    @property
     def evaluations(self) -> int:
         """Batched evaluations of the transition function (planning and filtering)."""
         return self.planner.evaluations + self.filter.transition.evaluations
