@@ -110,7 +110,7 @@ def test_breakdown_sums_to_total_and_clamps_points() -> None:
 
 
 def test_readme_graph_free_energy() -> None:
-    """The README's explicit graph (an open end on x1a): F = -log N(y; C m, C (A V A^T + Q) C^T + R)."""
+    """The README's explicit graph (an open end on x1a): F = -log N(y; C m, C P C^T + R)."""
     A = np.array([[1.0, 0.5], [0.0, 1.0]])
     Q, C, R = 0.1 * np.eye(2), np.array([[1.0, 0.0]]), np.array([[0.5]])
     prior = Gaussian(np.array([0.0, 1.0]), np.eye(2))
