@@ -75,6 +75,13 @@ class _Watch(DirectObserver):
         self.is_stopped = True
 
 
+def _clamped(edge: Any) -> bool:
+    """Whether the edge's head is a ``Data`` node: the edge is observed (a point mass, clamped)
+    or missing (the node is a constant factor), and has no entropy term either way."""
+    head = edge.head
+    return head is not None and getattr(head.node, "clamps", False)
+
+
 class FreeEnergy:
     """The task computing a graph's free energy (created by ``graph.free_energy``)."""
 
@@ -115,7 +122,10 @@ class FreeEnergy:
     def watch_all(self) -> None:
         """Subscribe to every message stream of the graph not watched yet."""
         for edge in self.graph.edges.values():
-            for stream in (edge.forward, edge.backward):
+            streams = [edge.backward]
+            if not _clamped(edge):  # observed data: its forward message is never read
+                streams.append(edge.forward)
+            for stream in streams:
                 if id(stream) not in self.watched:
                     watch = _Watch(self, stream)
                     self.watched[id(stream)] = watch
@@ -166,6 +176,7 @@ class FreeEnergy:
         self, detail: bool
     ) -> tuple[float | None, dict[str, tuple[float, float]], dict[str, tuple[int, float]]]:
         graph = self.graph
+        wave = graph._propagator.wave
         nodes: dict[str, tuple[float, float]] = {}
         edges: dict[str, tuple[int, float]] = {}
         present: set[int] = set()
@@ -189,17 +200,24 @@ class FreeEnergy:
             if detail:
                 nodes[node.name] = part
         for edge in graph.edges.values():
+            if _clamped(edge):  # observed (a point mass) or missing (a flat, absent factor)
+                continue
             degree = 0
             for iface in (edge.tail, edge.head):
                 if iface is not None and id(iface.node) in present:
                     degree += 1
             if degree < 2:
                 continue
-            forward, backward = edge.forward.value, edge.backward.value
-            if forward is None or backward is None:
-                return None, nodes, edges
+            marginal = edge._marginal
+            if marginal is not None and marginal.stream.observers and marginal.wave == wave:
+                q = marginal.stream.value  # computed in this wave's marginal phase
+            else:
+                forward, backward = edge.forward.value, edge.backward.value
+                if forward is None or backward is None:
+                    return None, nodes, edges
+                q = None
             try:
-                entropy = edge_entropy(forward * backward)
+                entropy = edge_entropy(forward * backward if q is None else q)
             except Exception as exc:
                 error = RuleError(
                     f"free energy: entropy of edge {edge.name!r} failed: {type(exc).__name__}: "

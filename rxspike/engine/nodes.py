@@ -137,6 +137,8 @@ class _Settable(Node):
         self.declare_outbound(self._iface, self._current, depends=())
         self._dim = edge.dim
         self._message: Gaussian | None = None
+        self._energy_cache: tuple[Gaussian, np.ndarray, float] | None = None
+        self._eye: np.ndarray | None = None
         if message is not None:
             self._message = self._checked(message)
 
@@ -180,9 +182,15 @@ class _Settable(Node):
             )
         other = self._latest(self._iface)
         W = message.precision
-        return energy.gaussian_factor(
-            [(other, np.eye(self._dim))], -message.mean, W, message.logdet_cov()
-        )
+        cached = self._energy_cache
+        if cached is None or cached[0] is not message:
+            logdet_cov = -energy.logdet_pd(W, f"{type(self).__name__} {self.name!r} precision")
+            cached = self._energy_cache = (message, -message.mean, logdet_cov)
+        eye = self._eye
+        if eye is None:
+            eye = self._eye = np.eye(self._dim)
+        plan = None if other.is_point else energy.FactorPlan.identity(eye, W)
+        return energy.gaussian_factor([(other, eye)], cached[1], W, cached[2], plan)
 
     def push(self, message: Gaussian) -> None:
         """Set the message (MessageError, raised here, for a wrong type or dimension) and
@@ -222,7 +230,12 @@ class Data(Node):
     ``value`` is a scalar (for a 1-D edge) or an array of shape ``(dim,)``. Bad data (wrong shape,
     NaN or inf) raises :class:`~rxspike.errors.MessageError` naming the node at the push, and
     nothing is emitted.
+
+    In the free energy the edge is clamped (an observation) or the node drops out (missing).
     """
+
+    clamps = True
+    """The edge is observed: the free energy never reads its forward message."""
 
     def __init__(self, name: str, inp: Edge, value: Any = None) -> None:
         super().__init__(name)
@@ -303,6 +316,9 @@ class GaussianNode(Node):
     def __init__(self, name: str, inp: Edge, out: Edge, cov: Any) -> None:
         super().__init__(name)
         self.cov = _covariance(name, "cov", cov, inp)
+        self._noise: _NoiseEnergy | None = None
+        self._plans: dict[tuple[bool, bool], energy.FactorPlan] = {}
+        self._offset: np.ndarray | None = None
         self.declare_interface("in", inp, HEAD)
         self.declare_interface("out", out, TAIL, inp.dim)
         self.declare_outbound("out", self._forward)
@@ -356,6 +372,9 @@ class LinearGaussian(Node):
         self.A = _matrix(name, "A", A, out, inp)
         self.Q = _covariance(name, "Q", Q, out)
         self.b = _offset(name, b, out)
+        self._noise: _NoiseEnergy | None = None
+        self._plans: dict[tuple[bool, bool], energy.FactorPlan] = {}
+        self._offset: np.ndarray | None = None
         self.declare_interface("in", inp, HEAD)
         self.declare_interface("out", out, TAIL)
         self.declare_outbound("out", self._forward)
@@ -397,22 +416,30 @@ _NOISE: dict[int, tuple[np.ndarray, _NoiseEnergy]] = {}
 
 
 def _noise_terms(
-    node: Node, Q: np.ndarray, A: np.ndarray | None, b: np.ndarray | None
+    node: Any, Q: np.ndarray, A: np.ndarray | None, b: np.ndarray | None
 ) -> tuple[float, float]:
-    entry = _NOISE.get(id(Q))
-    if entry is None or entry[0] is not Q:
-        entry = (Q, _NoiseEnergy(node.name, Q))
-        if not Q.flags.writeable:  # frozen (validated) parameters cannot change
-            if len(_NOISE) >= 256:
-                _NOISE.clear()
-            _NOISE[id(Q)] = entry
-    noise = entry[1]
+    """Free-energy terms of ``N(out; A in + b, Q)`` (``A`` None: the identity) at ``node``."""
+    noise = node._noise
+    if noise is None:
+        entry = _NOISE.get(id(Q))
+        if entry is None or entry[0] is not Q:
+            entry = (Q, _NoiseEnergy(node.name, Q))
+            if not Q.flags.writeable:  # frozen (validated) parameters cannot change
+                if len(_NOISE) >= 256:
+                    _NOISE.clear()
+                _NOISE[id(Q)] = entry
+        noise = node._noise = entry[1]
     m_in, m_out = node._latest("in"), node._latest("out")
     if noise.precision is None:
         return energy.deterministic_linear([(m_in, A)], b, m_out)
-    k = Q.shape[0]
-    G_in = -np.eye(k) if A is None else -A
-    offset = np.zeros(k) if b is None else -b
-    return energy.gaussian_factor(
-        [(m_in, G_in), (m_out, np.eye(k))], offset, noise.precision, noise.logdet
-    )
+    pattern = (m_in.is_point, m_out.is_point)
+    plan = node._plans.get(pattern)
+    if plan is None:
+        k = Q.shape[0]
+        coefficients = [-np.eye(k) if A is None else -A, np.eye(k)]
+        plan = node._plans[pattern] = energy.FactorPlan(coefficients, pattern, noise.precision)
+    offset = node._offset
+    if offset is None:
+        offset = node._offset = np.zeros(Q.shape[0]) if b is None else -b
+    blocks = [(m_in, plan.coefficients[0]), (m_out, plan.coefficients[1])]
+    return energy.gaussian_factor(blocks, offset, noise.precision, noise.logdet, plan)

@@ -33,53 +33,143 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from rxspike._jit import jit
 from rxspike.errors import MessageError
 from rxspike.gaussian import Gaussian
 
 __all__ = [
+    "FactorPlan",
     "deterministic_linear",
     "edge_entropy",
     "equality",
     "gaussian_entropy_precision",
     "gaussian_factor",
+    "logdet_pd",
     "moment_entropy",
 ]
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
+# Scaled Cholesky pivots below this (squared: 1e-7 on the diagonal of the factor of the
+# correlation matrix) count as singular: the belief is not a normalisable Gaussian.
+_PIVOT = 1e-14
 
-def _logdet_pd(P: np.ndarray, what: str) -> tuple[float, np.ndarray]:
-    """``(log det P, P^-1)`` of a positive definite ``P`` (diagonally scaled Cholesky)."""
-    d = np.diagonal(P)
-    if not (d > 0.0).all():
+
+@jit
+def _factorise(P: np.ndarray) -> tuple[bool, float, np.ndarray]:
+    """``(ok, log det P, P^-1)`` of a symmetric ``P`` by the Cholesky factor of the correlation
+    matrix ``S P S`` (``S = diag(P)^-1/2``); ``ok`` is False unless ``P`` is numerically PD.
+
+    Plain loops: compiled by numba (tiny matrices; numpy's per-call overhead would dominate),
+    run as they are without it."""
+    n = P.shape[0]
+    s = np.empty(n)
+    for i in range(n):
+        if not P[i, i] > 0.0:
+            return False, 0.0, P
+        s[i] = 1.0 / math.sqrt(P[i, i])
+    low = np.zeros((n, n))
+    logdet = 0.0
+    for j in range(n):
+        acc = P[j, j] * s[j] * s[j]
+        for k in range(j):
+            acc -= low[j, k] * low[j, k]
+        if not acc > _PIVOT:
+            return False, 0.0, P
+        low[j, j] = math.sqrt(acc)
+        logdet += math.log(acc) - 2.0 * math.log(s[j])
+        for i in range(j + 1, n):
+            acc = P[i, j] * s[i] * s[j]
+            for k in range(j):
+                acc -= low[i, k] * low[j, k]
+            low[i, j] = acc / low[j, j]
+    linv = np.zeros((n, n))
+    for i in range(n):
+        linv[i, i] = 1.0 / low[i, i]
+        for j in range(i):
+            acc = 0.0
+            for k in range(j, i):
+                acc -= low[i, k] * linv[k, j]
+            linv[i, j] = acc / low[i, i]
+    inv = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            acc = 0.0
+            for k in range(i, n):
+                acc += linv[k, i] * linv[k, j]
+            inv[i, j] = acc * s[i] * s[j]
+            inv[j, i] = inv[i, j]
+    return True, logdet, inv
+
+
+@jit
+def _factor_kernel(
+    Wa: np.ndarray,
+    xia: np.ndarray,
+    Wb: np.ndarray,
+    xib: np.ndarray,
+    K: np.ndarray,
+    G: np.ndarray,
+    c: np.ndarray,
+    Lam: np.ndarray,
+) -> tuple[bool, float, float]:
+    """``(ok, log det P, E_q[r^T Lam r])`` for ``P = blkdiag(Wa, Wb) + K`` (``K = G^T Lam G``),
+    ``h = (xia, xib) - G^T Lam c``, ``q = N(P^-1 h, P^-1)`` and ``r = G z + c``."""
+    n = K.shape[0]
+    na = Wa.shape[0]
+    k = c.shape[0]
+    P = K.copy()
+    for i in range(na):
+        for j in range(na):
+            P[i, j] += Wa[i, j]
+    for i in range(n - na):
+        for j in range(n - na):
+            P[na + i, na + j] += Wb[i, j]
+    ok, logdet, cov = _factorise(P)
+    if not ok:
+        return False, 0.0, 0.0
+    lc = np.zeros(k)
+    for i in range(k):
+        for j in range(k):
+            lc[i] += Lam[i, j] * c[j]
+    h = np.zeros(n)
+    for i in range(n):
+        h[i] = xia[i] if i < na else xib[i - na]
+        for j in range(k):
+            h[i] -= G[j, i] * lc[j]
+    mu = np.zeros(n)
+    trace = 0.0
+    for i in range(n):
+        for j in range(n):
+            mu[i] += cov[i, j] * h[j]
+            trace += K[i, j] * cov[i, j]
+    e = c.copy()
+    for i in range(k):
+        for j in range(n):
+            e[i] += G[i, j] * mu[j]
+    quad = 0.0
+    for i in range(k):
+        for j in range(k):
+            quad += e[i] * Lam[i, j] * e[j]
+    return True, logdet, trace + quad
+
+
+def logdet_pd(P: np.ndarray, what: str = "matrix") -> float:
+    """``log det P`` of a positive definite ``P`` (MessageError if it is not)."""
+    ok, logdet, _ = _factorise(P)
+    if not ok:
         raise MessageError(f"{what} is not positive definite (not a normalisable Gaussian)")
-    s = 1.0 / np.sqrt(d)
-    try:
-        low = np.linalg.cholesky(P * s[:, None] * s[None, :])
-    except np.linalg.LinAlgError:
-        raise MessageError(
-            f"{what} is not positive definite (not a normalisable Gaussian)"
-        ) from None
-    diag = np.diagonal(low)
-    if diag.min() < 1e-7:
-        raise MessageError(f"{what} is singular (not a normalisable Gaussian)")
-    linv = np.linalg.inv(low)
-    inv = (linv.T @ linv) * s[:, None] * s[None, :]
-    return 2.0 * float(np.log(diag).sum() - np.log(s).sum()), inv
+    return logdet
 
 
 def gaussian_entropy_precision(P: np.ndarray, what: str = "belief") -> float:
     """Entropy (nats) of a Gaussian with precision ``P`` ``(n, n)``, PD (MessageError if not)."""
-    n = P.shape[0]
-    logdet, _ = _logdet_pd(P, f"{what} precision")
-    return 0.5 * (n * (1.0 + _LOG_2PI) - logdet)
+    return 0.5 * (P.shape[0] * (1.0 + _LOG_2PI) - logdet_pd(P, f"{what} precision"))
 
 
 def moment_entropy(V: np.ndarray, what: str = "belief") -> float:
     """Entropy (nats) of a Gaussian with covariance ``V`` ``(n, n)``, PD (MessageError if not)."""
-    n = V.shape[0]
-    logdet, _ = _logdet_pd(V, f"{what} covariance")
-    return 0.5 * (n * (1.0 + _LOG_2PI) + logdet)
+    return 0.5 * (V.shape[0] * (1.0 + _LOG_2PI) + logdet_pd(V, f"{what} covariance"))
 
 
 def edge_entropy(marginal: Gaussian) -> float | None:
@@ -104,59 +194,87 @@ def _canonical(message: Gaussian, what: str) -> tuple[np.ndarray, np.ndarray]:
     return message.xi, message.precision
 
 
+_EMPTY_W = np.zeros((0, 0))
+_EMPTY_XI = np.zeros(0)
+
+
+class FactorPlan:
+    """The constant part of :func:`gaussian_factor` for one node and one pattern of clamped
+    variables: the residual's coefficients ``G`` of the free variables, ``K = G^T Q^-1 G``."""
+
+    __slots__ = ("G", "K", "clamped", "coefficients")
+
+    def __init__(
+        self, coefficients: Sequence[np.ndarray], clamped: Sequence[bool], Lam: np.ndarray
+    ) -> None:
+        free = [G for G, point in zip(coefficients, clamped, strict=True) if not point]
+        self.coefficients = list(coefficients)
+        self.clamped = tuple(clamped)
+        self.G = np.ascontiguousarray(np.hstack(free)) if free else np.zeros((Lam.shape[0], 0))
+        self.K = np.ascontiguousarray(self.G.T @ Lam @ self.G)
+
+    @classmethod
+    def identity(cls, eye: np.ndarray, precision: np.ndarray) -> FactorPlan:
+        """The plan of a free variable with residual ``x + c``: ``G = I``, ``K = precision``."""
+        plan = object.__new__(cls)
+        plan.coefficients, plan.clamped, plan.G, plan.K = [eye], (False,), eye, precision
+        return plan
+
+
 def gaussian_factor(
     blocks: Sequence[tuple[Gaussian, np.ndarray]],
     offset: np.ndarray,
     precision: np.ndarray,
     logdet_cov: float,
+    plan: FactorPlan | None = None,
 ) -> tuple[float, float]:
     """``(U, H)`` of a Gaussian factor ``f(z) = N(r; 0, Q)``, residual ``r = sum_j G_j z_j + c``.
 
     Args:
-        blocks: ``(message_j, G_j)`` per variable: the inbound message on variable ``z_j``
-            (``(d_j,)``) and its ``(k, d_j)`` coefficient in the residual. ``N(y; A x + b, Q)``
-            is ``[(m_x, -A), (m_y, I)]`` with ``c = -b``; a prior ``N(x; m, V)`` is
-            ``[(m_x, I)]`` with ``c = -m``.
+        blocks: ``(message_j, G_j)`` per variable (one or two): the inbound message on variable
+            ``z_j`` (``(d_j,)``) and its ``(k, d_j)`` coefficient in the residual.
+            ``N(y; A x + b, Q)`` is ``[(m_x, -A), (m_y, I)]`` with ``c = -b``; a prior
+            ``N(x; m, V)`` is ``[(m_x, I)]`` with ``c = -m``.
         offset: ``c`` ``(k,)``.
         precision: ``Q^-1`` ``(k, k)`` (PD).
         logdet_cov: ``log det Q``.
+        plan: :class:`FactorPlan` of these coefficients for the messages' pattern of point
+            masses (made here if None; a node keeps its own to skip that work).
 
     The joint belief is ``q(z) ~ prod_j m_j(z_j) f(z)`` over the free (non-point) variables;
     ``U = (k log 2 pi + log det Q + E_q[r^T Q^-1 r]) / 2``. MessageError if ``q`` is not a
     normalisable Gaussian.
     """
-    k = precision.shape[0]
-    c = np.array(offset, dtype=float)
-    xis, Ws, Gs = [], [], []
-    for message, G in blocks:
-        if message.is_point:
+    clamped = [message.is_point for message, _ in blocks]
+    if plan is None or plan.clamped != tuple(clamped):
+        plan = FactorPlan([G for _, G in blocks], clamped, precision)
+    c = offset
+    free: list[Gaussian] = []
+    for (message, G), point in zip(blocks, clamped, strict=True):
+        if point:
             c = c + G @ message.mean
         else:
-            xi, W = _canonical(message, "Gaussian factor")
-            xis.append(xi)
-            Ws.append(W)
-            Gs.append(G)
-    base = k * _LOG_2PI + logdet_cov
-    if not Gs:
+            free.append(message)
+    base = precision.shape[0] * _LOG_2PI + logdet_cov
+    if not free:
         return 0.5 * (base + float(c @ precision @ c)), 0.0
-    G = Gs[0] if len(Gs) == 1 else np.hstack(Gs)
-    LG = precision @ G
-    K = G.T @ LG
-    if len(Ws) == 1:
-        P = Ws[0] + K
-        h = xis[0] - LG.T @ c
-    else:
-        n0 = Ws[0].shape[0]
-        P = K.copy()
-        P[:n0, :n0] += Ws[0]
-        P[n0:, n0:] += Ws[1]
-        h = np.concatenate(xis) - LG.T @ c
-    n = P.shape[0]
-    logdet, cov = _logdet_pd(P, "local joint belief")
-    mu = cov @ h
-    e = G @ mu + c
-    energy = 0.5 * (base + float(np.sum(K * cov)) + float(e @ precision @ e))
-    return energy, 0.5 * (n * (1.0 + _LOG_2PI) - logdet)
+    for message in free:
+        if not message.has_canonical:
+            raise MessageError(
+                f"Gaussian factor: the inbound message {message!r} is degenerate (a singular, "
+                "non-zero covariance has no canonical form)"
+            )
+    a = free[0]
+    Wb, xib = (free[1].precision, free[1].xi) if len(free) > 1 else (_EMPTY_W, _EMPTY_XI)
+    ok, logdet, expected = _factor_kernel(
+        a.precision, a.xi, Wb, xib, plan.K, plan.G, np.asarray(c, dtype=float), precision
+    )
+    if not ok:
+        raise MessageError(
+            "local joint belief precision is not positive definite (not a normalisable Gaussian)"
+        )
+    n = plan.K.shape[0]
+    return 0.5 * (base + expected), 0.5 * (n * (1.0 + _LOG_2PI) - logdet)
 
 
 def deterministic_linear(
