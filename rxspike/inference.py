@@ -260,7 +260,7 @@ def smooth(
                 for node, value in zip(chain.data, observations, strict=True):
                     node.push(value)
                 marginals = [
-                    Latest[Gaussian](edge.marginal, f"the marginal of {edge.name!r}")
+                    Latest(edge.marginal, f"the marginal of {edge.name!r}")
                     for edge in chain.states
                 ]
             return [marginal.get() for marginal in marginals]

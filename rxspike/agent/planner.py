@@ -86,8 +86,8 @@ class PlanningGraph:
             controls.append(control.marginal)
             states.append(s_k.marginal)
             state = following
-        self._controls = [Latest[Gaussian](q, f"q(u{k + 1})") for k, q in enumerate(controls)]
-        self._states = [Latest[Gaussian](q, f"q(s{k + 1})") for k, q in enumerate(states)]
+        self._controls = [Latest(q, f"q(u{k + 1})") for k, q in enumerate(controls)]
+        self._states = [Latest(q, f"q(s{k + 1})") for k, q in enumerate(states)]
 
     @property
     def error(self) -> Exception | None:

@@ -143,7 +143,8 @@ class Propagator:
                 self._heap = [(task.height, seq, task) for _, seq, task in self._heap]
                 heapq.heapify(self._heap)
             self.wave += 1
-            self.exhausted = []
+            if self.exhausted:
+                self.exhausted = []
             self._run_wave()
         finally:
             self._draining = False
