@@ -51,14 +51,16 @@ import math
 from typing import Any
 
 import numpy as np
+from scipy.linalg import solve_triangular
 
 from rxspike.errors import MessageError
 from rxspike.linalg import (
-    SINGULAR_TOL,
-    _scaled_cholesky,
     check_symmetric_psd,
     inverse2,
     pd_inverse_or_none,
+    psd_factor,
+    rank_tol,
+    scaled_eigh,
     scaled_min_eigenvalue,
     symmetrize,
 )
@@ -95,31 +97,6 @@ def _sym2(a00: float, a01: float, a11: float) -> np.ndarray:
     out = np.array(((a00, a01), (a01, a11)))
     out.setflags(write=False)
     return out
-
-
-def _raw2(loc: tuple[float, float], mat: tuple[float, float, float], canonical: bool) -> Gaussian:
-    """Unvalidated 2-D Gaussian from Python floats: ``loc`` is the mean (or xi), ``mat`` the upper
-    triangle ``(a00, a01, a11)`` of the covariance (or precision). Checks finiteness (matrix
-    first, with the same MessageError as ``validate=False`` constructors)."""
-    a00, a01, a11 = mat
-    x0, x1 = loc
-    if not math.isfinite(a00 + a01 + a11):
-        if not (math.isfinite(a00) and math.isfinite(a01) and math.isfinite(a11)):
-            what = "precision" if canonical else "covariance"
-            raise MessageError(f"{what} is not finite (NaN or inf)")
-    if not math.isfinite(x0 + x1) and not (math.isfinite(x0) and math.isfinite(x1)):
-        what = "weighted mean xi" if canonical else "mean"
-        raise MessageError(f"{what} is not finite (NaN or inf)")
-    g = object.__new__(Gaussian)
-    if canonical:
-        flag = _REGULAR if (a00 or a01 or a11 or x0 or x1) else _FLAT
-        g._set(2, None, None, _pair(x0, x1), _sym2(a00, a01, a11), flag)
-    else:
-        flag = _REGULAR if (a00 or a01 or a11) else _POINT
-        g._set(2, _pair(x0, x1), _sym2(a00, a01, a11), None, None, flag)
-        if flag == _POINT:
-            g._can = False
-    return g
 
 
 def _inverse_apply(mat: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
@@ -187,8 +164,22 @@ def _fast_vector(v: np.ndarray, what: str) -> np.ndarray:
     return v
 
 
+def _as_float_array(x: Any, what: str) -> np.ndarray:
+    """``x`` as a new float array; MessageError naming ``what`` for complex, ragged or
+    non-numeric input (an imaginary part is never dropped silently)."""
+    try:
+        raw = np.asarray(x)
+    except (TypeError, ValueError):
+        raise MessageError(f"{what} is not a numeric array (ragged or non-numeric input)") from None
+    if raw.dtype.kind == "c":
+        raise MessageError(f"{what} is complex; Gaussian messages are real")
+    if raw.dtype.kind not in "fiub":
+        raise MessageError(f"{what} is not numeric (dtype {raw.dtype})")
+    return np.array(raw, dtype=float)
+
+
 def _as_vec(x: Any, what: str) -> np.ndarray:
-    arr = np.array(x, dtype=float)
+    arr = _as_float_array(x, what)
     if arr.ndim == 0:
         arr = arr.reshape(1)
     if arr.ndim != 1:
@@ -199,8 +190,8 @@ def _as_vec(x: Any, what: str) -> np.ndarray:
 
 
 def _as_mat(x: Any, dim: int, what: str) -> np.ndarray:
-    arr = np.array(x, dtype=float)
-    if arr.ndim == 0 or (arr.ndim == 1 and arr.shape == (1,)):
+    arr = _as_float_array(x, what)
+    if arr.ndim == 0 and dim == 1:
         arr = arr.reshape(1, 1)
     if arr.shape != (dim, dim):
         hint = " (pass np.diag(v) for a diagonal matrix)" if arr.ndim == 1 else ""
@@ -226,10 +217,8 @@ def _check_in_support(point: np.ndarray, msg: Gaussian) -> None:
     """MessageError unless ``point`` lies in the support ``m + range(V)`` of a degenerate
     (singular-covariance) message: outside it the product is zero everywhere."""
     V, m = msg._V, msg._m
-    s = np.sqrt(np.maximum(np.diagonal(V), 0.0))  # type: ignore[call-overload]
-    scale = np.where(s > 0.0, s, 1.0)
-    lam, U = np.linalg.eigh(V / np.outer(scale, scale))  # type: ignore[operator]
-    null = U[:, lam <= SINGULAR_TOL * max(float(lam[-1]), 1.0)]
+    scale, lam, U = scaled_eigh(V)  # type: ignore[arg-type]
+    null = U[:, lam <= rank_tol(msg._d) * max(float(lam[-1]), 0.0)]
     if null.size == 0:
         return
     r = (point - m) / scale  # type: ignore[operator]
@@ -306,7 +295,19 @@ class Gaussian:
     allowed. See the module docstring for forms, products and the improper-message policy.
     """
 
-    __slots__ = ("_L", "_V", "_W", "_can", "_d", "_flag", "_m", "_mom", "_proper", "_xi")
+    __slots__ = (
+        "_L",
+        "_V",
+        "_W",
+        "_can",
+        "_d",
+        "_flag",
+        "_m",
+        "_mom",
+        "_native_moments",
+        "_proper",
+        "_xi",
+    )
 
     _d: int
     _m: np.ndarray | None
@@ -318,6 +319,7 @@ class Gaussian:
     _flag: int | None
     _proper: bool | None
     _L: np.ndarray | None
+    _native_moments: bool
 
     def __init__(self, mean: Any, cov: Any, *, validate: bool = True) -> None:
         m, V = self._prep_moments(mean, cov, validate)
@@ -374,6 +376,7 @@ class Gaussian:
         self._W = W
         self._mom = True if V is not None else None
         self._can = True if W is not None else None
+        self._native_moments = V is not None
         self._flag = flag
         self._proper = True if V is not None else None
         self._L = None
@@ -415,6 +418,39 @@ class Gaussian:
         x, W = cls._prep_canonical(xi, precision, validate, allow_improper)
         g = object.__new__(cls)
         g._set(x.shape[0], None, None, x, W, None)
+        return g
+
+    @classmethod
+    def from_floats2(
+        cls, loc: tuple[float, float], mat: tuple[float, float, float], *, canonical: bool
+    ) -> Gaussian:
+        """Unvalidated 2-D message from Python floats, the ``d = 2`` fast path of the rules.
+
+        ``loc`` is the mean (or ``xi`` if ``canonical``), ``mat`` the upper triangle
+        ``(a00, a01, a11)`` of the covariance (or precision). Like ``validate=False``: only
+        finiteness is checked (MessageError), the caller guarantees symmetry and PSD-ness. A
+        zero covariance gives a point mass, a zero canonical form the flat message.
+        """
+        a00, a01, a11 = mat
+        x0, x1 = loc
+        if not math.isfinite(a00 + a01 + a11):
+            if not (math.isfinite(a00) and math.isfinite(a01) and math.isfinite(a11)):
+                what = "precision" if canonical else "covariance"
+                raise MessageError(f"{what} is not finite (NaN or inf)")
+        if not math.isfinite(x0 + x1) and not (math.isfinite(x0) and math.isfinite(x1)):
+            what = "weighted mean xi" if canonical else "mean"
+            raise MessageError(f"{what} is not finite (NaN or inf)")
+        g = object.__new__(cls)
+        if canonical:
+            flag = _REGULAR if (a00 or a01 or a11 or x0 or x1) else _FLAT
+            g._set(2, None, None, _pair(x0, x1), _sym2(a00, a01, a11), flag)
+            if flag == _FLAT:
+                g._mom = False
+        else:
+            flag = _REGULAR if (a00 or a01 or a11) else _POINT
+            g._set(2, _pair(x0, x1), _sym2(a00, a01, a11), None, None, flag)
+            if flag == _POINT:
+                g._can = False
         return g
 
     @classmethod
@@ -527,6 +563,16 @@ class Gaussian:
         return self._W  # type: ignore[return-value]
 
     @property
+    def native_form(self) -> str:
+        """``"moments"`` if the message was built in moment form (mean and covariance given,
+        including point masses), else ``"canonical"`` (flat, partly flat, improper messages and
+        results of products and divisions in natural parameters). The other form, when asked
+        for, is derived by inversion and carries a relative error of about ``d kappa eps``;
+        rules that can work in either form use the native one, so that a chain of rules does
+        not convert back and forth."""
+        return "moments" if self._native_moments else "canonical"
+
+    @property
     def has_moments(self) -> bool:
         """Whether the moment form exists (computes and caches it if needed)."""
         return self._mom is True or self._moments_ok()
@@ -585,7 +631,7 @@ class Gaussian:
         if a._flag == _FLAT:
             return b
         if a._W is not None and b._W is not None:
-            return Gaussian._raw_canonical(a._xi + b._xi, a._W + b._W)  # type: ignore[operator]
+            return _checked_canonical(a._xi + b._xi, a._W + b._W, "product")  # type: ignore[operator]
         ka, kb = a._kind(), b._kind()
         if ka == _FLAT:
             return b
@@ -607,7 +653,7 @@ class Gaussian:
             return point
         ca, cb = a._canonical_ok(), b._canonical_ok()
         if ca and cb:
-            return Gaussian._raw_canonical(a._xi + b._xi, a._W + b._W)  # type: ignore[operator]
+            return _checked_canonical(a._xi + b._xi, a._W + b._W, "product")  # type: ignore[operator]
         if not ca and not cb:
             return _product_degenerate_pair(a, b)
         deg, can = (a, b) if not ca else (b, a)
@@ -637,7 +683,7 @@ class Gaussian:
                     "is singular"
                 )
         # stored matrices are exactly symmetric, so their sum/difference is too
-        return Gaussian._raw_canonical(a._xi - b._xi, a._W - b._W)  # type: ignore[operator]
+        return _checked_canonical(a._xi - b._xi, a._W - b._W, "division")  # type: ignore[operator]
 
     def project_proper(self) -> Gaussian:
         """Nearest proper message: negative precision eigenvalues are clipped to zero.
@@ -673,13 +719,10 @@ class Gaussian:
         if self._d == 1:
             v = float(self._V[0, 0])  # type: ignore[index]
             return math.log(v) if v > 0.0 else -math.inf
-        for mat, sign in ((self._V, 1.0), (self._W, -1.0)):
-            if mat is not None:
-                fac = _scaled_cholesky(mat)
-                if fac is not None:
-                    s, low = fac
-                    return sign * 2.0 * float(np.log(s).sum() + np.log(np.diagonal(low)).sum())
-        return -math.inf
+        if not self.has_canonical:
+            return -math.inf
+        s, lam, _ = scaled_eigh(self._V)  # type: ignore[arg-type]
+        return 2.0 * float(np.log(s).sum()) + float(np.log(lam).sum())
 
     def entropy(self) -> float:
         """Differential entropy in nats; ``-inf`` for a point mass or singular covariance.
@@ -719,13 +762,7 @@ class Gaussian:
             raise self._no_moments_error("sampling")
         gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         if self._L is None:
-            fac = _scaled_cholesky(self._V)  # type: ignore[arg-type]
-            if fac is not None:
-                s, low = fac
-                self._L = _readonly(low * s[:, None])
-            else:
-                lam, U = np.linalg.eigh(self._V)  # type: ignore[arg-type]
-                self._L = _readonly(U * np.sqrt(np.clip(lam, 0.0, None)))
+            self._L = _readonly(psd_factor(self._V))  # type: ignore[arg-type]
         shape: tuple[int, ...]
         if size is None:
             shape = ()
@@ -774,49 +811,84 @@ class Gaussian:
         )
 
 
+def _checked_canonical(xi: np.ndarray, W: np.ndarray, what: str) -> Gaussian:
+    """Canonical result of a product or division; MessageError if it overflowed."""
+    if not (_finite(W) and _finite(xi)):
+        raise MessageError(
+            f"{what} overflows: the natural parameters (precision or weighted mean) are not "
+            f"finite in float64"
+        )
+    return Gaussian._raw_canonical(xi, W)
+
+
+def _checked_moments(m: np.ndarray, V: np.ndarray, what: str) -> Gaussian:
+    if not (_finite(V) and _finite(m)):
+        raise MessageError(f"{what} overflows: the mean or covariance is not finite in float64")
+    return Gaussian._raw_moments(m, V)
+
+
 def _product_degenerate_canonical(deg: Gaussian, can: Gaussian) -> Gaussian:
     """Product of a moment-form message with singular covariance and a canonical-form message.
 
-    Kalman-update form ``V = (I + V1 W2)^-1 V1``, ``m = (I + V1 W2)^-1 (m1 + V1 xi2)``; no
-    singular matrix is inverted. MessageError if ``I + V1 W2`` is singular or the result is not
-    PSD (the canonical factor is improper on the support of the degenerate one).
+    Square-root Kalman form: ``V1 = F F^T`` (eigen-factor, any rank), ``M = I + F^T W2 F``,
+    ``M = R R^T`` (Cholesky), ``H = R^-1 F^T``; then ``V = H^T H`` (PSD by construction) and
+    ``m = m1 + H^T H (xi2 - W2 m1)``. No singular matrix is inverted: for a PSD ``W2`` every
+    eigenvalue of ``M`` is at least 1. MessageError if ``M`` is not positive definite (the
+    canonical factor is improper on the support of the degenerate one).
     """
     m1, V1 = deg._m, deg._V
     xi2, W2 = can._xi, can._W
-    d = deg._d
-    M = np.eye(d) + V1 @ W2  # type: ignore[operator]
-    rhs = np.empty((d, d + 1))
-    rhs[:, :d] = V1
-    rhs[:, d] = m1 + V1 @ xi2  # type: ignore[operator]
+    F = psd_factor(V1)  # type: ignore[arg-type]
+    M = F.T @ W2 @ F
+    M = symmetrize(M) + np.eye(deg._d)
     try:
-        sol = np.linalg.solve(M, rhs)
+        R = np.linalg.cholesky(M)
     except np.linalg.LinAlgError:
-        raise MessageError(
-            "product is not normalisable: I + V1 W2 is singular (degenerate message times an "
-            "improper message)"
-        ) from None
-    V = symmetrize(sol[:, :d])
-    if not np.isfinite(sol).all() or (V.any() and scaled_min_eigenvalue(V) < -PSD_TOL):
         raise MessageError(
             "product is not normalisable: the improper factor has a negative precision "
             "direction on the support of the degenerate factor"
-        )
-    return Gaussian._raw_moments(np.ascontiguousarray(sol[:, d]), V)
+        ) from None
+    H = _solve_lower(R, F.T)
+    V = H.T @ H
+    m = m1 + H.T @ (H @ (xi2 - W2 @ m1))  # type: ignore[operator]
+    return _checked_moments(m, symmetrize(V), "product")
+
+
+def _solve_lower(R: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``R^-1 B`` for a lower-triangular ``R``."""
+    return solve_triangular(R, B, lower=True, check_finite=False)
 
 
 def _product_degenerate_pair(a: Gaussian, b: Gaussian) -> Gaussian:
     """Product of two moment-form messages (at least one with singular covariance).
 
-    ``K = V1 (V1 + V2)^-1``, ``m = m1 + K (m2 - m1)``, ``V = K V2``; needs ``V1 + V2`` PD, else
-    MessageError (both messages are deterministic along a common direction).
+    Joint diagonalisation, symmetric in ``a`` and ``b``: ``S = V1 + V2 = L L^T`` (eigen-factor),
+    whitened ``A = L^-1 V1 L^-T`` and ``B = L^-1 V2 L^-T`` (``A + B = I``) share the eigenvectors
+    ``Q`` of ``A - B``; with ``a_i = q_i^T A q_i``, ``b_i = q_i^T B q_i`` (clipped at 0) the
+    product is ``V = T diag(a_i b_i / (a_i + b_i)) T^T``, ``m = T (b_i y1_i + a_i y2_i) /
+    (a_i + b_i)``, ``T = L Q``, ``yk = T^-1 mk``: PSD by construction, no subtraction of
+    covariances. Needs ``S`` numerically PD, else MessageError (both messages are deterministic
+    along a common direction).
     """
     V1, V2 = a._V, b._V
-    S_inv = pd_inverse_or_none(V1 + V2)  # type: ignore[operator]
-    if S_inv is None:
+    S = V1 + V2  # type: ignore[operator]
+    s, lam, U = scaled_eigh(S)
+    if not lam[0] > rank_tol(a._d) * lam[-1]:
         raise MessageError(
             "product of two degenerate Gaussians that are deterministic along a common "
             "direction (V1 + V2 is singular) is not supported"
         )
-    K = V1 @ S_inv  # type: ignore[operator]
-    m = a._m + K @ (b._m - a._m)  # type: ignore[operator]
-    return Gaussian._raw_moments(m, symmetrize(K @ V2))
+    root = np.sqrt(lam)
+    Linv = (U.T / root[:, None]) / s[None, :]  # L^-1 with L = diag(s) U diag(root)
+    Aw = symmetrize(Linv @ V1 @ Linv.T)
+    Bw = symmetrize(Linv @ V2 @ Linv.T)
+    _, Q = np.linalg.eigh(Aw - Bw)
+    wa = np.maximum(np.einsum("ij,ik,kj->j", Q, Aw, Q), 0.0)
+    wb = np.maximum(np.einsum("ij,ik,kj->j", Q, Bw, Q), 0.0)
+    tot = wa + wb
+    T = (U * root) * s[:, None] @ Q
+    Tinv = Q.T @ Linv
+    y1, y2 = Tinv @ a._m, Tinv @ b._m  # type: ignore[operator]
+    V = (T * (wa * wb / tot)) @ T.T
+    m = T @ ((wb * y1 + wa * y2) / tot)
+    return _checked_moments(m, symmetrize(V), "product")

@@ -1,19 +1,20 @@
 """Small, numerically careful linear-algebra helpers for symmetric (semi-)definite matrices.
 
 Covariances and precisions in rxspike span variances from about 1e-12 to 1e12, often inside one
-matrix. A plain Cholesky factorisation of ``diag(1e-12, 1e12)`` works, but a matrix such as
-``[[1e12, 1e-1], [1e-1, 1e-12]]`` hides a tiny correlation structure under round-off of the large
-entry. Every factorisation here therefore works on the *diagonally scaled* matrix
-``C = S^-1 A S^-1`` with ``S = diag(sqrt(diag(A)))``: ``C`` has a unit diagonal, so its
-eigenvalues lie in ``[0, n]`` and its conditioning measures correlation, not units.
+matrix. A plain factorisation of ``[[1e12, 1e-1], [1e-1, 1e-12]]`` hides a tiny correlation
+structure under round-off of the large entry. Every factorisation here therefore works on the
+*diagonally scaled* matrix ``C = S^-1 A S^-1`` with ``S = diag(sqrt(diag(A)))``: ``C`` has a unit
+diagonal, so its eigenvalues lie in ``[0, n]`` and its conditioning measures correlation, not
+units.
 
-Tolerances (module constants, all dimensionless because they act on ``C``):
-
-- ``SINGULAR_TOL = 1e-12``: a positive-definite matrix whose scaled Cholesky pivot
-  ``min_i L_ii^2`` is below this is treated as numerically singular (no inverse is formed:
-  the inverse would carry fewer than ~4 correct digits).
-- ``JITTER_LEVELS``: relative diagonal jitters tried by :func:`safe_cholesky` (only) before it gives
-  up.
+Rank decision (rank-revealing, from the information actually present): a symmetric PSD
+``(n, n)`` matrix is *numerically singular* when the smallest eigenvalue of ``C`` is at most
+``rank_tol(n) = RANK_RTOL * n`` times its largest eigenvalue, with ``RANK_RTOL = 4 eps``
+(``eps = 2.2e-16``). Below that level the eigenvalue is indistinguishable from the rounding of
+the entries of ``A`` itself, so no inverse exists in floating point. Above it the matrix is
+inverted (through the eigen-decomposition of ``C``, or a closed form for ``n <= 2``) and the
+inverse carries a relative error of about ``n kappa eps``, ``kappa = cond(C)``. A matrix with a
+zero or negative diagonal entry is singular.
 
 Shapes: square matrices are ``(n, n)`` float arrays; vectors are ``(n,)``.
 """
@@ -27,37 +28,44 @@ import numpy as np
 from rxspike.errors import MessageError
 
 __all__ = [
-    "JITTER_LEVELS",
-    "SINGULAR_TOL",
+    "RANK_RTOL",
     "as_covariance",
     "as_matrix",
     "as_vector",
     "check_symmetric_psd",
     "inverse2",
     "pd_inverse_or_none",
-    "psd_inverse",
-    "safe_cholesky",
+    "psd_factor",
+    "rank_tol",
     "sandwich2",
+    "scaled_eigh",
     "scaled_min_eigenvalue",
-    "solve_psd",
     "symmetrize",
 ]
 
-SINGULAR_TOL = 1e-12
-JITTER_LEVELS = (1e-14, 1e-12, 1e-10, 1e-8)
+EPS = float(np.finfo(float).eps)
+RANK_RTOL = 4.0 * EPS
+
+
+def rank_tol(n: int) -> float:
+    """Relative eigenvalue threshold ``RANK_RTOL * n`` below which an ``(n, n)`` diagonally
+    scaled matrix counts as singular (see the module docstring)."""
+    return RANK_RTOL * n
 
 
 def symmetrize(a: np.ndarray) -> np.ndarray:
-    """Return ``(A + A^T) / 2`` as a new float array (a ``(1, 1)`` matrix is returned as is)."""
+    """Return ``(A + A^T) / 2`` as a new float array (a ``(1, 1)`` matrix is returned as is).
+
+    Computed as ``A / 2 + A^T / 2``, which cannot overflow for finite ``A``."""
     if a.shape[0] == 1:
         return a
-    return (a + a.T) * 0.5
+    return a * 0.5 + a.T * 0.5
 
 
 def _scales(a: np.ndarray) -> np.ndarray:
     """Square roots of ``|diag(A)|``; zero diagonal entries get the largest scale (or 1)."""
     s = np.sqrt(np.abs(np.diagonal(a)))
-    if not s.all():
+    if 0.0 in s:
         top = s.max()
         s = np.where(s > 0.0, s, top if top > 0.0 else 1.0)
     return s
@@ -73,51 +81,64 @@ def scaled_min_eigenvalue(a: np.ndarray) -> float:
         v = float(a[0, 0])
         return 0.0 if v == 0.0 else math.copysign(1.0, v)
     s = _scales(a)
-    c = a / np.multiply.outer(s, s)
+    c = (a / s[:, None]) / s[None, :]
     return float(np.linalg.eigvalsh(c)[0])
 
 
-def _scaled_cholesky(a: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """``(s, L)`` with ``A = diag(s) L L^T diag(s)``, or ``None`` if ``A`` is not safely PD."""
-    d = np.diagonal(a)
-    if not (d > 0.0).all():
-        return None
-    s = np.sqrt(d)
-    c = a / np.multiply.outer(s, s)
-    try:
-        low = np.linalg.cholesky(c)
-    except np.linalg.LinAlgError:
-        return None
-    if float(np.diagonal(low).min()) ** 2 < SINGULAR_TOL:
-        return None
-    return s, low
+def scaled_eigh(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(s, lam, U)`` with ``A = diag(s) U diag(lam) U^T diag(s)`` for a symmetric ``(n, n)``
+    matrix: ``s = sqrt(|diag A|)`` (a zero diagonal entry gets the largest scale), ``lam``
+    ascending eigenvalues of the scaled matrix ``C`` (``(n,)``), ``U`` orthonormal ``(n, n)``."""
+    s = _scales(a)
+    c = (a / s[:, None]) / s[None, :]
+    lam, u = np.linalg.eigh(c)
+    return s, lam, u
+
+
+def psd_factor(a: np.ndarray) -> np.ndarray:
+    """A square root ``F`` ``(n, n)`` with ``A = F F^T`` for a symmetric PSD matrix, from
+    :func:`scaled_eigh` (``F = diag(s) U diag(sqrt(max(lam, 0)))``). Works for singular ``A``
+    (the product ``F F^T`` is PSD by construction); tiny negative eigenvalues from rounding are
+    clipped to zero."""
+    s = _scales(a)
+    lam, u = np.linalg.eigh(a / np.multiply.outer(s, s))
+    lam[lam < 0.0] = 0.0
+    u *= np.sqrt(lam)
+    u *= s[:, None]
+    return u
 
 
 def inverse2(p: float, q: float, r: float) -> tuple[float, float, float] | None:
     """Inverse ``(w00, w01, w11)`` of the symmetric 2x2 matrix ``[[p, q], [q, r]]`` on Python
-    floats, through its correlation form (so diagonals spanning 1e-12..1e12 stay accurate);
-    None when it is not numerically positive definite (correlation ``1 - rho^2`` below
-    :data:`SINGULAR_TOL`) or the inverse overflows."""
+    floats, through its correlation form ``[[1, rho], [rho, 1]]`` (so diagonals spanning
+    1e-12..1e12 stay accurate). None when it is numerically singular (scaled eigenvalues
+    ``1 - |rho| <= rank_tol(2) (1 + |rho|)``, see the module docstring), not PD, or the inverse
+    overflows. Same decision and formula as :func:`pd_inverse_or_none` (the numpy reference)."""
     if not (p > 0.0 and r > 0.0):
         return None
     sp, sr = math.sqrt(p), math.sqrt(r)
-    rho = q / (sp * sr)
-    den = 1.0 - rho * rho
-    if den < SINGULAR_TOL:
+    rho = (q / sp) / sr
+    arho = abs(rho)
+    if not 1.0 - arho > _TOL2 * (1.0 + arho):
         return None
-    off = -rho / (sp * sr * den)
-    w00, w11 = 1.0 / (p * den), 1.0 / (r * den)
+    den = (1.0 - rho) * (1.0 + rho)
+    off = -((rho / sp) / sr) / den
+    w00, w11 = (1.0 / p) / den, (1.0 / r) / den
     if not math.isfinite(w00 + w11 + off):
         return None
     return w00, off, w11
 
 
+_TOL2 = RANK_RTOL * 2
+
+
 def pd_inverse_or_none(a: np.ndarray) -> np.ndarray | None:
     """Inverse of a symmetric positive-definite ``(n, n)`` matrix, or ``None``.
 
-    ``None`` means the matrix is singular, indefinite, or numerically singular (scaled Cholesky
-    pivot below :data:`SINGULAR_TOL`). The result is exactly symmetric. Sizes 1 and 2 use closed
-    forms on the scaled matrix (same accuracy as Cholesky, far less call overhead).
+    ``None`` means the matrix is numerically singular or indefinite (smallest scaled eigenvalue
+    at most ``rank_tol(n)`` times the largest, see the module docstring), or the inverse
+    overflows. The result is exactly symmetric. ``n = 1`` and ``n = 2`` use closed forms (same
+    decision), larger sizes the eigen-decomposition of the scaled matrix.
     """
     n = a.shape[0]
     if n == 1:
@@ -130,82 +151,21 @@ def pd_inverse_or_none(a: np.ndarray) -> np.ndarray | None:
         return np.array([[inv]])
     if n == 2:
         (p, q), (_, r) = a.tolist()
-        inv = inverse2(p, q, r)
-        if inv is None:
+        inv2 = inverse2(p, q, r)
+        if inv2 is None:
             return None
-        w00, off, w11 = inv
+        w00, off, w11 = inv2
         return np.array([[w00, off], [off, w11]])
-    fac = _scaled_cholesky(a)
-    if fac is None:
+    d = np.diagonal(a)
+    if not (d > 0.0).all():
         return None
-    s, low = fac
-    linv = np.linalg.inv(low)
-    cinv = linv.T @ linv
-    out = symmetrize(cinv / np.multiply.outer(s, s))
+    s, lam, u = scaled_eigh(a)
+    if not lam[0] > rank_tol(n) * lam[-1]:
+        return None
+    out = symmetrize((((u / lam) @ u.T) / s[:, None]) / s[None, :])
     if not np.isfinite(out).all():
         return None
     return out
-
-
-def psd_inverse(a: np.ndarray, *, what: str = "matrix") -> np.ndarray:
-    """Inverse of a symmetric positive-definite matrix via scaled Cholesky.
-
-    Raises :class:`MessageError` naming ``what`` if the matrix is singular or indefinite
-    (no pseudo-inverse is substituted silently).
-    """
-    arr = np.asarray(a, dtype=float)
-    inv = pd_inverse_or_none(arr)
-    if inv is None:
-        raise MessageError(
-            f"{what} is not invertible: it is singular, indefinite or numerically singular "
-            f"(diagonally scaled Cholesky pivot below {SINGULAR_TOL:g})"
-        )
-    return inv
-
-
-def solve_psd(a: np.ndarray, b: np.ndarray, *, what: str = "matrix") -> np.ndarray:
-    """Solve ``A x = b`` for symmetric positive-definite ``A`` ``(n, n)``; ``b`` is ``(n,)`` or
-    ``(n, k)``. Raises :class:`MessageError` naming ``what`` if ``A`` is not safely PD."""
-    arr = np.asarray(a, dtype=float)
-    fac = _scaled_cholesky(arr)
-    if fac is None:
-        raise MessageError(f"{what} is not positive definite; cannot solve")
-    s, low = fac
-    rhs = np.asarray(b, dtype=float)
-    sb = rhs / s if rhs.ndim == 1 else rhs / s[:, None]
-    y = np.linalg.solve(low, sb)
-    z = np.linalg.solve(low.T, y)
-    return z / s if rhs.ndim == 1 else z / s[:, None]
-
-
-def safe_cholesky(a: np.ndarray, *, what: str = "matrix") -> np.ndarray:
-    """Lower-triangular ``L`` with ``A ~= L L^T`` for a symmetric PSD ``(n, n)`` matrix.
-
-    The factorisation is done on the diagonally scaled matrix, so diagonals spanning 1e-12..1e12
-    factor without loss. If the plain factorisation fails (singular PSD matrix), relative jitters
-    from :data:`JITTER_LEVELS` are added to the scaled diagonal in turn (a zero diagonal entry is
-    scaled by the largest variance, so its jitter is relative to that). If all fail, raises
-    :class:`MessageError` naming ``what`` and its smallest scaled eigenvalue.
-    """
-    arr = symmetrize(np.asarray(a, dtype=float))
-    if arr.ndim != 2 or arr.shape[0] != arr.shape[1]:
-        raise MessageError(f"{what} must be a square matrix, got shape {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise MessageError(f"{what} contains NaN or inf")
-    s = _scales(arr)
-    c = arr / np.multiply.outer(s, s)
-    eye = np.eye(arr.shape[0])
-    for jitter in (0.0, *JITTER_LEVELS):
-        try:
-            low = np.linalg.cholesky(c + jitter * eye if jitter else c)
-        except np.linalg.LinAlgError:
-            continue
-        return low * s[:, None]
-    lam = scaled_min_eigenvalue(arr)
-    raise MessageError(
-        f"{what} is not positive semi-definite: Cholesky failed even with relative jitter "
-        f"{JITTER_LEVELS[-1]:g} (smallest diagonally scaled eigenvalue {lam:.3g})"
-    )
 
 
 def as_matrix(a: object, name: str, *, shape: tuple[int, int] | None = None) -> np.ndarray:
@@ -283,8 +243,7 @@ def check_symmetric_psd(
     if neg.size:
         i = int(neg[0])
         raise MessageError(
-            f"{what} is not positive semi-definite: diagonal entry [{i}, {i}] = "
-            f"{arr[i, i]:.3g} < 0"
+            f"{what} is not positive semi-definite: diagonal entry [{i}, {i}] = {arr[i, i]:.3g} < 0"
         )
     zero = np.flatnonzero(np.diagonal(arr) == 0.0)
     for i in zero:

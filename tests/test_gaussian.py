@@ -21,7 +21,6 @@ from hypothesis import strategies as st
 
 from rxspike.errors import MessageError
 from rxspike.gaussian import Gaussian
-from rxspike.linalg import psd_inverse, safe_cholesky, solve_psd
 
 EPS = np.finfo(float).eps
 TOL_C = 200.0
@@ -393,28 +392,6 @@ def test_allclose_scaled_comparison():
 
 
 # ---------------------------------------------------------------- linalg
-def test_safe_cholesky_and_inverse_extreme_diagonal():
-    rng = np.random.default_rng(5)
-    V = random_cov(rng, 4, np.array([-6.0, -2.0, 3.0, 6.0]), 50.0)
-    L = safe_cholesky(V)
-    s = np.sqrt(np.diagonal(V))
-    assert np.abs((L @ L.T - V) / np.outer(s, s)).max() < 1e-13
-    Vi = psd_inverse(V)
-    assert np.abs((V @ Vi - np.eye(4)) * s[None, :] / s[:, None]).max() < 1e-11
-    b = rng.standard_normal(4)
-    x = solve_psd(V, b)
-    # backward error: residual relative to |V| |x| (round-off of the product itself)
-    assert (np.abs(V @ x - b) / (np.abs(V) @ np.abs(x))).max() < 1e-12
-    # singular PSD: jitter fallback gives an approximate factor
-    S = np.array([[1.0, 1.0], [1.0, 1.0]])
-    Ls = safe_cholesky(S)
-    np.testing.assert_allclose(Ls @ Ls.T, S, atol=1e-6)
-    with pytest.raises(MessageError, match="not positive semi-definite"):
-        safe_cholesky(np.array([[1.0, 2.0], [2.0, 1.0]]), what="test matrix")
-    with pytest.raises(MessageError, match="not invertible"):
-        psd_inverse(S, what="S")
-
-
 def _allclose_oracle(a: Gaussian, b: Gaussian, rtol: float, atol: float) -> bool:
     """The documented criterion, evaluated with numpy in moment form."""
     s = np.sqrt(np.maximum(np.abs(np.diag(a.cov)), np.abs(np.diag(b.cov))))

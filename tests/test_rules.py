@@ -18,12 +18,10 @@ from rxspike.gaussian import Gaussian
 from rxspike.linalg import as_covariance, as_matrix, as_vector
 from rxspike.rules import (
     addition,
-    data,
     equality,
     gaussian_node,
     linear,
     linear_gaussian,
-    prior,
 )
 
 RTOL = 1e-9
@@ -52,7 +50,7 @@ def assert_moments(g: Gaussian, mean, cov, rtol=RTOL, atol=1e-12):
 
 
 # ---------------------------------------------------------------- equality
-def test_equality_outbound_and_leave_one_out():
+def test_equality_outbound():
     rng = np.random.default_rng(0)
     msgs = [rand_gauss(rng, 2) for _ in range(5)]
     msgs[2] = Gaussian.flat(2)
@@ -60,14 +58,6 @@ def test_equality_outbound_and_leave_one_out():
     xi = sum(np.linalg.solve(m.cov, m.mean) for m in msgs if not m.is_flat)
     out = equality.outbound(*msgs)
     assert_moments(out, np.linalg.solve(W, xi), np.linalg.inv(W))
-    loo = equality.leave_one_out(msgs)
-    assert len(loo) == 5
-    for i, g in enumerate(loo):
-        naive = equality.outbound(*(m for j, m in enumerate(msgs) if j != i))
-        assert g.allclose(naive, rtol=1e-12)
-    assert equality.leave_one_out(msgs[:1])[0].is_flat
-    two = equality.leave_one_out(msgs[:2])
-    assert two[0] is msgs[1] and two[1] is msgs[0]
     with pytest.raises(MessageError, match="at least one"):
         equality.outbound()
 
@@ -233,9 +223,7 @@ def test_linear_gaussian_forward_without_moments():
     out = linear_gaussian.forward(pf, A1, np.array([0.3]), Q1)
     # the flat direction maps onto out, so out is flat: no precision and no linear tilt
     # (the non-invertible path computes it as a difference, so zero up to round-off)
-    assert out.is_flat or (
-        np.abs(out.precision).max() < 1e-12 and np.abs(out.xi).max() < 1e-12
-    )
+    assert out.is_flat or (np.abs(out.precision).max() < 1e-12 and np.abs(out.xi).max() < 1e-12)
     A2 = np.array([[1.0, 0.0]])  # observes only the informative coordinate
     out2 = linear_gaussian.forward(pf, A2, np.array([0.3]), Q1)
     assert_moments(out2, [0.5 + 0.3], [[0.5 + 0.2]])
@@ -274,28 +262,7 @@ def test_addition_partly_flat_and_errors():
         addition.out(g, Gaussian(0.0, 1.0))
 
 
-# ---------------------------------------------------------------- prior / data / parameters
-def test_prior_and_data_rules():
-    g = Gaussian([0.0], [[1.0]])
-    assert prior.out(g) is g
-    assert_moments(prior.out([1.0, 2.0], np.eye(2)), [1.0, 2.0], np.eye(2))
-    with pytest.raises(MessageError, match="prior 's0': covariance is not symmetric"):
-        prior.out([0.0, 0.0], [[1.0, 0.5], [0.0, 1.0]], name="s0")
-    with pytest.raises(MessageError, match="prior 's0': a covariance is required"):
-        prior.out([0.0], name="s0")
-    p = data.out([1.0, 2.0], 2, name="y_t")
-    assert p.is_point
-    np.testing.assert_array_equal(p.mean, [1.0, 2.0])
-    assert data.out(None, 3).is_flat and data.out(None, 3).dim == 3
-    assert data.out(0.5, 1).mean.shape == (1,)
-    with pytest.raises(MessageError, match=r"data node 'y_t': observation has shape \(3,\)"):
-        data.out([1.0, 2.0, 3.0], 2, name="y_t")
-    with pytest.raises(MessageError, match=r"data node 'y_t': observation entry \[1\] is nan"):
-        data.validate_observation([1.0, np.nan], 2, "y_t")
-    with pytest.raises(MessageError, match="not numeric"):
-        data.validate_observation("abc", 1, "y_t")
-
-
+# ---------------------------------------------------------------- parameters
 def test_parameter_validators():
     assert as_matrix(2.0, "A").shape == (1, 1)
     assert as_vector(2.0, "b").shape == (1,)
@@ -327,7 +294,7 @@ def test_kalman_filter_matches_textbook():
         y = C @ x + rng.normal(0.0, np.sqrt(R[0, 0]), 1)
         obs = None if t % 7 == 3 else y
         msg = linear_gaussian.forward(msg, A, None, Q) * linear_gaussian.backward(
-            data.out(obs, 1), C, None, R
+            Gaussian.flat(1) if obs is None else Gaussian.point(obs), C, None, R
         )
         m, P = A @ m, A @ P @ A.T + Q
         if obs is not None:

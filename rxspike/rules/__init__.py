@@ -8,33 +8,27 @@ construction) and build results with ``validate=False``.
 
 Modules and their outbound functions:
 
-- :mod:`~rxspike.rules.equality`: ``outbound(*messages)``, ``leave_one_out(messages)``
+- :mod:`~rxspike.rules.equality`: ``outbound(*messages)``
 - :mod:`~rxspike.rules.gaussian_node` (``out ~ N(in, Sigma)``): ``forward``, ``backward``
 - :mod:`~rxspike.rules.linear` (``out = A in + b``): ``forward``, ``backward``
 - :mod:`~rxspike.rules.linear_gaussian` (``out ~ N(A in + b, Q)``): ``forward``, ``backward``
 - :mod:`~rxspike.rules.addition` (``out = in1 + in2``): ``out``, ``in1``, ``in2``
-- :mod:`~rxspike.rules.prior`: ``out``
-- :mod:`~rxspike.rules.data`: ``out``, ``validate_observation``
 """
 
 from __future__ import annotations
 
 from rxspike.rules import (
     addition,
-    data,
     equality,
     gaussian_node,
     linear,
     linear_gaussian,
-    prior,
 )
 
 __all__ = [
     "addition",
-    "data",
     "equality",
     "gaussian_node",
     "linear",
     "linear_gaussian",
-    "prior",
 ]

@@ -18,7 +18,7 @@ import numpy as np
 
 from rxspike.errors import MessageError
 from rxspike.gaussian import Gaussian
-from rxspike.linalg import symmetrize
+from rxspike.linalg import psd_factor, symmetrize
 
 __all__ = ["backward", "convolve", "forward"]
 
@@ -26,31 +26,47 @@ __all__ = ["backward", "convolve", "forward"]
 def convolve(msg: Gaussian, cov: np.ndarray, shift: np.ndarray | None = None) -> Gaussian:
     """Message of ``y = x + e + shift`` with ``x ~ msg`` and independent ``e ~ N(0, cov)``.
 
-    ``cov`` is ``(d, d)`` PSD, ``shift`` ``(d,)`` or None. A flat message stays flat. An improper
-    ``msg`` is accepted when the convolution integral converges (every eigenvalue of
-    ``I + W cov`` positive); the result may then be improper. Otherwise MessageError.
+    ``cov`` is ``(d, d)`` PSD, ``shift`` ``(d,)`` or None. The message's native form is used
+    (:attr:`~rxspike.gaussian.Gaussian.native_form`), so a canonical message is never inverted
+    here: a nearly singular precision stays in precision form. Moment form: ``N(m + shift,
+    V + cov)``. Canonical form of a proper message, in square-root form: ``W = F F^T``
+    (:func:`rxspike.linalg.psd_factor`), ``M = I + F^T cov F = Z diag(mu) Z^T`` (every ``mu`` is at
+    least 1), ``G = F Z``, ``W' = G diag(1 / mu) G^T`` (PSD by construction),
+    ``xi' = (I + W cov)^-1 xi = xi - W' cov xi``. A flat
+    message stays flat. An improper ``msg`` is accepted when the convolution integral converges
+    (every eigenvalue of ``I + W cov`` positive; the result, ``(I + W cov)^-1 (W, xi)``, may be
+    improper); otherwise MessageError.
     """
     d = msg.dim
     if cov.shape != (d, d):
         raise MessageError(f"noise covariance has shape {cov.shape}, expected ({d}, {d})")
-    if msg.has_moments:
+    if msg.native_form == "moments" or (not msg.has_canonical and msg.has_moments):
         m = msg.mean if shift is None else msg.mean + shift
         return Gaussian.from_moments(m, msg.cov + cov, validate=False)
     if msg.is_flat:
         return msg
     xi, W = msg.xi, msg.precision
-    M = np.eye(d) + W @ cov
-    if not msg.is_proper and not (np.linalg.eigvals(M).real > 0.0).all():
-        raise MessageError(
-            "cannot add noise to an improper message: the convolution integral diverges "
-            "(I + W Sigma has a non-positive eigenvalue)"
-        )
-    rhs = np.empty((d, d + 1))
-    rhs[:, :d] = W
-    rhs[:, d] = xi
-    sol = np.linalg.solve(M, rhs)
-    W_out = symmetrize(sol[:, :d])
-    xi_out = sol[:, d] if shift is None else sol[:, d] + W_out @ shift
+    if msg.is_proper:
+        F = psd_factor(W)
+        mu, Z = np.linalg.eigh(F.T @ cov @ F + np.eye(d))
+        G = F @ Z
+        W_out = symmetrize((G / mu) @ G.T)
+        xi_out = xi - W_out @ (cov @ xi)
+    else:
+        M = np.eye(d) + W @ cov
+        if not (np.linalg.eigvals(M).real > 0.0).all():
+            raise MessageError(
+                "cannot add noise to an improper message: the convolution integral diverges "
+                "(I + W Sigma has a non-positive eigenvalue)"
+            )
+        rhs = np.empty((d, d + 1))
+        rhs[:, :d] = W
+        rhs[:, d] = xi
+        sol = np.linalg.solve(M, rhs)
+        W_out = symmetrize(sol[:, :d])
+        xi_out = sol[:, d]
+    if shift is not None:
+        xi_out = xi_out + W_out @ shift
     return Gaussian.from_canonical(xi_out, W_out, validate=False)
 
 

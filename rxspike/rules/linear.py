@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from rxspike.errors import MessageError
-from rxspike.gaussian import Gaussian, _raw2
+from rxspike.gaussian import Gaussian
 from rxspike.linalg import sandwich2
 
 __all__ = ["backward", "check_shape", "forward", "invertible_inverse"]
@@ -73,7 +73,7 @@ def forward(m_in: Gaussian, A: np.ndarray, b: np.ndarray | None = None) -> Gauss
             if b is not None:
                 b0, b1 = b.tolist()
                 y0, y1 = y0 + b0, y1 + b1
-            return _raw2((y0, y1), sandwich2(a, m_in.cov.tolist()), False)
+            return Gaussian.from_floats2((y0, y1), sandwich2(a, m_in.cov.tolist()), canonical=False)
         m = A @ m_in.mean
         if b is not None:
             m = m + b
@@ -106,7 +106,9 @@ def backward(m_out: Gaussian, A: np.ndarray, b: np.ndarray | None = None) -> Gau
                 x0 -= w[0][0] * b0 + w[0][1] * b1
                 x1 -= w[1][0] * b0 + w[1][1] * b1
             at = [[a00, a10], [a01, a11]]
-            return _raw2((a00 * x0 + a10 * x1, a01 * x0 + a11 * x1), sandwich2(at, w), True)
+            return Gaussian.from_floats2(
+                (a00 * x0 + a10 * x1, a01 * x0 + a11 * x1), sandwich2(at, w), canonical=True
+            )
         W = m_out.precision
         xi = m_out.xi if b is None else m_out.xi - W @ b
         return Gaussian.from_canonical(A.T @ xi, A.T @ (W @ A), validate=False)

@@ -24,7 +24,7 @@ import math
 import numpy as np
 
 from rxspike.errors import MessageError
-from rxspike.gaussian import Gaussian, _raw2
+from rxspike.gaussian import Gaussian
 from rxspike.linalg import pd_inverse_or_none, sandwich2, symmetrize
 from rxspike.rules import gaussian_node, linear
 
@@ -69,7 +69,9 @@ def forward(m_in: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray) 
             if b is not None:
                 b0, b1 = b.tolist()
                 y0, y1 = y0 + b0, y1 + b1
-            return _raw2((y0, y1), (s00 + q00, s01 + 0.5 * (q01 + q10), s11 + q11), False)
+            return Gaussian.from_floats2(
+                (y0, y1), (s00 + q00, s01 + 0.5 * (q01 + q10), s11 + q11), canonical=False
+            )
         m = A @ m_in.mean
         if b is not None:
             m = m + b
@@ -116,7 +118,7 @@ def backward(m_out: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray
                     y0, y1 = y.tolist()
                     x0, x1 = h00 * y0 + h01 * y1, h10 * y0 + h11 * y1
                     if math.isfinite(x0 + x1):
-                        return Gaussian._raw_canonical(np.array((x0, x1)), W)
+                        return Gaussian.from_canonical(np.array((x0, x1)), W, validate=False)
                 return Gaussian.from_canonical(H @ y, W, validate=False)
     return linear.backward(gaussian_node.backward(m_out, Q), A, b)
 
