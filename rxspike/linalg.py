@@ -99,8 +99,16 @@ def psd_factor(a: np.ndarray) -> np.ndarray:
     """A square root ``F`` ``(n, n)`` with ``A = F F^T`` for a symmetric PSD matrix, from
     :func:`scaled_eigh` (``F = diag(s) U diag(sqrt(max(lam, 0)))``). Works for singular ``A``
     (the product ``F F^T`` is PSD by construction); tiny negative eigenvalues from rounding are
-    clipped to zero."""
-    s = _scales(a)
+    clipped to zero, and a zero diagonal entry (whose row is zero in a PSD matrix) gives an
+    exactly zero row of ``F``."""
+    diag = np.diagonal(a)
+    if 0.0 in diag:  # a zero variance has a zero row: keep it exactly zero in F
+        keep = diag != 0.0
+        out = np.zeros_like(a)
+        if keep.any():
+            out[np.ix_(keep, keep)] = psd_factor(a[np.ix_(keep, keep)])
+        return out
+    s = np.sqrt(np.abs(diag))
     lam, u = np.linalg.eigh(a / np.multiply.outer(s, s))
     lam[lam < 0.0] = 0.0
     u *= np.sqrt(lam)
