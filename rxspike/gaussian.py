@@ -3,8 +3,9 @@
 A :class:`Gaussian` is an immutable multivariate Gaussian function of ``x`` (shape ``(d,)``; a
 scalar variable has ``d = 1``). It stores the *moment form* (mean ``m`` ``(d,)``, covariance ``V``
 ``(d, d)``), the *canonical form* (weighted mean ``xi = W m`` ``(d,)``, precision ``W``
-``(d, d)``), or both; the missing form is computed on first use (diagonally scaled Cholesky,
-symmetrised) and cached.
+``(d, d)``), or both; the missing form is computed on first use (through the eigen-decomposition
+of the diagonally scaled matrix, or a 2x2 closed form, symmetrised) and cached. ``native_form``
+tells which form the message was built in.
 
 Which forms exist
     * ``Gaussian.point(v)``: a point mass (zero covariance). No canonical form.
@@ -13,9 +14,11 @@ Which forms exist
     * a canonical form with singular PSD precision: *partly flat*. No moment form.
     * a canonical form with a negative precision eigenvalue: *improper*. No moment form.
     Asking for a form that does not exist raises :class:`~rxspike.errors.MessageError`;
-    ``has_moments`` / ``has_canonical`` tell without raising. "Singular" is numerical: a matrix
-    whose diagonally scaled Cholesky pivot is below :data:`rxspike.linalg.SINGULAR_TOL` (1e-12)
-    is treated as singular and never inverted.
+    ``has_moments`` / ``has_canonical`` tell without raising. "Singular" is decided from the
+    information present (rank-revealing): a ``(d, d)`` matrix whose diagonally scaled smallest
+    eigenvalue is at most :func:`rxspike.linalg.rank_tol` ``(d) = 4 d eps`` times the largest
+    cannot be told from a singular one in float64 and is never inverted; above it the inverse
+    carries a relative error of about ``d kappa eps``.
 
 Improper-message policy
     * Division ``a / b`` is exact in canonical form (``xi_a - xi_b``, ``W_a - W_b``) and may be
@@ -33,13 +36,17 @@ Improper-message policy
 Product rules (``a * b`` = equality-node rule), chosen by the forms available:
     flat * x = x; point * x = the point (two different points: MessageError); if both messages
     have a canonical form, natural parameters add; a degenerate (singular-covariance) moment form
-    ``(m1, V1)`` times a canonical ``(xi2, W2)`` uses the Kalman-update form
-    ``V = (I + V1 W2)^-1 V1``, ``m = (I + V1 W2)^-1 (m1 + V1 xi2)``; two degenerate moment forms
-    use ``K = V1 (V1 + V2)^-1``, ``m = m1 + K (m2 - m1)``, ``V = K V2``.
+    ``(m1, V1)`` times a canonical ``(xi2, W2)`` uses the square-root Kalman form
+    ``V = F (I + F^T W2 F)^-1 F^T`` (``V1 = F F^T``); two degenerate moment forms use a joint
+    diagonalisation of ``V1`` and ``V2`` whitened by ``V1 + V2``. Every result is PSD by
+    construction; a result that overflows float64 raises MessageError.
 
-Validation (``validate=True``, the default of every constructor): finite values; shapes mean
-``(d,)`` and matrix ``(d, d)``; symmetric within ``max|A - A^T| <= SYMMETRY_RTOL * max|A|``;
-PSD within ``smallest eigenvalue of diag-scaled A >= -PSD_TOL`` (``eigvalsh``). Each failure
+Input contract (every constructor): complex, ragged or non-numeric input and wrong shapes (a 1-D
+covariance included; a scalar is accepted for ``d = 1``) raise MessageError. Validation
+(``validate=True``, the default): finite values; symmetric within
+``|A_ij - A_ji| <= SYMMETRY_RTOL sqrt(|A_ii A_jj|)`` (``SYMMETRY_RTOL max|A|`` where a diagonal
+entry is zero); PSD: a zero variance has a zero row and the smallest eigenvalue of the
+diagonally scaled ``A`` is ``>= -PSD_TOL`` (``eigvalsh``). Each failure
 raises MessageError naming the check. ``validate=False`` (for rules whose inputs are already
 valid) only symmetrises and checks finiteness with one reduction; it takes ownership of the
 arrays passed in (they are made read-only, not copied).
