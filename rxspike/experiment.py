@@ -116,7 +116,7 @@ def make_controller(
         raise ValueError(f"make_controller: horizon must be a positive integer, got {horizon!r}")
     if name == "naive":
         return NaiveController()
-    from rxspike.agent import make_controller as make_agent  # the agent imports this module
+    from rxspike.agent import make_controller as make_agent  # lazy: naive needs none
 
     return make_agent(
         name, horizon=int(horizon), goal=float(goal), action_rule=action_rule, seed=seed

@@ -32,8 +32,9 @@ from rxspike.tracing import Tracer, read_trace, summarize
 
 ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
 
-# Synthetic activity recorded at every step (the spiking agent does not exist yet): neuron i
-# of "ens_x" spikes once at t = 0.01 i (i = 0..9) and edge "x_k" gets k messages at step k.
+# Synthetic activity recorded at every step (a stand-in for a spiking agent, so the test builds
+# none): neuron i of "ens_x" spikes once at t = 0.01 i (i = 0..9) and edge "x_k" gets k messages
+# at step k.
 HOOK = """
 import numpy as np
 from rxspike.gaussian import Gaussian

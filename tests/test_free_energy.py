@@ -281,3 +281,25 @@ def test_episode_records_state_filter_free_energy(tmp_path) -> None:
     plot_episode(result, tmp_path / "episode.png")
     assert (tmp_path / "episode.png").stat().st_size > 0
     agent.dispose()
+
+
+def test_one_approximation_shared_by_nodes_keeps_no_counters() -> None:
+    """Issue 12: counters live on the nodes; the shared Approximation holds settings only."""
+    from rxspike.engine import GaussianNode
+    from rxspike.engine.nonlinear_node import Nonlinear
+
+    method = Unscented(beta=-3.0)  # a negative centre weight: improper backward messages
+    g = FactorGraph()
+    nodes = []
+    for name in ("p", "q"):
+        a, b, o, y = (g.edge(f"{name}.{e}", 1) for e in ("a", "b", "o", "y"))
+        g.add(Prior(f"{name}.pa", a, Gaussian([0.0], [[1.0]])))
+        g.add(Prior(f"{name}.pb", b, Gaussian([0.0], [[1.0]])))
+        nodes.append(g.add(Nonlinear(f"{name}.g", [a, b], o, lambda u, w: u + w**2, method)))
+        g.add(GaussianNode(f"{name}.noise", o, y, [[1e-3]]))
+        a.marginal.subscribe(lambda _q: None)
+    g.add(Data("p.data", g.edges["p.y"], [1.0]))  # only node p sees data
+    with g.batch():  # run the pending wave
+        pass
+    assert [n.improper_count for n in nodes] == [1, 0]
+    assert not hasattr(method, "improper_count")
