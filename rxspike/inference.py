@@ -260,8 +260,7 @@ def smooth(
                 for node, value in zip(chain.data, observations, strict=True):
                     node.push(value)
                 marginals = [
-                    Latest(edge.marginal, f"the marginal of {edge.name!r}")
-                    for edge in chain.states
+                    Latest(edge.marginal, f"the marginal of {edge.name!r}") for edge in chain.states
                 ]
             return [marginal.get() for marginal in marginals]
         finally:

@@ -303,3 +303,36 @@ def test_one_approximation_shared_by_nodes_keeps_no_counters() -> None:
         pass
     assert [n.improper_count for n in nodes] == [1, 0]
     assert not hasattr(method, "improper_count")
+
+
+def test_deterministic_nodes_and_evidence_give_minus_log_evidence() -> None:
+    """x1 ~ N(m1, V1), x2 ~ N(m2, V2), s = x1 + x2, z = A s + b, y ~ N(z, R) observed, and an
+    Evidence factor N(x1; e, E): F = -log of the closed-form evidence (Gaussian marginalisation)."""
+    from rxspike.engine import Addition, Evidence, GaussianNode, Linear
+
+    rng = np.random.default_rng(3)
+    d = 2
+    m1, m2, e = rng.normal(size=d), rng.normal(size=d), rng.normal(size=d)
+    V1, V2, E = (np.eye(d) * v for v in (0.7, 1.3, 2.0))
+    A, b, R = np.array([[1.0, 0.4], [-0.2, 0.9]]), np.array([0.3, -0.1]), 0.5 * np.eye(d)
+    y = rng.normal(size=d)
+    g = FactorGraph()
+    x1, x1a, x1b, x2, s, z, obs = (g.edge(n, d) for n in ("x1", "x1a", "x1b", "x2", "s", "z", "y"))
+    g.add(Prior("p1", x1, Gaussian(m1, V1)))
+    g.add(Equality("x1.eq", [x1], [x1a, x1b]))
+    g.add(Evidence("ev", x1b, Gaussian(e, E)))
+    g.add(Prior("p2", x2, Gaussian(m2, V2)))
+    g.add(Addition("sum", x1a, x2, s))
+    g.add(Linear("map", s, z, A, b))
+    g.add(GaussianNode("noise", z, obs, R))
+    data = g.add(Data("data", obs))
+    values: list[float] = []
+    g.free_energy.subscribe(values.append)
+    data.push(y)
+    # closed form: Z = N(e; m1, V1 + E) * N(y; A (m1' + m2) + b, A (V1' + V2) A^T + R), with
+    # x1 | evidence ~ N(m1', V1')
+    K = V1 @ np.linalg.inv(V1 + E)
+    m1p, V1p = m1 + K @ (e - m1), V1 - K @ V1
+    log_z = float(Gaussian(m1, V1 + E).logpdf(e))
+    log_z += float(Gaussian(A @ (m1p + m2) + b, A @ (V1p + V2) @ A.T + R).logpdf(y))
+    assert values and math.isclose(values[-1], -log_z, rel_tol=1e-9)
