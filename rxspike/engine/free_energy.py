@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 from rxspike.engine.node import Pending
 from rxspike.engine.stream import DirectObserver, Stream
 from rxspike.errors import RuleError
-from rxspike.rules.energy import edge_entropy
+from rxspike.rules.energy import edge_entropy, product_entropy
 
 if TYPE_CHECKING:
     from rxspike.engine.graph import FactorGraph
@@ -217,7 +217,7 @@ class FreeEnergy:
                     return None, nodes, edges
                 q = None
             try:
-                entropy = edge_entropy(forward * backward if q is None else q)
+                entropy = product_entropy(forward, backward) if q is None else edge_entropy(q)
             except Exception as exc:
                 error = RuleError(
                     f"free energy: entropy of edge {edge.name!r} failed: {type(exc).__name__}: "

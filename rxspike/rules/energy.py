@@ -46,6 +46,7 @@ __all__ = [
     "gaussian_factor",
     "logdet_pd",
     "moment_entropy",
+    "product_entropy",
 ]
 
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -183,6 +184,16 @@ def edge_entropy(marginal: Gaussian) -> float | None:
     raise MessageError(
         f"the edge marginal {marginal!r} is degenerate (singular covariance): its entropy is -inf"
     )
+
+
+def product_entropy(forward: Gaussian, backward: Gaussian) -> float | None:
+    """:func:`edge_entropy` of ``forward * backward``: from the sum of the two precisions when
+    both messages have a canonical form (the entropy needs no mean), else of the product."""
+    if forward.is_point or backward.is_point:
+        return None
+    if forward.has_canonical and backward.has_canonical:
+        return gaussian_entropy_precision(forward.precision + backward.precision, "edge marginal")
+    return edge_entropy(forward * backward)
 
 
 def _canonical(message: Gaussian, what: str) -> tuple[np.ndarray, np.ndarray]:
