@@ -114,8 +114,9 @@ class _NoiseEnergy:
                 f"node {node!r}: free energy of a Gaussian factor needs a positive definite "
                 "noise covariance (or exactly zero: deterministic)"
             )
-        self.precision = np.linalg.inv(Q)
-        self.precision = 0.5 * (self.precision + self.precision.T)
+        precision = np.linalg.inv(Q)
+        self.precision = 0.5 * (precision + precision.T)
+        self.precision.setflags(write=False)  # shared by the nodes with this Q
         self.logdet = float(logdet)
 
 
@@ -185,7 +186,9 @@ class _Settable(Node):
         cached = self._energy_cache
         if cached is None or cached[0] is not message:
             logdet_cov = -energy.logdet_pd(W, f"{type(self).__name__} {self.name!r} precision")
-            cached = self._energy_cache = (message, -message.mean, logdet_cov)
+            offset = -message.mean
+            offset.setflags(write=False)
+            cached = self._energy_cache = (message, offset, logdet_cov)
         eye = self._eye
         if eye is None:
             eye = self._eye = np.eye(self._dim)

@@ -155,9 +155,18 @@ def _factor_kernel(
     return True, logdet, trace + quad
 
 
+def _ro(a: np.ndarray) -> np.ndarray:
+    """``a`` as a read-only C-contiguous float array (messages' arrays already are): the kernels
+    then see one array type, so numba compiles each of them once."""
+    if a.flags.writeable or not a.flags.c_contiguous or a.dtype != np.float64:
+        a = np.array(a, dtype=np.float64, order="C")  # a copy: the caller's array is untouched
+        a.setflags(write=False)
+    return a
+
+
 def logdet_pd(P: np.ndarray, what: str = "matrix") -> float:
     """``log det P`` of a positive definite ``P`` (MessageError if it is not)."""
-    ok, logdet, _ = _factorise(P)
+    ok, logdet, _ = _factorise(_ro(P))
     if not ok:
         raise MessageError(f"{what} is not positive definite (not a normalisable Gaussian)")
     return logdet
@@ -205,8 +214,8 @@ def _canonical(message: Gaussian, what: str) -> tuple[np.ndarray, np.ndarray]:
     return message.xi, message.precision
 
 
-_EMPTY_W = np.zeros((0, 0))
-_EMPTY_XI = np.zeros(0)
+_EMPTY_W = _ro(np.zeros((0, 0)))
+_EMPTY_XI = _ro(np.zeros(0))
 
 
 class FactorPlan:
@@ -221,14 +230,15 @@ class FactorPlan:
         free = [G for G, point in zip(coefficients, clamped, strict=True) if not point]
         self.coefficients = list(coefficients)
         self.clamped = tuple(clamped)
-        self.G = np.ascontiguousarray(np.hstack(free)) if free else np.zeros((Lam.shape[0], 0))
-        self.K = np.ascontiguousarray(self.G.T @ Lam @ self.G)
+        self.G = _ro(np.hstack(free) if free else np.zeros((Lam.shape[0], 0)))
+        self.K = _ro(self.G.T @ Lam @ self.G)
 
     @classmethod
     def identity(cls, eye: np.ndarray, precision: np.ndarray) -> FactorPlan:
         """The plan of a free variable with residual ``x + c``: ``G = I``, ``K = precision``."""
         plan = object.__new__(cls)
-        plan.coefficients, plan.clamped, plan.G, plan.K = [eye], (False,), eye, precision
+        plan.coefficients, plan.clamped = [eye], (False,)
+        plan.G, plan.K = _ro(eye), _ro(precision)
         return plan
 
 
@@ -278,7 +288,7 @@ def gaussian_factor(
     a = free[0]
     Wb, xib = (free[1].precision, free[1].xi) if len(free) > 1 else (_EMPTY_W, _EMPTY_XI)
     ok, logdet, expected = _factor_kernel(
-        a.precision, a.xi, Wb, xib, plan.K, plan.G, np.asarray(c, dtype=float), precision
+        _ro(a.precision), _ro(a.xi), _ro(Wb), _ro(xib), plan.K, plan.G, _ro(c), _ro(precision)
     )
     if not ok:
         raise MessageError(
