@@ -22,6 +22,7 @@ from hypothesis import strategies as st
 from rxspike.errors import MessageError
 from rxspike.gaussian import PSD_TOL, Gaussian
 from rxspike.linalg import rank_tol, scaled_min_eigenvalue
+from rxspike.rules import gaussian_node
 
 EPS = float(np.finfo(float).eps)
 EXAMPLES = settings(max_examples=2000 if os.environ.get("CI") else 200, deadline=None)
@@ -334,3 +335,28 @@ def test_documented_symmetry_tolerance_is_the_applied_one():
         Gaussian(np.zeros(3), V)
     V[2, 1] = 0.5 * SYMMETRY_RTOL * 1e-12
     Gaussian(np.zeros(3), V)
+
+
+@EXAMPLES
+@given(SEEDS, SEEDS, st.booleans())
+def test_two_dimensional_convolution_matches_numpy_reference(sw, sc, singular):
+    """The d = 2 Python-float path of ``gaussian_node.convolve`` against its numpy reference:
+    the same message embedded in 3-D next to an independent coordinate (W singular or PD)."""
+    W = _matrix(sw, 2, -3.0, 3.0, singular=False)
+    if singular:  # exactly partly flat: flat along one coordinate
+        W[sw % 2, :] = W[:, sw % 2] = 0.0
+    cov = _matrix(sc, 2, -3.0, 3.0, singular=False)
+    xi = np.random.default_rng(sw).uniform(-10.0, 10.0, 2)
+    out2 = gaussian_node.convolve(Gaussian.from_canonical(xi, W), cov)
+    W3, cov3 = np.zeros((3, 3)), np.zeros((3, 3))
+    W3[:2, :2], cov3[:2, :2] = W, cov
+    W3[2, 2] = cov3[2, 2] = 1.0
+    out3 = gaussian_node.convolve(Gaussian.from_canonical(np.append(xi, 0.0), W3), cov3)
+    _assert_psd(out2)
+    ref_w, ref_x = out3.precision[:2, :2], out3.xi[:2]
+    # both paths agree to the rounding of the inputs, amplified by the condition number of
+    # I + W cov (W' = (I + W cov)^-1 W); W' <= W, so W's scale bounds the result's
+    tol = 64 * float(np.linalg.cond(np.eye(2) + W @ cov)) * EPS
+    sw_ = np.sqrt(np.diag(W))
+    assert (np.abs(out2.precision - ref_w) <= tol * np.outer(sw_, sw_)).all()
+    assert (np.abs(out2.xi - ref_x) <= tol * (np.abs(xi).max() + np.abs(ref_x))).all()

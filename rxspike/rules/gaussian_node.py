@@ -14,11 +14,13 @@ singular (zero noise).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from rxspike.errors import MessageError
-from rxspike.gaussian import Gaussian
-from rxspike.linalg import psd_factor, symmetrize
+from rxspike.gaussian import PSD_TOL, Gaussian
+from rxspike.linalg import scaled_eigh, symmetrize
 
 __all__ = ["backward", "convolve", "forward"]
 
@@ -30,8 +32,9 @@ def convolve(msg: Gaussian, cov: np.ndarray, shift: np.ndarray | None = None) ->
     (:attr:`~rxspike.gaussian.Gaussian.native_form`), so a canonical message is never inverted
     here: a nearly singular precision stays in precision form. Moment form: ``N(m + shift,
     V + cov)``. Canonical form of a proper message, in square-root form: ``W = F F^T``
-    (:func:`rxspike.linalg.psd_factor`), ``M = I + F^T cov F = Z diag(mu) Z^T`` (every ``mu`` is at
-    least 1), ``G = F Z``, ``W' = G diag(1 / mu) G^T`` (PSD by construction),
+    (as :func:`rxspike.linalg.psd_factor`; ``d = 2`` in closed form on Python floats),
+    ``M = I + F^T cov F = Z diag(mu) Z^T`` (every ``mu`` is at least 1), ``G = F Z``,
+    ``W' = G diag(1 / mu) G^T`` (PSD by construction),
     ``xi' = (I + W cov)^-1 xi = xi - W' cov xi``. A flat
     message stays flat. An improper ``msg`` is accepted when the convolution integral converges
     (every eigenvalue of ``I + W cov`` positive; the result, ``(I + W cov)^-1 (W, xi)``, may be
@@ -40,14 +43,19 @@ def convolve(msg: Gaussian, cov: np.ndarray, shift: np.ndarray | None = None) ->
     d = msg.dim
     if cov.shape != (d, d):
         raise MessageError(f"noise covariance has shape {cov.shape}, expected ({d}, {d})")
-    if msg.native_form == "moments" or (not msg.has_canonical and msg.has_moments):
+    if msg.native_form == "moments":
         m = msg.mean if shift is None else msg.mean + shift
         return Gaussian.from_moments(m, msg.cov + cov, validate=False)
     if msg.is_flat:
         return msg
     xi, W = msg.xi, msg.precision
-    if msg.is_proper:
-        F = psd_factor(W)
+    if d == 2:
+        out = _convolve_proper2(xi.tolist(), W.tolist(), cov.tolist(), shift)
+        if out is not None:
+            return out
+    s, lam, U = scaled_eigh(W)
+    if lam[0] >= -PSD_TOL:  # proper (the definition of Gaussian.is_proper)
+        F = (U * np.sqrt(np.maximum(lam, 0.0))) * s[:, None]
         mu, Z = np.linalg.eigh(F.T @ cov @ F + np.eye(d))
         G = F @ Z
         W_out = symmetrize((G / mu) @ G.T)
@@ -68,6 +76,61 @@ def convolve(msg: Gaussian, cov: np.ndarray, shift: np.ndarray | None = None) ->
     if shift is not None:
         xi_out = xi_out + W_out @ shift
     return Gaussian.from_canonical(xi_out, W_out, validate=False)
+
+
+_H = math.sqrt(0.5)
+
+
+def _convolve_proper2(
+    xi: list[float], W: list[list[float]], cov: list[list[float]], shift: np.ndarray | None
+) -> Gaussian | None:
+    """The square-root canonical convolution of :func:`convolve` for ``d = 2`` on Python floats
+    (the benchmarked fast path, same formula as the numpy reference); None if the message is
+    not proper (then the numpy path decides).
+
+    The scaled precision ``[[1, rho], [rho, 1]]`` has the exact eigenvectors
+    ``(1, +-1) / sqrt(2)`` with eigenvalues ``1 +- rho``, so ``F`` is closed-form;
+    ``M = I + F^T cov F`` has eigenvalues at least 1 and ``adj(M) = L L^T`` (2x2 Cholesky,
+    ``det M = m00 m11 - m01^2`` computed as ``1 + tr P + det P`` with ``P = M - I``), so
+    ``W' = (F L) (F L)^T / det M`` is PSD by construction.
+    """
+    (w00, w01), (_, w11) = W
+    if not (w00 >= 0.0 and w11 >= 0.0):
+        return None
+    s0, s1 = math.sqrt(w00), math.sqrt(w11)
+    rho = (w01 / s0) / s1 if s0 > 0.0 and s1 > 0.0 else 0.0
+    if abs(rho) > 1.0 + PSD_TOL:
+        return None
+    a, b = math.sqrt(max(1.0 + rho, 0.0) * 0.5), math.sqrt(max(1.0 - rho, 0.0) * 0.5)
+    f00, f01, f10, f11 = s0 * a, s0 * b, s1 * a, -s1 * b
+    (c00, c01), (c10, c11) = cov
+    c01 = 0.5 * (c01 + c10)
+    # P = F^T cov F (PSD), M = I + P
+    t00, t01 = c00 * f00 + c01 * f10, c00 * f01 + c01 * f11
+    t10, t11 = c01 * f00 + c11 * f10, c01 * f01 + c11 * f11
+    p00 = f00 * t00 + f10 * t10
+    p01 = f00 * t01 + f10 * t11
+    p11 = f01 * t01 + f11 * t11
+    det_f = f00 * f11 - f01 * f10  # = -s0 s1 sqrt(1 - rho^2), no cancellation
+    det_p = det_f * det_f * (c00 * c11 - c01 * c01)
+    det_m = 1.0 + p00 + p11 + max(det_p, 0.0)
+    m11 = 1.0 + p11
+    # adj(M) = [[m11, -p01], [-p01, 1 + p00]] = L L^T
+    l00 = math.sqrt(m11)
+    l10 = -p01 / l00
+    l11 = math.sqrt(det_m / m11)
+    k00, k01 = f00 * l00 + f01 * l10, f01 * l11
+    k10, k11 = f10 * l00 + f11 * l10, f11 * l11
+    v00 = (k00 * k00 + k01 * k01) / det_m
+    v01 = (k00 * k10 + k01 * k11) / det_m
+    v11 = (k10 * k10 + k11 * k11) / det_m
+    x0, x1 = xi
+    y0, y1 = c00 * x0 + c01 * x1, c01 * x0 + c11 * x1
+    z0, z1 = x0 - (v00 * y0 + v01 * y1), x1 - (v01 * y0 + v11 * y1)
+    if shift is not None:
+        h0, h1 = shift.tolist()
+        z0, z1 = z0 + v00 * h0 + v01 * h1, z1 + v01 * h0 + v11 * h1
+    return Gaussian.from_floats2((z0, z1), (v00, v01, v11), canonical=True)
 
 
 def forward(m_in: Gaussian, Sigma: np.ndarray) -> Gaussian:
