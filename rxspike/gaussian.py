@@ -174,6 +174,8 @@ def _fast_vector(v: np.ndarray, what: str) -> np.ndarray:
 def _as_float_array(x: Any, what: str) -> np.ndarray:
     """``x`` as a new float array; MessageError naming ``what`` for complex, ragged or
     non-numeric input (an imaginary part is never dropped silently)."""
+    if type(x) is np.ndarray and x.dtype.kind == "f":
+        return np.array(x, dtype=float)
     try:
         raw = np.asarray(x)
     except (TypeError, ValueError):
@@ -182,7 +184,7 @@ def _as_float_array(x: Any, what: str) -> np.ndarray:
         raise MessageError(f"{what} is complex; Gaussian messages are real")
     if raw.dtype.kind not in "fiub":
         raise MessageError(f"{what} is not numeric (dtype {raw.dtype})")
-    return np.array(raw, dtype=float)
+    return raw.astype(float)
 
 
 def _as_vec(x: Any, what: str) -> np.ndarray:
@@ -820,7 +822,12 @@ class Gaussian:
 
 def _checked_canonical(xi: np.ndarray, W: np.ndarray, what: str) -> Gaussian:
     """Canonical result of a product or division; MessageError if it overflowed."""
-    if not (_finite(W) and _finite(xi)):
+    if xi.shape[0] <= 2:  # Python floats (NaN and inf propagate through the sum)
+        ok = math.isfinite(sum(W.ravel().tolist()) + sum(xi.tolist()))
+        ok = ok or bool(np.isfinite(W).all() and np.isfinite(xi).all())  # huge finite entries
+    else:
+        ok = _finite(W) and _finite(xi)
+    if not ok:
         raise MessageError(
             f"{what} overflows: the natural parameters (precision or weighted mean) are not "
             f"finite in float64"

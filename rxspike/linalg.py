@@ -124,14 +124,14 @@ def inverse2(p: float, q: float, r: float) -> tuple[float, float, float] | None:
     overflows. Same decision and formula as :func:`pd_inverse_or_none` (the numpy reference)."""
     if not (p > 0.0 and r > 0.0):
         return None
-    sp, sr = math.sqrt(p), math.sqrt(r)
-    rho = (q / sp) / sr
+    spr = math.sqrt(p) * math.sqrt(r)
+    rho = q / spr
     arho = abs(rho)
     if not 1.0 - arho > _TOL2 * (1.0 + arho):
         return None
     den = (1.0 - rho) * (1.0 + rho)
-    off = -((rho / sp) / sr) / den
-    w00, w11 = (1.0 / p) / den, (1.0 / r) / den
+    off = -(rho / spr) / den
+    w00, w11 = 1.0 / (p * den), 1.0 / (r * den)
     if not math.isfinite(w00 + w11 + off):
         return None
     return w00, off, w11

@@ -19,13 +19,11 @@ Backward: ``linear.backward(gaussian_node.backward(m_out, Q), A, b)``, i.e. add 
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from rxspike.errors import MessageError
 from rxspike.gaussian import Gaussian
-from rxspike.linalg import pd_inverse_or_none, sandwich2, symmetrize
+from rxspike.linalg import pd_inverse_or_none, psd_factor, sandwich2, symmetrize
 from rxspike.rules import gaussian_node, linear
 
 __all__ = ["backward", "forward"]
@@ -113,12 +111,12 @@ def backward(m_out: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray
             if entry is not None:
                 H, W = entry[2], entry[3]
                 y = m_out.mean if b is None else m_out.mean - b
-                if H.shape == (2, 2):  # Python floats; W is shared (read-only, checked once)
+                if H.shape == (2, 2):  # Python floats (W was checked once, when cached)
                     (h00, h01), (h10, h11) = H.tolist()
                     y0, y1 = y.tolist()
-                    x0, x1 = h00 * y0 + h01 * y1, h10 * y0 + h11 * y1
-                    if math.isfinite(x0 + x1):
-                        return Gaussian.from_canonical(np.array((x0, x1)), W, validate=False)
+                    (w00, w01), (_, w11) = W.tolist()
+                    xi = (h00 * y0 + h01 * y1, h10 * y0 + h11 * y1)
+                    return Gaussian.from_floats2(xi, (w00, w01, w11), canonical=True)
                 return Gaussian.from_canonical(H @ y, W, validate=False)
     return linear.backward(gaussian_node.backward(m_out, Q), A, b)
 
@@ -135,7 +133,8 @@ def _point_factors(
     if Q_inv is None:
         return None
     H = A.T @ Q_inv
-    W = symmetrize(H @ A)
+    B = psd_factor(Q_inv).T @ A
+    W = symmetrize(B.T @ B)  # A^T Q^-1 A, PSD by construction
     if not (np.isfinite(H).all() and np.isfinite(W).all()):
         return None
     H.setflags(write=False)
