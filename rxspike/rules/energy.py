@@ -1,0 +1,347 @@
+"""Pure free-energy rules: a node's average energy and the entropy of its local joint belief.
+
+The Bethe free energy of a Forney-style factor graph (see ``docs/architecture.md``) is
+
+    F = sum_a (U_a - H[q_a]) + sum_i (deg_i - 1) H[q_i],
+
+with ``U_a = -E_{q_a}[log f_a]`` the *average energy* of node ``a``, ``q_a`` its local joint belief
+(the normalised product of the factor ``f_a`` and its inbound messages) and ``q_i`` the marginal
+of edge ``i``. Every function here returns ``(U_a, H[q_a])`` in nats for one node type, from the
+node's inbound messages (:class:`~rxspike.gaussian.Gaussian`) and parameters; nothing here knows
+about streams.
+
+Conventions (the same as RxInfer's ``CountingReal`` bookkeeping of point masses):
+
+* A point-mass inbound message clamps its variable: the variable is a constant, not a
+  coordinate of ``q_a`` (no ``-inf`` entropy), and the factor is evaluated at the point.
+* A factor whose every variable is clamped has ``U_a`` = minus its log density at the points
+  (zero for deterministic factors, whose delta is cancelled by the point convention).
+* Deterministic factors (``Linear``, ``Addition``, ``Equality``, nonlinear delta nodes) have no
+  average energy: their delta cancels between ``U_a`` and ``H[q_a]``, which leaves ``-H`` of the
+  belief on the free *input* coordinates (RxInfer's delta-node score). A deterministic node whose
+  output is clamped while an input is free has no finite free energy (MessageError).
+* Flat messages are ordinary canonical forms (zero precision); a local joint belief that is not
+  a normalisable Gaussian (e.g. a flat prior on a variable nothing else constrains) has no
+  finite free energy: MessageError. A degenerate (singular, non-zero covariance) inbound message
+  has no canonical form and also raises MessageError.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from rxspike._jit import jit
+from rxspike.errors import MessageError
+from rxspike.gaussian import Gaussian
+
+__all__ = [
+    "FactorPlan",
+    "deterministic_linear",
+    "edge_entropy",
+    "equality",
+    "gaussian_entropy_precision",
+    "gaussian_factor",
+    "logdet_pd",
+    "moment_entropy",
+    "product_entropy",
+]
+
+_LOG_2PI = math.log(2.0 * math.pi)
+
+# Scaled Cholesky pivots below this (squared: 1e-7 on the diagonal of the factor of the
+# correlation matrix) count as singular: the belief is not a normalisable Gaussian.
+_PIVOT = 1e-14
+
+
+@jit
+def _factorise(P: np.ndarray) -> tuple[bool, float, np.ndarray]:
+    """``(ok, log det P, P^-1)`` of a symmetric ``P`` by the Cholesky factor of the correlation
+    matrix ``S P S`` (``S = diag(P)^-1/2``); ``ok`` is False unless ``P`` is numerically PD.
+
+    Plain loops: compiled by numba (tiny matrices; numpy's per-call overhead would dominate),
+    run as they are without it."""
+    n = P.shape[0]
+    s = np.empty(n)
+    for i in range(n):
+        if not P[i, i] > 0.0:
+            return False, 0.0, P
+        s[i] = 1.0 / math.sqrt(P[i, i])
+    low = np.zeros((n, n))
+    logdet = 0.0
+    for j in range(n):
+        acc = P[j, j] * s[j] * s[j]
+        for k in range(j):
+            acc -= low[j, k] * low[j, k]
+        if not acc > _PIVOT:
+            return False, 0.0, P
+        low[j, j] = math.sqrt(acc)
+        logdet += math.log(acc) - 2.0 * math.log(s[j])
+        for i in range(j + 1, n):
+            acc = P[i, j] * s[i] * s[j]
+            for k in range(j):
+                acc -= low[i, k] * low[j, k]
+            low[i, j] = acc / low[j, j]
+    linv = np.zeros((n, n))
+    for i in range(n):
+        linv[i, i] = 1.0 / low[i, i]
+        for j in range(i):
+            acc = 0.0
+            for k in range(j, i):
+                acc -= low[i, k] * linv[k, j]
+            linv[i, j] = acc / low[i, i]
+    inv = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            acc = 0.0
+            for k in range(i, n):
+                acc += linv[k, i] * linv[k, j]
+            inv[i, j] = acc * s[i] * s[j]
+            inv[j, i] = inv[i, j]
+    return True, logdet, inv
+
+
+@jit
+def _factor_kernel(
+    Wa: np.ndarray,
+    xia: np.ndarray,
+    Wb: np.ndarray,
+    xib: np.ndarray,
+    K: np.ndarray,
+    G: np.ndarray,
+    c: np.ndarray,
+    Lam: np.ndarray,
+) -> tuple[bool, float, float]:
+    """``(ok, log det P, E_q[r^T Lam r])`` for ``P = blkdiag(Wa, Wb) + K`` (``K = G^T Lam G``),
+    ``h = (xia, xib) - G^T Lam c``, ``q = N(P^-1 h, P^-1)`` and ``r = G z + c``."""
+    n = K.shape[0]
+    na = Wa.shape[0]
+    k = c.shape[0]
+    P = K.copy()
+    for i in range(na):
+        for j in range(na):
+            P[i, j] += Wa[i, j]
+    for i in range(n - na):
+        for j in range(n - na):
+            P[na + i, na + j] += Wb[i, j]
+    ok, logdet, cov = _factorise(P)
+    if not ok:
+        return False, 0.0, 0.0
+    lc = np.zeros(k)
+    for i in range(k):
+        for j in range(k):
+            lc[i] += Lam[i, j] * c[j]
+    h = np.zeros(n)
+    for i in range(n):
+        h[i] = xia[i] if i < na else xib[i - na]
+        for j in range(k):
+            h[i] -= G[j, i] * lc[j]
+    mu = np.zeros(n)
+    trace = 0.0
+    for i in range(n):
+        for j in range(n):
+            mu[i] += cov[i, j] * h[j]
+            trace += K[i, j] * cov[i, j]
+    e = c.copy()
+    for i in range(k):
+        for j in range(n):
+            e[i] += G[i, j] * mu[j]
+    quad = 0.0
+    for i in range(k):
+        for j in range(k):
+            quad += e[i] * Lam[i, j] * e[j]
+    return True, logdet, trace + quad
+
+
+def _ro(a: np.ndarray) -> np.ndarray:
+    """``a`` as a read-only C-contiguous float array (messages' arrays already are): the kernels
+    then see one array type, so numba compiles each of them once."""
+    if a.flags.writeable or not a.flags.c_contiguous or a.dtype != np.float64:
+        a = np.array(a, dtype=np.float64, order="C")  # a copy: the caller's array is untouched
+        a.setflags(write=False)
+    return a
+
+
+def logdet_pd(P: np.ndarray, what: str = "matrix") -> float:
+    """``log det P`` of a positive definite ``P`` (MessageError if it is not)."""
+    ok, logdet, _ = _factorise(_ro(P))
+    if not ok:
+        raise MessageError(f"{what} is not positive definite (not a normalisable Gaussian)")
+    return logdet
+
+
+def gaussian_entropy_precision(P: np.ndarray, what: str = "belief") -> float:
+    """Entropy (nats) of a Gaussian with precision ``P`` ``(n, n)``, PD (MessageError if not)."""
+    return 0.5 * (P.shape[0] * (1.0 + _LOG_2PI) - logdet_pd(P, f"{what} precision"))
+
+
+def moment_entropy(V: np.ndarray, what: str = "belief") -> float:
+    """Entropy (nats) of a Gaussian with covariance ``V`` ``(n, n)``, PD (MessageError if not)."""
+    return 0.5 * (V.shape[0] * (1.0 + _LOG_2PI) + logdet_pd(V, f"{what} covariance"))
+
+
+def edge_entropy(marginal: Gaussian) -> float | None:
+    """``H[q_i]`` of an edge marginal in nats; None for a point mass (a clamped variable).
+
+    MessageError for a marginal that is flat, partly flat, improper or degenerate."""
+    if marginal.is_point:
+        return None
+    if marginal.has_canonical:
+        return gaussian_entropy_precision(marginal.precision, "edge marginal")
+    raise MessageError(
+        f"the edge marginal {marginal!r} is degenerate (singular covariance): its entropy is -inf"
+    )
+
+
+def product_entropy(forward: Gaussian, backward: Gaussian) -> float | None:
+    """:func:`edge_entropy` of ``forward * backward``: from the sum of the two precisions when
+    both messages have a canonical form (the entropy needs no mean), else of the product."""
+    if forward.is_point or backward.is_point:
+        return None
+    if forward.has_canonical and backward.has_canonical:
+        return gaussian_entropy_precision(forward.precision + backward.precision, "edge marginal")
+    return edge_entropy(forward * backward)
+
+
+def _canonical(message: Gaussian, what: str) -> tuple[np.ndarray, np.ndarray]:
+    if not message.has_canonical:
+        raise MessageError(
+            f"{what}: the inbound message {message!r} is degenerate (a singular, non-zero "
+            "covariance has no canonical form)"
+        )
+    return message.xi, message.precision
+
+
+_EMPTY_W = _ro(np.zeros((0, 0)))
+_EMPTY_XI = _ro(np.zeros(0))
+
+
+class FactorPlan:
+    """The constant part of :func:`gaussian_factor` for one node and one pattern of clamped
+    variables: the residual's coefficients ``G`` of the free variables, ``K = G^T Q^-1 G``."""
+
+    __slots__ = ("G", "K", "clamped", "coefficients")
+
+    def __init__(
+        self, coefficients: Sequence[np.ndarray], clamped: Sequence[bool], Lam: np.ndarray
+    ) -> None:
+        free = [G for G, point in zip(coefficients, clamped, strict=True) if not point]
+        self.coefficients = list(coefficients)
+        self.clamped = tuple(clamped)
+        self.G = _ro(np.hstack(free) if free else np.zeros((Lam.shape[0], 0)))
+        self.K = _ro(self.G.T @ Lam @ self.G)
+
+    @classmethod
+    def identity(cls, eye: np.ndarray, precision: np.ndarray) -> FactorPlan:
+        """The plan of a free variable with residual ``x + c``: ``G = I``, ``K = precision``."""
+        plan = object.__new__(cls)
+        plan.coefficients, plan.clamped = [eye], (False,)
+        plan.G, plan.K = _ro(eye), _ro(precision)
+        return plan
+
+
+def gaussian_factor(
+    blocks: Sequence[tuple[Gaussian, np.ndarray]],
+    offset: np.ndarray,
+    precision: np.ndarray,
+    logdet_cov: float,
+    plan: FactorPlan | None = None,
+) -> tuple[float, float]:
+    """``(U, H)`` of a Gaussian factor ``f(z) = N(r; 0, Q)``, residual ``r = sum_j G_j z_j + c``.
+
+    Args:
+        blocks: ``(message_j, G_j)`` per variable (one or two): the inbound message on variable
+            ``z_j`` (``(d_j,)``) and its ``(k, d_j)`` coefficient in the residual.
+            ``N(y; A x + b, Q)`` is ``[(m_x, -A), (m_y, I)]`` with ``c = -b``; a prior
+            ``N(x; m, V)`` is ``[(m_x, I)]`` with ``c = -m``.
+        offset: ``c`` ``(k,)``.
+        precision: ``Q^-1`` ``(k, k)`` (PD).
+        logdet_cov: ``log det Q``.
+        plan: :class:`FactorPlan` of these coefficients for the messages' pattern of point
+            masses (made here if None; a node keeps its own to skip that work).
+
+    The joint belief is ``q(z) ~ prod_j m_j(z_j) f(z)`` over the free (non-point) variables;
+    ``U = (k log 2 pi + log det Q + E_q[r^T Q^-1 r]) / 2``. MessageError if ``q`` is not a
+    normalisable Gaussian.
+    """
+    clamped = [message.is_point for message, _ in blocks]
+    if plan is None or plan.clamped != tuple(clamped):
+        plan = FactorPlan([G for _, G in blocks], clamped, precision)
+    c = offset
+    free: list[Gaussian] = []
+    for (message, G), point in zip(blocks, clamped, strict=True):
+        if point:
+            c = c + G @ message.mean
+        else:
+            free.append(message)
+    base = precision.shape[0] * _LOG_2PI + logdet_cov
+    if not free:
+        return 0.5 * (base + float(c @ precision @ c)), 0.0
+    for message in free:
+        if not message.has_canonical:
+            raise MessageError(
+                f"Gaussian factor: the inbound message {message!r} is degenerate (a singular, "
+                "non-zero covariance has no canonical form)"
+            )
+    a = free[0]
+    Wb, xib = (free[1].precision, free[1].xi) if len(free) > 1 else (_EMPTY_W, _EMPTY_XI)
+    ok, logdet, expected = _factor_kernel(
+        _ro(a.precision), _ro(a.xi), _ro(Wb), _ro(xib), plan.K, plan.G, _ro(c), _ro(precision)
+    )
+    if not ok:
+        raise MessageError(
+            "local joint belief precision is not positive definite (not a normalisable Gaussian)"
+        )
+    n = plan.K.shape[0]
+    return 0.5 * (base + expected), 0.5 * (n * (1.0 + _LOG_2PI) - logdet)
+
+
+def deterministic_linear(
+    inputs: Sequence[tuple[Gaussian, np.ndarray | None]],
+    offset: np.ndarray | None,
+    out: Gaussian,
+) -> tuple[float, float]:
+    """``(0, H)`` of ``delta(out - sum_j A_j in_j - b)``: ``H`` is the entropy of the belief on the
+    free inputs, ``q(x) ~ prod_j m_j(x_j) m_out(sum_j A_j x_j + b)``.
+
+    Args:
+        inputs: ``(m_j, A_j)`` per input (``A_j`` ``(k, d_j)``; None: the identity).
+        offset: ``b`` ``(k,)`` or None (the entropy does not depend on it).
+        out: The inbound (backward) message on ``out``.
+    """
+    Ws, Gs = [], []
+    for message, A in inputs:
+        if not message.is_point:  # a clamped input only shifts the belief: no entropy change
+            Ws.append(_canonical(message, "deterministic node")[1])
+            Gs.append(np.eye(message.dim) if A is None else A)
+    if not Gs:
+        return 0.0, 0.0
+    if out.is_point:
+        raise MessageError(
+            "the output of a deterministic node is clamped (a point mass) while an input is free: "
+            "the free energy has no finite value"
+        )
+    _, Wo = _canonical(out, "deterministic node")
+    G = Gs[0] if len(Gs) == 1 else np.hstack(Gs)
+    WG = Wo @ G
+    P = G.T @ WG
+    sizes = [W.shape[0] for W in Ws]
+    start = 0
+    for W, size in zip(Ws, sizes, strict=True):
+        P[start : start + size, start : start + size] += W
+        start += size
+    return 0.0, gaussian_entropy_precision(P, "deterministic node's input belief")
+
+
+def equality(messages: Sequence[Gaussian]) -> tuple[float, float]:
+    """``(0, H)`` of an equality node: ``H`` is the entropy of the product of all inbound messages
+    (0 when the variable is clamped by a point mass)."""
+    product = messages[0]
+    for message in messages[1:]:
+        product = product * message
+    if product.is_point:
+        return 0.0, 0.0
+    _, W = _canonical(product, "equality node")
+    return 0.0, gaussian_entropy_precision(W, "equality node's belief")
