@@ -37,7 +37,7 @@ def run(kind: str, horizon: int, steps: int) -> dict:
         t2 = time.perf_counter()
         obs, _, _, _, info = env.step(action)
         t3 = time.perf_counter()
-        agent.observe(action, obs)
+        agent.observe(obs)
         t4 = time.perf_counter()
         plan_ms.append(1e3 * (t2 - t1))
         filter_ms.append(1e3 * (t4 - t3))

@@ -18,14 +18,12 @@ import json
 import textwrap
 import time
 
-import gymnasium as gym
 import numpy as np
 
-import rxspike.mountain_car  # noqa: F401  (registers the environment)
 from rxspike.engine import edge as edge_module
 from rxspike.engine import node as node_module
-from rxspike.mountain_car import ENV_ID, mountain_car_agent
-from rxspike.mountain_car.experiment import run_episode
+from rxspike.mountain_car import mountain_car_agent
+from rxspike.mountain_car.experiment import run_mountain_car
 from rxspike.spiking import function as function_module
 from rxspike.tracing import Tracer
 
@@ -62,9 +60,8 @@ def episode(kind: str, steps: int, tracer: Tracer | None) -> float:
     agent = mountain_car_agent(kind, seed=0)
     if tracer is not None:
         agent.set_tracer(tracer)
-    env = gym.make(ENV_ID, goal=0.5, max_episode_steps=steps)
     start = time.perf_counter()
-    run_episode(env, agent, steps, progress=False, seed=0)
+    run_mountain_car(agent, steps, goal=0.5, progress=False, seed=0)
     return time.perf_counter() - start
 
 

@@ -12,19 +12,17 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 from matplotlib.figure import Figure
 
-import rxspike.mountain_car  # noqa: F401  (registers the environment)
-from rxspike.mountain_car import ENV_ID, mountain_car_agent
-from rxspike.mountain_car.experiment import EpisodeResult, NaiveController, run_episode
+from rxspike.agent import EpisodeResult
+from rxspike.mountain_car import mountain_car_agent, run_mountain_car
+from rxspike.mountain_car.experiment import NaiveController
 
 
 def episode(controller, goal: float, steps: int) -> EpisodeResult:
     """One noiseless episode (the environment's seed only matters with observation noise)."""
-    env = gym.make(ENV_ID, goal=goal, max_episode_steps=steps)
-    return run_episode(env, controller, steps, progress=False, seed=0)
+    return run_mountain_car(controller, steps, goal=goal, progress=False, seed=0)
 
 
 def figure3(results: dict[str, EpisodeResult], goal: float, path: Path) -> None:
@@ -33,12 +31,12 @@ def figure3(results: dict[str, EpisodeResult], goal: float, path: Path) -> None:
     for col, (title, r) in enumerate(results.items()):
         steps = np.arange(1, r.steps + 1)
         ax_x, ax_f = axes[0, col], axes[1, col]
-        ax_x.plot(steps, r.positions, color="tab:orange", label="position x")
+        ax_x.plot(steps, r.series["positions"], color="tab:orange", label="position x")
         ax_x.axhline(goal, color="tab:green", linestyle="--", label=f"goal {goal}")
         ax_x.set_title(title)
         ax_x.set_ylabel("position")
         ax_x.legend(loc="lower right")
-        ax_f.step(steps, r.forces, where="mid", color="tab:blue")
+        ax_f.step(steps, r.series["forces"], where="mid", color="tab:blue")
         ax_f.set_ylabel("engine force F_a")
         ax_f.set_xlabel("step")
     fig.savefig(path, dpi=120)
@@ -47,7 +45,7 @@ def figure3(results: dict[str, EpisodeResult], goal: float, path: Path) -> None:
 def figure1(result: EpisodeResult, goal: float, path: Path) -> None:
     fig = Figure(figsize=(5, 3.5), constrained_layout=True)
     ax = fig.subplots()
-    ax.plot(np.arange(1, result.steps + 1), result.positions, color="tab:orange")
+    ax.plot(np.arange(1, result.steps + 1), result.series["positions"], color="tab:orange")
     ax.axhline(goal, color="tab:green", linestyle="--", label=f"goal {goal}")
     ax.set_title("naive policy: full throttle to the right")
     ax.set_xlabel("step")
@@ -81,9 +79,11 @@ def main() -> None:
     figure3(results, args.goal, args.out_dir / "fig3_reference_vs_spiking.png")
     figure1(naive, args.goal, args.out_dir / "fig1_naive.png")
     for title, r in [*results.items(), ("naive", naive)]:
+        f = r.fields
         print(
-            f"{title}: first x>=0.4 at {r.first_step_at['0.4']}, x>=0.5 at "
-            f"{r.first_step_at['0.5']}, x in [{r.min_position:.3f}, {r.max_position:.3f}]"
+            f"{title}: first x>=0.4 at {f['first_step_at']['0.4']}, x>=0.5 at "
+            f"{f['first_step_at']['0.5']}, x in [{f['min_position']:.3f}, "
+            f"{f['max_position']:.3f}], final x {f['final_position']:.3f}"
         )
     print(f"figures written to {args.out_dir.resolve()}")
 

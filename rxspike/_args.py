@@ -1,27 +1,77 @@
-"""Argument types shared by the command-line subcommands."""
+"""Argument types shared by the command-line subcommands.
+
+Each raises :class:`argparse.ArgumentTypeError`, which argparse reports as a usage error naming
+the flag, before any work is done.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Any
 
-__all__ = ["non_negative_int", "plot_path"]
+__all__ = [
+    "add_json_flags",
+    "emit_json",
+    "non_negative_float",
+    "non_negative_int",
+    "output_path",
+    "plot_path",
+    "positive_int",
+]
 
 
-def non_negative_int(text: str) -> int:
-    """An integer >= 0 (seeds, counts); argparse reports anything else as a usage error."""
+def _int(text: str, low: int) -> int:
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
+        raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {text!r}") from None
+    if value < low:
+        raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {value}")
     return value
 
 
-def plot_path(text: str) -> str:
-    """An image path whose suffix matplotlib can write (checked before any work is done)."""
-    from pathlib import Path
+def non_negative_int(text: str) -> int:
+    """An integer >= 0 (seeds, counts)."""
+    return _int(text, 0)
 
+
+def positive_int(text: str) -> int:
+    """An integer >= 1 (steps, horizons)."""
+    return _int(text, 1)
+
+
+def non_negative_float(text: str) -> float:
+    """A finite number >= 0 (delays in seconds)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text}")
+    return value
+
+
+def output_path(text: str) -> str:
+    """A file path that can be written: not a directory, in an existing writable directory."""
+    path = Path(text)
+    parent = path.parent if str(path.parent) else Path(".")
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"cannot write {text!r}: it is a directory")
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"cannot write {text!r}: no directory {str(parent)!r}")
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise argparse.ArgumentTypeError(f"cannot write {text!r}: permission denied")
+    return text
+
+
+def plot_path(text: str) -> str:
+    """An image path that can be written, with a suffix matplotlib can write."""
+    output_path(text)
     try:
         from matplotlib.figure import Figure
     except ImportError:  # reported when the plot is made, with the install hint
@@ -33,3 +83,26 @@ def plot_path(text: str) -> str:
             f"cannot write {text!r}: the suffix must be one of {', '.join(sorted(formats))}"
         )
     return text
+
+
+def add_json_flags(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--json`` (print ``what`` as one JSON object on stdout) and ``--json-out FILE`` (write
+    it to FILE, checked before any work), the same in every command and benchmark."""
+    parser.add_argument(
+        "--json", action="store_true", help=f"print {what} as one JSON object on stdout"
+    )
+    parser.add_argument(
+        "--json-out", type=output_path, metavar="FILE", default=None, help=f"write {what} to FILE"
+    )
+
+
+def emit_json(args: argparse.Namespace, record: Any, text: str) -> None:
+    """Write ``record`` to ``--json-out``; print it with ``--json`` (then the human-readable
+    ``text`` goes to stderr, so that stdout holds only the JSON), else print ``text``."""
+    if args.json_out is not None:
+        Path(args.json_out).write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
+    if args.json:
+        print(text, file=sys.stderr)
+        print(json.dumps(record))
+    else:
+        print(text)

@@ -7,10 +7,20 @@ returning the exit status. New subcommands register themselves in :data:`_SUBCOM
 from __future__ import annotations
 
 import argparse
+import errno
+import math
+import os
 import sys
 from collections.abc import Callable, Sequence
 
-from rxspike._args import non_negative_int, plot_path
+from rxspike._args import (
+    add_json_flags,
+    emit_json,
+    non_negative_float,
+    non_negative_int,
+    plot_path,
+    positive_int,
+)
 from rxspike._version import __version__
 from rxspike.errors import CommandError
 from rxspike.mountain_car.demo import add_demo, add_trace, cmd_demo, cmd_trace
@@ -19,22 +29,27 @@ __all__ = ["build_parser", "main"]
 
 
 def _add_mountain_car(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    from rxspike.mountain_car.experiment import ACTION_RULES, CONTROLLERS
+    from rxspike.mountain_car.experiment import ACTION_RULES, CONTROLLERS, NEAR_GOAL
 
     p = sub.add_parser(
         "mountain-car",
         help="run one Mountain Car parking episode",
         description="Run one episode of the paper's Mountain Car parking problem and print a "
-        "summary (first steps reaching x >= 0.4 and 0.5, position range, wall time).",
+        "summary (first steps reaching x >= 0.4 and 0.5, position range, final position, "
+        f"steps within +-{NEAR_GOAL} of the goal after arrival, wall time).",
     )
     p.add_argument(
         "--controller", choices=CONTROLLERS, default="spiking", help="controller (default: spiking)"
     )
     p.add_argument(
-        "--horizon", type=int, default=20, help="planning horizon T in steps (default: 20)"
+        "--horizon",
+        type=positive_int,
+        default=None,
+        help="planning horizon T in steps, for the spiking and reference controllers "
+        "(default: 20)",
     )
     p.add_argument("--goal", type=float, default=0.5, help="goal position y* (default: 0.5)")
-    p.add_argument("--steps", type=int, default=100, help="episode length (default: 100)")
+    p.add_argument("--steps", type=positive_int, default=100, help="episode length (default: 100)")
     p.add_argument(
         "--seed",
         type=non_negative_int,
@@ -43,7 +58,7 @@ def _add_mountain_car(sub: argparse._SubParsersAction) -> argparse.ArgumentParse
     )
     p.add_argument(
         "--obs-noise",
-        type=float,
+        type=non_negative_float,
         nargs="?",
         const=1e-4,
         default=None,
@@ -54,11 +69,12 @@ def _add_mountain_car(sub: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument(
         "--action-rule",
         choices=ACTION_RULES,
-        default="mean",
-        help="action of an active-inference agent: posterior mean of u, or the "
-        "control whose engine force is the expected force (default: mean)",
+        default=None,
+        help="action of the spiking and reference controllers: posterior mean of u (the "
+        "paper: reaches and overshoots the goal), or the control whose engine force is the "
+        "expected force (parks at the goal) (default: mean)",
     )
-    p.add_argument("--json", metavar="PATH", default=None, help="write the episode record here")
+    add_json_flags(p, "the episode record")
     p.add_argument(
         "--plot",
         type=plot_path,
@@ -71,45 +87,40 @@ def _add_mountain_car(sub: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def _cmd_mountain_car(args: argparse.Namespace) -> int:
-    import gymnasium as gym
+    from rxspike.mountain_car.experiment import (
+        make_controller,
+        plot_episode,
+        run_mountain_car,
+        summary,
+    )
 
-    from rxspike.mountain_car import ENV_ID, register_envs
-    from rxspike.mountain_car.experiment import make_controller, plot_episode, run_episode
-
-    if args.steps < 0:
-        raise CommandError(f"--steps must be >= 0, got {args.steps}")
+    if args.controller == "naive":
+        for flag, value in (("--horizon", args.horizon), ("--action-rule", args.action_rule)):
+            if value is not None:
+                raise CommandError(f"{flag} applies to the spiking and reference controllers only")
+    if not math.isfinite(args.goal):
+        raise CommandError(f"--goal must be finite, got {args.goal}")
+    controller = make_controller(
+        args.controller,
+        horizon=20 if args.horizon is None else args.horizon,
+        goal=args.goal,
+        action_rule="mean" if args.action_rule is None else args.action_rule,
+        seed=args.seed,
+    )
+    result = run_mountain_car(
+        controller,
+        args.steps,
+        goal=args.goal,
+        obs_noise=args.obs_noise,
+        seed=args.seed,
+        progress=False if args.no_progress else None,
+    )
     try:
-        controller = make_controller(
-            args.controller,
-            horizon=args.horizon,
-            goal=args.goal,
-            action_rule=args.action_rule,
-            seed=args.seed,
-        )
-        register_envs()
-        env = gym.make(
-            ENV_ID, goal=args.goal, obs_noise=args.obs_noise, max_episode_steps=max(args.steps, 1)
-        )
-    except ValueError as exc:
-        raise CommandError(str(exc)) from exc
-    try:
-        result = run_episode(
-            env,
-            controller,
-            args.steps,
-            progress=False if args.no_progress else None,
-            seed=args.seed,
-        )
-    finally:
-        env.close()
-    try:
-        if args.json is not None:
-            result.to_json(args.json)
         if args.plot is not None:
             plot_episode(result, args.plot)
-    except (ImportError, OSError, ValueError) as exc:
+    except (ImportError, OSError) as exc:
         raise CommandError(str(exc)) from exc
-    print(result.summary())
+    emit_json(args, result.to_dict(), summary(result))
     return 0
 
 
@@ -139,8 +150,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Parse ``argv`` (default ``sys.argv[1:]``), run the subcommand, return the exit status.
 
     Expected failures (bad values, missing matplotlib, an unwritable output file) print
-    ``rxspike <command>: error: ...`` to stderr and return 2; errors during the episode itself
-    propagate with their traceback.
+    ``rxspike <command>: error: ...`` to stderr and return 2; Ctrl-C prints
+    ``rxspike <command>: interrupted`` and returns 130; a closed stdout (``| head``) ends
+    quietly with 141 (128 + SIGPIPE). Errors during the episode itself propagate with their
+    traceback.
     """
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -148,11 +161,32 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return 2
     try:
-        return args._run(args)
+        status = args._run(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
+        return status
     except CommandError as exc:
         print(f"rxspike {args._name}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"\nrxspike {args._name}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        _silence_stdout()
+        return 128 + 13
+    except OSError as exc:
+        if exc.errno != errno.EPIPE:
+            raise
+        _silence_stdout()
+        return 128 + 13
 
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so that the interpreter's final flush does not fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # stdout without a file descriptor (captured in tests)
+        pass
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -3,15 +3,24 @@ paper's Mountain Car experiment (acceptance runs of issue 6)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
 import pytest
 
 import rxspike.mountain_car  # noqa: F401  (registers the environment)
-from rxspike.agent import ActiveInferenceAgent, GoalSchedule, StateSpaceModel
+from rxspike.agent import (
+    Action,
+    ActiveInferenceAgent,
+    ExpectedEffect,
+    GoalSchedule,
+    StateSpaceModel,
+    run_episode,
+)
 from rxspike.gaussian import Gaussian
-from rxspike.mountain_car import ENV_ID, mountain_car_agent
-from rxspike.mountain_car.experiment import NaiveController, run_episode
+from rxspike.mountain_car import mountain_car_agent
+from rxspike.mountain_car.experiment import NaiveController, run_mountain_car
 
 
 # --- an independent oracle: textbook UT + Gaussian BP along the planning chain -----------------
@@ -109,26 +118,24 @@ def test_planning_graph_is_built_once_and_evaluates_g_once_per_slice():
     agent = mountain_car_agent("reference", horizon=10)
     agent.reset()
     graph = agent.planner.graph
-    action = agent.act()
+    agent.act()
     assert agent.planner.evaluations == 10  # forward and backward share the evaluations
     agent.act()  # the same belief again: every message is unchanged, nothing is recomputed
     assert agent.planner.evaluations == 10
-    agent.observe(action, np.array([-0.49, 0.01]))
+    agent.observe(np.array([-0.49, 0.01]))
     agent.act()
     assert agent.planner.graph is graph
     assert agent.planner.evaluations == 20
 
 
-def _episode(controller, steps=100, seed=0, **env_kwargs):
-    env = gym.make(ENV_ID, goal=0.5, max_episode_steps=steps, **env_kwargs)
-    result = run_episode(env, controller, steps, progress=False, seed=seed)
-    env.close()
-    return result
+def _episode(controller, steps=100, seed=0, obs_noise=None):
+    return run_mountain_car(controller, steps, goal=0.5, obs_noise=obs_noise, progress=False,
+                            seed=seed)
 
 
 def _swings_left_first(result, below=-0.9):
-    x = np.array(result.positions)
-    first = result.first_step_at["0.4"]
+    x = np.array(result.series["positions"])
+    first = result.fields["first_step_at"]["0.4"]
     return x[: first - 1].min() <= below
 
 
@@ -139,36 +146,36 @@ def reference_run():
 
 def test_reference_agent_solves_mountain_car(reference_run):
     r = reference_run
-    assert r.first_step_at["0.4"] is not None and r.first_step_at["0.4"] <= 22
-    assert r.first_step_at["0.5"] is not None and r.first_step_at["0.5"] <= 24
+    assert r.fields["first_step_at"]["0.4"] is not None and r.fields["first_step_at"]["0.4"] <= 22
+    assert r.fields["first_step_at"]["0.5"] is not None and r.fields["first_step_at"]["0.5"] <= 24
     assert _swings_left_first(r)
-    assert max(abs(f) for f in r.forces) <= 0.04
+    assert max(abs(f) for f in r.series["forces"]) <= 0.04
 
 
 def test_spiking_agent_matches_reference(reference_run):
     r = _episode(mountain_car_agent("spiking", horizon=20, goal=0.5, seed=0))
     for key in ("0.4", "0.5"):
-        assert r.first_step_at[key] is not None
-        assert abs(r.first_step_at[key] - reference_run.first_step_at[key]) <= 3
+        assert r.fields["first_step_at"][key] is not None
+        assert abs(r.fields["first_step_at"][key] - reference_run.fields["first_step_at"][key]) <= 3
     assert _swings_left_first(r)
-    assert max(abs(f) for f in r.forces) <= 0.04
+    assert max(abs(f) for f in r.series["forces"]) <= 0.04
 
 
 def test_naive_policy_never_reaches_goal():
     r = _episode(NaiveController())
-    assert r.max_position < 0.3
+    assert r.fields["max_position"] < 0.3
 
 
 def test_force_rule_reaches_and_holds_goal():
     r = _episode(mountain_car_agent("reference", action_rule="force"))
-    assert r.first_step_at["0.5"] is not None and r.first_step_at["0.5"] <= 26
-    assert 0.45 <= r.positions[-1] <= 0.60
+    assert r.fields["first_step_at"]["0.5"] is not None and r.fields["first_step_at"]["0.5"] <= 26
+    assert 0.45 <= r.fields["final_position"] <= 0.60
 
 
 @pytest.mark.parametrize("kind", ["reference", "spiking"])
 def test_long_horizon_reaches_goal(kind):
     r = _episode(mountain_car_agent(kind, horizon=50))
-    assert r.first_step_at["0.5"] is not None and r.first_step_at["0.5"] <= 53
+    assert r.fields["first_step_at"]["0.5"] is not None and r.fields["first_step_at"]["0.5"] <= 53
 
 
 @pytest.mark.parametrize("kind", ["reference", "spiking"])
@@ -176,7 +183,7 @@ def test_noisy_observations_all_seeds_reach_goal(kind):
     agent = mountain_car_agent(kind, seed=0)
     for seed in range(10):
         r = _episode(agent, obs_noise=1e-4, seed=seed)
-        assert r.first_step_at["0.4"] is not None, f"seed {seed}"
+        assert r.fields["first_step_at"]["0.4"] is not None, f"seed {seed}"
 
 
 def test_same_seed_same_actions():
@@ -209,17 +216,24 @@ def _point_mass(s, u):
     return np.array([s[0] + v, v])
 
 
-def test_agent_drives_a_user_defined_gymnasium_task():
+def _point_mass_agent(goal=None, horizon=10, **kw):
     model = StateSpaceModel(
         _point_mass, state_dim=2, control_dim=1, transition_noise=1e-6, observation_noise=1e-6
     )
-    agent = ActiveInferenceAgent(
+    if goal is None:
+        goal = GoalSchedule(mean=[1.0, 0.0], far_variance=1e4, near_variance=1e-2, deadline=15)
+    return ActiveInferenceAgent(
         model,
-        GoalSchedule(mean=[1.0, 0.0], far_variance=1e4, near_variance=1e-2, deadline=15),
+        goal,
         initial_belief=Gaussian([0.0, 0.0], 1e-8 * np.eye(2)),
-        horizon=10,
+        horizon=horizon,
         control_prior=Gaussian([0.0], [[4.0]]),
+        **kw,
     )
+
+
+def test_agent_drives_a_user_defined_gymnasium_task():
+    agent = _point_mass_agent()
     env = _PointMass()
     obs, _ = env.reset(seed=0)
     agent.reset(obs)
@@ -227,10 +241,125 @@ def test_agent_drives_a_user_defined_gymnasium_task():
     for _ in range(40):
         action = agent.act()
         obs, *_ = env.step(action)
-        agent.observe(action, obs)
+        agent.observe(obs)
         positions.append(obs[0])
     assert np.all(np.abs(np.array(positions[-10:]) - 1.0) < 0.03)
     assert abs(obs[1]) < 0.02
+
+
+class _ThrustEnv(_PointMass):
+    """The same mass, but the env takes the thrust itself (in [-0.05, 0.05]), not ``u``."""
+
+    action_space = gym.spaces.Box(-0.05, 0.05, (1,), np.float64)
+
+    def step(self, action):
+        thrust = float(np.clip(action[0], -0.05, 0.05))
+        x, v = self.s
+        v = 0.9 * v + thrust
+        self.s = np.array([x + v, v])
+        return self.s.copy(), -abs(self.s[0] - 1.0), False, False, {}
+
+
+def _thrust_rule():
+    return ExpectedEffect(
+        lambda u: 0.05 * np.tanh(u),
+        lambda f: np.arctanh(np.clip(np.asarray(f) / 0.05, -1 + 1e-12, 1 - 1e-12)),
+        env_units=True,
+    )
+
+
+def test_expected_effect_in_env_units_matches_monte_carlo():
+    rule = _thrust_rule()
+    q_u = Gaussian([0.3], [[2.0]])
+    samples = np.random.default_rng(0).normal(0.3, np.sqrt(2.0), 400_000)
+    expected = np.mean(0.05 * np.tanh(samples))  # oracle: Monte Carlo, std error ~5e-5 * 0.05
+    decided = rule(q_u)
+    assert isinstance(decided, Action)
+    assert decided.env[0] == pytest.approx(expected, abs=1e-4 * 0.05 * 5)
+    assert 0.05 * np.tanh(decided.control[0]) == pytest.approx(decided.env[0], rel=1e-12)
+
+
+def test_act_returns_the_env_action_and_observe_uses_the_executed_control():
+    """The loop ``a = act(); obs = env.step(a); observe(obs)`` in env units reaches x = 1."""
+    agent = _point_mass_agent(action_rule=_thrust_rule())
+    result = run_episode(_ThrustEnv(), agent, 40, progress=False, seed=0)
+    thrust = np.array(result.actions)[:, 0]
+    assert np.all(np.abs(thrust) <= 0.05)  # env units: a thrust, never a raw control u
+    positions = np.array(result.observations)[:, 0]
+    assert np.all(np.abs(positions[-10:] - 1.0) < 0.03)
+    # the filter was told the control that produced the thrust: its belief tracks the state
+    assert agent.belief.mean[0] == pytest.approx(positions[-1], abs=1e-3)
+
+
+def _first_control(agent, belief, t):
+    return agent.planner.plan(belief, t)[0]
+
+
+def test_reset_with_a_belief_reuses_the_graphs():
+    agent = _point_mass_agent()
+    graphs = (agent.planner.graph, agent.filter.graph)
+    agent.reset(np.zeros(2))
+    agent.act()
+    agent.observe(np.array([0.01, 0.01]))
+    belief = Gaussian([0.4, -0.02], 1e-4 * np.eye(2))
+    agent.reset(np.zeros(2), belief=belief)
+    assert agent.t == 0 and agent.belief is belief
+    mine = agent.act()
+    fresh = _point_mass_agent()
+    fresh.initial_belief = belief
+    fresh.reset()
+    np.testing.assert_allclose(mine, fresh.act(), rtol=1e-12)
+    assert (agent.planner.graph, agent.filter.graph) == graphs
+    agent.reset(np.zeros(2))  # without a belief: the initial belief again
+    assert agent.belief is agent.initial_belief
+    with pytest.raises(Exception, match="dimension"):
+        agent.reset(np.zeros(2), belief=Gaussian([0.0], [[1.0]]))
+
+
+def test_goal_and_deadline_change_between_episodes():
+    agent = _point_mass_agent()
+    graph = agent.planner.graph
+    new_goal = GoalSchedule(mean=[-0.5, 0.0], far_variance=1e4, near_variance=1e-2, deadline=8)
+    agent.set_goal(new_goal)
+    agent.reset()
+    mine = agent.act()
+    fresh = _point_mass_agent(goal=new_goal)
+    fresh.reset()
+    np.testing.assert_allclose(mine, fresh.act(), rtol=1e-12)
+    assert mine[0] < 0  # towards the new goal
+    agent.set_goal(dataclasses.replace(new_goal, deadline=20))
+    assert agent.goal.deadline == 20 and agent.planner.graph is graph
+    with pytest.raises(Exception, match="goal mean"):
+        agent.set_goal(GoalSchedule(mean=[1.0, 0.0, 0.0]))
+
+
+def test_goal_schedule_margin_shrinks_the_horizon():
+    goal = GoalSchedule(mean=[1.0, 0.0], far_variance=1e4, near_variance=1e-2, deadline=12,
+                        margin=1)
+    # at t = 8 the horizon covers steps 9..18; tight exactly for 12 <= step <= 13
+    expected = [1e4] * 3 + [1e-2] * 2 + [1e4] * 5
+    np.testing.assert_array_equal(goal.variances(8, 10), expected)
+    with pytest.raises(Exception, match="margin"):
+        GoalSchedule(mean=[0.0], margin=-1)
+
+
+def test_shrinking_horizon_plans_like_a_graph_that_ends_at_the_deadline():
+    """Oracle: a fresh agent whose horizon ends at deadline + margin (no extra slices)."""
+    deadline, t = 12, 8
+    goal = GoalSchedule(mean=[1.0, 0.0], far_variance=1e4, near_variance=1e-2,
+                        deadline=deadline, margin=0)
+    long = _point_mass_agent(goal=goal, horizon=10)
+    short = _point_mass_agent(goal=dataclasses.replace(goal, margin=None),
+                              horizon=deadline - t)
+    belief = Gaussian([0.5, 0.05], 1e-6 * np.eye(2))
+    q_long = _first_control(long, belief, t)
+    q_short = _first_control(short, belief, t)
+    # the steps after the deadline only carry the broad goal: they barely move q(u_{t+1})
+    assert q_long.mean[0] == pytest.approx(q_short.mean[0], rel=2e-2)
+    tight = _point_mass_agent(goal=dataclasses.replace(goal, margin=None), horizon=10)
+    assert abs(_first_control(tight, belief, t).mean[0] - q_short.mean[0]) > 10 * abs(
+        q_long.mean[0] - q_short.mean[0]
+    )
 
 
 def test_state_filter_returns_an_unchanged_posterior():

@@ -13,28 +13,40 @@ import numpy as np
 import pytest
 
 from rxspike import __version__
+from rxspike.agent import EpisodeHook, EpisodeResult, run_episode
 from rxspike.cli import main
 from rxspike.mountain_car import ENV_ID, register_envs
 from rxspike.mountain_car.experiment import (
-    EpisodeResult,
+    MountainCarRecord,
     NaiveController,
-    _ProgressBar,
     make_controller,
-    run_episode,
+    summary,
 )
 
-KEYS = {
+GENERIC_KEYS = {
     "controller",
     "horizon",
+    "steps",
+    "initial_observation",
+    "actions",
+    "observations",
+    "rewards",
+    "total_reward",
+    "terminated",
+    "truncated",
+    "wall_s",
+}
+KEYS = GENERIC_KEYS | {
     "goal",
     "positions",
     "velocities",
     "forces",
-    "actions",
     "first_step_at",
     "min_position",
     "max_position",
-    "wall_s",
+    "final_position",
+    "arrival_step",
+    "steps_near_goal",
 }
 
 
@@ -64,7 +76,10 @@ def check_record(record: dict, steps: int) -> None:
     np.testing.assert_allclose(record["positions"], xs, rtol=0, atol=1e-12)
     np.testing.assert_allclose(record["velocities"], vs, rtol=0, atol=1e-12)
     np.testing.assert_allclose(record["forces"], 0.04 * np.tanh(100.0))
-    assert record["actions"] == [100.0] * steps
+    assert record["actions"] == [[100.0]] * steps
+    assert record["steps"] == steps and record["truncated"] and not record["terminated"]
+    assert record["final_position"] == record["positions"][-1]
+    np.testing.assert_allclose(record["rewards"], -((xs - 0.5) ** 2), rtol=1e-12)
     assert record["first_step_at"] == {"0.4": None, "0.5": None}
     assert record["min_position"] == min(record["positions"])
     assert record["max_position"] == max(record["positions"])
@@ -90,6 +105,7 @@ def test_help_and_version(capsys: pytest.CaptureFixture[str]) -> None:
         "--obs-noise",
         "--action-rule",
         "--json",
+        "--json-out",
         "--plot",
     ):
         assert option in out
@@ -106,11 +122,31 @@ def test_no_command_prints_help_and_fails(capsys: pytest.CaptureFixture[str]) ->
 
 def test_mountain_car_naive_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "out.json"
-    assert main(["mountain-car", "--controller", "naive", "--steps", "30", "--json", str(out)]) == 0
+    args = ["mountain-car", "--controller", "naive", "--steps", "30"]
+    assert main([*args, "--json-out", str(out)]) == 0
     check_record(json.loads(out.read_text()), 30)
-    summary = capsys.readouterr().out
-    assert "naive" in summary and "never" in summary
-    assert f"{max(physics_rollout(100.0, 30)[0]):.3f}" in summary
+    text = capsys.readouterr().out
+    assert "naive" in text and "never" in text
+    xs = physics_rollout(100.0, 30)[0]
+    assert f"{xs.max():.3f}" in text and f"final x {xs[-1]:.3f}" in text
+    assert main([*args, "--json"]) == 0  # stdout: the JSON only; the summary goes to stderr
+    captured = capsys.readouterr()
+    check_record(json.loads(captured.out), 30)
+    assert "final x" in captured.err
+
+
+def test_summary_counts_steps_near_the_goal_after_arrival() -> None:
+    result = EpisodeResult(controller="test")
+    hook = MountainCarRecord(goal=0.5)
+    hook.begin(result, np.zeros(2), {})
+    xs = [-0.5, 0.3, 0.46, 0.56, 0.52, 0.60, 0.49]  # arrives at step 3; near at 3, 5, 7
+    for x in xs:
+        result.actions.append([0.0])
+        hook.step(result, np.zeros(1), np.zeros(2), 0.0, {"state": [x, 0.0], "engine_force": 0})
+    hook.end(result)
+    assert result.fields["arrival_step"] == 3 and result.fields["steps_near_goal"] == 3
+    assert result.fields["final_position"] == 0.49
+    assert "3 of the 5 steps from arrival (step 3)" in summary(result)
 
 
 def test_mountain_car_subprocess(tmp_path: Path) -> None:
@@ -128,7 +164,7 @@ def test_mountain_car_subprocess(tmp_path: Path) -> None:
             "--seed",
             "1",
             "--obs-noise",
-            "--json",
+            "--json-out",
             str(out),
         ],
         capture_output=True,
@@ -169,10 +205,22 @@ def test_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exc:
         main(["mountain-car", "--controller", "magic"])
     assert exc.value.code == 2
-    assert main(["mountain-car", "--controller", "naive", "--steps", "-1"]) == 2
-    assert "--steps" in capsys.readouterr().err
-    assert main(["mountain-car", "--controller", "naive", "--obs-noise", "-1"]) == 2
-    assert "obs_noise" in capsys.readouterr().err
+    for args, flag in (
+        (["--steps", "-1"], "--steps"),
+        (["--steps", "0"], "--steps"),
+        (["--obs-noise", "-1"], "--obs-noise"),
+        (["--json-out", "/nonexistent/dir/out.json"], "--json-out"),
+        (["--plot", "/nonexistent/dir/out.png"], "--plot"),
+    ):
+        with pytest.raises(SystemExit) as exc:
+            main(["mountain-car", "--controller", "naive", *args])
+        assert exc.value.code == 2
+        assert f"argument {flag}" in capsys.readouterr().err
+    for flag, value in (("--horizon", "5"), ("--action-rule", "force")):
+        assert main(["mountain-car", "--controller", "naive", flag, value]) == 2
+        assert f"{flag} applies to the spiking and reference controllers" in (
+            capsys.readouterr().err
+        )
     with pytest.raises(ValueError, match="horizon"):
         make_controller("naive", horizon=0)
     with pytest.raises(ValueError, match="action_rule"):
@@ -198,19 +246,46 @@ class _Recorder:
         self.calls.append(("act",))
         return self.controls[sum(c[0] == "act" for c in self.calls) - 1]
 
-    def observe(self, action: float, observation: np.ndarray) -> None:
-        self.calls.append(("observe", action, observation.copy()))
+    def observe(self, observation: np.ndarray) -> None:
+        self.calls.append(("observe", observation.copy()))
 
 
-def test_run_episode_protocol_order_and_first_steps() -> None:
+class _Counter(EpisodeHook):
+    """An application hook: one per-step series and one summary field."""
+
+    def __init__(self) -> None:
+        self.calls: list[str] = []
+
+    def begin(self, result, observation, info) -> None:
+        self.calls.append("begin")
+
+    def step(self, result, action, observation, reward, info) -> None:
+        self.calls.append("step")
+        result.record("double_u", 2 * float(action[0]))
+
+    def end(self, result) -> None:
+        self.calls.append("end")
+        result.fields["counted"] = self.calls.count("step")
+
+
+def test_run_episode_protocol_order_hooks_and_first_steps() -> None:
     register_envs()
     controls = [-100.0] * 10 + [100.0] * 30  # swing left, then full throttle right
-    rec = _Recorder(controls)
-    result = run_episode(gym.make(ENV_ID, max_episode_steps=40), rec, 40, progress=False)
+    rec, counter = _Recorder(controls), _Counter()
+    result = run_episode(
+        gym.make(ENV_ID, max_episode_steps=40),
+        rec,
+        40,
+        hooks=(MountainCarRecord(0.5), counter),
+        progress=False,
+    )
     kinds = [c[0] for c in rec.calls]
     assert kinds == ["reset"] + ["act", "observe"] * 40
     np.testing.assert_array_equal(rec.calls[0][1], [-0.5, 0.0])
-    assert [c[1] for c in rec.calls if c[0] == "observe"] == controls
+    assert result.actions == [[u] for u in controls]
+    assert counter.calls == ["begin"] + ["step"] * 40 + ["end"]
+    assert result.series["double_u"] == [2 * u for u in controls]
+    assert result.fields["counted"] == 40
     # oracle: replay the controls through the written-out physics
     x, v, xs = -0.5, 0.0, []
     for u in controls:
@@ -222,47 +297,59 @@ def test_run_episode_protocol_order_and_first_steps() -> None:
         v = v + fg - 0.1 * v + 0.04 * np.tanh(u)
         x = x + v
         xs.append(x)
-    np.testing.assert_allclose(result.positions, xs, atol=1e-12)
-    np.testing.assert_allclose(rec.calls[-1][2], [xs[-1], v], atol=1e-12)
+    np.testing.assert_allclose(result.series["positions"], xs, atol=1e-12)
+    np.testing.assert_allclose(rec.calls[-1][1], [xs[-1], v], atol=1e-12)
+    np.testing.assert_allclose(result.observations[-1], [xs[-1], v], atol=1e-12)
     xs = np.array(xs)
     for threshold in ("0.4", "0.5"):
         hits = np.flatnonzero(xs >= float(threshold))
         expected = int(hits[0]) + 1 if hits.size else None
-        assert result.first_step_at[threshold] == expected
-    assert result.first_step_at["0.4"] is not None  # this open-loop swing does reach 0.4
+        assert result.fields["first_step_at"][threshold] == expected
+    assert result.fields["first_step_at"]["0.4"] is not None  # this open-loop swing reaches 0.4
     assert result.horizon == 7 and result.controller == "recorder"
-    assert set(json.loads(result.to_json())) == KEYS
+    assert set(json.loads(result.to_json())) == KEYS | {"double_u", "counted"}
 
 
 def test_run_episode_stops_at_truncation() -> None:
     register_envs()
     result = run_episode(gym.make(ENV_ID, max_episode_steps=12), NaiveController(), 50)
-    assert result.steps == 12
+    assert result.steps == 12 and result.truncated
 
 
-def test_empty_episode_record() -> None:
-    record = EpisodeResult(controller="naive", horizon=None, goal=0.5).to_dict()
-    assert set(record) == KEYS
-    assert record["min_position"] is None and record["first_step_at"] == {"0.4": None, "0.5": None}
+def test_run_episode_drives_any_gymnasium_env() -> None:
+    """A gymnasium env rxspike knows nothing about, with a discrete action space."""
+    env = gym.make("CartPole-v1")
+    result = run_episode(env, _Recorder([1, 0] * 300), 300, progress=False, seed=3)
+    assert 1 <= result.steps < 300 and result.terminated  # alternating pushes: it falls
+    assert result.total_reward == result.steps  # CartPole: reward 1 per step
+    assert set(result.to_dict()) == GENERIC_KEYS
 
 
-def test_progress_bar_only_on_a_tty() -> None:
-    class FakeTTY(io.StringIO):
-        def isatty(self) -> bool:
-            return True
+def test_run_episode_names_a_bad_action() -> None:
+    register_envs()
+    env = gym.make(ENV_ID)
+    with pytest.raises(ValueError, match="step 2"):
+        run_episode(env, _Recorder([0.0, float("nan")]), 5)
+    with pytest.raises(ValueError, match="shape"):
+        run_episode(env, _Recorder([[0.0, 1.0]]), 5)
 
-    for stream, drawn in ((FakeTTY(), True), (io.StringIO(), False)):
-        bar = _ProgressBar(4, None, stream)
-        for k in range(1, 5):
-            bar.update(k, 0.1 * k)
-        bar.close()
-        text = stream.getvalue()
-        assert ("4/4" in text) is drawn
-        assert (text == "") is not drawn
-    forced = io.StringIO()
-    bar = _ProgressBar(2, True, forced)
-    bar.update(2, 0.0)
-    assert "[" + "#" * 30 + "] 2/2" in forced.getvalue()
+
+def test_extra_entries_may_not_shadow_generic_keys() -> None:
+    result = EpisodeResult(controller="x")
+    result.fields["steps"] = 3
+    with pytest.raises(ValueError, match="steps"):
+        result.to_dict()
+
+
+def test_progress_bar_draws_with_rich(monkeypatch: pytest.MonkeyPatch) -> None:
+    stream = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", stream)
+    register_envs()
+    run_episode(gym.make(ENV_ID), NaiveController(), 4, progress=True)
+    assert "4/4" in stream.getvalue()
+    stream.truncate(0)
+    run_episode(gym.make(ENV_ID), NaiveController(), 4)  # not a terminal: no bar
+    assert stream.getvalue() == ""
 
 
 @pytest.mark.parametrize(

@@ -32,7 +32,7 @@ from rxspike.tracing import Tracer, read_trace, summarize
 
 ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
 
-# Synthetic activity recorded at every step (the spiking agent does not exist yet): neuron i
+# Synthetic activity recorded at every step (known spikes for the raster checks): neuron i
 # of "ens_x" spikes once at t = 0.01 i (i = 0..9) and edge "x_k" gets k messages at step k.
 HOOK = """
 import numpy as np
@@ -155,7 +155,7 @@ def test_non_terminal_prints_one_line_per_step_and_writes_trace(tmp_path: Path) 
     for k, (line, x) in enumerate(zip(lines, expected, strict=True), start=1):
         assert line.startswith(f"step {k}/3 ")
         assert float(re.search(r"x=(\S+)", line).group(1)) == pytest.approx(x, abs=1e-4)
-    np.testing.assert_allclose(result.positions, expected, rtol=1e-12)
+    np.testing.assert_allclose(result.series["positions"], expected, rtol=1e-12)
     summary = summarize(path)
     assert summary.messages_per_edge == {"x_1": 1, "x_2": 2, "x_3": 3}
     assert summary.spikes_per_population == {"ens_x": 30}

@@ -10,7 +10,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from rxspike.mountain_car import ENV_ID, MountainCarParkingEnv, register_envs
-from rxspike.mountain_car.experiment import NaiveController, run_episode
+from rxspike.mountain_car.experiment import NaiveController, run_mountain_car
 from rxspike.mountain_car.physics import transition
 from rxspike.mountain_car.render import CAR_COLOR, PLAN_COLOR, render_frame
 
@@ -93,16 +93,16 @@ def test_start_state_and_scalar_action() -> None:
 
 def test_naive_policy_fails_like_the_physics() -> None:
     expected = rollout(100.0, 100)
-    result = run_episode(gym.make(ENV_ID), NaiveController(), 100, progress=False, seed=0)
-    x = np.array(result.positions)
+    result = run_mountain_car(NaiveController(), 100, progress=False, seed=0)
+    x = np.array(result.series["positions"])
     assert len(x) == 100
     np.testing.assert_allclose(x, expected, rtol=0, atol=1e-12)
     assert x.max() < 0.3
-    assert result.max_position == pytest.approx(expected.max(), abs=1e-12)
+    assert result.fields["max_position"] == pytest.approx(expected.max(), abs=1e-12)
     assert int(np.argmax(x)) + 1 == int(np.argmax(expected)) + 1 == 13
-    assert result.max_position == pytest.approx(0.231, abs=5e-4)
-    assert result.first_step_at == {"0.4": None, "0.5": None}
-    np.testing.assert_allclose(result.forces, 0.04 * np.tanh(100.0))
+    assert result.fields["max_position"] == pytest.approx(0.231, abs=5e-4)
+    assert result.fields["first_step_at"] == {"0.4": None, "0.5": None}
+    np.testing.assert_allclose(result.series["forces"], 0.04 * np.tanh(100.0))
     assert abs(x[-1] - (-0.10)) < 0.01  # settles near -0.10 (feasibility study)
 
 

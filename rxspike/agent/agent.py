@@ -1,18 +1,24 @@
 """The receding-horizon active-inference agent of the paper's Algorithm 1.
 
-Each step: execute the action, observe, update ``p(s_t | y_1:t)`` by message passing in the
-one-slice state model (:class:`~rxspike.agent.state_filter.StateFilter`), plan
-``p(u_{t+1:t+T} | y_1:t)`` by message passing in the extended model
-(:class:`~rxspike.agent.planner.PlanningGraph`), slide. Both graphs are built once.
+Each step: plan ``p(u_{t+1:t+T} | y_1:t)`` by message passing in the extended model
+(:class:`~rxspike.agent.planner.PlanningGraph`) and act; observe, and update ``p(s_t | y_1:t)``
+by message passing in the one-slice state model
+(:class:`~rxspike.agent.state_filter.StateFilter`) with the control the agent executed; slide.
+Both graphs are built once, and serve every episode::
+
+    obs, info = env.reset(seed=0)
+    agent.reset(obs)                      # or agent.reset(obs, belief=...) for a new p(s_0)
+    for t in range(steps):
+        action = agent.act()              # the env's action; the agent keeps its control u
+        obs, reward, terminated, truncated, info = env.step(action)
+        agent.observe(obs)
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 
-from rxspike.agent.actions import ActionRule, posterior_mean
+from rxspike.agent.actions import Action, ActionRule, posterior_mean
 from rxspike.agent.model import GoalSchedule, StateSpaceModel
 from rxspike.agent.planner import PlanningGraph
 from rxspike.agent.state_filter import StateFilter
@@ -28,8 +34,8 @@ class ActiveInferenceAgent:
     """Plans by message passing on the paper's extended generative model.
 
     Every modelling choice is a parameter, with the paper's values as defaults where it
-    gives them (the paper's Mountain Car configuration is
-    :func:`rxspike.mountain_car.mountain_car_agent`).
+    gives them. The agent is a :class:`~rxspike.agent.runner.Controller`: ``act()`` returns the
+    environment's action and ``observe(observation)`` takes what followed it.
 
     Args:
         model: The generative model (transition, noises, observation).
@@ -39,7 +45,9 @@ class ActiveInferenceAgent:
         horizon: Planning horizon ``T``.
         control_prior: ``p(u_k)``; default ``N(0, 1e12 I)`` (the paper).
         method: Approximation of the nonlinear nodes; default ``Unscented(alpha=1)``.
-        action_rule: ``q(u_{t+1}) -> action``; default the posterior mean (the paper).
+        action_rule: ``q(u_{t+1}) -> Action`` (env action and model control, see
+            :mod:`rxspike.agent.actions`); default the posterior mean, for an env that takes
+            the model's control itself (the paper).
         name: Recorded in results.
     """
 
@@ -66,22 +74,56 @@ class ActiveInferenceAgent:
             )
         self.name = name
         self.model = model
-        self.goal = goal
         self.horizon = int(horizon)
         self.initial_belief = initial_belief
-        self.action_rule: Callable[[Gaussian], np.ndarray] = action_rule
+        self.action_rule: ActionRule = action_rule
         self.method = method
         self.planner = PlanningGraph(model, goal, self.horizon, control_prior, method)
         self.filter = StateFilter(model, method)
         self.t = 0
         self.belief: Gaussian | None = initial_belief
         self.controls: list[Gaussian] = []
+        self.control: np.ndarray | None = None
         self.tracer: object | None = None
 
-    def reset(self, observation: np.ndarray | None = None) -> None:
-        """Start an episode at ``t = 0`` from ``initial_belief`` (or from ``observation``)."""
+    @property
+    def goal(self) -> GoalSchedule:
+        """The goal schedule the agent plans towards (see :meth:`set_goal`)."""
+        return self.planner.goal
+
+    def set_goal(self, goal: GoalSchedule) -> None:
+        """Plan towards ``goal`` (a new target, deadline, margin or variances) from the next
+        :meth:`act` on; the graphs are not rebuilt. Typically called between episodes, e.g.
+        ``agent.set_goal(dataclasses.replace(agent.goal, deadline=30))``.
+
+        Raises:
+            GraphError: the goal's mean does not have the observations' dimension.
+        """
+        self.planner.set_goal(goal)
+
+    def reset(
+        self, observation: np.ndarray | None = None, belief: Gaussian | None = None
+    ) -> None:
+        """Start an episode at ``t = 0``; the graphs are reused.
+
+        The initial belief ``p(s_0)`` is ``belief`` if given (for this episode only), else
+        ``initial_belief``, else ``N(observation, R)`` (which needs the identity observation
+        model).
+
+        Raises:
+            GraphError: ``belief`` has the wrong dimension, or there is no belief to start from.
+        """
         self.t = 0
         self.controls = []
+        self.control = None
+        if belief is not None:
+            if belief.dim != self.model.state_dim:
+                raise GraphError(
+                    f"ActiveInferenceAgent.reset: belief has dimension {belief.dim}, states "
+                    f"have dimension {self.model.state_dim}"
+                )
+            self.belief = belief
+            return
         if self.initial_belief is not None:
             self.belief = self.initial_belief
             return
@@ -105,17 +147,46 @@ class ActiveInferenceAgent:
         return self.controls
 
     def act(self) -> np.ndarray:
-        """Plan and return the action for the next step, shape ``(du,)``."""
-        action = np.atleast_1d(np.asarray(self.action_rule(self.plan()[0]), dtype=float))
-        if action.shape != (self.model.control_dim,) or not np.isfinite(action).all():
-            raise GraphError(f"ActiveInferenceAgent: action rule returned {action!r}")
+        """Plan and return the environment's action for the next step.
+
+        The model's control it amounts to is kept in :attr:`control`, for :meth:`observe`.
+
+        Raises:
+            GraphError: the action rule returned a control of the wrong shape, or a
+                non-finite action or control.
+        """
+        decided = self.action_rule(self.plan()[0])
+        if not isinstance(decided, Action):
+            decided = Action(env=decided, control=decided)
+        control = np.atleast_1d(np.asarray(decided.control, dtype=float))
+        action = np.asarray(decided.env, dtype=float)
+        if (
+            control.shape != (self.model.control_dim,)
+            or not np.isfinite(control).all()
+            or not np.isfinite(action).all()
+        ):
+            raise GraphError(f"ActiveInferenceAgent: action rule returned {decided!r}")
+        self.control = control
         return action
 
-    def observe(self, action: np.ndarray | float, observation: np.ndarray | None) -> None:
-        """Update the belief with the executed ``action`` and the new ``observation``; slide."""
+    def observe(self, observation: np.ndarray | None, control: np.ndarray | None = None) -> None:
+        """Update the belief with the new ``observation`` (None: missing, predict only); slide.
+
+        Args:
+            observation: What followed the last action, shape ``(dy,)``.
+            control: The model's control that was executed; default the one of the last
+                :meth:`act` (pass it when something else was executed).
+
+        Raises:
+            GraphError: no :meth:`reset` yet, or no control (no :meth:`act` and none given).
+        """
         if self.belief is None:
             raise GraphError("ActiveInferenceAgent: call reset() before observe()")
-        self.belief = self.filter.update(self.belief, np.atleast_1d(action), observation)
+        executed = self.control if control is None else np.atleast_1d(control)
+        if executed is None:
+            raise GraphError("ActiveInferenceAgent.observe: no control: call act() first")
+        self.belief = self.filter.update(self.belief, executed, observation)
+        self.control = None
         self.t += 1
 
     def set_tracer(self, tracer: object | None) -> None:

@@ -92,17 +92,25 @@ class GoalSchedule:
     default: ``None`` means the horizon length) this is the paper's schedule: tight for
     ``T - t <= k <= T``. The deadline is absolute: after it every future step is tight.
 
+    A shrinking horizon (``margin`` set): steps after ``deadline + margin`` are not planned
+    for: their goal prior is the broad ``far_variance`` again, so the graph keeps its ``T``
+    slices (nothing is rebuilt) while only the steps up to ``deadline + margin`` carry the
+    goal. Near the deadline the effective horizon is ``deadline + margin - t`` steps.
+
     Args:
-        mean: Preferred observation ``y*`` (``(dy,)``), e.g. ``(0.5, 0)`` for the Mountain Car.
+        mean: Preferred observation ``y*`` (``(dy,)``), e.g. ``(x, 0)``: be at x, at rest.
         far_variance: Variance before the deadline (broad: exploration allowed), default 1e8.
         near_variance: Variance from the deadline on (sharp), default 1e-8.
         deadline: Absolute step from which the goal is tight; ``None``: the horizon length.
+        margin: ``None`` (default): every step from the deadline on is tight (the paper).
+            An integer ``>= 0``: plan only up to step ``deadline + margin`` (see above).
     """
 
     mean: np.ndarray
     far_variance: float = 1e8
     near_variance: float = 1e-8
     deadline: int | None = None
+    margin: int | None = None
     _messages: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -114,12 +122,19 @@ class GoalSchedule:
             if not (np.isfinite(value) and value > 0):
                 raise GraphError(f"GoalSchedule.{what} must be finite and > 0, got {value!r}")
         object.__setattr__(self, "mean", mean)
+        for what in ("deadline", "margin"):
+            value = getattr(self, what)
+            if value is not None and (int(value) != value or value < 0):
+                raise GraphError(f"GoalSchedule.{what} must be an integer >= 0, got {value!r}")
 
     def variances(self, t: int, horizon: int) -> np.ndarray:
         """Goal variance of each horizon step ``k = 1..horizon`` at planning time ``t``."""
         deadline = horizon if self.deadline is None else self.deadline
-        k = np.arange(1, horizon + 1)
-        return np.where(t + k >= deadline, self.near_variance, self.far_variance)
+        step = t + np.arange(1, horizon + 1)
+        tight = step >= deadline
+        if self.margin is not None:
+            tight &= step <= deadline + self.margin
+        return np.where(tight, self.near_variance, self.far_variance)
 
     def message(self, variance: float) -> Gaussian:
         """The goal message ``N(mean, variance I)`` (cached: the same object for the same

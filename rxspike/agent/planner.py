@@ -49,18 +49,13 @@ class PlanningGraph:
     ) -> None:
         if int(horizon) < 1:
             raise GraphError(f"PlanningGraph: horizon must be >= 1, got {horizon!r}")
-        if goal.mean.size != model.observation_dim:
-            raise GraphError(
-                f"PlanningGraph: goal mean has {goal.mean.size} entries, observations have "
-                f"dimension {model.observation_dim}"
-            )
         if control_prior.dim != model.control_dim:
             raise GraphError(
                 f"PlanningGraph: control prior has dimension {control_prior.dim}, controls "
                 f"have dimension {model.control_dim}"
             )
         self.model = model
-        self.goal = goal
+        self.set_goal(goal)
         self.horizon = int(horizon)
         self.graph = FactorGraph()
         g = self.graph
@@ -90,6 +85,15 @@ class PlanningGraph:
             stream.subscribe(self._setter(self.latest_controls, k), self._failed)
         for k, stream in enumerate(self._states):
             stream.subscribe(self._setter(self.latest_states, k), self._failed)
+
+    def set_goal(self, goal: GoalSchedule) -> None:
+        """Plan towards ``goal`` from the next :meth:`plan` on (the graph is unchanged)."""
+        if goal.mean.size != self.model.observation_dim:
+            raise GraphError(
+                f"PlanningGraph: goal mean has {goal.mean.size} entries, observations have "
+                f"dimension {self.model.observation_dim}"
+            )
+        self.goal = goal
 
     @staticmethod
     def _setter(target: list[Gaussian | None], k: int) -> Callable[[Gaussian], None]:

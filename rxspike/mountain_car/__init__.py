@@ -3,8 +3,8 @@
 Everything specific to the Mountain Car lives here: the physics (:mod:`.physics`), the gymnasium
 environment and its rendering (:mod:`.env`, :mod:`.render`; importing this package registers
 ``rxspike/MountainCarParking-v0``), the spiking transition spec (:mod:`.spiking`), the agent
-factory (:mod:`.agent`), the episode wiring (:mod:`.experiment`) and the live demo's scene
-(:mod:`.demo`).
+factory (:mod:`.agent`), the episode's controllers, record and figure on the generic runner
+(:mod:`.experiment`) and the live demo's scene and subcommands (:mod:`.demo`).
 """
 
 from __future__ import annotations
@@ -12,7 +12,6 @@ from __future__ import annotations
 from rxspike.mountain_car.agent import (
     TRANSITIONS,
     engine_force_rule,
-    make_controller,
     mountain_car_agent,
     mountain_car_model,
 )
@@ -23,6 +22,7 @@ from rxspike.mountain_car.env import (
     MountainCarParkingEnv,
     register_envs,
 )
+from rxspike.mountain_car.experiment import make_controller, run_mountain_car
 from rxspike.mountain_car.render import render_frame
 from rxspike.mountain_car.spiking import build_mountain_car, mountain_car_spec
 
@@ -40,4 +40,5 @@ __all__ = [
     "mountain_car_spec",
     "register_envs",
     "render_frame",
+    "run_mountain_car",
 ]

@@ -16,7 +16,6 @@ from rxspike.mountain_car.physics import ENGINE_FORCE_LIMIT, engine_force, trans
 __all__ = [
     "TRANSITIONS",
     "engine_force_rule",
-    "make_controller",
     "mountain_car_agent",
     "mountain_car_model",
 ]
@@ -120,20 +119,3 @@ def mountain_car_agent(
         name=transition_kind,
     )
 
-
-def make_controller(
-    name: str,
-    *,
-    horizon: int = 20,
-    goal: float = 0.5,
-    action_rule: str = "mean",
-    seed: int | None = None,
-) -> ActiveInferenceAgent:
-    """The factory used by the CLI (:func:`rxspike.mountain_car.experiment.make_controller`)."""
-    return mountain_car_agent(
-        name,
-        horizon=horizon,
-        goal=goal,
-        action_rule=action_rule,
-        seed=0 if seed is None else seed,
-    )

@@ -1,7 +1,7 @@
 """Live terminal view of a Mountain Car run: hill, car, plan, force, messages and spikes.
 
 :func:`render_text` draws one frame as plain text from plain data (:class:`DemoFrame`);
-:func:`run_demo` drives a controller through :func:`rxspike.mountain_car.experiment.run_episode`,
+:func:`run_demo` drives a controller through :func:`rxspike.agent.run_episode`,
 records messages and spikes with a :class:`~rxspike.tracing.Tracer` (optionally to a trace file) and
 redraws the frame after every step with ANSI escape codes when the stream is a terminal, or prints
 one progress line per step when it is not.
@@ -35,12 +35,13 @@ from typing import IO, TYPE_CHECKING, Any
 import numpy as np
 
 from rxspike._args import non_negative_int
+from rxspike.agent.runner import EpisodeHook
 from rxspike.errors import CommandError
 from rxspike.tracing import MessageEvent, SpikeBatch, Tracer, open_sink
 from rxspike.tracing.tracer import SPIKE_POLICIES
 
 if TYPE_CHECKING:
-    from rxspike.mountain_car.experiment import Controller, EpisodeResult
+    from rxspike.agent.runner import Controller, EpisodeResult
 
 __all__ = [
     "CAR",
@@ -292,30 +293,19 @@ class LiveSink:
         }
 
 
-class _Watched:
-    """Controller wrapper: numbers the steps for the tracer and reports each executed step."""
+class _Report(EpisodeHook):
+    """Runner hook of the demo: stamps the tracer with the step and reports each step."""
 
-    def __init__(self, inner: Controller, tracer: Tracer,
-                 report: Callable[[int, float, np.ndarray], None]) -> None:
-        self.inner = inner
-        self.name = inner.name
-        self.horizon = inner.horizon
+    def __init__(self, tracer: Tracer, report: Callable[[int, np.ndarray, np.ndarray], None]):
         self._tracer = tracer
         self._report = report
-        self._step = 0
 
-    def reset(self, observation: np.ndarray) -> None:
+    def begin(self, result, observation, info) -> None:
         self._tracer.step = 0
-        self.inner.reset(observation)
 
-    def act(self) -> float:
-        self._step += 1
-        self._tracer.step = self._step
-        return self.inner.act()
-
-    def observe(self, action: float, observation: np.ndarray) -> None:
-        self.inner.observe(action, observation)
-        self._report(self._step, action, np.asarray(observation, dtype=float))
+    def step(self, result, action, observation, reward, info) -> None:
+        self._tracer.step = result.steps
+        self._report(result.steps, np.asarray(action, dtype=float), np.asarray(observation))
 
 
 def _is_tty(stream: IO[str]) -> bool:
@@ -374,12 +364,10 @@ def run_demo(
         top: Number of edges in the message-count table.
 
     Returns:
-        The :class:`~rxspike.mountain_car.experiment.EpisodeResult` of the episode.
+        The :class:`~rxspike.agent.EpisodeResult` of the episode (with the Mountain Car's
+        series and fields, see :class:`~rxspike.mountain_car.experiment.MountainCarRecord`).
     """
-    import gymnasium as gym
-
-    from rxspike.mountain_car import ENV_ID, register_envs
-    from rxspike.mountain_car.experiment import make_controller, run_episode
+    from rxspike.mountain_car.experiment import make_controller, run_mountain_car
     from rxspike.mountain_car.physics import engine_force
 
     if int(steps) != steps or steps < 0:
@@ -398,13 +386,13 @@ def run_demo(
 
     with Tracer(*sinks) as tracer:
 
-        def report(step: int, action: float, observation: np.ndarray) -> None:
+        def report(step: int, action: np.ndarray, observation: np.ndarray) -> None:
             if on_step is not None:
                 on_step(step, tracer)
             frame = DemoFrame(
                 step=step, steps=int(steps), controller=str(inner.name),
                 position=float(observation[0]), velocity=float(observation[1]),
-                action=float(action), force=float(engine_force(action)), goal=goal,
+                action=float(action[0]), force=float(engine_force(action[0])), goal=goal,
                 plan=planned() if callable(planned) else None,
                 message_counts=dict(view.counts), spikes=view.latest(),
                 evaluation=view.evaluation,
@@ -422,15 +410,12 @@ def run_demo(
 
         if callable(getattr(inner, "set_tracer", None)):
             tracer.attach(inner)
-        register_envs()
-        env = gym.make(ENV_ID, goal=goal, max_episode_steps=max(int(steps), 1))
         if live:
             out.write(_HIDE_CURSOR + _CLEAR_SCREEN)
         try:
-            return run_episode(env, _Watched(inner, tracer, report), int(steps),
-                               progress=False, seed=seed)
+            return run_mountain_car(inner, int(steps), goal=goal, seed=seed, progress=False,
+                                    hooks=(_Report(tracer, report),))
         finally:
-            env.close()
             if live:
                 out.write("\n" + _SHOW_CURSOR)
                 out.flush()

@@ -1,40 +1,33 @@
-"""Episode runner for Mountain Car controllers, the controller protocol and the result record.
+"""The Mountain Car episode: its controllers, its record and its figure, on the generic runner.
 
-The loop follows the paper's Algorithm 1 (and RxInfer's act-execute-observe-infer-slide)::
-
-    y_0 = env.reset();  controller.reset(y_0)
-    for t = 1..steps:
-        u_t = controller.act()              # act
-        y_t = env.step(u_t)                 # execute, observe
-        controller.observe(u_t, y_t)        # infer the state, replan, slide the horizon
-
-Step ``k`` of the result is the state after the ``k``-th action (counted from 1).
+:func:`rxspike.agent.run_episode` drives any gymnasium env; this module adds what is specific to
+the car: the controllers by name (:func:`make_controller`), the record's position, velocity and
+engine-force series and its summary fields (:class:`MountainCarRecord`, a hook of the runner),
+the summary text (:func:`summary`) and the two-panel figure (:func:`plot_episode`).
 """
 
 from __future__ import annotations
 
-import json
-import sys
-import time
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, Protocol, runtime_checkable
 
-import gymnasium as gym
 import numpy as np
 
+from rxspike.agent.agent import ActiveInferenceAgent
+from rxspike.agent.runner import Controller, EpisodeHook, EpisodeResult, run_episode
+from rxspike.mountain_car.agent import mountain_car_agent
 from rxspike.mountain_car.physics import ENGINE_FORCE_LIMIT
 
 __all__ = [
     "ACTION_RULES",
     "CONTROLLERS",
     "FIRST_STEP_THRESHOLDS",
-    "Controller",
-    "EpisodeResult",
+    "NEAR_GOAL",
+    "MountainCarRecord",
     "NaiveController",
     "make_controller",
     "plot_episode",
-    "run_episode",
+    "run_mountain_car",
+    "summary",
 ]
 
 CONTROLLERS = ("spiking", "reference", "naive")
@@ -44,29 +37,10 @@ ACTION_RULES = ("mean", "force")
 """How an active-inference agent turns its control posterior into an action (see rxspike.agent)."""
 
 FIRST_STEP_THRESHOLDS = (0.4, 0.5)
-"""Positions for which :class:`EpisodeResult` records the first step reaching them."""
+"""Positions for which :class:`MountainCarRecord` records the first step reaching them."""
 
-
-@runtime_checkable
-class Controller(Protocol):
-    """What :func:`run_episode` drives.
-
-    Attributes:
-        name: short name recorded in the result (e.g. ``"naive"``).
-        horizon: planning horizon T in steps, or None for a controller that does not plan.
-    """
-
-    name: str
-    horizon: int | None
-
-    def reset(self, observation: np.ndarray) -> None:
-        """Start an episode from the first observation ``y_0`` (shape ``(2,)``: x, v)."""
-
-    def act(self) -> float:
-        """The control ``u_t`` to execute now (any finite real; the engine applies tanh)."""
-
-    def observe(self, action: float, observation: np.ndarray) -> None:
-        """Take in the executed ``u_t`` and the resulting ``y_t``; infer, replan and slide."""
+NEAR_GOAL = 0.05
+"""Half-width of the band around the goal that counts as parked."""
 
 
 class NaiveController:
@@ -83,25 +57,27 @@ class NaiveController:
     def reset(self, observation: np.ndarray) -> None:
         """Nothing to remember."""
 
-    def act(self) -> float:
-        """Always the same control."""
-        return self.control
+    def act(self) -> np.ndarray:
+        """Always the same control, shape ``(1,)``."""
+        return np.array([self.control])
 
-    def observe(self, action: float, observation: np.ndarray) -> None:
+    def observe(self, observation: np.ndarray) -> None:
         """Nothing to infer."""
 
 
 def make_controller(
     name: str,
+    *,
     horizon: int = 20,
     goal: float = 0.5,
     action_rule: str = "mean",
     seed: int | None = None,
-) -> Controller:
+) -> NaiveController | ActiveInferenceAgent:
     """Build a controller by name (one of :data:`CONTROLLERS`).
 
     ``"naive"`` ignores the other arguments; ``"spiking"`` and ``"reference"`` are the
-    active-inference agents of :func:`rxspike.agent.make_controller`.
+    active-inference agents of :func:`rxspike.mountain_car.mountain_car_agent` (the spiking
+    network is built from ``seed``, default 0).
 
     Raises:
         ValueError: unknown ``name`` or ``action_rule``, or a non-positive ``horizon``.
@@ -116,184 +92,128 @@ def make_controller(
         raise ValueError(f"make_controller: horizon must be a positive integer, got {horizon!r}")
     if name == "naive":
         return NaiveController()
-    from rxspike.mountain_car import make_controller as make_agent  # the agent imports this module
-
-    return make_agent(
-        name, horizon=int(horizon), goal=float(goal), action_rule=action_rule, seed=seed
+    return mountain_car_agent(
+        name,
+        horizon=int(horizon),
+        goal=float(goal),
+        action_rule=action_rule,
+        seed=0 if seed is None else seed,
     )
 
 
-@dataclass
-class EpisodeResult:
-    """Record of one episode; list index ``k - 1`` holds step ``k`` (the state after action k).
+class MountainCarRecord(EpisodeHook):
+    """The runner hook of the Mountain Car: true state and engine force per step, and the
+    summary fields.
 
-    Attributes:
-        controller: controller name.
-        horizon: planning horizon in steps (None for a controller that does not plan).
-        goal: goal position (None if the environment has none).
-        positions, velocities: true state after each step.
-        forces: engine force F_a actually applied at each step.
-        actions: control u executed at each step.
-        wall_s: wall-clock time of the whole loop (controller and environment), seconds.
-    """
-
-    controller: str
-    horizon: int | None
-    goal: float | None
-    positions: list[float] = field(default_factory=list)
-    velocities: list[float] = field(default_factory=list)
-    forces: list[float] = field(default_factory=list)
-    actions: list[float] = field(default_factory=list)
-    wall_s: float = 0.0
-
-    @property
-    def steps(self) -> int:
-        """Number of executed steps."""
-        return len(self.positions)
-
-    @property
-    def first_step_at(self) -> dict[str, int | None]:
-        """First step with ``x >= threshold`` for each of :data:`FIRST_STEP_THRESHOLDS`."""
-        x = np.asarray(self.positions, dtype=float)
-        out: dict[str, int | None] = {}
-        for threshold in FIRST_STEP_THRESHOLDS:
-            hits = np.flatnonzero(x >= threshold)
-            out[str(threshold)] = int(hits[0]) + 1 if hits.size else None
-        return out
-
-    @property
-    def min_position(self) -> float | None:
-        """Smallest position over the steps (None for an empty episode)."""
-        return float(min(self.positions)) if self.positions else None
-
-    @property
-    def max_position(self) -> float | None:
-        """Largest position over the steps (None for an empty episode)."""
-        return float(max(self.positions)) if self.positions else None
-
-    def to_dict(self) -> dict[str, Any]:
-        """The JSON record: exactly the keys controller, horizon, goal, positions, velocities,
-        forces, actions, first_step_at, min_position, max_position, wall_s."""
-        return {
-            "controller": self.controller,
-            "horizon": self.horizon,
-            "goal": self.goal,
-            "positions": list(self.positions),
-            "velocities": list(self.velocities),
-            "forces": list(self.forces),
-            "actions": list(self.actions),
-            "first_step_at": self.first_step_at,
-            "min_position": self.min_position,
-            "max_position": self.max_position,
-            "wall_s": self.wall_s,
-        }
-
-    def to_json(self, path: str | Path | None = None) -> str:
-        """Serialise :meth:`to_dict` to a JSON string; also write it to ``path`` if given."""
-        text = json.dumps(self.to_dict(), indent=1)
-        if path is not None:
-            Path(path).write_text(text + "\n", encoding="utf-8")
-        return text
-
-    def summary(self) -> str:
-        """One human-readable paragraph: controller, first steps at 0.4/0.5, min/max x, time."""
-        first = ", ".join(
-            f"x>={k}: " + ("never" if v is None else f"step {v}")
-            for k, v in self.first_step_at.items()
-        )
-        lo, hi = self.min_position, self.max_position
-        span = "n/a" if lo is None else f"{lo:.3f} .. {hi:.3f}"
-        horizon = "" if self.horizon is None else f" (horizon {self.horizon})"
-        return (
-            f"controller {self.controller}{horizon}, goal {self.goal}, {self.steps} steps\n"
-            f"  first {first}\n"
-            f"  x range {span}\n"
-            f"  wall time {self.wall_s:.3f} s"
-        )
-
-
-class _ProgressBar:
-    """A one-line progress bar on a terminal stream; silent when the stream is not a TTY."""
-
-    def __init__(self, total: int, enabled: bool | None, stream: IO[str]) -> None:
-        self.total = total
-        self.stream = stream
-        isatty = getattr(stream, "isatty", None)
-        self.enabled = bool(isatty and isatty()) if enabled is None else enabled
-
-    def update(self, done: int, x: float) -> None:
-        if not self.enabled:
-            return
-        width = 30
-        filled = width * done // max(self.total, 1)
-        bar = "#" * filled + "-" * (width - filled)
-        self.stream.write(f"\r[{bar}] {done}/{self.total} x={x:+.3f}")
-        self.stream.flush()
-
-    def close(self) -> None:
-        if self.enabled:
-            self.stream.write("\n")
-            self.stream.flush()
-
-
-def run_episode(
-    env: gym.Env,
-    controller: Controller,
-    steps: int,
-    progress: bool | None = None,
-    *,
-    seed: int | None = None,
-) -> EpisodeResult:
-    """Run one episode of at most ``steps`` steps (fewer if the environment ends it).
+    Series: ``positions``, ``velocities`` (true state after each step, from ``info["state"]``),
+    ``forces`` (engine force ``F_a`` applied, from ``info["engine_force"]``). Fields: ``goal``;
+    ``first_step_at`` (first step with ``x >= threshold`` for each of
+    :data:`FIRST_STEP_THRESHOLDS`, or None); ``min_position``, ``max_position``,
+    ``final_position`` (None for an empty episode); ``arrival_step`` (first step within
+    :data:`NEAR_GOAL` of the goal, or None) and ``steps_near_goal`` (steps within it from the
+    arrival on).
 
     Args:
-        env: an environment whose ``info`` has ``state`` and ``engine_force`` (as
-            :class:`rxspike.mountain_car.MountainCarParkingEnv`), possibly wrapped.
-        controller: see :class:`Controller`.
-        steps: number of actions to execute (>= 0).
-        progress: draw a progress bar on stderr; None means only when stderr is a TTY.
-        seed: passed to ``env.reset(seed=...)``.
+        goal: Goal position.
     """
-    if int(steps) != steps or steps < 0:
-        raise ValueError(f"run_episode: steps must be a non-negative integer, got {steps!r}")
-    goal = getattr(env.unwrapped, "goal", None)
-    result = EpisodeResult(
-        controller=str(controller.name),
-        horizon=controller.horizon,
-        goal=None if goal is None else float(goal),
-    )
-    bar = _ProgressBar(int(steps), progress, sys.stderr)
-    start = time.perf_counter()
+
+    def __init__(self, goal: float) -> None:
+        self.goal = float(goal)
+
+    def begin(self, result: EpisodeResult, observation: np.ndarray, info: dict) -> None:
+        for name in ("positions", "velocities", "forces"):
+            result.series[name] = []
+
+    def step(self, result, action, observation, reward, info) -> None:
+        state = np.asarray(info["state"], dtype=float)
+        result.record("positions", float(state[0]))
+        result.record("velocities", float(state[1]))
+        result.record("forces", float(info["engine_force"]))
+
+    def end(self, result: EpisodeResult) -> None:
+        x = np.asarray(result.series.get("positions", []), dtype=float)
+        fields = result.fields
+        fields["goal"] = self.goal
+        fields["first_step_at"] = {str(th): _first(x >= th) for th in FIRST_STEP_THRESHOLDS}
+        empty = x.size == 0
+        fields["min_position"] = None if empty else float(x.min())
+        fields["max_position"] = None if empty else float(x.max())
+        fields["final_position"] = None if empty else float(x[-1])
+        near = np.abs(x - self.goal) <= NEAR_GOAL
+        arrival = _first(near)
+        fields["arrival_step"] = arrival
+        fields["steps_near_goal"] = 0 if arrival is None else int(near[arrival - 1 :].sum())
+
+
+def _first(hits: np.ndarray) -> int | None:
+    """1-based index of the first true entry, or None."""
+    found = np.flatnonzero(hits)
+    return int(found[0]) + 1 if found.size else None
+
+
+def run_mountain_car(
+    controller: Controller,
+    steps: int,
+    *,
+    goal: float = 0.5,
+    obs_noise: float | None = None,
+    seed: int | None = None,
+    progress: bool | None = None,
+    hooks: tuple[EpisodeHook, ...] = (),
+) -> EpisodeResult:
+    """One episode of ``rxspike/MountainCarParking-v0`` with :class:`MountainCarRecord`.
+
+    Args:
+        controller: See :class:`rxspike.agent.Controller`.
+        steps: Episode length (>= 0); goal, obs_noise: of the env; seed: of ``env.reset``.
+        progress: Progress bar on stderr (None: when stderr is a terminal).
+        hooks: More runner hooks, called after the record's.
+    """
+    import gymnasium as gym
+
+    from rxspike.mountain_car.env import ENV_ID, register_envs
+
+    register_envs()
+    env = gym.make(ENV_ID, goal=goal, obs_noise=obs_noise, max_episode_steps=max(int(steps), 1))
     try:
-        observation, _ = env.reset(seed=seed)
-        controller.reset(observation)
-        for k in range(int(steps)):
-            action = np.atleast_1d(np.asarray(controller.act(), dtype=float))
-            if action.size != 1:
-                raise ValueError(
-                    f"run_episode: controller {result.controller!r} returned an action of "
-                    f"shape {action.shape} at step {k + 1}; the Mountain Car takes one control"
-                )
-            u = float(action[0])
-            if not np.isfinite(u):
-                raise ValueError(
-                    f"run_episode: controller {result.controller!r} returned a non-finite "
-                    f"action {u!r} at step {k + 1}"
-                )
-            observation, _, terminated, truncated, info = env.step(np.array([u]))
-            state = np.asarray(info["state"], dtype=float)
-            result.positions.append(float(state[0]))
-            result.velocities.append(float(state[1]))
-            result.forces.append(float(info["engine_force"]))
-            result.actions.append(u)
-            controller.observe(u, observation)
-            bar.update(k + 1, float(state[0]))
-            if terminated or truncated:
-                break
+        return run_episode(
+            env,
+            controller,
+            steps,
+            hooks=(MountainCarRecord(goal), *hooks),
+            progress=progress,
+            seed=seed,
+        )
     finally:
-        bar.close()
-    result.wall_s = time.perf_counter() - start
-    return result
+        env.close()
+
+
+def summary(result: EpisodeResult) -> str:
+    """The human-readable summary of a Mountain Car episode: controller, first steps at 0.4 and
+    0.5, position range, final position, steps near the goal after arrival, wall time."""
+    f = result.fields
+    first = ", ".join(
+        f"x>={k}: " + ("never" if v is None else f"step {v}") for k, v in f["first_step_at"].items()
+    )
+    lo, hi = f["min_position"], f["max_position"]
+    span = "n/a" if lo is None else f"{lo:.3f} .. {hi:.3f}"
+    final = "n/a" if f["final_position"] is None else f"{f['final_position']:.3f}"
+    if f["arrival_step"] is None:
+        near = f"never within +-{NEAR_GOAL} of the goal"
+    else:
+        after = result.steps - f["arrival_step"] + 1
+        near = (
+            f"within +-{NEAR_GOAL} of the goal: {f['steps_near_goal']} of the {after} steps "
+            f"from arrival (step {f['arrival_step']})"
+        )
+    horizon = "" if result.horizon is None else f" (horizon {result.horizon})"
+    return (
+        f"controller {result.controller}{horizon}, goal {f['goal']}, {result.steps} steps\n"
+        f"  first {first}\n"
+        f"  x range {span}, final x {final}\n"
+        f"  {near}\n"
+        f"  wall time {result.wall_s:.3f} s"
+    )
 
 
 def plot_episode(result: EpisodeResult, path: str | Path) -> None:
@@ -308,16 +228,17 @@ def plot_episode(result: EpisodeResult, path: str | Path) -> None:
             "plotting needs matplotlib: install it with `pip install rxspike[plot]`"
         ) from exc
     steps = np.arange(1, result.steps + 1)
+    goal = result.fields.get("goal")
     fig = Figure(figsize=(7, 5), constrained_layout=True)
     ax_x, ax_f = fig.subplots(2, 1, sharex=True)
-    ax_x.plot(steps, result.positions, color="tab:orange", label="position x")
-    if result.goal is not None:
-        ax_x.axhline(result.goal, color="tab:green", linestyle="--", label=f"goal {result.goal}")
+    ax_x.plot(steps, result.series["positions"], color="tab:orange", label="position x")
+    if goal is not None:
+        ax_x.axhline(goal, color="tab:green", linestyle="--", label=f"goal {goal}")
     ax_x.set_ylabel("position")
     ax_x.legend(loc="best")
     horizon = "" if result.horizon is None else f", T = {result.horizon}"
     ax_x.set_title(f"Mountain Car: {result.controller}{horizon}")
-    ax_f.step(steps, result.forces, where="mid", color="tab:blue")
+    ax_f.step(steps, result.series["forces"], where="mid", color="tab:blue")
     for bound in (-ENGINE_FORCE_LIMIT, ENGINE_FORCE_LIMIT):
         ax_f.axhline(bound, color="grey", linewidth=0.8, linestyle=":")
     ax_f.set_ylim(-1.15 * ENGINE_FORCE_LIMIT, 1.15 * ENGINE_FORCE_LIMIT)
