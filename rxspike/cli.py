@@ -168,16 +168,37 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"rxspike {args._name}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"\nrxspike {args._name}: interrupted", file=sys.stderr)
-        return 130
+        return _interrupted(args._name)
     except BrokenPipeError:
         _silence_stdout()
         return 128 + 13
-    except OSError as exc:
-        if exc.errno != errno.EPIPE:
-            raise
-        _silence_stdout()
-        return 128 + 13
+    except Exception as exc:
+        if _caused_by_interrupt(exc):  # e.g. numba turns Ctrl-C into a SystemError
+            return _interrupted(args._name)
+        if isinstance(exc, OSError) and exc.errno == errno.EPIPE:
+            _silence_stdout()
+            return 128 + 13
+        raise
+
+
+def _interrupted(name: str) -> int:
+    print(f"\nrxspike {name}: interrupted", file=sys.stderr)
+    return 130
+
+
+def _caused_by_interrupt(exc: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is in the chain of causes and contexts of ``exc``."""
+    seen: set[int] = set()
+    stack: list[BaseException | None] = [exc]
+    while stack:
+        current = stack.pop()
+        if current is None or id(current) in seen:
+            continue
+        if isinstance(current, KeyboardInterrupt):
+            return True
+        seen.add(id(current))
+        stack += [current.__cause__, current.__context__]
+    return False
 
 
 def _silence_stdout() -> None:

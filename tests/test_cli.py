@@ -371,3 +371,42 @@ def test_module_entry_point_reports_errors_in_one_line(args, tmp_path: Path) -> 
         assert proc.returncode == 2, proc.stderr
         assert "Traceback" not in proc.stderr
         assert "error:" in proc.stderr.splitlines()[-1]
+
+
+def _start(*args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "rxspike", *args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ("demo", "--controller", "spiking", "--steps", "100"),  # Ctrl-C inside numba code
+        ("mountain-car", "--controller", "reference", "--steps", "1000", "--no-progress"),
+    ],
+)
+def test_ctrl_c_ends_a_command_with_one_line_and_130(args) -> None:
+    import signal
+    import time
+
+    proc = _start(*args)
+    if args[0] == "demo":
+        assert proc.stdout.readline().startswith("step 1/100")  # the episode is running
+    else:
+        time.sleep(2.5)  # imports done, the episode is running (1000 steps take ~10 s)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert lines == [f"rxspike {args[0]}: interrupted"]
+
+
+def test_a_closed_pipe_ends_quietly() -> None:
+    proc = _start("demo", "--controller", "naive", "--steps", "100000")
+    assert proc.stdout.readline().startswith("step 1/")
+    proc.stdout.close()  # as `| head -1` does
+    err = proc.stderr.read()
+    proc.wait(timeout=60)
+    assert err == "" and proc.returncode == 141

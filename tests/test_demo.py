@@ -14,21 +14,22 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rich.console import Console
 
 from rxspike.mountain_car.demo import (
     CAR,
     PLAN,
-    SPIKE,
     DemoFrame,
-    LiveSink,
     add_demo,
     add_trace,
     cmd_demo,
     cmd_trace,
+    live_layout,
     render_text,
     run_demo,
 )
 from rxspike.tracing import Tracer, read_trace, summarize
+from rxspike.tracing.live import SPIKE, LiveSink
 
 ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
 
@@ -75,6 +76,12 @@ def hill_lines(screen: list[str]) -> list[str]:
     """The lines between the status line and the force line."""
     end = next(i for i, line in enumerate(screen) if line.startswith("action u"))
     return screen[1:end]
+
+
+def last_frame(raw: str) -> list[str]:
+    """The screen after the last redraw of a ``rich`` Live: what follows its last erase."""
+    return [line.rstrip() for line in
+            ANSI.sub("", raw.split("\x1b[2K")[-1]).replace("\r", "").splitlines()]
 
 
 def raster_rows(screen: list[str], population: str) -> dict[int, str]:
@@ -136,6 +143,24 @@ def test_plan_counts_and_raster_are_drawn() -> None:
     assert raster_rows(screen, "ens_u")[4][0] == SPIKE
     small = render_text(frame(-0.5, spikes=spikes), width=80, max_lines=30).splitlines()
     assert len(small) <= 30 and 0 < len(raster_rows(small, "ens_x")) < 10
+
+
+def test_live_layout_holds_the_frame_in_the_terminal_size() -> None:
+    spikes = {"ens_x": (np.arange(10), 0.01 * np.arange(10))}
+    counts = {"a": 3, "b": 10}
+    layout = live_layout(frame(0.5, message_counts=counts, spikes=spikes), width=70, height=40)
+    console = Console(file=io.StringIO(), width=70, height=40, record=True)
+    console.print(layout)
+    screen = [line.rstrip() for line in console.export_text().splitlines()]
+    assert len(screen) == 40 and all(len(line) <= 70 for line in screen)
+    assert screen[0].startswith("rxspike demo | test | step 1/5")
+    cars = [c for line in hill_lines(screen) for c, ch in enumerate(line) if ch == CAR]
+    assert cars == [expected_column(0.5, 70)]
+    assert "messages per edge (top 2 of 2, 13 in all)" in screen
+    check_raster(raster_rows(screen, "ens_x"))
+    short = Console(file=io.StringIO(), width=70, height=24, record=True)
+    short.print(live_layout(frame(0.5, spikes=spikes), width=70, height=24))
+    assert len(short.export_text().splitlines()) == 24  # the raster shrinks to fit
 
 
 def test_render_rejects_bad_input() -> None:
@@ -203,8 +228,9 @@ def test_demo_under_a_pseudo_terminal_shows_car_and_raster(tmp_path: Path) -> No
         f"run_demo(3, 'naive', {str(trace)!r}, on_step=hook)\n"
     )
     raw = run_in_pty(code, pty)
-    assert raw.count("\x1b[H") == 3  # one redraw per step
-    screen = ANSI.sub("", raw.split("\x1b[H")[-1]).replace("\r", "").splitlines()
+    drawn = re.findall(r"rxspike demo \| naive \| step (\d)/3", raw)
+    assert sorted(set(drawn)) == ["1", "2", "3"]  # one redraw per step (rich adds a last one)
+    screen = last_frame(raw)
     assert screen[0].startswith("rxspike demo | naive | step 3/3")
     assert all(len(line) <= 90 for line in screen) and len(screen) <= 50
     cars = [c for line in hill_lines(screen) for c, ch in enumerate(line) if ch == CAR]
@@ -236,8 +262,12 @@ def test_subcommands(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     args = parser.parse_args(["trace", "summarize", str(path)])
     assert args._run(args) == 0
     assert capsys.readouterr().out.startswith("0 messages on 0 edges, 0 spikes")
-    with pytest.raises(CommandError, match="--steps"):
-        bad = parser.parse_args(["demo", "--steps", "-1", "--controller", "naive"])
+    for bad_args in (["--steps", "0"], ["--delay", "-1"], ["--trace", str(tmp_path / "x.txt")]):
+        with pytest.raises(SystemExit):
+            parser.parse_args(["demo", "--controller", "naive", *bad_args])
+        assert bad_args[0] in capsys.readouterr().err
+    with pytest.raises(CommandError, match="--horizon"):
+        bad = parser.parse_args(["demo", "--horizon", "3", "--controller", "naive"])
         bad._run(bad)
     with pytest.raises(CommandError, match="missing"):
         bad = parser.parse_args(["trace", "summarize", str(tmp_path / "missing.json")])
@@ -249,8 +279,9 @@ def test_spiking_agent_demo_under_a_pseudo_terminal(tmp_path: Path) -> None:
     pty = pytest.importorskip("pty")
     code = "from rxspike.mountain_car.demo import run_demo\nrun_demo(3, 'spiking', seed=0)\n"
     raw = run_in_pty(code, pty, rows=60, cols=100)
-    assert raw.count("\x1b[H") == 3
-    screen = ANSI.sub("", raw.split("\x1b[H")[-1]).replace("\r", "").splitlines()
+    drawn = re.findall(r"rxspike demo \| spiking \| step (\d)/3", raw)
+    assert sorted(set(drawn)) == ["1", "2", "3"]
+    screen = last_frame(raw)
     assert screen[0].startswith("rxspike demo | spiking | step 3/3")
     cars = [c for line in hill_lines(screen) for c, ch in enumerate(line) if ch == CAR]
     assert len(cars) == 1

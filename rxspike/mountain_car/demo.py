@@ -1,18 +1,20 @@
 """Live terminal view of a Mountain Car run: hill, car, plan, force, messages and spikes.
 
 :func:`render_text` draws one frame as plain text from plain data (:class:`DemoFrame`);
-:func:`run_demo` drives a controller through :func:`rxspike.agent.run_episode`,
-records messages and spikes with a :class:`~rxspike.tracing.Tracer` (optionally to a trace file) and
-redraws the frame after every step with ANSI escape codes when the stream is a terminal, or prints
-one progress line per step when it is not.
+:func:`live_layout` places the same pieces in a ``rich`` layout; :func:`run_demo` drives a
+controller through :func:`rxspike.agent.run_episode`, records messages and spikes with a
+:class:`~rxspike.tracing.Tracer` (optionally to a trace file) and redraws the layout in place
+after every step with ``rich.live.Live`` when the stream is a terminal, or prints one progress
+line per step when it is not. The message counts and the raster are the generic
+:mod:`rxspike.tracing.live`; the hill and the car are this application's scene.
 
 Text layout (``width`` columns): the hill uses the picture layout of
-:mod:`rxspike.mountain_car.render` on a character grid: position ``x`` in ``[X_MIN, X_MAX]`` maps
-linearly onto columns ``0 .. width - 1`` (``round``), the landscape height fills rows ``2 ..
-hill_rows - 1`` (row 0 at the top), and the car ``@``, the planned positions ``o`` and the goal flag
-``F`` sit one row above the surface (the car hides the flag, the flag hides the plan). The raster
-has one row per subsampled neuron and one column per time bin of the latest evaluation; ``|`` marks
-a bin with at least one spike, ``.`` an empty one.
+:mod:`rxspike.mountain_car.render` on a character grid: position ``x`` in ``[X_MIN, X_MAX]``
+maps linearly onto columns ``0 .. width - 1`` (``round``), the landscape height fills rows ``2
+.. hill_rows - 1`` (row 0 at the top), and the car ``@``, the planned positions ``o`` and the
+goal flag ``F`` sit one row above the surface (the car hides the flag, the flag hides the
+plan). The raster has one row per subsampled neuron and one column per time bin of the latest
+evaluation; ``|`` marks a bin with at least one spike, ``.`` an empty one.
 
 This module also holds the ``rxspike demo`` and ``rxspike trace`` subcommands
 (:func:`add_demo` / :func:`cmd_demo`, :func:`add_trace` / :func:`cmd_trace`).
@@ -25,8 +27,8 @@ import math
 import os
 import sys
 import time
-from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -34,29 +36,32 @@ from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
-from rxspike._args import non_negative_int
+from rxspike._args import non_negative_float, non_negative_int, output_path, positive_int
 from rxspike.agent.runner import EpisodeHook
 from rxspike.errors import CommandError
-from rxspike.tracing import MessageEvent, SpikeBatch, Tracer, open_sink
+from rxspike.tracing import Tracer, open_sink
+from rxspike.tracing.live import LiveSink, message_count_lines, raster_lines
 from rxspike.tracing.tracer import SPIKE_POLICIES
 
 if TYPE_CHECKING:
+    from rich.layout import Layout
+
     from rxspike.agent.runner import Controller, EpisodeResult
 
 __all__ = [
     "CAR",
     "FLAG",
     "PLAN",
-    "SPIKE",
     "DemoFrame",
-    "LiveSink",
     "add_demo",
     "add_trace",
     "cmd_demo",
     "cmd_trace",
+    "live_layout",
     "progress_line",
     "render_text",
     "run_demo",
+    "trace_path",
 ]
 
 CAR = "@"
@@ -65,13 +70,6 @@ PLAN = "o"
 """Glyph of a planned position."""
 FLAG = "F"
 """Glyph of the goal flag."""
-SPIKE = "|"
-"""Raster glyph of a time bin holding at least one spike."""
-NO_SPIKE = "."
-"""Raster glyph of an empty time bin."""
-
-_HOME, _CLEAR_LINE, _CLEAR_BELOW = "\x1b[H", "\x1b[K", "\x1b[J"
-_CLEAR_SCREEN, _HIDE_CURSOR, _SHOW_CURSOR = "\x1b[2J", "\x1b[?25l", "\x1b[?25h"
 
 
 @dataclass
@@ -153,45 +151,34 @@ def _hill(frame: DemoFrame, width: int, rows: int) -> list[str]:
     return ["".join(line).rstrip() for line in grid]
 
 
-def _raster(
-    spikes: Mapping[str, tuple[np.ndarray, np.ndarray]], width: int, rows: int
-) -> list[str]:
-    populations = [p for p in sorted(spikes) if len(spikes[p][0])]
-    if not populations:
-        return ["  (no spikes recorded)"]
-    t_end = max(float(np.max(spikes[p][1])) for p in populations)
-    label = 8
-    bins = max(width - label, 8)
-    span = t_end if t_end > 0 else 1.0
-    lines = [f"spikes, latest evaluation: 0 .. {t_end:.4g} s in {bins} bins"]
-    for pop in populations:
-        neurons, times = (np.asarray(a) for a in spikes[pop])
-        active = np.unique(neurons)
-        shown = active[np.unique(np.linspace(0, active.size - 1, min(rows, active.size))
-                                 .round().astype(int))]
-        lines.append(f"{pop}: {neurons.size} spikes from {active.size} neurons "
-                     f"(showing {shown.size})")
-        for n in shown:
-            cols = np.minimum((times[neurons == n] / span * bins).astype(int), bins - 1)
-            row = np.full(bins, NO_SPIKE)
-            row[cols] = SPIKE
-            lines.append(f"{int(n):>6}  " + "".join(row))
-    return lines
+def _scene_lines(frame: DemoFrame, width: int, hill_rows: int) -> list[str]:
+    """Status line, hill with car, plan and flag, force bar, legend."""
+    if int(width) != width or width < 40:
+        raise ValueError(f"render_text: width must be an integer >= 40, got {width!r}")
+    if int(hill_rows) != hill_rows or hill_rows < 4:
+        raise ValueError(f"render_text: hill_rows must be an integer >= 4, got {hill_rows!r}")
+    if not (math.isfinite(frame.position) and math.isfinite(frame.force)):
+        raise ValueError("render_text: position and force must be finite")
+    from rxspike.mountain_car.physics import ENGINE_FORCE_LIMIT
+
+    half = 10
+    filled = round(min(abs(frame.force) / ENGINE_FORCE_LIMIT, 1.0) * half)
+    left = " " * (half - filled) + "<" * filled if frame.force < 0 else " " * half
+    right = ">" * filled + " " * (half - filled) if frame.force > 0 else " " * half
+    return [
+        f"rxspike demo | {frame.controller} | step {frame.step}/{frame.steps} | "
+        f"x {frame.position:+.4f} v {frame.velocity:+.4f}",
+        *_hill(frame, int(width), int(hill_rows)),
+        f"action u {frame.action:+.3f}  force F_a {frame.force:+.4f} [{left}|{right}]",
+        f"legend: {CAR} car  {PLAN} plan  {FLAG} goal",
+    ]
 
 
-def _counts(counts: Mapping[str, int], width: int, top: int) -> list[str]:
-    if not counts:
-        return ["  (no messages recorded)"]
-    ranked = sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))[:top]
-    name_w = min(max(len(name) for name, _ in ranked), 24)
-    biggest = ranked[0][1]
-    bar_w = max(width - name_w - 12, 4)
-    lines = [f"messages per edge (top {len(ranked)} of {len(counts)}, "
-             f"{sum(counts.values())} in all)"]
-    for name, count in ranked:
-        bar = "#" * max(1, round(count / biggest * bar_w)) if count else ""
-        lines.append(f"  {name[:name_w]:<{name_w}} {count:>7} {bar}")
-    return lines
+def _raster_rows_that_fit(frame: DemoFrame, lines: int, wanted: int) -> int:
+    """Neurons per population so that the raster (a header per population, one line for the
+    axis) fits in ``lines`` lines."""
+    populations = max(sum(1 for n, _ in frame.spikes.values() if len(n)), 1)
+    return min(wanted, max((lines - 1) // populations - 1, 1))
 
 
 def render_text(
@@ -207,40 +194,48 @@ def render_text(
     (the ``top`` busiest edges) and the spike raster (``raster_rows`` neurons per population).
 
     Lines are at most ``width`` characters (``width >= 40``); with ``max_lines`` the raster
-    shows fewer neurons, and the frame is cut, so that at most ``max_lines`` lines remain (a
-    frame that scrolls the terminal cannot be redrawn in place). See the module docstring for
-    the layout and glyphs.
+    shows fewer neurons, and the frame is cut, so that at most ``max_lines`` lines remain. See
+    the module docstring for the layout and glyphs; :func:`live_layout` places the same
+    pieces in a ``rich`` layout.
     """
-    if int(width) != width or width < 40:
-        raise ValueError(f"render_text: width must be an integer >= 40, got {width!r}")
-    if int(hill_rows) != hill_rows or hill_rows < 4:
-        raise ValueError(f"render_text: hill_rows must be an integer >= 4, got {hill_rows!r}")
-    if not (math.isfinite(frame.position) and math.isfinite(frame.force)):
-        raise ValueError("render_text: position and force must be finite")
-    from rxspike.mountain_car.physics import ENGINE_FORCE_LIMIT
-
-    half = 10
-    filled = round(min(abs(frame.force) / ENGINE_FORCE_LIMIT, 1.0) * half)
-    left = " " * (half - filled) + "<" * filled if frame.force < 0 else " " * half
-    right = ">" * filled + " " * (half - filled) if frame.force > 0 else " " * half
     lines = [
-        f"rxspike demo | {frame.controller} | step {frame.step}/{frame.steps} | "
-        f"x {frame.position:+.4f} v {frame.velocity:+.4f}",
-        *_hill(frame, int(width), int(hill_rows)),
-        f"action u {frame.action:+.3f}  force F_a {frame.force:+.4f} [{left}|{right}]",
-        f"legend: {CAR} car  {PLAN} plan  {FLAG} goal",
+        *_scene_lines(frame, width, hill_rows),
         "",
-        *_counts(frame.message_counts, int(width), int(top)),
+        *message_count_lines(frame.message_counts, int(width), int(top)),
         "",
     ]
     rows = int(raster_rows)
-    if max_lines is not None:  # fewer raster rows per population so that the frame fits
-        populations = max(sum(1 for n, _ in frame.spikes.values() if len(n)), 1)
-        rows = min(rows, max((max_lines - len(lines) - 1) // populations - 1, 1))
-    lines += _raster(frame.spikes, int(width), rows)
+    if max_lines is not None:
+        rows = _raster_rows_that_fit(frame, max_lines - len(lines), rows)
+    lines += raster_lines(frame.spikes, int(width), rows)
     if max_lines is not None:
         lines = lines[: max(int(max_lines), 1)]
     return "\n".join(line[: int(width)] for line in lines)
+
+
+def live_layout(
+    frame: DemoFrame, *, width: int, height: int, hill_rows: int = 10, top: int = 6
+) -> Layout:
+    """The frame as a ``rich`` :class:`~rich.layout.Layout` of ``height`` lines: the scene
+    (status, hill, force), the message counts and the spike raster, one region each."""
+    from rich.layout import Layout
+    from rich.text import Text
+
+    def region(lines: list[str], name: str, size: int | None = None) -> Layout:
+        text = Text("\n".join(line[:width] for line in lines), no_wrap=True, overflow="crop")
+        return Layout(text, name=name, size=size)
+
+    scene = _scene_lines(frame, width, hill_rows)
+    counts = message_count_lines(frame.message_counts, width, top)
+    spare = height - len(scene) - len(counts) - 2
+    rows = _raster_rows_that_fit(frame, max(spare, 2), 6)
+    layout = Layout(name="demo")
+    layout.split_column(
+        region(scene, "scene", len(scene) + 1),
+        region(counts, "messages", len(counts) + 1),
+        region(raster_lines(frame.spikes, width, rows), "spikes"),
+    )
+    return layout
 
 
 def progress_line(frame: DemoFrame) -> str:
@@ -251,46 +246,6 @@ def progress_line(frame: DemoFrame) -> str:
         f"u={frame.action:+.3f} F={frame.force:+.4f} "
         f"messages={sum(frame.message_counts.values())} spikes={n_spikes}"
     )
-
-
-class LiveSink:
-    """A tracer sink for the live view: message counts per edge and, per population, the
-    spikes of one input point of the latest evaluation (the lowest batch index the population
-    saw: the UT's centre sigma point when it is there), so a raster row is one neuron under one
-    input rather than several inputs overlaid."""
-
-    def __init__(self) -> None:
-        self.counts: Counter[str] = Counter()
-        self.evaluation: int | None = None
-        self._spikes: dict[str, tuple[int, list[tuple[np.ndarray, np.ndarray]]]] = {}
-
-    def start(self, start_unix: float) -> None:
-        """Nothing to prepare."""
-
-    def message(self, event: MessageEvent) -> None:
-        self.counts[event.edge] += 1
-
-    def spikes(self, batch: SpikeBatch) -> None:
-        if self.evaluation is None or batch.evaluation > self.evaluation:
-            self.evaluation = batch.evaluation
-            self._spikes = {}
-        if batch.evaluation != self.evaluation:
-            return
-        kept = self._spikes.get(batch.population)
-        if kept is None or batch.batch < kept[0]:
-            self._spikes[batch.population] = (batch.batch, [(batch.neurons, batch.times)])
-        elif batch.batch == kept[0]:
-            kept[1].append((batch.neurons, batch.times))
-
-    def close(self) -> None:
-        """Nothing to release."""
-
-    def latest(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """Spikes kept from the latest evaluation: population -> (neurons, times)."""
-        return {
-            pop: (np.concatenate([n for n, _ in parts]), np.concatenate([t for _, t in parts]))
-            for pop, (_, parts) in self._spikes.items()
-        }
 
 
 class _Report(EpisodeHook):
@@ -308,19 +263,13 @@ class _Report(EpisodeHook):
         self._report(result.steps, np.asarray(action, dtype=float), np.asarray(observation))
 
 
-def _is_tty(stream: IO[str]) -> bool:
-    isatty = getattr(stream, "isatty", None)
-    return bool(isatty and isatty())
-
-
 def _terminal_size(stream: IO[str]) -> tuple[int, int]:
-    """(columns clamped to 40..120, lines >= 20) of the stream's terminal; 80 x 40 if unknown."""
+    """(columns, lines) of the stream's terminal; 80 x 40 if it has none."""
     try:
         size = os.get_terminal_size(stream.fileno())
-        columns, rows = size.columns, size.lines
+        return size.columns or 80, size.lines or 40
     except (AttributeError, OSError, ValueError):
-        columns, rows = 0, 0
-    return min(max(columns or 80, 40), 120), max(rows or 40, 20)
+        return 80, 40
 
 
 def run_demo(
@@ -335,6 +284,7 @@ def run_demo(
     seed: int | None = None,
     live: bool | None = None,
     width: int | None = None,
+    height: int | None = None,
     delay: float = 0.0,
     top: int = 6,
     trace_spikes: str = "center",
@@ -356,10 +306,10 @@ def run_demo(
         stream: Output (default ``sys.stdout``).
         on_step: Called as ``on_step(step, tracer)`` after each step, before drawing: a place to
             record extra events (tests use it for synthetic spikes).
-        live: Redraw a full frame with ANSI codes (True) or print one :func:`progress_line` per
-            step (False); None means True exactly when ``stream`` is a terminal.
-        width: Frame width in columns (default: the terminal's, clamped to 40..120); the frame
-            height follows the terminal's (40 lines if unknown).
+        live: Redraw the frame in place with ``rich`` (True) or print one
+            :func:`progress_line` per step (False); None means True exactly when ``stream`` is
+            a terminal.
+        width, height: Frame size (default: the terminal's, width clamped to 40..120).
         delay: Seconds to sleep after each live frame (to watch a fast controller).
         top: Number of edges in the message-count table.
 
@@ -367,15 +317,22 @@ def run_demo(
         The :class:`~rxspike.agent.EpisodeResult` of the episode (with the Mountain Car's
         series and fields, see :class:`~rxspike.mountain_car.experiment.MountainCarRecord`).
     """
+    from rich.console import Console
+    from rich.live import Live
+
     from rxspike.mountain_car.experiment import make_controller, run_mountain_car
     from rxspike.mountain_car.physics import engine_force
 
     if int(steps) != steps or steps < 0:
         raise ValueError(f"run_demo: steps must be a non-negative integer, got {steps!r}")
+    if not (math.isfinite(delay) and delay >= 0):
+        raise ValueError(f"run_demo: delay must be a finite number >= 0, got {delay!r}")
     out = sys.stdout if stream is None else stream
-    live = _is_tty(out) if live is None else bool(live)
-    cols, lines = _terminal_size(out)
-    cols = cols if width is None else int(width)
+    columns, lines = _terminal_size(out)
+    cols = min(max(columns, 40), 120) if width is None else int(width)
+    rows = max(lines - 1, 20) if height is None else int(height)
+    console = Console(file=out, force_terminal=live, width=cols, height=rows + 1)
+    live = console.is_terminal if live is None else bool(live)
     inner = make_controller(controller, horizon=horizon, goal=goal, seed=seed) \
         if isinstance(controller, str) else controller
     view = LiveSink()
@@ -384,7 +341,9 @@ def run_demo(
         sinks.append(open_sink(trace_path, trace_spikes))
     planned = getattr(inner, "planned_positions", None)
 
-    with Tracer(*sinks) as tracer:
+    with Tracer(*sinks) as tracer, Live(
+        console=console, auto_refresh=False, vertical_overflow="crop"
+    ) if live else nullcontext() as screen:
 
         def report(step: int, action: np.ndarray, observation: np.ndarray) -> None:
             if on_step is not None:
@@ -397,11 +356,9 @@ def run_demo(
                 message_counts=dict(view.counts), spikes=view.latest(),
                 evaluation=view.evaluation,
             )
-            if live:
-                text = render_text(frame, width=cols, top=top, max_lines=lines - 1)
-                out.write(_HOME + text.replace("\n", _CLEAR_LINE + "\n") + _CLEAR_LINE
-                          + _CLEAR_BELOW)
-                out.flush()
+            if screen is not None:
+                screen.update(live_layout(frame, width=cols, height=rows, top=top),
+                              refresh=True)
                 if delay > 0:
                     time.sleep(delay)
             else:
@@ -410,18 +367,22 @@ def run_demo(
 
         if callable(getattr(inner, "set_tracer", None)):
             tracer.attach(inner)
-        if live:
-            out.write(_HIDE_CURSOR + _CLEAR_SCREEN)
-        try:
-            return run_mountain_car(inner, int(steps), goal=goal, seed=seed, progress=False,
-                                    hooks=(_Report(tracer, report),))
-        finally:
-            if live:
-                out.write("\n" + _SHOW_CURSOR)
-                out.flush()
+        return run_mountain_car(inner, int(steps), goal=goal, seed=seed, progress=False,
+                                hooks=(_Report(tracer, report),))
 
 
 # ---------------------------------------------------------------------- subcommands
+def trace_path(text: str) -> str:
+    """A trace file that can be written, with a suffix :func:`rxspike.tracing.open_sink`
+    knows (``.json`` or ``.jsonl``)."""
+    output_path(text)
+    if Path(text).suffix.lower() not in (".json", ".jsonl"):
+        raise argparse.ArgumentTypeError(
+            f"cannot write {text!r}: use a .json (Chrome trace) or .jsonl (JSON lines) suffix"
+        )
+    return text
+
+
 def add_demo(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Declare ``rxspike demo``."""
     from rxspike.mountain_car.experiment import CONTROLLERS
@@ -433,33 +394,35 @@ def add_demo(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "force, message counts per edge and a spike raster, redrawn after every step. When "
         "stdout is not a terminal, print one progress line per step instead.",
     )
-    p.add_argument("--steps", type=int, default=100, help="episode length (default: 100)")
+    p.add_argument("--steps", type=positive_int, default=100,
+                   help="episode length (default: 100)")
     p.add_argument("--controller", choices=CONTROLLERS, default="spiking",
                    help="controller (default: spiking)")
-    p.add_argument("--trace", metavar="PATH", default=None,
+    p.add_argument("--trace", type=trace_path, metavar="PATH", default=None,
                    help="write a trace: .json (Chrome trace, opens in Perfetto) or .jsonl")
     p.add_argument("--trace-spikes", choices=SPIKE_POLICIES, default="center",
                    help="spikes kept in the trace file (default: center, the centre sigma "
                         "point of the first evaluation of each step)")
-    p.add_argument("--horizon", type=int, default=20, help="planning horizon T (default: 20)")
+    p.add_argument("--horizon", type=positive_int, default=None,
+                   help="planning horizon T of the spiking and reference controllers "
+                        "(default: 20)")
     p.add_argument("--goal", type=float, default=0.5, help="goal position (default: 0.5)")
     p.add_argument("--seed", type=non_negative_int, default=None,
                    help="seed of environment and controller")
-    p.add_argument("--delay", type=float, default=0.05,
+    p.add_argument("--delay", type=non_negative_float, default=0.05,
                    help="seconds between live frames (default: 0.05)")
     return p
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """Run ``rxspike demo``."""
-    if args.steps < 0:
-        raise CommandError(f"--steps must be >= 0, got {args.steps}")
-    try:
-        run_demo(args.steps, args.controller, args.trace, sys.stdout, goal=args.goal,
-                 horizon=args.horizon, seed=args.seed, delay=max(args.delay, 0.0),
-                 trace_spikes=args.trace_spikes)
-    except (ValueError, OSError) as exc:
-        raise CommandError(str(exc)) from exc
+    if args.controller == "naive" and args.horizon is not None:
+        raise CommandError("--horizon applies to the spiking and reference controllers only")
+    if not math.isfinite(args.goal):
+        raise CommandError(f"--goal must be finite, got {args.goal}")
+    run_demo(args.steps, args.controller, args.trace, sys.stdout, goal=args.goal,
+             horizon=20 if args.horizon is None else args.horizon, seed=args.seed,
+             delay=args.delay, trace_spikes=args.trace_spikes)
     if args.trace is not None:
         print(f"trace written to {args.trace}")
     return 0

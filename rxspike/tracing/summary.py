@@ -37,10 +37,16 @@ def read_trace(path: str | Path) -> tuple[list[MessageEvent], list[SpikeEvent]]:
     categories) are ignored.
 
     Raises:
-        ValueError: the file is neither format (the message names the file and the line).
+        ValueError: the file is empty or neither format (the message names the file and the
+            line).
     """
     path = Path(path)
     text = path.read_text(encoding="utf-8")
+    if not text.strip():
+        raise ValueError(
+            f"{path}: the trace file is empty (a run writes its trace as it goes; was it "
+            "stopped before its first event?)"
+        )
     first = text.lstrip().split("\n", 1)[0]
     try:
         head = json.loads(first)
