@@ -214,3 +214,24 @@ def test_render_frame_rejects_nan() -> None:
         render_frame(float("nan"))
     with pytest.raises(ValueError, match="plan"):
         render_frame(0.0, plan=[0.1, float("nan")])
+
+
+def test_fresh_interpreter_makes_the_env_by_module_prefix_and_rxspike_stays_light() -> None:
+    """`import rxspike` does not import gymnasium; gymnasium.make with the module prefix
+    registers the env without a prior import of rxspike.mountain_car."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "import rxspike\n"
+        "assert 'gymnasium' not in sys.modules, 'import rxspike imported gymnasium'\n"
+        "import gymnasium as gym\n"
+        "env = gym.make('rxspike.mountain_car:rxspike/MountainCarParking-v0', goal=0.4)\n"
+        "obs, _ = env.reset(seed=0)\n"
+        "print(env.unwrapped.goal, obs.tolist())\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["0.4", "[-0.5,", "0.0]"]

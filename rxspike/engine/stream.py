@@ -22,13 +22,20 @@ from typing import Any, Generic, TypeVar
 
 from reactivex import abc
 from reactivex.disposable import Disposable
-from reactivex.internal.basic import default_error, noop
 from reactivex.subject import Subject
 
 __all__ = ["DirectObserver", "Stream"]
 
 _T = TypeVar("_T")
 _NO_LOCK: Any = nullcontext()
+
+
+def _noop(*_: Any) -> None:
+    pass
+
+
+def _raise(error: Exception) -> None:
+    raise error
 
 
 class DirectObserver(abc.ObserverBase[Any]):
@@ -53,9 +60,9 @@ class _CallbackObserver(abc.ObserverBase[Any]):
         on_error: Callable[[Exception], None] | None,
         on_completed: Callable[[], None] | None,
     ) -> None:
-        self._on_next = on_next or noop
-        self._on_error = on_error or default_error
-        self._on_completed = on_completed or noop
+        self._on_next = on_next or _noop
+        self._on_error = on_error or _raise
+        self._on_completed = on_completed or _noop
         self.is_stopped = False
 
     def on_next(self, value: Any) -> None:
@@ -107,14 +114,9 @@ class Stream(Subject[_T], Generic[_T]):
     """
 
     def __init__(self, name: str) -> None:
-        # The attributes Subject.__init__ would set, without its two locks (Streams are
-        # single-threaded and every locking method is overridden here).
+        super().__init__()
+        # Streams are single-threaded and every locking method is overridden here: no lock.
         self.lock = _NO_LOCK
-        self._subscribe = None
-        self.is_stopped = False
-        self.is_disposed = False
-        self.observers: list[abc.ObserverBase[_T]] = []
-        self.exception: Exception | None = None
         self.name = name
         self.value: _T | None = None
         self.stale = False

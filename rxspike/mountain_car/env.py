@@ -19,6 +19,13 @@ environment's seeded ``np_random`` so that ``reset(seed=s)`` makes the noise rep
 episode never terminates by default (a parking agent should be able to stay at the goal); it is
 truncated after ``max_episode_steps`` steps by gymnasium's TimeLimit when made through
 ``gymnasium.make`` (100 by default). The reward is ``-(x - goal)^2``.
+
+Making it: importing this module (or :mod:`rxspike.mountain_car`) registers the id
+``rxspike/MountainCarParking-v0``; ``import rxspike`` alone does not (it does not import
+gymnasium). Gymnasium 1.x reads no plugin entry points, but its module prefix imports the
+registering module for you, so this works in a fresh interpreter::
+
+    gymnasium.make("rxspike.mountain_car:rxspike/MountainCarParking-v0", goal=0.5)
 """
 
 from __future__ import annotations
