@@ -16,6 +16,8 @@ Both graphs are built once, and serve every episode::
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from rxspike.agent.actions import Action, ActionRule, posterior_mean
@@ -40,8 +42,9 @@ class ActiveInferenceAgent:
     Args:
         model: The generative model (transition, noises, observation).
         goal: The preference prior schedule over future observations.
-        initial_belief: ``p(s_0)``; the paper uses ``N((-0.5, 0), 1e-12 I)``. ``None``: a
-            belief from the first observation, ``N(y_0, R)`` (needs ``C = I``).
+        initial_belief: ``p(s_0)``; the paper uses ``N((-0.5, 0), 1e-12 I)``. A callable
+            ``initial_belief(y_0) -> Gaussian`` makes it from each episode's first observation
+            (e.g. an angle from its cosine and sine). ``None``: ``N(y_0, R)`` (needs ``C = I``).
         horizon: Planning horizon ``T``.
         control_prior: ``p(u_k)``; default ``N(0, 1e12 I)`` (the paper).
         method: Approximation of the nonlinear nodes; default ``Unscented(alpha=1)``.
@@ -55,7 +58,7 @@ class ActiveInferenceAgent:
         self,
         model: StateSpaceModel,
         goal: GoalSchedule,
-        initial_belief: Gaussian | None = None,
+        initial_belief: Gaussian | Callable[[np.ndarray], Gaussian] | None = None,
         horizon: int = 20,
         control_prior: Gaussian | None = None,
         method: Approximation | None = None,
@@ -67,13 +70,10 @@ class ActiveInferenceAgent:
             control_prior = Gaussian(np.zeros(du), 1e12 * np.eye(du))
         if method is None:
             method = Unscented()
-        if initial_belief is not None and initial_belief.dim != model.state_dim:
-            raise GraphError(
-                f"ActiveInferenceAgent: initial belief has dimension {initial_belief.dim}, "
-                f"states have dimension {model.state_dim}"
-            )
         self.name = name
         self.model = model
+        if isinstance(initial_belief, Gaussian):
+            self._check_belief(initial_belief, "initial belief")
         self.horizon = int(horizon)
         self.initial_belief = initial_belief
         self.action_rule: ActionRule = action_rule
@@ -81,7 +81,7 @@ class ActiveInferenceAgent:
         self.planner = PlanningGraph(model, goal, self.horizon, control_prior, method)
         self.filter = StateFilter(model, method)
         self.t = 0
-        self.belief: Gaussian | None = initial_belief
+        self.belief = initial_belief if isinstance(initial_belief, Gaussian) else None
         self.controls: list[Gaussian] = []
         self.control: np.ndarray | None = None
         self.tracer: object | None = None
@@ -107,8 +107,8 @@ class ActiveInferenceAgent:
         """Start an episode at ``t = 0``; the graphs are reused.
 
         The initial belief ``p(s_0)`` is ``belief`` if given (for this episode only), else
-        ``initial_belief``, else ``N(observation, R)`` (which needs the identity observation
-        model).
+        ``initial_belief`` (or ``initial_belief(observation)`` if it is a callable), else
+        ``N(observation, R)`` (which needs the identity observation model).
 
         Raises:
             GraphError: ``belief`` has the wrong dimension, or there is no belief to start from.
@@ -116,12 +116,12 @@ class ActiveInferenceAgent:
         self.t = 0
         self.controls = []
         self.control = None
+        if belief is None and callable(self.initial_belief):
+            if observation is None:
+                raise GraphError("ActiveInferenceAgent.reset: initial_belief needs an observation")
+            belief = self.initial_belief(np.asarray(observation, dtype=float))
         if belief is not None:
-            if belief.dim != self.model.state_dim:
-                raise GraphError(
-                    f"ActiveInferenceAgent.reset: belief has dimension {belief.dim}, states "
-                    f"have dimension {self.model.state_dim}"
-                )
+            self._check_belief(belief, "belief")
             self.belief = belief
             return
         if self.initial_belief is not None:
@@ -136,6 +136,14 @@ class ActiveInferenceAgent:
                 "be the identity"
             )
         self.belief = Gaussian(np.asarray(observation, dtype=float), self.model.observation_noise)
+
+    def _check_belief(self, belief: object, what: str) -> None:
+        if not isinstance(belief, Gaussian) or belief.dim != self.model.state_dim:
+            dim = belief.dim if isinstance(belief, Gaussian) else type(belief).__name__
+            raise GraphError(
+                f"ActiveInferenceAgent: the {what} must be a Gaussian of dimension "
+                f"{self.model.state_dim} (the states'), got {dim}"
+            )
 
     def plan(self) -> list[Gaussian]:
         """Control posteriors ``q(u_{t+1}), ..., q(u_{t+T})`` from the current belief."""

@@ -1,0 +1,30 @@
+"""The examples run as their docstrings say."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_pendulum_example_balances_gymnasium_pendulum() -> None:
+    """examples/pendulum.py: the agent holds Pendulum-v1 upright (a task that is not rxspike's)."""
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "pendulum.py"), "--episodes", "2",
+         "--steps", "30"],
+        capture_output=True, text=True, timeout=300, check=False,
+        env={"PYTHONPATH": str(ROOT), "PATH": ""},
+    )
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert len(lines) == 2
+    starts = []
+    for line in lines:
+        starts.append(abs(float(re.search(r"start (\S+) rad", line).group(1))))
+        final = float(re.search(r"final (\S+) rad", line).group(1))
+        torque = float(re.search(r"max \|torque\| (\S+),", line).group(1))
+        assert abs(final) < 0.02 and torque <= 2.0, line
+    assert max(starts) > 0.05  # seed 0 starts visibly off upright (the env's own draw)
