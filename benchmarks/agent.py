@@ -12,13 +12,13 @@ done once per process) is excluded and reported separately.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import gymnasium as gym
 import numpy as np
 
 import rxspike.mountain_car  # noqa: F401  (registers the environment)
+from rxspike._args import add_json_flags, emit_json
 from rxspike.mountain_car import ENV_ID, mountain_car_agent
 
 
@@ -61,7 +61,7 @@ def run(kind: str, horizon: int, steps: int) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    add_json_flags(parser, "the results")
     parser.add_argument("--steps", type=int, default=100)
     args = parser.parse_args()
     # compile numba kernels once, outside the timings
@@ -74,11 +74,7 @@ def main() -> None:
         for horizon in (20, 50)
     }
     results["goal"] = {"reference_T20_episode_s_max": 2.0, "spiking_T20_episode_s_max": 30.0}
-    if args.json:
-        print(json.dumps(results))
-    else:
-        for name, value in results.items():
-            print(name, value)
+    emit_json(args, results)
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 
+from rxspike._args import add_json_flags, emit_json
 from rxspike.nef import Ensemble, build_connection, build_ensemble
 from rxspike.sim import (
     Connection,
@@ -133,7 +134,7 @@ def bench_feed_forward(backend: str, repeat: int) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    add_json_flags(ap, "the results")
     ap.add_argument("--ne", type=int, default=240)
     ap.add_argument("--ni", type=int, default=60)
     ap.add_argument("--t-end", type=float, default=0.5)
@@ -149,10 +150,7 @@ def main() -> None:
     out["recurrent"].append(bench_recurrent(args.ne, args.ni, args.t_end / 5, "numpy", 1))
     for b in backends:
         out["feed_forward"].append(bench_feed_forward(b, 3 if b == "numba" else 1))
-    if args.json:
-        print(json.dumps(out))
-    else:
-        print(json.dumps(out, indent=2))
+    emit_json(args, out, json.dumps(out, indent=2))
 
 
 if __name__ == "__main__":

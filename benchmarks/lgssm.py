@@ -17,7 +17,6 @@ Times are medians over ``--repeats`` runs (RxInfer reports 11.2 ms / 91.5 ms on 
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 from collections.abc import Callable
@@ -26,6 +25,7 @@ from typing import Any
 import numpy as np
 import reactivex
 
+from rxspike._args import add_json_flags, emit_json
 from rxspike.gaussian import Gaussian
 from rxspike.operators import kalman_filter, rts_smoother
 
@@ -97,7 +97,7 @@ def main() -> None:
     parser.add_argument("--n", type=int, default=1000, help="number of observations")
     parser.add_argument("--repeats", type=int, default=5, help="repeats (median reported)")
     parser.add_argument("--seed", type=int, default=42, help="simulation seed")
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    add_json_flags(parser, "the results")
     args = parser.parse_args()
     ys = simulate(args.n, args.seed)
     rx_filter(ys[:10])  # warm-up (imports, caches)
@@ -114,11 +114,7 @@ def main() -> None:
     }
     if len(smoothed) != args.n:
         raise SystemExit(f"smoother returned {len(smoothed)} marginals for {args.n} observations")
-    if args.json:
-        print(json.dumps(result))
-    else:
-        for key, value in result.items():
-            print(f"{key:>16}: {value}")
+    emit_json(args, result)
 
 
 if __name__ == "__main__":

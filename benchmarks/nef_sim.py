@@ -12,12 +12,12 @@ each batch. Prints one JSON object with ``--json``.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 import warnings
 
 import numpy as np
 
+from rxspike._args import add_json_flags, emit_json
 from rxspike.mountain_car import physics as mc
 from rxspike.nef import Ensemble, build_connection, build_ensemble
 from rxspike.sim import available_backends, simulate_constant, simulate_network
@@ -117,7 +117,7 @@ def run_nengo(pops, inputs):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    add_json_flags(ap, "the results")
     ap.add_argument("--batches", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
@@ -172,11 +172,7 @@ def main() -> None:
             "nengo: one reused Simulator with all 28 ensembles, dt=1e-3, sim.run timed only"
         ),
     }
-    if args.json:
-        print(json.dumps(result))
-    else:
-        for k, v in result.items():
-            print(f"{k}: {v}")
+    emit_json(args, result)
 
 
 if __name__ == "__main__":

@@ -18,13 +18,13 @@ Usage: python benchmarks/spiking_transition.py [--json] [--repeats N] [--seed S]
 from __future__ import annotations
 
 import argparse
-import json
 import time
 import warnings
 
 import numpy as np
 import scipy.sparse
 
+from rxspike._args import add_json_flags, emit_json
 from rxspike.approx import Unscented
 from rxspike.mountain_car import build_mountain_car
 from rxspike.mountain_car import physics as mc
@@ -247,7 +247,7 @@ def measure(sf: SpikingFunction, repeats: int, ut: Unscented) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    add_json_flags(parser, "the results")
     parser.add_argument("--repeats", type=int, default=40)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
@@ -271,16 +271,14 @@ def main() -> None:
         "ut": repr(ut),
         "backend": sf.backend,
     }
-    if args.json:
-        print(json.dumps(result, indent=2))
-        return
-    for form, res in (("direct", result), ("network", result["network_form"])):
-        print(
-            f"{form:8s} rxspike {res['rxspike_ms_per_message']:.2f} ms  nengo "
-            f"{res['nengo_ms_per_message']:.2f} ms  speedup {res['speedup']:.1f}  "
-            f"events {res['events_per_message']}"
-        )
-    print("rmse/span:", {k: round(100 * v, 3) for k, v in result["rmse_rel"].items()}, "%")
+    lines = [
+        f"{form:8s} rxspike {res['rxspike_ms_per_message']:.2f} ms  nengo "
+        f"{res['nengo_ms_per_message']:.2f} ms  speedup {res['speedup']:.1f}  "
+        f"events {res['events_per_message']}"
+        for form, res in (("direct", result), ("network", result["network_form"]))
+    ]
+    rmse = {k: round(100 * v, 3) for k, v in result["rmse_rel"].items()}
+    emit_json(args, result, "\n".join([*lines, f"rmse/span: {rmse} %"]))
 
 
 if __name__ == "__main__":

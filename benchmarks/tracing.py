@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import argparse
 import inspect
-import json
 import textwrap
 import time
 
 import numpy as np
 
+from rxspike._args import add_json_flags, emit_json
 from rxspike.engine import edge as edge_module
 from rxspike.engine import node as node_module
 from rxspike.mountain_car import mountain_car_agent
@@ -67,7 +67,7 @@ def episode(kind: str, steps: int, tracer: Tracer | None) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--json", action="store_true")
+    add_json_flags(parser, "the results")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--steps", type=int, default=100)
     args = parser.parse_args()
@@ -98,7 +98,7 @@ def main() -> None:
             "off_slowdown": round(med["tracing_off"] / med["no_hooks"] - 1.0, 4),
         }
     results["goal_off_slowdown_max"] = 0.05
-    print(json.dumps(results) if args.json else results)
+    emit_json(args, results)
 
 
 if __name__ == "__main__":

@@ -5,8 +5,8 @@ The agent's planning graph has one such node per time slice: inputs ``s`` (2-D, 
 state (2-D); the backward message comes from a goal of variance ``1e8`` or ``1e-8`` plus the
 transition noise ``1e-4`` (moment form, as the Gaussian noise node sends it). ``f`` is
 ``rxspike.mountain_car.physics.transition``, batched (one call for the 7 sigma points). The four
-combinations are cycled. Prints ONE JSON object; times are microseconds per pass, medians over
-``--repeats`` runs of ``--passes`` passes:
+combinations are cycled. ``--json`` prints one JSON object, ``--json-out FILE`` writes it; times
+are microseconds per pass, medians over ``--repeats`` runs of ``--passes`` passes:
 
 - ``f_us``: the batched ``f`` alone on 7 points;
 - ``forward_us`` / ``forward_backward_us``: ``Unscented().evaluate`` + ``forward_message``
@@ -26,7 +26,6 @@ combinations are cycled. Prints ONE JSON object; times are microseconds per pass
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import statistics
 import time
@@ -35,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from rxspike._args import add_json_flags, emit_json
 from rxspike.approx import Unscented, batched, small
 from rxspike.gaussian import Gaussian
 from rxspike.mountain_car.physics import transition
@@ -109,9 +109,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--passes", type=int, default=2000)
     parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument(
-        "--json", action="store_true", help="accepted for symmetry: the output is JSON"
-    )
+    add_json_flags(parser, "the results")
     args = parser.parse_args()
     g = batched(transition)
     ut = Unscented()
@@ -156,7 +154,7 @@ def main() -> None:
         err = float(np.abs(book - ref).max() / np.abs(ref).max())
         worst = max(worst, err if math.isfinite(err) else math.inf)
     result["textbook_max_rel_err_u_precision"] = float(f"{worst:.3g}")
-    print(json.dumps(result))
+    emit_json(args, result)
 
 
 if __name__ == "__main__":

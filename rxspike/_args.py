@@ -96,9 +96,12 @@ def add_json_flags(parser: argparse.ArgumentParser, what: str) -> None:
     )
 
 
-def emit_json(args: argparse.Namespace, record: Any, text: str) -> None:
+def emit_json(args: argparse.Namespace, record: dict[str, Any], text: str | None = None) -> None:
     """Write ``record`` to ``--json-out``; print it with ``--json`` (then the human-readable
-    ``text`` goes to stderr, so that stdout holds only the JSON), else print ``text``."""
+    ``text`` goes to stderr, so that stdout holds only the JSON), else print ``text`` (default:
+    one ``key: value`` line per entry of ``record``)."""
+    if text is None:
+        text = "\n".join(f"{key}: {value}" for key, value in record.items())
     if args.json_out is not None:
         Path(args.json_out).write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
     if args.json:

@@ -28,3 +28,19 @@ def test_pendulum_example_balances_gymnasium_pendulum() -> None:
         torque = float(re.search(r"max \|torque\| (\S+),", line).group(1))
         assert abs(final) < 0.02 and torque <= 2.0, line
     assert max(starts) > 0.05  # seed 0 starts visibly off upright (the env's own draw)
+
+
+def test_every_benchmark_takes_json_and_json_out() -> None:
+    """`--json` prints to stdout and `--json-out FILE` writes a file, in every benchmark (as in
+    the command line)."""
+    scripts = sorted((ROOT / "benchmarks").glob("*.py"))
+    assert len(scripts) >= 7
+    procs = [
+        subprocess.Popen([sys.executable, str(path), "--help"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, env={"PYTHONPATH": str(ROOT)})
+        for path in scripts
+    ]
+    for path, proc in zip(scripts, procs, strict=True):
+        out, err = proc.communicate(timeout=120)
+        assert proc.returncode == 0, (path.name, err)
+        assert "--json " in out and "--json-out FILE" in out, path.name
