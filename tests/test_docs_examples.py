@@ -1,38 +1,105 @@
-"""The code blocks of the README and the user guide run as written."""
+"""Every code block of the README and of docs/ runs as written.
+
+Each fenced block carries a language:
+
+* ``python``: executed in a fresh namespace, in a temporary working directory; a block right
+  after the HTML comment ``<!-- continues -->`` shares the namespace of the block before it (a
+  walk-through in steps);
+* ``bash``: every command runs, a block's commands in order in one temporary directory: ``rxspike ...`` through the
+  command line's ``main`` (exit status 0), ``python examples/...`` as a subprocess. Two commands
+  are exempt, and say so here: ``pip install ...`` (what ``.ci/run`` does in a fresh venv) and
+  ``python -m pytest ...`` (the suite itself);
+* ``text``: output, formulas, diagrams and usage synopses, not run.
+
+A block without a language fails the test, so that no example escapes it.
+"""
 
 from __future__ import annotations
 
 import re
+import shlex
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-DOCS = [
-    ROOT / "README.md",
-    *(
-        ROOT / "docs" / name
-        for name in (
-            "gaussian-messages.md",
-            "architecture.md",
-            "nonlinear-nodes.md",
-            "spiking-node.md",
-            "tracing.md",
-            "tutorial.md",
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+FENCE = re.compile(r"^(<!-- continues -->\n)?```([A-Za-z]*)\n(.*?)^```\s*$", re.S | re.M)
+EXEMPT = ("pip install", "python -m pytest")
+
+
+def _blocks(path: Path) -> list[tuple[str, str, bool]]:
+    """(language, code, continues) of every fenced block of the page, in order."""
+    return [(m.group(2), m.group(3), bool(m.group(1))) for m in FENCE.finditer(path.read_text())]
+
+
+def _commands(code: str) -> list[str]:
+    """The shell commands of a bash block: comments dropped, ``&&`` chains split."""
+    out = []
+    for line in code.splitlines():
+        line = line.split(" #", 1)[0].strip()
+        if line and not line.startswith("#"):
+            out += [part.strip() for part in line.split("&&")]
+    return out
+
+
+def test_every_fence_is_found_and_has_a_language() -> None:
+    for path in PAGES:
+        text = path.read_text()
+        blocks = _blocks(path)
+        assert 2 * len(blocks) == text.count("\n```") + text.startswith("```"), path.name
+        unlabelled = [code.splitlines()[:1] for lang, code, _ in blocks if not lang]
+        assert not unlabelled, f"{path.name}: blocks without a language: {unlabelled}"
+
+
+@pytest.mark.parametrize("path", PAGES, ids=lambda p: p.name)
+def test_python_blocks_run(path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)  # examples that write files write them here
+    namespace: dict = {}
+    for lang, code, continues in _blocks(path):
+        if lang != "python":
+            continue
+        if not continues:
+            namespace = {}
+        exec(compile(code, str(path), "exec"), namespace)
+
+
+def _run(command: str, tmp_path: Path) -> None:
+    from rxspike.cli import main
+
+    argv = shlex.split(command)
+    if argv[0] == "rxspike":
+        assert main(argv[1:]) == 0, command
+    elif argv[:2] and argv[0] == "python" and argv[1].startswith("examples/"):
+        proc = subprocess.run(
+            [sys.executable, str(ROOT / argv[1]), *argv[2:]], cwd=tmp_path, capture_output=True,
+            text=True, timeout=600, check=False, env={"PYTHONPATH": str(ROOT), "PATH": ""},
         )
-    ),
+        assert proc.returncode == 0, (command, proc.stderr)
+    else:
+        raise AssertionError(f"no way to run {command!r} in a docs test: add one here")
+
+
+BASH = [
+    (path, commands)
+    for path in PAGES
+    for lang, code, _ in _blocks(path)
+    if lang == "bash"
+    for commands in [[c for c in _commands(code) if not c.startswith(EXEMPT)]]
+    if commands
 ]
 
 
-def _python_blocks(path: Path) -> list[str]:
-    return re.findall(r"```python\n(.*?)```", path.read_text(), flags=re.S)
-
-
-@pytest.mark.parametrize("path", DOCS, ids=lambda p: p.name)
-def test_python_blocks_run(path, tmp_path, monkeypatch):
-    blocks = _python_blocks(path)
-    assert blocks, f"{path.name} has no python example"
-    monkeypatch.chdir(tmp_path)  # examples that write files write them here
-    namespace: dict = {}
-    for block in blocks:  # blocks of one page share a namespace, in order
-        exec(compile(block, str(path), "exec"), namespace)
+@pytest.mark.parametrize(
+    ("path", "commands"), BASH, ids=[f"{p.name}: {c[0]}" for p, c in BASH]
+)
+def test_bash_blocks_run(
+    path: Path, commands: list[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The commands of one block run in order, in one directory (a later one may read what an
+    earlier one wrote)."""
+    monkeypatch.chdir(tmp_path)
+    for command in commands:
+        _run(command, tmp_path)
