@@ -9,10 +9,12 @@ The main layers (each a subpackage, importable on its own):
 * :mod:`rxspike.approx`: unscented transform and linearisation for nonlinear nodes;
 * :mod:`rxspike.nef` and :mod:`rxspike.sim`: NEF populations of LIF neurons and the
   event-driven simulator; :mod:`rxspike.spiking`: spiking realisations of functions;
-* :mod:`rxspike.agent`: the active-inference agent; :mod:`rxspike.tracing`: message and spike
-  traces;
-* :mod:`rxspike.mountain_car`: the paper's application (physics, gymnasium environment, spiking
-  transition, agent factory, demo), built on the layers above.
+* :mod:`rxspike.agent`: the active-inference agent and the generic episode runner (any
+  gymnasium environment, any controller); :mod:`rxspike.tracing`: message and spike traces.
+
+The paper's application (its physics, gymnasium environment, spiking transition, agent factory
+and live demo) is a subpackage of its own, built on these layers; none of them imports it, and
+``import rxspike`` imports neither it nor gymnasium.
 """
 
 from rxspike._version import __version__

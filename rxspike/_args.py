@@ -22,6 +22,7 @@ __all__ = [
     "output_path",
     "plot_path",
     "positive_int",
+    "trace_path",
 ]
 
 
@@ -66,6 +67,17 @@ def output_path(text: str) -> str:
         raise argparse.ArgumentTypeError(f"cannot write {text!r}: no directory {str(parent)!r}")
     if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
         raise argparse.ArgumentTypeError(f"cannot write {text!r}: permission denied")
+    return text
+
+
+def trace_path(text: str) -> str:
+    """A trace file that can be written, with a suffix :func:`rxspike.tracing.open_sink` knows
+    (``.json``: Chrome trace, ``.jsonl``: JSON lines)."""
+    output_path(text)
+    if Path(text).suffix.lower() not in (".json", ".jsonl"):
+        raise argparse.ArgumentTypeError(
+            f"cannot write {text!r}: use a .json (Chrome trace) or .jsonl (JSON lines) suffix"
+        )
     return text
 
 

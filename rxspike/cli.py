@@ -1,133 +1,60 @@
 """Command-line interface ``rxspike`` (also ``python -m rxspike.cli``).
 
-One function per subcommand: ``_add_<name>`` declares its arguments and ``_cmd_<name>`` runs it,
-returning the exit status. New subcommands register themselves in :data:`_SUBCOMMANDS`.
+One pair of functions per subcommand: ``add_<name>`` declares its arguments and ``cmd_<name>``
+runs it, returning the exit status; :data:`_SUBCOMMANDS` lists them. The application's
+subcommands (``mountain-car``, ``demo``) live in :mod:`rxspike.mountain_car.commands`; the
+generic ``trace`` is here.
 """
 
 from __future__ import annotations
 
 import argparse
 import errno
-import math
 import os
 import sys
 from collections.abc import Callable, Sequence
 
-from rxspike._args import (
-    add_json_flags,
-    emit_json,
-    non_negative_float,
-    non_negative_int,
-    plot_path,
-    positive_int,
-)
+from rxspike._args import non_negative_int, plot_path
 from rxspike._version import __version__
 from rxspike.errors import CommandError
-from rxspike.mountain_car.demo import add_demo, add_trace, cmd_demo, cmd_trace
+from rxspike.mountain_car.commands import add_demo, add_mountain_car, cmd_demo, cmd_mountain_car
 
 __all__ = ["build_parser", "main"]
 
 
-def _add_mountain_car(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    from rxspike.mountain_car.experiment import ACTION_RULES, CONTROLLERS, NEAR_GOAL
-
-    p = sub.add_parser(
-        "mountain-car",
-        help="run one Mountain Car parking episode",
-        description="Run one episode of the paper's Mountain Car parking problem and print a "
-        "summary (first steps reaching x >= 0.4 and 0.5, position range, final position, "
-        f"steps within +-{NEAR_GOAL} of the goal after arrival, wall time).",
-    )
-    p.add_argument(
-        "--controller", choices=CONTROLLERS, default="spiking", help="controller (default: spiking)"
-    )
-    p.add_argument(
-        "--horizon",
-        type=positive_int,
-        default=None,
-        help="planning horizon T in steps, for the spiking and reference controllers "
-        "(default: 20)",
-    )
-    p.add_argument("--goal", type=float, default=0.5, help="goal position y* (default: 0.5)")
-    p.add_argument("--steps", type=positive_int, default=100, help="episode length (default: 100)")
-    p.add_argument(
-        "--seed",
-        type=non_negative_int,
-        default=None,
-        help="seed for the environment (observation noise) and the controller",
-    )
-    p.add_argument(
-        "--obs-noise",
-        type=non_negative_float,
-        nargs="?",
-        const=1e-4,
-        default=None,
-        metavar="VAR",
-        help="observation noise variance; without a value the paper's 1e-4 "
-        "(default: exact observations)",
-    )
-    p.add_argument(
-        "--action-rule",
-        choices=ACTION_RULES,
-        default=None,
-        help="action of the spiking and reference controllers: posterior mean of u (the "
-        "paper: reaches and overshoots the goal), or the control whose engine force is the "
-        "expected force (parks at the goal) (default: mean)",
-    )
-    add_json_flags(p, "the episode record")
-    p.add_argument(
-        "--plot",
-        type=plot_path,
-        metavar="PATH",
-        default=None,
-        help="save a position/engine-force figure here (needs matplotlib)",
-    )
-    p.add_argument("--no-progress", action="store_true", help="never draw the progress bar")
+def _add_trace(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser("trace", help="summarise or plot a trace file",
+                       description="Read a trace written by rxspike (JSON lines or Chrome trace).")
+    actions = p.add_subparsers(dest="trace_command", metavar="ACTION", required=True)
+    s = actions.add_parser("summarize", help="message counts per edge, spikes per population")
+    s.add_argument("path", help="trace file (.json or .jsonl)")
+    s.add_argument("--top", type=non_negative_int, default=None,
+                   help="show only the N busiest edges")
+    q = actions.add_parser("plot", help="spike raster and message timeline (needs matplotlib)")
+    q.add_argument("path", help="trace file (.json or .jsonl)")
+    q.add_argument("--out", type=plot_path, required=True, metavar="FILE.png",
+                   help="image to write")
     return p
 
 
-def _cmd_mountain_car(args: argparse.Namespace) -> int:
-    from rxspike.mountain_car.experiment import (
-        make_controller,
-        plot_episode,
-        run_mountain_car,
-        summary,
-    )
+def _cmd_trace(args: argparse.Namespace) -> int:
+    from rxspike.tracing import plot_trace, summarize
 
-    if args.controller == "naive":
-        for flag, value in (("--horizon", args.horizon), ("--action-rule", args.action_rule)):
-            if value is not None:
-                raise CommandError(f"{flag} applies to the spiking and reference controllers only")
-    if not math.isfinite(args.goal):
-        raise CommandError(f"--goal must be finite, got {args.goal}")
-    controller = make_controller(
-        args.controller,
-        horizon=20 if args.horizon is None else args.horizon,
-        goal=args.goal,
-        action_rule="mean" if args.action_rule is None else args.action_rule,
-        seed=args.seed,
-    )
-    result = run_mountain_car(
-        controller,
-        args.steps,
-        goal=args.goal,
-        obs_noise=args.obs_noise,
-        seed=args.seed,
-        progress=False if args.no_progress else None,
-    )
     try:
-        if args.plot is not None:
-            plot_episode(result, args.plot)
-    except (ImportError, OSError) as exc:
+        if args.trace_command == "summarize":
+            print(summarize(args.path).to_text(top=args.top))
+        else:
+            plot_trace(args.path, args.out)
+            print(f"figure written to {args.out}")
+    except (ValueError, OSError, ImportError) as exc:
         raise CommandError(str(exc)) from exc
-    emit_json(args, result.to_dict(), summary(result))
     return 0
 
 
 _SUBCOMMANDS: dict[str, tuple[Callable, Callable[[argparse.Namespace], int]]] = {
-    "mountain-car": (_add_mountain_car, _cmd_mountain_car),
+    "mountain-car": (add_mountain_car, cmd_mountain_car),
     "demo": (add_demo, cmd_demo),
-    "trace": (add_trace, cmd_trace),
+    "trace": (_add_trace, _cmd_trace),
 }
 
 

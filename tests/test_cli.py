@@ -23,31 +23,15 @@ from rxspike.mountain_car.experiment import (
     summary,
 )
 
-GENERIC_KEYS = {
-    "controller",
-    "horizon",
-    "steps",
-    "initial_observation",
-    "actions",
-    "observations",
-    "rewards",
-    "total_reward",
-    "terminated",
-    "truncated",
-    "wall_s",
-}
-KEYS = GENERIC_KEYS | {
-    "goal",
-    "positions",
-    "velocities",
-    "forces",
-    "first_step_at",
-    "min_position",
-    "max_position",
-    "final_position",
-    "arrival_step",
-    "steps_near_goal",
-}
+# the record's keys, as the runner's and the Mountain Car hook's docstrings state them
+GENERIC_KEYS = set(
+    "controller horizon steps initial_observation actions observations rewards total_reward "
+    "terminated truncated wall_s".split()
+)
+KEYS = GENERIC_KEYS | set(
+    "goal positions velocities forces first_step_at min_position max_position final_position "
+    "arrival_step steps_near_goal".split()
+)
 
 
 def physics_rollout(u: float, steps: int) -> tuple[np.ndarray, np.ndarray]:

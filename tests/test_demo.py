@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import io
 import json
 import os
@@ -20,10 +19,6 @@ from rxspike.mountain_car.demo import (
     CAR,
     PLAN,
     DemoFrame,
-    add_demo,
-    add_trace,
-    cmd_demo,
-    cmd_trace,
     live_layout,
     render_text,
     run_demo,
@@ -240,18 +235,11 @@ def test_demo_under_a_pseudo_terminal_shows_car_and_raster(tmp_path: Path) -> No
     assert summarize(trace).spikes_per_population == {"ens_x": 30}
 
 
-def cli_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rxspike")
-    sub = parser.add_subparsers(dest="command")
-    add_demo(sub).set_defaults(_run=cmd_demo)
-    add_trace(sub).set_defaults(_run=cmd_trace)
-    return parser
-
-
 def test_subcommands(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from rxspike.cli import build_parser
     from rxspike.errors import CommandError
 
-    parser = cli_parser()
+    parser = build_parser()
     path = tmp_path / "t.json"
     args = parser.parse_args(["demo", "--steps", "2", "--controller", "naive",
                               "--trace", str(path)])

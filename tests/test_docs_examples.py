@@ -5,8 +5,9 @@ Each fenced block carries a language:
 * ``python``: executed in a fresh namespace, in a temporary working directory; a block right
   after the HTML comment ``<!-- continues -->`` shares the namespace of the block before it (a
   walk-through in steps);
-* ``bash``: every command runs, a block's commands in order in one temporary directory: ``rxspike ...`` through the
-  command line's ``main`` (exit status 0), ``python examples/...`` as a subprocess. Two commands
+* ``bash``: every command runs, a block's commands in order in one temporary directory:
+  ``rxspike ...`` through the command line's ``main`` (exit status 0), ``python examples/...``
+  as a subprocess. Two commands
   are exempt, and say so here: ``pip install ...`` (what ``.ci/run`` does in a fresh venv) and
   ``python -m pytest ...`` (the suite itself);
 * ``text``: output, formulas, diagrams and usage synopses, not run.

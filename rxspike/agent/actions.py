@@ -59,8 +59,8 @@ posterior_mean = PosteriorMean()
 class ExpectedEffect:
     """Execute the control whose effect equals the expected effect under ``q(u)``.
 
-    For a bounded actuator ``effect(u) = F tanh(u)`` (the Mountain Car's engine, a pendulum's
-    torque) the agent applies ``E_q[effect(u)]`` rather than ``effect(E_q[u])``: when the
+    For a bounded actuator ``effect(u) = F tanh(u)`` (an engine force, a motor torque) the agent
+    applies ``E_q[effect(u)]`` rather than ``effect(E_q[u])``: when the
     posterior is uncertain about the sign of the control the expected effect is small, so the
     agent can hold a state the mean rule overshoots. The expectation uses Gauss-Hermite
     quadrature with ``n_points`` nodes (controls of dimension 1 only).

@@ -16,13 +16,11 @@ goal flag ``F`` sit one row above the surface (the car hides the flag, the flag 
 plan). The raster has one row per subsampled neuron and one column per time bin of the latest
 evaluation; ``|`` marks a bin with at least one spike, ``.`` an empty one.
 
-This module also holds the ``rxspike demo`` and ``rxspike trace`` subcommands
-(:func:`add_demo` / :func:`cmd_demo`, :func:`add_trace` / :func:`cmd_trace`).
+The ``rxspike demo`` subcommand is in :mod:`rxspike.mountain_car.commands`.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import sys
@@ -36,12 +34,9 @@ from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
-from rxspike._args import non_negative_float, non_negative_int, output_path, positive_int
 from rxspike.agent.runner import EpisodeHook
-from rxspike.errors import CommandError
 from rxspike.tracing import Tracer, open_sink
 from rxspike.tracing.live import LiveSink, message_count_lines, raster_lines
-from rxspike.tracing.tracer import SPIKE_POLICIES
 
 if TYPE_CHECKING:
     from rich.layout import Layout
@@ -53,15 +48,10 @@ __all__ = [
     "FLAG",
     "PLAN",
     "DemoFrame",
-    "add_demo",
-    "add_trace",
-    "cmd_demo",
-    "cmd_trace",
     "live_layout",
     "progress_line",
     "render_text",
     "run_demo",
-    "trace_path",
 ]
 
 CAR = "@"
@@ -372,87 +362,3 @@ def run_demo(
 
 
 # ---------------------------------------------------------------------- subcommands
-def trace_path(text: str) -> str:
-    """A trace file that can be written, with a suffix :func:`rxspike.tracing.open_sink`
-    knows (``.json`` or ``.jsonl``)."""
-    output_path(text)
-    if Path(text).suffix.lower() not in (".json", ".jsonl"):
-        raise argparse.ArgumentTypeError(
-            f"cannot write {text!r}: use a .json (Chrome trace) or .jsonl (JSON lines) suffix"
-        )
-    return text
-
-
-def add_demo(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Declare ``rxspike demo``."""
-    from rxspike.mountain_car.experiment import CONTROLLERS
-
-    p = sub.add_parser(
-        "demo",
-        help="live terminal view of a Mountain Car run",
-        description="Drive the car with a controller and show the hill, the car, the plan, the "
-        "force, message counts per edge and a spike raster, redrawn after every step. When "
-        "stdout is not a terminal, print one progress line per step instead.",
-    )
-    p.add_argument("--steps", type=positive_int, default=100,
-                   help="episode length (default: 100)")
-    p.add_argument("--controller", choices=CONTROLLERS, default="spiking",
-                   help="controller (default: spiking)")
-    p.add_argument("--trace", type=trace_path, metavar="PATH", default=None,
-                   help="write a trace: .json (Chrome trace, opens in Perfetto) or .jsonl")
-    p.add_argument("--trace-spikes", choices=SPIKE_POLICIES, default="center",
-                   help="spikes kept in the trace file (default: center, the centre sigma "
-                        "point of the first evaluation of each step)")
-    p.add_argument("--horizon", type=positive_int, default=None,
-                   help="planning horizon T of the spiking and reference controllers "
-                        "(default: 20)")
-    p.add_argument("--goal", type=float, default=0.5, help="goal position (default: 0.5)")
-    p.add_argument("--seed", type=non_negative_int, default=None,
-                   help="seed of environment and controller")
-    p.add_argument("--delay", type=non_negative_float, default=0.05,
-                   help="seconds between live frames (default: 0.05)")
-    return p
-
-
-def cmd_demo(args: argparse.Namespace) -> int:
-    """Run ``rxspike demo``."""
-    if args.controller == "naive" and args.horizon is not None:
-        raise CommandError("--horizon applies to the spiking and reference controllers only")
-    if not math.isfinite(args.goal):
-        raise CommandError(f"--goal must be finite, got {args.goal}")
-    run_demo(args.steps, args.controller, args.trace, sys.stdout, goal=args.goal,
-             horizon=20 if args.horizon is None else args.horizon, seed=args.seed,
-             delay=args.delay, trace_spikes=args.trace_spikes)
-    if args.trace is not None:
-        print(f"trace written to {args.trace}")
-    return 0
-
-
-def add_trace(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Declare ``rxspike trace summarize PATH`` and ``rxspike trace plot PATH --out PNG``."""
-    p = sub.add_parser("trace", help="summarise or plot a trace file",
-                       description="Read a trace written by rxspike (JSON lines or Chrome trace).")
-    actions = p.add_subparsers(dest="trace_command", metavar="ACTION", required=True)
-    s = actions.add_parser("summarize", help="message counts per edge, spikes per population")
-    s.add_argument("path", help="trace file (.json or .jsonl)")
-    s.add_argument("--top", type=non_negative_int, default=None,
-                   help="show only the N busiest edges")
-    q = actions.add_parser("plot", help="spike raster and message timeline (needs matplotlib)")
-    q.add_argument("path", help="trace file (.json or .jsonl)")
-    q.add_argument("--out", required=True, metavar="FILE.png", help="image to write")
-    return p
-
-
-def cmd_trace(args: argparse.Namespace) -> int:
-    """Run ``rxspike trace summarize|plot``."""
-    from rxspike.tracing import plot_trace, summarize
-
-    try:
-        if args.trace_command == "summarize":
-            print(summarize(args.path).to_text(top=args.top))
-        else:
-            plot_trace(args.path, args.out)
-            print(f"figure written to {args.out}")
-    except (ValueError, OSError, ImportError) as exc:
-        raise CommandError(str(exc)) from exc
-    return 0

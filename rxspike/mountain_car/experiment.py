@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rxspike._plotting import figure
 from rxspike.agent.agent import ActiveInferenceAgent
 from rxspike.agent.runner import Controller, EpisodeHook, EpisodeResult, run_episode
 from rxspike.mountain_car.agent import mountain_car_agent
@@ -221,15 +222,9 @@ def plot_episode(result: EpisodeResult, path: str | Path) -> None:
 
     Needs matplotlib (the ``plot`` extra); raises ImportError saying so if it is missing.
     """
-    try:
-        from matplotlib.figure import Figure
-    except ImportError as exc:
-        raise ImportError(
-            "plotting needs matplotlib: install it with `pip install rxspike[plot]`"
-        ) from exc
     steps = np.arange(1, result.steps + 1)
     goal = result.fields.get("goal")
-    fig = Figure(figsize=(7, 5), constrained_layout=True)
+    fig = figure(figsize=(7, 5), constrained_layout=True)
     ax_x, ax_f = fig.subplots(2, 1, sharex=True)
     ax_x.plot(steps, result.series["positions"], color="tab:orange", label="position x")
     if goal is not None:

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from rxspike._plotting import figure
 from rxspike.tracing.events import MessageEvent, SpikeBatch, SpikeEvent
 
 __all__ = ["TraceSummary", "plot_trace", "read_trace", "summarize"]
@@ -154,14 +155,8 @@ def plot_trace(path: str | Path, out_png: str | Path) -> None:
 
     Needs matplotlib (the ``plot`` extra); raises ImportError saying so if it is missing.
     """
-    try:
-        from matplotlib.figure import Figure
-    except ImportError as exc:
-        raise ImportError(
-            "plotting needs matplotlib: install it with `pip install rxspike[plot]`"
-        ) from exc
     messages, spikes = read_trace(path)
-    fig = Figure(figsize=(9, 6), constrained_layout=True)
+    fig = figure(figsize=(9, 6), constrained_layout=True)
     ax_s, ax_m = fig.subplots(2, 1)
 
     ends: dict[int, float] = {}

@@ -1,0 +1,147 @@
+"""The Mountain Car's subcommands: ``rxspike mountain-car`` (one episode and its summary) and
+``rxspike demo`` (the live view). Flags are checked by argparse before any work, so an error
+names the flag; :mod:`rxspike.cli` registers the pairs ``add_<name>`` / ``cmd_<name>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+from rxspike._args import (
+    add_json_flags,
+    emit_json,
+    non_negative_float,
+    non_negative_int,
+    plot_path,
+    positive_int,
+    trace_path,
+)
+from rxspike.errors import CommandError
+from rxspike.mountain_car.experiment import ACTION_RULES, CONTROLLERS, NEAR_GOAL
+from rxspike.tracing.tracer import SPIKE_POLICIES
+
+__all__ = ["add_demo", "add_mountain_car", "cmd_demo", "cmd_mountain_car"]
+
+_AGENTS_ONLY = "applies to the spiking and reference controllers only"
+
+
+def _episode_parser(
+    sub: argparse._SubParsersAction, name: str, summary: str, description: str
+) -> argparse.ArgumentParser:
+    """The subcommand's parser with the flags both share: controller, horizon, goal, steps,
+    seed."""
+    p = sub.add_parser(name, help=summary, description=description)
+    p.add_argument("--controller", choices=CONTROLLERS, default="spiking",
+                   help="controller (default: spiking)")
+    p.add_argument("--horizon", type=positive_int, default=None,
+                   help="planning horizon T in steps, for the spiking and reference controllers "
+                        "(default: 20)")
+    p.add_argument("--goal", type=float, default=0.5, help="goal position y* (default: 0.5)")
+    p.add_argument("--steps", type=positive_int, default=100,
+                   help="episode length (default: 100)")
+    p.add_argument("--seed", type=non_negative_int, default=None,
+                   help="seed of the environment (observation noise) and the controller")
+    return p
+
+
+def _horizon(args: argparse.Namespace, *agent_flags: str) -> int:
+    """The horizon to build with; rejects agent-only flags given with the naive controller
+    and a non-finite goal."""
+    if args.controller == "naive":
+        for flag in ("--horizon", *agent_flags):
+            if getattr(args, flag.lstrip("-").replace("-", "_")) is not None:
+                raise CommandError(f"{flag} {_AGENTS_ONLY}")
+    if not math.isfinite(args.goal):
+        raise CommandError(f"--goal must be finite, got {args.goal}")
+    return 20 if args.horizon is None else args.horizon
+
+
+def add_mountain_car(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Declare ``rxspike mountain-car``."""
+    p = _episode_parser(sub, "mountain-car", "run one Mountain Car parking episode",
+                        "Run one episode of the paper's Mountain Car parking problem and print a "
+                        "summary (first steps reaching x >= 0.4 and 0.5, position range, final "
+                        f"position, steps within +-{NEAR_GOAL} of the goal after arrival, wall "
+                        "time).")
+    p.add_argument(
+        "--obs-noise", type=non_negative_float, nargs="?", const=1e-4, default=None,
+        metavar="VAR",
+        help="observation noise variance; without a value the paper's 1e-4 "
+        "(default: exact observations)",
+    )
+    p.add_argument(
+        "--action-rule", choices=ACTION_RULES, default=None,
+        help="action of the spiking and reference controllers: posterior mean of u (the "
+        "paper: reaches and overshoots the goal), or the control whose engine force is the "
+        "expected force (parks at the goal) (default: mean)",
+    )
+    add_json_flags(p, "the episode record")
+    p.add_argument("--plot", type=plot_path, metavar="PATH", default=None,
+                   help="save a position/engine-force figure here (needs matplotlib)")
+    p.add_argument("--no-progress", action="store_true", help="never draw the progress bar")
+    return p
+
+
+def cmd_mountain_car(args: argparse.Namespace) -> int:
+    """Run ``rxspike mountain-car``."""
+    from rxspike.mountain_car.experiment import (
+        make_controller,
+        plot_episode,
+        run_mountain_car,
+        summary,
+    )
+
+    horizon = _horizon(args, "--action-rule")
+    controller = make_controller(
+        args.controller,
+        horizon=horizon,
+        goal=args.goal,
+        action_rule="mean" if args.action_rule is None else args.action_rule,
+        seed=args.seed,
+    )
+    result = run_mountain_car(
+        controller,
+        args.steps,
+        goal=args.goal,
+        obs_noise=args.obs_noise,
+        seed=args.seed,
+        progress=False if args.no_progress else None,
+    )
+    try:
+        if args.plot is not None:
+            plot_episode(result, args.plot)
+    except (ImportError, OSError) as exc:
+        raise CommandError(str(exc)) from exc
+    emit_json(args, result.to_dict(), summary(result))
+    return 0
+
+
+def add_demo(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Declare ``rxspike demo``."""
+    p = _episode_parser(sub, "demo", "live terminal view of a Mountain Car run",
+                        "Drive the car with a controller and show the hill, the car, the plan, "
+                        "the force, message counts per edge and a spike raster, redrawn after "
+                        "every step. When stdout is not a terminal, print one progress line per "
+                        "step instead.")
+    p.add_argument("--trace", type=trace_path, metavar="PATH", default=None,
+                   help="write a trace: .json (Chrome trace, opens in Perfetto) or .jsonl")
+    p.add_argument("--trace-spikes", choices=SPIKE_POLICIES, default="center",
+                   help="spikes kept in the trace file (default: center, the centre sigma "
+                        "point of the first evaluation of each step)")
+    p.add_argument("--delay", type=non_negative_float, default=0.05,
+                   help="seconds between live frames (default: 0.05)")
+    return p
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """Run ``rxspike demo``."""
+    from rxspike.mountain_car.demo import run_demo
+
+    horizon = _horizon(args)
+    run_demo(args.steps, args.controller, args.trace, sys.stdout, goal=args.goal,
+             horizon=horizon, seed=args.seed, delay=args.delay, trace_spikes=args.trace_spikes)
+    if args.trace is not None:
+        print(f"trace written to {args.trace}")
+    return 0
