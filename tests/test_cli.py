@@ -29,8 +29,8 @@ GENERIC_KEYS = set(
     "terminated truncated wall_s".split()
 )
 KEYS = GENERIC_KEYS | set(
-    "goal positions velocities forces first_step_at min_position max_position final_position "
-    "arrival_step steps_near_goal".split()
+    "goal settings positions velocities forces first_step_at min_position max_position "
+    "final_position arrival_step steps_near_goal".split()
 )
 
 
@@ -63,6 +63,7 @@ def check_record(record: dict, steps: int) -> None:
     assert record["actions"] == [[100.0]] * steps
     assert record["steps"] == steps and record["truncated"] and not record["terminated"]
     assert record["final_position"] == record["positions"][-1]
+    assert record["settings"]["controller"] == "naive"
     np.testing.assert_allclose(record["rewards"], -((xs - 0.5) ** 2), rtol=1e-12)
     assert record["first_step_at"] == {"0.4": None, "0.5": None}
     assert record["min_position"] == min(record["positions"])
@@ -158,7 +159,11 @@ def test_mountain_car_subprocess(tmp_path: Path) -> None:
     )
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr == ""  # not a TTY: no progress bar
-    check_record(json.loads(out.read_text()), 30)  # naive ignores the noisy observations
+    record = json.loads(out.read_text())
+    check_record(record, 30)  # naive ignores the noisy observations
+    assert record["settings"] == {
+        "controller": "naive", "action_rule": None, "seed": 1, "obs_noise": 1e-4
+    }
     assert "controller naive" in proc.stdout
 
 
@@ -394,3 +399,13 @@ def test_a_closed_pipe_ends_quietly() -> None:
     err = proc.stderr.read()
     proc.wait(timeout=60)
     assert err == "" and proc.returncode == 141
+
+
+def test_an_empty_trace_file_gets_a_clear_message(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    for name in ("empty.json", "empty.jsonl"):
+        (tmp_path / name).write_text("\n")
+        assert main(["trace", "summarize", str(tmp_path / name)]) == 2
+        err = capsys.readouterr().err
+        assert "the trace file is empty" in err and name in err

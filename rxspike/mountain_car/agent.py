@@ -90,7 +90,7 @@ def mountain_car_agent(
         transition_noise, observation_noise: The model's ``Q`` and ``R`` (scalars mean
             multiples of the identity; the paper: 1e-4 I both).
         method: The UT (default ``Unscented(alpha=1, beta=2, kappa=0)``).
-        spiking_options: Keyword arguments of :func:`rxspike.spiking.build_mountain_car`.
+        spiking_options: Keyword arguments of :func:`rxspike.mountain_car.build_mountain_car`.
     """
     if transition_kind not in TRANSITIONS:
         raise ValueError(f"transition_kind must be one of {TRANSITIONS}, got {transition_kind!r}")

@@ -94,13 +94,16 @@ def cmd_mountain_car(args: argparse.Namespace) -> int:
     )
 
     horizon = _horizon(args, "--action-rule")
+    action_rule = "mean" if args.action_rule is None else args.action_rule
     controller = make_controller(
-        args.controller,
-        horizon=horizon,
-        goal=args.goal,
-        action_rule="mean" if args.action_rule is None else args.action_rule,
-        seed=args.seed,
+        args.controller, horizon=horizon, goal=args.goal, action_rule=action_rule, seed=args.seed
     )
+    settings = {
+        "controller": args.controller,
+        "action_rule": None if args.controller == "naive" else action_rule,
+        "seed": args.seed,
+        "obs_noise": args.obs_noise,
+    }
     result = run_mountain_car(
         controller,
         args.steps,
@@ -108,6 +111,7 @@ def cmd_mountain_car(args: argparse.Namespace) -> int:
         obs_noise=args.obs_noise,
         seed=args.seed,
         progress=False if args.no_progress else None,
+        settings=settings,
     )
     try:
         if args.plot is not None:

@@ -9,6 +9,7 @@ the summary text (:func:`summary`) and the two-panel figure (:func:`plot_episode
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -107,19 +108,26 @@ class MountainCarRecord(EpisodeHook):
     summary fields.
 
     Series: ``positions``, ``velocities`` (true state after each step, from ``info["state"]``),
-    ``forces`` (engine force ``F_a`` applied, from ``info["engine_force"]``). Fields: ``goal``;
+    ``forces`` (engine force ``F_a`` applied, from ``info["engine_force"]``). Fields: ``goal``,
+    ``settings``;
     ``first_step_at`` (first step with ``x >= threshold`` for each of
     :data:`FIRST_STEP_THRESHOLDS`, or None); ``min_position``, ``max_position``,
     ``final_position`` (None for an empty episode); ``arrival_step`` (first step within
     :data:`NEAR_GOAL` of the goal, or None) and ``steps_near_goal`` (steps within it from the
     arrival on).
 
+    ``settings`` (a dict, JSON-serialisable) records how the episode was configured, e.g. the
+    command line's controller, action rule, seed and observation noise; other settings (a
+    transition's form, its build seed) belong there too.
+
     Args:
         goal: Goal position.
+        settings: Recorded as the field ``settings`` (default: empty).
     """
 
-    def __init__(self, goal: float) -> None:
+    def __init__(self, goal: float, settings: dict[str, Any] | None = None) -> None:
         self.goal = float(goal)
+        self.settings = dict(settings or {})
 
     def begin(self, result: EpisodeResult, observation: np.ndarray, info: dict) -> None:
         for name in ("positions", "velocities", "forces"):
@@ -135,6 +143,7 @@ class MountainCarRecord(EpisodeHook):
         x = np.asarray(result.series.get("positions", []), dtype=float)
         fields = result.fields
         fields["goal"] = self.goal
+        fields["settings"] = dict(self.settings)
         fields["first_step_at"] = {str(th): _first(x >= th) for th in FIRST_STEP_THRESHOLDS}
         empty = x.size == 0
         fields["min_position"] = None if empty else float(x.min())
@@ -161,6 +170,7 @@ def run_mountain_car(
     seed: int | None = None,
     progress: bool | None = None,
     hooks: tuple[EpisodeHook, ...] = (),
+    settings: dict[str, Any] | None = None,
 ) -> EpisodeResult:
     """One episode of ``rxspike/MountainCarParking-v0`` with :class:`MountainCarRecord`.
 
@@ -169,6 +179,7 @@ def run_mountain_car(
         steps: Episode length (>= 0); goal, obs_noise: of the env; seed: of ``env.reset``.
         progress: Progress bar on stderr (None: when stderr is a terminal).
         hooks: More runner hooks, called after the record's.
+        settings: Recorded in the field ``settings`` (see :class:`MountainCarRecord`).
     """
     import gymnasium as gym
 
@@ -181,7 +192,7 @@ def run_mountain_car(
             env,
             controller,
             steps,
-            hooks=(MountainCarRecord(goal), *hooks),
+            hooks=(MountainCarRecord(goal, settings), *hooks),
             progress=progress,
             seed=seed,
         )
