@@ -76,7 +76,6 @@ class DemoFrame:
         message_counts: Messages recorded so far per edge name.
         spikes: Spikes of the latest evaluation per population: ``(neurons, times)`` arrays of
             equal length, times in simulated seconds.
-        evaluation: Id of that evaluation (None when there were no spikes).
     """
 
     step: int
@@ -90,7 +89,6 @@ class DemoFrame:
     plan: Sequence[float] | np.ndarray | None = None
     message_counts: Mapping[str, int] = field(default_factory=dict)
     spikes: Mapping[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
-    evaluation: int | None = None
 
 
 @lru_cache(maxsize=1)
@@ -344,7 +342,6 @@ def run_demo(
                 action=float(action[0]), force=float(engine_force(action[0])), goal=goal,
                 plan=planned() if callable(planned) else None,
                 message_counts=dict(view.counts), spikes=view.latest(),
-                evaluation=view.evaluation,
             )
             if screen is not None:
                 screen.update(live_layout(frame, width=cols, height=rows, top=top),
