@@ -2,6 +2,10 @@
 
 import sys
 
-from rxspike.cli import main
+try:
+    from rxspike.cli import main
+except KeyboardInterrupt:  # Ctrl-C while the libraries load: one line, as in main()
+    print("\nrxspike: interrupted", file=sys.stderr)
+    sys.exit(130)
 
 sys.exit(main())

@@ -2,8 +2,8 @@
 
 One pair of functions per subcommand: ``add_<name>`` declares its arguments and ``cmd_<name>``
 runs it, returning the exit status; :data:`_SUBCOMMANDS` lists them. The application's
-subcommands (``mountain-car``, ``demo``) live in :mod:`rxspike.mountain_car.commands`; the
-generic ``trace`` is here.
+subcommands (``mountain-car``, ``demo``) live in :mod:`rxspike.mountain_car.commands`, loaded
+when the parser is built; the generic ``trace`` is here.
 """
 
 from __future__ import annotations
@@ -11,13 +11,14 @@ from __future__ import annotations
 import argparse
 import errno
 import os
+import signal
 import sys
+import threading
 from collections.abc import Callable, Sequence
 
 from rxspike._args import non_negative_int, plot_path
 from rxspike._version import __version__
 from rxspike.errors import CommandError
-from rxspike.mountain_car.commands import add_demo, add_mountain_car, cmd_demo, cmd_mountain_car
 
 __all__ = ["build_parser", "main"]
 
@@ -51,11 +52,20 @@ def _cmd_trace(args: argparse.Namespace) -> int:
     return 0
 
 
-_SUBCOMMANDS: dict[str, tuple[Callable, Callable[[argparse.Namespace], int]]] = {
-    "mountain-car": (add_mountain_car, cmd_mountain_car),
-    "demo": (add_demo, cmd_demo),
-    "trace": (_add_trace, _cmd_trace),
-}
+def _subcommands() -> dict[str, tuple[Callable, Callable[[argparse.Namespace], int]]]:
+    """name -> (declare, run) of every subcommand (the application's loaded here, on demand)."""
+    from rxspike.mountain_car.commands import (
+        add_demo,
+        add_mountain_car,
+        cmd_demo,
+        cmd_mountain_car,
+    )
+
+    return {
+        "mountain-car": (add_mountain_car, cmd_mountain_car),
+        "demo": (add_demo, cmd_demo),
+        "trace": (_add_trace, _cmd_trace),
+    }
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -67,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"rxspike {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name, (add, run) in _SUBCOMMANDS.items():
+    for name, (add, run) in _subcommands().items():
         sub_parser = add(sub)
         sub_parser.set_defaults(_run=run, _name=name)
     return parser
@@ -82,34 +92,64 @@ def main(argv: Sequence[str] | None = None) -> int:
     quietly with 141 (128 + SIGPIPE). Errors during the episode itself propagate with their
     traceback.
     """
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if getattr(args, "_run", None) is None:
-        parser.print_help(sys.stderr)
-        return 2
+    name = "rxspike"
+    restore = _insist_on_interrupts()
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        if getattr(args, "_run", None) is None:
+            parser.print_help(sys.stderr)
+            return 2
+        name = f"rxspike {args._name}"
         status = args._run(args)
         sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
         return status
     except CommandError as exc:
-        print(f"rxspike {args._name}: error: {exc}", file=sys.stderr)
+        print(f"{name}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        return _interrupted(args._name)
+        return _interrupted(name)
     except BrokenPipeError:
         _silence_stdout()
         return 128 + 13
     except Exception as exc:
         if _caused_by_interrupt(exc):  # e.g. numba turns Ctrl-C into a SystemError
-            return _interrupted(args._name)
+            return _interrupted(name)
         if isinstance(exc, OSError) and exc.errno == errno.EPIPE:
             _silence_stdout()
             return 128 + 13
         raise
+    finally:
+        restore()
+
+
+def _insist_on_interrupts() -> Callable[[], None]:
+    """Make Ctrl-C stick: Python raises KeyboardInterrupt wherever the main thread happens to
+    be, and one raised inside a finaliser or a garbage-collector callback is printed and
+    dropped ("Exception ignored in ..."), so the command would go on. After a Ctrl-C this
+    raises it again every 0.5 s (SIGALRM) until :func:`main` has caught one. Returns the
+    function that restores the previous handlers (a no-op where signals cannot be set)."""
+    if not hasattr(signal, "setitimer") or threading.current_thread() != threading.main_thread():
+        return lambda: None
+
+    def interrupt(signum: int, frame: object) -> None:
+        signal.setitimer(signal.ITIMER_REAL, 0.5)
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, interrupt), signal.signal(signal.SIGALRM, interrupt)
+
+    def restore() -> None:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGINT, previous[0])
+        signal.signal(signal.SIGALRM, previous[1])
+
+    return restore
 
 
 def _interrupted(name: str) -> int:
-    print(f"\nrxspike {name}: interrupted", file=sys.stderr)
+    if hasattr(signal, "setitimer"):
+        signal.setitimer(signal.ITIMER_REAL, 0)  # caught: no need to insist
+    print(f"\n{name}: interrupted", file=sys.stderr)
     return 130
 
 

@@ -373,7 +373,7 @@ def _start(*args: str) -> subprocess.Popen:
     "args",
     [
         ("demo", "--controller", "spiking", "--steps", "100"),  # Ctrl-C inside numba code
-        ("mountain-car", "--controller", "reference", "--steps", "1000", "--no-progress"),
+        ("mountain-car", "--controller", "reference", "--steps", "100000", "--no-progress"),
     ],
 )
 def test_ctrl_c_ends_a_command_with_one_line_and_130(args) -> None:
@@ -384,7 +384,7 @@ def test_ctrl_c_ends_a_command_with_one_line_and_130(args) -> None:
     if args[0] == "demo":
         assert proc.stdout.readline().startswith("step 1/100")  # the episode is running
     else:
-        time.sleep(2.5)  # imports done, the episode is running (1000 steps take ~10 s)
+        time.sleep(2.5)  # loading or running (100000 steps take minutes): either way one line
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
@@ -409,3 +409,29 @@ def test_an_empty_trace_file_gets_a_clear_message(
         assert main(["trace", "summarize", str(tmp_path / name)]) == 2
         err = capsys.readouterr().err
         assert "the trace file is empty" in err and name in err
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_a_swallowed_ctrl_c_is_raised_again() -> None:
+    """A KeyboardInterrupt raised inside a finaliser is dropped by Python; the command line
+    raises it again, so Ctrl-C always ends the command."""
+    import os
+    import signal
+    import time
+
+    from rxspike import cli
+
+    class Finaliser:
+        def __del__(self) -> None:
+            os.kill(os.getpid(), signal.SIGINT)  # the handler runs here: the interrupt is lost
+            for _ in range(10000):
+                pass
+
+    restore = cli._insist_on_interrupts()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            Finaliser()  # dropped at once: __del__ swallows the first KeyboardInterrupt
+            time.sleep(3)  # the timer raises it again within 0.5 s
+    finally:
+        restore()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
