@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import io
 import json
 import os
@@ -14,27 +13,23 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rich.console import Console
 
 from rxspike.mountain_car.demo import (
     CAR,
     PLAN,
-    SPIKE,
     DemoFrame,
-    LiveSink,
-    add_demo,
-    add_trace,
-    cmd_demo,
-    cmd_trace,
+    live_layout,
     render_text,
     run_demo,
 )
 from rxspike.tracing import Tracer, read_trace, summarize
+from rxspike.tracing.live import SPIKE, LiveSink
 
 ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
 
-# Synthetic activity recorded at every step (a stand-in for a spiking agent, so the test builds
-# none): neuron i of "ens_x" spikes once at t = 0.01 i (i = 0..9) and edge "x_k" gets k messages
-# at step k.
+# Synthetic activity recorded at every step (known spikes for the raster checks): neuron i
+# of "ens_x" spikes once at t = 0.01 i (i = 0..9) and edge "x_k" gets k messages at step k.
 HOOK = """
 import numpy as np
 from rxspike.gaussian import Gaussian
@@ -78,6 +73,12 @@ def hill_lines(screen: list[str]) -> list[str]:
     return screen[1:end]
 
 
+def last_frame(raw: str) -> list[str]:
+    """The screen after the last redraw of a ``rich`` Live: what follows its last erase."""
+    return [line.rstrip() for line in
+            ANSI.sub("", raw.split("\x1b[2K")[-1]).replace("\r", "").splitlines()]
+
+
 def raster_rows(screen: list[str], population: str) -> dict[int, str]:
     start = next(i for i, line in enumerate(screen) if line.startswith(f"{population}:"))
     rows = {}
@@ -99,15 +100,8 @@ def check_raster(rows: dict[int, str]) -> None:
 
 
 def frame(position: float, **kw) -> DemoFrame:
-    base = dict(
-        step=1,
-        steps=5,
-        controller="test",
-        position=position,
-        velocity=0.0,
-        action=1.0,
-        force=0.04 * np.tanh(1.0),
-    )
+    base = dict(step=1, steps=5, controller="test", position=position, velocity=0.0,
+                action=1.0, force=0.04 * np.tanh(1.0))
     base.update(kw)
     return DemoFrame(**base)
 
@@ -127,17 +121,11 @@ def test_car_is_drawn_above_the_surface_at_its_column(x: float) -> None:
 
 def test_plan_counts_and_raster_are_drawn() -> None:
     plan = [-1.0, 1.0, 1.5]
-    spikes = {
-        "ens_x": (np.arange(10), 0.01 * np.arange(10)),
-        "ens_u": (np.array([4]), np.array([0.0])),
-    }
+    spikes = {"ens_x": (np.arange(10), 0.01 * np.arange(10)), "ens_u": (np.array([4]),
+                                                                         np.array([0.0]))}
     counts = {"a": 3, "b": 10, "c": 1, "d": 7}
-    screen = render_text(
-        frame(-0.5, plan=plan, message_counts=counts, spikes=spikes),
-        width=80,
-        top=3,
-        raster_rows=20,
-    ).splitlines()
+    screen = render_text(frame(-0.5, plan=plan, message_counts=counts, spikes=spikes),
+                         width=80, top=3, raster_rows=20).splitlines()
     hill = hill_lines(screen)
     for x in plan:
         col = expected_column(x, 80)
@@ -150,6 +138,24 @@ def test_plan_counts_and_raster_are_drawn() -> None:
     assert raster_rows(screen, "ens_u")[4][0] == SPIKE
     small = render_text(frame(-0.5, spikes=spikes), width=80, max_lines=30).splitlines()
     assert len(small) <= 30 and 0 < len(raster_rows(small, "ens_x")) < 10
+
+
+def test_live_layout_holds_the_frame_in_the_terminal_size() -> None:
+    spikes = {"ens_x": (np.arange(10), 0.01 * np.arange(10))}
+    counts = {"a": 3, "b": 10}
+    layout = live_layout(frame(0.5, message_counts=counts, spikes=spikes), width=70, height=40)
+    console = Console(file=io.StringIO(), width=70, height=40, record=True)
+    console.print(layout)
+    screen = [line.rstrip() for line in console.export_text().splitlines()]
+    assert len(screen) == 40 and all(len(line) <= 70 for line in screen)
+    assert screen[0].startswith("rxspike demo | test | step 1/5")
+    cars = [c for line in hill_lines(screen) for c, ch in enumerate(line) if ch == CAR]
+    assert cars == [expected_column(0.5, 70)]
+    assert "messages per edge (top 2 of 2, 13 in all)" in screen
+    check_raster(raster_rows(screen, "ens_x"))
+    short = Console(file=io.StringIO(), width=70, height=24, record=True)
+    short.print(live_layout(frame(0.5, spikes=spikes), width=70, height=24))
+    assert len(short.export_text().splitlines()) == 24  # the raster shrinks to fit
 
 
 def test_render_rejects_bad_input() -> None:
@@ -169,7 +175,7 @@ def test_non_terminal_prints_one_line_per_step_and_writes_trace(tmp_path: Path) 
     for k, (line, x) in enumerate(zip(lines, expected, strict=True), start=1):
         assert line.startswith(f"step {k}/3 ")
         assert float(re.search(r"x=(\S+)", line).group(1)) == pytest.approx(x, abs=1e-4)
-    np.testing.assert_allclose(result.positions, expected, rtol=1e-12)
+    np.testing.assert_allclose(result.series["positions"], expected, rtol=1e-12)
     summary = summarize(path)
     assert summary.messages_per_edge == {"x_1": 1, "x_2": 2, "x_3": 3}
     assert summary.spikes_per_population == {"ens_x": 30}
@@ -186,9 +192,8 @@ def run_in_pty(code: str, pty, rows: int = 50, cols: int = 90) -> str:
 
     master, slave = pty.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", rows, cols, 0, 0))
-    proc = subprocess.Popen(
-        [sys.executable, "-c", code], stdin=subprocess.DEVNULL, stdout=slave, stderr=subprocess.PIPE
-    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL,
+                            stdout=slave, stderr=subprocess.PIPE)
     os.close(slave)
     chunks = []
     try:
@@ -218,8 +223,9 @@ def test_demo_under_a_pseudo_terminal_shows_car_and_raster(tmp_path: Path) -> No
         f"run_demo(3, 'naive', {str(trace)!r}, on_step=hook)\n"
     )
     raw = run_in_pty(code, pty)
-    assert raw.count("\x1b[H") == 3  # one redraw per step
-    screen = ANSI.sub("", raw.split("\x1b[H")[-1]).replace("\r", "").splitlines()
+    drawn = re.findall(r"rxspike demo \| naive \| step (\d)/3", raw)
+    assert sorted(set(drawn)) == ["1", "2", "3"]  # one redraw per step (rich adds a last one)
+    screen = last_frame(raw)
     assert screen[0].startswith("rxspike demo | naive | step 3/3")
     assert all(len(line) <= 90 for line in screen) and len(screen) <= 50
     cars = [c for line in hill_lines(screen) for c, ch in enumerate(line) if ch == CAR]
@@ -229,22 +235,14 @@ def test_demo_under_a_pseudo_terminal_shows_car_and_raster(tmp_path: Path) -> No
     assert summarize(trace).spikes_per_population == {"ens_x": 30}
 
 
-def cli_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rxspike")
-    sub = parser.add_subparsers(dest="command")
-    add_demo(sub).set_defaults(_run=cmd_demo)
-    add_trace(sub).set_defaults(_run=cmd_trace)
-    return parser
-
-
 def test_subcommands(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from rxspike.cli import build_parser
     from rxspike.errors import CommandError
 
-    parser = cli_parser()
+    parser = build_parser()
     path = tmp_path / "t.json"
-    args = parser.parse_args(
-        ["demo", "--steps", "2", "--controller", "naive", "--trace", str(path)]
-    )
+    args = parser.parse_args(["demo", "--steps", "2", "--controller", "naive",
+                              "--trace", str(path)])
     assert args._run(args) == 0
     out = capsys.readouterr().out.splitlines()
     assert [line.split()[:2] for line in out[:2]] == [["step", "1/2"], ["step", "2/2"]]
@@ -252,8 +250,12 @@ def test_subcommands(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     args = parser.parse_args(["trace", "summarize", str(path)])
     assert args._run(args) == 0
     assert capsys.readouterr().out.startswith("0 messages on 0 edges, 0 spikes")
-    with pytest.raises(CommandError, match="--steps"):
-        bad = parser.parse_args(["demo", "--steps", "-1", "--controller", "naive"])
+    for bad_args in (["--steps", "0"], ["--delay", "-1"], ["--trace", str(tmp_path / "x.txt")]):
+        with pytest.raises(SystemExit):
+            parser.parse_args(["demo", "--controller", "naive", *bad_args])
+        assert bad_args[0] in capsys.readouterr().err
+    with pytest.raises(CommandError, match="--horizon"):
+        bad = parser.parse_args(["demo", "--horizon", "3", "--controller", "naive"])
         bad._run(bad)
     with pytest.raises(CommandError, match="missing"):
         bad = parser.parse_args(["trace", "summarize", str(tmp_path / "missing.json")])
@@ -265,15 +267,15 @@ def test_spiking_agent_demo_under_a_pseudo_terminal(tmp_path: Path) -> None:
     pty = pytest.importorskip("pty")
     code = "from rxspike.mountain_car.demo import run_demo\nrun_demo(3, 'spiking', seed=0)\n"
     raw = run_in_pty(code, pty, rows=60, cols=100)
-    assert raw.count("\x1b[H") == 3
-    screen = ANSI.sub("", raw.split("\x1b[H")[-1]).replace("\r", "").splitlines()
+    drawn = re.findall(r"rxspike demo \| spiking \| step (\d)/3", raw)
+    assert sorted(set(drawn)) == ["1", "2", "3"]
+    screen = last_frame(raw)
     assert screen[0].startswith("rxspike demo | spiking | step 3/3")
     cars = [c for line in hill_lines(screen) for c, ch in enumerate(line) if ch == CAR]
     assert len(cars) == 1
     text = "\n".join(screen)
-    populations = [
-        p for p in ("gravity[0]", "gravity[1]", "friction[0]", "engine[0]") if f"{p}:" in text
-    ]
+    populations = [p for p in ("gravity[0]", "gravity[1]", "friction[0]", "engine[0]")
+                   if f"{p}:" in text]
     assert populations, "no population raster on screen"
     rows = raster_rows(screen, populations[0])
     assert rows and any("|" in row for row in rows.values())
@@ -284,14 +286,12 @@ def test_spiking_demo_without_terminal_writes_chrome_trace(tmp_path: Path) -> No
     trace = tmp_path / "out.json"
     proc = subprocess.run(
         [sys.executable, "-m", "rxspike.cli", "demo", "--steps", "3", "--trace", str(trace)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
+        capture_output=True, text=True, timeout=300, check=False,
     )
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
-    assert [line.split()[1] for line in lines if line.startswith("step")] == ["1/3", "2/3", "3/3"]
+    assert [line.split()[1] for line in lines if line.startswith("step")] == \
+        ["1/3", "2/3", "3/3"]
     doc = json.loads(trace.read_text())
     events = doc["traceEvents"]
     assert all({"name", "ph", "ts", "pid", "tid"} <= set(e) for e in events)
@@ -307,13 +307,13 @@ def test_live_raster_keeps_one_input_point_per_population() -> None:
     with Tracer(view) as tracer:
         tracer.next_evaluation()
         tracer.spikes("pop", [0, 1], [0.01, 0.02], batch=3)
-        tracer.spikes("pop", [2], [0.03], batch=1)  # a lower batch index replaces batch 3
-        tracer.spikes("pop", [3], [0.04], batch=1)  # same point: accumulated
+        tracer.spikes("pop", [2], [0.03], batch=1)   # a lower batch index replaces batch 3
+        tracer.spikes("pop", [3], [0.04], batch=1)   # same point: accumulated
         tracer.spikes("other", [5], [0.05], batch=6)
         neurons, times = view.latest()["pop"]
         assert neurons.tolist() == [2, 3] and times.tolist() == [0.03, 0.04]
         assert view.latest()["other"][0].tolist() == [5]
         tracer.next_evaluation()
-        tracer.spikes("pop", [9], [0.001], batch=4)  # a new evaluation starts afresh
+        tracer.spikes("pop", [9], [0.001], batch=4)   # a new evaluation starts afresh
         assert view.latest()["pop"][0].tolist() == [9]
         assert "other" not in view.latest()

@@ -245,8 +245,9 @@ def test_episode_records_state_filter_free_energy(tmp_path) -> None:
 
     import gymnasium as gym
 
+    from rxspike.agent import run_episode
     from rxspike.mountain_car import ENV_ID, mountain_car_agent, register_envs
-    from rxspike.mountain_car.experiment import plot_episode, run_episode
+    from rxspike.mountain_car.experiment import MountainCarRecord, plot_episode
     from rxspike.mountain_car.physics import transition
 
     register_envs()
@@ -254,14 +255,14 @@ def test_episode_records_state_filter_free_energy(tmp_path) -> None:
     beliefs, observed = [], []
     original = agent.observe
 
-    def observe(action, observation):
+    def observe(observation, **kwargs):
         beliefs.append(agent.belief)
-        observed.append((np.atleast_1d(action), observation))
-        original(action, observation)
+        observed.append((np.atleast_1d(agent.control), observation))
+        original(observation, **kwargs)
 
     agent.observe = observe  # type: ignore[method-assign]
     env = gym.make(ENV_ID, obs_noise=1e-4, max_episode_steps=3)
-    result = run_episode(env, agent, 3, progress=False, seed=1)
+    result = run_episode(env, agent, 3, hooks=[MountainCarRecord(0.5)], progress=False, seed=1)
     assert len(result.free_energy) == 3
     noise = 2e-4 * np.eye(2)
     for value, belief, (u, y) in zip(result.free_energy, beliefs, observed, strict=True):
