@@ -822,12 +822,10 @@ class Gaussian:
 
 def _checked_canonical(xi: np.ndarray, W: np.ndarray, what: str) -> Gaussian:
     """Canonical result of a product or division; MessageError if it overflowed."""
-    if xi.shape[0] <= 2:  # Python floats (NaN and inf propagate through the sum)
-        ok = math.isfinite(sum(W.ravel().tolist()) + sum(xi.tolist()))
-        ok = ok or bool(np.isfinite(W).all() and np.isfinite(xi).all())  # huge finite entries
-    else:
-        ok = _finite(W) and _finite(xi)
-    if not ok:
+    # one sum on Python floats (NaN and inf propagate through it); if it is not finite, the
+    # exact test (the sum itself may overflow for huge finite entries)
+    ok = math.isfinite(sum(W.ravel().tolist()) + sum(xi.tolist())) if xi.shape[0] <= 4 else False
+    if not ok and not (np.isfinite(W).all() and np.isfinite(xi).all()):
         raise MessageError(
             f"{what} overflows: the natural parameters (precision or weighted mean) are not "
             f"finite in float64"
