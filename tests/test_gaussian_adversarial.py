@@ -360,3 +360,34 @@ def test_two_dimensional_convolution_matches_numpy_reference(sw, sc, singular):
     sw_ = np.sqrt(np.diag(W))
     assert (np.abs(out2.precision - ref_w) <= tol * np.outer(sw_, sw_)).all()
     assert (np.abs(out2.xi - ref_x) <= tol * (np.abs(xi).max() + np.abs(ref_x))).all()
+
+
+@EXAMPLES
+@given(DIMS, st.integers(1, 6), MSG, SEEDS, st.booleans())
+def test_node_rules_return_psd_messages(d, k, spec, seed, rank_deficient):
+    """Every rule output (or MessageError) for adversarial inputs: a ``(k, d)`` matrix ``A``
+    (rank-deficient or not) and a rotated mixed-scale noise covariance ``Q``."""
+    from rxspike.rules import linear, linear_gaussian
+
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((k, d)) * 10.0 ** rng.uniform(-3, 3, (k, 1))
+    if rank_deficient and min(k, d) > 1:
+        A[-1] = A[0] * 2.0
+    Q = _matrix(seed, k, -6.0, 6.0, singular=True)
+    (msg,) = _pairs(d, spec)
+    out_msg = _message(spec[0], spec[1] + 1, k, -6.0, 6.0)
+    calls = [
+        lambda: linear.forward(msg, A),
+        lambda: linear_gaussian.forward(msg, A, None, Q),
+        lambda: linear.backward(out_msg, A),
+        lambda: linear_gaussian.backward(out_msg, A, None, Q),
+        lambda: gaussian_node.forward(out_msg, Q),
+    ]
+    for call in calls:
+        try:
+            res = call()
+        except MessageError:
+            continue
+        if res.native_form == "canonical" and not res.is_proper:
+            continue  # improper in, improper out: allowed (the improper-message policy)
+        _assert_psd(res)

@@ -5,7 +5,9 @@ Forward: ``N(A m + b, A V A^T + Q)`` for an ``in`` message with moments. Without
 partly flat or improper ``in``) and an invertible ``A``, the message is mapped exactly through
 ``A`` and convolved with ``Q`` in canonical form (``W (I + Q W)^-1``, no cancellation); with a
 non-invertible ``A`` and PD ``Q``, the exact marginalisation in canonical form is used:
-``P = W + A^T Q^-1 A``, ``W' = Q^-1 - Q^-1 A P^-1 A^T Q^-1``, ``xi' = Q^-1 A P^-1 xi + W' b``.
+``P = W + A^T Q^-1 A``, ``W' = Q^-1 - Q^-1 A P^-1 A^T Q^-1``, ``xi' = Q^-1 A P^-1 xi + W' b``
+(for a proper ``in``, ``W'`` is formed as ``R (I - K) R^T`` with ``Q^-1 = R R^T`` and the
+eigenvalues of ``K = R^T A P^-1 A^T R`` clipped to ``[0, 1]``: PSD by construction).
 For an improper ``in`` this is exact when ``P`` is PD (the integral over ``in`` converges), else
 MessageError. For a proper partly flat ``in``, a singular ``P`` means some flat directions are
 not seen by ``out``; they integrate to a constant and ``P^-1`` is taken on the range of ``P``.
@@ -90,7 +92,17 @@ def forward(m_in: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray) 
             )
         P_inv = _range_inverse(P, m_in.xi)
     G = QiA @ P_inv
-    W = Q_inv - G @ QiA.T
+    if m_in.is_proper:
+        # W' = Q^-1 - Q^-1 A P^-1 A^T Q^-1 = R (I - K) R^T with Q^-1 = R R^T, B = R^T A and
+        # K = B P^-1 B^T, whose eigenvalues lie in [0, 1]: clipping them there keeps W' PSD by
+        # construction (the subtraction is done on eigenvalues, not on matrix entries)
+        R = psd_factor(Q_inv)
+        B = R.T @ A
+        kap, Z = np.linalg.eigh(symmetrize(B @ P_inv @ B.T))
+        RZ = R @ Z
+        W = symmetrize((RZ * (1.0 - np.clip(kap, 0.0, 1.0))) @ RZ.T)
+    else:
+        W = Q_inv - G @ QiA.T
     xi = G @ m_in.xi
     if b is not None:
         xi = xi + W @ b
