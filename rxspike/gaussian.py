@@ -431,33 +431,47 @@ class Gaussian:
 
     @classmethod
     def from_floats2(
-        cls, loc: tuple[float, float], mat: tuple[float, float, float], *, canonical: bool
+        cls,
+        loc: tuple[float, float],
+        mat: tuple[float, float, float] | np.ndarray,
+        *,
+        canonical: bool,
     ) -> Gaussian:
         """Unvalidated 2-D message from Python floats, the ``d = 2`` fast path of the rules.
 
-        ``loc`` is the mean (or ``xi`` if ``canonical``), ``mat`` the upper triangle
-        ``(a00, a01, a11)`` of the covariance (or precision). Like ``validate=False``: only
-        finiteness is checked (MessageError), the caller guarantees symmetry and PSD-ness. A
-        zero covariance gives a point mass, a zero canonical form the flat message.
+        ``loc`` is the mean (or ``xi`` if ``canonical``); ``mat`` the upper triangle
+        ``(a00, a01, a11)`` of the covariance (or precision), or a read-only ``(2, 2)`` array
+        that is shared, not copied (the matrix of another message, or a cached product of
+        validated node parameters). Like ``validate=False``: the caller guarantees symmetry and
+        PSD-ness; only finiteness of ``loc`` and of a tuple ``mat`` is checked (MessageError).
+        A zero covariance gives a point mass, a zero canonical form the flat message.
         """
-        a00, a01, a11 = mat
         x0, x1 = loc
-        if not math.isfinite(a00 + a01 + a11):
-            if not (math.isfinite(a00) and math.isfinite(a01) and math.isfinite(a11)):
-                what = "precision" if canonical else "covariance"
-                raise MessageError(f"{what} is not finite (NaN or inf)")
+        if isinstance(mat, np.ndarray):
+            if mat.shape != (2, 2) or mat.flags.writeable:
+                raise MessageError("from_floats2: a shared matrix must be a read-only (2, 2) array")
+            arr = mat
+            nonzero = True
+        else:
+            a00, a01, a11 = mat
+            if not math.isfinite(a00 + a01 + a11):
+                if not (math.isfinite(a00) and math.isfinite(a01) and math.isfinite(a11)):
+                    what = "precision" if canonical else "covariance"
+                    raise MessageError(f"{what} is not finite (NaN or inf)")
+            arr = _sym2(a00, a01, a11)
+            nonzero = bool(a00 or a01 or a11)
         if not math.isfinite(x0 + x1) and not (math.isfinite(x0) and math.isfinite(x1)):
             what = "weighted mean xi" if canonical else "mean"
             raise MessageError(f"{what} is not finite (NaN or inf)")
         g = object.__new__(cls)
         if canonical:
-            flag = _REGULAR if (a00 or a01 or a11 or x0 or x1) else _FLAT
-            g._set(2, None, None, _pair(x0, x1), _sym2(a00, a01, a11), flag)
+            flag = _REGULAR if (nonzero or x0 or x1) else _FLAT
+            g._set(2, None, None, _pair(x0, x1), arr, flag)
             if flag == _FLAT:
                 g._mom = False
         else:
-            flag = _REGULAR if (a00 or a01 or a11) else _POINT
-            g._set(2, _pair(x0, x1), _sym2(a00, a01, a11), None, None, flag)
+            flag = _REGULAR if nonzero else _POINT
+            g._set(2, _pair(x0, x1), arr, None, None, flag)
             if flag == _POINT:
                 g._can = False
         return g

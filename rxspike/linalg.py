@@ -119,17 +119,17 @@ def psd_factor(a: np.ndarray) -> np.ndarray:
 def inverse2(p: float, q: float, r: float) -> tuple[float, float, float] | None:
     """Inverse ``(w00, w01, w11)`` of the symmetric 2x2 matrix ``[[p, q], [q, r]]`` on Python
     floats, through its correlation form ``[[1, rho], [rho, 1]]`` (so diagonals spanning
-    1e-12..1e12 stay accurate). None when it is numerically singular (scaled eigenvalues
-    ``1 - |rho| <= rank_tol(2) (1 + |rho|)``, see the module docstring), not PD, or the inverse
-    overflows. Same decision and formula as :func:`pd_inverse_or_none` (the numpy reference)."""
+    1e-12..1e12 stay accurate). None when it is numerically singular (``1 - rho^2 <=
+    4 rank_tol(2)``: near singularity, where ``1 + |rho| = 2``, this is the ratio of the scaled
+    eigenvalues ``(1 - |rho|) / (1 + |rho|) <= rank_tol(2)``, see the module docstring), not
+    PD, or the inverse overflows. :func:`pd_inverse_or_none` uses it for ``n = 2``."""
     if not (p > 0.0 and r > 0.0):
         return None
     spr = math.sqrt(p) * math.sqrt(r)
     rho = q / spr
-    arho = abs(rho)
-    if not 1.0 - arho > _TOL2 * (1.0 + arho):
+    den = (1.0 - rho) * (1.0 + rho)  # = (1 - |rho|)(1 + |rho|), the scaled eigenvalues' product
+    if not den > _TOL2X4:
         return None
-    den = (1.0 - rho) * (1.0 + rho)
     off = -(rho / spr) / den
     w00, w11 = 1.0 / (p * den), 1.0 / (r * den)
     if not math.isfinite(w00 + w11 + off):
@@ -137,7 +137,7 @@ def inverse2(p: float, q: float, r: float) -> tuple[float, float, float] | None:
     return w00, off, w11
 
 
-_TOL2 = RANK_RTOL * 2
+_TOL2X4 = 4.0 * rank_tol(2)  # 1 - rho^2 <= 4 rank_tol(2): lam_min / lam_max <= rank_tol(2)
 
 
 def pd_inverse_or_none(a: np.ndarray) -> np.ndarray | None:

@@ -354,9 +354,12 @@ def test_two_dimensional_convolution_matches_numpy_reference(sw, sc, singular):
     out3 = gaussian_node.convolve(Gaussian.from_canonical(np.append(xi, 0.0), W3), cov3)
     _assert_psd(out2)
     ref_w, ref_x = out3.precision[:2, :2], out3.xi[:2]
-    # both paths agree to the rounding of the inputs, amplified by the condition number of
-    # I + W cov (W' = (I + W cov)^-1 W); W' <= W, so W's scale bounds the result's
-    tol = 64 * float(np.linalg.cond(np.eye(2) + W @ cov)) * EPS
+    # both paths agree to the rounding of the inputs, amplified by the condition numbers of
+    # their factorisations (of W, of cov, of I + W cov); W' <= W, so W's scale bounds W''s
+    keep = np.diag(W) > 0
+    cond_w = float(np.linalg.cond(W[np.ix_(keep, keep)]))
+    cond_n = float(np.linalg.cond(np.eye(2) + W @ cov))
+    tol = 64 * (cond_w + float(np.linalg.cond(cov)) + cond_n) * EPS
     sw_ = np.sqrt(np.diag(W))
     assert (np.abs(out2.precision - ref_w) <= tol * np.outer(sw_, sw_)).all()
     assert (np.abs(out2.xi - ref_x) <= tol * (np.abs(xi).max() + np.abs(ref_x))).all()

@@ -126,9 +126,8 @@ def backward(m_out: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray
                 if H.shape == (2, 2):  # Python floats (W was checked once, when cached)
                     (h00, h01), (h10, h11) = H.tolist()
                     y0, y1 = y.tolist()
-                    (w00, w01), (_, w11) = W.tolist()
                     xi = (h00 * y0 + h01 * y1, h10 * y0 + h11 * y1)
-                    return Gaussian.from_floats2(xi, (w00, w01, w11), canonical=True)
+                    return Gaussian.from_floats2(xi, W, canonical=True)
                 return Gaussian.from_canonical(H @ y, W, validate=False)
     return linear.backward(gaussian_node.backward(m_out, Q), A, b)
 
