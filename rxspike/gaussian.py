@@ -444,7 +444,8 @@ class Gaussian:
         that is shared, not copied (the matrix of another message, or a cached product of
         validated node parameters). Like ``validate=False``: the caller guarantees symmetry and
         PSD-ness; only finiteness of ``loc`` and of a tuple ``mat`` is checked (MessageError).
-        A zero covariance gives a point mass, a zero canonical form the flat message.
+        A zero tuple ``mat`` gives a point mass (covariance) or, with a zero ``loc``, the flat
+        message (canonical).
         """
         x0, x1 = loc
         if isinstance(mat, np.ndarray):
