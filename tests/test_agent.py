@@ -146,7 +146,10 @@ def test_reference_agent_solves_mountain_car(reference_run):
 
 
 def test_spiking_agent_matches_reference(reference_run):
-    r = _episode(mountain_car_agent("spiking", horizon=20, goal=0.5, seed=0))
+    agent = mountain_car_agent("spiking", horizon=20, goal=0.5, seed=0)
+    assert agent.model.transition.form == "network"  # the paper's P -> Q construction
+    # both thresholds fall within 3 steps of the reference's (19 / 20): 30 steps are enough
+    r = _episode(agent, steps=30)
     for key in ("0.4", "0.5"):
         assert r.first_step_at[key] is not None
         assert abs(r.first_step_at[key] - reference_run.first_step_at[key]) <= 3
@@ -159,15 +162,16 @@ def test_naive_policy_never_reaches_goal():
     assert r.max_position < 0.3
 
 
-def test_force_rule_reaches_and_holds_goal():
-    r = _episode(mountain_car_agent("reference", action_rule="force"))
+@pytest.mark.parametrize("kind", ["reference", "spiking"])
+def test_force_rule_reaches_and_holds_goal(kind):
+    r = _episode(mountain_car_agent(kind, action_rule="force"))
     assert r.first_step_at["0.5"] is not None and r.first_step_at["0.5"] <= 26
     assert 0.45 <= r.positions[-1] <= 0.60
 
 
 @pytest.mark.parametrize("kind", ["reference", "spiking"])
 def test_long_horizon_reaches_goal(kind):
-    r = _episode(mountain_car_agent(kind, horizon=50))
+    r = _episode(mountain_car_agent(kind, horizon=50), steps=55)
     assert r.first_step_at["0.5"] is not None and r.first_step_at["0.5"] <= 53
 
 
@@ -175,7 +179,7 @@ def test_long_horizon_reaches_goal(kind):
 def test_noisy_observations_all_seeds_reach_goal(kind):
     agent = mountain_car_agent(kind, seed=0)
     for seed in range(10):
-        r = _episode(agent, obs_noise=1e-4, seed=seed)
+        r = _episode(agent, steps=30, obs_noise=1e-4, seed=seed)
         assert r.first_step_at["0.4"] is not None, f"seed {seed}"
 
 

@@ -32,7 +32,8 @@ from rxspike.spiking import (
 
 @pytest.fixture(scope="module")
 def g():
-    return build_mountain_car(seed=0)
+    """The direct form (each term decoded on its own): the oracle of the term populations."""
+    return build_mountain_car(seed=0, form="direct")
 
 
 def grid(nx: int, nv: int, nu: int) -> np.ndarray:
@@ -50,6 +51,7 @@ def rel_rmse(estimate: np.ndarray, truth: np.ndarray) -> float:
 
 
 def test_paper_populations(g):
+    assert build_mountain_car(seed=0).form == "network"  # the paper's construction by default
     sizes = [[p.ensemble.n_neurons for p in ps] for ps in g.pieces]
     assert g.term_names == ("gravity", "friction", "engine")
     assert sizes == [[300, 300], [100], [100]]
@@ -351,7 +353,9 @@ def test_errors_name_the_problem(g):
     wrong_q = Term("wide", (0,), lambda x: np.c_[x, x], (Piece((0, 1), 10),))
     with pytest.raises(BuildError, match="term 'wide'"):
         build_spiking_function(SpikingFunctionSpec((1,), (wrong_q,), np.ones((1, 1))))
-    no_out = SpikingFunctionSpec(spec.input_sizes, spec.terms, spec.combine, spec.linear)
+    no_out = SpikingFunctionSpec(
+        spec.input_sizes, spec.terms, spec.combine, spec.linear, output=None
+    )
     with pytest.raises(BuildError, match="needs an output population"):
         build_spiking_function(no_out, form="network")
     with pytest.raises(BuildError, match="form must be one of"):
@@ -374,8 +378,9 @@ def test_save_and_load_use_exactly_the_given_path(tmp_path):
     save_spiking_function(g, tmp_path / "network")
     assert (tmp_path / "network").exists() and not (tmp_path / "network.npz").exists()
     pts = np.array([[-0.5, 0.0, 1.0], [0.3, 0.02, -2.0]])
-    np.testing.assert_array_equal(load_spiking_function(tmp_path / "network").evaluate(pts).values,
-                                  g.evaluate(pts).values)
+    np.testing.assert_array_equal(
+        load_spiking_function(tmp_path / "network").evaluate(pts).values, g.evaluate(pts).values
+    )
     ens = build_ensemble(Ensemble(n_neurons=20, dimensions=1), seed=2)
     ens.to_npz(tmp_path / "ensemble")
     np.testing.assert_array_equal(BuiltEnsemble.from_npz(tmp_path / "ensemble").gain, ens.gain)

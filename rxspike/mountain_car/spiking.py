@@ -107,7 +107,7 @@ def mountain_car_spec(
 
 
 def build_mountain_car(
-    seed: int | None = 0, *, form: str = "direct", backend: str = "auto", **spec_options
+    seed: int | None = 0, *, form: str = "network", backend: str = "auto", **spec_options
 ) -> SpikingFunction:
     """Build the spiking g (``spec_options`` go to :func:`mountain_car_spec`).
 

@@ -87,20 +87,27 @@ def _first_crossing(v, beta, c, dt, e_s, e_rc, tau_s, tau_rc, tol):  # pragma: n
     g0 = -(c / tau_s + d / tau_rc)
     g1 = -(c * e_s / tau_s + d * e_rc / tau_rc)
     lo, hi = 0.0, dt
+    v_lo, v_hi = v, v_end
     if g0 * g1 < 0.0:
         t_ext = math.log(-(d * tau_s) / (c * tau_rc)) / (1.0 / tau_rc - 1.0 / tau_s)
         t_ext = min(max(t_ext, 0.0), dt)
         if g0 > 0.0:  # interior maximum
-            if _voltage(beta, c, d, t_ext, tau_s, tau_rc) < 1.0:
+            v_hi = _voltage(beta, c, d, t_ext, tau_s, tau_rc)
+            if v_hi < 1.0:
                 return -1.0
             hi = t_ext
         else:  # interior minimum
             if v_end < 1.0:
                 return -1.0
             lo = t_ext
+            v_lo = _voltage(beta, c, d, t_ext, tau_s, tau_rc)
     elif v_end < 1.0:
         return -1.0
+    # V is monotone on [lo, hi]: start Newton from the secant, nearly exact on short intervals
     x = hi
+    if v_hi > v_lo:
+        x = lo + (hi - lo) * (1.0 - v_lo) / (v_hi - v_lo)
+        x = min(max(x, lo), hi)
     for _ in range(100):
         es = math.exp(-x / tau_s)
         erc = math.exp(-x / tau_rc)
@@ -120,70 +127,238 @@ def _first_crossing(v, beta, c, dt, e_s, e_rc, tau_s, tau_rc, tol):  # pragma: n
 
 
 @jit
-def network_post(
-    ev_t, ev_off, s, k_enc, beta, v0, tau_rc, tau_ref, tau_s, t_end, tol, cap
-):  # pragma: no cover - jitted
-    """Post spikes for all batch elements.
+def _last_start(t_s, i, t):  # pragma: no cover - jitted
+    """Largest ``k >= i`` with ``t_s[k] <= t`` (``t_s`` sorted, ``t_s[i] <= t < t_s[-1]``):
+    galloping search forward from ``i``."""
+    n = t_s.size - 1
+    step = 1
+    lo = i
+    hi = i + 1
+    while hi < n and t_s[hi] <= t:
+        lo = hi
+        step *= 2
+        hi = lo + step
+    if hi > n:
+        hi = n
+    # t_s[lo] <= t < t_s[hi]
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if t_s[mid] <= t:
+            lo = mid
+        else:
+            hi = mid
+    return lo
 
-    ``ev_t`` flat event times with ``ev_off`` (b + 1) offsets; ``s`` flat decoded synaptic state
-    right after each event, shape ``(total_events, k)``; ``k_enc`` ``(n, k)`` normalised drive
-    encoders. Per batch: one pass over the events per post neuron, drive ``u = k_enc[i] . s``.
-    Returns ``(times (b, n, cap), counts (b, n), overflow)``.
+
+_BLOCK = 32  # intervals per bound block of the feed-forward kernel
+
+
+@jit
+def network_post(
+    ev_t, ev_off, w, es_all, erc_all, k_enc, beta, v0, tau_rc, tau_ref, tau_s, t_end, tol, cap
+):  # pragma: no cover - jitted
+    """Post spikes of a feed-forward layer for all batch elements, skipping by bounds.
+
+    ``ev_t`` flat input event times (sorted per batch element) with ``ev_off`` ``(b + 1,)``
+    offsets; ``w`` ``(total_events, k)`` the decoded increment of each event (a pre spike of
+    neuron ``i`` carries ``d_i``: the synaptic state jumps by ``d_i / tau_s``); ``k_enc``
+    ``(n, k)`` normalised drive encoders; ``beta`` ``(b, n)`` constant normalised currents;
+    ``v0`` ``(b, n)`` start voltages. Post neuron ``j`` receives ``J_j = beta_j + k_j . s(t)``.
+    ``es_all``, ``erc_all`` ``(total_events + b,)``: ``exp(-h / tau_s)`` and ``exp(-h / tau_rc)``
+    of every interval length ``h`` (per batch element its ``K_b + 1`` intervals, the last one
+    ending at ``t_end``), computed vectorised by the caller.
+
+    The decoded state ``s`` and its membrane-filtered version ``X`` (``tau_rc dX/dt = s - X``)
+    are computed once per batch element at the event times; below threshold every neuron's
+    voltage is then closed form, ``v(t) = beta + k . X(t) - C e^{-t/tau_rc}`` (``C`` fixed at the
+    start or the last reset). Per block of ``_BLOCK`` intervals the bound ``J <= J_max`` gives
+    the earliest time the voltage can reach 1; the intervals before it are skipped, the others
+    are checked exactly (bracketed root search where the voltage can reach 1).
+
+    Returns ``(times (b, n, cap), counts (b, n), overflow, scanned)``; ``scanned`` counts the
+    exact interval checks.
     """
     nb, n = v0.shape
-    m = s.shape[1]
+    m = w.shape[1]
     out = np.empty((nb, n, cap))
     counts = np.zeros((nb, n), dtype=np.int64)
     rho = tau_s / (tau_s - tau_rc)
     overflow = False
+    scanned = 0
+    xr = np.empty(m)
+    sr = np.empty(m)
     for b in range(nb):
-        lo_e, hi_e = ev_off[b], ev_off[b + 1]
-        ne = hi_e - lo_e
-        # shared per-interval decay factors
-        es_k = np.empty(ne + 1)
-        erc_k = np.empty(ne + 1)
-        for k in range(ne + 1):
-            ta = 0.0 if k == 0 else ev_t[lo_e + k - 1]
-            tb = t_end if k == ne else ev_t[lo_e + k]
-            es_k[k] = math.exp(-(tb - ta) / tau_s)
-            erc_k[k] = math.exp(-(tb - ta) / tau_rc)
-        for i in range(n):
-            v = v0[b, i]
-            ref = 0.0
-            for k in range(ne + 1):
-                ta = 0.0 if k == 0 else ev_t[lo_e + k - 1]
-                tb = t_end if k == ne else ev_t[lo_e + k]
-                if tb <= ta or ref >= tb:
-                    continue
-                u = 0.0
-                if k > 0:
+        lo_e = ev_off[b]
+        ne = ev_off[b + 1] - lo_e
+        ni = ne + 1  # intervals [0, t_0), [t_0, t_1), ..., [t_{K-1}, t_end)
+        t_s = np.empty(ni + 1)
+        s_s = np.zeros((ni, m))  # synaptic state at each interval start (after the jump)
+        x_s = np.zeros((ni, m))  # membrane-filtered state at each interval start
+        es = np.empty(ni)
+        erc = np.empty(ni)
+        y_s = np.empty(ni + 1)  # e^{-t / tau_rc} at the interval starts and at t_end
+        t_s[0] = 0.0
+        for k in range(ne):
+            t_s[k + 1] = ev_t[lo_e + k]
+        t_s[ni] = t_end
+        lo_i = lo_e + b  # this batch element's first interval in es_all / erc_all
+        y_s[0] = 1.0
+        for i in range(ni):
+            es[i] = es_all[lo_i + i]
+            erc[i] = erc_all[lo_i + i]
+            y_s[i + 1] = y_s[i] * erc[i]
+        for i in range(1, ni):
+            for q in range(m):
+                sp = s_s[i - 1, q]
+                x_s[i, q] = x_s[i - 1, q] * erc[i - 1] + rho * (es[i - 1] - erc[i - 1]) * sp
+                s_s[i, q] = sp * es[i - 1] + w[lo_e + i - 1, q] / tau_s
+        # range of s per block (s moves monotonically toward 0 inside an interval)
+        nblk = (ni + _BLOCK - 1) // _BLOCK
+        s_hi = np.empty((nblk, m))
+        s_lo = np.empty((nblk, m))
+        g_hi = np.full(m, -np.inf)
+        g_lo = np.full(m, np.inf)
+        for bk in range(nblk):
+            for q in range(m):
+                hi = -np.inf
+                low = np.inf
+                for i in range(bk * _BLOCK, min(ni, (bk + 1) * _BLOCK)):
+                    a = s_s[i, q]
+                    c = a * es[i]
+                    hi = max(hi, max(a, c))
+                    low = min(low, min(a, c))
+                s_hi[bk, q] = hi
+                s_lo[bk, q] = low
+                g_hi[q] = max(g_hi[q], hi)
+                g_lo[q] = min(g_lo[q], low)
+        for j in range(n):
+            bj = beta[b, j]
+            jmax = bj
+            for q in range(m):
+                jmax += max(k_enc[j, q] * g_hi[q], k_enc[j, q] * g_lo[q])
+            if jmax < 1.0:
+                continue  # its current never reaches threshold: it never fires
+            # from a reset, no crossing can come sooner than under the constant current jmax
+            t_min = tau_rc * math.log1p(1.0 / (jmax - 1.0)) if jmax > 1.0 else t_end
+            cp = bj - v0[b, j]  # v(t) = bj + k . X(t) - cp e^{-t/tau_rc}
+            i = 0
+            tested = -1
+            part = False
+            jump = True
+            tr = 0.0
+            ur = 0.0
+            pe_s = 1.0
+            pe_r = 1.0
+            while i < ni:
+                if jump and not part:  # the run's bound: jump to the earliest possible crossing
+                    jump = False
+                    v = bj - cp * y_s[i]
                     for q in range(m):
-                        u += k_enc[i, q] * s[lo_e + k - 1, q]
-                start = ta
-                e_s, e_rc = es_k[k], erc_k[k]
-                while True:
-                    if ref > start:
-                        u *= math.exp(-(ref - start) / tau_s)
-                        start = ref
-                        v = 0.0
-                        e_s = math.exp(-(tb - start) / tau_s)
-                        e_rc = math.exp(-(tb - start) / tau_rc)
-                    dt = tb - start
-                    c = u * rho
-                    tau = _first_crossing(v, beta[i], c, dt, e_s, e_rc, tau_s, tau_rc, tol)
+                        v += k_enc[j, q] * x_s[i, q]
+                    if v < 1.0:
+                        t_lb = t_s[i] + tau_rc * math.log((jmax - v) / (jmax - 1.0))
+                        if t_lb >= t_end:
+                            break
+                        i = _last_start(t_s, i, t_lb)
+                if part:  # the rest of interval i after a refractory period, from v = 0
+                    tau = _first_crossing(
+                        0.0, bj, ur * rho, t_s[i + 1] - tr, pe_s, pe_r, tau_s, tau_rc, tol
+                    )
+                    scanned += 1
+                    part = False
                     if tau < 0.0:
-                        v = beta[i] + c * e_s + (v - beta[i] - c) * e_rc
-                        break
-                    ts = start + tau
-                    if ts < t_end:
-                        nc = counts[b, i]
-                        if nc < cap:
-                            out[b, i, nc] = ts
-                        else:
-                            overflow = True
-                        counts[b, i] = nc + 1
-                    v = 0.0
-                    ref = ts + tau_ref
-                    if ref >= tb:
-                        break
-    return out, counts, overflow
+                        i += 1
+                        continue
+                    ts = tr + tau
+                else:
+                    bk = i // _BLOCK
+                    if bk != tested:
+                        tested = bk
+                        v = bj - cp * y_s[i]
+                        jb = bj
+                        for q in range(m):
+                            v += k_enc[j, q] * x_s[i, q]
+                            jb += max(k_enc[j, q] * s_hi[bk, q], k_enc[j, q] * s_lo[bk, q])
+                        end = min(ni, (bk + 1) * _BLOCK)
+                        if v < 1.0:
+                            if jb < 1.0:
+                                i = end
+                                continue
+                            t_lb = t_s[i] + tau_rc * math.log((jb - v) / (jb - 1.0))
+                            if t_lb >= t_s[end]:
+                                i = end
+                                continue
+                            while i + 1 < end and t_s[i + 1] <= t_lb:
+                                i += 1
+                    v = bj - cp * y_s[i]
+                    u = 0.0
+                    for q in range(m):
+                        v += k_enc[j, q] * x_s[i, q]
+                        u += k_enc[j, q] * s_s[i, q]
+                    if v >= 1.0:  # reached at the boundary (rounding)
+                        tau = 0.0
+                    else:
+                        tau = _first_crossing(
+                            v, bj, u * rho, t_s[i + 1] - t_s[i], es[i], erc[i], tau_s, tau_rc, tol
+                        )
+                        scanned += 1
+                    if tau < 0.0:
+                        i += 1
+                        continue
+                    ts = t_s[i] + tau
+                if ts >= t_end:
+                    break
+                nc = counts[b, j]
+                if nc < cap:
+                    out[b, j, nc] = ts
+                else:
+                    overflow = True
+                counts[b, j] = nc + 1
+                tr = ts + tau_ref
+                if tr >= t_end:
+                    break
+                i = _last_start(t_s, i, tr)
+                h = tr - t_s[i]
+                eh_s = math.exp(-h / tau_s)
+                eh_r = math.exp(-h / tau_rc)
+                kx = 0.0
+                ur = 0.0
+                for q in range(m):
+                    xr[q] = x_s[i, q] * eh_r + rho * (eh_s - eh_r) * s_s[i, q]
+                    sr[q] = s_s[i, q] * eh_s
+                    kx += k_enc[j, q] * xr[q]
+                    ur += k_enc[j, q] * sr[q]
+                cp = (bj + kx) / (y_s[i] * eh_r)
+                tested = -1
+                t_lb = tr + t_min
+                if t_lb >= t_end:
+                    break
+                i_lb = _last_start(t_s, i, t_lb)
+                if i_lb > i:  # the rest of interval i cannot hold a crossing
+                    i = i_lb
+                else:
+                    pe_s = es[i] / eh_s  # decay over the rest of the interval
+                    pe_r = erc[i] / eh_r
+                    part = True
+    return out, counts, overflow, scanned
+
+
+@jit
+def group_order(times, group, n_groups):  # pragma: no cover - jitted
+    """Order that sorts events by ``(group, time)`` and the ``(n_groups + 1,)`` group offsets:
+    a counting sort by group, then a sort by time inside each group."""
+    off = np.zeros(n_groups + 1, dtype=np.int64)
+    for e in range(group.size):
+        off[group[e] + 1] += 1
+    for g in range(n_groups):
+        off[g + 1] += off[g]
+    fill = off[:-1].copy()
+    order = np.empty(group.size, dtype=np.int64)
+    for e in range(group.size):
+        g = group[e]
+        order[fill[g]] = e
+        fill[g] += 1
+    for g in range(n_groups):
+        seg = order[off[g] : off[g + 1]]
+        order[off[g] : off[g + 1]] = seg[np.argsort(times[seg])]
+    return order, off

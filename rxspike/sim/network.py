@@ -21,12 +21,14 @@ from rxspike._npz import save_npz
 from rxspike.errors import SimulationError
 from rxspike.nef.connection import BuiltConnection
 from rxspike.nef.dists import as_generator
+from rxspike.nef.lif import LIFParams
 from rxspike.sim.backend import kernels
 from rxspike.sim.constant import ConstantResult, check_times, simulate_constant
 from rxspike.sim.spikes import SpikeTrains, filtered_mean
 
-__all__ = ["NetworkResult", "decoded_state", "simulate_network"]
+__all__ = ["NetworkResult", "decoded_state", "feedforward_post", "simulate_network"]
 
+_MAX_TAUS = 600.0  # longest run, in post tau_rc, of the closed-form read-out
 _BLOCK_TAUS = 20.0  # time span (in tau_s) of one exponent-shifted cumulative-sum block
 
 
@@ -128,7 +130,7 @@ def simulate_network(
         )
     if not (np.isfinite(tol) and tol > 0):
         raise SimulationError(f"tol must be a positive time, got {tol}")
-    name, kern = kernels(backend)
+    name, _ = kernels(backend)
     rng = as_generator(seed)
     pre_res = simulate_constant(
         connection.pre,
@@ -148,54 +150,17 @@ def simulate_network(
         if v0.shape != (nb, n_post) or not np.all((v0 >= 0) & (v0 < 1)):
             raise SimulationError(f"post_voltage must have shape {(nb, n_post)} in [0, 1)")
     k_enc = connection.drive_encoders / lif.span
-    beta = connection.post_bias / lif.span
+    beta = np.broadcast_to(connection.post_bias / lif.span, (nb, n_post))
     dec = connection.decoders.matrix
     t_end = settle + window
-    ev_times, states = [], []
+    ev_times, ev_vectors = [], []
     for b in range(nb):
         t, i = pre_res.spikes.in_time_order(b)
         ev_times.append(t)
-        states.append(decoded_state(t, dec[i], tau_s))
-    if name == "numba":
-        ev_off = np.zeros(nb + 1, dtype=np.int64)
-        np.cumsum([t.size for t in ev_times], out=ev_off[1:])
-        flat_t = np.concatenate(ev_times) if nb else np.zeros(0)
-        flat_s = np.concatenate(states) if nb else np.zeros((0, dec.shape[1]))
-        cap = int(t_end / max(lif.tau_ref, 1e-4)) + 2
-        while True:
-            out, counts, overflow = kern.network_post(
-                flat_t,
-                ev_off,
-                np.ascontiguousarray(flat_s),
-                np.ascontiguousarray(k_enc),
-                beta,
-                v0,
-                lif.tau_rc,
-                lif.tau_ref,
-                float(tau_s),
-                float(t_end),
-                float(tol),
-                cap,
-            )
-            if not overflow:
-                break
-            cap *= 4
-        mask = np.arange(cap)[None, None, :] < counts[:, :, None]
-        times = out[mask]
-    else:
-        drives = [s @ k_enc.T for s in states]
-        times, counts = kern.network_post(
-            ev_times,
-            drives,
-            beta,
-            v0,
-            lif.tau_rc,
-            lif.tau_ref,
-            float(tau_s),
-            float(t_end),
-            float(tol),
-        )
-    trains = SpikeTrains.from_counts(times, counts)
+        ev_vectors.append(dec[i])
+    trains, _ = feedforward_post(
+        ev_times, ev_vectors, k_enc, beta, v0, lif, tau_s, t_end, tol=tol, backend=name
+    )
     act = filtered_mean(trains, settle, t_end, decode_tau)
     return NetworkResult(
         pre=pre_res,
@@ -204,3 +169,84 @@ def simulate_network(
         decoded=post.decode(act),
         post_initial_voltage=v0,
     )
+
+
+def feedforward_post(
+    ev_times: list[np.ndarray],
+    ev_vectors: list[np.ndarray],
+    k_enc: np.ndarray,
+    beta: np.ndarray,
+    v0: np.ndarray,
+    lif: LIFParams,
+    tau_s: float,
+    t_end: float,
+    *,
+    tol: float = 1e-12,
+    backend: str = "auto",
+) -> tuple[SpikeTrains, int]:
+    """Spikes of a post population driven by known input events, exactly, for a batch.
+
+    Args:
+        ev_times: per batch element, the input spike times (s, sorted), ``(K_b,)``.
+        ev_vectors: per batch element, the decoded increment ``d_i`` carried by each event
+            (``(K_b, k)``): the synaptic state ``s`` jumps by ``d_i / tau_s`` and decays with
+            ``tau_s``; post neuron ``j`` receives the normalised current
+            ``beta_j + k_enc_j . s(t)``.
+        k_enc: ``(n, k)`` normalised drive encoders (``alpha_j e_j / (scale span)``).
+        beta: ``(b, n)`` constant normalised post currents; v0: ``(b, n)`` start voltages.
+        lif: post LIF constants; tau_s: synaptic time constant (s), != ``lif.tau_rc``.
+        t_end: end of the run (s); tol: tolerance (s) on each spike time.
+        backend: ``numba`` (skips by bounds, see :func:`rxspike.sim._numba_kernels.network_post`)
+            or ``numpy`` (the reference: every interval of every neuron checked).
+
+    Returns:
+        ``(trains, checks)``: the post spike trains ``(b, n)`` in ``[0, t_end)`` and the exact
+        (neuron, interval) checks done.
+    """
+    name, kern = kernels(backend)
+    nb, n = v0.shape
+    if t_end > _MAX_TAUS * lif.tau_rc:
+        raise SimulationError(
+            f"t_end = {t_end} s exceeds {_MAX_TAUS:g} tau_rc ({lif.tau_rc} s): too long a run "
+            "for the closed-form membrane read-out"
+        )
+    if name == "numpy":
+        drives = [
+            decoded_state(t, w, tau_s) @ k_enc.T for t, w in zip(ev_times, ev_vectors, strict=True)
+        ]
+        times, counts = kern.network_post(
+            ev_times, drives, beta, v0, lif.tau_rc, lif.tau_ref, tau_s, t_end, tol
+        )
+        return SpikeTrains.from_counts(times, counts), int(sum(t.size + 1 for t in ev_times) * n)
+    ev_off = np.zeros(nb + 1, dtype=np.int64)
+    np.cumsum([t.size for t in ev_times], out=ev_off[1:])
+    k = k_enc.shape[1]
+    flat_t = np.concatenate(ev_times) if nb else np.zeros(0)
+    flat_w = np.concatenate(ev_vectors) if nb else np.zeros((0, k))
+    # interval lengths (per batch element: from 0 to its first event, ..., its last to t_end)
+    starts = np.concatenate([np.r_[0.0, t] for t in ev_times]) if nb else np.zeros(0)
+    ends = np.concatenate([np.r_[t, t_end] for t in ev_times]) if nb else np.zeros(0)
+    h = ends - starts
+    cap = int(t_end / max(lif.tau_ref, 1e-4)) + 2
+    while True:
+        out, counts, overflow, checks = kern.network_post(
+            np.ascontiguousarray(flat_t, dtype=float),
+            ev_off,
+            np.ascontiguousarray(flat_w, dtype=float).reshape(-1, k),
+            np.exp(-h / tau_s),
+            np.exp(-h / lif.tau_rc),
+            np.ascontiguousarray(k_enc, dtype=float),
+            np.ascontiguousarray(beta, dtype=float),
+            np.ascontiguousarray(v0, dtype=float),
+            float(lif.tau_rc),
+            float(lif.tau_ref),
+            float(tau_s),
+            float(t_end),
+            float(tol),
+            cap,
+        )
+        if not overflow:
+            break
+        cap *= 4
+    mask = np.arange(cap)[None, None, :] < counts[:, :, None]
+    return SpikeTrains.from_counts(out[mask], counts), int(checks)

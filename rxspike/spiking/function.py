@@ -54,8 +54,8 @@ import numpy as np
 
 from rxspike.errors import BuildError, SimulationError
 from rxspike.nef import BuiltEnsemble, Ensemble, LIFParams, LstsqL2, build_ensemble
-from rxspike.sim import SpikeTrains, decoded_state, filtered_mean, simulate_constant
-from rxspike.sim.backend import kernels
+from rxspike.sim import SpikeTrains, filtered_mean, simulate_constant
+from rxspike.sim.network import feedforward_post
 
 __all__ = [
     "FORMS",
@@ -151,7 +151,7 @@ class SpikingFunctionSpec:
     combine: np.ndarray
     linear: np.ndarray | None = None
     offset: np.ndarray | None = None
-    output: OutputPopulation | None = None
+    output: OutputPopulation | None = field(default_factory=OutputPopulation)
     readout: Readout = field(default_factory=Readout)
     lif: LIFParams = field(default_factory=LIFParams)
     max_rates: tuple[float, float] = (200.0, 400.0)
@@ -339,7 +339,8 @@ class SpikingFunction:
         if self.form == "direct":
             z, out_spikes, updates, deliveries = terms.sum(axis=1), 0, 0, 0
         else:
-            z, out_spikes, updates = self._network(sel, jobs, results, n)
+            z, out_trains, updates = self._network(sel, jobs, results, n)
+            out_spikes = out_trains.n_spikes
             deliveries = input_spikes * self.output.n_neurons
         values = x @ self.linear.T + z @ self.combine.T + self.offset
         return Evaluation(values, z, terms, sel, sat, input_spikes, out_spikes, deliveries, updates)
@@ -445,114 +446,50 @@ class SpikingFunction:
 
     def _network(
         self, sel: np.ndarray, jobs: list, results: list, n: int
-    ) -> tuple[np.ndarray, int, int]:
+    ) -> tuple[np.ndarray, SpikeTrains, int]:
         """Output-population read-out of ``z`` driven by the term populations' spikes:
-        ``(z (n, q), output spikes, kernel interval updates)``."""
+        ``(z (n, q), output spike trains (n, n_out), exact interval checks)``."""
         post, r = self.output, self.readout
         lif = post.lif
-        tau_s, t_end = r.tau_s, r.settle + r.window
-        # per point: merged input events in time order and the decoded synaptic state
+        t_end = r.settle + r.window
         parts_t: list[list[np.ndarray]] = [[] for _ in range(n)]
-        parts_d: list[list[np.ndarray]] = [[] for _ in range(n)]
+        parts_w: list[list[np.ndarray]] = [[] for _ in range(n)]
         const = np.zeros((n, self.dim_sum))
         for (t, k, rows, _), res in zip(jobs, results, strict=True):
-            ens = self.pieces[t][k].ensemble
+            dec = self.pieces[t][k].ensemble.decoders
             trains = res.spikes
-            const[rows] += ens.decoders.offset
+            const[rows] += dec.offset
+            nn = trains.n_neurons
+            bounds = trains.offsets[::nn]
+            neuron = np.tile(np.arange(nn), trains.batch)
+            who = np.repeat(neuron, np.diff(trains.offsets))
+            w_all = dec.matrix[who]
             for b, row in enumerate(rows):
-                lo = trains.offsets[b * trains.n_neurons]
-                hi = trains.offsets[(b + 1) * trains.n_neurons]
-                counts = trains.counts[b]
+                lo, hi = bounds[b], bounds[b + 1]
                 parts_t[row].append(trains.times[lo:hi])
-                parts_d[row].append(ens.decoders.matrix[np.repeat(np.arange(counts.size), counts)])
-        ev_t, states = [], []
+                parts_w[row].append(w_all[lo:hi])
+        ev_t, ev_w = [], []
         for row in range(n):
-            t_all = np.concatenate(parts_t[row])
-            order = np.argsort(t_all, kind="stable")
+            t_all = np.concatenate(parts_t[row]) if parts_t[row] else np.zeros(0)
+            w_all = np.concatenate(parts_w[row]) if parts_w[row] else np.zeros((0, self.dim_sum))
+            order = np.argsort(t_all)
             ev_t.append(t_all[order])
-            states.append(decoded_state(t_all[order], np.concatenate(parts_d[row])[order], tau_s))
-        k_enc = post.scaled_encoders / lif.span
-        v0_all = self._voltages(n, self.output_v0)
-        # the mean-removed offsets of the active pieces are constant drive: group points by it
-        z = np.zeros((n, self.dim_sum))
-        out_spikes = updates = 0
-        groups = np.unique(sel, axis=0, return_inverse=True)[1].reshape(-1)
-        for g in np.unique(groups):
-            rows = np.flatnonzero(groups == g)
-            beta = (post.effective_bias + post.scaled_encoders @ const[rows[0]]) / lif.span
-            # exact pruning: the drive K_j . s(t) peaks right after an event (it decays between
-            # events), so a neuron whose current stays below threshold never fires
-            s_hi = np.max([states[i].max(axis=0, initial=0.0) for i in rows], axis=0)
-            s_lo = np.min([states[i].min(axis=0, initial=0.0) for i in rows], axis=0)
-            peak = beta + np.maximum(k_enc * s_hi, k_enc * s_lo).sum(axis=1)
-            live = np.flatnonzero(peak >= 1.0)
-            counts = np.zeros((rows.size, post.n_neurons), dtype=np.int64)
-            times, counts[:, live] = _post_spikes(
-                self.backend,
-                [ev_t[i] for i in rows],
-                [states[i] for i in rows],
-                np.ascontiguousarray(k_enc[live]),
-                np.ascontiguousarray(beta[live]),
-                np.ascontiguousarray(v0_all[np.ix_(rows, live)]),
-                lif,
-                tau_s,
-                t_end,
-            )
-            trains = SpikeTrains.from_counts(times, counts)
-            z[rows] = post.decode(filtered_mean(trains, r.settle, t_end, tau_s))
-            out_spikes += trains.n_spikes
-            updates += live.size * sum(ev_t[i].size for i in rows)
-        return z, out_spikes, updates
-
-
-_TOL = 1e-12  # seconds: tolerance on each output spike time
-
-
-def _post_spikes(
-    backend: str,
-    ev_t: list[np.ndarray],
-    states: list[np.ndarray],
-    k_enc: np.ndarray,
-    beta: np.ndarray,
-    v0: np.ndarray,
-    lif: LIFParams,
-    tau_s: float,
-    t_end: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Output spikes (flat times sorted by batch, neuron, time; counts ``(b, n)``) through the
-    simulator's network kernels (the same calls as :func:`rxspike.sim.simulate_network`, which
-    takes a single pre population, random initial voltages and one post bias for the batch)."""
-    name, kern = kernels(backend)
-    if name == "numpy":
-        drives = [s @ k_enc.T for s in states]
-        return kern.network_post(
-            ev_t, drives, beta, v0, lif.tau_rc, lif.tau_ref, tau_s, t_end, _TOL
-        )
-    ev_off = np.zeros(len(ev_t) + 1, dtype=np.int64)
-    np.cumsum([t.size for t in ev_t], out=ev_off[1:])
-    flat_t = np.concatenate(ev_t)
-    flat_s = np.ascontiguousarray(np.concatenate(states))
-    cap = int(t_end / max(lif.tau_ref, 1e-4)) + 2
-    while True:
-        out, counts, overflow = kern.network_post(
-            flat_t,
-            ev_off,
-            flat_s,
-            np.ascontiguousarray(k_enc),
+            ev_w.append(w_all[order])
+        # the decoders' constant parts (mean-removed pieces) are constant post drive
+        beta = (post.effective_bias[None, :] + const @ post.scaled_encoders.T) / lif.span
+        trains, checks = feedforward_post(
+            ev_t,
+            ev_w,
+            post.scaled_encoders / lif.span,
             beta,
-            v0,
-            lif.tau_rc,
-            lif.tau_ref,
-            tau_s,
+            np.ascontiguousarray(self._voltages(n, self.output_v0)),
+            lif,
+            r.tau_s,
             t_end,
-            _TOL,
-            cap,
+            backend=self.backend,
         )
-        if not overflow:
-            break
-        cap *= 4
-    mask = np.arange(cap)[None, None, :] < counts[:, :, None]
-    return out[mask], counts
+        z = post.decode(filtered_mean(trains, r.settle, t_end, r.tau_s))
+        return z, trains, checks
 
 
 # -- build ---------------------------------------------------------------------------------
@@ -635,7 +572,7 @@ def build_spiking_function(
     spec: SpikingFunctionSpec,
     seed: int | None = None,
     *,
-    form: str = "direct",
+    form: str = "network",
     backend: str = "auto",
 ) -> SpikingFunction:
     """Build every population of ``spec`` once: encoders, gains, biases, decoders and the fixed
