@@ -283,7 +283,8 @@ def check_symmetric_psd(
     if neg.size:
         i = int(neg[0])
         raise MessageError(
-            f"{what} is not positive semi-definite: diagonal entry [{i}, {i}] = {arr[i, i]:.3g} < 0"
+            f"{what} is not positive semi-definite: diagonal entry [{i}, {i}] = "
+            f"{arr[i, i]:.3g} < 0"
         )
     zero = np.flatnonzero(np.diagonal(arr) == 0.0)
     for i in zero:

@@ -278,12 +278,8 @@ def test_module_entry_point_reports_errors_in_one_line(args, tmp_path: Path) -> 
     """`python -m rxspike` and `python -m rxspike.cli`: a clear message and exit status 2."""
     for module in ("rxspike", "rxspike.cli"):
         proc = subprocess.run(
-            [sys.executable, "-m", module, *args],
-            capture_output=True,
-            text=True,
-            cwd=tmp_path,
-            timeout=120,
-            check=False,
+            [sys.executable, "-m", module, *args], capture_output=True, text=True,
+            cwd=tmp_path, timeout=120, check=False,
         )
         assert proc.returncode == 2, proc.stderr
         assert "Traceback" not in proc.stderr

@@ -98,15 +98,8 @@ def check_raster(rows: dict[int, str]) -> None:
 
 
 def frame(position: float, **kw) -> DemoFrame:
-    base = dict(
-        step=1,
-        steps=5,
-        controller="test",
-        position=position,
-        velocity=0.0,
-        action=1.0,
-        force=0.04 * np.tanh(1.0),
-    )
+    base = dict(step=1, steps=5, controller="test", position=position, velocity=0.0,
+                action=1.0, force=0.04 * np.tanh(1.0))
     base.update(kw)
     return DemoFrame(**base)
 
@@ -126,17 +119,11 @@ def test_car_is_drawn_above_the_surface_at_its_column(x: float) -> None:
 
 def test_plan_counts_and_raster_are_drawn() -> None:
     plan = [-1.0, 1.0, 1.5]
-    spikes = {
-        "ens_x": (np.arange(10), 0.01 * np.arange(10)),
-        "ens_u": (np.array([4]), np.array([0.0])),
-    }
+    spikes = {"ens_x": (np.arange(10), 0.01 * np.arange(10)), "ens_u": (np.array([4]),
+                                                                         np.array([0.0]))}
     counts = {"a": 3, "b": 10, "c": 1, "d": 7}
-    screen = render_text(
-        frame(-0.5, plan=plan, message_counts=counts, spikes=spikes),
-        width=80,
-        top=3,
-        raster_rows=20,
-    ).splitlines()
+    screen = render_text(frame(-0.5, plan=plan, message_counts=counts, spikes=spikes),
+                         width=80, top=3, raster_rows=20).splitlines()
     hill = hill_lines(screen)
     for x in plan:
         col = expected_column(x, 80)
@@ -185,9 +172,8 @@ def run_in_pty(code: str, pty, rows: int = 50, cols: int = 90) -> str:
 
     master, slave = pty.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", rows, cols, 0, 0))
-    proc = subprocess.Popen(
-        [sys.executable, "-c", code], stdin=subprocess.DEVNULL, stdout=slave, stderr=subprocess.PIPE
-    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL,
+                            stdout=slave, stderr=subprocess.PIPE)
     os.close(slave)
     chunks = []
     try:
@@ -241,9 +227,8 @@ def test_subcommands(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
 
     parser = cli_parser()
     path = tmp_path / "t.json"
-    args = parser.parse_args(
-        ["demo", "--steps", "2", "--controller", "naive", "--trace", str(path)]
-    )
+    args = parser.parse_args(["demo", "--steps", "2", "--controller", "naive",
+                              "--trace", str(path)])
     assert args._run(args) == 0
     out = capsys.readouterr().out.splitlines()
     assert [line.split()[:2] for line in out[:2]] == [["step", "1/2"], ["step", "2/2"]]
@@ -270,9 +255,8 @@ def test_spiking_agent_demo_under_a_pseudo_terminal(tmp_path: Path) -> None:
     cars = [c for line in hill_lines(screen) for c, ch in enumerate(line) if ch == CAR]
     assert len(cars) == 1
     text = "\n".join(screen)
-    populations = [
-        p for p in ("gravity[0]", "gravity[1]", "friction[0]", "engine[0]") if f"{p}:" in text
-    ]
+    populations = [p for p in ("gravity[0]", "gravity[1]", "friction[0]", "engine[0]")
+                   if f"{p}:" in text]
     assert populations, "no population raster on screen"
     rows = raster_rows(screen, populations[0])
     assert rows and any("|" in row for row in rows.values())
@@ -283,14 +267,12 @@ def test_spiking_demo_without_terminal_writes_chrome_trace(tmp_path: Path) -> No
     trace = tmp_path / "out.json"
     proc = subprocess.run(
         [sys.executable, "-m", "rxspike.cli", "demo", "--steps", "3", "--trace", str(trace)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
+        capture_output=True, text=True, timeout=300, check=False,
     )
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
-    assert [line.split()[1] for line in lines if line.startswith("step")] == ["1/3", "2/3", "3/3"]
+    assert [line.split()[1] for line in lines if line.startswith("step")] == \
+        ["1/3", "2/3", "3/3"]
     doc = json.loads(trace.read_text())
     events = doc["traceEvents"]
     assert all({"name", "ph", "ts", "pid", "tid"} <= set(e) for e in events)
@@ -306,13 +288,13 @@ def test_live_raster_keeps_one_input_point_per_population() -> None:
     with Tracer(view) as tracer:
         tracer.next_evaluation()
         tracer.spikes("pop", [0, 1], [0.01, 0.02], batch=3)
-        tracer.spikes("pop", [2], [0.03], batch=1)  # a lower batch index replaces batch 3
-        tracer.spikes("pop", [3], [0.04], batch=1)  # same point: accumulated
+        tracer.spikes("pop", [2], [0.03], batch=1)   # a lower batch index replaces batch 3
+        tracer.spikes("pop", [3], [0.04], batch=1)   # same point: accumulated
         tracer.spikes("other", [5], [0.05], batch=6)
         neurons, times = view.latest()["pop"]
         assert neurons.tolist() == [2, 3] and times.tolist() == [0.03, 0.04]
         assert view.latest()["other"][0].tolist() == [5]
         tracer.next_evaluation()
-        tracer.spikes("pop", [9], [0.001], batch=4)  # a new evaluation starts afresh
+        tracer.spikes("pop", [9], [0.001], batch=4)   # a new evaluation starts afresh
         assert view.latest()["pop"][0].tolist() == [9]
         assert "other" not in view.latest()

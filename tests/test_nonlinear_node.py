@@ -448,6 +448,6 @@ def test_negative_centre_weight_never_sends_a_negative_variance():
     errors, values = [], []
     y.forward.subscribe(values.append, errors.append)
     assert not values
-    assert (
-        len(errors) == 1 and "cos3" in str(errors[0]) and "positive semi-definite" in str(errors[0])
+    assert len(errors) == 1 and "cos3" in str(errors[0]) and "positive semi-definite" in str(
+        errors[0]
     )

@@ -233,7 +233,9 @@ def test_linear_gaussian_forward_without_moments():
     out = linear_gaussian.forward(pf, A1, np.array([0.3]), Q1)
     # the flat direction maps onto out, so out is flat: no precision and no linear tilt
     # (the non-invertible path computes it as a difference, so zero up to round-off)
-    assert out.is_flat or (np.abs(out.precision).max() < 1e-12 and np.abs(out.xi).max() < 1e-12)
+    assert out.is_flat or (
+        np.abs(out.precision).max() < 1e-12 and np.abs(out.xi).max() < 1e-12
+    )
     A2 = np.array([[1.0, 0.0]])  # observes only the informative coordinate
     out2 = linear_gaussian.forward(pf, A2, np.array([0.3]), Q1)
     assert_moments(out2, [0.5 + 0.3], [[0.5 + 0.2]])

@@ -37,33 +37,21 @@ def record_small(tracer: Tracer) -> dict:
     tracer.message("y_1", "backward", "data", Gaussian.flat(1), step=7)
     ev = tracer.next_evaluation()
     tracer.spikes("ens_x", [3, 0, 3], [0.001, 0.0025, 0.0401], evaluation=ev)
-    tracer.spikes("ens_u", np.array([1], dtype=np.int32), np.array([0.02]), batch=1, evaluation=ev)
+    tracer.spikes("ens_u", np.array([1], dtype=np.int32), np.array([0.02]), batch=1,
+                  evaluation=ev)
     tracer.spikes("ens_x", [2, 5], [0.0, 0.013], evaluation=tracer.next_evaluation())
     messages = [
         # (edge, direction, node, dim, form, mean, var, logdet, step, wave)
-        (
-            "x_1",
-            "forward",
-            "transition_1",
-            2,
-            "moments",
-            (0.25, -1.0),
-            (2.0, 1.0),
-            math.log(2.0 * 1.0 - 0.25),
-            1,
-            3,
-        ),
+        ("x_1", "forward", "transition_1", 2, "moments", (0.25, -1.0), (2.0, 1.0),
+         math.log(2.0 * 1.0 - 0.25), 1, 3),
         ("u_1", "backward", "goal", 1, "moments", (1.5,), (1e-12,), math.log(1e-12), 1, None),
         ("x_1", "marginal", "", 2, "moments", (1.0, 2.0), (0.0, 0.0), None, 1, None),
         ("y_1", "backward", "data", 1, "flat", None, None, None, 7, None),
     ]
     spikes = [  # (seq, population, neuron, t, batch, evaluation)
-        (4, "ens_x", 3, 0.001, 0, 0),
-        (4, "ens_x", 0, 0.0025, 0, 0),
-        (4, "ens_x", 3, 0.0401, 0, 0),
+        (4, "ens_x", 3, 0.001, 0, 0), (4, "ens_x", 0, 0.0025, 0, 0), (4, "ens_x", 3, 0.0401, 0, 0),
         (5, "ens_u", 1, 0.02, 1, 0),
-        (6, "ens_x", 2, 0.0, 0, 1),
-        (6, "ens_x", 5, 0.013, 0, 1),
+        (6, "ens_x", 2, 0.0, 0, 1), (6, "ens_x", 5, 0.013, 0, 1),
     ]
     return {"messages": messages, "spikes": spikes}
 
@@ -74,12 +62,7 @@ def check_messages(events: list[MessageEvent], expected: list[tuple]) -> None:
         events, expected, strict=True
     ):
         assert (event.edge, event.direction, event.node, event.dim, event.form) == (
-            edge,
-            direction,
-            node,
-            dim,
-            form,
-        )
+            edge, direction, node, dim, form)
         assert (event.step, event.wave) == (step, wave)
         if mean is None:
             assert event.mean is None and event.var is None
@@ -206,20 +189,15 @@ def test_attach_to_graph_records_each_emission_with_its_sender() -> None:
     prior.push(Gaussian(0.5, 2.0))
     new = tracer.memory.messages
     assert [(e.edge, e.direction, e.node) for e in new] == [
-        ("x", "forward", "prior"),
-        ("y", "forward", "scale"),
-    ]
+        ("x", "forward", "prior"), ("y", "forward", "scale")]
     # closed form of y = 2 x + 1 with x ~ N(0.5, 2)
     assert new[1].mean == pytest.approx((2.0,)) and new[1].var == pytest.approx((8.0,))
     before = len(tracer.memory.messages)
     data.push(3.0)
     new = tracer.memory.messages[before:]
     assert [(e.edge, e.direction, e.node) for e in new] == [
-        ("y", "backward", "obs"),
-        ("x", "backward", "scale"),
-        ("y", "marginal", ""),
-        ("x", "marginal", ""),
-    ]
+        ("y", "backward", "obs"), ("x", "backward", "scale"),
+        ("y", "marginal", ""), ("x", "marginal", "")]
     # backward through y = 2 x + 1 from the point mass y = 3: x = 1 exactly
     assert new[1].mean == pytest.approx((1.0,)) and new[1].var == (0.0,)
     assert new[1].logdet is None
@@ -245,9 +223,7 @@ def test_attach_to_node_records_only_its_outbound_messages() -> None:
     recorded = tracer.memory.messages
     assert {e.node for e in recorded} == {"scale"}
     assert Counter((e.edge, e.direction) for e in recorded) == {
-        ("y", "forward"): 1,
-        ("x", "backward"): 1,
-    }
+        ("y", "forward"): 1, ("x", "backward"): 1}
 
 
 def test_attach_uses_set_tracer_hook_and_detaches_on_close() -> None:

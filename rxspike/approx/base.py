@@ -120,11 +120,8 @@ def stack_inputs(
         joint[start : start + size, start : start + size] = block.reshape(size, size)
         start += size
     if not (math.isfinite(float(m.sum())) and math.isfinite(float(joint.sum()))):
-        bad = [
-            k
-            for k, sl in enumerate(block_layout(sizes)[2])
-            if not (np.isfinite(m[sl]).all() and np.isfinite(joint[sl, sl]).all())
-        ]
+        bad = [k for k, sl in enumerate(block_layout(sizes)[2])
+               if not (np.isfinite(m[sl]).all() and np.isfinite(joint[sl, sl]).all())]
         if bad:
             raise MessageError(
                 f"input(s) {bad}: mean or covariance contains NaN or inf (a flat or partly flat "
@@ -158,7 +155,8 @@ def call_function(
                     f"({n}, d_out)"
                 )
         else:
-            rows = [np.asarray(f(*(a[i] for a in args)), dtype=float).reshape(-1) for i in range(n)]
+            rows = [np.asarray(f(*(a[i] for a in args)), dtype=float).reshape(-1)
+                    for i in range(n)]
             if len({r.shape for r in rows}) != 1 or rows[0].size == 0:
                 raise MessageError(
                     f"function {function_name(f)!r} returned outputs of inconsistent or empty "

@@ -204,9 +204,8 @@ def _whiten(
         sol = _solve(np.eye(p) + mat @ q, rhs, "I + W_b Q_k")
     else:
         eye = np.broadcast_to(np.eye(p), (n, p, p))
-        sol = _solve(
-            q + mat, np.concatenate([eye, (vec - offsets)[:, :, None]], axis=2), "Q_k + V_b"
-        )
+        sol = _solve(q + mat, np.concatenate([eye, (vec - offsets)[:, :, None]], axis=2),
+                     "Q_k + V_b")
     return False, sol[:, :, :p], sol[:, :, p]
 
 
@@ -351,23 +350,16 @@ def _small_backward(
     if stats.signs is not layout[4] and not stats.signs.min() > 0.0:
         return None
     ok, xi_full, w_full = _small.backward_rooted(
-        _small.plain(stats.factors),
-        _small.plain(stats.slope),
-        _small.plain(stats.mean_in),
-        _small.frozen(stats.mean_out),
-        _block_ends(stats.sizes),
-        canonical,
-        _small.frozen(vec),
+        _small.plain(stats.factors), _small.plain(stats.slope), _small.plain(stats.mean_in),
+        _small.frozen(stats.mean_out), _block_ends(stats.sizes), canonical, _small.frozen(vec),
         _small.frozen(mat),
     )
     if not ok:
         return None
     slices = stats.slices
     return BackwardMessages(
-        tuple(xi_full[sl] for sl in slices),
-        tuple(w_full[sl, sl] for sl in slices),
-        (False,) * len(slices),
-        project,
+        tuple(xi_full[sl] for sl in slices), tuple(w_full[sl, sl] for sl in slices),
+        (False,) * len(slices), project,
     )
 
 

@@ -80,12 +80,8 @@ class Linearization(Approximation):
         try:
             raw = jac_f(*(m[sl] for sl in slices))
             if isinstance(raw, (list, tuple)) and len(raw) == len(sizes) and len(sizes) > 1:
-                jac = np.hstack(
-                    [
-                        np.asarray(b, dtype=float).reshape(p, size)
-                        for b, size in zip(raw, sizes, strict=True)
-                    ]
-                )
+                jac = np.hstack([np.asarray(b, dtype=float).reshape(p, size)
+                                 for b, size in zip(raw, sizes, strict=True)])
             else:
                 jac = np.asarray(raw, dtype=float).reshape(p, m.shape[0])
         except Exception as exc:

@@ -44,7 +44,6 @@ from rxspike.errors import MessageError
 
 __all__ = ["SigmaEvaluation", "Unscented"]
 
-
 @dataclass(frozen=True, eq=False)
 class SigmaEvaluation(JointStatistics):
     """:class:`JointStatistics` of the unscented transform plus its sigma points.
@@ -142,16 +141,8 @@ class Unscented(Approximation):
                 if values.shape[1] <= _sqrt.SMALL:
                     moments = _small.ut_moments(_small.plain(values), s, low, inv, c, wc0)
                     return self._evaluation(sizes, m, v, points, values, c, wc0, *moments)
-                return self._evaluation(
-                    sizes,
-                    m,
-                    v,
-                    points,
-                    values,
-                    c,
-                    wc0,
-                    *_moments(values, s, low, inv.T, 1.0 / s, c, wc0),
-                )
+                return self._evaluation(sizes, m, v, points, values, c, wc0,
+                                        *_moments(values, s, low, inv.T, 1.0 / s, c, wc0))
         if small is None or not finite:
             sizes, m, v = stack_inputs(means, covs)
             c, wc0 = self._weights(m.shape[0])
@@ -159,16 +150,8 @@ class Unscented(Approximation):
         offsets = (root * s[:, None]).T * math.sqrt(c)
         points = np.concatenate([m[None, :], m + offsets, m - offsets])
         values = call_function(f, points, sizes)
-        return self._evaluation(
-            sizes,
-            m,
-            v,
-            points,
-            values,
-            c,
-            wc0,
-            *_moments(values, s, root, root_inv_t, s_inv, c, wc0),
-        )
+        return self._evaluation(sizes, m, v, points, values, c, wc0,
+                                *_moments(values, s, root, root_inv_t, s_inv, c, wc0))
 
     def _weights(self, d: int) -> tuple[float, float]:
         """``(c, Wc_0)`` for a stacked input of dimension ``d``."""

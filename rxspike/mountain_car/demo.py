@@ -166,12 +166,10 @@ def _raster(
     for pop in populations:
         neurons, times = (np.asarray(a) for a in spikes[pop])
         active = np.unique(neurons)
-        shown = active[
-            np.unique(np.linspace(0, active.size - 1, min(rows, active.size)).round().astype(int))
-        ]
-        lines.append(
-            f"{pop}: {neurons.size} spikes from {active.size} neurons (showing {shown.size})"
-        )
+        shown = active[np.unique(np.linspace(0, active.size - 1, min(rows, active.size))
+                                 .round().astype(int))]
+        lines.append(f"{pop}: {neurons.size} spikes from {active.size} neurons "
+                     f"(showing {shown.size})")
         for n in shown:
             cols = np.minimum((times[neurons == n] / span * bins).astype(int), bins - 1)
             row = np.full(bins, NO_SPIKE)
@@ -187,9 +185,8 @@ def _counts(counts: Mapping[str, int], width: int, top: int) -> list[str]:
     name_w = min(max(len(name) for name, _ in ranked), 24)
     biggest = ranked[0][1]
     bar_w = max(width - name_w - 12, 4)
-    lines = [
-        f"messages per edge (top {len(ranked)} of {len(counts)}, {sum(counts.values())} in all)"
-    ]
+    lines = [f"messages per edge (top {len(ranked)} of {len(counts)}, "
+             f"{sum(counts.values())} in all)"]
     for name, count in ranked:
         bar = "#" * max(1, round(count / biggest * bar_w)) if count else ""
         lines.append(f"  {name[:name_w]:<{name_w}} {count:>7} {bar}")
@@ -298,9 +295,8 @@ class LiveSink:
 class _Watched:
     """Controller wrapper: numbers the steps for the tracer and reports each executed step."""
 
-    def __init__(
-        self, inner: Controller, tracer: Tracer, report: Callable[[int, float, np.ndarray], None]
-    ) -> None:
+    def __init__(self, inner: Controller, tracer: Tracer,
+                 report: Callable[[int, float, np.ndarray], None]) -> None:
         self.inner = inner
         self.name = inner.name
         self.horizon = inner.horizon
@@ -392,11 +388,8 @@ def run_demo(
     live = _is_tty(out) if live is None else bool(live)
     cols, lines = _terminal_size(out)
     cols = cols if width is None else int(width)
-    inner = (
-        make_controller(controller, horizon=horizon, goal=goal, seed=seed)
-        if isinstance(controller, str)
-        else controller
-    )
+    inner = make_controller(controller, horizon=horizon, goal=goal, seed=seed) \
+        if isinstance(controller, str) else controller
     view = LiveSink()
     sinks: list[Any] = [view]
     if trace_path is not None:
@@ -409,24 +402,17 @@ def run_demo(
             if on_step is not None:
                 on_step(step, tracer)
             frame = DemoFrame(
-                step=step,
-                steps=int(steps),
-                controller=str(inner.name),
-                position=float(observation[0]),
-                velocity=float(observation[1]),
-                action=float(action),
-                force=float(engine_force(action)),
-                goal=goal,
+                step=step, steps=int(steps), controller=str(inner.name),
+                position=float(observation[0]), velocity=float(observation[1]),
+                action=float(action), force=float(engine_force(action)), goal=goal,
                 plan=planned() if callable(planned) else None,
-                message_counts=dict(view.counts),
-                spikes=view.latest(),
+                message_counts=dict(view.counts), spikes=view.latest(),
                 evaluation=view.evaluation,
             )
             if live:
                 text = render_text(frame, width=cols, top=top, max_lines=lines - 1)
-                out.write(
-                    _HOME + text.replace("\n", _CLEAR_LINE + "\n") + _CLEAR_LINE + _CLEAR_BELOW
-                )
+                out.write(_HOME + text.replace("\n", _CLEAR_LINE + "\n") + _CLEAR_LINE
+                          + _CLEAR_BELOW)
                 out.flush()
                 if delay > 0:
                     time.sleep(delay)
@@ -441,9 +427,8 @@ def run_demo(
         if live:
             out.write(_HIDE_CURSOR + _CLEAR_SCREEN)
         try:
-            return run_episode(
-                env, _Watched(inner, tracer, report), int(steps), progress=False, seed=seed
-            )
+            return run_episode(env, _Watched(inner, tracer, report), int(steps),
+                               progress=False, seed=seed)
         finally:
             env.close()
             if live:
@@ -464,30 +449,19 @@ def add_demo(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "stdout is not a terminal, print one progress line per step instead.",
     )
     p.add_argument("--steps", type=int, default=100, help="episode length (default: 100)")
-    p.add_argument(
-        "--controller", choices=CONTROLLERS, default="spiking", help="controller (default: spiking)"
-    )
-    p.add_argument(
-        "--trace",
-        metavar="PATH",
-        default=None,
-        help="write a trace: .json (Chrome trace, opens in Perfetto) or .jsonl",
-    )
-    p.add_argument(
-        "--trace-spikes",
-        choices=SPIKE_POLICIES,
-        default="center",
-        help="spikes kept in the trace file (default: center, the centre sigma "
-        "point of the first evaluation of each step)",
-    )
+    p.add_argument("--controller", choices=CONTROLLERS, default="spiking",
+                   help="controller (default: spiking)")
+    p.add_argument("--trace", metavar="PATH", default=None,
+                   help="write a trace: .json (Chrome trace, opens in Perfetto) or .jsonl")
+    p.add_argument("--trace-spikes", choices=SPIKE_POLICIES, default="center",
+                   help="spikes kept in the trace file (default: center, the centre sigma "
+                        "point of the first evaluation of each step)")
     p.add_argument("--horizon", type=int, default=20, help="planning horizon T (default: 20)")
     p.add_argument("--goal", type=float, default=0.5, help="goal position (default: 0.5)")
-    p.add_argument(
-        "--seed", type=non_negative_int, default=None, help="seed of environment and controller"
-    )
-    p.add_argument(
-        "--delay", type=float, default=0.05, help="seconds between live frames (default: 0.05)"
-    )
+    p.add_argument("--seed", type=non_negative_int, default=None,
+                   help="seed of environment and controller")
+    p.add_argument("--delay", type=float, default=0.05,
+                   help="seconds between live frames (default: 0.05)")
     return p
 
 
@@ -496,17 +470,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if args.steps < 0:
         raise CommandError(f"--steps must be >= 0, got {args.steps}")
     try:
-        run_demo(
-            args.steps,
-            args.controller,
-            args.trace,
-            sys.stdout,
-            goal=args.goal,
-            horizon=args.horizon,
-            seed=args.seed,
-            delay=max(args.delay, 0.0),
-            trace_spikes=args.trace_spikes,
-        )
+        run_demo(args.steps, args.controller, args.trace, sys.stdout, goal=args.goal,
+                 horizon=args.horizon, seed=args.seed, delay=max(args.delay, 0.0),
+                 trace_spikes=args.trace_spikes)
     except (ValueError, OSError) as exc:
         raise CommandError(str(exc)) from exc
     if args.trace is not None:
@@ -516,17 +482,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def add_trace(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Declare ``rxspike trace summarize PATH`` and ``rxspike trace plot PATH --out PNG``."""
-    p = sub.add_parser(
-        "trace",
-        help="summarise or plot a trace file",
-        description="Read a trace written by rxspike (JSON lines or Chrome trace).",
-    )
+    p = sub.add_parser("trace", help="summarise or plot a trace file",
+                       description="Read a trace written by rxspike (JSON lines or Chrome trace).")
     actions = p.add_subparsers(dest="trace_command", metavar="ACTION", required=True)
     s = actions.add_parser("summarize", help="message counts per edge, spikes per population")
     s.add_argument("path", help="trace file (.json or .jsonl)")
-    s.add_argument(
-        "--top", type=non_negative_int, default=None, help="show only the N busiest edges"
-    )
+    s.add_argument("--top", type=non_negative_int, default=None,
+                   help="show only the N busiest edges")
     q = actions.add_parser("plot", help="spike raster and message timeline (needs matplotlib)")
     q.add_argument("path", help="trace file (.json or .jsonl)")
     q.add_argument("--out", required=True, metavar="FILE.png", help="image to write")

@@ -51,9 +51,8 @@ FORMS = ("moments", "flat", "canonical")
 precision); a canonical-only message (partly flat or improper: no mean or covariance)."""
 
 
-def summarize_message(
-    message: Any,
-) -> tuple[str, tuple[float, ...] | None, tuple[float, ...] | None, float | None]:
+def summarize_message(message: Any) -> tuple[str, tuple[float, ...] | None,
+                                             tuple[float, ...] | None, float | None]:
     """Summarise a Gaussian message as ``(form, mean, var, logdet)``.
 
     ``mean`` is the mean vector ``(d,)``, ``var`` the diagonal of the covariance ``(d,)`` and
@@ -192,13 +191,7 @@ class SpikeBatch:
         """The spikes as :class:`SpikeEvent` objects, in array order."""
         for neuron, t in zip(self.neurons.tolist(), self.times.tolist(), strict=True):
             yield SpikeEvent(
-                self.seq,
-                self.wall,
-                self.population,
-                neuron,
-                t,
-                self.batch,
-                self.evaluation,
+                self.seq, self.wall, self.population, neuron, t, self.batch, self.evaluation,
                 self.step,
             )
 

@@ -70,18 +70,10 @@ def read_trace(path: str | Path) -> tuple[list[MessageEvent], list[SpikeEvent]]:
             messages.append(MessageEvent.from_json(event["args"]))
         elif cat == "spike":
             a = event["args"]
-            spikes.append(
-                SpikeEvent(
-                    int(a["seq"]),
-                    float(a["wall"]),
-                    str(a["population"]),
-                    int(a["neuron"]),
-                    float(a["t"]),
-                    int(a["batch"]),
-                    int(a["evaluation"]),
-                    a.get("step"),
-                )
-            )
+            spikes.append(SpikeEvent(
+                int(a["seq"]), float(a["wall"]), str(a["population"]), int(a["neuron"]),
+                float(a["t"]), int(a["batch"]), int(a["evaluation"]), a.get("step"),
+            ))
     return messages, spikes
 
 
@@ -121,20 +113,16 @@ class TraceSummary:
             f"{self.evaluations} evaluations, {self.wall_s:.3f} s wall",
         ]
         if self.messages_per_direction:
-            lines.append(
-                "messages by direction: "
-                + ", ".join(f"{k} {v}" for k, v in sorted(self.messages_per_direction.items()))
-            )
+            lines.append("messages by direction: " + ", ".join(
+                f"{k} {v}" for k, v in sorted(self.messages_per_direction.items())))
         edges = sorted(self.messages_per_edge.items(), key=lambda kv: (-kv[1], kv[0]))
         if edges:
             lines.append("messages per edge:")
             lines += [f"  {name:<24} {count}" for name, count in edges[:top]]
         if self.spikes_per_population:
             lines.append("spikes per population:")
-            lines += [
-                f"  {name:<24} {count}"
-                for name, count in sorted(self.spikes_per_population.items())
-            ]
+            lines += [f"  {name:<24} {count}"
+                      for name, count in sorted(self.spikes_per_population.items())]
         return "\n".join(lines)
 
 
@@ -198,14 +186,8 @@ def plot_trace(path: str | Path, out_png: str | Path) -> None:
     for direction, color in colors.items():
         sel = [e for e in messages if e.direction == direction]
         if sel:
-            ax_m.scatter(
-                [e.wall for e in sel],
-                [row[e.edge] for e in sel],
-                s=12,
-                marker="|",
-                color=color,
-                label=direction,
-            )
+            ax_m.scatter([e.wall for e in sel], [row[e.edge] for e in sel], s=12, marker="|",
+                         color=color, label=direction)
     if edges:
         every = max(1, -(-len(edges) // 30))  # at most ~30 readable labels
         shown = list(range(0, len(edges), every))

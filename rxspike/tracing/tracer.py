@@ -204,58 +204,26 @@ class ChromeTraceSink(_FileSink):
     def _begin(self, start_unix: float) -> None:
         header = json.dumps(header_record(start_unix))
         self._write('{"otherData": ' + header + ',\n"traceEvents": [\n')
-        for pid, name in (
-            (MESSAGE_PID, "messages (wall clock)"),
-            (SPIKE_PID, "spikes (simulated time)"),
-        ):
-            self._event(
-                json.dumps(
-                    {
-                        "name": "process_name",
-                        "ph": "M",
-                        "ts": 0,
-                        "pid": pid,
-                        "tid": 0,
-                        "args": {"name": name},
-                    }
-                )
-            )
+        for pid, name in ((MESSAGE_PID, "messages (wall clock)"),
+                          (SPIKE_PID, "spikes (simulated time)")):
+            self._event(json.dumps({"name": "process_name", "ph": "M", "ts": 0, "pid": pid,
+                                    "tid": 0, "args": {"name": name}}))
 
     def _tid(self, pid: int, name: str) -> int:
         key = (pid, name)
         tid = self._tids.get(key)
         if tid is None:
             tid = self._tids[key] = 1 + sum(1 for p, _ in self._tids if p == pid)
-            self._event(
-                json.dumps(
-                    {
-                        "name": "thread_name",
-                        "ph": "M",
-                        "ts": 0,
-                        "pid": pid,
-                        "tid": tid,
-                        "args": {"name": name},
-                    }
-                )
-            )
+            self._event(json.dumps({"name": "thread_name", "ph": "M", "ts": 0, "pid": pid,
+                                    "tid": tid, "args": {"name": name}}))
         return tid
 
     def message(self, event: MessageEvent) -> None:
         tid = self._tid(MESSAGE_PID, event.edge)
-        self._event(
-            json.dumps(
-                {
-                    "name": f"{event.edge}.{event.direction}",
-                    "cat": "message",
-                    "ph": "i",
-                    "s": "t",
-                    "ts": event.wall * 1e6,
-                    "pid": MESSAGE_PID,
-                    "tid": tid,
-                    "args": event.to_json(),
-                }
-            )
-        )
+        self._event(json.dumps({
+            "name": f"{event.edge}.{event.direction}", "cat": "message", "ph": "i", "s": "t",
+            "ts": event.wall * 1e6, "pid": MESSAGE_PID, "tid": tid, "args": event.to_json(),
+        }))
 
     def spikes(self, batch: SpikeBatch) -> None:
         if len(batch) == 0 or not self._keep(batch):
@@ -297,7 +265,8 @@ def _as_1d(values: Any, dtype: type, what: str, population: str) -> np.ndarray:
     arr = np.asarray(values)
     if arr.ndim != 1:
         raise ValueError(
-            f"tracer.spikes: {what} of population {population!r} must be 1-D, got shape {arr.shape}"
+            f"tracer.spikes: {what} of population {population!r} must be 1-D, got shape "
+            f"{arr.shape}"
         )
     if arr.size and not np.issubdtype(arr.dtype, np.number):
         raise ValueError(f"tracer.spikes: {what} of population {population!r} must be numeric")
@@ -382,18 +351,8 @@ class Tracer:
         form, mean, var, logdet = summarize_message(message)
         seq, wall = self._stamp()
         event = MessageEvent(
-            seq,
-            wall,
-            str(edge),
-            direction,
-            str(node),
-            int(message.dim),
-            form,
-            mean,
-            var,
-            logdet,
-            self.step if step is None else step,
-            wave,
+            seq, wall, str(edge), direction, str(node), int(message.dim), form, mean, var,
+            logdet, self.step if step is None else step, wave,
         )
         for sink in self.sinks:
             sink.message(event)
@@ -442,13 +401,7 @@ class Tracer:
             evaluation = self._evaluation if self._evaluation >= 0 else self.next_evaluation()
         seq, wall = self._stamp()
         record = SpikeBatch(
-            seq,
-            wall,
-            population,
-            n,
-            t,
-            int(batch),
-            int(evaluation),
+            seq, wall, population, n, t, int(batch), int(evaluation),
             self.step if step is None else step,
         )
         for sink in self.sinks:
@@ -472,11 +425,8 @@ class Tracer:
         ids = range(trains.batch) if batch_ids is None else [int(b) for b in batch_ids]
         return [
             self.spikes(
-                population,
-                rows[bounds[b] : bounds[b + 1]],
-                trains.times[bounds[b] : bounds[b + 1]],
-                batch=label,
-                evaluation=evaluation,
+                population, rows[bounds[b] : bounds[b + 1]],
+                trains.times[bounds[b] : bounds[b + 1]], batch=label, evaluation=evaluation,
             )
             for b, label in enumerate(ids)
         ]
