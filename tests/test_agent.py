@@ -183,6 +183,21 @@ def test_noisy_observations_all_seeds_reach_goal(kind):
         assert r.first_step_at["0.4"] is not None, f"seed {seed}"
 
 
+def test_spikes_stream_yields_a_planning_wave():
+    agent = mountain_car_agent("spiking", seed=0)
+    agent.reset()
+    nodes = agent.planner.transitions
+    got = []
+    subs = [node.spikes.subscribe(got.append) for node in nodes]
+    agent.act()  # one planning wave: every slice's node evaluates
+    for sub in subs:
+        sub.dispose()
+    assert {b.node for b in got} == {node.name for node in nodes}
+    assert {b.population for b in got} >= {"output", "engine[0]"}
+    assert all(len(b) > 0 and 0 <= b.point < 7 for b in got)
+    assert agent.clipped["engine[0]"] > 0  # the control sigma points at +-1.7e6 are clipped
+
+
 def test_same_seed_same_actions():
     a = _episode(mountain_car_agent("spiking", seed=3), steps=15)
     b = _episode(mountain_car_agent("spiking", seed=3), steps=15)

@@ -51,14 +51,50 @@ def test_spiking_node_messages_agree_with_the_analytic_node(function):
 def test_spiking_node_runs_the_simulator_once_per_input_change(function):
     g, node, prior, goal, _ = _graph(lambda s, u, o: spiking_node("g", [s, u], o, function))
     with Tracer() as tracer:
-        g.set_tracer(tracer)
-        function.set_tracer(tracer)
+        g.set_tracer(tracer)  # the spiking node subscribes the tracer to its spikes
         goal.push(Gaussian([-0.4, 0.07], 1e-3 * np.eye(2)))  # only the backward side changes
         assert node.evaluations == 1 and not tracer.memory.spike_batches
         prior.push(Gaussian([-0.7, 0.0], 1e-4 * np.eye(2)))  # a new input: one new batch
         assert node.evaluations == 2
-    function.set_tracer(None)
     batches = tracer.memory.spike_batches
     assert {b.evaluation for b in batches} == {batches[0].evaluation}
     assert sorted({b.batch for b in batches}) == list(range(7))  # all 7 sigma points, one call
     assert sum(len(b) for b in batches) > 1000
+
+
+def test_spikes_stream_carries_every_spike_of_an_evaluation(function):
+    _, node, prior, _, _ = _graph(lambda s, u, o: spiking_node("g", [s, u], o, function))
+    got = []
+    sub = node.spikes.subscribe(got.append)
+    prior.push(Gaussian([-0.55, 0.01], 1e-4 * np.eye(2)))
+    sub.dispose()
+    assert node.evaluations == 2 and got
+    assert len({b.evaluation for b in got}) == 1
+    assert all(len(b) > 0 and b.node == "g" for b in got)  # only populations that fired
+    # oracle: the same points through the (deterministic) function, evaluated afresh
+    means = [np.array([-0.55, 0.01]), np.array([0.0])]
+    covs = [1e-4 * np.eye(2), np.array([[1e12]])]
+    points = node.method.statistics(function, means, covs).points
+    ev = function.evaluate(points)
+    assert {b.population for b in got} == {p.population for p in ev.spikes}
+    assert "output" in {b.population for b in got}  # the P -> Q form: Q's spikes too
+    assert sum(len(b) for b in got) == ev.events
+    for pop in ev.spikes:
+        mine = [b for b in got if b.population == pop.population]
+        for b in mine:
+            r = int(np.flatnonzero(pop.rows == b.point)[0])
+            want = np.concatenate([pop.trains.neuron(r, i) for i in range(pop.trains.n_neurons)])
+            np.testing.assert_array_equal(b.times, want)
+    # after dispose nothing more arrives
+    prior.push(Gaussian([-0.5, 0.0], 1e-4 * np.eye(2)))
+    assert {b.evaluation for b in got} == {got[0].evaluation}
+
+
+def test_clipped_inputs_are_counted_per_population(function):
+    _, node, prior, _, _ = _graph(lambda s, u, o: spiking_node("g", [s, u], o, function))
+    # u ~ N(0, 1e12): the two control sigma points (+-1.7e6) are clipped to the engine's [-3, 3]
+    assert node.last_clipped == {"gravity[0]": 0, "gravity[1]": 0, "friction[0]": 0,
+                                 "engine[0]": 2}
+    prior.push(Gaussian([-2.5, 0.01], 1e-4 * np.eye(2)))  # all x sigma points beyond [-2, 0]
+    assert node.last_clipped["gravity[1]"] == 7 and node.last_clipped["engine[0]"] == 2
+    assert node.clipped["engine[0]"] == 4 and node.clipped["gravity[1]"] == 7

@@ -140,6 +140,16 @@ class ActiveInferenceAgent:
         """Batched evaluations of the transition function (planning and filtering)."""
         return self.planner.evaluations + self.filter.transition.evaluations
 
+    @property
+    def clipped(self) -> dict[str, int]:
+        """Inputs clipped to a population's domain, per population, summed over every
+        evaluation of a spiking transition (planning and filtering); empty for an analytic g."""
+        total: dict[str, int] = {}
+        for node in [*self.planner.transitions, self.filter.transition]:
+            for name, count in getattr(node, "clipped", {}).items():
+                total[name] = total.get(name, 0) + int(count)
+        return total
+
     def dispose(self) -> None:
         """Release both graphs."""
         self.planner.dispose()

@@ -31,7 +31,13 @@ def add_transition(
     Returns the new state edge and the nonlinear node (whose ``evaluations`` count calls of f).
     """
     mean_edge = graph.edge(f"{name}.f", model.state_dim)
-    node = graph.add(Nonlinear(f"{name}.g", [state, control], mean_edge, model.transition, method))
+    # a transition that brings its own node (a spiking function: its node streams the spikes)
+    make_node = getattr(model.transition, "make_node", None)
+    if callable(make_node):
+        node = make_node(f"{name}.g", [state, control], mean_edge, method)
+    else:
+        node = Nonlinear(f"{name}.g", [state, control], mean_edge, model.transition, method)
+    graph.add(node)
     out = graph.edge(name, model.state_dim)
     graph.add(GaussianNode(f"{name}.noise", mean_edge, out, model.transition_noise))
     return out, node

@@ -120,7 +120,12 @@ def _first_crossing(v, beta, c, dt, e_s, e_rc, tau_s, tau_rc, tol):  # pragma: n
         xn = x - f / fp if fp != 0.0 else 0.5 * (lo + hi)
         if not (xn > lo and xn < hi):
             xn = 0.5 * (lo + hi)
-        if abs(xn - x) <= tol or hi - lo <= tol:
+        step = abs(xn - x)
+        if step <= tol or hi - lo <= tol:
+            return xn
+        # Newton's next error is about |f'' / (2 f')| step^2: stop when that is below tol
+        fpp = c * es / (tau_s * tau_s) + d * erc / (tau_rc * tau_rc)
+        if fp != 0.0 and abs(fpp / fp) * step * step <= tol:
             return xn
         x = xn
     return x
@@ -284,7 +289,8 @@ def network_post(
                             if jb < 1.0:
                                 i = end
                                 continue
-                            t_lb = t_s[i] + tau_rc * math.log((jb - v) / (jb - 1.0))
+                            # log1p(y) >= y / (1 + y): a cheaper, still valid lower bound
+                            t_lb = t_s[i] + tau_rc * (1.0 - v) / (jb - v)
                             if t_lb >= t_s[end]:
                                 i = end
                                 continue
@@ -344,21 +350,36 @@ def network_post(
 
 
 @jit
-def group_order(times, group, n_groups):  # pragma: no cover - jitted
-    """Order that sorts events by ``(group, time)`` and the ``(n_groups + 1,)`` group offsets:
-    a counting sort by group, then a sort by time inside each group."""
-    off = np.zeros(n_groups + 1, dtype=np.int64)
-    for e in range(group.size):
-        off[group[e] + 1] += 1
-    for g in range(n_groups):
-        off[g + 1] += off[g]
-    fill = off[:-1].copy()
-    order = np.empty(group.size, dtype=np.int64)
-    for e in range(group.size):
-        g = group[e]
-        order[fill[g]] = e
-        fill[g] += 1
-    for g in range(n_groups):
-        seg = order[off[g] : off[g + 1]]
-        order[off[g] : off[g + 1]] = seg[np.argsort(times[seg])]
-    return order, off
+def merge_order(times, group, n_groups, t_end):  # pragma: no cover - jitted
+    """Stable order sorting events by ``(group, time)`` and the ``(n_groups + 1,)`` group
+    offsets, for ``times`` in ``[0, t_end)``: a counting sort by (group, time bin) with about
+    one event per bin, then insertion sort inside each bin. O(events)."""
+    k = times.size
+    nbins = max(1, k // max(n_groups, 1))
+    cnt = np.zeros(n_groups * nbins + 1, dtype=np.int64)
+    key = np.empty(k, dtype=np.int64)
+    for e in range(k):
+        b = int(times[e] / t_end * nbins)
+        b = min(max(b, 0), nbins - 1)
+        key[e] = group[e] * nbins + b
+        cnt[key[e] + 1] += 1
+    for q in range(n_groups * nbins):
+        cnt[q + 1] += cnt[q]
+    fill = cnt[:-1].copy()
+    order = np.empty(k, dtype=np.int64)
+    for e in range(k):
+        order[fill[key[e]]] = e
+        fill[key[e]] += 1
+    for q in range(n_groups * nbins):
+        for a in range(cnt[q] + 1, cnt[q + 1]):
+            e = order[a]
+            t = times[e]
+            c = a - 1
+            while c >= cnt[q] and times[order[c]] > t:
+                order[c + 1] = order[c]
+                c -= 1
+            order[c + 1] = e
+    offsets = np.empty(n_groups + 1, dtype=np.int64)
+    for g in range(n_groups + 1):
+        offsets[g] = cnt[g * nbins]
+    return order, offsets

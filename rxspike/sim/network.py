@@ -26,7 +26,7 @@ from rxspike.sim.backend import kernels
 from rxspike.sim.constant import ConstantResult, check_times, simulate_constant
 from rxspike.sim.spikes import SpikeTrains, filtered_mean
 
-__all__ = ["NetworkResult", "decoded_state", "feedforward_post", "simulate_network"]
+__all__ = ["NetworkResult", "decoded_state", "feedforward_post", "merge_events", "simulate_network"]
 
 _MAX_TAUS = 600.0  # longest run, in post tau_rc, of the closed-form read-out
 _BLOCK_TAUS = 20.0  # time span (in tau_s) of one exponent-shifted cumulative-sum block
@@ -153,13 +153,12 @@ def simulate_network(
     beta = np.broadcast_to(connection.post_bias / lif.span, (nb, n_post))
     dec = connection.decoders.matrix
     t_end = settle + window
-    ev_times, ev_vectors = [], []
-    for b in range(nb):
-        t, i = pre_res.spikes.in_time_order(b)
-        ev_times.append(t)
-        ev_vectors.append(dec[i])
+    times = pre_res.spikes.times
+    rows = np.repeat(np.arange(nb * connection.pre.n_neurons), np.diff(pre_res.spikes.offsets))
+    order, ev_off = merge_events(times, rows // connection.pre.n_neurons, nb, name)
+    ev_times, ev_vectors = times[order], dec[(rows % connection.pre.n_neurons)[order]]
     trains, _ = feedforward_post(
-        ev_times, ev_vectors, k_enc, beta, v0, lif, tau_s, t_end, tol=tol, backend=name
+        ev_times, ev_vectors, ev_off, k_enc, beta, v0, lif, tau_s, t_end, tol=tol, backend=name
     )
     act = filtered_mean(trains, settle, t_end, decode_tau)
     return NetworkResult(
@@ -172,8 +171,9 @@ def simulate_network(
 
 
 def feedforward_post(
-    ev_times: list[np.ndarray],
-    ev_vectors: list[np.ndarray],
+    ev_times: np.ndarray,
+    ev_vectors: np.ndarray,
+    ev_offsets: np.ndarray,
     k_enc: np.ndarray,
     beta: np.ndarray,
     v0: np.ndarray,
@@ -187,15 +187,16 @@ def feedforward_post(
     """Spikes of a post population driven by known input events, exactly, for a batch.
 
     Args:
-        ev_times: per batch element, the input spike times (s, sorted), ``(K_b,)``.
-        ev_vectors: per batch element, the decoded increment ``d_i`` carried by each event
-            (``(K_b, k)``): the synaptic state ``s`` jumps by ``d_i / tau_s`` and decays with
-            ``tau_s``; post neuron ``j`` receives the normalised current
-            ``beta_j + k_enc_j . s(t)``.
+        ev_times: the input spike times (s), flat, sorted within each batch element; batch
+            element ``b`` owns ``ev_times[ev_offsets[b]:ev_offsets[b + 1]]``.
+        ev_vectors: ``(K, k)`` the decoded increment ``d_i`` carried by each event: the
+            synaptic state ``s`` jumps by ``d_i / tau_s`` and decays with ``tau_s``; post
+            neuron ``j`` receives the normalised current ``beta_j + k_enc_j . s(t)``.
+        ev_offsets: ``(b + 1,)`` event offsets per batch element.
         k_enc: ``(n, k)`` normalised drive encoders (``alpha_j e_j / (scale span)``).
         beta: ``(b, n)`` constant normalised post currents; v0: ``(b, n)`` start voltages.
         lif: post LIF constants; tau_s: synaptic time constant (s), != ``lif.tau_rc``.
-        t_end: end of the run (s); tol: tolerance (s) on each spike time.
+        t_end: end of the run (s), at most 600 ``tau_rc``; tol: tolerance (s) on spike times.
         backend: ``numba`` (skips by bounds, see :func:`rxspike.sim._numba_kernels.network_post`)
             or ``numpy`` (the reference: every interval of every neuron checked).
 
@@ -210,29 +211,26 @@ def feedforward_post(
             f"t_end = {t_end} s exceeds {_MAX_TAUS:g} tau_rc ({lif.tau_rc} s): too long a run "
             "for the closed-form membrane read-out"
         )
-    if name == "numpy":
-        drives = [
-            decoded_state(t, w, tau_s) @ k_enc.T for t, w in zip(ev_times, ev_vectors, strict=True)
-        ]
-        times, counts = kern.network_post(
-            ev_times, drives, beta, v0, lif.tau_rc, lif.tau_ref, tau_s, t_end, tol
-        )
-        return SpikeTrains.from_counts(times, counts), int(sum(t.size + 1 for t in ev_times) * n)
-    ev_off = np.zeros(nb + 1, dtype=np.int64)
-    np.cumsum([t.size for t in ev_times], out=ev_off[1:])
+    ev_times = np.ascontiguousarray(ev_times, dtype=float)
     k = k_enc.shape[1]
-    flat_t = np.concatenate(ev_times) if nb else np.zeros(0)
-    flat_w = np.concatenate(ev_vectors) if nb else np.zeros((0, k))
-    # interval lengths (per batch element: from 0 to its first event, ..., its last to t_end)
-    starts = np.concatenate([np.r_[0.0, t] for t in ev_times]) if nb else np.zeros(0)
-    ends = np.concatenate([np.r_[t, t_end] for t in ev_times]) if nb else np.zeros(0)
-    h = ends - starts
+    ev_vectors = np.ascontiguousarray(ev_vectors, dtype=float).reshape(-1, k)
+    ev_offsets = np.asarray(ev_offsets, dtype=np.int64)
+    if name == "numpy":
+        parts = [slice(ev_offsets[b], ev_offsets[b + 1]) for b in range(nb)]
+        times_b = [ev_times[p] for p in parts]
+        drives = [decoded_state(ev_times[p], ev_vectors[p], tau_s) @ k_enc.T for p in parts]
+        times, counts = kern.network_post(
+            times_b, drives, beta, v0, lif.tau_rc, lif.tau_ref, tau_s, t_end, tol
+        )
+        return SpikeTrains.from_counts(times, counts), int((ev_times.size + nb) * n)
+    # interval lengths: per batch element from 0 to its first event, ..., its last to t_end
+    h = np.insert(ev_times, ev_offsets[1:], t_end) - np.insert(ev_times, ev_offsets[:-1], 0.0)
     cap = int(t_end / max(lif.tau_ref, 1e-4)) + 2
     while True:
         out, counts, overflow, checks = kern.network_post(
-            np.ascontiguousarray(flat_t, dtype=float),
-            ev_off,
-            np.ascontiguousarray(flat_w, dtype=float).reshape(-1, k),
+            ev_times,
+            ev_offsets,
+            ev_vectors,
             np.exp(-h / tau_s),
             np.exp(-h / lif.tau_rc),
             np.ascontiguousarray(k_enc, dtype=float),
@@ -250,3 +248,21 @@ def feedforward_post(
         cap *= 4
     mask = np.arange(cap)[None, None, :] < counts[:, :, None]
     return SpikeTrains.from_counts(out[mask], counts), int(checks)
+
+
+def merge_events(
+    times: np.ndarray, group: np.ndarray, n_groups: int, backend: str = "auto"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Stable order sorting events by ``(group, time)`` and the ``(n_groups + 1,)`` group
+    offsets; ``times`` ``(K,)`` finite and >= 0, ``group`` ``(K,)`` integers in
+    ``[0, n_groups)``. numba: a counting sort, O(K); numpy: ``lexsort``."""
+    times = np.ascontiguousarray(times, dtype=float)
+    group = np.ascontiguousarray(group, dtype=np.int64)
+    name, kern = kernels(backend)
+    if name == "numba" and times.size:
+        return kern.merge_order(
+            times, group, int(n_groups), float(times.max()) * (1 + 1e-12) + 1e-300
+        )
+    offsets = np.zeros(n_groups + 1, dtype=np.int64)
+    np.cumsum(np.bincount(group, minlength=n_groups), out=offsets[1:])
+    return np.lexsort((times, group)), offsets

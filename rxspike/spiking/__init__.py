@@ -10,10 +10,12 @@ from __future__ import annotations
 
 from rxspike.spiking.function import (
     FORMS,
+    OUTPUT_NAME,
     BuiltPiece,
     Evaluation,
     OutputPopulation,
     Piece,
+    PopulationSpikes,
     Readout,
     SpikingFunction,
     SpikingFunctionSpec,
@@ -21,17 +23,21 @@ from rxspike.spiking.function import (
     build_spiking_function,
 )
 from rxspike.spiking.io import load_spiking_function, save_spiking_function
-from rxspike.spiking.node import spiking_node
+from rxspike.spiking.node import Spikes, SpikingNode, spiking_node
 
 __all__ = [
     "FORMS",
+    "OUTPUT_NAME",
     "BuiltPiece",
     "Evaluation",
     "OutputPopulation",
     "Piece",
+    "PopulationSpikes",
     "Readout",
+    "Spikes",
     "SpikingFunction",
     "SpikingFunctionSpec",
+    "SpikingNode",
     "Term",
     "build_spiking_function",
     "load_spiking_function",

@@ -46,7 +46,7 @@ Calling protocol
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -55,7 +55,7 @@ import numpy as np
 from rxspike.errors import BuildError, SimulationError
 from rxspike.nef import BuiltEnsemble, Ensemble, LIFParams, LstsqL2, build_ensemble
 from rxspike.sim import SpikeTrains, filtered_mean, simulate_constant
-from rxspike.sim.network import feedforward_post
+from rxspike.sim.network import feedforward_post, merge_events
 
 __all__ = [
     "FORMS",
@@ -172,6 +172,20 @@ class BuiltPiece:
     v0: np.ndarray
 
 
+OUTPUT_NAME = "output"
+"""Population name of the network form's output population (in spike batches and traces)."""
+
+
+@dataclass(frozen=True, eq=False)
+class PopulationSpikes:
+    """The spikes of one population in one evaluation: ``trains`` ``(r, n_neurons)`` for the
+    points ``rows`` ``(r,)`` it saw (a gated-off piece sees no point and is not listed)."""
+
+    population: str
+    rows: np.ndarray
+    trains: SpikeTrains
+
+
 @dataclass(frozen=True, eq=False)
 class Evaluation:
     """Result of :meth:`SpikingFunction.evaluate` for ``n`` points.
@@ -180,21 +194,28 @@ class Evaluation:
         values: ``(n, m)`` the function's output.
         z: ``(n, q)`` the sum-space value used (direct: sum of ``terms``; network: decoded
             from the output population).
-        terms: ``(n, n_terms, q)`` each term decoded directly from its population's spikes.
+        terms: direct form: ``(n, n_terms, q)`` each term decoded from its population's
+            spikes; network form: None (only the output population is decoded).
         pieces: ``(n, n_terms)`` index of the piece used per point and term.
         saturated: ``(n, n_terms)`` True where the point was clipped to the piece's box.
+        clipped: per population (``"<term>[<piece>]"``), the points of this evaluation whose
+            input was clipped to its domain (every population listed, zeros included).
+        spikes: the spikes of every population that saw a point (term populations in order,
+            then the output population in the network form).
         input_spikes: spikes of the term populations; ``output_spikes``: of the output
             population (0 in the direct form).
         deliveries: synaptic events, input spikes x output neurons (0 in the direct form).
-        updates: exact interval updates done by the network kernel: input spikes x output
-            neurons that can reach threshold (the others are skipped exactly; 0 if direct).
+        updates: exact (neuron, interval) checks done by the network kernel; the intervals in
+            which a neuron provably cannot reach threshold are skipped (0 in the direct form).
     """
 
     values: np.ndarray
     z: np.ndarray
-    terms: np.ndarray
+    terms: np.ndarray | None
     pieces: np.ndarray
     saturated: np.ndarray
+    clipped: dict[str, int]
+    spikes: tuple[PopulationSpikes, ...]
     input_spikes: int
     output_spikes: int
     deliveries: int
@@ -236,7 +257,6 @@ class SpikingFunction:
     backend: str = "auto"
     voltage_rng: np.random.Generator | None = None
     name: str = "spiking function"
-    tracer: Any = field(default=None, compare=False, repr=False)
 
     batched = True
     """Calling protocol flag of :mod:`rxspike.approx.base`: one call evaluates all points."""
@@ -279,25 +299,27 @@ class SpikingFunction:
 
     def with_form(self, form: str) -> SpikingFunction:
         """The same populations evaluated by the other realisation (``direct``/``network``)."""
-        return replace(self, form=form, tracer=None)
+        return replace(self, form=form)
 
     def with_backend(self, backend: str) -> SpikingFunction:
         """The same function simulated by other kernels (``auto``, ``numpy``, ``numba``)."""
-        return replace(self, backend=backend, tracer=None)
+        return replace(self, backend=backend)
 
     def with_voltage_rng(self, rng: np.random.Generator | None) -> SpikingFunction:
         """A copy that redraws all initial voltages ``U(0, 1)`` per evaluation from ``rng``
         (None: back to the fixed build-time voltages). The copy uses ``rng`` itself, not a copy
-        of it: two functions given the same Generator draw from one stream.
-
-        Copies made by the ``with_*`` methods start without a tracer."""
+        of it: two functions given the same Generator draw from one stream."""
         if rng is not None and not isinstance(rng, np.random.Generator):
             raise BuildError(f"{self.name}: voltage_rng must be a numpy Generator or None")
-        return replace(self, voltage_rng=rng, tracer=None)
+        return replace(self, voltage_rng=rng)
 
     def __call__(self, *inputs: np.ndarray) -> np.ndarray:
         """Batched evaluation: one array ``(n, d_k)`` per input (``(n,)`` if ``d_k = 1``),
         in the order of ``input_sizes``; returns ``(n, m)``."""
+        return self.evaluate(self.stack_inputs(*inputs)).values
+
+    def stack_inputs(self, *inputs: np.ndarray) -> np.ndarray:
+        """The inputs of :meth:`__call__` stacked into points ``(n, d)`` (checked)."""
         if len(inputs) != len(self.input_sizes):
             raise SimulationError(
                 f"{self.name}: expected {len(self.input_sizes)} inputs of sizes "
@@ -317,7 +339,14 @@ class SpikingFunction:
             raise SimulationError(
                 f"{self.name}: inputs have different numbers of points {[c.shape[0] for c in cols]}"
             )
-        return self.evaluate(np.concatenate(cols, axis=1)).values
+        return np.concatenate(cols, axis=1)
+
+    def make_node(self, name: str, inputs: Sequence, out: Any, method: Any = None) -> Any:
+        """The graph node evaluating this function: a :class:`rxspike.spiking.SpikingNode`
+        (streams its spikes, counts clipped inputs). Used by the agent's graph builders."""
+        from rxspike.spiking.node import SpikingNode
+
+        return SpikingNode(name, inputs, out, self, method)
 
     def evaluate(self, points: np.ndarray) -> Evaluation:
         """Evaluate stacked input points ``(n, d)`` through the event simulator (one kernel call
@@ -330,28 +359,35 @@ class SpikingFunction:
         n = x.shape[0]
         sel, sat, jobs = self.route(x)
         results = self._simulate_terms(jobs)
-        if self.tracer is not None:
-            self._trace(jobs, results)
-        terms = np.zeros((n, len(self.pieces), self.dim_sum))
-        for (t, _, rows, _), res in zip(jobs, results, strict=True):
-            terms[rows, t] = res.decoded
+        names = self.population_names()
+        first = np.cumsum([0] + [len(ps) for ps in self.pieces])
+        clipped = dict.fromkeys(names, 0)
+        spikes = []
+        for (t, k, rows, _), res in zip(jobs, results, strict=True):
+            name = names[first[t] + k]
+            clipped[name] = int(np.count_nonzero(sat[rows, t]))
+            spikes.append(PopulationSpikes(name, rows, res.spikes))
         input_spikes = sum(r.events for r in results)
         if self.form == "direct":
+            terms = np.zeros((n, len(self.pieces), self.dim_sum))
+            for (t, _, rows, _), res in zip(jobs, results, strict=True):
+                terms[rows, t] = res.decoded
             z, out_spikes, updates, deliveries = terms.sum(axis=1), 0, 0, 0
         else:
-            z, out_trains, updates = self._network(sel, jobs, results, n)
+            terms = None
+            z, out_trains, updates = self._network(jobs, results, n)
+            spikes.append(PopulationSpikes(OUTPUT_NAME, np.arange(n), out_trains))
             out_spikes = out_trains.n_spikes
             deliveries = input_spikes * self.output.n_neurons
         values = x @ self.linear.T + z @ self.combine.T + self.offset
-        return Evaluation(values, z, terms, sel, sat, input_spikes, out_spikes, deliveries, updates)
-
-    def set_tracer(self, tracer: Any) -> None:
-        """Record the spikes of every evaluation into ``tracer`` (None: stop): populations
-        are named ``"<term>[<piece>]"``, batch indices are the evaluated points."""
-        object.__setattr__(self, "tracer", tracer)
+        return Evaluation(
+            values, z, terms, sel, sat, clipped, tuple(spikes), input_spikes, out_spikes,
+            deliveries, updates,
+        )
 
     def population_names(self) -> list[str]:
-        """Names of the term populations, as used in traces."""
+        """Names of the term populations (``"<term>[<piece>]"``), as in spike batches, clip
+        counts and traces; the network form's output population is :data:`OUTPUT_NAME`."""
         return [
             f"{name}[{k}]"
             for name, ps in zip(self.term_names, self.pieces, strict=True)
@@ -359,13 +395,6 @@ class SpikingFunction:
         ]
 
     # -- internals ------------------------------------------------------------------------
-
-    def _trace(self, jobs: list, results: list) -> None:
-        evaluation = self.tracer.next_evaluation()
-        for (t, k, rows, _), res in zip(jobs, results, strict=True):
-            self.tracer.spike_trains(
-                f"{self.term_names[t]}[{k}]", res.spikes, evaluation=evaluation, batch_ids=rows
-            )
 
     def _check_points(self, points: np.ndarray) -> np.ndarray:
         x = np.asarray(points, dtype=float)
@@ -445,41 +474,34 @@ class SpikingFunction:
         )
 
     def _network(
-        self, sel: np.ndarray, jobs: list, results: list, n: int
+        self, jobs: list, results: list, n: int
     ) -> tuple[np.ndarray, SpikeTrains, int]:
         """Output-population read-out of ``z`` driven by the term populations' spikes:
         ``(z (n, q), output spike trains (n, n_out), exact interval checks)``."""
         post, r = self.output, self.readout
         lif = post.lif
         t_end = r.settle + r.window
-        parts_t: list[list[np.ndarray]] = [[] for _ in range(n)]
-        parts_w: list[list[np.ndarray]] = [[] for _ in range(n)]
+        times, group, vectors = [], [], []
         const = np.zeros((n, self.dim_sum))
         for (t, k, rows, _), res in zip(jobs, results, strict=True):
             dec = self.pieces[t][k].ensemble.decoders
             trains = res.spikes
             const[rows] += dec.offset
-            nn = trains.n_neurons
-            bounds = trains.offsets[::nn]
-            neuron = np.tile(np.arange(nn), trains.batch)
-            who = np.repeat(neuron, np.diff(trains.offsets))
-            w_all = dec.matrix[who]
-            for b, row in enumerate(rows):
-                lo, hi = bounds[b], bounds[b + 1]
-                parts_t[row].append(trains.times[lo:hi])
-                parts_w[row].append(w_all[lo:hi])
-        ev_t, ev_w = [], []
-        for row in range(n):
-            t_all = np.concatenate(parts_t[row]) if parts_t[row] else np.zeros(0)
-            w_all = np.concatenate(parts_w[row]) if parts_w[row] else np.zeros((0, self.dim_sum))
-            order = np.argsort(t_all)
-            ev_t.append(t_all[order])
-            ev_w.append(w_all[order])
+            per_row = np.diff(trains.offsets)
+            times.append(trains.times)
+            group.append(np.repeat(np.repeat(rows, trains.n_neurons), per_row))
+            vectors.append(
+                dec.matrix[np.repeat(np.tile(np.arange(trains.n_neurons), rows.size), per_row)]
+            )
+        ev_t = np.concatenate(times)
+        order, ev_off = merge_events(ev_t, np.concatenate(group), n, self.backend)
+        ev_w = np.concatenate(vectors)[order]
         # the decoders' constant parts (mean-removed pieces) are constant post drive
         beta = (post.effective_bias[None, :] + const @ post.scaled_encoders.T) / lif.span
         trains, checks = feedforward_post(
-            ev_t,
+            ev_t[order],
             ev_w,
+            ev_off,
             post.scaled_encoders / lif.span,
             beta,
             np.ascontiguousarray(self._voltages(n, self.output_v0)),
