@@ -35,6 +35,8 @@ KEYS = {
     "min_position",
     "max_position",
     "wall_s",
+    "transition",
+    "clipped",
 }
 
 
@@ -70,6 +72,7 @@ def check_record(record: dict, steps: int) -> None:
     assert record["max_position"] == max(record["positions"])
     assert record["max_position"] == pytest.approx(xs.max(), abs=1e-12)
     assert record["wall_s"] >= 0.0
+    assert record["transition"] is None and record["clipped"] == {}
 
 
 def test_help_and_version(capsys: pytest.CaptureFixture[str]) -> None:
@@ -111,6 +114,22 @@ def test_mountain_car_naive_json(tmp_path: Path, capsys: pytest.CaptureFixture[s
     summary = capsys.readouterr().out
     assert "naive" in summary and "never" in summary
     assert f"{max(physics_rollout(100.0, 30)[0]):.3f}" in summary
+
+
+def test_mountain_car_spiking_uses_the_network_form(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "spiking.json"
+    # 25 steps hold both thresholds (22 / 24 at the latest); the default is 100
+    args = ["mountain-car", "--controller", "spiking", "--steps", "25", "--json", str(out)]
+    assert main(args) == 0
+    record = json.loads(out.read_text())
+    assert record["transition"] == {"kind": "spiking", "form": "network", "seed": 0}
+    assert record["first_step_at"]["0.4"] <= 22 and record["first_step_at"]["0.5"] <= 24
+    assert record["clipped"]["engine[0]"] > 0  # control sigma points beyond [-3, 3]
+    summary = capsys.readouterr().out
+    assert "transition spiking, network form, seed 0" in summary
+    assert "clipped inputs" in summary and "engine[0]" in summary
 
 
 def test_mountain_car_subprocess(tmp_path: Path) -> None:

@@ -91,7 +91,12 @@ def mountain_car_agent(
         transition_noise, observation_noise: The model's ``Q`` and ``R`` (scalars mean
             multiples of the identity; the paper: 1e-4 I both).
         method: The UT (default ``Unscented(alpha=1, beta=2, kappa=0)``).
-        spiking_options: Keyword arguments of :func:`rxspike.spiking.build_mountain_car`.
+        spiking_options: Keyword arguments of :func:`rxspike.mountain_car.build_mountain_car`
+            (default: the paper's P -> Q network form; ``{"form": "direct"}`` for the faster
+            variant that decodes each input population on its own).
+
+    The agent's ``transition_record`` (``{"kind", "form", "seed"}``) is what
+    :func:`rxspike.mountain_car.experiment.run_episode` records as the episode's transition.
     """
     if transition_kind not in TRANSITIONS:
         raise ValueError(f"transition_kind must be one of {TRANSITIONS}, got {transition_kind!r}")
@@ -109,7 +114,7 @@ def mountain_car_agent(
         near_variance=near_variance,
         deadline=deadline,
     )
-    return ActiveInferenceAgent(
+    agent = ActiveInferenceAgent(
         model,
         schedule,
         initial_belief=Gaussian(np.array(initial_state, dtype=float), initial_variance * np.eye(2)),
@@ -119,6 +124,12 @@ def mountain_car_agent(
         action_rule=posterior_mean if action_rule == "mean" else engine_force_rule(),
         name=transition_kind,
     )
+    agent.transition_record = {
+        "kind": transition_kind,
+        "form": None if g is None else g.form,
+        "seed": None if g is None else seed,
+    }
+    return agent
 
 
 def make_controller(

@@ -135,6 +135,10 @@ class EpisodeResult:
         forces: engine force F_a actually applied at each step.
         actions: control u executed at each step.
         wall_s: wall-clock time of the whole loop (controller and environment), seconds.
+        transition: the controller's transition record (``kind``, ``form``, ``seed``; see
+            :func:`rxspike.mountain_car.mountain_car_agent`), None for a controller without one.
+        clipped: per spiking population, the inputs clipped to its domain over the episode
+            (empty for a controller without a spiking transition).
     """
 
     controller: str
@@ -145,6 +149,8 @@ class EpisodeResult:
     forces: list[float] = field(default_factory=list)
     actions: list[float] = field(default_factory=list)
     wall_s: float = 0.0
+    transition: dict[str, Any] | None = None
+    clipped: dict[str, int] = field(default_factory=dict)
 
     @property
     def steps(self) -> int:
@@ -173,7 +179,8 @@ class EpisodeResult:
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON record: exactly the keys controller, horizon, goal, positions, velocities,
-        forces, actions, first_step_at, min_position, max_position, wall_s."""
+        forces, actions, first_step_at, min_position, max_position, wall_s, transition,
+        clipped."""
         return {
             "controller": self.controller,
             "horizon": self.horizon,
@@ -186,6 +193,8 @@ class EpisodeResult:
             "min_position": self.min_position,
             "max_position": self.max_position,
             "wall_s": self.wall_s,
+            "transition": None if self.transition is None else dict(self.transition),
+            "clipped": dict(self.clipped),
         }
 
     def to_json(self, path: str | Path | None = None) -> str:
@@ -204,8 +213,19 @@ class EpisodeResult:
         lo, hi = self.min_position, self.max_position
         span = "n/a" if lo is None else f"{lo:.3f} .. {hi:.3f}"
         horizon = "" if self.horizon is None else f" (horizon {self.horizon})"
+        transition = ""
+        if self.transition is not None:
+            t = self.transition
+            form = "" if t.get("form") is None else f", {t['form']} form"
+            transition = f"  transition {t.get('kind')}{form}, seed {t.get('seed')}\n"
+        clipped = ""
+        if any(self.clipped.values()):
+            clipped = "  clipped inputs " + ", ".join(
+                f"{k}: {v}" for k, v in self.clipped.items() if v
+            ) + "\n"
         return (
             f"controller {self.controller}{horizon}, goal {self.goal}, {self.steps} steps\n"
+            f"{transition}{clipped}"
             f"  first {first}\n"
             f"  x range {span}\n"
             f"  wall time {self.wall_s:.3f} s"
@@ -293,6 +313,8 @@ def run_episode(
     finally:
         bar.close()
     result.wall_s = time.perf_counter() - start
+    result.transition = getattr(controller, "transition_record", None)
+    result.clipped = dict(getattr(controller, "clipped", {}))
     return result
 
 
