@@ -98,3 +98,34 @@ def test_clipped_inputs_are_counted_per_population(function):
     prior.push(Gaussian([-2.5, 0.01], 1e-4 * np.eye(2)))  # all x sigma points beyond [-2, 0]
     assert node.last_clipped["gravity[1]"] == 7 and node.last_clipped["engine[0]"] == 2
     assert node.clipped["engine[0]"] == 4 and node.clipped["gravity[1]"] == 7
+
+
+def test_spiking_forward_operator_matches_the_analytic_g(function):
+    import reactivex
+
+    from rxspike.approx import Unscented
+    from rxspike.errors import MessageError
+    from rxspike.spiking import spiking_forward
+
+    inputs = [
+        (Gaussian([-0.6, 0.02], 1e-4 * np.eye(2)), Gaussian([0.0], [[1e12]])),
+        (Gaussian([-0.9, -0.01], 1e-5 * np.eye(2)), Gaussian([1.0], [[0.5]])),
+        (Gaussian([0.3, 0.03], 1e-4 * np.eye(2)), Gaussian([-2.0], [[1.0]])),
+    ]
+    got, errors = [], []
+    reactivex.from_iterable(inputs).pipe(spiking_forward(function)).subscribe(
+        got.append, errors.append
+    )
+    assert not errors and len(got) == len(inputs)
+    ut = Unscented()
+    for (s, u), q in zip(inputs, got, strict=True):
+        ref = ut.forward_message(ut.evaluate(batched(transition), (s, u)))
+        # the direct form's tolerances against the analytic g (see the node test above)
+        np.testing.assert_allclose(q.mean, ref.mean, atol=2e-3)
+        np.testing.assert_allclose(q.cov, ref.cov, rtol=0.05, atol=1e-6)
+    # a malformed item ends the stream through on_error, naming the function
+    reactivex.of((Gaussian([0.0], [[1.0]]),)).pipe(spiking_forward(function)).subscribe(
+        got.append, errors.append
+    )
+    assert len(errors) == 1 and isinstance(errors[0], MessageError)
+    assert "mountain car g" in str(errors[0])

@@ -24,6 +24,7 @@ from rxspike.spiking.function import (
 )
 from rxspike.spiking.io import load_spiking_function, save_spiking_function
 from rxspike.spiking.node import Spikes, SpikingNode, spiking_node
+from rxspike.spiking.operators import spiking_forward
 
 __all__ = [
     "FORMS",
@@ -42,5 +43,6 @@ __all__ = [
     "build_spiking_function",
     "load_spiking_function",
     "save_spiking_function",
+    "spiking_forward",
     "spiking_node",
 ]
