@@ -1,10 +1,14 @@
 """Benchmark the active-inference Mountain Car agent: episode wall time and per-step planning.
 
-Prints one JSON object: for each controller (reference, spiking) and horizon (20, 50), the
-100-step episode wall time (s), the median planning time per step (ms), the median state-filter
-time per step (ms), the steps at which x >= 0.4 and x >= 0.5 were first reached, and the number
-of batched transition evaluations. The spiking network build (and numba's first compilation,
-done once per process) is excluded and reported separately.
+Prints one JSON object: for each controller (reference, spiking in the default P -> Q network
+form, spiking in the direct form) and horizon (20, 50), the 100-step episode wall time (s), the
+median planning time per step (ms), the median state-filter time per step (ms), the steps at
+which x >= 0.4 and x >= 0.5 were first reached, and the number of batched transition
+evaluations. The spiking network build (and numba's first compilation, done once per process)
+is excluded and reported separately. Top-level keys ``spiking_network_s`` and
+``spiking_direct_s`` are the 100-step T = 20 episode times of the two forms, measured in this
+run (ABBA order: network, direct, direct, network; the mean of the two runs of each), and
+``network_over_direct`` is their ratio. Every evaluation simulates its spikes.
 
     python benchmarks/agent.py --json
 """
@@ -22,9 +26,10 @@ import rxspike.mountain_car  # noqa: F401  (registers the environment)
 from rxspike.mountain_car import ENV_ID, mountain_car_agent
 
 
-def run(kind: str, horizon: int, steps: int) -> dict:
+def run(kind: str, horizon: int, steps: int, form: str | None = None) -> dict:
     t0 = time.perf_counter()
-    agent = mountain_car_agent(kind, horizon=horizon, goal=0.5, seed=0)
+    options = None if form is None else {"form": form}
+    agent = mountain_car_agent(kind, horizon=horizon, goal=0.5, seed=0, spiking_options=options)
     build_s = time.perf_counter() - t0
     env = gym.make(ENV_ID, goal=0.5, max_episode_steps=steps)
     obs, _ = env.reset(seed=0)
@@ -65,15 +70,31 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100)
     args = parser.parse_args()
     # compile numba kernels once, outside the timings
-    warm = mountain_car_agent("spiking", horizon=2, seed=0)
-    warm.reset()
-    warm.act()
+    for form in ("network", "direct"):
+        warm = mountain_car_agent("spiking", horizon=2, seed=0, spiking_options={"form": form})
+        warm.reset()
+        warm.act()
     results = {
         f"{kind}_T{horizon}": run(kind, horizon, args.steps)
         for kind in ("reference", "spiking")
         for horizon in (20, 50)
     }
-    results["goal"] = {"reference_T20_episode_s_max": 2.0, "spiking_T20_episode_s_max": 30.0}
+    # the two spiking forms, T = 20, in ABBA order (network, direct, direct, network)
+    runs = {"network": [], "direct": []}
+    for form in ("network", "direct", "direct", "network"):
+        runs[form].append(run("spiking", 20, args.steps, form))
+    results["spiking_direct_T20"] = runs["direct"][0]
+    net = float(np.mean([r["episode_s"] for r in runs["network"]]))
+    direct = float(np.mean([r["episode_s"] for r in runs["direct"]]))
+    results["spiking_network_s"] = round(net, 3)
+    results["spiking_direct_s"] = round(direct, 3)
+    results["network_over_direct"] = round(net / direct, 3)
+    results["goal"] = {
+        "reference_T20_episode_s_max": 2.0,
+        "spiking_network_s_max": 10.0,
+        "network_over_direct_max": 5.0,
+        "network_over_direct_aim": 2.0,
+    }
     if args.json:
         print(json.dumps(results))
     else:

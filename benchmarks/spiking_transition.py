@@ -12,7 +12,12 @@ times.
 nengo simulates both gravity populations per point (the unselected one is inhibited by a
 -50 current); rxspike gates it off (no spikes simulated).
 
-Usage: python benchmarks/spiking_transition.py [--json] [--repeats N] [--seed S]
+Both forms are measured: ``network_form`` (the default: P -> Q, nengo with the same sparse
+block P -> Q weights and the same Q) and ``direct_form``. ``stream`` times a node wave with and
+without a subscriber to ``node.spikes``; ``scaling`` shows the network form's cost against the
+size of Q and the input firing rates. Every evaluation simulates its spikes (no cache).
+
+Usage: python benchmarks/spiking_transition.py [--json] [--repeats N] [--seed S] [--no-scaling]
 """
 
 from __future__ import annotations
@@ -21,14 +26,15 @@ import argparse
 import json
 import time
 import warnings
+from dataclasses import replace
 
 import numpy as np
 import scipy.sparse
 
 from rxspike.approx import Unscented
-from rxspike.mountain_car import build_mountain_car
+from rxspike.mountain_car import build_mountain_car, mountain_car_spec
 from rxspike.mountain_car import physics as mc
-from rxspike.spiking import SpikingFunction
+from rxspike.spiking import OutputPopulation, SpikingFunction, build_spiking_function
 
 _INHIBIT = -50.0  # current (normalised) holding a gated-off population silent in nengo
 
@@ -200,7 +206,7 @@ def grid() -> np.ndarray:
 def rmse_rel(sf: SpikingFunction) -> dict[str, float]:
     """RMSE / span over the grid: each term (direct form) and dv (network form)."""
     pts = grid()
-    ev = sf.with_form("direct").evaluate(pts)
+    ev = sf.with_form("direct").evaluate(pts)  # the terms on their own: the direct form
     truth = {
         "gravity": mc.gravity_force(pts[:, 0]),
         "friction": mc.friction_force(pts[:, 1]),
@@ -245,18 +251,109 @@ def measure(sf: SpikingFunction, repeats: int, ut: Unscented) -> dict:
     }
 
 
+def scaling(seed: int, ut: Unscented, repeats: int) -> dict:
+    """Network-form cost per message against the size of Q and the input (P) firing rates.
+
+    Q sizes at the default rates; P max rates ``U(lo, hi)`` with Q kept at (200, 400) Hz. Per
+    row: ms per message, input spikes, output spikes, deliveries (input spikes x Q neurons) and
+    exact (neuron, interval) checks of the kernel."""
+    means, covs, _, _ = message_inputs()
+    base = mountain_car_spec()
+    rows = {"q_size": [], "input_rate": []}
+    cases = [("q_size", n, (200.0, 400.0)) for n in (25, 50, 100, 200, 400)]
+    cases += [("input_rate", 100, r) for r in ((100.0, 200.0), (200.0, 400.0), (300.0, 480.0))]
+    for kind, n_out, rates in cases:
+        spec = replace(
+            base, max_rates=rates, output=OutputPopulation(n_out, max_rates=(200.0, 400.0))
+        )
+        f = build_spiking_function(spec, seed)
+        points = ut.statistics(f, means, covs).points
+        ev = f.evaluate(points)
+        rows[kind].append(
+            {
+                "n_output": n_out,
+                "input_max_rates": list(rates),
+                "ms_per_message": median_ms(lambda f=f: one_message(f, ut), repeats),
+                "input_spikes": ev.input_spikes,
+                "output_spikes": ev.output_spikes,
+                "deliveries": ev.deliveries,
+                "kernel_checks": ev.updates,
+            }
+        )
+    return rows
+
+
+def stream_cost(sf: SpikingFunction, repeats: int) -> dict:
+    """A node wave (one evaluation: forward and backward messages) with nobody subscribed to
+    ``node.spikes``, with one subscriber, and through a plain Nonlinear node on the same
+    function (no stream at all): ms per wave, and the spike batches the subscriber got."""
+    from rxspike.engine import Evidence, FactorGraph, GaussianNode, Prior
+    from rxspike.engine.nonlinear_node import Nonlinear
+    from rxspike.gaussian import Gaussian
+    from rxspike.spiking import spiking_node
+
+    def wave(make):
+        g = FactorGraph()
+        s0, u, sfe, s1 = g.edge("s0", 2), g.edge("u", 1), g.edge("s1.f", 2), g.edge("s1", 2)
+        prior = g.add(Prior("p", s0, Gaussian([-0.52, 0.01], 1e-4 * np.eye(2))))
+        g.add(Prior("u.p", u, Gaussian([0.0], [[1e12]])))
+        node = g.add(make(s0, u, sfe))
+        g.add(GaussianNode("n", sfe, s1, 1e-4 * np.eye(2)))
+        g.add(Evidence("goal", s1, Gaussian([-0.5, 0.02], 1e-4 * np.eye(2))))
+        s0.marginal.subscribe(lambda m: None)
+        state = {"k": 0}
+
+        def push():
+            state["k"] += 1
+            prior.push(Gaussian([-0.52 + 1e-6 * state["k"], 0.01], 1e-4 * np.eye(2)))
+
+        return node, push
+
+    _, plain = wave(lambda s, u, o: Nonlinear("g", [s, u], o, sf))
+    _, quiet = wave(lambda s, u, o: spiking_node("g", [s, u], o, sf))
+    loud_node, loud = wave(lambda s, u, o: spiking_node("g", [s, u], o, sf))
+    got = []
+    loud_node.spikes.subscribe(got.append)
+    out = {}
+    for _ in range(2):  # ABAB-style: the minimum of two rounds each
+        arms = (("plain_nonlinear", plain), ("unsubscribed", quiet), ("subscribed", loud))
+        for label, fn in arms:
+            out[label] = min(out.get(label, np.inf), median_ms(fn, repeats))
+    n0 = loud_node.evaluations
+    loud()
+    batches = [b for b in got if b.evaluation == got[-1].evaluation]
+    return {
+        "ms_per_wave": out,
+        "unsubscribed_over_plain": out["unsubscribed"] / out["plain_nonlinear"],
+        "subscribed_over_plain": out["subscribed"] / out["plain_nonlinear"],
+        "batches_per_wave": len(batches),
+        "spikes_per_wave": sum(len(b) for b in batches),
+        "evaluations_per_wave": loud_node.evaluations - n0,
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--repeats", type=int, default=40)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-scaling", action="store_true", help="skip the scaling sweep")
     args = parser.parse_args()
     t0 = time.perf_counter()
-    sf = build_mountain_car(args.seed)
+    sf = build_mountain_car(args.seed)  # the default: the paper's P -> Q network form
     build_s = time.perf_counter() - t0
     ut = Unscented()
-    result = measure(sf, args.repeats, ut)
-    result["network_form"] = measure(sf.with_form("network"), max(5, args.repeats // 4), ut)
+    result = {
+        "network_form": measure(sf, args.repeats, ut),
+        "direct_form": measure(sf.with_form("direct"), args.repeats, ut),
+    }
+    result["network_over_direct_rxspike"] = (
+        result["network_form"]["rxspike_ms_per_message"]
+        / result["direct_form"]["rxspike_ms_per_message"]
+    )
+    result["stream"] = stream_cost(sf, max(5, args.repeats // 4))
+    if not args.no_scaling:
+        result["scaling"] = scaling(args.seed, ut, max(5, args.repeats // 4))
     result["rmse_rel"] = rmse_rel(sf)
     r = sf.readout
     result["settings"] = {
@@ -274,7 +371,7 @@ def main() -> None:
     if args.json:
         print(json.dumps(result, indent=2))
         return
-    for form, res in (("direct", result), ("network", result["network_form"])):
+    for form, res in (("network", result["network_form"]), ("direct", result["direct_form"])):
         print(
             f"{form:8s} rxspike {res['rxspike_ms_per_message']:.2f} ms  nengo "
             f"{res['nengo_ms_per_message']:.2f} ms  speedup {res['speedup']:.1f}  "

@@ -132,27 +132,15 @@ def _first_crossing(v, beta, c, dt, e_s, e_rc, tau_s, tau_rc, tol):  # pragma: n
 
 
 @jit
-def _last_start(t_s, i, t):  # pragma: no cover - jitted
-    """Largest ``k >= i`` with ``t_s[k] <= t`` (``t_s`` sorted, ``t_s[i] <= t < t_s[-1]``):
-    galloping search forward from ``i``."""
+def _locate(t_s, first, cell, i, t):  # pragma: no cover - jitted
+    """Largest ``k >= i`` with ``t_s[k] <= t`` (``t_s`` sorted, ``t_s[i] <= t < t_s[-1]``),
+    starting from the lookup table ``first`` of grid cells of width ``cell``."""
+    c = min(int(t / cell), first.size - 1)
+    k = max(i, first[c])
     n = t_s.size - 1
-    step = 1
-    lo = i
-    hi = i + 1
-    while hi < n and t_s[hi] <= t:
-        lo = hi
-        step *= 2
-        hi = lo + step
-    if hi > n:
-        hi = n
-    # t_s[lo] <= t < t_s[hi]
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        if t_s[mid] <= t:
-            lo = mid
-        else:
-            hi = mid
-    return lo
+    while k + 1 < n and t_s[k + 1] <= t:
+        k += 1
+    return k
 
 
 _BLOCK = 32  # intervals per bound block of the feed-forward kernel
@@ -217,6 +205,16 @@ def network_post(
                 sp = s_s[i - 1, q]
                 x_s[i, q] = x_s[i - 1, q] * erc[i - 1] + rho * (es[i - 1] - erc[i - 1]) * sp
                 s_s[i, q] = sp * es[i - 1] + w[lo_e + i - 1, q] / tau_s
+        # lookup table: grid cell c of width t_end / ni -> last interval starting at or before
+        # its left edge (the interval holding a time is then a step or two away)
+        cell = t_end / ni
+        first = np.empty(ni + 1, dtype=np.int64)
+        i = 0
+        for c in range(ni + 1):
+            edge = c * cell
+            while i + 1 < ni and t_s[i + 1] <= edge:
+                i += 1
+            first[c] = i
         # range of s per block (s moves monotonically toward 0 inside an interval)
         nblk = (ni + _BLOCK - 1) // _BLOCK
         s_hi = np.empty((nblk, m))
@@ -264,7 +262,7 @@ def network_post(
                         t_lb = t_s[i] + tau_rc * math.log((jmax - v) / (jmax - 1.0))
                         if t_lb >= t_end:
                             break
-                        i = _last_start(t_s, i, t_lb)
+                        i = _locate(t_s, first, cell, i, t_lb)
                 if part:  # the rest of interval i after a refractory period, from v = 0
                     tau = _first_crossing(
                         0.0, bj, ur * rho, t_s[i + 1] - tr, pe_s, pe_r, tau_s, tau_rc, tol
@@ -323,7 +321,7 @@ def network_post(
                 tr = ts + tau_ref
                 if tr >= t_end:
                     break
-                i = _last_start(t_s, i, tr)
+                i = _locate(t_s, first, cell, i, tr)
                 h = tr - t_s[i]
                 eh_s = math.exp(-h / tau_s)
                 eh_r = math.exp(-h / tau_rc)
@@ -339,7 +337,7 @@ def network_post(
                 t_lb = tr + t_min
                 if t_lb >= t_end:
                     break
-                i_lb = _last_start(t_s, i, t_lb)
+                i_lb = _locate(t_s, first, cell, i, t_lb)
                 if i_lb > i:  # the rest of interval i cannot hold a crossing
                     i = i_lb
                 else:

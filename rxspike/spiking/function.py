@@ -109,10 +109,12 @@ class Term:
 @dataclass(frozen=True)
 class OutputPopulation:
     """The output population of the network form: ``n_neurons`` neurons representing ``z`` on
-    ``domain = (low, high)`` (None: the range of ``z`` over the pieces' boxes, widened by 5%)."""
+    ``domain = (low, high)`` (None: the range of ``z`` over the pieces' boxes, widened by 5%),
+    with maximum rates drawn from ``max_rates`` (Hz; None: the spec's ``max_rates``)."""
 
     n_neurons: int = 100
     domain: tuple | None = None
+    max_rates: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -381,8 +383,17 @@ class SpikingFunction:
             deliveries = input_spikes * self.output.n_neurons
         values = x @ self.linear.T + z @ self.combine.T + self.offset
         return Evaluation(
-            values, z, terms, sel, sat, clipped, tuple(spikes), input_spikes, out_spikes,
-            deliveries, updates,
+            values,
+            z,
+            terms,
+            sel,
+            sat,
+            clipped,
+            tuple(spikes),
+            input_spikes,
+            out_spikes,
+            deliveries,
+            updates,
         )
 
     def population_names(self) -> list[str]:
@@ -473,9 +484,7 @@ class SpikingFunction:
             backend=self.backend,
         )
 
-    def _network(
-        self, jobs: list, results: list, n: int
-    ) -> tuple[np.ndarray, SpikeTrains, int]:
+    def _network(self, jobs: list, results: list, n: int) -> tuple[np.ndarray, SpikeTrains, int]:
         """Output-population read-out of ``z`` driven by the term populations' spikes:
         ``(z (n, q), output spike trains (n, n_out), exact interval checks)``."""
         post, r = self.output, self.readout
@@ -641,8 +650,13 @@ def build_spiking_function(
             domain = (z_low - pad, z_high + pad)
         else:
             domain = spec.output.domain
+        out_spec = (
+            spec
+            if spec.output.max_rates is None
+            else replace(spec, max_rates=spec.output.max_rates)
+        )
         output = build_ensemble(
-            _ensemble(spec, spec.output.n_neurons, domain, None, False, q),
+            _ensemble(out_spec, spec.output.n_neurons, domain, None, False, q),
             np.random.default_rng(children[n_pieces]),
         )
         output_v0 = volt_rng.uniform(0.0, 1.0, size=output.n_neurons)
