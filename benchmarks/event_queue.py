@@ -1,11 +1,11 @@
-"""Benchmark: the event-queue simulator (rxspike.sim.simulate_queue).
+"""Benchmark: the queue implementation of rxspike.sim.simulate.
 
 1. Recurrent E/I network (default 240 excitatory + 60 inhibitory LIF neurons, dense random
    weights E->E, E->I (1 ms delay), I->E, I->I, plus a rank-2 NEF-style recurrent E->E
    connection), 0.5 s: queue events (spikes + deliveries) per second and neuron updates per
    second, per backend (numba timed after a warm-up call, numpy on a shorter run).
 2. The same feed-forward NEF pre -> post network (200 -> 200 neurons, squared function,
-   0.2 s) through simulate_network and through the queue in the same run, with the largest
+   0.2 s) through the feed-forward and the queue implementations in the same run, with the largest
    spike-time difference between the two.
 
 Prints one JSON object with ``--json``.
@@ -22,11 +22,16 @@ import numpy as np
 from rxspike.nef import Ensemble, build_connection, build_ensemble
 from rxspike.sim import (
     Connection,
+    Network,
     Population,
     available_backends,
-    simulate_network,
-    simulate_queue,
+    simulate,
 )
+
+
+def simulate_queue(pops, conns, **kwargs):
+    """The queue implementation of rxspike.sim.simulate."""
+    return simulate(Network(pops, conns), method="queue", **kwargs)
 
 
 def recurrent(ne: int, ni: int, seed: int) -> tuple[list[Population], list[Connection]]:
@@ -88,42 +93,32 @@ def bench_feed_forward(backend: str, repeat: int) -> dict:
     x, t_end, tau_s = np.array([0.5]), 0.2, 0.005
     rng = np.random.default_rng(0)
     vp, vq = rng.uniform(0, 1, (1, 200)), rng.uniform(0, 1, (1, 200))
-    t_net, net = timed(
-        lambda: simulate_network(
-            conn,
-            x[None],
-            window=t_end,
-            settle=0.0,
-            tau_s=tau_s,
-            backend=backend,
-            pre_voltage=vp,
-            post_voltage=vq,
-        ),
-        repeat,
-    )
     pops = [
         Population.from_ensemble("pre", pre, x),
         Population.from_ensemble("post", post, conn.decoders.offset),
     ]
     cons = [Connection.from_nef(conn, "pre", "post", tau_s)]
-    t_q, q = timed(
-        lambda: simulate_queue(
-            pops,
-            cons,
-            t_end=t_end,
-            initial_voltage={"pre": vp[0], "post": vq[0]},
-            backend=backend,
+    v0 = {"pre": vp[0], "post": vq[0]}
+    network = Network(pops, cons)
+    t_net, net = timed(
+        lambda: simulate(
+            network, t_end=t_end, method="feedforward", initial_voltage=v0, backend=backend
         ),
         repeat,
     )
-    same = np.array_equal(q.spikes["post"].counts, net.post_spikes.counts)
-    diff = float(np.max(np.abs(q.spikes["post"].times - net.post_spikes.times))) if same else None
+    t_q, q = timed(
+        lambda: simulate(network, t_end=t_end, method="queue", initial_voltage=v0, backend=backend),
+        repeat,
+    )
+    same = np.array_equal(q.spikes["post"].counts, net.spikes["post"].counts)
+    gap = np.abs(q.spikes["post"].times - net.spikes["post"].times) if same else None
+    diff = float(np.max(gap)) if same else None
     return {
         "backend": backend,
-        "pre_spikes": net.pre.events,
-        "post_spikes": net.post_spikes.n_spikes,
-        "simulate_network_s": t_net,
-        "simulate_queue_s": t_q,
+        "pre_spikes": net.spikes["pre"].n_spikes,
+        "post_spikes": net.spikes["post"].n_spikes,
+        "feedforward_s": t_net,
+        "queue_s": t_q,
         "queue_events_per_s": q.events / t_q,
         "network_events_per_s": net.events / t_net,
         "same_counts": bool(same),

@@ -20,7 +20,7 @@ import numpy as np
 
 from rxspike.mountain_car import physics as mc
 from rxspike.nef import Ensemble, build_connection, build_ensemble
-from rxspike.sim import available_backends, simulate_constant, simulate_network
+from rxspike.sim import Network, available_backends, simulate, simulate_constant
 
 SETTLE, WINDOW, TAU_S, BATCH = 0.05, 0.05, 0.005, 7
 
@@ -143,9 +143,10 @@ def main() -> None:
     pre = pops[3][1]
     post = build_ensemble(Ensemble(100, domain=(-0.05, 0.05)), seed=args.seed + 9)
     conn = build_connection(pre, post, pops[3][2])
-    simulate_network(conn, inputs[0][3], seed=0, backend=backend)  # compile
+    network = Network.nef(conn, inputs[0][3], 0.005)
+    simulate(network, t_end=SETTLE + WINDOW, seed=0, backend=backend)  # compile
     t0 = time.perf_counter()
-    net = simulate_network(conn, inputs[0][3], seed=0, backend=backend)
+    net = simulate(network, t_end=SETTLE + WINDOW, seed=0, backend=backend)
     net_t = time.perf_counter() - t0
 
     result = {

@@ -1,5 +1,6 @@
-"""Event-queue simulator against simulate_network, simulate_constant, closed forms and a fine
-fixed-step integration of recurrent networks."""
+"""The queue implementation of rxspike.sim.simulate against the feed-forward implementation
+(same network description), simulate_constant, closed forms and a fine fixed-step integration of
+recurrent networks."""
 
 from __future__ import annotations
 
@@ -9,11 +10,22 @@ from scipy.optimize import brentq
 
 from rxspike.errors import SimulationError
 from rxspike.nef import Ensemble, LIFParams, build_connection, build_ensemble
-from rxspike.sim import available_backends, simulate_constant, simulate_network
-from rxspike.sim.queue import Connection, Population, simulate_queue
+from rxspike.sim import (
+    Connection,
+    Network,
+    Population,
+    available_backends,
+    simulate,
+    simulate_constant,
+)
 
 BACKENDS = available_backends()
 TAU_RC, TAU_REF = 0.02, 0.002
+
+
+def simulate_queue(pops, conns=(), **kwargs):
+    """The queue implementation through the one interface."""
+    return simulate(Network(pops, conns), method="queue", **kwargs)
 
 
 def _dense(con: Connection) -> np.ndarray:
@@ -69,11 +81,11 @@ def _stepped(pops, conns, v0, t_end, dt=1e-6):
     return [[np.array(s) for s in sp] for sp in spikes]
 
 
-# --- (1) feed-forward: same spikes as simulate_network ----------------------------------------
+# --- (1) feed-forward: the two implementations give the same spikes ---------------------
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_feed_forward_matches_simulate_network(backend):
+def test_queue_matches_the_feed_forward_implementation(backend):
     pre = build_ensemble(Ensemble(40, domain=(-1, 1)), seed=3)
     post = build_ensemble(Ensemble(30, domain=(-0.2, 1.2)), seed=4)
     conn = build_connection(pre, post, lambda x: x[:, 0] ** 2, remove_mean=True)
@@ -81,34 +93,62 @@ def test_feed_forward_matches_simulate_network(backend):
     x, t_end, tau_s = np.array([0.6]), 0.08, 0.005
     rng = np.random.default_rng(0)
     v_pre, v_post = rng.uniform(0, 1, 40), rng.uniform(0, 1, 30)
-    ref = simulate_network(
-        conn,
-        x[None, :],
-        window=t_end,
-        settle=0.0,
-        tau_s=tau_s,
-        backend=backend,
-        pre_voltage=v_pre[None],
-        post_voltage=v_post[None],
-    )
     pops = [
         Population.from_ensemble("pre", pre, x),
         Population.from_ensemble("post", post, conn.decoders.offset),
     ]
     np.testing.assert_allclose(pops[1].bias, conn.post_bias, rtol=1e-12, atol=1e-12)
-    res = simulate_queue(
-        pops,
-        [Connection.from_nef(conn, "pre", "post", tau_s)],
-        t_end=t_end,
-        initial_voltage={"pre": v_pre, "post": v_post},
-        backend=backend,
-    )
-    for got, want in ((res.spikes["pre"], ref.pre.spikes), (res.spikes["post"], ref.post_spikes)):
+    net = Network(pops, [Connection.from_nef(conn, "pre", "post", tau_s)])
+    assert net.feedforward
+    v0 = {"pre": v_pre, "post": v_post}
+    ref = simulate(net, t_end=t_end, method="feedforward", initial_voltage=v0, backend=backend)
+    res = simulate(net, t_end=t_end, method="queue", initial_voltage=v0, backend=backend)
+    auto = simulate(net, t_end=t_end, initial_voltage=v0, backend=backend)
+    assert (ref.method, res.method, auto.method) == ("feedforward", "queue", "feedforward")
+    for name in ("pre", "post"):
+        got, want = res.spikes[name], ref.spikes[name]
         np.testing.assert_array_equal(got.counts, want.counts)
         assert np.max(np.abs(got.times - want.times)) < 1e-9
-    assert ref.post_spikes.n_spikes > 50
-    assert res.n_deliveries == ref.pre.spikes.n_spikes  # one delivery per pre spike
-    assert res.n_spikes == ref.pre.spikes.n_spikes + ref.post_spikes.n_spikes
+    assert ref.spikes["post"].n_spikes > 50
+    assert res.n_deliveries == ref.n_deliveries == ref.spikes["pre"].n_spikes
+    assert res.n_spikes == ref.n_spikes
+    # the NEF shortcut builds the same description
+    nef = simulate(
+        Network.nef(conn, x[None], tau_s), t_end=t_end, initial_voltage=v0, backend=backend
+    )
+    np.testing.assert_array_equal(nef.spikes["post"].counts, ref.spikes["post"].counts)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_batched_network_runs_each_row_alike(backend):
+    pre = build_ensemble(Ensemble(20, domain=(-1, 1)), seed=5)
+    post = build_ensemble(Ensemble(15, domain=(-1, 1)), seed=6)
+    conn = build_connection(pre, post, lambda x: -x[:, 0])
+    xs = np.array([[-0.7], [0.2], [0.9]])
+    batch = Network.nef(conn, xs, 0.005)
+    assert batch.batch == 3 and batch.feedforward
+    for method in ("feedforward", "queue"):
+        whole = simulate(batch, t_end=0.05, method=method, seed=2, backend=backend)
+        for r, x in enumerate(xs):
+            v0 = {name: v[r] for name, v in whole.initial_voltage.items()}
+            one = simulate(
+                Network.nef(conn, x[None], 0.005),
+                t_end=0.05,
+                method=method,
+                initial_voltage=v0,
+                backend=backend,
+            )
+            for name in ("pre", "post"):
+                np.testing.assert_array_equal(
+                    whole.spikes[name].counts[r], one.spikes[name].counts[0]
+                )
+    with pytest.raises(SimulationError, match="batch size"):
+        Network([Population("a", np.ones((2, 3))), Population("b", np.ones((3, 3)))])
+    recurrent = Network(
+        [Population("r", np.ones(3))], [Connection("r", "r", 0.005, weights=np.zeros((3, 3)))]
+    )
+    with pytest.raises(SimulationError, match="method='queue'"):
+        simulate(recurrent, t_end=0.01, method="feedforward")
 
 
 # --- (2) recurrent network against fine fixed-step integration --------------------------------
@@ -220,7 +260,7 @@ def test_unconnected_populations_match_closed_form(backend):
     )
     for name, ens, x in (("a", a, xa), ("b", b, xb)):
         want = simulate_constant(
-            ens, x[None], window=0.3, settle=0.0, initial_voltage=res.initial_voltage[name][None]
+            ens, x[None], window=0.3, settle=0.0, initial_voltage=res.initial_voltage[name]
         )
         got = res.spikes[name]
         np.testing.assert_array_equal(got.counts, want.counts)
@@ -228,7 +268,7 @@ def test_unconnected_populations_match_closed_form(backend):
         j = ens.lif.normalize_current(ens.currents(x[None]))[0]
         for i in np.flatnonzero(j > 1)[:5]:  # t1 = tau_rc ln((j - v0)/(j - 1)), then periodic
             t = got.neuron(0, i)
-            v0 = res.initial_voltage[name][i]
+            v0 = res.initial_voltage[name][0, i]
             tau_rc, tau_ref = ens.lif.tau_rc, ens.lif.tau_ref
             t1 = tau_rc * np.log((j[i] - v0) / (j[i] - 1))
             period = tau_ref + tau_rc * np.log(j[i] / (j[i] - 1))

@@ -18,16 +18,45 @@ from rxspike.nef import (
 )
 from rxspike.sim import (
     ConstantResult,
+    Network,
     SpikeTrains,
     available_backends,
-    decoded_state,
     filtered_mean,
+    simulate,
     simulate_constant,
-    simulate_network,
 )
+from rxspike.sim.feedforward import decoded_state
 
 BACKENDS = available_backends()
 TAU_RC, TAU_REF = 0.02, 0.002
+
+
+def _nef_run(
+    conn,
+    x,
+    *,
+    window,
+    settle,
+    tau_s=0.005,
+    backend="auto",
+    seed=None,
+    pre_voltage=None,
+    post_voltage=None,
+):
+    """pre (constant input x) -> post through the one simulator interface (feed-forward)."""
+    given = {}
+    if pre_voltage is not None:
+        given["pre"] = pre_voltage
+    if post_voltage is not None:
+        given["post"] = post_voltage
+    return simulate(
+        Network.nef(conn, x, tau_s),
+        t_end=settle + window,
+        method="feedforward",
+        seed=seed,
+        initial_voltage=given,
+        backend=backend,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -193,10 +222,9 @@ def test_network_spike_times_match_fine_stepping(backend):
     pre = build_ensemble(Ensemble(6, domain=(-1, 1)), seed=11)
     post = build_ensemble(Ensemble(5, domain=(-1, 1)), seed=12)
     conn = build_connection(pre, post, lambda x: x[:, 0] ** 2)
-    res = simulate_network(
-        conn, np.array([[0.6]]), window=0.02, settle=0.01, seed=3, backend=backend
-    )
-    pre_t, pre_i = res.pre.spikes.in_time_order(0)
+    res = _nef_run(conn, np.array([[0.6]]), window=0.02, settle=0.01, seed=3, backend=backend)
+    assert res.method == "feedforward"
+    pre_t, pre_i = res.spikes["pre"].in_time_order(0)
     assert pre_t.size > 5
     oracle = _stepped_post(
         pre_t,
@@ -204,13 +232,13 @@ def test_network_spike_times_match_fine_stepping(backend):
         conn.decoders.matrix,
         conn.drive_encoders,
         conn.post_bias,
-        res.post_initial_voltage[0],
+        res.initial_voltage["post"][0],
         0.03,
         0.005,
     )
     total = 0
     for i in range(5):
-        got = res.post_spikes.neuron(0, i)
+        got = res.spikes["post"].neuron(0, i)
         assert got.size == oracle[i].size
         if got.size:
             assert np.max(np.abs(got - oracle[i])) < 1e-5
@@ -244,7 +272,7 @@ def test_crossing_between_events_is_not_missed(backend):
     x, pv = np.array([[1.0]]), np.array([[0.99]])
     for kick, expect in ((0.385, 1), (0.31, 0)):
         conn = _single_neuron_connection(kick)
-        res = simulate_network(
+        res = _nef_run(
             conn,
             x,
             window=0.05,
@@ -253,9 +281,9 @@ def test_crossing_between_events_is_not_missed(backend):
             pre_voltage=pv,
             post_voltage=np.array([[0.95]]),
         )
-        pre_t, pre_i = res.pre.spikes.in_time_order(0)
+        pre_t, pre_i = res.spikes["pre"].in_time_order(0)
         assert pre_t.size == 1  # one input event in the run: a single interval after it
-        got = res.post_spikes.neuron(0, 0)
+        got = res.spikes["post"].neuron(0, 0)
         assert got.size == expect
         oracle = _stepped_post(
             pre_t,
@@ -282,10 +310,14 @@ def test_network_backends_agree_and_decode_function():
     post = build_ensemble(Ensemble(60, domain=(-0.2, 1.2)), seed=2)
     conn = build_connection(pre, post, lambda x: x[:, 0] ** 2)
     x = np.array([-0.8, 0.0, 0.5])
-    results = [simulate_network(conn, x, seed=9, backend=b) for b in BACKENDS]
+    results = [_nef_run(conn, x, window=0.05, settle=0.05, seed=9, backend=b) for b in BACKENDS]
     for r in results[1:]:
-        np.testing.assert_array_equal(r.post_spikes.counts, results[0].post_spikes.counts)
-        np.testing.assert_allclose(r.post_spikes.times, results[0].post_spikes.times, atol=1e-9)
-    assert np.max(np.abs(results[-1].decoded[:, 0] - x**2)) < 0.08
+        np.testing.assert_array_equal(r.spikes["post"].counts, results[0].spikes["post"].counts)
+        np.testing.assert_allclose(
+            r.spikes["post"].times, results[0].spikes["post"].times, atol=1e-9
+        )
+    act = filtered_mean(results[-1].spikes["post"], 0.05, 0.1, 0.005)
+    decoded = conn.post.decode(act)
+    assert np.max(np.abs(decoded[:, 0] - x**2)) < 0.08
     with pytest.raises(SimulationError, match="tau_s"):
-        simulate_network(conn, x, tau_s=0.02)
+        _nef_run(conn, x, window=0.05, settle=0.05, tau_s=0.02)

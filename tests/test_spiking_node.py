@@ -82,8 +82,8 @@ def test_spikes_stream_carries_every_spike_of_an_evaluation(function):
     for pop in ev.spikes:
         mine = [b for b in got if b.population == pop.population]
         for b in mine:
-            r = int(np.flatnonzero(pop.rows == b.point)[0])
-            want = np.concatenate([pop.trains.neuron(r, i) for i in range(pop.trains.n_neurons)])
+            n = pop.trains.n_neurons
+            want = np.concatenate([pop.trains.neuron(b.point, i) for i in range(n)])
             np.testing.assert_array_equal(b.times, want)
     # after dispose nothing more arrives
     prior.push(Gaussian([-0.5, 0.0], 1e-4 * np.eye(2)))

@@ -1,24 +1,36 @@
-"""Event-driven, grid-free LIF simulation of built NEF populations."""
+"""Event-driven, grid-free LIF simulation: one network description, one :func:`simulate`.
+
+:class:`Network` (populations and exponential-synapse connections) is the description;
+:func:`simulate` runs it with the feed-forward implementation (closed-form sources, bounds-
+skipping post layer, batched) or the priority-queue implementation (any graph), same result.
+:func:`simulate_constant` is the closed form of populations under constant input with its
+exact filtered read-out (the direct form's hot path).
+"""
 
 from __future__ import annotations
 
 from rxspike.sim.backend import available_backends
 from rxspike.sim.constant import ConstantResult, simulate_constant
-from rxspike.sim.network import NetworkResult, decoded_state, simulate_network
-from rxspike.sim.queue import Connection, Population, QueueResult, simulate_queue
+from rxspike.sim.network import (
+    METHODS,
+    Connection,
+    Network,
+    Population,
+    SimulationResult,
+    simulate,
+)
 from rxspike.sim.spikes import SpikeTrains, filtered_mean
 
 __all__ = [
+    "METHODS",
     "Connection",
     "ConstantResult",
-    "NetworkResult",
+    "Network",
     "Population",
-    "QueueResult",
+    "SimulationResult",
     "SpikeTrains",
     "available_backends",
-    "decoded_state",
     "filtered_mean",
+    "simulate",
     "simulate_constant",
-    "simulate_network",
-    "simulate_queue",
 ]

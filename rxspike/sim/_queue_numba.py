@@ -1,4 +1,4 @@
-"""numba event loop of the queue simulator (same algorithm as ``queue._run_numpy``).
+"""numba event loop of the queue implementation (same algorithm as ``queue._run_numpy``).
 
 Imported only when numba is installed; compiled on first call and cached on disk
 (:mod:`rxspike._jit`). Two array heaps: an indexed binary heap over all neurons keyed by
@@ -16,7 +16,7 @@ import numpy as np
 from rxspike._jit import jit
 
 if TYPE_CHECKING:
-    from rxspike.sim.queue import _Net
+    from rxspike.sim.network import _RunView as _Net
 
 __all__ = ["run"]
 

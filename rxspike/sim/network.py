@@ -1,268 +1,558 @@
-"""Event-driven pre -> post NEF network with exponential synapses, propagated in decoded space.
+"""The one simulator interface: a network description and :func:`simulate`.
 
-The pre population runs under constant inputs (:func:`simulate_constant`); its spikes, merged in
-time order, are the events. A pre spike of neuron ``i`` adds ``d_i / tau_s`` to the
-``k``-dimensional decoded synaptic state ``s`` (all dimensions share ``tau_s``), which decays as
-``exp(-t / tau_s)`` between events; post neuron ``j`` receives
-``J_j(t) = bias'_j + K_j . s(t)`` with ``K_j = alpha_j e_j / scale``, equal to
-``bias'_j + sum_i w_ji a_i(t)`` for the dense weights ``W = K D^T`` (never formed). Between two
-events each post voltage is ``V(t) = beta + c e^{-t/tau_s} + d e^{-t/tau_rc}``, whose threshold
-crossings are found exactly up to ``tol`` seconds (see docs/event-simulator.md).
+A :class:`Network` is LIF populations (:class:`Population`: constant normalised currents,
+optionally one row per run of a batch) and exponential-synapse connections
+(:class:`Connection`: dense weights or NEF low rank ``K D^T``, a synaptic time constant and a
+delay). :func:`simulate` runs it exactly and event by event (no time grid) with one of two
+implementations behind the same call and the same result:
+
+* ``method="feedforward"`` (:mod:`rxspike.sim.feedforward`): sources (no incoming connection) in
+  closed form, every other population fed by sources only; the whole future of each source is
+  known up front, so the post populations are driven by the merged pre spikes and skip, by
+  bounds, the intervals in which a neuron cannot fire. Batched.
+* ``method="queue"`` (:mod:`rxspike.sim.queue`): a priority queue of predicted crossings and
+  in-flight deliveries, for any graph (recurrent, delays). Batch elements run one after another.
+
+``method="auto"`` takes the feed-forward path when the network has that shape. Both give the
+same spikes (to the root-search tolerance; tested). All times in seconds, currents and voltages
+normalised (threshold 1, reset 0). See docs/event-simulator.md.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from os import PathLike
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from rxspike._npz import save_npz
 from rxspike.errors import SimulationError
 from rxspike.nef.connection import BuiltConnection
 from rxspike.nef.dists import as_generator
-from rxspike.nef.lif import LIFParams
+from rxspike.nef.ensemble import BuiltEnsemble
 from rxspike.sim.backend import kernels
-from rxspike.sim.constant import ConstantResult, check_times, simulate_constant
-from rxspike.sim.spikes import SpikeTrains, filtered_mean
+from rxspike.sim.feedforward import feedforward_post, merge_events
+from rxspike.sim.spikes import SpikeTrains
 
-__all__ = ["NetworkResult", "decoded_state", "feedforward_post", "merge_events", "simulate_network"]
+__all__ = ["METHODS", "Connection", "Network", "Population", "SimulationResult", "simulate"]
 
-_MAX_TAUS = 600.0  # longest run, in post tau_rc, of the closed-form read-out
-_BLOCK_TAUS = 20.0  # time span (in tau_s) of one exponent-shifted cumulative-sum block
+METHODS = ("auto", "feedforward", "queue")
+"""Implementations of :func:`simulate`."""
+
+
+def _positive_time(value: float, what: str, *, allow_zero: bool = False) -> float:
+    value = float(value)
+    ok = np.isfinite(value) and (value >= 0 if allow_zero else value > 0)
+    if not ok:
+        raise SimulationError(
+            f"{what} must be finite and {'>= 0' if allow_zero else '> 0'}, got {value}"
+        )
+    return value
 
 
 @dataclass(frozen=True, eq=False)
-class NetworkResult:
-    """Result of :func:`simulate_network` for a batch of ``b`` inputs.
+class Population:
+    """LIF population with constant normalised currents.
 
     Attributes:
-        pre: the pre population's result (spikes, activity, its own decoded read-out).
-        post_spikes: post spike times in ``[0, settle + window)``.
-        post_activity: mean filtered post activity over the window (Hz), ``(b, n_post)``.
-        decoded: post read-out ``post_activity @ D_post + offset``, ``(b, k_post)``.
-        post_initial_voltage: normalised post start voltages, ``(b, n_post)``.
+        name: unique name (used by connections, results and error messages).
+        bias: constant normalised input current per neuron, shape ``(n,)``, or ``(b, n)``
+            for a batch of ``b`` independent runs (row ``r`` is run ``r``'s current).
+        tau_rc: membrane time constant (s), > 0.
+        tau_ref: refractory period (s), >= 0.
     """
 
-    pre: ConstantResult
-    post_spikes: SpikeTrains
-    post_activity: np.ndarray
-    decoded: np.ndarray
-    post_initial_voltage: np.ndarray
+    name: str
+    bias: np.ndarray
+    tau_rc: float = 0.02
+    tau_ref: float = 0.002
+
+    def __post_init__(self) -> None:
+        bias = np.asarray(self.bias, dtype=float)
+        if bias.ndim not in (1, 2) or bias.size == 0:
+            raise SimulationError(
+                f"population {self.name!r}: bias must have shape (n,) or (b, n) with n >= 1, "
+                f"got {bias.shape}"
+            )
+        if not np.all(np.isfinite(bias)):
+            raise SimulationError(f"population {self.name!r}: bias contains non-finite values")
+        object.__setattr__(self, "bias", bias)
+        object.__setattr__(
+            self, "tau_rc", _positive_time(self.tau_rc, f"population {self.name!r}: tau_rc")
+        )
+        object.__setattr__(
+            self,
+            "tau_ref",
+            _positive_time(self.tau_ref, f"population {self.name!r}: tau_ref", allow_zero=True),
+        )
+
+    @property
+    def n(self) -> int:
+        """Number of neurons."""
+        return self.bias.shape[-1]
+
+    @property
+    def batch(self) -> int | None:
+        """Runs given by a ``(b, n)`` bias, or None for an ``(n,)`` bias (shared by all runs)."""
+        return self.bias.shape[0] if self.bias.ndim == 2 else None
+
+    @classmethod
+    def from_ensemble(
+        cls, name: str, ens: BuiltEnsemble, x: np.ndarray | None = None
+    ) -> Population:
+        """A built NEF population under the constant user-domain input ``x``: shape ``(d,)``
+        (one current for every run; default 0, i.e. the bare bias) or ``(b, d)`` (a batch).
+        For a population fed by an NEF connection whose decoders have an offset, pass
+        ``x = offset`` (that is ``BuiltConnection.post_bias``)."""
+        x = np.zeros(ens.dimensions) if x is None else np.asarray(x, dtype=float)
+        batch = x.ndim == 2
+        rows = x if batch else x.reshape(1, -1)
+        if rows.shape[1] != ens.dimensions or rows.ndim != 2 or not np.all(np.isfinite(rows)):
+            raise SimulationError(
+                f"population {name!r}: input must be finite with shape ({ens.dimensions},) "
+                f"or (b, {ens.dimensions}), got {x.shape}"
+            )
+        j = ens.lif.normalize_current(ens.currents(rows))
+        return cls(name, j if batch else j[0], ens.lif.tau_rc, ens.lif.tau_ref)
+
+
+@dataclass(frozen=True, eq=False)
+class Connection:
+    """Exponential-synapse connection ``pre -> post`` (normalised current per Hz of filtered
+    pre activity).
+
+    Give either ``weights`` (dense, ``(n_post, n_pre)``) or ``encoders`` ``K`` ``(n_post, k)``
+    and ``decoders`` ``D`` ``(n_pre, k)`` (weights ``K D^T``, carried in decoded space).
+
+    Attributes:
+        pre, post: population names (``pre == post`` is a recurrent connection).
+        tau_s: synaptic time constant (s), > 0 and different from the post ``tau_rc``.
+        delay: transmission delay (s), >= 0.
+    """
+
+    pre: str
+    post: str
+    tau_s: float
+    weights: np.ndarray | None = None
+    encoders: np.ndarray | None = None
+    decoders: np.ndarray | None = None
+    delay: float = 0.0
+    name: str = field(default="", compare=False)
+
+    def __post_init__(self) -> None:
+        if not self.name:
+            object.__setattr__(self, "name", f"{self.pre}->{self.post}")
+        label = f"connection {self.name!r}"
+        object.__setattr__(self, "tau_s", _positive_time(self.tau_s, f"{label}: tau_s"))
+        object.__setattr__(
+            self, "delay", _positive_time(self.delay, f"{label}: delay", allow_zero=True)
+        )
+        dense = self.weights is not None
+        low = self.encoders is not None or self.decoders is not None
+        if dense == low or (low and (self.encoders is None or self.decoders is None)):
+            raise SimulationError(f"{label}: give either weights or both encoders and decoders")
+        for attr in ("weights", "encoders", "decoders"):
+            val = getattr(self, attr)
+            if val is None:
+                continue
+            arr = np.asarray(val, dtype=float)
+            if arr.ndim != 2:
+                raise SimulationError(f"{label}: {attr} must be 2-D, got shape {arr.shape}")
+            if not np.all(np.isfinite(arr)):
+                raise SimulationError(f"{label}: {attr} contain non-finite values")
+            object.__setattr__(self, attr, arr)
+        if low and self.encoders.shape[1] != self.decoders.shape[1]:
+            raise SimulationError(
+                f"{label}: encoders {self.encoders.shape} and decoders {self.decoders.shape} "
+                "must have the same number k of columns"
+            )
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(n_post, n_pre)``."""
+        if self.weights is not None:
+            return self.weights.shape
+        return self.encoders.shape[0], self.decoders.shape[0]
+
+    @classmethod
+    def from_nef(
+        cls,
+        conn: BuiltConnection,
+        pre: str,
+        post: str,
+        tau_s: float,
+        *,
+        delay: float = 0.0,
+    ) -> Connection:
+        """Low-rank form of a built NEF connection: ``K = gain e / (scale span)`` of the post
+        population and the pre decoders (their offset belongs to the post bias, see
+        :meth:`Population.from_ensemble`)."""
+        k = conn.drive_encoders / conn.post.lif.span
+        return cls(pre, post, tau_s, encoders=k, decoders=conn.decoders.matrix, delay=delay)
+
+
+class Network:
+    """The network description (validated once): populations and connections.
+
+    Args:
+        populations: the populations (unique names). A ``(b, n)`` bias makes the network a
+            batch of ``b`` independent runs; populations with an ``(n,)`` bias are the same
+            in every run. All batched populations must agree on ``b``.
+        connections: exponential-synapse connections between them (any graph, self-loops
+            too); all connections into one population must share ``tau_s``.
+
+    Raises:
+        SimulationError: unknown or duplicate names, wrong weight shapes, ``tau_s`` equal to
+            the post ``tau_rc``, mixed ``tau_s`` into one population, batch sizes that differ.
+    """
+
+    def __init__(
+        self, populations: Sequence[Population], connections: Sequence[Connection] = ()
+    ) -> None:
+        pops = list(populations)
+        if not pops:
+            raise SimulationError("need at least one population")
+        names: dict[str, int] = {}
+        for p, pop in enumerate(pops):
+            if not isinstance(pop, Population):
+                raise SimulationError(f"populations[{p}] is not a Population: {type(pop).__name__}")
+            if pop.name in names:
+                raise SimulationError(f"duplicate population name {pop.name!r}")
+            names[pop.name] = p
+        batches = {pop.batch for pop in pops} - {None}
+        if len(batches) > 1:
+            raise SimulationError(
+                "batched populations disagree on the batch size: "
+                + ", ".join(f"{pop.name!r}: {pop.batch}" for pop in pops if pop.batch)
+            )
+        self.batch = batches.pop() if batches else 1
+        conns = list(connections)
+        tau_s = np.array([2.0 * pop.tau_rc for pop in pops])
+        fed: dict[int, Connection] = {}
+        pre_of, post_of = [], []
+        outgoing: list[list[int]] = [[] for _ in pops]
+        for c, con in enumerate(conns):
+            if not isinstance(con, Connection):
+                raise SimulationError(f"connections[{c}] is not a Connection: {type(con).__name__}")
+            for end in ("pre", "post"):
+                if getattr(con, end) not in names:
+                    raise SimulationError(
+                        f"connection {con.name!r}: unknown {end} population {getattr(con, end)!r}"
+                    )
+            p, q = names[con.pre], names[con.post]
+            if con.shape != (pops[q].n, pops[p].n):
+                raise SimulationError(
+                    f"connection {con.name!r}: weights must have shape (n_post, n_pre) = "
+                    f"{(pops[q].n, pops[p].n)}, got {con.shape}"
+                )
+            if abs(con.tau_s - pops[q].tau_rc) <= 1e-9 * pops[q].tau_rc:
+                raise SimulationError(
+                    f"connection {con.name!r}: tau_s ({con.tau_s}) must differ from the tau_rc "
+                    f"of population {con.post!r}"
+                )
+            if q in fed and fed[q].tau_s != con.tau_s:
+                raise SimulationError(
+                    f"population {con.post!r} receives tau_s = {fed[q].tau_s} "
+                    f"({fed[q].name!r}) and {con.tau_s} ({con.name!r}); all connections into a "
+                    "population must share one synaptic time constant"
+                )
+            fed[q] = con
+            tau_s[q] = con.tau_s
+            pre_of.append(p)
+            post_of.append(q)
+            outgoing[p].append(c)
+        self.populations: tuple[Population, ...] = tuple(pops)
+        self.connections: tuple[Connection, ...] = tuple(conns)
+        self.index = names
+        self.pre_of, self.post_of, self.outgoing = pre_of, post_of, outgoing
+        self.tau_s = tau_s  # per population (placeholder 2 tau_rc if it receives nothing)
+        self.offsets = np.zeros(len(pops) + 1, dtype=np.int64)  # global neuron offsets
+        np.cumsum([pop.n for pop in pops], out=self.offsets[1:])
+
+    @property
+    def feedforward(self) -> bool:
+        """Whether every connection leaves a source (a population without inputs) and ends
+        elsewhere: the shape the feed-forward implementation runs."""
+        fed = set(self.post_of)
+        return all(p not in fed and p != q for p, q in zip(self.pre_of, self.post_of, strict=True))
+
+    @classmethod
+    def nef(
+        cls,
+        connection: BuiltConnection,
+        inputs: np.ndarray,
+        tau_s: float,
+        *,
+        pre: str = "pre",
+        post: str = "post",
+    ) -> Network:
+        """A built NEF connection as a network: ``pre`` under the user-domain ``inputs``
+        (``(b, d)``, one run per row) feeding ``post`` through the low-rank weights; the
+        decoders' offset is constant drive of ``post``."""
+        x = np.asarray(inputs, dtype=float)
+        if x.ndim == 1:
+            x = x[:, None] if connection.pre.dimensions == 1 else x[None, :]
+        offset = np.broadcast_to(
+            connection.decoders.offset, (x.shape[0], connection.post.dimensions)
+        )
+        return cls(
+            [
+                Population.from_ensemble(pre, connection.pre, x),
+                Population.from_ensemble(post, connection.post, offset),
+            ],
+            [Connection.from_nef(connection, pre, post, tau_s)],
+        )
+
+    # per-run views, for the queue
+    def _run_view(self, b: int) -> _RunView:
+        pops = [
+            pop if pop.batch is None else Population(pop.name, pop.bias[b], pop.tau_rc, pop.tau_ref)
+            for pop in self.populations
+        ]
+        return _RunView(
+            pops,
+            list(self.connections),
+            self.post_of,
+            self.pre_of,
+            self.tau_s,
+            self.offsets,
+            self.outgoing,
+        )
+
+
+@dataclass
+class _RunView:
+    """One run of a network, in the layout the queue kernels read."""
+
+    pops: list[Population]
+    conns: list[Connection]
+    post_of: list[int]
+    pre_of: list[int]
+    tau_s: np.ndarray
+    offsets: np.ndarray
+    outgoing: list[list[int]]
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationResult:
+    """Result of :func:`simulate` for a batch of ``b`` runs.
+
+    Attributes:
+        spikes: per population name, its spike trains ``(b, n)`` in ``[0, t_end)``.
+        initial_voltage: per population name, normalised start voltages ``(b, n)``.
+        n_spikes: spikes emitted; n_deliveries: spike arrivals at a target population (one
+            per spike and outgoing connection, before ``t_end``); n_updates: exact neuron
+            state checks (queue: state advances with a new prediction; feed-forward: the
+            (neuron, interval) checks the bounds did not skip).
+        t_end: simulated time (s); method: ``"feedforward"`` or ``"queue"``.
+    """
+
+    spikes: dict[str, SpikeTrains]
+    initial_voltage: dict[str, np.ndarray]
+    n_spikes: int
+    n_deliveries: int
+    n_updates: int
+    t_end: float
+    method: str
+    counters: dict[str, int] = field(default_factory=dict)
 
     @property
     def events(self) -> int:
-        """Spike events simulated: pre spikes (delivered to all post neurons) plus post spikes."""
-        return self.pre.events + self.post_spikes.n_spikes
-
-    def to_npz(self, path: str | PathLike) -> None:
-        """Save the post arrays and the pre spikes to ``.npz`` (no pickle)."""
-        save_npz(
-            path,
-            pre_times=self.pre.spikes.times,
-            pre_offsets=self.pre.spikes.offsets,
-            post_times=self.post_spikes.times,
-            post_offsets=self.post_spikes.offsets,
-            post_activity=self.post_activity,
-            decoded=self.decoded,
-            post_initial_voltage=self.post_initial_voltage,
-        )
+        """Events processed: spikes plus deliveries."""
+        return self.n_spikes + self.n_deliveries
 
 
-def decoded_state(times: np.ndarray, vectors: np.ndarray, tau_s: float) -> np.ndarray:
-    """Synaptic state right after each event: ``s_k = sum_{n<=k} e^{-(t_k-t_n)/tau_s} v_n/tau_s``.
-
-    ``times`` sorted, shape ``(K,)``; ``vectors`` ``(K, k)``. Computed with cumulative sums in
-    blocks of ``20 tau_s`` (exponents shifted per block, so nothing overflows).
-    """
-    out = np.empty_like(vectors, dtype=float)
-    if times.size == 0:
-        return out
-    block = np.floor((times - times[0]) / (_BLOCK_TAUS * tau_s)).astype(np.int64)
-    cuts = np.flatnonzero(np.diff(block)) + 1
-    carry, t_carry = np.zeros(vectors.shape[1]), times[0]
-    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, times.size], strict=True):
-        t0 = times[lo]
-        w = np.exp((times[lo:hi] - t0) / tau_s)[:, None]
-        acc = np.cumsum(w * vectors[lo:hi], axis=0) / tau_s
-        acc += carry * np.exp(-(t0 - t_carry) / tau_s)
-        out[lo:hi] = acc / w
-        carry, t_carry = out[hi - 1], times[hi - 1]
+def _initial_voltages(
+    net: Network, seed: int | np.random.Generator | None, given: Mapping[str, np.ndarray] | None
+) -> list[np.ndarray]:
+    given = {} if given is None else dict(given)
+    for name in given:
+        if name not in net.index:
+            raise SimulationError(f"initial_voltage given for unknown population {name!r}")
+    rng = as_generator(seed)
+    b = net.batch
+    out = []
+    for pop in net.populations:
+        if pop.name in given:
+            v = np.asarray(given[pop.name], dtype=float)
+            if v.shape == (pop.n,):
+                v = np.broadcast_to(v, (b, pop.n))
+            if v.shape != (b, pop.n) or not np.all((v >= 0) & (v < 1)):
+                raise SimulationError(
+                    f"initial_voltage for population {pop.name!r} must have shape ({pop.n},) "
+                    f"or ({b}, {pop.n}) with values in [0, 1)"
+                )
+        else:
+            v = rng.uniform(0.0, 1.0, size=(b, pop.n))
+        out.append(np.ascontiguousarray(v))
     return out
 
 
-def simulate_network(
-    connection: BuiltConnection,
-    inputs: np.ndarray,
+def simulate(
+    network: Network,
     *,
-    window: float = 0.05,
-    settle: float = 0.05,
-    tau_s: float = 0.005,
-    decode_tau: float | None = None,
+    t_end: float,
+    method: str = "auto",
     seed: int | np.random.Generator | None = None,
+    initial_voltage: Mapping[str, np.ndarray] | None = None,
     tol: float = 1e-12,
     backend: str = "auto",
-    pre_voltage: np.ndarray | None = None,
-    post_voltage: np.ndarray | None = None,
-) -> NetworkResult:
-    """Simulate pre (constant input) -> exponential synapses -> post, exactly, for a batch.
+    max_events: int = 10_000_000,
+) -> SimulationResult:
+    """Simulate ``network`` on ``[0, t_end)`` exactly, event by event.
 
     Args:
-        connection: built pre -> post connection (pre decoders of ``f``, post encoding).
-        inputs: pre inputs in the user's domain, shape ``(b, d_pre)``.
-        window, settle: read-out window (s) after a settling time (s); run ``[0, settle+window)``.
-        tau_s: synaptic time constant (s), > 0 and different from the post ``tau_rc``.
-        decode_tau: read-out filter of the post spikes (s); default ``tau_s``.
-        seed: seed/Generator; pre then post initial voltages are drawn ``U(0, 1)``.
-        tol: tolerance (s) on each post spike time (root bracketed, then Newton/bisection).
-        backend: ``auto``, ``numpy`` or ``numba``.
-        pre_voltage, post_voltage: normalised start voltages in ``[0, 1)``, shapes
-            ``(b, n_pre)`` and ``(b, n_post)``, instead of random draws.
+        network: the description.
+        t_end: end of each run (s).
+        method: ``"feedforward"``, ``"queue"`` or ``"auto"`` (feed-forward when
+            ``network.feedforward``); see the module docstring.
+        seed: seed/Generator for the initial voltages, ``U(0, 1)`` of shape ``(b, n)`` per
+            population in order (populations named in ``initial_voltage`` draw nothing).
+        initial_voltage: start voltages in ``[0, 1)`` by population name, ``(n,)`` (every run)
+            or ``(b, n)``.
+        tol: tolerance (s) on every spike time (bracketed root search).
+        backend: ``auto`` (numba if installed), ``numpy`` or ``numba``; same algorithm.
+        max_events: queue only: raise SimulationError once more spikes plus deliveries than
+            this were processed in a run (runaway recurrent excitation), instead of running on.
+
+    Initial state: synapses empty, no neuron refractory.
     """
-    check_times(window, settle, tau_s)
-    decode_tau = tau_s if decode_tau is None else float(decode_tau)
-    check_times(window, settle, decode_tau)
-    post = connection.post
-    lif = post.lif
-    if tau_s == 0 or abs(tau_s - lif.tau_rc) <= 1e-9 * lif.tau_rc:
-        raise SimulationError(
-            f"tau_s must be > 0 and differ from the post tau_rc ({lif.tau_rc}), got {tau_s}"
-        )
+    if not isinstance(network, Network):
+        raise SimulationError(f"simulate: expected a Network, got {type(network).__name__}")
+    t_end = _positive_time(t_end, "t_end")
     if not (np.isfinite(tol) and tol > 0):
         raise SimulationError(f"tol must be a positive time, got {tol}")
+    if int(max_events) < 1:
+        raise SimulationError(f"max_events must be >= 1, got {max_events}")
+    if method not in METHODS:
+        raise SimulationError(f"method must be one of {METHODS}, got {method!r}")
     name, _ = kernels(backend)
-    rng = as_generator(seed)
-    pre_res = simulate_constant(
-        connection.pre,
-        inputs,
-        window=window,
-        settle=settle,
-        tau_s=tau_s,
-        seed=rng,
-        backend=name,
-        initial_voltage=pre_voltage,
-    )
-    nb, n_post = pre_res.activity.shape[0], post.n_neurons
-    if post_voltage is None:
-        v0 = rng.uniform(0.0, 1.0, size=(nb, n_post))
-    else:
-        v0 = np.asarray(post_voltage, dtype=float)
-        if v0.shape != (nb, n_post) or not np.all((v0 >= 0) & (v0 < 1)):
-            raise SimulationError(f"post_voltage must have shape {(nb, n_post)} in [0, 1)")
-    k_enc = connection.drive_encoders / lif.span
-    beta = np.broadcast_to(connection.post_bias / lif.span, (nb, n_post))
-    dec = connection.decoders.matrix
-    t_end = settle + window
-    times = pre_res.spikes.times
-    rows = np.repeat(np.arange(nb * connection.pre.n_neurons), np.diff(pre_res.spikes.offsets))
-    order, ev_off = merge_events(times, rows // connection.pre.n_neurons, nb, name)
-    ev_times, ev_vectors = times[order], dec[(rows % connection.pre.n_neurons)[order]]
-    trains, _ = feedforward_post(
-        ev_times, ev_vectors, ev_off, k_enc, beta, v0, lif, tau_s, t_end, tol=tol, backend=name
-    )
-    act = filtered_mean(trains, settle, t_end, decode_tau)
-    return NetworkResult(
-        pre=pre_res,
-        post_spikes=trains,
-        post_activity=act,
-        decoded=post.decode(act),
-        post_initial_voltage=v0,
-    )
-
-
-def feedforward_post(
-    ev_times: np.ndarray,
-    ev_vectors: np.ndarray,
-    ev_offsets: np.ndarray,
-    k_enc: np.ndarray,
-    beta: np.ndarray,
-    v0: np.ndarray,
-    lif: LIFParams,
-    tau_s: float,
-    t_end: float,
-    *,
-    tol: float = 1e-12,
-    backend: str = "auto",
-) -> tuple[SpikeTrains, int]:
-    """Spikes of a post population driven by known input events, exactly, for a batch.
-
-    Args:
-        ev_times: the input spike times (s), flat, sorted within each batch element; batch
-            element ``b`` owns ``ev_times[ev_offsets[b]:ev_offsets[b + 1]]``.
-        ev_vectors: ``(K, k)`` the decoded increment ``d_i`` carried by each event: the
-            synaptic state ``s`` jumps by ``d_i / tau_s`` and decays with ``tau_s``; post
-            neuron ``j`` receives the normalised current ``beta_j + k_enc_j . s(t)``.
-        ev_offsets: ``(b + 1,)`` event offsets per batch element.
-        k_enc: ``(n, k)`` normalised drive encoders (``alpha_j e_j / (scale span)``).
-        beta: ``(b, n)`` constant normalised post currents; v0: ``(b, n)`` start voltages.
-        lif: post LIF constants; tau_s: synaptic time constant (s), != ``lif.tau_rc``.
-        t_end: end of the run (s), at most 600 ``tau_rc``; tol: tolerance (s) on spike times.
-        backend: ``numba`` (skips by bounds, see :func:`rxspike.sim._numba_kernels.network_post`)
-            or ``numpy`` (the reference: every interval of every neuron checked).
-
-    Returns:
-        ``(trains, checks)``: the post spike trains ``(b, n)`` in ``[0, t_end)`` and the exact
-        (neuron, interval) checks done.
-    """
-    name, kern = kernels(backend)
-    nb, n = v0.shape
-    if t_end > _MAX_TAUS * lif.tau_rc:
+    if method == "auto":
+        method = "feedforward" if network.feedforward else "queue"
+    if method == "feedforward" and not network.feedforward:
         raise SimulationError(
-            f"t_end = {t_end} s exceeds {_MAX_TAUS:g} tau_rc ({lif.tau_rc} s): too long a run "
-            "for the closed-form membrane read-out"
+            "method='feedforward' needs every connection to leave a population without "
+            "inputs and to end in another one; use method='queue' for this network"
         )
-    ev_times = np.ascontiguousarray(ev_times, dtype=float)
-    k = k_enc.shape[1]
-    ev_vectors = np.ascontiguousarray(ev_vectors, dtype=float).reshape(-1, k)
-    ev_offsets = np.asarray(ev_offsets, dtype=np.int64)
-    if name == "numpy":
-        parts = [slice(ev_offsets[b], ev_offsets[b + 1]) for b in range(nb)]
-        times_b = [ev_times[p] for p in parts]
-        drives = [decoded_state(ev_times[p], ev_vectors[p], tau_s) @ k_enc.T for p in parts]
-        times, counts = kern.network_post(
-            times_b, drives, beta, v0, lif.tau_rc, lif.tau_ref, tau_s, t_end, tol
-        )
-        return SpikeTrains.from_counts(times, counts), int((ev_times.size + nb) * n)
-    # interval lengths: per batch element from 0 to its first event, ..., its last to t_end
-    h = np.insert(ev_times, ev_offsets[1:], t_end) - np.insert(ev_times, ev_offsets[:-1], 0.0)
-    cap = int(t_end / max(lif.tau_ref, 1e-4)) + 2
-    while True:
-        out, counts, overflow, checks = kern.network_post(
-            ev_times,
-            ev_offsets,
-            ev_vectors,
-            np.exp(-h / tau_s),
-            np.exp(-h / lif.tau_rc),
-            np.ascontiguousarray(k_enc, dtype=float),
-            np.ascontiguousarray(beta, dtype=float),
-            np.ascontiguousarray(v0, dtype=float),
-            float(lif.tau_rc),
-            float(lif.tau_ref),
-            float(tau_s),
-            float(t_end),
-            float(tol),
-            cap,
-        )
-        if not overflow:
-            break
-        cap *= 4
-    mask = np.arange(cap)[None, None, :] < counts[:, :, None]
-    return SpikeTrains.from_counts(out[mask], counts), int(checks)
+    v0 = _initial_voltages(network, seed, initial_voltage)
+    if method == "feedforward":
+        return _run_feedforward(network, v0, t_end, float(tol), name)
+    return _run_queue(network, v0, t_end, float(tol), int(max_events), name)
 
 
-def merge_events(
-    times: np.ndarray, group: np.ndarray, n_groups: int, backend: str = "auto"
-) -> tuple[np.ndarray, np.ndarray]:
-    """Stable order sorting events by ``(group, time)`` and the ``(n_groups + 1,)`` group
-    offsets; ``times`` ``(K,)`` finite and >= 0, ``group`` ``(K,)`` integers in
-    ``[0, n_groups)``. numba: a counting sort, O(K); numpy: ``lexsort``."""
-    times = np.ascontiguousarray(times, dtype=float)
-    group = np.ascontiguousarray(group, dtype=np.int64)
-    name, kern = kernels(backend)
-    if name == "numba" and times.size:
-        return kern.merge_order(
-            times, group, int(n_groups), float(times.max()) * (1 + 1e-12) + 1e-300
+def _run_feedforward(
+    net: Network, v0: list[np.ndarray], t_end: float, tol: float, backend: str
+) -> SimulationResult:
+    _, kern = kernels(backend)
+    b = net.batch
+    spikes: dict[str, SpikeTrains] = {}
+    fed = set(net.post_of)
+    n_spikes = n_del = n_upd = 0
+    for p, pop in enumerate(net.populations):  # sources: closed-form periodic trains
+        if p in fed:
+            continue
+        j = np.broadcast_to(pop.bias, (b, pop.n)).ravel()
+        times, counts, _ = kern.constant_trains(
+            np.ascontiguousarray(j), v0[p].ravel(), pop.tau_rc, pop.tau_ref, t_end, 0.0, 0.0
         )
-    offsets = np.zeros(n_groups + 1, dtype=np.int64)
-    np.cumsum(np.bincount(group, minlength=n_groups), out=offsets[1:])
-    return np.lexsort((times, group)), offsets
+        spikes[pop.name] = SpikeTrains.from_counts(times, counts.reshape(b, pop.n))
+        n_spikes += int(counts.sum())
+    for q, pop in enumerate(net.populations):  # one layer of posts driven by source spikes
+        if q not in fed:
+            continue
+        blocks: list[np.ndarray] = []  # distinct encoder matrices: the decoded coordinates
+        times, group, vectors = [], [], []
+        for c, con in enumerate(net.connections):
+            if net.post_of[c] != q:
+                continue
+            enc, dec = (
+                (con.weights, np.eye(con.shape[1]))
+                if con.weights is not None
+                else (con.encoders, con.decoders)
+            )
+            k = next((i for i, e in enumerate(blocks) if e is enc or np.array_equal(e, enc)), None)
+            if k is None:
+                blocks.append(enc)
+                k = len(blocks) - 1
+            trains = spikes[net.populations[net.pre_of[c]].name]
+            n_pre = trains.n_neurons
+            per_row = np.diff(trains.offsets)
+            t = trains.times + con.delay
+            row = np.repeat(np.arange(b * n_pre), per_row)
+            keep = t < t_end
+            t, row = t[keep], row[keep]
+            times.append(t)
+            group.append(row // n_pre)
+            vectors.append((k, dec[row % n_pre]))
+            n_del += t.size
+        widths = [e.shape[1] for e in blocks]
+        starts = np.concatenate(([0], np.cumsum(widths)))
+        k_enc = np.concatenate(blocks, axis=1)
+        flat_t = np.concatenate(times)
+        w = np.zeros((flat_t.size, int(starts[-1])))
+        at = 0
+        for k, vec in vectors:
+            w[at : at + vec.shape[0], starts[k] : starts[k + 1]] = vec
+            at += vec.shape[0]
+        order, ev_off = merge_events(flat_t, np.concatenate(group), b, backend)
+        beta = np.broadcast_to(pop.bias, (b, pop.n))
+        trains, checks = feedforward_post(
+            flat_t[order],
+            w[order],
+            ev_off,
+            k_enc,
+            beta,
+            v0[q],
+            pop.tau_rc,
+            pop.tau_ref,
+            float(net.tau_s[q]),
+            t_end,
+            tol=tol,
+            backend=backend,
+        )
+        spikes[pop.name] = trains
+        n_spikes += trains.n_spikes
+        n_upd += checks
+    return SimulationResult(
+        spikes={pop.name: spikes[pop.name] for pop in net.populations},
+        initial_voltage={pop.name: v for pop, v in zip(net.populations, v0, strict=True)},
+        n_spikes=n_spikes,
+        n_deliveries=n_del,
+        n_updates=n_upd,
+        t_end=t_end,
+        method="feedforward",
+    )
+
+
+def _run_queue(
+    net: Network, v0: list[np.ndarray], t_end: float, tol: float, max_events: int, backend: str
+) -> SimulationResult:
+    from rxspike.sim import queue
+
+    b = net.batch
+    parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {p.name: [] for p in net.populations}
+    totals = np.zeros(3, dtype=np.int64)
+    for r in range(b):
+        view = net._run_view(r)
+        gids, times, counters = queue.run(view, [v[r] for v in v0], t_end, tol, max_events, backend)
+        totals += counters
+        for p, pop in enumerate(net.populations):
+            lo, hi = net.offsets[p], net.offsets[p + 1]
+            sel = (gids >= lo) & (gids < hi)
+            local, t = gids[sel] - lo, times[sel]
+            order = np.lexsort((t, local))
+            parts[pop.name].append((t[order], np.bincount(local, minlength=pop.n)))
+    spikes = {
+        name: SpikeTrains.from_counts(
+            np.concatenate([t for t, _ in rows]), np.stack([c for _, c in rows])
+        )
+        for name, rows in parts.items()
+    }
+    return SimulationResult(
+        spikes=spikes,
+        initial_voltage={pop.name: v for pop, v in zip(net.populations, v0, strict=True)},
+        n_spikes=int(totals[0]),
+        n_deliveries=int(totals[1]),
+        n_updates=int(totals[2]),
+        t_end=t_end,
+        method="queue",
+    )

@@ -54,8 +54,15 @@ import numpy as np
 
 from rxspike.errors import BuildError, SimulationError
 from rxspike.nef import BuiltEnsemble, Ensemble, LIFParams, LstsqL2, build_ensemble
-from rxspike.sim import SpikeTrains, filtered_mean, simulate_constant
-from rxspike.sim.network import feedforward_post, merge_events
+from rxspike.sim import (
+    Connection,
+    Network,
+    Population,
+    SimulationResult,
+    SpikeTrains,
+    filtered_mean,
+    simulate,
+)
 
 __all__ = [
     "FORMS",
@@ -180,11 +187,11 @@ OUTPUT_NAME = "output"
 
 @dataclass(frozen=True, eq=False)
 class PopulationSpikes:
-    """The spikes of one population in one evaluation: ``trains`` ``(r, n_neurons)`` for the
-    points ``rows`` ``(r,)`` it saw (a gated-off piece sees no point and is not listed)."""
+    """The spikes of one population in one evaluation of ``n`` points: ``trains``
+    ``(n, n_neurons)``, row ``r`` for point ``r`` (empty for a point the population did not
+    see: a gated-off piece)."""
 
     population: str
-    rows: np.ndarray
     trains: SpikeTrains
 
 
@@ -360,26 +367,29 @@ class SpikingFunction:
         x = self._check_points(points)
         n = x.shape[0]
         sel, sat, jobs = self.route(x)
-        results = self._simulate_terms(jobs)
         names = self.population_names()
         first = np.cumsum([0] + [len(ps) for ps in self.pieces])
+        job_names = [names[first[t] + k] for t, k, _, _ in jobs]
         clipped = dict.fromkeys(names, 0)
-        spikes = []
-        for (t, k, rows, _), res in zip(jobs, results, strict=True):
-            name = names[first[t] + k]
+        for (t, _, rows, _), name in zip(jobs, job_names, strict=True):
             clipped[name] = int(np.count_nonzero(sat[rows, t]))
-            spikes.append(PopulationSpikes(name, rows, res.spikes))
-        input_spikes = sum(r.events for r in results)
+        run = self._simulate(jobs, job_names, n)
+        r = self.readout
+        t_end = r.settle + r.window
+        spikes = [PopulationSpikes(name, run.spikes[name]) for name in job_names]
+        input_spikes = sum(p.trains.n_spikes for p in spikes)
         if self.form == "direct":
             terms = np.zeros((n, len(self.pieces), self.dim_sum))
-            for (t, _, rows, _), res in zip(jobs, results, strict=True):
-                terms[rows, t] = res.decoded
+            for (t, k, rows, _), name in zip(jobs, job_names, strict=True):
+                act = filtered_mean(run.spikes[name], r.settle, t_end, r.tau_s)
+                terms[rows, t] = self.pieces[t][k].ensemble.decode(act[rows])
             z, out_spikes, updates, deliveries = terms.sum(axis=1), 0, 0, 0
         else:
             terms = None
-            z, out_trains, updates = self._network(jobs, results, n)
-            spikes.append(PopulationSpikes(OUTPUT_NAME, np.arange(n), out_trains))
-            out_spikes = out_trains.n_spikes
+            out_trains = run.spikes[OUTPUT_NAME]
+            z = self.output.decode(filtered_mean(out_trains, r.settle, t_end, r.tau_s))
+            spikes.append(PopulationSpikes(OUTPUT_NAME, out_trains))
+            out_spikes, updates = out_trains.n_spikes, run.n_updates
             deliveries = input_spikes * self.output.n_neurons
         values = x @ self.linear.T + z @ self.combine.T + self.offset
         return Evaluation(
@@ -468,59 +478,55 @@ class SpikingFunction:
             return np.broadcast_to(v0, (n_rows, v0.shape[0]))
         return self.voltage_rng.uniform(0.0, 1.0, size=(n_rows, v0.shape[0]))
 
-    def _simulate_terms(self, jobs: list) -> list:
-        if not jobs:
-            return []
-        ens = [self.pieces[t][k].ensemble for t, k, _, _ in jobs]
-        v0 = [self._voltages(rows.size, self.pieces[t][k].v0) for t, k, rows, _ in jobs]
+    def network(self, jobs: list, names: list[str], n: int) -> Network:
+        """The simulator's description of one evaluation of ``n`` points (see :meth:`route`
+        for ``jobs``): one source population per job, whose rows are the points (a point the
+        job does not see gets no current: the piece is gated off for it), and in the network
+        form the output population fed by all of them through ``K D_piece^T``, with the
+        decoders' constant parts as constant drive."""
+        pops = []
+        for (t, k, rows, inputs), name in zip(jobs, names, strict=True):
+            ens = self.pieces[t][k].ensemble
+            bias = np.zeros((n, ens.n_neurons))
+            bias[rows] = ens.lif.normalize_current(ens.currents(inputs))
+            pops.append(Population(name, bias, ens.lif.tau_rc, ens.lif.tau_ref))
+        if self.form == "direct":
+            return Network(pops)
+        post = self.output
+        lif = post.lif
+        const = np.zeros((n, self.dim_sum))
+        for t, k, rows, _ in jobs:
+            const[rows] += self.pieces[t][k].ensemble.decoders.offset
+        beta = (post.effective_bias[None, :] + const @ post.scaled_encoders.T) / lif.span
+        pops.append(Population(OUTPUT_NAME, beta, lif.tau_rc, lif.tau_ref))
+        k_enc = post.scaled_encoders / lif.span  # one array: the connections share s(t)
+        conns = [
+            Connection(
+                name,
+                OUTPUT_NAME,
+                self.readout.tau_s,
+                encoders=k_enc,
+                decoders=self.pieces[t][k].ensemble.decoders.matrix,
+            )
+            for (t, k, _, _), name in zip(jobs, names, strict=True)
+        ]
+        return Network(pops, conns)
+
+    def _simulate(self, jobs: list, names: list[str], n: int) -> SimulationResult:
+        v0 = {
+            name: self._voltages(n, self.pieces[t][k].v0)
+            for (t, k, _, _), name in zip(jobs, names, strict=True)
+        }
+        if self.form == "network":
+            v0[OUTPUT_NAME] = self._voltages(n, self.output_v0)
         r = self.readout
-        return simulate_constant(
-            ens,
-            [c for _, _, _, c in jobs],
-            window=r.window,
-            settle=r.settle,
-            tau_s=r.tau_s,
+        return simulate(
+            self.network(jobs, names, n),
+            t_end=r.settle + r.window,
+            method="feedforward",
             initial_voltage=v0,
             backend=self.backend,
         )
-
-    def _network(self, jobs: list, results: list, n: int) -> tuple[np.ndarray, SpikeTrains, int]:
-        """Output-population read-out of ``z`` driven by the term populations' spikes:
-        ``(z (n, q), output spike trains (n, n_out), exact interval checks)``."""
-        post, r = self.output, self.readout
-        lif = post.lif
-        t_end = r.settle + r.window
-        times, group, vectors = [], [], []
-        const = np.zeros((n, self.dim_sum))
-        for (t, k, rows, _), res in zip(jobs, results, strict=True):
-            dec = self.pieces[t][k].ensemble.decoders
-            trains = res.spikes
-            const[rows] += dec.offset
-            per_row = np.diff(trains.offsets)
-            times.append(trains.times)
-            group.append(np.repeat(np.repeat(rows, trains.n_neurons), per_row))
-            vectors.append(
-                dec.matrix[np.repeat(np.tile(np.arange(trains.n_neurons), rows.size), per_row)]
-            )
-        ev_t = np.concatenate(times)
-        order, ev_off = merge_events(ev_t, np.concatenate(group), n, self.backend)
-        ev_w = np.concatenate(vectors)[order]
-        # the decoders' constant parts (mean-removed pieces) are constant post drive
-        beta = (post.effective_bias[None, :] + const @ post.scaled_encoders.T) / lif.span
-        trains, checks = feedforward_post(
-            ev_t[order],
-            ev_w,
-            ev_off,
-            post.scaled_encoders / lif.span,
-            beta,
-            np.ascontiguousarray(self._voltages(n, self.output_v0)),
-            lif,
-            r.tau_s,
-            t_end,
-            backend=self.backend,
-        )
-        z = post.decode(filtered_mean(trains, r.settle, t_end, r.tau_s))
-        return z, trains, checks
 
 
 # -- build ---------------------------------------------------------------------------------

@@ -140,7 +140,7 @@ class SpikingNode(Nonlinear):
                         neuron[lo:hi],
                         trains.times[lo:hi],
                         evaluation,
-                        int(pop.rows[b]),
+                        int(b),
                     )
                 )
 
