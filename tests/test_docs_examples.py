@@ -15,6 +15,7 @@ DOCS = [
         for name in (
             "gaussian-messages.md",
             "architecture.md",
+            "event-simulator.md",
             "nonlinear-nodes.md",
             "spiking-node.md",
             "tracing.md",
