@@ -381,3 +381,25 @@ def merge_order(times, group, n_groups, t_end):  # pragma: no cover - jitted
     for g in range(n_groups + 1):
         offsets[g] = cnt[g * nbins]
     return order, offsets
+
+
+@jit
+def gather_events(
+    times, offsets, n_pre, dec, delay, t_end, col0, out_t, out_g, out_w, pos
+):  # pragma: no cover - jitted
+    """Append the spikes of one connection's pre population (CSR rows ``b * n_pre + i``) as
+    events: arrival time ``t + delay`` (kept if ``< t_end``), batch element ``b`` and the
+    decoder row ``dec[i]`` in columns ``col0 ...``. Returns the next free position."""
+    k = dec.shape[1]
+    for r in range(offsets.size - 1):
+        b = r // n_pre
+        i = r - b * n_pre
+        for e in range(offsets[r], offsets[r + 1]):
+            t = times[e] + delay
+            if t < t_end:
+                out_t[pos] = t
+                out_g[pos] = b
+                for q in range(k):
+                    out_w[pos, col0 + q] = dec[i, q]
+                pos += 1
+    return pos

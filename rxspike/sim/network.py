@@ -21,7 +21,7 @@ normalised (threshold 1, reset 0). See docs/event-simulator.md.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -31,7 +31,7 @@ from rxspike.nef.dists import as_generator
 from rxspike.nef.ensemble import BuiltEnsemble
 from rxspike.sim.backend import kernels
 from rxspike.sim.feedforward import feedforward_post, merge_events
-from rxspike.sim.spikes import SpikeTrains
+from rxspike.sim.spikes import SpikeTrains, filtered_mean
 
 __all__ = ["METHODS", "Connection", "Network", "Population", "SimulationResult", "simulate"]
 
@@ -344,6 +344,9 @@ class SimulationResult:
             state checks (queue: state advances with a new prediction; feed-forward: the
             (neuron, interval) checks the bounds did not skip).
         t_end: simulated time (s); method: ``"feedforward"`` or ``"queue"``.
+        activity: with ``readout=(t0, tau)``: per population the mean over ``[t0, t_end]`` of
+            each neuron's spike train filtered by ``exp(-t/tau)/tau`` (Hz, exact), ``(b, n)``;
+            else None.
     """
 
     spikes: dict[str, SpikeTrains]
@@ -353,7 +356,7 @@ class SimulationResult:
     n_updates: int
     t_end: float
     method: str
-    counters: dict[str, int] = field(default_factory=dict)
+    activity: dict[str, np.ndarray] | None = None
 
     @property
     def events(self) -> int:
@@ -397,6 +400,7 @@ def simulate(
     tol: float = 1e-12,
     backend: str = "auto",
     max_events: int = 10_000_000,
+    readout: tuple[float, float] | None = None,
 ) -> SimulationResult:
     """Simulate ``network`` on ``[0, t_end)`` exactly, event by event.
 
@@ -413,6 +417,8 @@ def simulate(
         backend: ``auto`` (numba if installed), ``numpy`` or ``numba``; same algorithm.
         max_events: queue only: raise SimulationError once more spikes plus deliveries than
             this were processed in a run (runaway recurrent excitation), instead of running on.
+        readout: ``(t0, tau)``: also return each population's exact filtered mean activity
+            over ``[t0, t_end]`` (``SimulationResult.activity``; ``tau = 0``: spike counts / s).
 
     Initial state: synapses empty, no neuron refractory.
     """
@@ -433,67 +439,91 @@ def simulate(
             "method='feedforward' needs every connection to leave a population without "
             "inputs and to end in another one; use method='queue' for this network"
         )
+    if readout is not None:
+        t0, tau = (float(v) for v in readout)
+        if not (0.0 <= t0 < t_end and np.isfinite(tau) and tau >= 0):
+            raise SimulationError(
+                f"readout must be (t0, tau) with 0 <= t0 < t_end and tau >= 0, got {readout}"
+            )
+        readout = (t0, tau)
     v0 = _initial_voltages(network, seed, initial_voltage)
     if method == "feedforward":
-        return _run_feedforward(network, v0, t_end, float(tol), name)
-    return _run_queue(network, v0, t_end, float(tol), int(max_events), name)
+        res = _run_feedforward(network, v0, t_end, float(tol), name, readout)
+    else:
+        res = _run_queue(network, v0, t_end, float(tol), int(max_events), name)
+    if readout is not None and res.activity is None:
+        t0, tau = readout
+        res = replace(
+            res,
+            activity={k: filtered_mean(tr, t0, t_end, tau) for k, tr in res.spikes.items()},
+        )
+    return res
 
 
 def _run_feedforward(
-    net: Network, v0: list[np.ndarray], t_end: float, tol: float, backend: str
+    net: Network,
+    v0: list[np.ndarray],
+    t_end: float,
+    tol: float,
+    backend: str,
+    readout: tuple[float, float] | None,
 ) -> SimulationResult:
     _, kern = kernels(backend)
     b = net.batch
     spikes: dict[str, SpikeTrains] = {}
     fed = set(net.post_of)
     n_spikes = n_del = n_upd = 0
+    activity: dict[str, np.ndarray] = {}
     for p, pop in enumerate(net.populations):  # sources: closed-form periodic trains
         if p in fed:
             continue
         j = np.broadcast_to(pop.bias, (b, pop.n)).ravel()
-        times, counts, _ = kern.constant_trains(
-            np.ascontiguousarray(j), v0[p].ravel(), pop.tau_rc, pop.tau_ref, t_end, 0.0, 0.0
+        t0, tau = readout if readout is not None else (0.0, 0.0)
+        times, counts, act = kern.constant_trains(
+            np.ascontiguousarray(j), v0[p].ravel(), pop.tau_rc, pop.tau_ref, t_end, t0, tau
         )
         spikes[pop.name] = SpikeTrains.from_counts(times, counts.reshape(b, pop.n))
+        activity[pop.name] = act.reshape(b, pop.n)
         n_spikes += int(counts.sum())
     for q, pop in enumerate(net.populations):  # one layer of posts driven by source spikes
         if q not in fed:
             continue
         blocks: list[np.ndarray] = []  # distinct encoder matrices: the decoded coordinates
-        times, group, vectors = [], [], []
+        incoming = []
         for c, con in enumerate(net.connections):
             if net.post_of[c] != q:
                 continue
-            enc, dec = (
-                (con.weights, np.eye(con.shape[1]))
-                if con.weights is not None
-                else (con.encoders, con.decoders)
-            )
+            if con.weights is not None:
+                enc, dec = con.weights, np.eye(con.shape[1])
+            else:
+                enc, dec = con.encoders, con.decoders
             k = next((i for i, e in enumerate(blocks) if e is enc or np.array_equal(e, enc)), None)
             if k is None:
                 blocks.append(enc)
                 k = len(blocks) - 1
-            trains = spikes[net.populations[net.pre_of[c]].name]
-            n_pre = trains.n_neurons
-            per_row = np.diff(trains.offsets)
-            t = trains.times + con.delay
-            row = np.repeat(np.arange(b * n_pre), per_row)
-            keep = t < t_end
-            t, row = t[keep], row[keep]
-            times.append(t)
-            group.append(row // n_pre)
-            vectors.append((k, dec[row % n_pre]))
-            n_del += t.size
-        widths = [e.shape[1] for e in blocks]
-        starts = np.concatenate(([0], np.cumsum(widths)))
-        k_enc = np.concatenate(blocks, axis=1)
-        flat_t = np.concatenate(times)
-        w = np.zeros((flat_t.size, int(starts[-1])))
+            incoming.append((k, dec, con.delay, spikes[net.populations[net.pre_of[c]].name]))
+        starts = np.concatenate(([0], np.cumsum([e.shape[1] for e in blocks])))
+        k_enc = np.ascontiguousarray(np.concatenate(blocks, axis=1), dtype=float)
+        total = sum(trains.n_spikes for *_, trains in incoming)
+        flat_t, group = np.empty(total), np.empty(total, dtype=np.int64)
+        w = (np.empty if len(blocks) == 1 else np.zeros)((total, int(starts[-1])))
         at = 0
-        for k, vec in vectors:
-            w[at : at + vec.shape[0], starts[k] : starts[k + 1]] = vec
-            at += vec.shape[0]
-        order, ev_off = merge_events(flat_t, np.concatenate(group), b, backend)
+        for k, dec, delay, trains in incoming:
+            at = _gather(
+                trains,
+                np.ascontiguousarray(dec, dtype=float),
+                float(delay),
+                t_end,
+                int(starts[k]),
+                flat_t,
+                group,
+                w,
+                at,
+                backend,
+            )
+        flat_t, group, w = flat_t[:at], group[:at], w[:at]
+        n_del += at
+        order, ev_off = merge_events(flat_t, group, b, backend)
         beta = np.broadcast_to(pop.bias, (b, pop.n))
         trains, checks = feedforward_post(
             flat_t[order],
@@ -510,6 +540,8 @@ def _run_feedforward(
             backend=backend,
         )
         spikes[pop.name] = trains
+        if readout is not None:
+            activity[pop.name] = filtered_mean(trains, readout[0], t_end, readout[1])
         n_spikes += trains.n_spikes
         n_upd += checks
     return SimulationResult(
@@ -520,7 +552,49 @@ def _run_feedforward(
         n_updates=n_upd,
         t_end=t_end,
         method="feedforward",
+        activity=None if readout is None else {p.name: activity[p.name] for p in net.populations},
     )
+
+
+def _gather(
+    trains: SpikeTrains,
+    dec: np.ndarray,
+    delay: float,
+    t_end: float,
+    col0: int,
+    out_t: np.ndarray,
+    out_g: np.ndarray,
+    out_w: np.ndarray,
+    pos: int,
+    backend: str,
+) -> int:
+    """Write one connection's pre spikes as events at ``pos`` (see
+    :func:`rxspike.sim._numba_kernels.gather_events`); returns the next free position."""
+    _, kern = kernels(backend)
+    if backend == "numba":
+        return int(
+            kern.gather_events(
+                trains.times,
+                trains.offsets,
+                trains.n_neurons,
+                dec,
+                delay,
+                t_end,
+                col0,
+                out_t,
+                out_g,
+                out_w,
+                pos,
+            )
+        )
+    row = np.repeat(np.arange(trains.batch * trains.n_neurons), np.diff(trains.offsets))
+    t = trains.times + delay
+    keep = t < t_end
+    n = int(np.count_nonzero(keep))
+    out_t[pos : pos + n] = t[keep]
+    out_g[pos : pos + n] = row[keep] // trains.n_neurons
+    out_w[pos : pos + n, col0 : col0 + dec.shape[1]] = dec[row[keep] % trains.n_neurons]
+    return pos + n
 
 
 def _run_queue(

@@ -60,7 +60,6 @@ from rxspike.sim import (
     Population,
     SimulationResult,
     SpikeTrains,
-    filtered_mean,
     simulate,
 )
 
@@ -374,20 +373,18 @@ class SpikingFunction:
         for (t, _, rows, _), name in zip(jobs, job_names, strict=True):
             clipped[name] = int(np.count_nonzero(sat[rows, t]))
         run = self._simulate(jobs, job_names, n)
-        r = self.readout
-        t_end = r.settle + r.window
         spikes = [PopulationSpikes(name, run.spikes[name]) for name in job_names]
         input_spikes = sum(p.trains.n_spikes for p in spikes)
         if self.form == "direct":
             terms = np.zeros((n, len(self.pieces), self.dim_sum))
             for (t, k, rows, _), name in zip(jobs, job_names, strict=True):
-                act = filtered_mean(run.spikes[name], r.settle, t_end, r.tau_s)
-                terms[rows, t] = self.pieces[t][k].ensemble.decode(act[rows])
+                act = run.activity[name][rows]
+                terms[rows, t] = self.pieces[t][k].ensemble.decode(act)
             z, out_spikes, updates, deliveries = terms.sum(axis=1), 0, 0, 0
         else:
             terms = None
             out_trains = run.spikes[OUTPUT_NAME]
-            z = self.output.decode(filtered_mean(out_trains, r.settle, t_end, r.tau_s))
+            z = self.output.decode(run.activity[OUTPUT_NAME])
             spikes.append(PopulationSpikes(OUTPUT_NAME, out_trains))
             out_spikes, updates = out_trains.n_spikes, run.n_updates
             deliveries = input_spikes * self.output.n_neurons
@@ -526,6 +523,7 @@ class SpikingFunction:
             method="feedforward",
             initial_voltage=v0,
             backend=self.backend,
+            readout=(r.settle, r.tau_s),
         )
 
 
