@@ -1,122 +1,60 @@
 """Command-line interface ``rxspike`` (also ``python -m rxspike.cli``).
 
-One function per subcommand: ``_add_<name>`` declares its arguments and ``_cmd_<name>`` runs it,
-returning the exit status. New subcommands register themselves in :data:`_SUBCOMMANDS`.
+One pair of functions per subcommand: ``add_<name>`` declares its arguments and ``cmd_<name>``
+runs it, returning the exit status; :data:`_SUBCOMMANDS` lists them. The application's
+subcommands (``mountain-car``, ``demo``) live in :mod:`rxspike.mountain_car.commands`; the
+generic ``trace`` is here.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
+import os
 import sys
 from collections.abc import Callable, Sequence
 
 from rxspike._args import non_negative_int, plot_path
 from rxspike._version import __version__
 from rxspike.errors import CommandError
-from rxspike.mountain_car.demo import add_demo, add_trace, cmd_demo, cmd_trace
+from rxspike.mountain_car.commands import add_demo, add_mountain_car, cmd_demo, cmd_mountain_car
 
 __all__ = ["build_parser", "main"]
 
 
-def _add_mountain_car(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    from rxspike.mountain_car.experiment import ACTION_RULES, CONTROLLERS
-
-    p = sub.add_parser(
-        "mountain-car",
-        help="run one Mountain Car parking episode",
-        description="Run one episode of the paper's Mountain Car parking problem and print a "
-        "summary (first steps reaching x >= 0.4 and 0.5, position range, wall time).",
-    )
-    p.add_argument(
-        "--controller", choices=CONTROLLERS, default="spiking", help="controller (default: spiking)"
-    )
-    p.add_argument(
-        "--horizon", type=int, default=20, help="planning horizon T in steps (default: 20)"
-    )
-    p.add_argument("--goal", type=float, default=0.5, help="goal position y* (default: 0.5)")
-    p.add_argument("--steps", type=int, default=100, help="episode length (default: 100)")
-    p.add_argument(
-        "--seed",
-        type=non_negative_int,
-        default=None,
-        help="seed for the environment (observation noise) and the controller",
-    )
-    p.add_argument(
-        "--obs-noise",
-        type=float,
-        nargs="?",
-        const=1e-4,
-        default=None,
-        metavar="VAR",
-        help="observation noise variance; without a value the paper's 1e-4 "
-        "(default: exact observations)",
-    )
-    p.add_argument(
-        "--action-rule",
-        choices=ACTION_RULES,
-        default="mean",
-        help="action of an active-inference agent: posterior mean of u, or the "
-        "control whose engine force is the expected force (default: mean)",
-    )
-    p.add_argument("--json", metavar="PATH", default=None, help="write the episode record here")
-    p.add_argument(
-        "--plot",
-        type=plot_path,
-        metavar="PATH",
-        default=None,
-        help="save a position/engine-force figure here (needs matplotlib)",
-    )
-    p.add_argument("--no-progress", action="store_true", help="never draw the progress bar")
+def _add_trace(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser("trace", help="summarise or plot a trace file",
+                       description="Read a trace written by rxspike (JSON lines or Chrome trace).")
+    actions = p.add_subparsers(dest="trace_command", metavar="ACTION", required=True)
+    s = actions.add_parser("summarize", help="message counts per edge, spikes per population")
+    s.add_argument("path", help="trace file (.json or .jsonl)")
+    s.add_argument("--top", type=non_negative_int, default=None,
+                   help="show only the N busiest edges")
+    q = actions.add_parser("plot", help="spike raster and message timeline (needs matplotlib)")
+    q.add_argument("path", help="trace file (.json or .jsonl)")
+    q.add_argument("--out", type=plot_path, required=True, metavar="FILE.png",
+                   help="image to write")
     return p
 
 
-def _cmd_mountain_car(args: argparse.Namespace) -> int:
-    import gymnasium as gym
+def _cmd_trace(args: argparse.Namespace) -> int:
+    from rxspike.tracing import plot_trace, summarize
 
-    from rxspike.mountain_car import ENV_ID, register_envs
-    from rxspike.mountain_car.experiment import make_controller, plot_episode, run_episode
-
-    if args.steps < 0:
-        raise CommandError(f"--steps must be >= 0, got {args.steps}")
     try:
-        controller = make_controller(
-            args.controller,
-            horizon=args.horizon,
-            goal=args.goal,
-            action_rule=args.action_rule,
-            seed=args.seed,
-        )
-        register_envs()
-        env = gym.make(
-            ENV_ID, goal=args.goal, obs_noise=args.obs_noise, max_episode_steps=max(args.steps, 1)
-        )
-    except ValueError as exc:
+        if args.trace_command == "summarize":
+            print(summarize(args.path).to_text(top=args.top))
+        else:
+            plot_trace(args.path, args.out)
+            print(f"figure written to {args.out}")
+    except (ValueError, OSError, ImportError) as exc:
         raise CommandError(str(exc)) from exc
-    try:
-        result = run_episode(
-            env,
-            controller,
-            args.steps,
-            progress=False if args.no_progress else None,
-            seed=args.seed,
-        )
-    finally:
-        env.close()
-    try:
-        if args.json is not None:
-            result.to_json(args.json)
-        if args.plot is not None:
-            plot_episode(result, args.plot)
-    except (ImportError, OSError, ValueError) as exc:
-        raise CommandError(str(exc)) from exc
-    print(result.summary())
     return 0
 
 
 _SUBCOMMANDS: dict[str, tuple[Callable, Callable[[argparse.Namespace], int]]] = {
-    "mountain-car": (_add_mountain_car, _cmd_mountain_car),
+    "mountain-car": (add_mountain_car, cmd_mountain_car),
     "demo": (add_demo, cmd_demo),
-    "trace": (add_trace, cmd_trace),
+    "trace": (_add_trace, _cmd_trace),
 }
 
 
@@ -139,8 +77,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Parse ``argv`` (default ``sys.argv[1:]``), run the subcommand, return the exit status.
 
     Expected failures (bad values, missing matplotlib, an unwritable output file) print
-    ``rxspike <command>: error: ...`` to stderr and return 2; errors during the episode itself
-    propagate with their traceback.
+    ``rxspike <command>: error: ...`` to stderr and return 2; Ctrl-C prints
+    ``rxspike <command>: interrupted`` and returns 130; a closed stdout (``| head``) ends
+    quietly with 141 (128 + SIGPIPE). Errors during the episode itself propagate with their
+    traceback.
     """
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -148,11 +88,53 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return 2
     try:
-        return args._run(args)
+        status = args._run(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
+        return status
     except CommandError as exc:
         print(f"rxspike {args._name}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        return _interrupted(args._name)
+    except BrokenPipeError:
+        _silence_stdout()
+        return 128 + 13
+    except Exception as exc:
+        if _caused_by_interrupt(exc):  # e.g. numba turns Ctrl-C into a SystemError
+            return _interrupted(args._name)
+        if isinstance(exc, OSError) and exc.errno == errno.EPIPE:
+            _silence_stdout()
+            return 128 + 13
+        raise
 
+
+def _interrupted(name: str) -> int:
+    print(f"\nrxspike {name}: interrupted", file=sys.stderr)
+    return 130
+
+
+def _caused_by_interrupt(exc: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is in the chain of causes and contexts of ``exc``."""
+    seen: set[int] = set()
+    stack: list[BaseException | None] = [exc]
+    while stack:
+        current = stack.pop()
+        if current is None or id(current) in seen:
+            continue
+        if isinstance(current, KeyboardInterrupt):
+            return True
+        seen.add(id(current))
+        stack += [current.__cause__, current.__context__]
+    return False
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so that the interpreter's final flush does not fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # stdout without a file descriptor (captured in tests)
+        pass
 
 if __name__ == "__main__":
     sys.exit(main())
