@@ -371,7 +371,7 @@ def _initial_voltages(
     for name in given:
         if name not in net.index:
             raise SimulationError(f"initial_voltage given for unknown population {name!r}")
-    rng = as_generator(seed)
+    rng = None  # drawn from only for populations without given voltages
     b = net.batch
     out = []
     for pop in net.populations:
@@ -385,6 +385,7 @@ def _initial_voltages(
                     f"or ({b}, {pop.n}) with values in [0, 1)"
                 )
         else:
+            rng = as_generator(seed) if rng is None else rng
             v = rng.uniform(0.0, 1.0, size=(b, pop.n))
         out.append(np.ascontiguousarray(v))
     return out
