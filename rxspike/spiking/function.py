@@ -19,16 +19,23 @@ Piece selection and saturation
     *gated off* for that point (held silent, as by inhibition): they emit no spikes.
 
 Two realisations (``form``)
-    ``"direct"`` (default): each population's spikes are filtered (``exp(-t/tau_s)/tau_s``),
-    averaged over the read-out window and decoded by its own function decoders; the decoded
-    terms are summed into ``z``.
-    ``"network"``: the populations project through the NEF weights ``w_ji = alpha_j e_j . d_i``
-    onto one *output population* representing ``z`` (its domain defaults to the range of ``z``
-    over the pieces' boxes); every input spike changes the synaptic current of every output
-    neuron, and ``z`` is decoded from the output population's filtered spikes. Input spikes
-    reach the output only when input neurons fire. Cost: (input spikes) x (output neurons)
-    exact interval updates per point, less the output neurons that provably stay below
-    threshold for the whole run (skipped exactly).
+    ``"network"`` (default; the paper's sec. 3.6): the populations project through the NEF
+    weights ``w_ji = alpha_j e_j . d_i`` onto one *output population* representing ``z`` (its
+    domain defaults to the range of ``z`` over the pieces' boxes); an input spike reaches the
+    output only when its neuron fires, and only the output population is decoded (its
+    filtered spikes). Cost: O(input spikes) for the shared decoded synaptic state plus a few
+    exact checks per output spike (the simulator skips, by bounds, the intervals in which an
+    output neuron cannot reach threshold; :mod:`rxspike.sim.feedforward`).
+    ``"direct"`` (faster, not the paper's): each population's spikes are filtered
+    (``exp(-t/tau_s)/tau_s``), averaged over the read-out window and decoded by its own
+    function decoders; the decoded terms are summed into ``z``.
+    Both build one :class:`rxspike.sim.Network` per evaluation and run it with
+    :func:`rxspike.sim.simulate` (feed-forward implementation).
+
+Nothing silent
+    Every evaluation counts, per population, the points clipped to its box
+    (:attr:`Evaluation.clipped`) and returns every population's spikes
+    (:attr:`Evaluation.spikes`).
 
 Reproducibility
     A build with a given seed is bit-identical across runs and processes (one

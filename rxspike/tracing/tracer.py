@@ -9,7 +9,7 @@ A tracer is off by default: producers hold ``tracer = None`` and their hot path 
 
 and the tracer stamps each record with a sequence number, the wall time and the current
 :attr:`Tracer.step`, then hands it to every sink. :meth:`Tracer.attach` hooks a tracer onto a
-graph, a node or any object with a ``set_tracer`` method (the engine, the simulator, the agent).
+graph, a node or any object with a ``set_tracer`` method (the engine, a spiking node, the agent).
 """
 
 from __future__ import annotations
@@ -437,11 +437,13 @@ class Tracer:
 
         ``target`` is anything with a ``set_tracer(tracer)`` method: an engine
         :class:`~rxspike.engine.FactorGraph` (every message and marginal it computes, nodes added
-        later included), a :class:`~rxspike.engine.Node` (its outbound messages), a spiking
-        function (its spikes) or an agent (both of its graphs and its spiking transition). It
-        gets ``target.set_tracer(self)`` now and ``target.set_tracer(None)`` on detach. Only
-        what the engine actually computes is recorded: attaching does not subscribe to any
-        stream, so it changes nothing in what is computed.
+        later included), a :class:`~rxspike.engine.Node` (its outbound messages; a
+        :class:`rxspike.spiking.SpikingNode` also its spikes, which the tracer receives by
+        subscribing to ``node.spikes``) or an agent (both of its graphs, so its spiking
+        transition nodes). It gets ``target.set_tracer(self)`` now and
+        ``target.set_tracer(None)`` on detach. Only what the engine actually computes is
+        recorded: attaching subscribes to no message stream, so it changes nothing in what is
+        computed.
 
         Raises:
             TypeError: ``target`` has no ``set_tracer``.
@@ -450,7 +452,7 @@ class Tracer:
         if not callable(setter):
             raise TypeError(
                 f"Tracer.attach: cannot trace a {type(target).__name__}: expected an object "
-                "with a set_tracer(tracer) method (a FactorGraph, a Node, a spiking function, "
+                "with a set_tracer(tracer) method (a FactorGraph, a Node, a spiking node, "
                 "an agent)"
             )
         setter(self)
