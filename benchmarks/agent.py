@@ -8,7 +8,8 @@ evaluations. The spiking network build (and numba's first compilation, done once
 is excluded and reported separately. Top-level keys ``spiking_network_s`` and
 ``spiking_direct_s`` are the 100-step T = 20 episode times of the two forms, measured in this
 run (ABBA order: network, direct, direct, network; the mean of the two runs of each), and
-``network_over_direct`` is their ratio. Every evaluation simulates its spikes.
+``network_over_direct`` is their ratio; the ``*_cpu_s`` keys are the same in process CPU time
+(what the episode costs when the machine is shared). Every evaluation simulates its spikes.
 
     python benchmarks/agent.py --json
 """
@@ -35,7 +36,7 @@ def run(kind: str, horizon: int, steps: int, form: str | None = None) -> dict:
     obs, _ = env.reset(seed=0)
     agent.reset(obs)
     plan_ms, filter_ms, xs = [], [], []
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     for _ in range(steps):
         t1 = time.perf_counter()
         action = agent.act()
@@ -48,6 +49,7 @@ def run(kind: str, horizon: int, steps: int, form: str | None = None) -> dict:
         filter_ms.append(1e3 * (t4 - t3))
         xs.append(float(info["state"][0]))
     wall = time.perf_counter() - start
+    cpu = time.process_time() - cpu_start
     x = np.array(xs)
 
     def first(threshold: float) -> int | None:
@@ -56,6 +58,7 @@ def run(kind: str, horizon: int, steps: int, form: str | None = None) -> dict:
 
     return {
         "episode_s": round(wall, 3),
+        "episode_cpu_s": round(cpu, 3),
         "plan_ms_per_step": round(float(np.median(plan_ms)), 3),
         "filter_ms_per_step": round(float(np.median(filter_ms)), 3),
         "build_s": round(build_s, 3),
@@ -89,6 +92,11 @@ def main() -> None:
     results["spiking_network_s"] = round(net, 3)
     results["spiking_direct_s"] = round(direct, 3)
     results["network_over_direct"] = round(net / direct, 3)
+    net_cpu = float(np.mean([r["episode_cpu_s"] for r in runs["network"]]))
+    direct_cpu = float(np.mean([r["episode_cpu_s"] for r in runs["direct"]]))
+    results["spiking_network_cpu_s"] = round(net_cpu, 3)
+    results["spiking_direct_cpu_s"] = round(direct_cpu, 3)
+    results["network_over_direct_cpu"] = round(net_cpu / direct_cpu, 3)
     results["goal"] = {
         "reference_T20_episode_s_max": 2.0,
         "spiking_network_s_max": 10.0,

@@ -54,13 +54,15 @@ def one_message(f, ut: Unscented) -> tuple[np.ndarray, ...]:
     return stats.mean_out, stats.cov_out, *back.xi, *back.precision
 
 
-def median_ms(fn, repeats: int) -> float:
+def median_ms(fn, repeats: int, clock=time.perf_counter) -> float:
+    """Median time of ``fn`` in ms (``clock``: wall by default; ``time.process_time`` gives this
+    process's CPU time, less sensitive to other jobs on a shared machine)."""
     fn()  # warm-up (numba compilation, caches)
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(clock() - t0)
     return 1e3 * float(np.median(times))
 
 
@@ -227,6 +229,7 @@ def measure(sf: SpikingFunction, repeats: int, ut: Unscented) -> dict:
     points = ut.statistics(sf, means, covs).points
     ev = sf.evaluate(points)
     rx = median_ms(lambda: one_message(sf, ut), repeats)
+    rx_cpu = median_ms(lambda: one_message(sf, ut), repeats, time.process_time)
     arrangements = {}
     for label, slots in (("parallel_7_merged", points.shape[0]), ("sequential_1", 1)):
         t0 = time.perf_counter()
@@ -241,6 +244,7 @@ def measure(sf: SpikingFunction, repeats: int, ut: Unscented) -> dict:
     ng = arrangements[best]["ms_per_message"]
     return {
         "rxspike_ms_per_message": rx,
+        "rxspike_cpu_ms_per_message": rx_cpu,
         "nengo_ms_per_message": ng,
         "speedup": ng / rx,
         "events_per_message": ev.events,
@@ -255,8 +259,9 @@ def scaling(seed: int, ut: Unscented, repeats: int) -> dict:
     """Network-form cost per message against the size of Q and the input (P) firing rates.
 
     Q sizes at the default rates; P max rates ``U(lo, hi)`` with Q kept at (200, 400) Hz. Per
-    row: ms per message, input spikes, output spikes, deliveries (input spikes x Q neurons) and
-    exact (neuron, interval) checks of the kernel."""
+    row: CPU ms per message (process time: the sweep is long, and other jobs on a shared
+    machine move wall times), input spikes, output spikes, deliveries (input spikes x Q
+    neurons) and exact (neuron, interval) checks of the kernel."""
     means, covs, _, _ = message_inputs()
     base = mountain_car_spec()
     rows = {"q_size": [], "input_rate": []}
@@ -273,7 +278,9 @@ def scaling(seed: int, ut: Unscented, repeats: int) -> dict:
             {
                 "n_output": n_out,
                 "input_max_rates": list(rates),
-                "ms_per_message": median_ms(lambda f=f: one_message(f, ut), repeats),
+                "cpu_ms_per_message": median_ms(
+                    lambda f=f: one_message(f, ut), repeats, time.process_time
+                ),
                 "input_spikes": ev.input_spikes,
                 "output_spikes": ev.output_spikes,
                 "deliveries": ev.deliveries,
@@ -347,9 +354,9 @@ def main() -> None:
         "network_form": measure(sf, args.repeats, ut),
         "direct_form": measure(sf.with_form("direct"), args.repeats, ut),
     }
-    result["network_over_direct_rxspike"] = (
-        result["network_form"]["rxspike_ms_per_message"]
-        / result["direct_form"]["rxspike_ms_per_message"]
+    result["network_over_direct_rxspike_cpu"] = (
+        result["network_form"]["rxspike_cpu_ms_per_message"]
+        / result["direct_form"]["rxspike_cpu_ms_per_message"]
     )
     result["stream"] = stream_cost(sf, max(5, args.repeats // 4))
     if not args.no_scaling:
