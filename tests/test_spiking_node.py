@@ -129,3 +129,21 @@ def test_spiking_forward_operator_matches_the_analytic_g(function):
     )
     assert len(errors) == 1 and isinstance(errors[0], MessageError)
     assert "mountain car g" in str(errors[0])
+
+
+def test_clip_counts_reach_the_trace(function, tmp_path):
+    from rxspike.tracing import ClipRecord, JsonlSink, summarize
+
+    path = tmp_path / "run.jsonl"
+    g, _, prior, _, _ = _graph(lambda s, u, o: spiking_node("g", [s, u], o, function))
+    with Tracer(JsonlSink(path)) as tracer:
+        memory = Tracer()
+        g.set_tracer(tracer)
+        prior.push(Gaussian([-2.5, 0.01], 1e-4 * np.eye(2)))  # x beyond [-2, 0]: all 7 clipped
+        g.set_tracer(memory)
+        prior.push(Gaussian([-0.5, 0.01], 1e-4 * np.eye(2)))
+        g.set_tracer(None)
+    clips = [r for r in memory.memory.records if isinstance(r, ClipRecord)]
+    assert [c.counts for c in clips] == [{"engine[0]": 2}]
+    assert summarize(path).clipped_per_population == {"gravity[1]": 7, "engine[0]": 2}
+    assert "clipped inputs per population" in summarize(path).to_text()

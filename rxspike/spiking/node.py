@@ -113,6 +113,7 @@ class SpikingNode(Nonlinear):
         self.clipped: Counter[str] = Counter(dict.fromkeys(function.population_names(), 0))
         self.last_clipped: dict[str, int] = {}
         self._tracer_subscription: Disposable | None = None
+        self._clip_tracer: Any = None
 
     @property
     def spikes(self) -> Observable[Spikes]:
@@ -122,9 +123,12 @@ class SpikingNode(Nonlinear):
     def _record(self, ev: Evaluation) -> None:
         self.last_clipped = dict(ev.clipped)
         self.clipped.update(ev.clipped)
-        if not self._subject.observers:
+        tracer = self._clip_tracer
+        if not self._subject.observers and tracer is None:
             return  # nobody listens: no batch is built
         evaluation = next(_EVALUATION_IDS)
+        if tracer is not None and any(ev.clipped.values()):
+            tracer.clips(self.name, ev.clipped, evaluation=evaluation)
         for pop in ev.spikes:
             trains = pop.trains
             counts = trains.counts
@@ -145,12 +149,14 @@ class SpikingNode(Nonlinear):
                 )
 
     def set_tracer(self, tracer: Any) -> None:
-        """Record this node's messages, and its spikes and clip counts by subscribing to
-        :attr:`spikes`, into ``tracer`` (None: stop and unsubscribe)."""
+        """Record this node's messages, its spikes (by subscribing to :attr:`spikes`) and its
+        clip counts per evaluation (``tracer.clips``) into ``tracer`` (None: stop and
+        unsubscribe)."""
         super().set_tracer(tracer)
         if self._tracer_subscription is not None:
             self._tracer_subscription.dispose()
             self._tracer_subscription = None
+        self._clip_tracer = tracer
         if tracer is not None:
             self._tracer_subscription = self._subject.subscribe(
                 lambda b: tracer.spikes(

@@ -16,12 +16,13 @@ from rxspike.tracing.events import (
     DIRECTIONS,
     FORMS,
     SCHEMA_VERSION,
+    ClipRecord,
     MessageEvent,
     SpikeBatch,
     SpikeEvent,
     summarize_message,
 )
-from rxspike.tracing.summary import TraceSummary, plot_trace, read_trace, summarize
+from rxspike.tracing.summary import TraceSummary, plot_trace, read_clips, read_trace, summarize
 from rxspike.tracing.tracer import (
     ChromeTraceSink,
     JsonlSink,
@@ -36,6 +37,7 @@ __all__ = [
     "FORMS",
     "SCHEMA_VERSION",
     "ChromeTraceSink",
+    "ClipRecord",
     "JsonlSink",
     "MemorySink",
     "MessageEvent",
@@ -46,6 +48,7 @@ __all__ = [
     "Tracer",
     "open_sink",
     "plot_trace",
+    "read_clips",
     "read_trace",
     "summarize",
     "summarize_message",

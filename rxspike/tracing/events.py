@@ -229,6 +229,49 @@ class SpikeBatch:
         )
 
 
+@dataclass(frozen=True)
+class ClipRecord:
+    """The inputs a spiking node clipped to its populations' domains in one evaluation.
+
+    Attributes:
+        seq, wall, step: as for the other records.
+        node: Name of the node that evaluated.
+        evaluation: Id of the evaluation (as in its spike batches).
+        counts: Per population, the clipped points (only populations with at least one).
+    """
+
+    seq: int
+    wall: float
+    node: str
+    evaluation: int
+    counts: dict[str, int]
+    step: int | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON-lines record: ``"type": "clips"`` and the fields above."""
+        return {
+            "type": "clips",
+            "seq": self.seq,
+            "wall": self.wall,
+            "node": self.node,
+            "evaluation": self.evaluation,
+            "step": self.step,
+            "counts": dict(self.counts),
+        }
+
+    @classmethod
+    def from_json(cls, record: dict[str, Any]) -> ClipRecord:
+        """Inverse of :meth:`to_json`."""
+        return cls(
+            seq=int(record["seq"]),
+            wall=float(record["wall"]),
+            node=str(record["node"]),
+            evaluation=int(record["evaluation"]),
+            counts={str(k): int(v) for k, v in record["counts"].items()},
+            step=record.get("step"),
+        )
+
+
 def header_record(start_unix: float) -> dict[str, Any]:
     """First JSON-lines record: ``{"type": "header", "schema": 1, "start_unix": ...}``."""
     return {"type": "header", "schema": SCHEMA_VERSION, "start_unix": start_unix}

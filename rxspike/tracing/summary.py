@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from rxspike._plotting import figure
-from rxspike.tracing.events import MessageEvent, SpikeBatch, SpikeEvent
+from rxspike.tracing.events import ClipRecord, MessageEvent, SpikeBatch, SpikeEvent
 
 __all__ = ["TraceSummary", "plot_trace", "read_trace", "summarize"]
 
@@ -66,6 +66,8 @@ def read_trace(path: str | Path) -> tuple[list[MessageEvent], list[SpikeEvent]]:
                     messages.append(MessageEvent.from_json(record))
                 elif kind == "spikes":
                     spikes.extend(SpikeBatch.from_json(record).events())
+                elif kind == "clips":
+                    ClipRecord.from_json(record)  # validated; counted by :func:`read_clips`
                 elif kind != "header":
                     raise ValueError(f"unknown record type {kind!r}")
             except (ValueError, KeyError, TypeError) as exc:
@@ -84,6 +86,31 @@ def read_trace(path: str | Path) -> tuple[list[MessageEvent], list[SpikeEvent]]:
     return messages, spikes
 
 
+def read_clips(path: str | Path) -> list[ClipRecord]:
+    """The clip-count records of a trace file (JSON lines or Chrome trace), in order."""
+    path = Path(path)
+    text = path.read_text(encoding="utf-8")
+    out: list[ClipRecord] = []
+    first = text.lstrip().split("\n", 1)[0] if text.strip() else ""
+    try:
+        head = json.loads(first) if first else None
+    except json.JSONDecodeError:
+        head = None
+    if isinstance(head, dict) and "type" in head:
+        for line in text.splitlines():
+            if '"clips"' in line:
+                record = json.loads(line)
+                if record.get("type") == "clips":
+                    out.append(ClipRecord.from_json(record))
+        return out
+    if not text.strip():
+        return out
+    for event in _load_chrome(text, path):
+        if isinstance(event, dict) and event.get("cat") == "clips":
+            out.append(ClipRecord.from_json(event["args"]))
+    return out
+
+
 @dataclass
 class TraceSummary:
     """Counts of a trace.
@@ -93,6 +120,8 @@ class TraceSummary:
         messages_per_direction: Number of message events per direction.
         spikes_per_population: Number of spikes per population.
         evaluations: Number of distinct evaluation ids among the spikes.
+        clipped_per_population: Inputs clipped to a population's domain, summed over the
+            recorded evaluations.
         wall_s: Wall time between the first and the last event, seconds (0 for an empty trace).
     """
 
@@ -101,6 +130,7 @@ class TraceSummary:
     spikes_per_population: dict[str, int] = field(default_factory=dict)
     evaluations: int = 0
     wall_s: float = 0.0
+    clipped_per_population: dict[str, int] = field(default_factory=dict)
 
     @property
     def n_messages(self) -> int:
@@ -130,6 +160,10 @@ class TraceSummary:
             lines.append("spikes per population:")
             lines += [f"  {name:<24} {count}"
                       for name, count in sorted(self.spikes_per_population.items())]
+        if self.clipped_per_population:
+            lines.append("clipped inputs per population:")
+            lines += [f"  {name:<24} {count}"
+                      for name, count in sorted(self.clipped_per_population.items())]
         return "\n".join(lines)
 
 
@@ -137,12 +171,16 @@ def summarize(path: str | Path) -> TraceSummary:
     """Count the events of a trace file (JSON lines or Chrome trace; see :func:`read_trace`)."""
     messages, spikes = read_trace(path)
     walls = [e.wall for e in messages] + [e.wall for e in spikes]
+    clipped: Counter[str] = Counter()
+    for record in read_clips(path):
+        clipped.update(record.counts)
     return TraceSummary(
         messages_per_edge=dict(Counter(e.edge for e in messages)),
         messages_per_direction=dict(Counter(e.direction for e in messages)),
         spikes_per_population=dict(Counter(e.population for e in spikes)),
         evaluations=len({e.evaluation for e in spikes}),
         wall_s=(max(walls) - min(walls)) if walls else 0.0,
+        clipped_per_population=dict(clipped),
     )
 
 

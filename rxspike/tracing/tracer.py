@@ -24,6 +24,7 @@ import numpy as np
 
 from rxspike.tracing.events import (
     DIRECTIONS,
+    ClipRecord,
     MessageEvent,
     SpikeBatch,
     SpikeEvent,
@@ -80,6 +81,9 @@ class MemorySink:
 
     def spikes(self, batch: SpikeBatch) -> None:
         self.records.append(batch)
+
+    def clips(self, record: ClipRecord) -> None:
+        self.records.append(record)
 
     def close(self) -> None:
         """Nothing to release; the records stay available."""
@@ -176,6 +180,9 @@ class JsonlSink(_FileSink):
         if self._keep(batch):
             self._write(json.dumps(batch.to_json()) + "\n")
 
+    def clips(self, record: ClipRecord) -> None:
+        self._write(json.dumps(record.to_json()) + "\n")
+
 
 class ChromeTraceSink(_FileSink):
     """Chrome Trace Event format (JSON object with ``traceEvents``), opens in Perfetto.
@@ -223,6 +230,13 @@ class ChromeTraceSink(_FileSink):
         self._event(json.dumps({
             "name": f"{event.edge}.{event.direction}", "cat": "message", "ph": "i", "s": "t",
             "ts": event.wall * 1e6, "pid": MESSAGE_PID, "tid": tid, "args": event.to_json(),
+        }))
+
+    def clips(self, record: ClipRecord) -> None:
+        tid = self._tid(MESSAGE_PID, f"clipped inputs ({record.node})")
+        self._event(json.dumps({
+            "name": "clipped", "cat": "clips", "ph": "i", "s": "t", "ts": record.wall * 1e6,
+            "pid": MESSAGE_PID, "tid": tid, "args": record.to_json(),
         }))
 
     def spikes(self, batch: SpikeBatch) -> None:
@@ -406,6 +420,24 @@ class Tracer:
         )
         for sink in self.sinks:
             sink.spikes(record)
+        return record
+
+    def clips(
+        self, node: str, counts: dict[str, int], *, evaluation: int, step: int | None = None
+    ) -> ClipRecord:
+        """Record the inputs ``node`` clipped per population in one evaluation (populations
+        with a zero count are left out) and return the record. Sinks without a ``clips``
+        method (a live view) skip it."""
+        seq, wall = self._stamp()
+        record = ClipRecord(
+            seq, wall, str(node), int(evaluation),
+            {str(k): int(v) for k, v in counts.items() if v},
+            self.step if step is None else step,
+        )
+        for sink in self.sinks:
+            take = getattr(sink, "clips", None)
+            if callable(take):
+                take(record)
         return record
 
     def spike_trains(
