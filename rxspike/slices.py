@@ -51,7 +51,12 @@ def add_transition(
         return out, node
     mean_edge = graph.edge(f"{name}.f", d)
     inputs = [state] if control is None else [state, control]
-    nonlinear = graph.add(Nonlinear(f"{name}.g", inputs, mean_edge, transition, method))
+    # a transition that brings its own node (a spiking function: its node streams the spikes)
+    make_node = getattr(transition, "make_node", None)
+    if callable(make_node):
+        nonlinear = graph.add(make_node(f"{name}.g", inputs, mean_edge, method))
+    else:
+        nonlinear = graph.add(Nonlinear(f"{name}.g", inputs, mean_edge, transition, method))
     graph.add(GaussianNode(f"{name}.noise", mean_edge, out, noise))
     return out, nonlinear
 

@@ -153,7 +153,10 @@ def test_reference_agent_solves_mountain_car(reference_run):
 
 
 def test_spiking_agent_matches_reference(reference_run):
-    r = _episode(mountain_car_agent("spiking", horizon=20, goal=0.5, seed=0))
+    agent = mountain_car_agent("spiking", horizon=20, goal=0.5, seed=0)
+    assert agent.model.transition.form == "network"  # the paper's P -> Q construction
+    # both thresholds fall within 3 steps of the reference's (19 / 20): 30 steps are enough
+    r = _episode(agent, steps=30)
     for key in ("0.4", "0.5"):
         assert r.fields["first_step_at"][key] is not None
         assert abs(r.fields["first_step_at"][key] - reference_run.fields["first_step_at"][key]) <= 3
@@ -166,15 +169,16 @@ def test_naive_policy_never_reaches_goal():
     assert r.fields["max_position"] < 0.3
 
 
-def test_force_rule_reaches_and_holds_goal():
-    r = _episode(mountain_car_agent("reference", action_rule="force"))
+@pytest.mark.parametrize("kind", ["reference", "spiking"])
+def test_force_rule_reaches_and_holds_goal(kind):
+    r = _episode(mountain_car_agent(kind, action_rule="force"))
     assert r.fields["first_step_at"]["0.5"] is not None and r.fields["first_step_at"]["0.5"] <= 26
     assert 0.45 <= r.fields["final_position"] <= 0.60
 
 
 @pytest.mark.parametrize("kind", ["reference", "spiking"])
 def test_long_horizon_reaches_goal(kind):
-    r = _episode(mountain_car_agent(kind, horizon=50))
+    r = _episode(mountain_car_agent(kind, horizon=50), steps=55)
     assert r.fields["first_step_at"]["0.5"] is not None and r.fields["first_step_at"]["0.5"] <= 53
 
 
@@ -182,8 +186,23 @@ def test_long_horizon_reaches_goal(kind):
 def test_noisy_observations_all_seeds_reach_goal(kind):
     agent = mountain_car_agent(kind, seed=0)
     for seed in range(10):
-        r = _episode(agent, obs_noise=1e-4, seed=seed)
+        r = _episode(agent, steps=30, obs_noise=1e-4, seed=seed)
         assert r.fields["first_step_at"]["0.4"] is not None, f"seed {seed}"
+
+
+def test_spikes_stream_yields_a_planning_wave():
+    agent = mountain_car_agent("spiking", seed=0)
+    agent.reset()
+    nodes = agent.planner.transitions
+    got = []
+    subs = [node.spikes.subscribe(got.append) for node in nodes]
+    agent.act()  # one planning wave: every slice's node evaluates
+    for sub in subs:
+        sub.dispose()
+    assert {b.node for b in got} == {node.name for node in nodes}
+    assert {b.population for b in got} >= {"output", "engine[0]"}
+    assert all(len(b) > 0 and 0 <= b.point < 7 for b in got)
+    assert agent.clipped["engine[0]"] > 0  # the control sigma points at +-1.7e6 are clipped
 
 
 def test_same_seed_same_actions():

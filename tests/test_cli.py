@@ -31,7 +31,7 @@ GENERIC_KEYS = set(
 )
 KEYS = GENERIC_KEYS | set(
     "goal settings positions velocities forces first_step_at min_position max_position "
-    "final_position arrival_step steps_near_goal".split()
+    "final_position arrival_step steps_near_goal transition clipped".split()
 )
 
 
@@ -71,6 +71,7 @@ def check_record(record: dict, steps: int) -> None:
     assert record["max_position"] == max(record["positions"])
     assert record["max_position"] == pytest.approx(xs.max(), abs=1e-12)
     assert record["wall_s"] >= 0.0
+    assert record["transition"] is None and record["clipped"] == {}
 
 
 def test_help_and_version(capsys: pytest.CaptureFixture[str]) -> None:
@@ -133,6 +134,22 @@ def test_summary_counts_steps_near_the_goal_after_arrival() -> None:
     assert result.fields["arrival_step"] == 3 and result.fields["steps_near_goal"] == 3
     assert result.fields["final_position"] == 0.49
     assert "3 of the 5 steps from arrival (step 3)" in summary(result)
+
+
+def test_mountain_car_spiking_uses_the_network_form(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "spiking.json"
+    # 25 steps hold both thresholds (22 / 24 at the latest); the default is 100
+    args = ["mountain-car", "--controller", "spiking", "--steps", "25", "--json-out", str(out)]
+    assert main(args) == 0
+    record = json.loads(out.read_text())
+    assert record["transition"] == {"kind": "spiking", "form": "network", "seed": 0}
+    assert record["first_step_at"]["0.4"] <= 22 and record["first_step_at"]["0.5"] <= 24
+    assert record["clipped"]["engine[0]"] > 0  # control sigma points beyond [-3, 3]
+    text = capsys.readouterr().out
+    assert "transition spiking, network form, seed 0" in text
+    assert "clipped inputs" in text and "engine[0]" in text
 
 
 def test_mountain_car_subprocess(tmp_path: Path) -> None:
@@ -297,7 +314,11 @@ def test_run_episode_protocol_order_hooks_and_first_steps() -> None:
         assert result.fields["first_step_at"][threshold] == expected
     assert result.fields["first_step_at"]["0.4"] is not None  # this open-loop swing reaches 0.4
     assert result.horizon == 7 and result.controller == "recorder"
-    assert set(json.loads(result.to_json())) == KEYS | {"double_u", "counted"}
+    # transition and clipped come from run_mountain_car, not from the record hook alone
+    assert set(json.loads(result.to_json())) == (KEYS - {"transition", "clipped"}) | {
+        "double_u",
+        "counted",
+    }
 
 
 def test_run_episode_stops_at_truncation() -> None:

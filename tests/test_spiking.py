@@ -32,7 +32,8 @@ from rxspike.spiking import (
 
 @pytest.fixture(scope="module")
 def g():
-    return build_mountain_car(seed=0)
+    """The direct form (each term decoded on its own): the oracle of the term populations."""
+    return build_mountain_car(seed=0, form="direct")
 
 
 def grid(nx: int, nv: int, nu: int) -> np.ndarray:
@@ -50,6 +51,7 @@ def rel_rmse(estimate: np.ndarray, truth: np.ndarray) -> float:
 
 
 def test_paper_populations(g):
+    assert build_mountain_car(seed=0).form == "network"  # the paper's construction by default
     sizes = [[p.ensemble.n_neurons for p in ps] for ps in g.pieces]
     assert g.term_names == ("gravity", "friction", "engine")
     assert sizes == [[300, 300], [100], [100]]
@@ -351,7 +353,9 @@ def test_errors_name_the_problem(g):
     wrong_q = Term("wide", (0,), lambda x: np.c_[x, x], (Piece((0, 1), 10),))
     with pytest.raises(BuildError, match="term 'wide'"):
         build_spiking_function(SpikingFunctionSpec((1,), (wrong_q,), np.ones((1, 1))))
-    no_out = SpikingFunctionSpec(spec.input_sizes, spec.terms, spec.combine, spec.linear)
+    no_out = SpikingFunctionSpec(
+        spec.input_sizes, spec.terms, spec.combine, spec.linear, output=None
+    )
     with pytest.raises(BuildError, match="needs an output population"):
         build_spiking_function(no_out, form="network")
     with pytest.raises(BuildError, match="form must be one of"):

@@ -19,16 +19,23 @@ Piece selection and saturation
     *gated off* for that point (held silent, as by inhibition): they emit no spikes.
 
 Two realisations (``form``)
-    ``"direct"`` (default): each population's spikes are filtered (``exp(-t/tau_s)/tau_s``),
-    averaged over the read-out window and decoded by its own function decoders; the decoded
-    terms are summed into ``z``.
-    ``"network"``: the populations project through the NEF weights ``w_ji = alpha_j e_j . d_i``
-    onto one *output population* representing ``z`` (its domain defaults to the range of ``z``
-    over the pieces' boxes); every input spike changes the synaptic current of every output
-    neuron, and ``z`` is decoded from the output population's filtered spikes. Input spikes
-    reach the output only when input neurons fire. Cost: (input spikes) x (output neurons)
-    exact interval updates per point, less the output neurons that provably stay below
-    threshold for the whole run (skipped exactly).
+    ``"network"`` (default; the paper's sec. 3.6): the populations project through the NEF
+    weights ``w_ji = alpha_j e_j . d_i`` onto one *output population* representing ``z`` (its
+    domain defaults to the range of ``z`` over the pieces' boxes); an input spike reaches the
+    output only when its neuron fires, and only the output population is decoded (its
+    filtered spikes). Cost: O(input spikes) for the shared decoded synaptic state plus a few
+    exact checks per output spike (the simulator skips, by bounds, the intervals in which an
+    output neuron cannot reach threshold; :mod:`rxspike.sim.feedforward`).
+    ``"direct"`` (faster, not the paper's): each population's spikes are filtered
+    (``exp(-t/tau_s)/tau_s``), averaged over the read-out window and decoded by its own
+    function decoders; the decoded terms are summed into ``z``.
+    Both build one :class:`rxspike.sim.Network` per evaluation and run it with
+    :func:`rxspike.sim.simulate` (feed-forward implementation).
+
+Nothing silent
+    Every evaluation counts, per population, the points clipped to its box
+    (:attr:`Evaluation.clipped`) and returns every population's spikes
+    (:attr:`Evaluation.spikes`).
 
 Reproducibility
     A build with a given seed is bit-identical across runs and processes (one
@@ -46,7 +53,7 @@ Calling protocol
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -54,8 +61,14 @@ import numpy as np
 
 from rxspike.errors import BuildError, SimulationError
 from rxspike.nef import BuiltEnsemble, Ensemble, LIFParams, LstsqL2, build_ensemble
-from rxspike.sim import SpikeTrains, decoded_state, filtered_mean, simulate_constant
-from rxspike.sim.backend import kernels
+from rxspike.sim import (
+    Connection,
+    Network,
+    Population,
+    SimulationResult,
+    SpikeTrains,
+    simulate,
+)
 
 __all__ = [
     "FORMS",
@@ -109,10 +122,12 @@ class Term:
 @dataclass(frozen=True)
 class OutputPopulation:
     """The output population of the network form: ``n_neurons`` neurons representing ``z`` on
-    ``domain = (low, high)`` (None: the range of ``z`` over the pieces' boxes, widened by 5%)."""
+    ``domain = (low, high)`` (None: the range of ``z`` over the pieces' boxes, widened by 5%),
+    with maximum rates drawn from ``max_rates`` (Hz; None: the spec's ``max_rates``)."""
 
     n_neurons: int = 100
     domain: tuple | None = None
+    max_rates: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -151,7 +166,7 @@ class SpikingFunctionSpec:
     combine: np.ndarray
     linear: np.ndarray | None = None
     offset: np.ndarray | None = None
-    output: OutputPopulation | None = None
+    output: OutputPopulation | None = field(default_factory=OutputPopulation)
     readout: Readout = field(default_factory=Readout)
     lif: LIFParams = field(default_factory=LIFParams)
     max_rates: tuple[float, float] = (200.0, 400.0)
@@ -172,6 +187,20 @@ class BuiltPiece:
     v0: np.ndarray
 
 
+OUTPUT_NAME = "output"
+"""Population name of the network form's output population (in spike batches and traces)."""
+
+
+@dataclass(frozen=True, eq=False)
+class PopulationSpikes:
+    """The spikes of one population in one evaluation of ``n`` points: ``trains``
+    ``(n, n_neurons)``, row ``r`` for point ``r`` (empty for a point the population did not
+    see: a gated-off piece)."""
+
+    population: str
+    trains: SpikeTrains
+
+
 @dataclass(frozen=True, eq=False)
 class Evaluation:
     """Result of :meth:`SpikingFunction.evaluate` for ``n`` points.
@@ -180,21 +209,28 @@ class Evaluation:
         values: ``(n, m)`` the function's output.
         z: ``(n, q)`` the sum-space value used (direct: sum of ``terms``; network: decoded
             from the output population).
-        terms: ``(n, n_terms, q)`` each term decoded directly from its population's spikes.
+        terms: direct form: ``(n, n_terms, q)`` each term decoded from its population's
+            spikes; network form: None (only the output population is decoded).
         pieces: ``(n, n_terms)`` index of the piece used per point and term.
         saturated: ``(n, n_terms)`` True where the point was clipped to the piece's box.
+        clipped: per population (``"<term>[<piece>]"``), the points of this evaluation whose
+            input was clipped to its domain (every population listed, zeros included).
+        spikes: the spikes of every population that saw a point (term populations in order,
+            then the output population in the network form).
         input_spikes: spikes of the term populations; ``output_spikes``: of the output
             population (0 in the direct form).
         deliveries: synaptic events, input spikes x output neurons (0 in the direct form).
-        updates: exact interval updates done by the network kernel: input spikes x output
-            neurons that can reach threshold (the others are skipped exactly; 0 if direct).
+        updates: exact (neuron, interval) checks done by the network kernel; the intervals in
+            which a neuron provably cannot reach threshold are skipped (0 in the direct form).
     """
 
     values: np.ndarray
     z: np.ndarray
-    terms: np.ndarray
+    terms: np.ndarray | None
     pieces: np.ndarray
     saturated: np.ndarray
+    clipped: dict[str, int]
+    spikes: tuple[PopulationSpikes, ...]
     input_spikes: int
     output_spikes: int
     deliveries: int
@@ -236,7 +272,6 @@ class SpikingFunction:
     backend: str = "auto"
     voltage_rng: np.random.Generator | None = None
     name: str = "spiking function"
-    tracer: Any = field(default=None, compare=False, repr=False)
 
     batched = True
     """Calling protocol flag of :mod:`rxspike.approx.base`: one call evaluates all points."""
@@ -279,25 +314,27 @@ class SpikingFunction:
 
     def with_form(self, form: str) -> SpikingFunction:
         """The same populations evaluated by the other realisation (``direct``/``network``)."""
-        return replace(self, form=form, tracer=None)
+        return replace(self, form=form)
 
     def with_backend(self, backend: str) -> SpikingFunction:
         """The same function simulated by other kernels (``auto``, ``numpy``, ``numba``)."""
-        return replace(self, backend=backend, tracer=None)
+        return replace(self, backend=backend)
 
     def with_voltage_rng(self, rng: np.random.Generator | None) -> SpikingFunction:
         """A copy that redraws all initial voltages ``U(0, 1)`` per evaluation from ``rng``
         (None: back to the fixed build-time voltages). The copy uses ``rng`` itself, not a copy
-        of it: two functions given the same Generator draw from one stream.
-
-        Copies made by the ``with_*`` methods start without a tracer."""
+        of it: two functions given the same Generator draw from one stream."""
         if rng is not None and not isinstance(rng, np.random.Generator):
             raise BuildError(f"{self.name}: voltage_rng must be a numpy Generator or None")
-        return replace(self, voltage_rng=rng, tracer=None)
+        return replace(self, voltage_rng=rng)
 
     def __call__(self, *inputs: np.ndarray) -> np.ndarray:
         """Batched evaluation: one array ``(n, d_k)`` per input (``(n,)`` if ``d_k = 1``),
         in the order of ``input_sizes``; returns ``(n, m)``."""
+        return self.evaluate(self.stack_inputs(*inputs)).values
+
+    def stack_inputs(self, *inputs: np.ndarray) -> np.ndarray:
+        """The inputs of :meth:`__call__` stacked into points ``(n, d)`` (checked)."""
         if len(inputs) != len(self.input_sizes):
             raise SimulationError(
                 f"{self.name}: expected {len(self.input_sizes)} inputs of sizes "
@@ -317,7 +354,14 @@ class SpikingFunction:
             raise SimulationError(
                 f"{self.name}: inputs have different numbers of points {[c.shape[0] for c in cols]}"
             )
-        return self.evaluate(np.concatenate(cols, axis=1)).values
+        return np.concatenate(cols, axis=1)
+
+    def make_node(self, name: str, inputs: Sequence, out: Any, method: Any = None) -> Any:
+        """The graph node evaluating this function: a :class:`rxspike.spiking.SpikingNode`
+        (streams its spikes, counts clipped inputs). Used by the agent's graph builders."""
+        from rxspike.spiking.node import SpikingNode
+
+        return SpikingNode(name, inputs, out, self, method)
 
     def evaluate(self, points: np.ndarray) -> Evaluation:
         """Evaluate stacked input points ``(n, d)`` through the event simulator (one kernel call
@@ -329,28 +373,46 @@ class SpikingFunction:
         x = self._check_points(points)
         n = x.shape[0]
         sel, sat, jobs = self.route(x)
-        results = self._simulate_terms(jobs)
-        if self.tracer is not None:
-            self._trace(jobs, results)
-        terms = np.zeros((n, len(self.pieces), self.dim_sum))
-        for (t, _, rows, _), res in zip(jobs, results, strict=True):
-            terms[rows, t] = res.decoded
-        input_spikes = sum(r.events for r in results)
+        names = self.population_names()
+        first = np.cumsum([0] + [len(ps) for ps in self.pieces])
+        job_names = [names[first[t] + k] for t, k, _, _ in jobs]
+        clipped = dict.fromkeys(names, 0)
+        for (t, _, rows, _), name in zip(jobs, job_names, strict=True):
+            clipped[name] = int(np.count_nonzero(sat[rows, t]))
+        run = self._simulate(jobs, job_names, n)
+        spikes = [PopulationSpikes(name, run.spikes[name]) for name in job_names]
+        input_spikes = sum(p.trains.n_spikes for p in spikes)
         if self.form == "direct":
+            terms = np.zeros((n, len(self.pieces), self.dim_sum))
+            for (t, k, rows, _), name in zip(jobs, job_names, strict=True):
+                act = run.activity[name][rows]
+                terms[rows, t] = self.pieces[t][k].ensemble.decode(act)
             z, out_spikes, updates, deliveries = terms.sum(axis=1), 0, 0, 0
         else:
-            z, out_spikes, updates = self._network(sel, jobs, results, n)
+            terms = None
+            out_trains = run.spikes[OUTPUT_NAME]
+            z = self.output.decode(run.activity[OUTPUT_NAME])
+            spikes.append(PopulationSpikes(OUTPUT_NAME, out_trains))
+            out_spikes, updates = out_trains.n_spikes, run.n_updates
             deliveries = input_spikes * self.output.n_neurons
         values = x @ self.linear.T + z @ self.combine.T + self.offset
-        return Evaluation(values, z, terms, sel, sat, input_spikes, out_spikes, deliveries, updates)
-
-    def set_tracer(self, tracer: Any) -> None:
-        """Record the spikes of every evaluation into ``tracer`` (None: stop): populations
-        are named ``"<term>[<piece>]"``, batch indices are the evaluated points."""
-        object.__setattr__(self, "tracer", tracer)
+        return Evaluation(
+            values,
+            z,
+            terms,
+            sel,
+            sat,
+            clipped,
+            tuple(spikes),
+            input_spikes,
+            out_spikes,
+            deliveries,
+            updates,
+        )
 
     def population_names(self) -> list[str]:
-        """Names of the term populations, as used in traces."""
+        """Names of the term populations (``"<term>[<piece>]"``), as in spike batches, clip
+        counts and traces; the network form's output population is :data:`OUTPUT_NAME`."""
         return [
             f"{name}[{k}]"
             for name, ps in zip(self.term_names, self.pieces, strict=True)
@@ -358,13 +420,6 @@ class SpikingFunction:
         ]
 
     # -- internals ------------------------------------------------------------------------
-
-    def _trace(self, jobs: list, results: list) -> None:
-        evaluation = self.tracer.next_evaluation()
-        for (t, k, rows, _), res in zip(jobs, results, strict=True):
-            self.tracer.spike_trains(
-                f"{self.term_names[t]}[{k}]", res.spikes, evaluation=evaluation, batch_ids=rows
-            )
 
     def _check_points(self, points: np.ndarray) -> np.ndarray:
         x = np.asarray(points, dtype=float)
@@ -427,132 +482,56 @@ class SpikingFunction:
             return np.broadcast_to(v0, (n_rows, v0.shape[0]))
         return self.voltage_rng.uniform(0.0, 1.0, size=(n_rows, v0.shape[0]))
 
-    def _simulate_terms(self, jobs: list) -> list:
-        if not jobs:
-            return []
-        ens = [self.pieces[t][k].ensemble for t, k, _, _ in jobs]
-        v0 = [self._voltages(rows.size, self.pieces[t][k].v0) for t, k, rows, _ in jobs]
+    def network(self, jobs: list, names: list[str], n: int) -> Network:
+        """The simulator's description of one evaluation of ``n`` points (see :meth:`route`
+        for ``jobs``): one source population per job, whose rows are the points (a point the
+        job does not see gets no current: the piece is gated off for it), and in the network
+        form the output population fed by all of them through ``K D_piece^T``, with the
+        decoders' constant parts as constant drive."""
+        pops = []
+        for (t, k, rows, inputs), name in zip(jobs, names, strict=True):
+            ens = self.pieces[t][k].ensemble
+            bias = np.zeros((n, ens.n_neurons))
+            bias[rows] = ens.lif.normalize_current(ens.currents(inputs))
+            pops.append(Population(name, bias, ens.lif.tau_rc, ens.lif.tau_ref))
+        if self.form == "direct":
+            return Network(pops)
+        post = self.output
+        lif = post.lif
+        const = np.zeros((n, self.dim_sum))
+        for t, k, rows, _ in jobs:
+            const[rows] += self.pieces[t][k].ensemble.decoders.offset
+        beta = (post.effective_bias[None, :] + const @ post.scaled_encoders.T) / lif.span
+        pops.append(Population(OUTPUT_NAME, beta, lif.tau_rc, lif.tau_ref))
+        k_enc = post.scaled_encoders / lif.span  # one array: the connections share s(t)
+        conns = [
+            Connection(
+                name,
+                OUTPUT_NAME,
+                self.readout.tau_s,
+                encoders=k_enc,
+                decoders=self.pieces[t][k].ensemble.decoders.matrix,
+            )
+            for (t, k, _, _), name in zip(jobs, names, strict=True)
+        ]
+        return Network(pops, conns)
+
+    def _simulate(self, jobs: list, names: list[str], n: int) -> SimulationResult:
+        v0 = {
+            name: self._voltages(n, self.pieces[t][k].v0)
+            for (t, k, _, _), name in zip(jobs, names, strict=True)
+        }
+        if self.form == "network":
+            v0[OUTPUT_NAME] = self._voltages(n, self.output_v0)
         r = self.readout
-        return simulate_constant(
-            ens,
-            [c for _, _, _, c in jobs],
-            window=r.window,
-            settle=r.settle,
-            tau_s=r.tau_s,
+        return simulate(
+            self.network(jobs, names, n),
+            t_end=r.settle + r.window,
+            method="feedforward",
             initial_voltage=v0,
             backend=self.backend,
+            readout=(r.settle, r.tau_s),
         )
-
-    def _network(
-        self, sel: np.ndarray, jobs: list, results: list, n: int
-    ) -> tuple[np.ndarray, int, int]:
-        """Output-population read-out of ``z`` driven by the term populations' spikes:
-        ``(z (n, q), output spikes, kernel interval updates)``."""
-        post, r = self.output, self.readout
-        lif = post.lif
-        tau_s, t_end = r.tau_s, r.settle + r.window
-        # per point: merged input events in time order and the decoded synaptic state
-        parts_t: list[list[np.ndarray]] = [[] for _ in range(n)]
-        parts_d: list[list[np.ndarray]] = [[] for _ in range(n)]
-        const = np.zeros((n, self.dim_sum))
-        for (t, k, rows, _), res in zip(jobs, results, strict=True):
-            ens = self.pieces[t][k].ensemble
-            trains = res.spikes
-            const[rows] += ens.decoders.offset
-            for b, row in enumerate(rows):
-                lo = trains.offsets[b * trains.n_neurons]
-                hi = trains.offsets[(b + 1) * trains.n_neurons]
-                counts = trains.counts[b]
-                parts_t[row].append(trains.times[lo:hi])
-                parts_d[row].append(ens.decoders.matrix[np.repeat(np.arange(counts.size), counts)])
-        ev_t, states = [], []
-        for row in range(n):
-            t_all = np.concatenate(parts_t[row])
-            order = np.argsort(t_all, kind="stable")
-            ev_t.append(t_all[order])
-            states.append(decoded_state(t_all[order], np.concatenate(parts_d[row])[order], tau_s))
-        k_enc = post.scaled_encoders / lif.span
-        v0_all = self._voltages(n, self.output_v0)
-        # the mean-removed offsets of the active pieces are constant drive: group points by it
-        z = np.zeros((n, self.dim_sum))
-        out_spikes = updates = 0
-        groups = np.unique(sel, axis=0, return_inverse=True)[1].reshape(-1)
-        for g in np.unique(groups):
-            rows = np.flatnonzero(groups == g)
-            beta = (post.effective_bias + post.scaled_encoders @ const[rows[0]]) / lif.span
-            # exact pruning: the drive K_j . s(t) peaks right after an event (it decays between
-            # events), so a neuron whose current stays below threshold never fires
-            s_hi = np.max([states[i].max(axis=0, initial=0.0) for i in rows], axis=0)
-            s_lo = np.min([states[i].min(axis=0, initial=0.0) for i in rows], axis=0)
-            peak = beta + np.maximum(k_enc * s_hi, k_enc * s_lo).sum(axis=1)
-            live = np.flatnonzero(peak >= 1.0)
-            counts = np.zeros((rows.size, post.n_neurons), dtype=np.int64)
-            times, counts[:, live] = _post_spikes(
-                self.backend,
-                [ev_t[i] for i in rows],
-                [states[i] for i in rows],
-                np.ascontiguousarray(k_enc[live]),
-                np.ascontiguousarray(beta[live]),
-                np.ascontiguousarray(v0_all[np.ix_(rows, live)]),
-                lif,
-                tau_s,
-                t_end,
-            )
-            trains = SpikeTrains.from_counts(times, counts)
-            z[rows] = post.decode(filtered_mean(trains, r.settle, t_end, tau_s))
-            out_spikes += trains.n_spikes
-            updates += live.size * sum(ev_t[i].size for i in rows)
-        return z, out_spikes, updates
-
-
-_TOL = 1e-12  # seconds: tolerance on each output spike time
-
-
-def _post_spikes(
-    backend: str,
-    ev_t: list[np.ndarray],
-    states: list[np.ndarray],
-    k_enc: np.ndarray,
-    beta: np.ndarray,
-    v0: np.ndarray,
-    lif: LIFParams,
-    tau_s: float,
-    t_end: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Output spikes (flat times sorted by batch, neuron, time; counts ``(b, n)``) through the
-    simulator's network kernels (the same calls as :func:`rxspike.sim.simulate_network`, which
-    takes a single pre population, random initial voltages and one post bias for the batch)."""
-    name, kern = kernels(backend)
-    if name == "numpy":
-        drives = [s @ k_enc.T for s in states]
-        return kern.network_post(
-            ev_t, drives, beta, v0, lif.tau_rc, lif.tau_ref, tau_s, t_end, _TOL
-        )
-    ev_off = np.zeros(len(ev_t) + 1, dtype=np.int64)
-    np.cumsum([t.size for t in ev_t], out=ev_off[1:])
-    flat_t = np.concatenate(ev_t)
-    flat_s = np.ascontiguousarray(np.concatenate(states))
-    cap = int(t_end / max(lif.tau_ref, 1e-4)) + 2
-    while True:
-        out, counts, overflow = kern.network_post(
-            flat_t,
-            ev_off,
-            flat_s,
-            np.ascontiguousarray(k_enc),
-            beta,
-            v0,
-            lif.tau_rc,
-            lif.tau_ref,
-            tau_s,
-            t_end,
-            _TOL,
-            cap,
-        )
-        if not overflow:
-            break
-        cap *= 4
-    mask = np.arange(cap)[None, None, :] < counts[:, :, None]
-    return out[mask], counts
 
 
 # -- build ---------------------------------------------------------------------------------
@@ -635,7 +614,7 @@ def build_spiking_function(
     spec: SpikingFunctionSpec,
     seed: int | None = None,
     *,
-    form: str = "direct",
+    form: str = "network",
     backend: str = "auto",
 ) -> SpikingFunction:
     """Build every population of ``spec`` once: encoders, gains, biases, decoders and the fixed
@@ -682,8 +661,13 @@ def build_spiking_function(
             domain = (z_low - pad, z_high + pad)
         else:
             domain = spec.output.domain
+        out_spec = (
+            spec
+            if spec.output.max_rates is None
+            else replace(spec, max_rates=spec.output.max_rates)
+        )
         output = build_ensemble(
-            _ensemble(spec, spec.output.n_neurons, domain, None, False, q),
+            _ensemble(out_spec, spec.output.n_neurons, domain, None, False, q),
             np.random.default_rng(children[n_pieces]),
         )
         output_v0 = volt_rng.uniform(0.0, 1.0, size=output.n_neurons)

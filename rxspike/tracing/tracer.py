@@ -9,7 +9,7 @@ A tracer is off by default: producers hold ``tracer = None`` and their hot path 
 
 and the tracer stamps each record with a sequence number, the wall time and the current
 :attr:`Tracer.step`, then hands it to every sink. :meth:`Tracer.attach` hooks a tracer onto a
-graph, a node or any object with a ``set_tracer`` method (the engine, the simulator, the agent).
+graph, a node or any object with a ``set_tracer`` method (the engine, a spiking node, the agent).
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ import numpy as np
 
 from rxspike.tracing.events import (
     DIRECTIONS,
+    ClipRecord,
     MessageEvent,
     SpikeBatch,
     SpikeEvent,
@@ -80,6 +81,9 @@ class MemorySink:
 
     def spikes(self, batch: SpikeBatch) -> None:
         self.records.append(batch)
+
+    def clips(self, record: ClipRecord) -> None:
+        self.records.append(record)
 
     def close(self) -> None:
         """Nothing to release; the records stay available."""
@@ -176,6 +180,9 @@ class JsonlSink(_FileSink):
         if self._keep(batch):
             self._write(json.dumps(batch.to_json()) + "\n")
 
+    def clips(self, record: ClipRecord) -> None:
+        self._write(json.dumps(record.to_json()) + "\n")
+
 
 class ChromeTraceSink(_FileSink):
     """Chrome Trace Event format (JSON object with ``traceEvents``), opens in Perfetto.
@@ -256,6 +263,13 @@ class ChromeTraceSink(_FileSink):
                 }
             )
         )
+
+    def clips(self, record: ClipRecord) -> None:
+        tid = self._tid(MESSAGE_PID, f"clipped inputs ({record.node})")
+        self._event(json.dumps({
+            "name": "clipped", "cat": "clips", "ph": "i", "s": "t", "ts": record.wall * 1e6,
+            "pid": MESSAGE_PID, "tid": tid, "args": record.to_json(),
+        }))
 
     def spikes(self, batch: SpikeBatch) -> None:
         if len(batch) == 0 or not self._keep(batch):
@@ -455,6 +469,24 @@ class Tracer:
             sink.spikes(record)
         return record
 
+    def clips(
+        self, node: str, counts: dict[str, int], *, evaluation: int, step: int | None = None
+    ) -> ClipRecord:
+        """Record the inputs ``node`` clipped per population in one evaluation (populations
+        with a zero count are left out) and return the record. Sinks without a ``clips``
+        method (a live view) skip it."""
+        seq, wall = self._stamp()
+        record = ClipRecord(
+            seq, wall, str(node), int(evaluation),
+            {str(k): int(v) for k, v in counts.items() if v},
+            self.step if step is None else step,
+        )
+        for sink in self.sinks:
+            take = getattr(sink, "clips", None)
+            if callable(take):
+                take(record)
+        return record
+
     def spike_trains(
         self,
         population: str,
@@ -487,11 +519,13 @@ class Tracer:
 
         ``target`` is anything with a ``set_tracer(tracer)`` method: an engine
         :class:`~rxspike.engine.FactorGraph` (every message and marginal it computes, nodes added
-        later included), a :class:`~rxspike.engine.Node` (its outbound messages), a spiking
-        function (its spikes) or an agent (both of its graphs and its spiking transition). It
-        gets ``target.set_tracer(self)`` now and ``target.set_tracer(None)`` on detach. Only
-        what the engine actually computes is recorded: attaching does not subscribe to any
-        stream, so it changes nothing in what is computed.
+        later included), a :class:`~rxspike.engine.Node` (its outbound messages; a
+        :class:`rxspike.spiking.SpikingNode` also its spikes, which the tracer receives by
+        subscribing to ``node.spikes``) or an agent (both of its graphs, so its spiking
+        transition nodes). It gets ``target.set_tracer(self)`` now and
+        ``target.set_tracer(None)`` on detach. Only what the engine actually computes is
+        recorded: attaching subscribes to no message stream, so it changes nothing in what is
+        computed.
 
         Raises:
             TypeError: ``target`` has no ``set_tracer``.
@@ -500,7 +534,7 @@ class Tracer:
         if not callable(setter):
             raise TypeError(
                 f"Tracer.attach: cannot trace a {type(target).__name__}: expected an object "
-                "with a set_tracer(tracer) method (a FactorGraph, a Node, a spiking function, "
+                "with a set_tracer(tracer) method (a FactorGraph, a Node, a spiking node, "
                 "an agent)"
             )
         setter(self)
