@@ -13,6 +13,7 @@ from collections.abc import Callable, Sequence
 from rxspike._args import non_negative_int, plot_path
 from rxspike._version import __version__
 from rxspike.errors import CommandError
+from rxspike.learning.command import add_learn, cmd_learn
 from rxspike.mountain_car.demo import add_demo, add_trace, cmd_demo, cmd_trace
 
 __all__ = ["build_parser", "main"]
@@ -58,6 +59,12 @@ def _add_mountain_car(sub: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="action of an active-inference agent: posterior mean of u, or the "
         "control whose engine force is the expected force (default: mean)",
     )
+    p.add_argument(
+        "--transition",
+        metavar="MODEL.npz",
+        default=None,
+        help="plan with a learned transition saved by `rxspike learn` (replaces --controller)",
+    )
     p.add_argument("--json", metavar="PATH", default=None, help="write the episode record here")
     p.add_argument(
         "--plot",
@@ -79,13 +86,20 @@ def _cmd_mountain_car(args: argparse.Namespace) -> int:
     if args.steps < 0:
         raise CommandError(f"--steps must be >= 0, got {args.steps}")
     try:
-        controller = make_controller(
-            args.controller,
-            horizon=args.horizon,
-            goal=args.goal,
-            action_rule=args.action_rule,
-            seed=args.seed,
-        )
+        if args.transition is not None:
+            from rxspike.mountain_car.learning import learned_controller
+
+            controller = learned_controller(
+                args.transition, horizon=args.horizon, goal=args.goal, action_rule=args.action_rule
+            )
+        else:
+            controller = make_controller(
+                args.controller,
+                horizon=args.horizon,
+                goal=args.goal,
+                action_rule=args.action_rule,
+                seed=args.seed,
+            )
         register_envs()
         env = gym.make(
             ENV_ID, goal=args.goal, obs_noise=args.obs_noise, max_episode_steps=max(args.steps, 1)
@@ -117,6 +131,7 @@ _SUBCOMMANDS: dict[str, tuple[Callable, Callable[[argparse.Namespace], int]]] = 
     "mountain-car": (_add_mountain_car, _cmd_mountain_car),
     "demo": (add_demo, cmd_demo),
     "trace": (add_trace, cmd_trace),
+    "learn": (add_learn, cmd_learn),
 }
 
 

@@ -2,9 +2,9 @@
 
 Everything specific to the Mountain Car lives here: the physics (:mod:`.physics`), the gymnasium
 environment and its rendering (:mod:`.env`, :mod:`.render`; importing this package registers
-``rxspike/MountainCarParking-v0``), the spiking transition spec (:mod:`.spiking`), the agent
-factory (:mod:`.agent`), the episode wiring (:mod:`.experiment`) and the live demo's scene
-(:mod:`.demo`).
+``rxspike/MountainCarParking-v0``), the spiking transition spec (:mod:`.spiking`), what a
+learner of it may assume (:mod:`.learning`), the agent factory (:mod:`.agent`), the episode
+wiring (:mod:`.experiment`) and the live demo's scene (:mod:`.demo`).
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from rxspike.mountain_car.env import (
     MountainCarParkingEnv,
     register_envs,
 )
+from rxspike.mountain_car.learning import mountain_car_structure
 from rxspike.mountain_car.render import render_frame
 from rxspike.mountain_car.spiking import build_mountain_car, mountain_car_spec
 
@@ -38,6 +39,7 @@ __all__ = [
     "mountain_car_agent",
     "mountain_car_model",
     "mountain_car_spec",
+    "mountain_car_structure",
     "register_envs",
     "render_frame",
 ]

@@ -72,6 +72,7 @@ def mountain_car_agent(
     observation_noise: float | np.ndarray = 1e-4,
     method: Unscented | None = None,
     spiking_options: dict | None = None,
+    transition: Callable[..., np.ndarray] | None = None,
 ) -> ActiveInferenceAgent:
     """The agent of the paper's experiment, with its values as defaults.
 
@@ -92,13 +93,16 @@ def mountain_car_agent(
             multiples of the identity; the paper: 1e-4 I both).
         method: The UT (default ``Unscented(alpha=1, beta=2, kappa=0)``).
         spiking_options: Keyword arguments of :func:`rxspike.spiking.build_mountain_car`.
+        transition: A transition ``g(s, u)`` to plan with instead of the analytic or built one
+            (e.g. a learned spiking function, :mod:`rxspike.learning`); ``transition_kind``
+            then only names the agent.
     """
     if transition_kind not in TRANSITIONS:
         raise ValueError(f"transition_kind must be one of {TRANSITIONS}, got {transition_kind!r}")
     if action_rule not in ("mean", "force"):
         raise ValueError(f"action_rule must be 'mean' or 'force', got {action_rule!r}")
-    g = None
-    if transition_kind == "spiking":
+    g = transition
+    if g is None and transition_kind == "spiking":
         from rxspike.mountain_car import build_mountain_car
 
         g = build_mountain_car(seed=seed, **(spiking_options or {}))

@@ -29,7 +29,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from rxspike.mountain_car.physics import engine_force, transition
+from rxspike.mountain_car.physics import ENGINE_FORCE_LIMIT, engine_force, transition
 from rxspike.mountain_car.render import render_frame
 
 __all__ = ["ACTION_BOUND", "INITIAL_STATE", "MountainCarParkingEnv"]
@@ -66,6 +66,8 @@ class MountainCarParkingEnv(gym.Env):
         initial_state: start state ``(x, v)``.
         terminate_at_goal: end the episode (``terminated=True``) once ``x >= goal``.
         render_mode: None or ``"rgb_array"`` (a ``(400, 600, 3)`` uint8 picture).
+        force_limit: the engine's F_lim (default the paper's 0.04; another value makes a car
+            whose engine differs from the model's, e.g. to test online adaptation).
 
     ``info`` of ``reset`` and ``step`` holds the true ``state`` (array ``(2,)``), ``position``,
     ``velocity``, and for ``step`` also the executed ``action`` u and the applied
@@ -81,6 +83,7 @@ class MountainCarParkingEnv(gym.Env):
         initial_state: tuple[float, float] = INITIAL_STATE,
         terminate_at_goal: bool = False,
         render_mode: str | None = None,
+        force_limit: float = ENGINE_FORCE_LIMIT,
     ) -> None:
         self.goal = _finite_float(goal, "goal")
         if obs_noise is not None:
@@ -99,6 +102,11 @@ class MountainCarParkingEnv(gym.Env):
             )
         self.initial_state = init
         self.terminate_at_goal = bool(terminate_at_goal)
+        self.force_limit = _finite_float(force_limit, "force_limit")
+        if self.force_limit <= 0.0:
+            raise ValueError(
+                f"MountainCarParkingEnv: force_limit must be > 0, got {force_limit!r}"
+            )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"MountainCarParkingEnv: render_mode must be None or one of "
@@ -156,13 +164,13 @@ class MountainCarParkingEnv(gym.Env):
         u_val = float(u[0])
         if not np.isfinite(u_val):
             raise ValueError(f"MountainCarParkingEnv.step: action u must be finite, got {u_val!r}")
-        self._state = transition(self._state, u_val)
+        self._state = transition(self._state, u_val, self.force_limit)
         x = float(self._state[0])
         reward = -((x - self.goal) ** 2)
         terminated = self.terminate_at_goal and x >= self.goal
         info = self._info()
         info["action"] = u_val
-        info["engine_force"] = float(engine_force(u_val))
+        info["engine_force"] = float(engine_force(u_val, self.force_limit))
         return self._observe(), reward, terminated, False, info
 
     def set_plan(self, positions: np.ndarray | list[float] | None) -> None:

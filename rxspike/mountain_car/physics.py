@@ -52,24 +52,29 @@ def engine_force(u: np.ndarray | float, limit: float = ENGINE_FORCE_LIMIT) -> np
     return limit * np.tanh(np.asarray(u, dtype=float))
 
 
-def velocity_increment(x: np.ndarray, v: np.ndarray, u: np.ndarray) -> np.ndarray:
+def velocity_increment(
+    x: np.ndarray, v: np.ndarray, u: np.ndarray, force_limit: float = ENGINE_FORCE_LIMIT
+) -> np.ndarray:
     """F_g(x) + F_f(v) + F_a(u): the change of velocity in one step."""
-    return gravity_force(x) + friction_force(v) + engine_force(u)
+    return gravity_force(x) + friction_force(v) + engine_force(u, force_limit)
 
 
-def transition(s: np.ndarray, u: np.ndarray) -> np.ndarray:
+def transition(
+    s: np.ndarray, u: np.ndarray, force_limit: float = ENGINE_FORCE_LIMIT
+) -> np.ndarray:
     """The paper's g(s_{t-1}, u_t): the next state, shape ``(..., 2)``.
 
     Args:
         s: previous states, shape ``(..., 2)`` (position, velocity).
         u: controls, shape ``(..., 1)`` or ``(...)``.
+        force_limit: F_lim of the engine (the paper's 0.04).
     """
     s = np.asarray(s, dtype=float)
     u = np.asarray(u, dtype=float)
     if u.ndim == s.ndim:
         u = u[..., 0]
     x, v = s[..., 0], s[..., 1]
-    v_next = v + velocity_increment(x, v, u)
+    v_next = v + velocity_increment(x, v, u, force_limit)
     return np.stack([x + v_next, v_next], axis=-1)
 
 

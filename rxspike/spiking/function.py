@@ -46,20 +46,21 @@ Calling protocol
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from rxspike.errors import BuildError, SimulationError
-from rxspike.nef import BuiltEnsemble, Ensemble, LIFParams, LstsqL2, build_ensemble
+from rxspike.nef import BuiltEnsemble, Decoders, Ensemble, LIFParams, LstsqL2, build_ensemble
 from rxspike.sim import SpikeTrains, decoded_state, filtered_mean, simulate_constant
 from rxspike.sim.backend import kernels
 
 __all__ = [
     "FORMS",
     "BuiltPiece",
+    "DecoderHook",
     "Evaluation",
     "OutputPopulation",
     "Piece",
@@ -96,13 +97,15 @@ class Term:
         name: label used in errors and results.
         inputs: indices of the stacked input coordinates the term reads.
         function: ``(n, len(inputs)) -> (n,)`` or ``(n, q)``: the term's value in sum space;
-            vectorised, finite on every piece's box.
+            vectorised, finite on every piece's box. None: the term is learned, its decoders
+            come from data (the ``decoders`` hook of :func:`build_spiking_function`, used by
+            :func:`rxspike.learning.fit_spiking_function`).
         pieces: one or more :class:`Piece` (selected per point as in the module docstring).
     """
 
     name: str
     inputs: tuple[int, ...]
-    function: Callable[[np.ndarray], np.ndarray]
+    function: Callable[[np.ndarray], np.ndarray] | None
     pieces: tuple[Piece, ...]
 
 
@@ -631,15 +634,29 @@ def _check_spec(spec: SpikingFunctionSpec) -> tuple[int, int, int]:
     return d, combine.shape[0], combine.shape[1]
 
 
+DecoderHook = Callable[[SpikingFunction], Sequence[Sequence[Decoders]]]
+"""``hook(draft) -> decoders``: term decoders solved some other way than from the terms'
+functions (e.g. from data). ``draft`` is the direct-form function of the built term populations
+(no output population; its decoders are placeholders, only its populations and :meth:`route`
+are meant to be used); the result holds one :class:`~rxspike.nef.Decoders` with ``q`` outputs
+per piece, nested as ``draft.pieces``."""
+
+
 def build_spiking_function(
     spec: SpikingFunctionSpec,
     seed: int | None = None,
     *,
     form: str = "direct",
     backend: str = "auto",
+    decoders: DecoderHook | None = None,
 ) -> SpikingFunction:
     """Build every population of ``spec`` once: encoders, gains, biases, decoders and the fixed
     initial voltages.
+
+    ``decoders``: solve the term decoders with this hook instead of from the terms' functions
+    (which may then be None); it runs after the term populations are built and before the
+    output population, whose default domain is then the range of the decoded terms at the
+    pieces' evaluation points.
 
     Seeding: ``numpy.random.SeedSequence(seed)`` spawns one child per piece (terms in order,
     pieces in order), one for the output population and one for the initial voltages, so the
@@ -657,24 +674,37 @@ def build_spiking_function(
     children = np.random.SeedSequence(seed).spawn(n_pieces + 2)
     volt_rng = np.random.default_rng(children[-1])
     built: list[tuple[BuiltPiece, ...]] = []
-    z_low, z_high = np.zeros(q), np.zeros(q)
     child = 0
     for term in spec.terms:
-        f = _term_function(term, q)
-        pieces, t_low, t_high = [], np.full(q, np.inf), np.full(q, -np.inf)
+        if term.function is None and decoders is None:
+            raise BuildError(
+                f"{spec.name}: term {term.name!r} has no function; give one, or fit its "
+                f"decoders from data (rxspike.learning.fit_spiking_function)"
+            )
+        f = None if decoders is not None else _term_function(term, q)
+        pieces = []
         for k, piece in enumerate(term.pieces):
             low, high = _box(term, piece, k)
+            mean = piece.remove_mean and f is not None
             ens = build_ensemble(
-                _ensemble(spec, piece.n_neurons, (low, high), f, piece.remove_mean),
+                _ensemble(spec, piece.n_neurons, (low, high), f, mean),
                 np.random.default_rng(children[child]),
             )
             child += 1
             v0 = volt_rng.uniform(0.0, 1.0, size=ens.n_neurons)
             pieces.append(BuiltPiece(ens, low, high, v0))
-            values = f(ens.from_unit(ens.eval_points).clip(low, high))
+        built.append(tuple(pieces))
+    if decoders is not None:
+        built = _hook_decoders(spec, decoders, built, combine, linear, offset, q)
+    z_low, z_high = np.zeros(q), np.zeros(q)
+    for term, pieces in zip(spec.terms, built, strict=True):
+        f = None if decoders is not None else _term_function(term, q)
+        t_low, t_high = np.full(q, np.inf), np.full(q, -np.inf)
+        for p in pieces:
+            points = p.ensemble.from_unit(p.ensemble.eval_points).clip(p.low, p.high)
+            values = p.ensemble.decode_rates(points) if f is None else f(points)
             t_low, t_high = np.minimum(t_low, values.min(0)), np.maximum(t_high, values.max(0))
         z_low, z_high = z_low + t_low, z_high + t_high
-        built.append(tuple(pieces))
     output = output_v0 = None
     if spec.output is not None:
         if spec.output.domain is None:
@@ -702,6 +732,51 @@ def build_spiking_function(
         backend=backend,
         name=spec.name,
     )
+
+
+def _hook_decoders(
+    spec: SpikingFunctionSpec,
+    hook: DecoderHook,
+    built: list[tuple[BuiltPiece, ...]],
+    combine: np.ndarray,
+    linear: np.ndarray,
+    offset: np.ndarray,
+    q: int,
+) -> list[tuple[BuiltPiece, ...]]:
+    draft = SpikingFunction(
+        input_sizes=tuple(int(s) for s in spec.input_sizes),
+        term_names=tuple(t.name for t in spec.terms),
+        term_inputs=tuple(tuple(int(c) for c in t.inputs) for t in spec.terms),
+        pieces=tuple(built),
+        combine=combine,
+        linear=linear,
+        offset=offset,
+        output=None,
+        output_v0=None,
+        readout=spec.readout,
+        name=spec.name,
+    )
+    solved = hook(draft)
+    out = []
+    for term, pieces, decs in zip(spec.terms, built, solved, strict=True):
+        if len(decs) != len(pieces):
+            raise BuildError(
+                f"{spec.name}: decoders hook gave {len(decs)} decoders for the "
+                f"{len(pieces)} pieces of term {term.name!r}"
+            )
+        row = []
+        for k, (p, dec) in enumerate(zip(pieces, decs, strict=True)):
+            shape = (p.ensemble.n_neurons, q)
+            ok = dec.matrix.shape == shape and dec.offset.shape == (q,)
+            if not (ok and np.all(np.isfinite(dec.matrix)) and np.all(np.isfinite(dec.offset))):
+                raise BuildError(
+                    f"{spec.name}: term {term.name!r} piece {k}: hook decoders must be finite "
+                    f"with matrix {shape} and offset ({q},), got {dec.matrix.shape}, "
+                    f"{dec.offset.shape}"
+                )
+            row.append(replace(p, ensemble=p.ensemble.with_decoders(dec)))
+        out.append(tuple(row))
+    return out
 
 
 def _ensemble(

@@ -12,6 +12,7 @@ decoders. Loading with ``allow_pickle=False`` restores every array bit for bit.
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from os import PathLike
 
 import numpy as np
@@ -58,9 +59,14 @@ def _ensemble(prefix: str, a: dict[str, np.ndarray]) -> BuiltEnsemble:
     )
 
 
-def save_spiking_function(sf: SpikingFunction, path: str | PathLike) -> None:
+def save_spiking_function(
+    sf: SpikingFunction, path: str | PathLike, *, extra: Mapping[str, np.ndarray] | None = None
+) -> None:
     """Write ``sf`` to ``path`` (``.npz``; see the module docstring for the layout). The
     per-evaluation voltage Generator, if any, is not saved (a loaded function is deterministic).
+
+    ``extra``: more arrays stored as ``x_<name>`` (e.g. a learned transition's noise estimate,
+    :mod:`rxspike.learning`); :func:`load_spiking_function` ignores them.
     """
     r = sf.readout
     meta = {
@@ -91,6 +97,8 @@ def save_spiking_function(sf: SpikingFunction, path: str | PathLike) -> None:
     if sf.output is not None:
         arrays.update(_ensemble_arrays("out", sf.output))
         arrays["out_v0"] = sf.output_v0
+    for key, value in (extra or {}).items():
+        arrays[f"x_{key}"] = np.asarray(value)
     save_npz(path, **arrays)
 
 
