@@ -15,6 +15,7 @@ DOCS = [
         for name in (
             "gaussian-messages.md",
             "architecture.md",
+            "learning.md",
             "nonlinear-nodes.md",
             "spiking-node.md",
             "tracing.md",

@@ -29,8 +29,9 @@ from rxspike.spiking import Evaluation, SpikingFunction
 __all__ = ["DEFAULT_LEARNING_RATE", "OnlineLearningAgent", "OnlineTransition"]
 
 DEFAULT_LEARNING_RATE = 1e-5
-"""``kappa`` (1/Hz^2 per transition): with rates of a few hundred Hz a population corrects
-roughly a fifth to a half of the error at the observed point per transition."""
+"""``kappa`` (1/Hz^2 per transition). For the Mountain Car's populations the summed correction
+factor ``kappa * sum_p mean_i(a_i^2)`` is 0.4 to 1.15 over the valley (the rule diverges above 2,
+i.e. from about ``kappa = 3e-5``)."""
 
 
 class OnlineTransition:
