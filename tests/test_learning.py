@@ -114,6 +114,29 @@ def test_learned_terms_need_data_and_shapes_are_checked(synthetic):
         fit_spiking_function(two_term_spec(), x, y, term_outputs=[(0,), (1,)])
 
 
+def test_decoder_hook_output_is_checked():
+    from rxspike.nef import Decoders
+
+    def wrong_rows(draft):
+        return [
+            [Decoders(np.zeros((3, 1)), np.zeros(1), np.zeros(1))] * len(ps) for ps in draft.pieces
+        ]
+
+    def one_too_few(draft):
+        return [
+            [
+                Decoders(np.zeros((p.ensemble.n_neurons, 1)), np.zeros(1), np.zeros(1))
+                for p in ps[1:]
+            ]
+            for ps in draft.pieces
+        ]
+
+    with pytest.raises(BuildError, match="piece 0: hook decoders must be finite with matrix"):
+        build_spiking_function(two_term_spec(), 0, decoders=wrong_rows)
+    with pytest.raises(BuildError, match="gave 1 decoders for the 2 pieces of term 'a'"):
+        build_spiking_function(two_term_spec(), 0, decoders=one_too_few)
+
+
 def test_learned_function_saves_and_loads_bit_identically(synthetic, tmp_path):
     data = Transitions(
         synthetic[0][:, :1], synthetic[0][:, 1:], synthetic[1], np.zeros(600, int), {}
@@ -308,10 +331,10 @@ def test_second_task_learned_unstructured_and_driven_to_goal():
 
 def test_cli_learn_then_plan(tmp_path, capsys):
     model, out = tmp_path / "m.npz", tmp_path / "out.json"
-    args = ["learn", "--env", mc.ENV_ID, "--transitions", "2000", "--seed", "0"]
+    args = ["learn", "--env", mc.ENV_ID, "--transitions", "1000", "--seed", "0"]
     assert main([*args, "--out", str(model), "--form", "direct", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["kind"] == "structured" and summary["n_train"] == 1600
+    assert summary["kind"] == "structured" and summary["n_train"] == 800
     assert len(summary["held_out_rmse"]) == 2 and max(summary["held_out_rmse"]) < 5e-3
     assert [c["term"] for c in summary["coverage"]] == ["gravity", "gravity", "friction", "engine"]
     steps = ["--steps", "22", "--no-progress"]
