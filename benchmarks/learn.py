@@ -10,7 +10,10 @@ held-out set (1000 transitions, another seed):
   output population, weights from the fitted decoders), per state component;
 - ``rate_ridge``: the same decoders read out from steady-state rates (no spikes);
 - ``rate_ols``: an ordinary least-squares fit of the same tuning-curve features (rates at the
-  training inputs, no ridge, no spikes), read out from rates: the NEF rate model;
+  training inputs, no ridge, no spikes), read out from rates: the NEF rate model. The features
+  are collinear (the terms' constants are not identifiable; condition number about 1e21), so
+  singular values below 1e-6 of the largest are dropped (``lstsq(rcond=1e-6)``; without that
+  cut the held-out error of the structured fit is 3.3, not 7e-4);
 - ``agent``: the paper's agent (T = 20, mean rule, 100 steps) planning with the learned
   function: first steps at x >= 0.4 / 0.5 and success (0.5 reached).
 
@@ -49,6 +52,7 @@ SIZES = (500, 1000, 2000, 5000, 20000)
 QUICK_SIZES = (500, 2000, 5000)
 HELD_OUT = 1000
 UNSTRUCTURED_NEURONS = 500
+OLS_RCOND = 1e-6
 
 
 def record(n: int, seed: int):
@@ -82,7 +86,8 @@ def fit(data, kind: str, seed: int, n_neurons: int = UNSTRUCTURED_NEURONS):
 
 
 def ols_rate_rmse(sf, outputs, train, test) -> list[float]:
-    """Least squares without ridge on the same features (rates at the routed inputs)."""
+    """Least squares without ridge on the same features (rates at the routed inputs), singular
+    values below ``OLS_RCOND`` of the largest dropped."""
     a, columns = activity_matrix(sf, train.inputs)
     a_test, _ = activity_matrix(sf, test.inputs)
     z = sum_space_targets(sf, train.inputs, train.next_states)
@@ -92,7 +97,7 @@ def ols_rate_rmse(sf, outputs, train, test) -> list[float]:
     for j in range(sf.dim_sum):
         use = [c for c, t in zip(columns, piece_term, strict=True) if j in allowed[t]]
         idx = np.concatenate([np.arange(c.start, c.stop) for c in use])
-        d = np.linalg.lstsq(a[:, idx], z[:, j], rcond=None)[0]
+        d = np.linalg.lstsq(a[:, idx], z[:, j], rcond=OLS_RCOND)[0]
         z_test[:, j] = a_test[:, idx] @ d
     pred = test.inputs @ sf.linear.T + z_test @ sf.combine.T + sf.offset
     return rmse(test.next_states - pred)
