@@ -268,6 +268,7 @@ def test_online_pes_adapts_to_a_stronger_engine(mc_learned):
     online = OnlineTransition(learned.function, learning_rate=1e-5)
     agent = OnlineLearningAgent(mc.mountain_car_agent("reference", transition=online), online)
     env = gym.make(mc.ENV_ID, max_episode_steps=40, force_limit=1.25 * 0.04)
+    nodes = [*agent.planner.transitions, agent.filter.transition]
     result = run_episode(env, agent, 40, progress=False)
     assert result.first_step_at["0.5"] is not None
     # the fixed model's errors on the same transitions
@@ -278,8 +279,9 @@ def test_online_pes_adapts_to_a_stronger_engine(mc_learned):
     ):
         fixed.update(s, [u], s1)
     assert online.rmse()[1] <= 0.5 * fixed.rmse()[1]
-    # the planner kept the same transition object: no graph was rebuilt
-    assert agent.planner.transitions[0].f is online
+    # no graph was rebuilt: the same nodes evaluate the adapted function
+    assert [*agent.planner.transitions, agent.filter.transition] == nodes
+    assert all(n.function is online.function for n in nodes) and len(online.errors) == 40
 
 
 # --- a second task, not the Mountain Car ---------------------------------------------------

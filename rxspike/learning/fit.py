@@ -324,4 +324,4 @@ def with_term_decoders(sf: SpikingFunction, matrices: Sequence[np.ndarray]) -> S
         )
         for ps in sf.pieces
     )
-    return replace(sf, pieces=pieces, tracer=None)
+    return replace(sf, pieces=pieces)

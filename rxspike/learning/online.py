@@ -13,18 +13,21 @@ at the observed point moves by ``kappa * mean_i(a_i^2)`` times the error, per po
 Populations whose piece does not see the point have zero activity and do not change. In the
 network form the weights ``w_ij = alpha_j e_j . d_i`` follow the decoders.
 
-:class:`OnlineTransition` is the model's transition callable: the planning and filtering graphs
-keep calling the same object, which delegates to its current function, so no graph is rebuilt.
+:class:`OnlineTransition` is the model's transition: the agent's graphs get their transition
+nodes from it (:meth:`OnlineTransition.make_node`, spiking nodes that stream spikes and count
+clipped inputs), and after each update every such node evaluates the new function
+(:meth:`rxspike.spiking.SpikingNode.set_function`), so no graph is rebuilt.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from rxspike.learning.fit import activity_matrix, with_term_decoders
-from rxspike.spiking import Evaluation, SpikingFunction
+from rxspike.spiking import Evaluation, SpikingFunction, SpikingNode
 
 __all__ = ["DEFAULT_LEARNING_RATE", "OnlineLearningAgent", "OnlineTransition"]
 
@@ -62,7 +65,7 @@ class OnlineTransition:
         self._matrices = [p.ensemble.decoders.matrix.copy() for ps in function.pieces for p in ps]
         self._sizes = [p.ensemble.n_neurons for ps in function.pieces for p in ps]
         self._to_sum = np.linalg.pinv(function.combine)
-        self._tracer: Any = None
+        self._nodes: list[SpikingNode] = []
         self.name = function.name
 
     def __call__(self, *inputs: np.ndarray) -> np.ndarray:
@@ -73,10 +76,16 @@ class OnlineTransition:
         """``SpikingFunction.evaluate`` of the current function."""
         return self.function.evaluate(points)
 
-    def set_tracer(self, tracer: Any) -> None:
-        """Record the spikes of the current (and every later) function into ``tracer``."""
-        self._tracer = tracer
-        self.function.set_tracer(tracer)
+    @property
+    def form(self) -> str:
+        """The current function's realisation (``direct`` or ``network``)."""
+        return self.function.form
+
+    def make_node(self, name: str, inputs: Sequence, out: Any, method: Any = None) -> SpikingNode:
+        """A spiking node evaluating this transition (kept in step with every update)."""
+        node = SpikingNode(name, inputs, out, self.function, method)
+        self._nodes.append(node)
+        return node
 
     def rmse(self) -> np.ndarray:
         """RMSE ``(m,)`` of the recorded one-step prediction errors."""
@@ -117,8 +126,8 @@ class OnlineTransition:
                     step = self.learning_rate / self._sizes[i]
                     self._matrices[i] -= step * np.outer(act, big_e)
             self.function = with_term_decoders(self.function, self._matrices)
-            if self._tracer is not None:
-                self.function.set_tracer(self._tracer)
+            for node in self._nodes:
+                node.set_function(self.function)
         return error
 
 
