@@ -88,4 +88,5 @@ def learned_controller(
         "spiking", horizon=horizon, goal=goal, action_rule=action_rule, transition=g
     )
     agent.name = "learned"
+    agent.transition_record = {"kind": "learned", "form": g.form, "seed": None}
     return agent
