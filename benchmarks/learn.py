@@ -22,19 +22,23 @@ observations used here), the spiking network built from the analytic g, and the 
 agent's first steps. A second table records, for the unstructured form, which population
 sizes and numbers of transitions reach 0.5.
 
-Usage: python benchmarks/learn.py [--json] [--quick] [--agent-form network|direct]
+Progress (one JSON row per fit) goes to stderr.
+
+Usage: python benchmarks/learn.py [--json | --json-out FILE] [--quick] [--agent-form F]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 
 import gymnasium as gym
 import numpy as np
 
 import rxspike.mountain_car as mc
+from rxspike._args import add_json_flags, emit_json
 from rxspike.approx import batched
 from rxspike.learning import (
     activity_matrix,
@@ -46,7 +50,7 @@ from rxspike.learning import (
     sum_space_targets,
     unstructured_spec,
 )
-from rxspike.mountain_car.experiment import run_episode
+from rxspike.mountain_car.experiment import run_mountain_car
 
 SIZES = (500, 1000, 2000, 5000, 20000)
 QUICK_SIZES = (500, 2000, 5000)
@@ -106,8 +110,7 @@ def ols_rate_rmse(sf, outputs, train, test) -> list[float]:
 def episode(g, steps: int = 100) -> dict:
     agent = mc.mountain_car_agent("reference", transition=g)
     t0 = time.perf_counter()
-    result = run_episode(gym.make(mc.ENV_ID, max_episode_steps=steps), agent, steps, progress=False)
-    first = result.first_step_at
+    first = run_mountain_car(agent, steps, progress=False).fields["first_step_at"]
     return {
         "first_step_at": first,
         "success": first["0.5"] is not None,
@@ -117,7 +120,7 @@ def episode(g, steps: int = 100) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--json", action="store_true", help="print JSON only")
+    add_json_flags(parser, "the learning curve")
     parser.add_argument("--quick", action="store_true", help=f"sizes {QUICK_SIZES}, no sweep")
     parser.add_argument("--agent-form", choices=("network", "direct"), default="network")
     parser.add_argument("--seed", type=int, default=0)
@@ -157,8 +160,7 @@ def main() -> None:
                 "agent": episode(sf.with_form(args.agent_form)),
             }
             out["curve"].append(row)
-            if not args.json:
-                print(json.dumps(row), flush=True)
+            print(json.dumps(row), file=sys.stderr, flush=True)
     if not args.quick:
         sweep = []
         for n in (500, 2000, 5000):
@@ -172,10 +174,9 @@ def main() -> None:
                     "agent": episode(sf.with_form(args.agent_form)),
                 }
                 sweep.append(row)
-                if not args.json:
-                    print(json.dumps(row), flush=True)
+                print(json.dumps(row), file=sys.stderr, flush=True)
         out["unstructured_sweep"] = sweep
-    print(json.dumps(out, indent=1))
+    emit_json(args, out, json.dumps(out, indent=1))
 
 
 if __name__ == "__main__":

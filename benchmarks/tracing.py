@@ -14,18 +14,16 @@ from __future__ import annotations
 
 import argparse
 import inspect
-import json
 import textwrap
 import time
 
-import gymnasium as gym
 import numpy as np
 
-import rxspike.mountain_car  # noqa: F401  (registers the environment)
+from rxspike._args import add_json_flags, emit_json
 from rxspike.engine import edge as edge_module
 from rxspike.engine import node as node_module
-from rxspike.mountain_car import ENV_ID, mountain_car_agent
-from rxspike.mountain_car.experiment import run_episode
+from rxspike.mountain_car import mountain_car_agent
+from rxspike.mountain_car.experiment import run_mountain_car
 from rxspike.spiking import function as function_module
 from rxspike.tracing import Tracer
 
@@ -62,15 +60,14 @@ def episode(kind: str, steps: int, tracer: Tracer | None) -> float:
     agent = mountain_car_agent(kind, seed=0)
     if tracer is not None:
         agent.set_tracer(tracer)
-    env = gym.make(ENV_ID, goal=0.5, max_episode_steps=steps)
     start = time.perf_counter()
-    run_episode(env, agent, steps, progress=False, seed=0)
+    run_mountain_car(agent, steps, goal=0.5, progress=False, seed=0)
     return time.perf_counter() - start
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--json", action="store_true")
+    add_json_flags(parser, "the results")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--steps", type=int, default=100)
     args = parser.parse_args()
@@ -101,7 +98,7 @@ def main() -> None:
             "off_slowdown": round(med["tracing_off"] / med["no_hooks"] - 1.0, 4),
         }
     results["goal_off_slowdown_max"] = 0.05
-    print(json.dumps(results) if args.json else results)
+    emit_json(args, results)
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ import pytest
 from gymnasium import spaces
 
 import rxspike.mountain_car as mc
+from rxspike.agent import run_episode
 from rxspike.cli import main
 from rxspike.errors import BuildError
 from rxspike.learning import (
@@ -35,7 +36,7 @@ from rxspike.learning import (
     save_learned,
     save_transitions,
 )
-from rxspike.mountain_car.experiment import run_episode
+from rxspike.mountain_car.experiment import MountainCarRecord
 from rxspike.nef import rates
 from rxspike.spiking import (
     OutputPopulation,
@@ -168,6 +169,11 @@ def mc_env(**kwargs):
     return gym.make(mc.ENV_ID, max_episode_steps=10**6, **kwargs)
 
 
+def mc_episode(agent, steps, **env_kwargs):
+    env = gym.make(mc.ENV_ID, max_episode_steps=steps, **env_kwargs)
+    return run_episode(env, agent, steps, hooks=[MountainCarRecord(0.5)], progress=False)
+
+
 def test_recording_is_seeded_and_saved(tmp_path):
     opts = initial_state_options([-1.2, -0.07], [0.6, 0.07])
     a, b, c = (
@@ -251,33 +257,29 @@ def test_learned_agent_reaches_goal_like_the_reference(mc_learned):
     first = {}
     for name, kw in (("reference", {}), ("learned", {"transition": learned.function})):
         agent = mc.mountain_car_agent("reference", **kw)
-        result = run_episode(gym.make(mc.ENV_ID, max_episode_steps=30), agent, 30, progress=False)
-        first[name] = result.first_step_at
+        first[name] = mc_episode(agent, 30).fields["first_step_at"]
     for threshold in ("0.4", "0.5"):
         assert first["learned"][threshold] is not None
         assert abs(first["learned"][threshold] - first["reference"][threshold]) <= 3
     agent = mc.mountain_car_agent("reference", action_rule="force", transition=learned.function)
-    result = run_episode(gym.make(mc.ENV_ID, max_episode_steps=70), agent, 70, progress=False)
-    x = np.array(result.positions)
-    assert result.first_step_at["0.5"] is not None
-    assert 0.45 <= x[result.first_step_at["0.5"] :].min() and x.max() <= 0.60
+    result = mc_episode(agent, 70)
+    x, arrived = np.array(result.series["positions"]), result.fields["first_step_at"]["0.5"]
+    assert arrived is not None
+    assert 0.45 <= x[arrived:].min() and x.max() <= 0.60
 
 
 def test_online_pes_adapts_to_a_stronger_engine(mc_learned):
     learned, _ = mc_learned
     online = OnlineTransition(learned.function, learning_rate=1e-5)
     agent = OnlineLearningAgent(mc.mountain_car_agent("reference", transition=online), online)
-    env = gym.make(mc.ENV_ID, max_episode_steps=40, force_limit=1.25 * 0.04)
     nodes = [*agent.planner.transitions, agent.filter.transition]
-    result = run_episode(env, agent, 40, progress=False)
-    assert result.first_step_at["0.5"] is not None
+    result = mc_episode(agent, 40, force_limit=1.25 * 0.04)
+    assert result.fields["first_step_at"]["0.5"] is not None
     # the fixed model's errors on the same transitions
-    x = np.column_stack([[-0.5, *result.positions[:-1]], [0.0, *result.velocities[:-1]]])
+    states = np.array([result.initial_observation, *result.observations])
     fixed = OnlineTransition(learned.function, learning_rate=0.0)
-    for s, u, s1 in zip(
-        x, result.actions, np.column_stack([result.positions, result.velocities]), strict=True
-    ):
-        fixed.update(s, [u], s1)
+    for s, u, s1 in zip(states[:-1], result.actions, states[1:], strict=True):
+        fixed.update(s, u, s1)
     assert online.rmse()[1] <= 0.5 * fixed.rmse()[1]
     # no graph was rebuilt: the same nodes evaluate the adapted function
     assert [*agent.planner.transitions, agent.filter.transition] == nodes
@@ -326,7 +328,7 @@ def test_second_task_learned_unstructured_and_driven_to_goal():
     for _ in range(40):
         u = np.clip(agent.act(), -2.0, 2.0)
         obs, *_ = env.step(u)
-        agent.observe(u, obs)
+        agent.observe(obs, control=u)
         xs.append(obs[0])
     assert abs(xs[-1] - 1.0) < 0.05 and min(abs(np.array(xs[-10:]) - 1.0)) < 0.05
 
@@ -340,7 +342,7 @@ def test_cli_learn_then_plan(tmp_path, capsys):
     assert len(summary["held_out_rmse"]) == 2 and max(summary["held_out_rmse"]) < 5e-3
     assert [c["term"] for c in summary["coverage"]] == ["gravity", "gravity", "friction", "engine"]
     steps = ["--steps", "22", "--no-progress"]
-    assert main(["mountain-car", "--transition", str(model), *steps, "--json", str(out)]) == 0
+    assert main(["mountain-car", "--transition", str(model), *steps, "--json-out", str(out)]) == 0
     assert json.loads(out.read_text())["first_step_at"]["0.4"] <= 22
     assert "learned" in capsys.readouterr().out
     # errors name the problem

@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
-from pathlib import Path
 
 import numpy as np
 
-from rxspike._args import non_negative_int, plot_path
+from rxspike._args import add_json_flags, emit_json, non_negative_int, output_path, plot_path
 from rxspike.errors import BuildError, CommandError
 
 __all__ = ["add_learn", "cmd_learn", "learn_summary"]
@@ -28,7 +26,9 @@ def add_learn(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "--transitions", type=non_negative_int, default=5000, help="transitions (default 5000)"
     )
     p.add_argument("--seed", type=non_negative_int, default=0, help="seed (default 0)")
-    p.add_argument("--out", required=True, help="where to save the learned transition (.npz)")
+    p.add_argument(
+        "--out", type=output_path, required=True, help="where to save the learned transition (.npz)"
+    )
     kind = p.add_mutually_exclusive_group()
     kind.add_argument(
         "--structured",
@@ -56,7 +56,9 @@ def add_learn(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument(
         "--held-out", type=float, default=0.2, help="fraction kept for the error (default 0.2)"
     )
-    p.add_argument("--data-out", default=None, help="also save the transitions here (.npz)")
+    p.add_argument(
+        "--data-out", type=output_path, default=None, help="also save the transitions here (.npz)"
+    )
     p.add_argument(
         "--coverage-plot",
         type=plot_path,
@@ -64,8 +66,7 @@ def add_learn(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         metavar="PATH",
         help="save a figure of the data in each population's domain (needs matplotlib)",
     )
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.add_argument("--json-out", metavar="PATH", default=None, help="write the JSON summary here")
+    add_json_flags(p, "the summary")
     return p
 
 
@@ -122,15 +123,10 @@ def cmd_learn(args: argparse.Namespace) -> int:
             save_transitions(data, args.data_out)
         if args.coverage_plot is not None:
             plot_coverage(learned.function, data.inputs, args.coverage_plot)
-        if args.json_out is not None:
-            Path(args.json_out).write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
     except (ImportError, OSError, ValueError) as exc:
         raise CommandError(str(exc)) from exc
-    if args.json:
-        print(json.dumps(summary, indent=1))
-        return 0
     rmse = ", ".join(f"{v:.3g}" for v in learned.held_out_rmse)
-    print(
+    text = (
         f"{learned.meta['kind']} {learned.meta['form']}-form transition of {args.env}: "
         f"{learned.meta['neurons']} neurons, {learned.meta['n_train']} transitions fitted in "
         f"{learned.meta['fit_s']:.2f} s\n"
@@ -140,4 +136,5 @@ def cmd_learn(args: argparse.Namespace) -> int:
         f"  saved to {args.out}\n"
         f"coverage of the populations' input domains:\n{coverage.summary()}"
     )
+    emit_json(args, summary, text)
     return 0

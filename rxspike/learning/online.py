@@ -135,7 +135,9 @@ class OnlineLearningAgent:
     """A controller that runs ``agent`` and feeds every observed transition to ``transition``
     (the :class:`OnlineTransition` of ``agent``'s model) before the agent's own update.
 
-    The observation is taken as the state. Other attributes are the agent's.
+    The observation is taken as the state; the control is the model's control of the agent's
+    last :meth:`act` (``agent.control``). A missing observation (None) teaches nothing. Other
+    attributes are the agent's.
     """
 
     def __init__(self, agent: Any, transition: OnlineTransition) -> None:
@@ -146,20 +148,20 @@ class OnlineLearningAgent:
     def __getattr__(self, name: str) -> Any:
         return getattr(self.agent, name)
 
-    def reset(self, observation: np.ndarray) -> None:
-        """Start an episode at ``observation``."""
-        self._last = np.asarray(observation, dtype=float)
-        self.agent.reset(observation)
+    def reset(self, observation: np.ndarray | None = None, belief: Any = None) -> None:
+        """Start an episode at ``observation`` (see the agent's ``reset``)."""
+        self._last = None if observation is None else np.asarray(observation, dtype=float)
+        self.agent.reset(observation, belief)
 
     def act(self) -> np.ndarray:
-        """The agent's action."""
+        """The agent's action (in the environment's units)."""
         return self.agent.act()
 
-    def observe(self, action: Any, observation: np.ndarray) -> None:
-        """Learn from ``(previous observation, action, observation)``, then let the agent
-        infer and replan."""
-        if self._last is None:
-            raise ValueError("OnlineLearningAgent: call reset() before observe()")
-        self.transition.update(self._last, action, observation)
-        self._last = np.asarray(observation, dtype=float)
-        self.agent.observe(action, observation)
+    def observe(self, observation: np.ndarray | None, control: np.ndarray | None = None) -> None:
+        """Learn from ``(previous observation, executed control, observation)``, then let the
+        agent infer and replan (``control`` as in the agent's ``observe``)."""
+        executed = self.agent.control if control is None else control
+        if self._last is not None and observation is not None and executed is not None:
+            self.transition.update(self._last, executed, observation)
+        self._last = None if observation is None else np.asarray(observation, dtype=float)
+        self.agent.observe(observation, control)
