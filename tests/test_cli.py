@@ -30,7 +30,7 @@ GENERIC_KEYS = set(
 )
 KEYS = GENERIC_KEYS | set(
     "goal settings positions velocities forces first_step_at min_position max_position "
-    "final_position arrival_step steps_near_goal transition clipped".split()
+    "final_position arrival_step steps_near_goal".split()
 )
 
 
@@ -49,8 +49,12 @@ def physics_rollout(u: float, steps: int) -> tuple[np.ndarray, np.ndarray]:
     return np.array(xs), np.array(vs)
 
 
+# run_mountain_car adds the controller's transition record and clip counts
+EPISODE_KEYS = KEYS | {"transition", "clipped"}
+
+
 def check_record(record: dict, steps: int) -> None:
-    assert set(record) == KEYS
+    assert set(record) == EPISODE_KEYS
     assert record["controller"] == "naive"
     assert record["horizon"] is None
     assert record["goal"] == 0.5
