@@ -262,7 +262,7 @@ def test_learned_agent_reaches_goal_like_the_reference(mc_learned):
         assert first["learned"][threshold] is not None
         assert abs(first["learned"][threshold] - first["reference"][threshold]) <= 3
     agent = mc.mountain_car_agent("reference", action_rule="force", transition=learned.function)
-    result = mc_episode(agent, 70)
+    result = mc_episode(agent, 50)
     x, arrived = np.array(result.series["positions"]), result.fields["first_step_at"]["0.5"]
     assert arrived is not None
     assert 0.45 <= x[arrived:].min() and x.max() <= 0.60
