@@ -30,7 +30,7 @@ GENERIC_KEYS = set(
 )
 KEYS = GENERIC_KEYS | set(
     "goal settings positions velocities forces first_step_at min_position max_position "
-    "final_position arrival_step steps_near_goal".split()
+    "final_position arrival_step steps_near_goal transition clipped".split()
 )
 
 
@@ -49,12 +49,8 @@ def physics_rollout(u: float, steps: int) -> tuple[np.ndarray, np.ndarray]:
     return np.array(xs), np.array(vs)
 
 
-# run_mountain_car adds the controller's transition record and clip counts
-EPISODE_KEYS = KEYS | {"transition", "clipped"}
-
-
 def check_record(record: dict, steps: int) -> None:
-    assert set(record) == EPISODE_KEYS
+    assert set(record) == KEYS
     assert record["controller"] == "naive"
     assert record["horizon"] is None
     assert record["goal"] == 0.5
@@ -150,9 +146,9 @@ def test_mountain_car_spiking_uses_the_network_form(
     assert record["transition"] == {"kind": "spiking", "form": "network", "seed": 0}
     assert record["first_step_at"]["0.4"] <= 22 and record["first_step_at"]["0.5"] <= 24
     assert record["clipped"]["engine[0]"] > 0  # control sigma points beyond [-3, 3]
-    summary = capsys.readouterr().out
-    assert "transition spiking, network form, seed 0" in summary
-    assert "clipped inputs" in summary and "engine[0]" in summary
+    text = capsys.readouterr().out
+    assert "transition spiking, network form, seed 0" in text
+    assert "clipped inputs" in text and "engine[0]" in text
 
 
 def test_mountain_car_subprocess(tmp_path: Path) -> None:
@@ -317,7 +313,11 @@ def test_run_episode_protocol_order_hooks_and_first_steps() -> None:
         assert result.fields["first_step_at"][threshold] == expected
     assert result.fields["first_step_at"]["0.4"] is not None  # this open-loop swing reaches 0.4
     assert result.horizon == 7 and result.controller == "recorder"
-    assert set(json.loads(result.to_json())) == KEYS | {"double_u", "counted"}
+    # transition and clipped come from run_mountain_car, not from the record hook alone
+    assert set(json.loads(result.to_json())) == (KEYS - {"transition", "clipped"}) | {
+        "double_u",
+        "counted",
+    }
 
 
 def test_run_episode_stops_at_truncation() -> None:

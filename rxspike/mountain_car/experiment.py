@@ -180,6 +180,10 @@ def run_mountain_car(
         progress: Progress bar on stderr (None: when stderr is a terminal).
         hooks: More runner hooks, called after the record's.
         settings: Recorded in the field ``settings`` (see :class:`MountainCarRecord`).
+
+    The result's fields also hold ``transition`` (the controller's ``transition_record``:
+    ``{"kind", "form", "seed"}``, or None) and ``clipped`` (per spiking population, the inputs
+    clipped to its domain over the episode; empty without a spiking transition).
     """
     import gymnasium as gym
 
@@ -198,14 +202,17 @@ def run_mountain_car(
         )
     finally:
         env.close()
-    result.fields["transition"] = getattr(controller, "transition_record", None)
+    # the transition in use (kind, form, build seed) and the clipped inputs per population
+    record = getattr(controller, "transition_record", None)
+    result.fields["transition"] = None if record is None else dict(record)
     result.fields["clipped"] = dict(getattr(controller, "clipped", {}))
     return result
 
 
 def summary(result: EpisodeResult) -> str:
-    """The human-readable summary of a Mountain Car episode: controller, first steps at 0.4 and
-    0.5, position range, final position, steps near the goal after arrival, wall time."""
+    """The human-readable summary of a Mountain Car episode: controller, the transition in use
+    and the clipped inputs (when known), first steps at 0.4 and 0.5, position range, final
+    position, steps near the goal after arrival, wall time."""
     f = result.fields
     first = ", ".join(
         f"x>={k}: " + ("never" if v is None else f"step {v}") for k, v in f["first_step_at"].items()
@@ -229,11 +236,8 @@ def summary(result: EpisodeResult) -> str:
         transition = f"  transition {t.get('kind')}{form}, seed {t.get('seed')}\n"
     clipped = ""
     if any(f.get("clipped", {}).values()):
-        clipped = (
-            "  clipped inputs "
-            + ", ".join(f"{k}: {v}" for k, v in f["clipped"].items() if v)
-            + "\n"
-        )
+        items = ", ".join(f"{k}: {v}" for k, v in f["clipped"].items() if v)
+        clipped = f"  clipped inputs {items}\n"
     return (
         f"controller {result.controller}{horizon}, goal {f['goal']}, {result.steps} steps\n"
         f"{transition}{clipped}"

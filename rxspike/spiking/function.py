@@ -19,16 +19,23 @@ Piece selection and saturation
     *gated off* for that point (held silent, as by inhibition): they emit no spikes.
 
 Two realisations (``form``)
-    ``"direct"`` (default): each population's spikes are filtered (``exp(-t/tau_s)/tau_s``),
-    averaged over the read-out window and decoded by its own function decoders; the decoded
-    terms are summed into ``z``.
-    ``"network"``: the populations project through the NEF weights ``w_ji = alpha_j e_j . d_i``
-    onto one *output population* representing ``z`` (its domain defaults to the range of ``z``
-    over the pieces' boxes); every input spike changes the synaptic current of every output
-    neuron, and ``z`` is decoded from the output population's filtered spikes. Input spikes
-    reach the output only when input neurons fire. Cost: (input spikes) x (output neurons)
-    exact interval updates per point, less the output neurons that provably stay below
-    threshold for the whole run (skipped exactly).
+    ``"network"`` (default; the paper's sec. 3.6): the populations project through the NEF
+    weights ``w_ji = alpha_j e_j . d_i`` onto one *output population* representing ``z`` (its
+    domain defaults to the range of ``z`` over the pieces' boxes); an input spike reaches the
+    output only when its neuron fires, and only the output population is decoded (its
+    filtered spikes). Cost: O(input spikes) for the shared decoded synaptic state plus a few
+    exact checks per output spike (the simulator skips, by bounds, the intervals in which an
+    output neuron cannot reach threshold; :mod:`rxspike.sim.feedforward`).
+    ``"direct"`` (faster, not the paper's): each population's spikes are filtered
+    (``exp(-t/tau_s)/tau_s``), averaged over the read-out window and decoded by its own
+    function decoders; the decoded terms are summed into ``z``.
+    Both build one :class:`rxspike.sim.Network` per evaluation and run it with
+    :func:`rxspike.sim.simulate` (feed-forward implementation).
+
+Nothing silent
+    Every evaluation counts, per population, the points clipped to its box
+    (:attr:`Evaluation.clipped`) and returns every population's spikes
+    (:attr:`Evaluation.spikes`).
 
 Reproducibility
     A build with a given seed is bit-identical across runs and processes (one
@@ -60,7 +67,6 @@ from rxspike.sim import (
     Population,
     SimulationResult,
     SpikeTrains,
-    filtered_mean,
     simulate,
 )
 
@@ -377,20 +383,18 @@ class SpikingFunction:
         for (t, _, rows, _), name in zip(jobs, job_names, strict=True):
             clipped[name] = int(np.count_nonzero(sat[rows, t]))
         run = self._simulate(jobs, job_names, n)
-        r = self.readout
-        t_end = r.settle + r.window
         spikes = [PopulationSpikes(name, run.spikes[name]) for name in job_names]
         input_spikes = sum(p.trains.n_spikes for p in spikes)
         if self.form == "direct":
             terms = np.zeros((n, len(self.pieces), self.dim_sum))
             for (t, k, rows, _), name in zip(jobs, job_names, strict=True):
-                act = filtered_mean(run.spikes[name], r.settle, t_end, r.tau_s)
-                terms[rows, t] = self.pieces[t][k].ensemble.decode(act[rows])
+                act = run.activity[name][rows]
+                terms[rows, t] = self.pieces[t][k].ensemble.decode(act)
             z, out_spikes, updates, deliveries = terms.sum(axis=1), 0, 0, 0
         else:
             terms = None
             out_trains = run.spikes[OUTPUT_NAME]
-            z = self.output.decode(filtered_mean(out_trains, r.settle, t_end, r.tau_s))
+            z = self.output.decode(run.activity[OUTPUT_NAME])
             spikes.append(PopulationSpikes(OUTPUT_NAME, out_trains))
             out_spikes, updates = out_trains.n_spikes, run.n_updates
             deliveries = input_spikes * self.output.n_neurons
@@ -529,6 +533,7 @@ class SpikingFunction:
             method="feedforward",
             initial_voltage=v0,
             backend=self.backend,
+            readout=(r.settle, r.tau_s),
         )
 
 
