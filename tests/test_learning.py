@@ -343,7 +343,9 @@ def test_cli_learn_then_plan(tmp_path, capsys):
     assert [c["term"] for c in summary["coverage"]] == ["gravity", "gravity", "friction", "engine"]
     steps = ["--steps", "22", "--no-progress"]
     assert main(["mountain-car", "--transition", str(model), *steps, "--json-out", str(out)]) == 0
-    assert json.loads(out.read_text())["first_step_at"]["0.4"] <= 22
+    record = json.loads(out.read_text())
+    assert record["first_step_at"]["0.4"] <= 22
+    assert record["transition"] == {"kind": "learned", "form": "direct", "seed": 0}
     assert "learned" in capsys.readouterr().out
     # errors name the problem
     assert main([*args, "--out", str(model), "--env", "NoSuchEnv-v0"]) == 2

@@ -11,8 +11,11 @@ registers the profile.
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 from os import PathLike
+
+import numpy as np
 
 from rxspike.agent.agent import ActiveInferenceAgent
 from rxspike.errors import BuildError
@@ -88,5 +91,7 @@ def learned_controller(
         "spiking", horizon=horizon, goal=goal, action_rule=action_rule, transition=g
     )
     agent.name = "learned"
-    agent.transition_record = {"kind": "learned", "form": g.form, "seed": None}
+    with np.load(path, allow_pickle=False) as f:  # the build seed, if the file is a learned one
+        meta = json.loads(str(f["x_meta"])) if "x_meta" in f.files else {}
+    agent.transition_record = {"kind": "learned", "form": g.form, "seed": meta.get("seed")}
     return agent
