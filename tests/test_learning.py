@@ -30,6 +30,7 @@ from rxspike.learning import (
     learned_agent,
     load_learned,
     load_transitions,
+    plot_coverage,
     rate_values,
     record_and_learn,
     record_transitions,
@@ -224,6 +225,14 @@ def test_coverage_counts_clipped_points_and_fill():
     assert cov.points == 53 and cov.clipped == 3
     assert cov.fill == pytest.approx(0.5)  # cells of [0, 0.5); clipped points do not fill
     assert cov.data_low[0] == -0.2 and cov.data_high[0] == 2.0
+
+
+def test_coverage_plot_draws_every_population(synthetic, tmp_path):
+    pytest.importorskip("matplotlib")
+    sf = fit_spiking_function(two_term_spec(20), *synthetic, seed=0, form="direct")
+    png = tmp_path / "coverage.png"
+    plot_coverage(sf, synthetic[0], png)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 # --- Mountain Car acceptance (no equation of the env is used to fit) -----------------------

@@ -15,6 +15,7 @@ from os import PathLike
 
 import numpy as np
 
+from rxspike._plotting import figure
 from rxspike.spiking import SpikingFunction
 
 __all__ = ["CoverageReport", "PieceCoverage", "coverage_report", "plot_coverage"]
@@ -129,17 +130,11 @@ def coverage_report(
 def plot_coverage(sf: SpikingFunction, inputs: np.ndarray, path: str | PathLike) -> None:
     """Save one panel per population: a histogram of its input (one input) or a scatter of
     its first two inputs, with the box drawn. Needs matplotlib (the ``plot`` extra)."""
-    try:
-        from matplotlib.figure import Figure
-        from matplotlib.patches import Rectangle
-    except ImportError as exc:
-        raise ImportError(
-            "plotting needs matplotlib: install it with `pip install rxspike[plot]`"
-        ) from exc
     x = np.asarray(inputs, dtype=float)
     sel, _, _ = sf.route(x)
     panels = [(t, i) for t, ps in enumerate(sf.pieces) for i in range(len(ps))]
-    fig = Figure(figsize=(3.2 * len(panels), 3.0), constrained_layout=True)
+    fig = figure(figsize=(3.2 * len(panels), 3.0), constrained_layout=True)
+    from matplotlib.patches import Rectangle
     axes = np.atleast_1d(fig.subplots(1, len(panels)))
     for ax, (t, i) in zip(axes, panels, strict=True):
         p, cols = sf.pieces[t][i], sf.term_inputs[t]
