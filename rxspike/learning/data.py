@@ -110,6 +110,10 @@ class RandomHold:
         self._left = 0
         self._u = self.low
 
+    def reset(self) -> None:
+        """Draw a fresh control at the next call (a new episode)."""
+        self._left = 0
+
     def __call__(self, observation: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         if self._left == 0:
             self._u = rng.uniform(self.low, self.high)
@@ -169,7 +173,7 @@ def record_transitions(
         seed: seeds ``env.reset`` (``seed + episode``) and one Generator for the policy and the
             initial states, so the same seed gives the same data.
         policy: exploration; default :class:`RandomHold` over the action space (which must then
-            be finite).
+            be finite). A policy with a ``reset()`` method is reset at every episode start.
         episode_steps: reset after this many steps (None: only when the env ends the episode).
         reset_options: ``rng -> options`` for ``env.reset(options=...)`` per episode (None:
             the env's own initial state).
@@ -194,6 +198,8 @@ def record_transitions(
             options = None if reset_options is None else reset_options(rng)
             obs, _ = env.reset(seed=int(seed) + episode, options=options)
             steps = 0
+            if callable(getattr(policy, "reset", None)):
+                policy.reset()
         action = np.asarray(policy(np.asarray(obs, dtype=float), rng), dtype=float).reshape(-1)
         if action.shape != (du,) or not np.all(np.isfinite(action)):
             raise ValueError(f"record_transitions: policy returned {action!r} at step {i}")
