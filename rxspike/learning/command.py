@@ -57,6 +57,12 @@ def add_learn(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "--held-out", type=float, default=0.2, help="fraction kept for the error (default 0.2)"
     )
     p.add_argument(
+        "--reg",
+        type=float,
+        default=0.1,
+        help="ridge of the decoder solve, times the largest rate (default: nengo's 0.1)",
+    )
+    p.add_argument(
         "--data-out", type=output_path, default=None, help="also save the transitions here (.npz)"
     )
     p.add_argument(
@@ -99,6 +105,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
         raise CommandError(f"--held-out must be in (0, 1), got {args.held_out}")
     if args.neurons < 1:
         raise CommandError("--neurons must be >= 1")
+    if not (np.isfinite(args.reg) and args.reg > 0):
+        raise CommandError(f"--reg must be finite and > 0, got {args.reg}")
     try:
         learned, data = record_and_learn(
             args.env,
@@ -108,6 +116,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
             form=args.form,
             n_neurons=args.neurons,
             held_out=args.held_out,
+            reg=args.reg,
         )
     except ValueError as exc:
         raise CommandError(str(exc)) from exc

@@ -64,6 +64,7 @@ def record_and_learn(
     form: str = "network",
     n_neurons: int = 500,
     held_out: float = 0.2,
+    reg: float = 0.1,
     **make_kwargs: Any,
 ) -> tuple[LearnedTransition, Transitions]:
     """Record ``transitions`` steps of ``env_id`` with its profile's exploration and fit them.
@@ -71,7 +72,7 @@ def record_and_learn(
     Args:
         structured: the profile's structure (True), one population per state component over
             all inputs (False), or the structure when the profile has one (None).
-        form, n_neurons, held_out: see :func:`~rxspike.learning.learn_transition`.
+        form, n_neurons, held_out, reg: see :func:`~rxspike.learning.learn_transition`.
         make_kwargs: passed to ``gymnasium.make`` (over the profile's).
 
     Raises:
@@ -100,6 +101,6 @@ def record_and_learn(
         env.close()
     spec = profile.structure() if use_structure else None
     learned = learn_transition(
-        data, spec, seed, held_out=held_out, form=form, n_neurons=n_neurons
+        data, spec, seed, held_out=held_out, form=form, n_neurons=n_neurons, reg=reg
     )
     return learned, data
