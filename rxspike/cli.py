@@ -54,6 +54,7 @@ def _cmd_trace(args: argparse.Namespace) -> int:
 
 def _subcommands() -> dict[str, tuple[Callable, Callable[[argparse.Namespace], int]]]:
     """name -> (declare, run) of every subcommand (the application's loaded here, on demand)."""
+    from rxspike.learning.command import add_learn, cmd_learn
     from rxspike.mountain_car.commands import (
         add_demo,
         add_mountain_car,
@@ -65,6 +66,7 @@ def _subcommands() -> dict[str, tuple[Callable, Callable[[argparse.Namespace], i
         "mountain-car": (add_mountain_car, cmd_mountain_car),
         "demo": (add_demo, cmd_demo),
         "trace": (_add_trace, _cmd_trace),
+        "learn": (add_learn, cmd_learn),
     }
 
 

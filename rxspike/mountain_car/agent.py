@@ -71,6 +71,7 @@ def mountain_car_agent(
     observation_noise: float | np.ndarray = 1e-4,
     method: Unscented | None = None,
     spiking_options: dict | None = None,
+    transition: Callable[..., np.ndarray] | None = None,
 ) -> ActiveInferenceAgent:
     """The agent of the paper's experiment, with its values as defaults.
 
@@ -93,6 +94,9 @@ def mountain_car_agent(
         spiking_options: Keyword arguments of :func:`rxspike.mountain_car.build_mountain_car`
             (default: the paper's P -> Q network form; ``{"form": "direct"}`` for the faster
             variant that decodes each input population on its own).
+        transition: A transition ``g(s, u)`` to plan with instead of the analytic or built one
+            (e.g. a learned spiking function, :mod:`rxspike.learning`); ``transition_kind``
+            then only names the agent.
 
     The agent's ``transition_record`` (``{"kind", "form", "seed"}``) is what
     :func:`rxspike.mountain_car.experiment.run_episode` records as the episode's transition.
@@ -101,8 +105,8 @@ def mountain_car_agent(
         raise ValueError(f"transition_kind must be one of {TRANSITIONS}, got {transition_kind!r}")
     if action_rule not in ("mean", "force"):
         raise ValueError(f"action_rule must be 'mean' or 'force', got {action_rule!r}")
-    g = None
-    if transition_kind == "spiking":
+    g = transition
+    if g is None and transition_kind == "spiking":
         from rxspike.mountain_car import build_mountain_car
 
         g = build_mountain_car(seed=seed, **(spiking_options or {}))
@@ -125,8 +129,7 @@ def mountain_car_agent(
     )
     agent.transition_record = {
         "kind": transition_kind,
-        "form": None if g is None else g.form,
+        "form": getattr(g, "form", None),
         "seed": None if g is None else seed,
     }
     return agent
-

@@ -77,6 +77,9 @@ def add_mountain_car(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
         "paper: reaches and overshoots the goal), or the control whose engine force is the "
         "expected force (parks at the goal) (default: mean)",
     )
+    p.add_argument("--transition", metavar="MODEL.npz", default=None,
+                   help="plan with a transition learned by `rxspike learn` (an agent like the "
+                        "spiking one, with the learned g)")
     add_json_flags(p, "the episode record")
     p.add_argument("--plot", type=plot_path, metavar="PATH", default=None,
                    help="save a position/engine-force figure here (needs matplotlib)")
@@ -93,17 +96,30 @@ def cmd_mountain_car(args: argparse.Namespace) -> int:
         summary,
     )
 
-    horizon = _horizon(args, "--action-rule")
+    horizon = _horizon(args, "--action-rule", "--transition")
     action_rule = "mean" if args.action_rule is None else args.action_rule
-    controller = make_controller(
-        args.controller, horizon=horizon, goal=args.goal, action_rule=action_rule, seed=args.seed
-    )
+    if args.transition is not None:
+        from rxspike.mountain_car.learning import learned_controller
+
+        try:
+            controller = learned_controller(
+                args.transition, horizon=horizon, goal=args.goal, action_rule=action_rule
+            )
+        except ValueError as exc:
+            raise CommandError(str(exc)) from exc
+    else:
+        controller = make_controller(
+            args.controller, horizon=horizon, goal=args.goal, action_rule=action_rule,
+            seed=args.seed,
+        )
     settings = {
-        "controller": args.controller,
+        "controller": args.controller if args.transition is None else "learned",
         "action_rule": None if args.controller == "naive" else action_rule,
         "seed": args.seed,
         "obs_noise": args.obs_noise,
     }
+    if args.transition is not None:
+        settings["transition"] = args.transition
     result = run_mountain_car(
         controller,
         args.steps,

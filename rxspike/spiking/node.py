@@ -148,6 +148,24 @@ class SpikingNode(Nonlinear):
                     )
                 )
 
+    def set_function(self, function: SpikingFunction) -> None:
+        """Evaluate ``function`` from the next evaluation on: the same populations with other
+        decoders (e.g. adapted online by :class:`rxspike.learning.OnlineTransition`); the node,
+        its graph and its subscribers stay as they are.
+
+        Raises:
+            TypeError: ``function`` is not a SpikingFunction with the same populations.
+        """
+        if not isinstance(function, SpikingFunction) or (
+            function.population_names() != self.function.population_names()
+        ):
+            raise TypeError(
+                f"SpikingNode {self.name!r}: set_function needs a SpikingFunction with the "
+                f"populations {self.function.population_names()}"
+            )
+        self.function = function
+        self.f.function = function
+
     def set_tracer(self, tracer: Any) -> None:
         """Record this node's messages, its spikes (by subscribing to :attr:`spikes`) and its
         clip counts per evaluation (``tracer.clips``) into ``tracer`` (None: stop and
