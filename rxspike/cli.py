@@ -14,6 +14,7 @@ from rxspike._args import non_negative_int, plot_path
 from rxspike._version import __version__
 from rxspike.errors import CommandError
 from rxspike.mountain_car.demo import add_demo, add_trace, cmd_demo, cmd_trace
+from rxspike.sweep.cli import add_sweep, cmd_sweep
 
 __all__ = ["build_parser", "main"]
 
@@ -117,6 +118,7 @@ _SUBCOMMANDS: dict[str, tuple[Callable, Callable[[argparse.Namespace], int]]] = 
     "mountain-car": (_add_mountain_car, _cmd_mountain_car),
     "demo": (add_demo, cmd_demo),
     "trace": (add_trace, cmd_trace),
+    "sweep": (add_sweep, cmd_sweep),
 }
 
 

@@ -1,0 +1,122 @@
+"""The ``rxspike sweep`` subcommand: run a grid into a folder, or report on a folder."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from rxspike.errors import CommandError
+
+__all__ = ["add_sweep", "cmd_sweep"]
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+    return value
+
+
+def add_sweep(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Declare ``rxspike sweep``."""
+    p = sub.add_parser(
+        "sweep",
+        help="run a grid of episodes on a Dask cluster, or report on the results",
+        description="Run every episode of a grid (a TOML file and/or --set flags) as a Dask "
+        "task, writing one JSON line per episode into OUT/rows.jsonl as it finishes and "
+        "OUT/summary.csv at the end; rows already in OUT are skipped (resume). With --report "
+        "DIR, print success rates per setting and plot them. See docs/sweeps.md.",
+    )
+    p.add_argument("grid", nargs="?", default=None, metavar="GRID.toml", help="grid file")
+    p.add_argument(
+        "--set",
+        dest="settings",
+        action="append",
+        default=[],
+        metavar="NAME=VALUES",
+        help="set a parameter: one value fixes it, V1,V2,... or START:STOP sweeps it "
+        "(repeatable; overrides the grid file)",
+    )
+    p.add_argument("--out", metavar="DIR", default=None, help="results folder")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None, help="existing scheduler")
+    p.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="local cluster size (default: one per core); with --scheduler, wait for N workers",
+    )
+    p.add_argument("--serial", action="store_true", help="run in this process, no Dask")
+    p.add_argument("--retry-failed", action="store_true", help="run earlier error rows again")
+    p.add_argument("--no-progress", action="store_true", help="never draw the progress bar")
+    p.add_argument("--report", metavar="DIR", default=None, help="report on a results folder")
+    p.add_argument(
+        "--plot", metavar="PATH", default=None, help="with --report: plot here (DIR/report.png)"
+    )
+    return p
+
+
+def _report(args: argparse.Namespace) -> int:
+    from rxspike.sweep.report import plot_report, print_report
+    from rxspike.sweep.results import read_rows
+
+    try:
+        rows = read_rows(args.report)
+    except FileNotFoundError as exc:
+        raise CommandError(str(exc)) from exc
+    if not rows:
+        raise CommandError(f"{args.report}: no rows yet")
+    print_report(rows)
+    path = Path(args.plot) if args.plot else Path(args.report) / "report.png"
+    try:
+        plot_report(rows, path)
+    except (ImportError, ValueError, OSError) as exc:
+        raise CommandError(str(exc)) from exc
+    print(f"plot written to {path}")
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """Run ``rxspike sweep``; returns the exit status (0 also when some episodes failed: their
+    rows hold the error text)."""
+    from rxspike.sweep.grid import Grid, parse_values
+
+    if args.report is not None:
+        if args.grid is not None or args.out is not None:
+            raise CommandError("--report DIR takes no grid and no --out")
+        return _report(args)
+    if args.out is None:
+        raise CommandError("give --out DIR (or --report DIR)")
+    if args.grid is None and not args.settings:
+        raise CommandError("give a grid file or --set NAME=VALUES")
+    if args.serial and (args.scheduler or args.workers):
+        raise CommandError("--serial takes no --scheduler or --workers")
+    try:
+        grid = Grid.from_toml(args.grid) if args.grid is not None else Grid()
+        grid = grid.with_values(parse_values(text) for text in args.settings)
+    except (OSError, ValueError) as exc:
+        raise CommandError(str(exc)) from exc
+    from rxspike.sweep.execute import require_distributed, run_sweep
+
+    if not args.serial:
+        try:
+            require_distributed()
+        except ImportError as exc:
+            raise CommandError(str(exc)) from exc
+    outcome = run_sweep(
+        grid,
+        args.out,
+        scheduler=args.scheduler,
+        workers=args.workers,
+        serial=args.serial,
+        retry_failed=args.retry_failed,
+        progress=False if args.no_progress else None,
+    )
+    print(
+        f"{outcome.total} episodes: {outcome.skipped} already in {args.out}, "
+        f"{outcome.done} run ({outcome.failed} failed); summary in {outcome.summary}"
+    )
+    return 0

@@ -1,0 +1,261 @@
+"""One sweep episode: a parameters dict in, one result row (a JSON-ready dict) out.
+
+This module is the only place where the sweep meets the Mountain Car application (the agent
+factory, the environment and the episode runner), so a change of the runner's API touches
+only :func:`episode_row`.
+
+Parameters are routed by name (see :func:`check_parameters`):
+
+- ``controller``: ``"reference"``, ``"spiking"`` (the transition of
+  :func:`rxspike.mountain_car.mountain_car_agent`) or ``"naive"`` (full throttle). Default
+  ``"spiking"``, as the ``mountain-car`` command.
+- ``seed``: seeds the environment (``env.reset(seed=...)``, the observation noise) and, unless
+  ``build_seed`` is given, the controller (the spiking network's build); None means an
+  unseeded environment and build seed 0, as the ``mountain-car`` command.
+- ``build_seed``: the controller's seed alone.
+- ``steps``: episode length (default 100).
+- any keyword of the environment (``obs_noise``, ``initial_state``, ...) or of the agent
+  factory (``horizon``, ``deadline``, ``action_rule``, ``spiking_options``, ...) is passed
+  through; a name both take (``goal``, ``initial_state``) goes to both.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import sys
+import time
+import traceback
+from typing import Any
+
+import numpy as np
+
+from rxspike._version import __version__
+
+__all__ = [
+    "GOAL_BAND",
+    "RESERVED",
+    "accepted_parameters",
+    "actions_hash",
+    "check_parameters",
+    "episode_row",
+    "error_row",
+]
+
+GOAL_BAND = 0.05
+"""Half-width of the goal band (position units): a step with ``|x - goal| <= GOAL_BAND`` counts
+in ``steps_in_goal_band``."""
+
+RESERVED = ("controller", "seed", "build_seed", "steps")
+"""Parameters the sweep interprets itself (all others go to the environment or the agent)."""
+
+_CONTROLLERS = ("reference", "spiking", "naive")
+_ENV_SKIP = {"self", "render_mode"}
+_AGENT_SKIP = {"transition_kind", "seed"}
+
+
+def _keywords(fn: Any, skip: set[str]) -> set[str]:
+    params = inspect.signature(fn).parameters.values()
+    return {
+        p.name
+        for p in params
+        if p.name not in skip and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+    }
+
+
+def _targets() -> tuple[set[str], set[str]]:
+    from rxspike.mountain_car import MountainCarParkingEnv, mountain_car_agent
+
+    return (
+        _keywords(MountainCarParkingEnv.__init__, _ENV_SKIP),
+        _keywords(mountain_car_agent, _AGENT_SKIP),
+    )
+
+
+def accepted_parameters() -> list[str]:
+    """All parameter names a sweep episode takes, sorted."""
+    env_keys, agent_keys = _targets()
+    return sorted(set(RESERVED) | env_keys | agent_keys)
+
+
+def check_parameters(parameters: dict[str, Any]) -> None:
+    """Reject unknown parameter names and controllers before any episode runs.
+
+    Raises:
+        ValueError: naming the unknown parameter (and listing the accepted ones), or an
+            unknown ``controller``.
+    """
+    accepted = set(accepted_parameters())
+    for name in parameters:
+        if name not in accepted:
+            raise ValueError(
+                f"sweep: unknown parameter {name!r}; accepted: {', '.join(sorted(accepted))}"
+            )
+    controller = parameters.get("controller", "spiking")
+    if controller not in _CONTROLLERS:
+        raise ValueError(
+            f"sweep: parameter 'controller' must be one of {_CONTROLLERS}, got {controller!r}"
+        )
+
+
+def _dispatchers() -> list[Any]:
+    """numba dispatchers defined in the loaded rxspike modules."""
+    try:
+        from numba.core.dispatcher import Dispatcher
+    except ImportError:
+        return []
+    found = {}
+    for name, module in list(sys.modules.items()):
+        if module is None or not name.startswith("rxspike"):
+            continue
+        for value in list(vars(module).values()):
+            if isinstance(value, Dispatcher):
+                found[id(value)] = value
+    return list(found.values())
+
+
+def _numba_counts() -> dict[int, tuple[int, int]]:
+    """Per dispatcher: (signatures compiled from source, signatures loaded from the disk cache)."""
+    out = {}
+    for d in _dispatchers():
+        stats = d.stats
+        out[id(d)] = (sum(stats.cache_misses.values()), sum(stats.cache_hits.values()))
+    return out
+
+
+def _numba_delta(before: dict[int, tuple[int, int]]) -> tuple[int, int]:
+    compiled = loaded = 0
+    for ident, (misses, hits) in _numba_counts().items():
+        m0, h0 = before.get(ident, (0, 0))
+        compiled += misses - m0
+        loaded += hits - h0
+    return compiled, loaded
+
+
+class _SpikeCounter:
+    """The tracer protocol of :class:`rxspike.spiking.SpikingFunction`, counting spikes only."""
+
+    def __init__(self) -> None:
+        self.spikes = 0
+        self.evaluations = 0
+
+    def next_evaluation(self) -> int:
+        self.evaluations += 1
+        return self.evaluations
+
+    def spike_trains(self, name: str, spikes: Any, **_: Any) -> None:
+        self.spikes += int(spikes.n_spikes)
+
+
+def actions_hash(actions: list[float] | np.ndarray) -> str:
+    """SHA-256 of the actions as little-endian float64 bytes: equal iff bitwise-equal."""
+    return hashlib.sha256(np.asarray(actions, dtype="<f8").tobytes()).hexdigest()
+
+
+def _build(parameters: dict[str, Any]) -> tuple[Any, Any, int, int | None]:
+    """(env, controller, steps, reset seed) for one episode."""
+    import gymnasium as gym
+
+    from rxspike.mountain_car import ENV_ID, mountain_car_agent
+    from rxspike.mountain_car.experiment import NaiveController
+
+    env_keys, agent_keys = _targets()
+    params = dict(parameters)
+    controller = params.pop("controller", "spiking")
+    seed = params.pop("seed", None)
+    build_seed = params.pop("build_seed", None)
+    steps = int(params.pop("steps", 100))
+    if steps < 0:
+        raise ValueError(f"sweep: parameter 'steps' must be >= 0, got {steps}")
+    env_kwargs = {k: v for k, v in params.items() if k in env_keys}
+    agent_kwargs = {k: v for k, v in params.items() if k in agent_keys}
+    if controller == "naive":
+        agent = NaiveController()
+    else:
+        agent_seed = build_seed if build_seed is not None else (0 if seed is None else seed)
+        agent = mountain_car_agent(controller, seed=agent_seed, **agent_kwargs)
+    env = gym.make(ENV_ID, max_episode_steps=max(steps, 1), **env_kwargs)
+    return env, agent, steps, seed
+
+
+def episode_row(parameters: dict[str, Any]) -> dict[str, Any]:
+    """Run one episode and return its row (never raises for a failing episode).
+
+    Row keys: ``parameters``, ``status`` (``"ok"`` or ``"error"``), ``error`` (the exception's
+    text, or None) and ``traceback``; ``steps_run`` (steps executed); ``first_step_at``
+    (first step with ``x >= 0.4`` / ``0.5``), ``first_step_at_goal`` (first ``x >= goal``);
+    ``min_position``, ``max_position``, ``final_position``; ``steps_in_goal_band`` and
+    ``goal_band`` (see :data:`GOAL_BAND`); ``wall_s`` (the episode loop) and ``task_s``
+    (build and loop), seconds; ``evaluations`` (batched transition evaluations, None for the
+    naive controller) and ``spikes`` (spikes of the spiking transition's term populations, 0
+    otherwise); ``actions_sha256`` (:func:`actions_hash`); ``rxspike_version``;
+    ``numba_compiled`` (whether this task compiled any numba kernel from source) with
+    ``numba_signatures_compiled`` and ``numba_signatures_loaded`` (loaded from the disk cache).
+    The executor adds ``key`` and ``worker``.
+    """
+    from rxspike.mountain_car.experiment import run_episode
+
+    start = time.perf_counter()
+    before = _numba_counts()
+    counter = _SpikeCounter()
+    row: dict[str, Any] = {"parameters": dict(parameters)}
+    try:
+        check_parameters(parameters)
+        env, agent, steps, seed = _build(parameters)
+        transition = getattr(getattr(agent, "model", None), "transition", None)
+        if callable(getattr(transition, "set_tracer", None)):
+            transition.set_tracer(counter)
+        try:
+            result = run_episode(env, agent, steps, progress=False, seed=seed)
+        finally:
+            env.close()
+    except Exception as exc:  # an episode that raises is a row, and the sweep goes on
+        compiled, loaded = _numba_delta(before)
+        row.update(error_row(parameters, exc))
+        row.update(_numba_fields(compiled, loaded), task_s=time.perf_counter() - start)
+        return row
+    x = np.asarray(result.positions, dtype=float)
+    goal = float(result.goal) if result.goal is not None else float("nan")
+    hits = np.flatnonzero(x >= goal)
+    compiled, loaded = _numba_delta(before)
+    row.update(
+        status="ok",
+        error=None,
+        traceback=None,
+        steps_run=result.steps,
+        first_step_at=result.first_step_at,
+        first_step_at_goal=int(hits[0]) + 1 if hits.size else None,
+        min_position=result.min_position,
+        max_position=result.max_position,
+        final_position=float(x[-1]) if x.size else None,
+        steps_in_goal_band=int(np.count_nonzero(np.abs(x - goal) <= GOAL_BAND)),
+        goal_band=GOAL_BAND,
+        wall_s=result.wall_s,
+        evaluations=getattr(agent, "evaluations", None),
+        spikes=counter.spikes,
+        actions_sha256=actions_hash(result.actions),
+        rxspike_version=__version__,
+        **_numba_fields(compiled, loaded),
+        task_s=time.perf_counter() - start,
+    )
+    return row
+
+
+def _numba_fields(compiled: int, loaded: int) -> dict[str, Any]:
+    return {
+        "numba_compiled": compiled > 0,
+        "numba_signatures_compiled": compiled,
+        "numba_signatures_loaded": loaded,
+    }
+
+
+def error_row(parameters: dict[str, Any], exc: BaseException) -> dict[str, Any]:
+    """The row of an episode that raised ``exc`` (also used for a task lost with its workers)."""
+    text = "".join(traceback.format_exception_only(type(exc), exc)).strip()
+    return {
+        "parameters": dict(parameters),
+        "status": "error",
+        "error": text,
+        "traceback": "".join(traceback.format_exception(type(exc), exc, exc.__traceback__)),
+        "rxspike_version": __version__,
+    }

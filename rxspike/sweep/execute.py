@@ -1,0 +1,256 @@
+"""Running a sweep: every episode one Dask task (or, with ``serial=True``, a plain loop).
+
+The client side writes each row as its task finishes (:class:`~rxspike.sweep.results.RowStore`)
+and skips the rows already in the folder, so running the same grid again resumes it. A worker
+that dies takes its running tasks with it; the scheduler runs them again on another worker (up
+to ``distributed.scheduler.allowed-failures`` times, default 3), and only the finished copy
+is written. An episode that raises is a row with the error text (see
+:func:`rxspike.sweep.episode.episode_row`).
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rxspike.sweep.episode import episode_row, error_row
+from rxspike.sweep.grid import Grid, row_key
+from rxspike.sweep.results import SUMMARY_FILE, RowStore, write_summary
+
+__all__ = ["INSTALL_HINT", "SweepOutcome", "default_workers", "require_distributed", "run_sweep"]
+
+INSTALL_HINT = "rxspike sweep needs Dask distributed: pip install 'rxspike[sweep]'"
+
+
+def require_distributed() -> Any:
+    """Import and return :mod:`distributed`, or raise ImportError with the install hint."""
+    try:
+        import distributed
+    except ImportError as exc:
+        raise ImportError(INSTALL_HINT) from exc
+    return distributed
+
+
+def default_workers() -> int:
+    """One worker per core available to this process."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+@dataclass
+class SweepOutcome:
+    """What a sweep did: ``total`` episodes in the grid, ``skipped`` (already in the folder),
+    ``done`` and ``failed`` in this run; ``rows`` of the whole grid in grid order; ``summary``
+    the CSV path; ``startup_s`` the time to start the cluster (0 for serial or an existing
+    client) and ``run_s`` the time from the first submission to the last row, seconds."""
+
+    total: int
+    skipped: int
+    done: int
+    failed: int
+    rows: list[dict[str, Any]] = field(repr=False)
+    summary: Path
+    startup_s: float = 0.0
+    run_s: float = 0.0
+
+
+def _task(parameters: dict[str, Any], key: str) -> dict[str, Any]:
+    """The Dask task: one episode's row, stamped with its key and the worker's address."""
+    from distributed import get_worker
+
+    row = episode_row(parameters)
+    row["key"] = key
+    row["worker"] = get_worker().address
+    return row
+
+
+class _Progress:
+    """A rich progress bar on stderr: done / failed / running (silent when disabled)."""
+
+    def __init__(self, total: int, enabled: bool | None) -> None:
+        from rich.console import Console
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        console = Console(stderr=True)
+        self.bar = Progress(
+            TextColumn("sweep"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("failed {task.fields[failed]}, running {task.fields[running]}"),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            console=console,
+            disable=not console.is_terminal if enabled is None else not enabled,
+        )
+        self.task = self.bar.add_task("sweep", total=total, failed=0, running=0)
+        self.bar.start()
+
+    def update(self, done: int, failed: int, running: int) -> None:
+        self.bar.update(self.task, completed=done, failed=failed, running=running)
+
+    def close(self) -> None:
+        self.bar.stop()
+
+
+def _run_serial(
+    todo: list[tuple[str, dict[str, Any]]], write: Callable[[dict[str, Any]], None]
+) -> None:
+    worker = f"local:{socket.gethostname()}:{os.getpid()}"
+    for key, params in todo:
+        row = episode_row(params)
+        row["key"] = key
+        row["worker"] = worker
+        write(row)
+
+
+def _run_dask(
+    client: Any,
+    todo: list[tuple[str, dict[str, Any]]],
+    write: Callable[[dict[str, Any]], None],
+    running: Callable[[int], None],
+) -> None:
+    from distributed import as_completed
+
+    keys = [f"rxspike-sweep-{key}" for key, _ in todo]
+    futures = client.map(_task, [p for _, p in todo], [k for k, _ in todo], key=keys, pure=False)
+    owner = {f.key: item for f, item in zip(futures, todo, strict=True)}
+    mine = set(owner)
+    pending = as_completed(futures)
+    del futures
+    last_poll = 0.0
+    while not pending.is_empty():
+        batch = pending.next_batch(block=False) if pending.has_ready() else []
+        for future in batch:
+            key, params = owner[future.key]
+            if future.status == "finished":
+                row = future.result()
+            else:  # lost with its workers too often, or cancelled
+                try:
+                    exc = future.exception()
+                except BaseException as err:  # CancelledError
+                    exc = err
+                row = error_row(params, exc)
+                row.update(key=key, worker=None)
+            future.release()
+            write(row)
+        if batch:
+            continue
+        now = time.monotonic()
+        if now - last_poll > 0.5:
+            last_poll = now
+            processing = client.processing()
+            running(sum(1 for ks in processing.values() for k in ks if k in mine))
+        time.sleep(0.05)
+
+
+def run_sweep(
+    grid: Grid,
+    out: str | Path,
+    *,
+    client: Any = None,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    serial: bool = False,
+    retry_failed: bool = False,
+    progress: bool | None = None,
+) -> SweepOutcome:
+    """Run every episode of ``grid`` not yet in the folder ``out``; write rows and the summary.
+
+    Args:
+        grid: The episodes.
+        out: Results folder (created): ``rows.jsonl`` and, at the end, ``summary.csv``.
+        client: An existing ``distributed.Client`` to use (not closed here).
+        scheduler: Address of an existing scheduler (``tcp://host:8786``); with ``workers``,
+            wait until that many workers have joined.
+        workers: Without ``client``/``scheduler``: size of the ``LocalCluster`` started here
+            (default :func:`default_workers`), one thread per worker process.
+        serial: Run the episodes one after the other in this process (no Dask needed).
+        retry_failed: Run the error rows of an earlier run again (default: keep them).
+        progress: Draw the progress bar on stderr; None means only when stderr is a terminal.
+
+    Raises:
+        ImportError: Dask distributed is needed and missing (with the install hint).
+        ValueError: ``workers`` < 1, or both ``client`` and ``scheduler``.
+    """
+    if workers is not None and workers < 1:
+        raise ValueError(f"run_sweep: workers must be >= 1, got {workers}")
+    if client is not None and scheduler is not None:
+        raise ValueError("run_sweep: give client or scheduler, not both")
+    keyed = [(row_key(p), p) for p in grid.episodes()]
+    out = Path(out)
+    store = RowStore(out, drop_failed=retry_failed)
+    todo = [(k, p) for k, p in keyed if k not in store]
+    counts = {"done": 0, "failed": 0, "running": 0}
+    bar = None
+    startup_s = 0.0
+    start = time.perf_counter()
+    try:
+        bar = _Progress(len(todo), progress if todo else False)
+
+        def write(row: dict[str, Any]) -> None:
+            store.append(row)
+            counts["done"] += 1
+            counts["failed"] += row.get("status") != "ok"
+            bar.update(counts["done"], counts["failed"], counts["running"])
+
+        def running(n: int) -> None:
+            counts["running"] = n
+            bar.update(counts["done"], counts["failed"], n)
+
+        if not todo:
+            pass
+        elif serial:
+            _run_serial(todo, write)
+        elif client is not None:
+            _run_dask(client, todo, write, running)
+        else:
+            distributed = require_distributed()
+            if scheduler is not None:
+                with distributed.Client(scheduler) as own:
+                    if workers is not None:
+                        own.wait_for_workers(workers)
+                    start = time.perf_counter()
+                    _run_dask(own, todo, write, running)
+            else:
+                with (
+                    distributed.LocalCluster(
+                        n_workers=workers or default_workers(),
+                        threads_per_worker=1,
+                        processes=True,
+                        dashboard_address=None,
+                    ) as cluster,
+                    distributed.Client(cluster) as own,
+                ):
+                    startup_s = time.perf_counter() - start
+                    start = time.perf_counter()
+                    _run_dask(own, todo, write, running)
+    finally:
+        run_s = time.perf_counter() - start
+        if bar is not None:
+            bar.close()
+        store.close()
+    summary = write_summary(store.rows.values(), out / SUMMARY_FILE)
+    return SweepOutcome(
+        total=len(keyed),
+        skipped=len(keyed) - len(todo),
+        done=counts["done"],
+        failed=counts["failed"],
+        rows=[store.rows[k] for k, _ in keyed],
+        summary=summary,
+        startup_s=startup_s,
+        run_s=run_s,
+    )

@@ -1,0 +1,187 @@
+"""Sweep grids: swept axes (cartesian product) and fixed parameters, from TOML or CLI flags.
+
+A grid file has two tables; every key is a parameter of :func:`rxspike.sweep.episode_row`::
+
+    [grid]                                  # swept: each value is a list (or a seed range)
+    controller = ["reference", "spiking"]
+    obs_noise = [0.0, 1e-4]
+    seed = { start = 0, stop = 10 }         # range(0, 10); "step" is optional
+
+    [fixed]                                 # the same value for every episode
+    steps = 100
+    spiking_options = { n_neurons = 200 }
+
+Episodes are the product of the axes in file order, the last axis varying fastest. Each episode
+has a *row key*: a hash of its parameters written as canonical JSON, so the same grid gives the
+same keys in every run (the basis of resuming).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import sys
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+__all__ = ["Grid", "parse_values", "row_key"]
+
+
+def row_key(parameters: Mapping[str, Any]) -> str:
+    """Stable key of one episode: the first 16 hex digits of SHA-256 of its parameters as
+    canonical JSON (sorted keys). ``1`` and ``1.0`` are different values and give different
+    keys."""
+    text = json.dumps(dict(parameters), sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
+def _axis(name: str, value: Any) -> list[Any]:
+    if isinstance(value, Mapping):
+        unknown = set(value) - {"start", "stop", "step"}
+        if unknown or "stop" not in value:
+            raise ValueError(
+                f"grid: axis {name!r} as a table must be a range {{start, stop, step}} with at "
+                f"least 'stop', got keys {sorted(value)}"
+            )
+        bounds = [value.get("start", 0), value["stop"], value.get("step", 1)]
+        if not all(isinstance(b, int) and not isinstance(b, bool) for b in bounds):
+            raise ValueError(f"grid: range of axis {name!r} needs integers, got {dict(value)}")
+        values = list(range(*bounds))
+    elif isinstance(value, range):
+        values = list(value)
+    elif isinstance(value, (list, tuple)):
+        values = list(value)
+    else:
+        raise ValueError(
+            f"grid: axis {name!r} must be a list of values or a range table, got {value!r} "
+            f"(put single values under [fixed])"
+        )
+    if not values:
+        raise ValueError(f"grid: axis {name!r} has no values")
+    texts = [json.dumps(v, sort_keys=True) for v in values]
+    if len(set(texts)) != len(texts):
+        raise ValueError(f"grid: axis {name!r} repeats a value: {values!r}")
+    return values
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Swept ``axes`` (name -> list of values) and ``fixed`` parameters (name -> value).
+
+    Raises:
+        ValueError: a name both swept and fixed, an empty or repeating axis, or (checked
+            against the episode's accepted parameters) an unknown parameter name.
+    """
+
+    axes: dict[str, list[Any]] = field(default_factory=dict)
+    fixed: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        from rxspike.sweep.episode import check_parameters
+
+        axes = {str(k): _axis(str(k), v) for k, v in self.axes.items()}
+        object.__setattr__(self, "axes", axes)
+        object.__setattr__(self, "fixed", {str(k): v for k, v in self.fixed.items()})
+        both = set(axes) & set(self.fixed)
+        if both:
+            raise ValueError(f"grid: parameter(s) {sorted(both)} are both swept and fixed")
+        check_parameters({**self.fixed, **{k: v[0] for k, v in axes.items()}})
+        for params in self.episodes():
+            json.dumps(params, allow_nan=False)  # every value must be plain JSON
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any]) -> Grid:
+        """From a parsed TOML document (tables ``grid`` and ``fixed``)."""
+        unknown = set(data) - {"grid", "fixed"}
+        if unknown:
+            raise ValueError(f"grid: unknown table(s) {sorted(unknown)}; use [grid] and [fixed]")
+        return cls(dict(data.get("grid", {})), dict(data.get("fixed", {})))
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> Grid:
+        """Read a grid file (see the module docstring)."""
+        path = Path(path)
+        try:
+            with path.open("rb") as fh:
+                data = tomllib.load(fh)
+        except tomllib.TOMLDecodeError as exc:
+            raise ValueError(f"grid file {path}: {exc}") from exc
+        return cls.from_mapping(data)
+
+    def with_values(self, settings: Iterable[tuple[str, list[Any]]]) -> Grid:
+        """A copy with parameters set from ``(name, values)`` pairs: one value fixes the
+        parameter, several sweep it (replacing what the grid had for that name)."""
+        axes, fixed = dict(self.axes), dict(self.fixed)
+        for name, values in settings:
+            axes.pop(name, None)
+            fixed.pop(name, None)
+            if len(values) == 1:
+                fixed[name] = values[0]
+            else:
+                axes[name] = list(values)
+        return Grid(axes, fixed)
+
+    def episodes(self) -> list[dict[str, Any]]:
+        """The parameters of every episode, in grid order."""
+        names = list(self.axes)
+        return [
+            {**self.fixed, **dict(zip(names, combo, strict=True))}
+            for combo in itertools.product(*(self.axes[n] for n in names))
+        ]
+
+    def __len__(self) -> int:
+        n = 1
+        for values in self.axes.values():
+            n *= len(values)
+        return n
+
+
+def _scalar(text: str) -> Any:
+    low = text.strip()
+    if low in ("true", "false"):
+        return low == "true"
+    if low in ("none", "null"):
+        return None
+    for kind in (int, float):
+        try:
+            return kind(low)
+        except ValueError:
+            pass
+    return low
+
+
+def parse_values(text: str) -> tuple[str, list[Any]]:
+    """A command-line setting ``NAME=V1,V2,...`` (or ``NAME=START:STOP[:STEP]``, an integer
+    range) -> ``(name, values)``. Values are integers, floats, ``true``/``false``, ``none``
+    or strings.
+
+    Raises:
+        ValueError: no ``=``, an empty name or value, or a malformed range.
+    """
+    name, sep, rest = text.partition("=")
+    name = name.strip()
+    if not sep or not name or not rest.strip():
+        raise ValueError(f"expected NAME=VALUE[,VALUE...] or NAME=START:STOP, got {text!r}")
+    if ":" in rest and "," not in rest:
+        parts = rest.split(":")
+        try:
+            bounds = [int(p) for p in parts]
+        except ValueError:
+            raise ValueError(
+                f"{name}: a range START:STOP[:STEP] needs integers, got {rest!r}"
+            ) from None
+        if len(bounds) not in (2, 3):
+            raise ValueError(f"{name}: a range is START:STOP[:STEP], got {rest!r}")
+        values = list(range(*bounds))
+        if not values:
+            raise ValueError(f"{name}: the range {rest!r} is empty")
+        return name, values
+    return name, [_scalar(v) for v in rest.split(",")]

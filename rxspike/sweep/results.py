@@ -1,0 +1,151 @@
+"""Sweep results on disk: rows as JSON lines (``OUT/rows.jsonl``) and a CSV summary.
+
+Rows are appended one line each as episodes finish and flushed at once, so a sweep that is
+stopped keeps every finished row. A torn last line (the process killed mid-write) is dropped
+when the folder is opened again.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+__all__ = ["ROWS_FILE", "SUMMARY_FILE", "RowStore", "read_rows", "write_summary"]
+
+ROWS_FILE = "rows.jsonl"
+SUMMARY_FILE = "summary.csv"
+
+_METRICS = (
+    "status",
+    "steps_run",
+    "first_step_at_goal",
+    "first_step_at_0.4",
+    "first_step_at_0.5",
+    "min_position",
+    "max_position",
+    "final_position",
+    "steps_in_goal_band",
+    "wall_s",
+    "task_s",
+    "evaluations",
+    "spikes",
+    "actions_sha256",
+    "worker",
+    "numba_compiled",
+    "rxspike_version",
+    "error",
+)
+
+
+def _parse(path: Path) -> tuple[list[dict[str, Any]], bool]:
+    """(rows, clean): rows of the complete lines; clean is False if a line had to be dropped."""
+    rows: list[dict[str, Any]] = []
+    clean = True
+    if not path.exists():
+        return rows, clean
+    with path.open(encoding="utf-8") as fh:
+        for line in fh:
+            if not line.endswith("\n"):
+                clean = False  # torn last line
+                break
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                clean = False
+                continue
+            if isinstance(row, dict) and "key" in row:
+                rows.append(row)
+            else:
+                clean = False
+    return rows, clean
+
+
+def read_rows(folder: str | Path) -> list[dict[str, Any]]:
+    """The rows of a results folder, one per key (the last written wins), in file order.
+
+    Raises:
+        FileNotFoundError: the folder has no ``rows.jsonl``.
+    """
+    path = Path(folder) / ROWS_FILE
+    if not path.exists():
+        raise FileNotFoundError(f"{folder}: no {ROWS_FILE} (not a sweep results folder?)")
+    rows, _ = _parse(path)
+    return list({row["key"]: row for row in rows}.values())
+
+
+class RowStore:
+    """Append-only row file of one results folder.
+
+    Opening it drops torn or unreadable lines and, with ``drop_failed``, the error rows (so
+    that they run again); the file is rewritten atomically in that case.
+    """
+
+    def __init__(self, folder: str | Path, drop_failed: bool = False) -> None:
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.path = self.folder / ROWS_FILE
+        rows, clean = _parse(self.path)
+        kept = list({row["key"]: row for row in rows}.values())
+        if drop_failed:
+            kept = [row for row in kept if row.get("status") == "ok"]
+        if not clean or len(kept) != len(rows):
+            tmp = self.path.with_suffix(".jsonl.tmp")
+            with tmp.open("w", encoding="utf-8") as fh:
+                fh.writelines(json.dumps(row) + "\n" for row in kept)
+            os.replace(tmp, self.path)
+        self.rows = {row["key"]: row for row in kept}
+        self._fh = self.path.open("a", encoding="utf-8")
+
+    def __contains__(self, key: str) -> bool:
+        return key in self.rows
+
+    def append(self, row: dict[str, Any]) -> None:
+        """Write one row (it must have a ``key`` not yet in the file) and flush it."""
+        if row["key"] in self.rows:
+            raise ValueError(f"row {row['key']} is already in {self.path}")
+        self._fh.write(json.dumps(row) + "\n")
+        self._fh.flush()
+        self.rows[row["key"]] = row
+
+    def close(self) -> None:
+        """Close the file (the rows stay readable through :attr:`rows`)."""
+        self._fh.close()
+
+    def __enter__(self) -> RowStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _flat(row: dict[str, Any], names: list[str]) -> dict[str, Any]:
+    params = row.get("parameters", {})
+    out: dict[str, Any] = {"key": row.get("key")}
+    for name in names:
+        value = params.get(name)
+        out[name] = json.dumps(value) if isinstance(value, (dict, list)) else value
+    first = row.get("first_step_at") or {}
+    for metric in _METRICS:
+        if metric.startswith("first_step_at_") and metric != "first_step_at_goal":
+            out[metric] = first.get(metric.removeprefix("first_step_at_"))
+        else:
+            out[metric] = row.get(metric)
+    return out
+
+
+def write_summary(rows: Iterable[dict[str, Any]], path: str | Path) -> Path:
+    """Write one CSV line per row: the key, every parameter (dicts and lists as JSON), then the
+    metrics. Returns the path."""
+    rows = list(rows)
+    names = sorted({name for row in rows for name in row.get("parameters", {})})
+    path = Path(path)
+    with path.open("w", encoding="utf-8", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=["key", *names, *_METRICS])
+        writer.writeheader()
+        for row in rows:
+            writer.writerow(_flat(row, names))
+    return path

@@ -1,0 +1,341 @@
+"""Sweeps: grids, rows, resuming, reports, and real 2-worker Dask LocalClusters.
+
+Episodes are short (a few steps of the reference controller) so that the whole file stays
+quick; the cluster tests run real worker processes, and one of them kills a worker mid-task.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import os
+import signal
+import threading
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from rxspike.cli import main
+from rxspike.mountain_car import ENV_ID, mountain_car_agent
+from rxspike.mountain_car.experiment import run_episode
+from rxspike.sweep import Grid, episode_row, parse_values, read_rows, row_key, run_sweep
+from rxspike.sweep.report import plot_report, print_report, setting_stats, swept_parameters
+from rxspike.sweep.results import ROWS_FILE, RowStore
+
+distributed = pytest.importorskip("distributed")
+
+FAST = {"controller": "reference", "steps": 6, "horizon": 5}
+NO_HORIZON = {"controller": "reference", "steps": 6}
+
+
+def _raw_lines(folder) -> list[dict]:
+    return [json.loads(line) for line in (folder / ROWS_FILE).read_text().splitlines()]
+
+
+# -- grids ------------------------------------------------------------------------------------
+
+
+def test_grid_from_toml_is_the_product_in_file_order(tmp_path):
+    path = tmp_path / "g.toml"
+    path.write_text(
+        "[grid]\n"
+        'controller = ["reference", "naive"]\n'
+        "seed = { start = 2, stop = 8, step = 3 }\n"
+        "[fixed]\n"
+        "steps = 7\n"
+        "spiking_options = { n_neurons = 50 }\n"
+    )
+    grid = Grid.from_toml(path)
+    episodes = grid.episodes()
+    assert len(grid) == len(episodes) == 4
+    assert [(e["controller"], e["seed"]) for e in episodes] == [
+        ("reference", 2),
+        ("reference", 5),
+        ("naive", 2),
+        ("naive", 5),
+    ]
+    assert all(e["steps"] == 7 and e["spiking_options"] == {"n_neurons": 50} for e in episodes)
+    # the key is SHA-256 of canonical JSON, independent of the order of the dict
+    e = episodes[1]
+    canonical = json.dumps(dict(sorted(e.items())), separators=(",", ":"), sort_keys=True)
+    assert (
+        row_key(dict(reversed(list(e.items()))))
+        == hashlib.sha256(canonical.encode()).hexdigest()[:16]
+    )
+    assert len({row_key(e) for e in episodes}) == 4
+
+
+@pytest.mark.parametrize(
+    ("axes", "fixed", "match"),
+    [
+        ({"horizonn": [1, 2]}, {}, "horizonn"),
+        ({"seed": [1, 1]}, {}, "repeats"),
+        ({"seed": []}, {}, "no values"),
+        ({"seed": 3}, {}, "fixed"),
+        ({"seed": [1, 2]}, {"seed": 3}, "both swept and fixed"),
+        ({}, {"controller": "spiky"}, "controller"),
+        ({"seed": {"start": 0, "stop": 2.5}}, {}, "integers"),
+    ],
+)
+def test_grid_rejects_bad_input_naming_the_parameter(axes, fixed, match):
+    with pytest.raises(ValueError, match=match):
+        Grid(axes, fixed)
+
+
+def test_parse_values_fixes_sweeps_and_ranges():
+    assert parse_values("seed=0:4") == ("seed", [0, 1, 2, 3])
+    assert parse_values("obs_noise=none,1e-4") == ("obs_noise", [None, 1e-4])
+    assert parse_values("controller=reference") == ("controller", ["reference"])
+    grid = Grid({"seed": [0, 1]}, {"steps": 3}).with_values(
+        [parse_values("steps=4,5"), parse_values("seed=9")]
+    )
+    assert grid.axes == {"steps": [4, 5]} and grid.fixed == {"seed": 9}
+    for bad in ("seed", "seed=", "seed=1:x", "seed=5:1"):
+        with pytest.raises(ValueError, match="seed"):
+            parse_values(bad)
+
+
+# -- one episode ------------------------------------------------------------------------------
+
+
+def test_episode_row_matches_a_direct_run_of_the_episode():
+    params = {**FAST, "seed": 3, "obs_noise": 1e-4, "goal": -0.55}
+    row = episode_row(params)
+    agent = mountain_car_agent("reference", seed=3, horizon=5, goal=-0.55)
+    env = gym.make(ENV_ID, goal=-0.55, obs_noise=1e-4, max_episode_steps=6)
+    direct = run_episode(env, agent, 6, progress=False, seed=3)
+    x = np.asarray(direct.positions)
+    assert row["status"] == "ok" and row["error"] is None
+    assert row["actions_sha256"] == hashlib.sha256(np.asarray(direct.actions).tobytes()).hexdigest()
+    assert row["steps_run"] == 6
+    assert row["min_position"] == x.min() and row["max_position"] == x.max()
+    assert row["final_position"] == x[-1]
+    hits = np.flatnonzero(x >= -0.55)
+    assert row["first_step_at_goal"] == (hits[0] + 1 if hits.size else None)
+    assert row["steps_in_goal_band"] == np.count_nonzero(np.abs(x + 0.55) <= 0.05)
+    assert row["evaluations"] == agent.evaluations > 0
+    assert row["spikes"] == 0
+
+
+def test_episode_that_raises_is_an_error_row():
+    row = episode_row({**FAST, "horizon": 0})
+    assert row["status"] == "error"
+    assert "horizon" in row["error"] and "Traceback" in row["traceback"]
+
+
+# -- serial runs, resuming, results -----------------------------------------------------------
+
+
+def test_serial_sweep_resumes_and_repairs_a_torn_file(tmp_path):
+    grid = Grid({"seed": [0, 1, 2]}, {**FAST, "steps": 3})
+    first = run_sweep(grid, tmp_path, serial=True, progress=False)
+    assert (first.total, first.skipped, first.done, first.failed) == (3, 0, 3, 0)
+    again = run_sweep(grid, tmp_path, serial=True, progress=False)
+    assert (again.skipped, again.done) == (3, 0)
+    assert [r["key"] for r in again.rows] == [r["key"] for r in first.rows]
+    # drop the last row, add a torn line (a writer killed mid-line): only that row runs again
+    lines = (tmp_path / ROWS_FILE).read_text().splitlines(keepends=True)
+    (tmp_path / ROWS_FILE).write_text("".join(lines[:2]) + '{"key": "torn", "par')
+    third = run_sweep(grid, tmp_path, serial=True, progress=False)
+    assert (third.skipped, third.done) == (2, 1)
+    raw = _raw_lines(tmp_path)
+    assert sorted(r["key"] for r in raw) == sorted(r["key"] for r in first.rows)
+    assert [r["actions_sha256"] for r in third.rows] == [r["actions_sha256"] for r in first.rows]
+    with open(first.summary, newline="") as fh:
+        table = list(csv.DictReader(fh))
+    assert sorted(t["key"] for t in table) == sorted(r["key"] for r in raw)
+    by_key = {r["key"]: r for r in raw}
+    for t in table:
+        assert int(t["seed"]) == by_key[t["key"]]["parameters"]["seed"]
+        assert float(t["final_position"]) == by_key[t["key"]]["final_position"]
+
+
+def test_error_rows_are_kept_unless_retried(tmp_path):
+    grid = Grid({"horizon": [0, 4]}, {**NO_HORIZON, "steps": 2})
+    first = run_sweep(grid, tmp_path, serial=True, progress=False)
+    assert (first.done, first.failed) == (2, 1)
+    assert run_sweep(grid, tmp_path, serial=True, progress=False).done == 0
+    retried = run_sweep(grid, tmp_path, serial=True, retry_failed=True, progress=False)
+    assert (retried.skipped, retried.done, retried.failed) == (1, 1, 1)
+    assert len(_raw_lines(tmp_path)) == 2
+    with pytest.raises(ValueError, match="already"):
+        with RowStore(tmp_path) as store:
+            store.append(dict(first.rows[0]))
+
+
+# -- reports ----------------------------------------------------------------------------------
+
+
+def _row(controller, noise, seed, at):
+    params = {"controller": controller, "obs_noise": noise, "seed": seed, "steps": 50}
+    return {
+        "key": row_key(params),
+        "parameters": params,
+        "status": "error" if at == "error" else "ok",
+        "first_step_at_goal": None if at in (None, "error") else at,
+    }
+
+
+def test_report_counts_successes_per_setting_and_plots(tmp_path, capsys):
+    rows = [
+        _row("reference", 0.0, 0, 20),
+        _row("reference", 0.0, 1, 30),
+        _row("reference", 1e-4, 0, None),
+        _row("reference", 1e-4, 1, 25),
+        _row("spiking", 0.0, 0, "error"),
+        _row("spiking", 0.0, 1, 19),
+        _row("spiking", 1e-4, 0, None),
+        _row("spiking", 1e-4, 1, None),
+    ]
+    assert swept_parameters(rows) == ["controller", "obs_noise", "seed"]
+    stats = {(s.values["controller"], s.values["obs_noise"]): s for s in setting_stats(rows)}
+    assert len(stats) == 4
+    ref0, ref1, sp0, sp1 = (
+        stats[k]
+        for k in [("reference", 0.0), ("reference", 1e-4), ("spiking", 0.0), ("spiking", 1e-4)]
+    )
+    assert (ref0.success_rate, ref0.mean_time_to_goal) == (1.0, 25.0)
+    assert (ref1.success_rate, ref1.mean_time_to_goal) == (0.5, 25.0)
+    assert (sp0.errors, sp0.success_rate, sp0.mean_time_to_goal) == (1, 0.5, 19.0)
+    assert (sp1.success_rate, sp1.mean_time_to_goal) == (0.0, None)
+    print_report(rows)
+    out = capsys.readouterr().out
+    assert "8 episodes, 4 settings" in out and "50%" in out
+    path = plot_report(rows, tmp_path / "r.png")
+    assert path.stat().st_size > 1000
+    with pytest.raises(ValueError, match="only seeds"):
+        plot_report([_row("reference", 0.0, s, 3) for s in range(3)], tmp_path / "x.png")
+
+
+def test_cli_report_prints_the_table_and_writes_the_plot(tmp_path, capsys):
+    grid = Grid({"horizon": [3, 4]}, {**NO_HORIZON, "steps": 2})
+    run_sweep(grid, tmp_path, serial=True, progress=False)
+    assert main(["sweep", "--report", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "2 episodes, 2 settings" in out and "horizon" in out
+    assert (tmp_path / "report.png").stat().st_size > 1000
+    assert main(["sweep", "--report", str(tmp_path / "nothing")]) == 2
+    assert "rows.jsonl" in capsys.readouterr().err
+
+
+def test_cli_without_distributed_says_how_to_install_it(tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(__import__("sys").modules, "distributed", None)
+    assert main(["sweep", "--set", "steps=2", "--out", str(tmp_path)]) == 2
+    assert "pip install 'rxspike[sweep]'" in capsys.readouterr().err
+    assert not (tmp_path / ROWS_FILE).exists()
+
+
+def test_cli_rejects_an_unknown_parameter(tmp_path, capsys):
+    assert main(["sweep", "--set", "horizn=3", "--out", str(tmp_path), "--serial"]) == 2
+    assert "horizn" in capsys.readouterr().err
+
+
+# -- real 2-worker LocalClusters --------------------------------------------------------------
+
+
+def _cluster():
+    return distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    )
+
+
+@pytest.fixture(scope="module")
+def client():
+    with _cluster() as cluster, distributed.Client(cluster) as c:
+        c.wait_for_workers(2, timeout=120)
+        yield c
+
+
+def test_cluster_rows_equal_a_serial_run_and_workers_load_the_numba_cache(client, tmp_path):
+    grid = Grid({"seed": [0, 1, 2], "obs_noise": [0.0, 1e-4], "horizon": [0, 5]}, NO_HORIZON)
+    serial = run_sweep(grid, tmp_path / "serial", serial=True, progress=False)
+    dask = run_sweep(grid, tmp_path / "dask", client=client, progress=False)
+    assert (dask.total, dask.done, dask.failed) == (12, 12, 6)
+    assert [r["key"] for r in dask.rows] == [r["key"] for r in serial.rows]
+    fields = (
+        "status",
+        "actions_sha256",
+        "min_position",
+        "max_position",
+        "final_position",
+        "first_step_at",
+        "steps_in_goal_band",
+        "evaluations",
+        "spikes",
+    )
+    for s, d in zip(serial.rows, dask.rows, strict=True):
+        assert {f: s.get(f) for f in fields} == {f: d.get(f) for f in fields}
+        assert d["worker"] in client.scheduler_info()["workers"]
+    ok = [r for r in dask.rows if r["status"] == "ok"]
+    assert len({r["actions_sha256"] for r in ok}) > 1  # noise and seeds change the actions
+    assert all("horizon" in r["error"] for r in dask.rows if r["status"] != "ok")
+    # the serial run in this process filled numba's disk cache: workers load, never compile
+    assert not any(r["numba_compiled"] for r in dask.rows)
+    for worker in {r["worker"] for r in dask.rows}:
+        loads = [r["numba_signatures_loaded"] for r in dask.rows if r["worker"] == worker]
+        assert sum(n > 0 for n in loads) <= 1  # only the worker's first episode loads
+
+
+def test_cli_sweep_on_an_existing_scheduler_resumes(client, tmp_path, capsys):
+    argv = [
+        "sweep",
+        "--set",
+        "controller=reference",
+        "--set",
+        "seed=0:2",
+        "--set",
+        "steps=2",
+        "--set",
+        "horizon=3",
+        "--scheduler",
+        client.scheduler.address,
+        "--workers",
+        "2",
+        "--out",
+        str(tmp_path),
+        "--no-progress",
+    ]
+    assert main(argv) == 0
+    assert "2 run (0 failed)" in capsys.readouterr().out
+    rows = read_rows(tmp_path)
+    assert len(rows) == 2 and all(r["worker"] in client.scheduler_info()["workers"] for r in rows)
+    assert main(argv) == 0
+    assert "2 already in" in capsys.readouterr().out
+
+
+def test_killed_worker_episodes_run_elsewhere_without_loss_or_duplicates(client, tmp_path):
+    # last in the file: it kills one of the module's workers (its nanny starts a new one)
+    grid = Grid({"seed": list(range(4))}, {**FAST, "steps": 40, "horizon": 20})
+    pids = client.run(os.getpid)
+    result: dict = {}
+
+    def sweep() -> None:
+        result["outcome"] = run_sweep(grid, tmp_path, client=client, progress=False)
+
+    thread = threading.Thread(target=sweep)
+    thread.start()
+    victim, lost = None, ()
+    deadline = time.monotonic() + 120
+    while victim is None and time.monotonic() < deadline:  # the first task handed out
+        for address, keys in client.processing().items():
+            if keys:
+                victim, lost = address, tuple(keys)
+                break
+        else:
+            time.sleep(0.005)
+    assert victim is not None, "no task started within 120 s"
+    os.kill(pids[victim], signal.SIGKILL)  # mid-episode: an episode takes ~1 s
+    thread.join(timeout=300)
+    assert not thread.is_alive()
+    outcome = result["outcome"]
+    raw = _raw_lines(tmp_path)
+    assert sorted(r["key"] for r in raw) == sorted(row_key(p) for p in grid.episodes())
+    assert (outcome.done, outcome.failed) == (4, 0)
+    by_key = {f"rxspike-sweep-{r['key']}": r for r in raw}
+    for key in lost:
+        assert by_key[key]["worker"] != victim  # run again on another worker
+    params = by_key[lost[0]]["parameters"]
+    assert by_key[lost[0]]["actions_sha256"] == episode_row(params)["actions_sha256"]
