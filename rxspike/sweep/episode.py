@@ -185,10 +185,11 @@ def episode_row(parameters: dict[str, Any]) -> dict[str, Any]:
     text, or None) and ``traceback``; ``steps_run`` (steps executed); ``first_step_at``
     (first step with ``x >= 0.4`` / ``0.5``), ``first_step_at_goal`` (first ``x >= goal``);
     ``min_position``, ``max_position``, ``final_position``; ``steps_in_goal_band`` and
-    ``goal_band`` (see :data:`GOAL_BAND`); ``wall_s`` (the episode loop) and ``task_s``
-    (build and loop), seconds; ``evaluations`` (batched transition evaluations, None for the
-    naive controller) and ``spikes`` (spikes of the spiking transition's term populations, 0
-    otherwise); ``actions_sha256`` (:func:`actions_hash`); ``rxspike_version``;
+    ``goal_band`` (see :data:`GOAL_BAND`); ``wall_s`` (the episode loop), ``task_s`` (build
+    and loop) and ``cpu_s`` (CPU time of this process meanwhile), seconds; ``evaluations``
+    (batched transition evaluations, None for the naive controller) and ``spikes`` (spikes
+    of the spiking transition's term populations, 0 otherwise); ``actions_sha256``
+    (:func:`actions_hash`); ``rxspike_version``;
     ``numba_compiled`` (whether this task compiled any numba kernel from source) with
     ``numba_signatures_compiled`` and ``numba_signatures_loaded`` (loaded from the disk cache).
     The executor adds ``key`` and ``worker``.
@@ -196,6 +197,7 @@ def episode_row(parameters: dict[str, Any]) -> dict[str, Any]:
     from rxspike.mountain_car.experiment import run_episode
 
     start = time.perf_counter()
+    cpu_start = time.process_time()
     before = _numba_counts()
     counter = _SpikeCounter()
     row: dict[str, Any] = {"parameters": dict(parameters)}
@@ -213,6 +215,7 @@ def episode_row(parameters: dict[str, Any]) -> dict[str, Any]:
         compiled, loaded = _numba_delta(before)
         row.update(error_row(parameters, exc))
         row.update(_numba_fields(compiled, loaded), task_s=time.perf_counter() - start)
+        row["cpu_s"] = time.process_time() - cpu_start
         return row
     x = np.asarray(result.positions, dtype=float)
     goal = float(result.goal) if result.goal is not None else float("nan")
@@ -237,6 +240,7 @@ def episode_row(parameters: dict[str, Any]) -> dict[str, Any]:
         rxspike_version=__version__,
         **_numba_fields(compiled, loaded),
         task_s=time.perf_counter() - start,
+        cpu_s=time.process_time() - cpu_start,
     )
     return row
 

@@ -48,8 +48,10 @@ def default_workers() -> int:
 class SweepOutcome:
     """What a sweep did: ``total`` episodes in the grid, ``skipped`` (already in the folder),
     ``done`` and ``failed`` in this run; ``rows`` of the whole grid in grid order; ``summary``
-    the CSV path; ``startup_s`` the time to start the cluster (0 for serial or an existing
-    client) and ``run_s`` the time from the first submission to the last row, seconds."""
+    the CSV path (all rows of the folder); ``startup_s`` the time to start the cluster or to
+    connect to the scheduler, and to import the episode modules on the workers (0 for
+    serial), and ``run_s`` the time from the first submission to the last row written
+    (cluster shutdown excluded), seconds."""
 
     total: int
     skipped: int
@@ -195,36 +197,47 @@ def run_sweep(
     store = RowStore(out, drop_failed=retry_failed)
     todo = [(k, p) for k, p in keyed if k not in store]
     counts = {"done": 0, "failed": 0, "running": 0}
-    bar = None
-    startup_s = 0.0
-    start = time.perf_counter()
+    times = {"startup": 0.0, "run": 0.0}
+    bar = _Progress(len(todo), progress if todo else False)
+
+    def write(row: dict[str, Any]) -> None:
+        store.append(row)
+        counts["done"] += 1
+        counts["failed"] += row.get("status") != "ok"
+        bar.update(counts["done"], counts["failed"], counts["running"])
+
+    def running(n: int) -> None:
+        counts["running"] = n
+        bar.update(counts["done"], counts["failed"], n)
+
+    def timed(own: Any) -> None:
+        t0 = time.perf_counter()
+        if own is not None:
+            from rxspike.sweep.plugin import EpisodeImports
+
+            own.register_plugin(EpisodeImports())  # also on workers that join later
+            times["startup"] += time.perf_counter() - t0
+            t0 = time.perf_counter()
+        if own is None:
+            _run_serial(todo, write)
+        else:
+            _run_dask(own, todo, write, running)
+        times["run"] = time.perf_counter() - t0
+
     try:
-        bar = _Progress(len(todo), progress if todo else False)
-
-        def write(row: dict[str, Any]) -> None:
-            store.append(row)
-            counts["done"] += 1
-            counts["failed"] += row.get("status") != "ok"
-            bar.update(counts["done"], counts["failed"], counts["running"])
-
-        def running(n: int) -> None:
-            counts["running"] = n
-            bar.update(counts["done"], counts["failed"], n)
-
         if not todo:
             pass
-        elif serial:
-            _run_serial(todo, write)
-        elif client is not None:
-            _run_dask(client, todo, write, running)
+        elif serial or client is not None:
+            timed(None if serial else client)
         else:
             distributed = require_distributed()
+            t0 = time.perf_counter()
             if scheduler is not None:
                 with distributed.Client(scheduler) as own:
                     if workers is not None:
                         own.wait_for_workers(workers)
-                    start = time.perf_counter()
-                    _run_dask(own, todo, write, running)
+                    times["startup"] = time.perf_counter() - t0
+                    timed(own)
             else:
                 with (
                     distributed.LocalCluster(
@@ -235,13 +248,10 @@ def run_sweep(
                     ) as cluster,
                     distributed.Client(cluster) as own,
                 ):
-                    startup_s = time.perf_counter() - start
-                    start = time.perf_counter()
-                    _run_dask(own, todo, write, running)
+                    times["startup"] = time.perf_counter() - t0
+                    timed(own)
     finally:
-        run_s = time.perf_counter() - start
-        if bar is not None:
-            bar.close()
+        bar.close()
         store.close()
     summary = write_summary(store.rows.values(), out / SUMMARY_FILE)
     return SweepOutcome(
@@ -251,6 +261,6 @@ def run_sweep(
         failed=counts["failed"],
         rows=[store.rows[k] for k, _ in keyed],
         summary=summary,
-        startup_s=startup_s,
-        run_s=run_s,
+        startup_s=times["startup"],
+        run_s=times["run"],
     )

@@ -31,6 +31,7 @@ _METRICS = (
     "steps_in_goal_band",
     "wall_s",
     "task_s",
+    "cpu_s",
     "evaluations",
     "spikes",
     "actions_sha256",

@@ -1,0 +1,103 @@
+"""Benchmark sweeps: 20 reference Mountain Car episodes serially against a 2-worker LocalCluster.
+
+Every run goes through :func:`rxspike.sweep.run_sweep` into a fresh folder (nothing is
+skipped): serially in this process, or on a new ``distributed.LocalCluster(n_workers=2,
+threads_per_worker=1)``. With ``--rounds 2`` the order is serial, cluster, cluster, serial
+(ABBA) and the means are reported. The serial run and each worker pay their first-episode
+costs (loading numba's disk cache) inside the timing; the application's imports are done
+before the timing in both cases (this process imports them to check the grid, the workers
+when they join: the sweep's worker plugin).
+
+Keys: ``serial_s`` and ``cluster_s`` (first submission to last row written; the cluster's
+start-up, worker imports included, is excluded and reported as ``cluster_startup_s``; its
+shutdown is excluded), ``speedup = serial_s / cluster_s``, ``speedup_with_startup``,
+``overhead_per_task_ms = (workers * cluster_s - sum of the tasks' own times) / episodes``
+(worker time not spent in episodes: scheduling, transfer, idle tail), the CPU seconds the
+episodes took in each mode (equal work; wall time above CPU time means the processes waited
+for a core), ``identical_actions`` (every episode's action hash equal in every run) and the
+1-minute load average before and after: the speedup needs idle cores.
+
+    python benchmarks/sweep.py --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+
+from rxspike.sweep import Grid, run_sweep
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--steps", type=int, default=100)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--rounds", type=int, choices=(1, 2), default=1, help="2: ABBA")
+    args = parser.parse_args()
+    grid = Grid(
+        {"seed": list(range(args.episodes))},
+        {"controller": "reference", "steps": args.steps, "horizon": 20, "obs_noise": 1e-4},
+    )
+    order = (
+        ["serial", "cluster"] if args.rounds == 1 else ["serial", "cluster", "cluster", "serial"]
+    )
+    load_before = os.getloadavg()[0]
+    runs: dict[str, list] = {"serial": [], "cluster": []}
+    totals = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, mode in enumerate(order):
+            folder = os.path.join(tmp, f"{i}-{mode}")
+            t0 = time.perf_counter()
+            if mode == "serial":
+                runs[mode].append(run_sweep(grid, folder, serial=True, progress=False))
+            else:
+                runs[mode].append(run_sweep(grid, folder, workers=args.workers, progress=False))
+                totals.append(time.perf_counter() - t0)
+
+    def mean(values: list[float]) -> float:
+        return sum(values) / len(values)
+
+    serial_s = mean([o.run_s for o in runs["serial"]])
+    cluster_s = mean([o.run_s for o in runs["cluster"]])
+    startup_s = mean([o.startup_s for o in runs["cluster"]])
+    busy_s = mean([sum(r["task_s"] for r in o.rows) for o in runs["cluster"]])
+    hashes = [[r["actions_sha256"] for r in o.rows] for o in runs["serial"] + runs["cluster"]]
+    results = {
+        "episodes": args.episodes,
+        "steps": args.steps,
+        "workers": args.workers,
+        "order": order,
+        "serial_s": round(serial_s, 3),
+        "cluster_s": round(cluster_s, 3),
+        "speedup": round(serial_s / cluster_s, 3),
+        "overhead_per_task_ms": round(1e3 * (args.workers * cluster_s - busy_s) / args.episodes, 1),
+        "cluster_startup_s": round(startup_s, 3),
+        "cluster_total_s": round(mean(totals), 3),
+        "speedup_with_startup": round(serial_s / (startup_s + cluster_s), 3),
+        "serial_runs_s": [round(o.run_s, 3) for o in runs["serial"]],
+        "cluster_runs_s": [round(o.run_s, 3) for o in runs["cluster"]],
+        "serial_cpu_s": round(mean([sum(r["cpu_s"] for r in o.rows) for o in runs["serial"]]), 3),
+        "cluster_cpu_s": round(mean([sum(r["cpu_s"] for r in o.rows) for o in runs["cluster"]]), 3),
+        "cluster_task_sum_s": round(busy_s, 3),
+        "failed": sum(o.failed for o in runs["serial"] + runs["cluster"]),
+        "identical_actions": all(h == hashes[0] for h in hashes),
+        "workers_used": len({r["worker"] for r in runs["cluster"][0].rows}),
+        "cpu_count": os.cpu_count(),
+        "load_avg_1min_before": round(load_before, 2),
+        "load_avg_1min_after": round(os.getloadavg()[0], 2),
+        "goal": {"speedup_min": 1.6, "on": "2 idle cores"},
+    }
+    if args.json:
+        print(json.dumps(results))
+    else:
+        for name, value in results.items():
+            print(name, value)
+
+
+if __name__ == "__main__":
+    main()
