@@ -14,8 +14,10 @@ shutdown is excluded), ``speedup = serial_s / cluster_s``, ``speedup_with_startu
 ``overhead_per_task_ms = (workers * cluster_s - sum of the tasks' own times) / episodes``
 (worker time not spent in episodes: scheduling, transfer, idle tail), the CPU seconds the
 episodes took in each mode (equal work; wall time above CPU time means the processes waited
-for a core), ``identical_actions`` (every episode's action hash equal in every run) and the
-1-minute load average before and after: the speedup needs idle cores.
+for a core), ``cpu_bound_speedup_estimate`` (serial CPU seconds over the busiest worker's CPU
+seconds: what idle cores would give, scheduling aside), ``identical_actions`` (every
+episode's action hash equal in every run) and the 1-minute load average before and after:
+the measured speedup needs idle cores.
 
     python benchmarks/sweep.py --json
 """
@@ -66,6 +68,11 @@ def main() -> None:
     cluster_s = mean([o.run_s for o in runs["cluster"]])
     startup_s = mean([o.startup_s for o in runs["cluster"]])
     busy_s = mean([sum(r["task_s"] for r in o.rows) for o in runs["cluster"]])
+    # CPU-bound estimate of the speedup on idle cores: serial CPU over the busiest worker's CPU
+    per_worker: dict[str, float] = {}
+    for row in runs["cluster"][0].rows:
+        per_worker[row["worker"]] = per_worker.get(row["worker"], 0.0) + row["cpu_s"]
+    serial_cpu = mean([sum(r["cpu_s"] for r in o.rows) for o in runs["serial"]])
     hashes = [[r["actions_sha256"] for r in o.rows] for o in runs["serial"] + runs["cluster"]]
     results = {
         "episodes": args.episodes,
@@ -81,8 +88,10 @@ def main() -> None:
         "speedup_with_startup": round(serial_s / (startup_s + cluster_s), 3),
         "serial_runs_s": [round(o.run_s, 3) for o in runs["serial"]],
         "cluster_runs_s": [round(o.run_s, 3) for o in runs["cluster"]],
-        "serial_cpu_s": round(mean([sum(r["cpu_s"] for r in o.rows) for o in runs["serial"]]), 3),
+        "serial_cpu_s": round(serial_cpu, 3),
         "cluster_cpu_s": round(mean([sum(r["cpu_s"] for r in o.rows) for o in runs["cluster"]]), 3),
+        "cluster_busiest_worker_cpu_s": round(max(per_worker.values()), 3),
+        "cpu_bound_speedup_estimate": round(serial_cpu / max(per_worker.values()), 3),
         "cluster_task_sum_s": round(busy_s, 3),
         "failed": sum(o.failed for o in runs["serial"] + runs["cluster"]),
         "identical_actions": all(h == hashes[0] for h in hashes),

@@ -18,6 +18,7 @@ DOCS = [
             "nonlinear-nodes.md",
             "spiking-node.md",
             "tracing.md",
+            "sweeps.md",
             "tutorial.md",
         )
     ),

@@ -10,9 +10,11 @@ import csv
 import hashlib
 import json
 import os
+import re
 import signal
 import threading
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -78,6 +80,7 @@ def test_grid_from_toml_is_the_product_in_file_order(tmp_path):
         ({"seed": [1, 2]}, {"seed": 3}, "both swept and fixed"),
         ({}, {"controller": "spiky"}, "controller"),
         ({"seed": {"start": 0, "stop": 2.5}}, {}, "integers"),
+        ({"obs_noise": [0.0, float("nan")]}, {}, "'obs_noise'.*not plain JSON"),
     ],
 )
 def test_grid_rejects_bad_input_naming_the_parameter(axes, fixed, match):
@@ -231,6 +234,17 @@ def test_cli_without_distributed_says_how_to_install_it(tmp_path, monkeypatch, c
 def test_cli_rejects_an_unknown_parameter(tmp_path, capsys):
     assert main(["sweep", "--set", "horizn=3", "--out", str(tmp_path), "--serial"]) == 2
     assert "horizn" in capsys.readouterr().err
+
+
+def test_example_noise_grid_is_the_one_in_the_docs(tmp_path):
+    root = Path(__file__).resolve().parents[1]
+    example = Grid.from_toml(root / "examples" / "sweeps" / "noise.toml")
+    (block,) = re.findall(r"```toml\n(.*?)```", (root / "docs" / "sweeps.md").read_text(), re.S)
+    (tmp_path / "doc.toml").write_text(block)
+    assert Grid.from_toml(tmp_path / "doc.toml") == example
+    assert example.axes["controller"] == ["reference", "spiking"]
+    assert 0.0 in example.axes["obs_noise"] and 1e-4 in example.axes["obs_noise"]
+    assert len(example.axes["seed"]) >= 10
 
 
 # -- real 2-worker LocalClusters --------------------------------------------------------------

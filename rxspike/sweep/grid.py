@@ -66,7 +66,7 @@ def _axis(name: str, value: Any) -> list[Any]:
         )
     if not values:
         raise ValueError(f"grid: axis {name!r} has no values")
-    texts = [json.dumps(v, sort_keys=True) for v in values]
+    texts = [json.dumps(v, sort_keys=True, default=repr) for v in values]
     if len(set(texts)) != len(texts):
         raise ValueError(f"grid: axis {name!r} repeats a value: {values!r}")
     return values
@@ -77,8 +77,9 @@ class Grid:
     """Swept ``axes`` (name -> list of values) and ``fixed`` parameters (name -> value).
 
     Raises:
-        ValueError: a name both swept and fixed, an empty or repeating axis, or (checked
-            against the episode's accepted parameters) an unknown parameter name.
+        ValueError: a name both swept and fixed, an empty or repeating axis, a value that is
+            not plain JSON, or (checked against the episode's accepted parameters) an unknown
+            parameter name or controller.
     """
 
     axes: dict[str, list[Any]] = field(default_factory=dict)
@@ -93,9 +94,16 @@ class Grid:
         both = set(axes) & set(self.fixed)
         if both:
             raise ValueError(f"grid: parameter(s) {sorted(both)} are both swept and fixed")
+        for name, values in [*((k, [v]) for k, v in self.fixed.items()), *axes.items()]:
+            for value in values:
+                try:
+                    json.dumps(value, allow_nan=False)
+                except (TypeError, ValueError) as exc:
+                    raise ValueError(
+                        f"grid: parameter {name!r} has the value {value!r}, which is not plain "
+                        f"JSON (numbers, strings, booleans, lists, tables; no NaN or inf): {exc}"
+                    ) from None
         check_parameters({**self.fixed, **{k: v[0] for k, v in axes.items()}})
-        for params in self.episodes():
-            json.dumps(params, allow_nan=False)  # every value must be plain JSON
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any]) -> Grid:
