@@ -320,28 +320,34 @@ def test_cli_sweep_on_an_existing_scheduler_resumes(client, tmp_path, capsys):
     assert "2 already in" in capsys.readouterr().out
 
 
-def test_killed_worker_episodes_run_elsewhere_without_loss_or_duplicates(client, tmp_path):
-    # last in the file: it kills one of the module's workers (its nanny starts a new one)
-    grid = Grid({"seed": list(range(4))}, {**FAST, "steps": 40, "horizon": 20})
-    pids = client.run(os.getpid)
+def _kill_the_first_busy_worker(client, pids) -> tuple[str, tuple]:
+    """SIGKILL the worker that is first seen holding a task; (its address, its keys)."""
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        for address, keys in client.processing().items():
+            if keys:
+                os.kill(pids[address], signal.SIGKILL)
+                return address, tuple(keys)
+        time.sleep(0.005)
+    raise AssertionError("no task started within 120 s")
+
+
+def _sweep_in_thread(grid, folder, client) -> tuple[threading.Thread, dict]:
     result: dict = {}
 
     def sweep() -> None:
-        result["outcome"] = run_sweep(grid, tmp_path, client=client, progress=False)
+        result["outcome"] = run_sweep(grid, folder, client=client, progress=False)
 
     thread = threading.Thread(target=sweep)
     thread.start()
-    victim, lost = None, ()
-    deadline = time.monotonic() + 120
-    while victim is None and time.monotonic() < deadline:  # the first task handed out
-        for address, keys in client.processing().items():
-            if keys:
-                victim, lost = address, tuple(keys)
-                break
-        else:
-            time.sleep(0.005)
-    assert victim is not None, "no task started within 120 s"
-    os.kill(pids[victim], signal.SIGKILL)  # mid-episode: an episode takes ~1 s
+    return thread, result
+
+
+def test_killed_worker_episodes_run_elsewhere_without_loss_or_duplicates(client, tmp_path):
+    # near the end of the file: it kills one of the module's workers (its nanny starts a new one)
+    grid = Grid({"seed": list(range(4))}, {**FAST, "steps": 40, "horizon": 20})
+    thread, result = _sweep_in_thread(grid, tmp_path, client)
+    victim, lost = _kill_the_first_busy_worker(client, client.run(os.getpid))
     thread.join(timeout=300)
     assert not thread.is_alive()
     outcome = result["outcome"]
@@ -350,6 +356,27 @@ def test_killed_worker_episodes_run_elsewhere_without_loss_or_duplicates(client,
     assert (outcome.done, outcome.failed) == (4, 0)
     by_key = {f"rxspike-sweep-{r['key']}": r for r in raw}
     for key in lost:
-        assert by_key[key]["worker"] != victim  # run again on another worker
+        assert by_key[key]["worker"] != victim  # run again on another worker (mid-episode kill)
     params = by_key[lost[0]]["parameters"]
     assert by_key[lost[0]]["actions_sha256"] == episode_row(params)["actions_sha256"]
+
+
+def test_an_episode_lost_too_often_is_an_error_row(client, tmp_path):
+    client.wait_for_workers(2, timeout=120)  # the nanny's new worker after the kill above
+    scheduler = client.cluster.scheduler  # LocalCluster: the scheduler lives in this process
+    allowed, scheduler.allowed_failures = scheduler.allowed_failures, 0
+    try:
+        grid = Grid({"seed": [10, 11, 12]}, {**FAST, "steps": 40, "horizon": 20})
+        thread, result = _sweep_in_thread(grid, tmp_path, client)
+        _, lost = _kill_the_first_busy_worker(client, client.run(os.getpid))
+        thread.join(timeout=300)
+        assert not thread.is_alive()
+    finally:
+        scheduler.allowed_failures = allowed
+    rows = {f"rxspike-sweep-{r['key']}": r for r in _raw_lines(tmp_path)}
+    assert len(rows) == 3 and result["outcome"].done == 3
+    for key, row in rows.items():
+        if key in lost:
+            assert row["status"] == "error" and "KilledWorker" in row["error"]
+        else:
+            assert row["status"] == "ok"

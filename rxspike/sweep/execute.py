@@ -10,6 +10,7 @@ is written. An episode that raises is a row with the error text (see
 
 from __future__ import annotations
 
+import asyncio
 import os
 import socket
 import time
@@ -143,7 +144,7 @@ def _run_dask(
             else:  # lost with its workers too often, or cancelled
                 try:
                     exc = future.exception()
-                except BaseException as err:  # CancelledError
+                except (Exception, asyncio.CancelledError) as err:  # a cancelled future
                     exc = err
                 row = error_row(params, exc)
                 row.update(key=key, worker=None)

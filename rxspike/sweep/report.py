@@ -126,7 +126,8 @@ def _numeric(values: list[Any]) -> bool:
 def plot_report(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
     """Save one row of two panels per swept non-seed parameter: success rate and mean time
     to goal against that parameter (pooled over the others; one line per controller when the
-    controller is swept too). Needs matplotlib (the ``plot`` extra).
+    controller is swept too; a logarithmic axis, linear around 0, for non-negative numbers
+    spanning a factor of 10 or more). Needs matplotlib (the ``plot`` extra).
 
     Raises:
         ImportError: matplotlib is missing (with the install hint).
@@ -154,12 +155,14 @@ def plot_report(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
                 points = [points[i] for i in order]
             else:
                 x = np.arange(len(xs))
-                ax_rate.set_xticks(x, [_text(v) for v in xs])
-                ax_time.set_xticks(x, [_text(v) for v in xs])
+                for ax in (ax_rate, ax_time):
+                    ax.set_xticks(x, [_text(v) for v in xs])
+                    ax.set_xlim(-0.5, len(xs) - 0.5)
             rate = [p.success_rate for p in points]
             ttg = [np.nan if p.mean_time_to_goal is None else p.mean_time_to_goal for p in points]
-            ax_rate.plot(x, rate, marker="o", label=label)
-            ax_time.plot(x, ttg, marker="o", label=label)
+            line = "-" if _numeric(xs) else "none"  # no lines between categories
+            ax_rate.plot(x, rate, marker="o", linestyle=line, label=label)
+            ax_time.plot(x, ttg, marker="o", linestyle=line, label=label)
         for ax, ylabel in ((ax_rate, "success rate"), (ax_time, "mean time to goal (steps)")):
             ax.set_xlabel(name)
             ax.set_ylabel(ylabel)
@@ -167,7 +170,7 @@ def plot_report(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
                 ax.legend(loc="best")
         ax_rate.set_ylim(-0.05, 1.05)
         values = [r["parameters"].get(name) for r in rows]
-        if _numeric(values) and min(values) >= 0 and max(values) > 100 * _min_positive(values):
+        if _numeric(values) and min(values) >= 0 and max(values) >= 10 * _min_positive(values):
             for ax in (ax_rate, ax_time):
                 ax.set_xscale("symlog", linthresh=_min_positive(values))
     path = Path(path)
