@@ -24,6 +24,7 @@ from rxspike.cli import main
 from rxspike.mountain_car import ENV_ID, mountain_car_agent
 from rxspike.mountain_car.experiment import run_episode
 from rxspike.sweep import Grid, episode_row, parse_values, read_rows, row_key, run_sweep
+from rxspike.sweep.execute import restore_environ
 from rxspike.sweep.report import plot_report, print_report, setting_stats, swept_parameters
 from rxspike.sweep.results import ROWS_FILE, RowStore
 
@@ -258,9 +259,13 @@ def _cluster():
 
 @pytest.fixture(scope="module")
 def client():
-    with _cluster() as cluster, distributed.Client(cluster) as c:
-        c.wait_for_workers(2, timeout=120)
-        yield c
+    environ = dict(os.environ)
+    try:
+        with _cluster() as cluster, distributed.Client(cluster) as c:
+            c.wait_for_workers(2, timeout=120)
+            yield c
+    finally:
+        restore_environ(environ)  # the nannies set OPENBLAS_NUM_THREADS=1 etc. in this process
 
 
 def test_cluster_rows_equal_a_serial_run_and_workers_load_the_numba_cache(client, tmp_path):
@@ -286,6 +291,13 @@ def test_cluster_rows_equal_a_serial_run_and_workers_load_the_numba_cache(client
     ok = [r for r in dask.rows if r["status"] == "ok"]
     assert len({r["actions_sha256"] for r in ok}) > 1  # noise and seeds change the actions
     assert all("horizon" in r["error"] for r in dask.rows if r["status"] != "ok")
+    # a spiking episode too: its decoders come from a BLAS least-squares solve
+    spiking = Grid({"seed": [4]}, {"controller": "spiking", "steps": 2, "horizon": 3})
+    s_row = run_sweep(spiking, tmp_path / "s-serial", serial=True, progress=False).rows[0]
+    d_row = run_sweep(spiking, tmp_path / "s-dask", client=client, progress=False).rows[0]
+    assert s_row["status"] == d_row["status"] == "ok"
+    assert s_row["spikes"] == d_row["spikes"] > 0
+    assert s_row["actions_sha256"] == d_row["actions_sha256"]
     # the serial run in this process filled numba's disk cache: workers load, never compile
     assert not any(r["numba_compiled"] for r in dask.rows)
     for worker in {r["worker"] for r in dask.rows}:

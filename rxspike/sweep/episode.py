@@ -21,6 +21,7 @@ Parameters are routed by name (see :func:`check_parameters`):
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import inspect
 import sys
@@ -147,6 +148,18 @@ class _SpikeCounter:
         self.spikes += int(spikes.n_spikes)
 
 
+def _one_blas_thread() -> contextlib.AbstractContextManager:
+    """Single-threaded BLAS for the episode (threadpoolctl), as on a Dask worker (whose nanny
+    sets ``OPENBLAS_NUM_THREADS=1``): a least-squares decoder solve gives other last bits with
+    another BLAS thread count, so the same episode gives bitwise-equal actions everywhere only
+    with one count. Without threadpoolctl (the ``sweep`` extra) the BLAS is left as it is."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
+
+
 def actions_hash(actions: list[float] | np.ndarray) -> str:
     """SHA-256 of the actions as little-endian float64 bytes: equal iff bitwise-equal."""
     return hashlib.sha256(np.asarray(actions, dtype="<f8").tobytes()).hexdigest()
@@ -192,7 +205,8 @@ def episode_row(parameters: dict[str, Any]) -> dict[str, Any]:
     (:func:`actions_hash`); ``rxspike_version``;
     ``numba_compiled`` (whether this task compiled any numba kernel from source) with
     ``numba_signatures_compiled`` and ``numba_signatures_loaded`` (loaded from the disk cache).
-    The executor adds ``key`` and ``worker``.
+    The executor adds ``key`` and ``worker``. The episode runs with single-threaded BLAS
+    (see :func:`_one_blas_thread`).
     """
     from rxspike.mountain_car.experiment import run_episode
 
@@ -202,15 +216,16 @@ def episode_row(parameters: dict[str, Any]) -> dict[str, Any]:
     counter = _SpikeCounter()
     row: dict[str, Any] = {"parameters": dict(parameters)}
     try:
-        check_parameters(parameters)
-        env, agent, steps, seed = _build(parameters)
-        transition = getattr(getattr(agent, "model", None), "transition", None)
-        if callable(getattr(transition, "set_tracer", None)):
-            transition.set_tracer(counter)
-        try:
-            result = run_episode(env, agent, steps, progress=False, seed=seed)
-        finally:
-            env.close()
+        with _one_blas_thread():
+            check_parameters(parameters)
+            env, agent, steps, seed = _build(parameters)
+            transition = getattr(getattr(agent, "model", None), "transition", None)
+            if callable(getattr(transition, "set_tracer", None)):
+                transition.set_tracer(counter)
+            try:
+                result = run_episode(env, agent, steps, progress=False, seed=seed)
+            finally:
+                env.close()
     except Exception as exc:  # an episode that raises is a row, and the sweep goes on
         compiled, loaded = _numba_delta(before)
         row.update(error_row(parameters, exc))

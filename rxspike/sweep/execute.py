@@ -23,7 +23,14 @@ from rxspike.sweep.episode import episode_row, error_row
 from rxspike.sweep.grid import Grid, row_key
 from rxspike.sweep.results import SUMMARY_FILE, RowStore, write_summary
 
-__all__ = ["INSTALL_HINT", "SweepOutcome", "default_workers", "require_distributed", "run_sweep"]
+__all__ = [
+    "INSTALL_HINT",
+    "SweepOutcome",
+    "default_workers",
+    "require_distributed",
+    "restore_environ",
+    "run_sweep",
+]
 
 INSTALL_HINT = "rxspike sweep needs Dask distributed: pip install 'rxspike[sweep]'"
 
@@ -35,6 +42,15 @@ def require_distributed() -> Any:
     except ImportError as exc:
         raise ImportError(INSTALL_HINT) from exc
     return distributed
+
+
+def restore_environ(environ: dict[str, str]) -> None:
+    """Make ``os.environ`` equal to ``environ`` again (a LocalCluster's nannies leave
+    ``OMP_NUM_THREADS=1``, ``OPENBLAS_NUM_THREADS=1``, ... in the starting process, which its
+    later child processes would inherit)."""
+    for name in set(os.environ) - set(environ):
+        del os.environ[name]
+    os.environ.update(environ)
 
 
 def default_workers() -> int:
@@ -240,17 +256,21 @@ def run_sweep(
                     times["startup"] = time.perf_counter() - t0
                     timed(own)
             else:
-                with (
-                    distributed.LocalCluster(
-                        n_workers=workers or default_workers(),
-                        threads_per_worker=1,
-                        processes=True,
-                        dashboard_address=None,
-                    ) as cluster,
-                    distributed.Client(cluster) as own,
-                ):
-                    times["startup"] = time.perf_counter() - t0
-                    timed(own)
+                environ = dict(os.environ)  # the nanny sets OPENBLAS_NUM_THREADS=1 etc. here
+                try:
+                    with (
+                        distributed.LocalCluster(
+                            n_workers=workers or default_workers(),
+                            threads_per_worker=1,
+                            processes=True,
+                            dashboard_address=None,
+                        ) as cluster,
+                        distributed.Client(cluster) as own,
+                    ):
+                        times["startup"] = time.perf_counter() - t0
+                        timed(own)
+                finally:
+                    restore_environ(environ)
     finally:
         bar.close()
         store.close()
