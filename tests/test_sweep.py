@@ -80,6 +80,7 @@ def test_grid_from_toml_is_the_product_in_file_order(tmp_path):
         ({"seed": 3}, {}, "fixed"),
         ({"seed": [1, 2]}, {"seed": 3}, "both swept and fixed"),
         ({}, {"controller": "spiky"}, "controller"),
+        ({"controller": ["reference", "spiky"]}, {}, "spiky"),
         ({"seed": {"start": 0, "stop": 2.5}}, {}, "integers"),
         ({"obs_noise": [0.0, float("nan")]}, {}, "'obs_noise'.*not plain JSON"),
     ],

@@ -104,6 +104,8 @@ class Grid:
                         f"JSON (numbers, strings, booleans, lists, tables; no NaN or inf): {exc}"
                     ) from None
         check_parameters({**self.fixed, **{k: v[0] for k, v in axes.items()}})
+        for controller in axes.get("controller", ()):
+            check_parameters({"controller": controller})
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any]) -> Grid:
