@@ -226,6 +226,38 @@ def test_cli_report_prints_the_table_and_writes_the_plot(tmp_path, capsys):
     assert "rows.jsonl" in capsys.readouterr().err
 
 
+def test_cli_runs_the_example_grid_shortened_and_reports_it(tmp_path, capsys):
+    grid = str(Path(__file__).resolve().parents[1] / "examples" / "sweeps" / "noise.toml")
+    out = str(tmp_path / "r")
+    argv = ["sweep", grid, "--set", "controller=reference", "--set", "seed=0:1"]
+    assert main([*argv, "--set", "steps=3", "--serial", "--out", out, "--no-progress"]) == 0
+    assert "3 run (0 failed)" in capsys.readouterr().out  # 3 noise levels x 1 seed
+    assert main(["sweep", "--report", out]) == 0
+    report = capsys.readouterr().out
+    assert "3 episodes, 3 settings" in report and "obs_noise" in report
+    assert (tmp_path / "r" / "report.png").stat().st_size > 1000
+    only_seeds = str(tmp_path / "seeds")
+    assert (
+        main(
+            [
+                *argv[:-1],
+                "seed=0:2",
+                "--set",
+                "steps=2",
+                "--set",
+                "obs_noise=0.0",
+                "--serial",
+                "--out",
+                only_seeds,
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    assert main(["sweep", "--report", only_seeds]) == 0
+    assert "no plot: only the seeds vary" in capsys.readouterr().out
+
+
 def test_cli_without_distributed_says_how_to_install_it(tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(__import__("sys").modules, "distributed", None)
     assert main(["sweep", "--set", "steps=2", "--out", str(tmp_path)]) == 2

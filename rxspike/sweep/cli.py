@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from rxspike._args import plot_path
 from rxspike.errors import CommandError
 
 __all__ = ["add_sweep", "cmd_sweep"]
@@ -54,13 +55,17 @@ def add_sweep(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="never draw the progress bar")
     p.add_argument("--report", metavar="DIR", default=None, help="report on a results folder")
     p.add_argument(
-        "--plot", metavar="PATH", default=None, help="with --report: plot here (DIR/report.png)"
+        "--plot",
+        type=plot_path,
+        metavar="PATH",
+        default=None,
+        help="with --report: plot here (default DIR/report.png)",
     )
     return p
 
 
 def _report(args: argparse.Namespace) -> int:
-    from rxspike.sweep.report import plot_report, print_report
+    from rxspike.sweep.report import SEED_PARAMETERS, plot_report, print_report, swept_parameters
     from rxspike.sweep.results import read_rows
 
     try:
@@ -70,10 +75,13 @@ def _report(args: argparse.Namespace) -> int:
     if not rows:
         raise CommandError(f"{args.report}: no rows yet")
     print_report(rows)
+    if not [n for n in swept_parameters(rows) if n not in SEED_PARAMETERS]:
+        print("no plot: only the seeds vary")
+        return 0
     path = Path(args.plot) if args.plot else Path(args.report) / "report.png"
     try:
         plot_report(rows, path)
-    except (ImportError, ValueError, OSError) as exc:
+    except (ImportError, OSError) as exc:
         raise CommandError(str(exc)) from exc
     print(f"plot written to {path}")
     return 0
