@@ -2,22 +2,24 @@
 
 Every run goes through :func:`rxspike.sweep.run_sweep` into a fresh folder (nothing is
 skipped): serially in this process, or on a new ``distributed.LocalCluster(n_workers=2,
-threads_per_worker=1)``. With ``--rounds 2`` the order is serial, cluster, cluster, serial
-(ABBA) and the means are reported. The serial run and each worker pay their first-episode
-costs (loading numba's disk cache) inside the timing; the application's imports are done
-before the timing in both cases (this process imports them to check the grid, the workers
-when they join: the sweep's worker plugin).
+threads_per_worker=1)`` (the sweep's defaults). With ``--rounds 2`` the order is serial,
+cluster, cluster, serial (ABBA) and the means are reported.
+
+Per-process start-up is outside the timed runs and reported on its own, for both sides alike:
+this process and each worker first import the application and run one 1-step episode (which
+loads numba's kernels from the disk cache, about 1 s of CPU per process): ``serial_warmup_s``,
+and ``cluster_startup_s`` (cluster start, worker imports and that warm-up). In a real sweep the
+first episode on each worker pays it instead (its row says so).
 
 Keys: ``serial_s`` and ``cluster_s`` (first submission to last row written; the cluster's
-start-up, worker imports included, is excluded and reported as ``cluster_startup_s``; its
-shutdown is excluded), ``speedup = serial_s / cluster_s``, ``speedup_with_startup``,
-``overhead_per_task_ms = (workers * cluster_s - sum of the tasks' own times) / episodes``
-(worker time not spent in episodes: scheduling, transfer, idle tail), the CPU seconds the
-episodes took in each mode (equal work; wall time above CPU time means the processes waited
-for a core), ``cpu_bound_speedup_estimate`` (serial CPU seconds over the busiest worker's CPU
-seconds: what idle cores would give, scheduling aside), ``identical_actions`` (every
-episode's action hash equal in every run) and the 1-minute load average before and after:
-the measured speedup needs idle cores.
+shutdown is excluded), ``speedup = serial_s / cluster_s``, ``speedup_with_startup`` (both
+sides' start-up included), ``overhead_per_task_ms = (workers * cluster_s - sum of the tasks'
+own times) / episodes`` (worker time not spent in episodes: scheduling, transfer, idle tail),
+the CPU seconds the episodes took in each mode (equal work; wall time above CPU time means the
+processes waited for a core), ``cpu_bound_speedup_estimate`` (serial CPU seconds over the
+busiest worker's CPU seconds: what idle cores would give, scheduling aside),
+``identical_actions`` (every episode's action hash equal in every run) and the 1-minute load
+average before and after: the measured speedup needs idle cores.
 
     python benchmarks/sweep.py --json
 """
@@ -30,7 +32,32 @@ import os
 import tempfile
 import time
 
-from rxspike.sweep import Grid, run_sweep
+import distributed
+
+from rxspike.sweep import Grid, episode_row, run_sweep
+from rxspike.sweep.plugin import EpisodeImports
+
+
+def warm_up() -> None:
+    """Import the application and load numba's kernels in this process (one short episode)."""
+    row = episode_row({"controller": "reference", "steps": 1, "horizon": 2})
+    assert row["status"] == "ok", row["error"]
+
+
+def cluster_run(grid: Grid, folder: str, workers: int) -> tuple:
+    """(outcome, start-up s, total s) of one run on a new LocalCluster."""
+    t0 = time.perf_counter()
+    with (
+        distributed.LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        client.register_plugin(EpisodeImports())
+        client.run(warm_up)
+        startup_s = time.perf_counter() - t0
+        outcome = run_sweep(grid, folder, client=client, progress=False)
+    return outcome, startup_s + outcome.startup_s, time.perf_counter() - t0
 
 
 def main() -> None:
@@ -50,23 +77,28 @@ def main() -> None:
     )
     load_before = os.getloadavg()[0]
     runs: dict[str, list] = {"serial": [], "cluster": []}
-    totals = []
+    totals, startups, warmups = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         for i, mode in enumerate(order):
             folder = os.path.join(tmp, f"{i}-{mode}")
-            t0 = time.perf_counter()
             if mode == "serial":
+                t0 = time.perf_counter()
+                warm_up()
+                warmups.append(time.perf_counter() - t0)
                 runs[mode].append(run_sweep(grid, folder, serial=True, progress=False))
             else:
-                runs[mode].append(run_sweep(grid, folder, workers=args.workers, progress=False))
-                totals.append(time.perf_counter() - t0)
+                outcome, startup_s, total_s = cluster_run(grid, folder, args.workers)
+                runs[mode].append(outcome)
+                startups.append(startup_s)
+                totals.append(total_s)
 
     def mean(values: list[float]) -> float:
         return sum(values) / len(values)
 
     serial_s = mean([o.run_s for o in runs["serial"]])
     cluster_s = mean([o.run_s for o in runs["cluster"]])
-    startup_s = mean([o.startup_s for o in runs["cluster"]])
+    startup_s = mean(startups)
+    warmup_s = warmups[0]  # the first one: later ones find the process warm
     busy_s = mean([sum(r["task_s"] for r in o.rows) for o in runs["cluster"]])
     # CPU-bound estimate of the speedup on idle cores: serial CPU over the busiest worker's CPU
     per_worker: dict[str, float] = {}
@@ -83,9 +115,10 @@ def main() -> None:
         "cluster_s": round(cluster_s, 3),
         "speedup": round(serial_s / cluster_s, 3),
         "overhead_per_task_ms": round(1e3 * (args.workers * cluster_s - busy_s) / args.episodes, 1),
+        "serial_warmup_s": round(warmup_s, 3),
         "cluster_startup_s": round(startup_s, 3),
         "cluster_total_s": round(mean(totals), 3),
-        "speedup_with_startup": round(serial_s / (startup_s + cluster_s), 3),
+        "speedup_with_startup": round((warmup_s + serial_s) / (startup_s + cluster_s), 3),
         "serial_runs_s": [round(o.run_s, 3) for o in runs["serial"]],
         "cluster_runs_s": [round(o.run_s, 3) for o in runs["cluster"]],
         "serial_cpu_s": round(serial_cpu, 3),
