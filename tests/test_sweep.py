@@ -129,6 +129,7 @@ def test_episode_that_raises_is_an_error_row():
     row = episode_row({**FAST, "horizon": 0})
     assert row["status"] == "error"
     assert "horizon" in row["error"] and "Traceback" in row["traceback"]
+    assert "'steps'" in episode_row({**FAST, "steps": 2.5})["error"]
 
 
 # -- serial runs, resuming, results -----------------------------------------------------------

@@ -177,9 +177,9 @@ def _build(parameters: dict[str, Any]) -> tuple[Any, Any, int, int | None]:
     controller = params.pop("controller", "spiking")
     seed = params.pop("seed", None)
     build_seed = params.pop("build_seed", None)
-    steps = int(params.pop("steps", 100))
-    if steps < 0:
-        raise ValueError(f"sweep: parameter 'steps' must be >= 0, got {steps}")
+    steps = params.pop("steps", 100)
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+        raise ValueError(f"sweep: parameter 'steps' must be an integer >= 0, got {steps!r}")
     env_kwargs = {k: v for k, v in params.items() if k in env_keys}
     agent_kwargs = {k: v for k, v in params.items() if k in agent_keys}
     if controller == "naive":
