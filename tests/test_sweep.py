@@ -16,13 +16,12 @@ import threading
 import time
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import pytest
 
 from rxspike.cli import main
-from rxspike.mountain_car import ENV_ID, mountain_car_agent
-from rxspike.mountain_car.experiment import run_episode
+from rxspike.mountain_car import mountain_car_agent
+from rxspike.mountain_car.experiment import run_mountain_car
 from rxspike.sweep import Grid, episode_row, parse_values, read_rows, row_key, run_sweep
 from rxspike.sweep.execute import restore_environ
 from rxspike.sweep.report import plot_report, print_report, setting_stats, swept_parameters
@@ -110,9 +109,8 @@ def test_episode_row_matches_a_direct_run_of_the_episode():
     params = {**FAST, "seed": 3, "obs_noise": 1e-4, "goal": -0.55}
     row = episode_row(params)
     agent = mountain_car_agent("reference", seed=3, horizon=5, goal=-0.55)
-    env = gym.make(ENV_ID, goal=-0.55, obs_noise=1e-4, max_episode_steps=6)
-    direct = run_episode(env, agent, 6, progress=False, seed=3)
-    x = np.asarray(direct.positions)
+    direct = run_mountain_car(agent, 6, goal=-0.55, obs_noise=1e-4, seed=3)
+    x = np.asarray(direct.series["positions"])
     assert row["status"] == "ok" and row["error"] is None
     assert row["actions_sha256"] == hashlib.sha256(np.asarray(direct.actions).tobytes()).hexdigest()
     assert row["steps_run"] == 6

@@ -16,7 +16,6 @@ from rxspike.mountain_car.physics import ENGINE_FORCE_LIMIT, engine_force, trans
 __all__ = [
     "TRANSITIONS",
     "engine_force_rule",
-    "make_controller",
     "mountain_car_agent",
     "mountain_car_model",
 ]
@@ -91,7 +90,7 @@ def mountain_car_agent(
         transition_noise, observation_noise: The model's ``Q`` and ``R`` (scalars mean
             multiples of the identity; the paper: 1e-4 I both).
         method: The UT (default ``Unscented(alpha=1, beta=2, kappa=0)``).
-        spiking_options: Keyword arguments of :func:`rxspike.spiking.build_mountain_car`.
+        spiking_options: Keyword arguments of :func:`rxspike.mountain_car.build_mountain_car`.
     """
     if transition_kind not in TRANSITIONS:
         raise ValueError(f"transition_kind must be one of {TRANSITIONS}, got {transition_kind!r}")
@@ -120,20 +119,3 @@ def mountain_car_agent(
         name=transition_kind,
     )
 
-
-def make_controller(
-    name: str,
-    *,
-    horizon: int = 20,
-    goal: float = 0.5,
-    action_rule: str = "mean",
-    seed: int | None = None,
-) -> ActiveInferenceAgent:
-    """The factory used by the CLI (:func:`rxspike.mountain_car.experiment.make_controller`)."""
-    return mountain_car_agent(
-        name,
-        horizon=horizon,
-        goal=goal,
-        action_rule=action_rule,
-        seed=0 if seed is None else seed,
-    )

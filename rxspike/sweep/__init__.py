@@ -9,13 +9,12 @@ runs on it. See ``docs/sweeps.md``.
 
 from __future__ import annotations
 
-from rxspike.sweep.episode import GOAL_BAND, accepted_parameters, actions_hash, episode_row
+from rxspike.sweep.episode import accepted_parameters, actions_hash, episode_row
 from rxspike.sweep.execute import SweepOutcome, run_sweep
 from rxspike.sweep.grid import Grid, parse_values, row_key
 from rxspike.sweep.results import read_rows, write_summary
 
 __all__ = [
-    "GOAL_BAND",
     "Grid",
     "SweepOutcome",
     "accepted_parameters",

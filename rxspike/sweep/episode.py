@@ -34,7 +34,6 @@ import numpy as np
 from rxspike._version import __version__
 
 __all__ = [
-    "GOAL_BAND",
     "RESERVED",
     "accepted_parameters",
     "actions_hash",
@@ -42,10 +41,6 @@ __all__ = [
     "episode_row",
     "error_row",
 ]
-
-GOAL_BAND = 0.05
-"""Half-width of the goal band (position units): a step with ``|x - goal| <= GOAL_BAND`` counts
-in ``steps_in_goal_band``."""
 
 RESERVED = ("controller", "seed", "build_seed", "steps")
 """Parameters the sweep interprets itself (all others go to the environment or the agent)."""
@@ -160,8 +155,9 @@ def _one_blas_thread() -> contextlib.AbstractContextManager:
     return threadpool_limits(limits=1, user_api="blas")
 
 
-def actions_hash(actions: list[float] | np.ndarray) -> str:
-    """SHA-256 of the actions as little-endian float64 bytes: equal iff bitwise-equal."""
+def actions_hash(actions: list | np.ndarray) -> str:
+    """SHA-256 of the actions (any shape, flattened) as little-endian float64 bytes: equal iff
+    bitwise-equal."""
     return hashlib.sha256(np.asarray(actions, dtype="<f8").tobytes()).hexdigest()
 
 
@@ -195,20 +191,24 @@ def episode_row(parameters: dict[str, Any]) -> dict[str, Any]:
     """Run one episode and return its row (never raises for a failing episode).
 
     Row keys: ``parameters``, ``status`` (``"ok"`` or ``"error"``), ``error`` (the exception's
-    text, or None) and ``traceback``; ``steps_run`` (steps executed); ``first_step_at``
-    (first step with ``x >= 0.4`` / ``0.5``), ``first_step_at_goal`` (first ``x >= goal``);
-    ``min_position``, ``max_position``, ``final_position``; ``steps_in_goal_band`` and
-    ``goal_band`` (see :data:`GOAL_BAND`); ``wall_s`` (the episode loop), ``task_s`` (build
-    and loop) and ``cpu_s`` (CPU time of this process meanwhile), seconds; ``evaluations``
-    (batched transition evaluations, None for the naive controller) and ``spikes`` (spikes
-    of the spiking transition's term populations, 0 otherwise); ``actions_sha256``
-    (:func:`actions_hash`); ``rxspike_version``;
-    ``numba_compiled`` (whether this task compiled any numba kernel from source) with
+    text, or None) and ``traceback``; the summary fields of the application's record
+    (:class:`rxspike.mountain_car.experiment.MountainCarRecord`: ``goal``, ``first_step_at``
+    (first step with ``x >= 0.4`` / ``0.5``), ``min_position``, ``max_position``,
+    ``final_position``, ``arrival_step``, ``steps_near_goal``, and whatever it records
+    besides); ``steps_run`` (steps executed); ``first_step_at_goal`` (first ``x >= goal``);
+    ``steps_in_goal_band`` (steps with ``|x - goal| <= goal_band``, from the first step on;
+    ``goal_band`` is the record's ``NEAR_GOAL``); ``wall_s`` (the episode
+    loop), ``task_s`` (build and loop) and ``cpu_s`` (CPU time of this process meanwhile),
+    seconds; ``evaluations`` (batched transition evaluations, None for the naive controller)
+    and ``spikes`` (spikes of the spiking transition's term populations, 0 otherwise);
+    ``actions_sha256`` (:func:`actions_hash`); ``rxspike_version``; ``numba_compiled``
+    (whether this task compiled any numba kernel from source) with
     ``numba_signatures_compiled`` and ``numba_signatures_loaded`` (loaded from the disk cache).
     The executor adds ``key`` and ``worker``. The episode runs with single-threaded BLAS
     (see :func:`_one_blas_thread`).
     """
-    from rxspike.mountain_car.experiment import run_episode
+    from rxspike.agent import run_episode
+    from rxspike.mountain_car.experiment import NEAR_GOAL, MountainCarRecord
 
     start = time.perf_counter()
     cpu_start = time.process_time()
@@ -222,8 +222,9 @@ def episode_row(parameters: dict[str, Any]) -> dict[str, Any]:
             transition = getattr(getattr(agent, "model", None), "transition", None)
             if callable(getattr(transition, "set_tracer", None)):
                 transition.set_tracer(counter)
+            record = MountainCarRecord(env.unwrapped.goal)
             try:
-                result = run_episode(env, agent, steps, progress=False, seed=seed)
+                result = run_episode(env, agent, steps, hooks=(record,), progress=False, seed=seed)
             finally:
                 env.close()
     except Exception as exc:  # an episode that raises is a row, and the sweep goes on
@@ -232,22 +233,17 @@ def episode_row(parameters: dict[str, Any]) -> dict[str, Any]:
         row.update(_numba_fields(compiled, loaded), task_s=time.perf_counter() - start)
         row["cpu_s"] = time.process_time() - cpu_start
         return row
-    x = np.asarray(result.positions, dtype=float)
-    goal = float(result.goal) if result.goal is not None else float("nan")
+    x = np.asarray(result.series["positions"], dtype=float)
+    goal = float(result.fields["goal"])
     hits = np.flatnonzero(x >= goal)
     compiled, loaded = _numba_delta(before)
+    row.update(status="ok", error=None, traceback=None)
+    row.update(result.fields)
     row.update(
-        status="ok",
-        error=None,
-        traceback=None,
         steps_run=result.steps,
-        first_step_at=result.first_step_at,
         first_step_at_goal=int(hits[0]) + 1 if hits.size else None,
-        min_position=result.min_position,
-        max_position=result.max_position,
-        final_position=float(x[-1]) if x.size else None,
-        steps_in_goal_band=int(np.count_nonzero(np.abs(x - goal) <= GOAL_BAND)),
-        goal_band=GOAL_BAND,
+        steps_in_goal_band=int(np.count_nonzero(np.abs(x - goal) <= NEAR_GOAL)),
+        goal_band=NEAR_GOAL,
         wall_s=result.wall_s,
         evaluations=getattr(agent, "evaluations", None),
         spikes=counter.spikes,

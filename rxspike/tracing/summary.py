@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from rxspike._plotting import figure
 from rxspike.tracing.events import MessageEvent, SpikeBatch, SpikeEvent
 
 __all__ = ["TraceSummary", "plot_trace", "read_trace", "summarize"]
@@ -37,10 +38,16 @@ def read_trace(path: str | Path) -> tuple[list[MessageEvent], list[SpikeEvent]]:
     categories) are ignored.
 
     Raises:
-        ValueError: the file is neither format (the message names the file and the line).
+        ValueError: the file is empty or neither format (the message names the file and the
+            line).
     """
     path = Path(path)
     text = path.read_text(encoding="utf-8")
+    if not text.strip():
+        raise ValueError(
+            f"{path}: the trace file is empty (a run writes its trace as it goes; was it "
+            "stopped before its first event?)"
+        )
     first = text.lstrip().split("\n", 1)[0]
     try:
         head = json.loads(first)
@@ -148,14 +155,8 @@ def plot_trace(path: str | Path, out_png: str | Path) -> None:
 
     Needs matplotlib (the ``plot`` extra); raises ImportError saying so if it is missing.
     """
-    try:
-        from matplotlib.figure import Figure
-    except ImportError as exc:
-        raise ImportError(
-            "plotting needs matplotlib: install it with `pip install rxspike[plot]`"
-        ) from exc
     messages, spikes = read_trace(path)
-    fig = Figure(figsize=(9, 6), constrained_layout=True)
+    fig = figure(figsize=(9, 6), constrained_layout=True)
     ax_s, ax_m = fig.subplots(2, 1)
 
     ends: dict[int, float] = {}
