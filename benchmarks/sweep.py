@@ -27,13 +27,13 @@ average before and after: the measured speedup needs idle cores.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import tempfile
 import time
 
 import distributed
 
+from rxspike._args import add_json_flags, emit_json
 from rxspike.sweep import Grid, episode_row, run_sweep
 from rxspike.sweep.plugin import EpisodeImports
 
@@ -62,7 +62,7 @@ def cluster_run(grid: Grid, folder: str, workers: int) -> tuple:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    add_json_flags(parser, "the results")
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--workers", type=int, default=2)
@@ -134,11 +134,7 @@ def main() -> None:
         "load_avg_1min_after": round(os.getloadavg()[0], 2),
         "goal": {"speedup_min": 1.6, "on": "2 idle cores"},
     }
-    if args.json:
-        print(json.dumps(results))
-    else:
-        for name, value in results.items():
-            print(name, value)
+    emit_json(args, results)
 
 
 if __name__ == "__main__":
