@@ -155,6 +155,7 @@ def test_serial_sweep_resumes_and_repairs_a_torn_file(tmp_path):
     for t in table:
         assert int(t["seed"]) == by_key[t["key"]]["parameters"]["seed"]
         assert float(t["final_position"]) == by_key[t["key"]]["final_position"]
+        assert float(t["goal"]) == by_key[t["key"]]["goal"]  # a field beyond the main metrics
 
 
 def test_error_rows_are_kept_unless_retried(tmp_path):

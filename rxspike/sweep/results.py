@@ -123,30 +123,39 @@ class RowStore:
         self.close()
 
 
-def _flat(row: dict[str, Any], names: list[str]) -> dict[str, Any]:
+_NOT_COLUMNS = {"key", "parameters", "first_step_at", "traceback"}
+
+
+def _cell(value: Any) -> Any:
+    return json.dumps(value) if isinstance(value, (dict, list)) else value
+
+
+def _flat(row: dict[str, Any], names: list[str], extras: list[str]) -> dict[str, Any]:
     params = row.get("parameters", {})
     out: dict[str, Any] = {"key": row.get("key")}
     for name in names:
-        value = params.get(name)
-        out[name] = json.dumps(value) if isinstance(value, (dict, list)) else value
+        out[name] = _cell(params.get(name))
     first = row.get("first_step_at") or {}
     for metric in _METRICS:
         if metric.startswith("first_step_at_") and metric != "first_step_at_goal":
             out[metric] = first.get(metric.removeprefix("first_step_at_"))
         else:
             out[metric] = row.get(metric)
+    for name in extras:
+        out[name] = _cell(row.get(name))
     return out
 
 
 def write_summary(rows: Iterable[dict[str, Any]], path: str | Path) -> Path:
-    """Write one CSV line per row: the key, every parameter (dicts and lists as JSON), then the
-    metrics. Returns the path."""
+    """Write one CSV line per row: the key, every parameter, the main metrics, then every other
+    field of the rows (sorted by name; dicts and lists as JSON). Returns the path."""
     rows = list(rows)
     names = sorted({name for row in rows for name in row.get("parameters", {})})
+    extras = sorted({k for row in rows for k in row} - _NOT_COLUMNS - set(_METRICS))
     path = Path(path)
     with path.open("w", encoding="utf-8", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=["key", *names, *_METRICS])
+        writer = csv.DictWriter(fh, fieldnames=["key", *names, *_METRICS, *extras])
         writer.writeheader()
         for row in rows:
-            writer.writerow(_flat(row, names))
+            writer.writerow(_flat(row, names, extras))
     return path
