@@ -270,6 +270,24 @@ def test_cli_rejects_an_unknown_parameter(tmp_path, capsys):
     assert "horizn" in capsys.readouterr().err
 
 
+def test_cli_unreachable_scheduler_is_one_error_line(tmp_path, capsys):
+    import dask
+
+    with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):
+        argv = [
+            "sweep",
+            "--set",
+            "steps=2",
+            "--scheduler",
+            "tcp://127.0.0.1:9",
+            "--out",
+            str(tmp_path),
+            "--no-progress",
+        ]
+        assert main(argv) == 2
+    assert "scheduler tcp://127.0.0.1:9" in capsys.readouterr().err
+
+
 def test_example_noise_grid_is_the_one_in_the_docs(tmp_path):
     root = Path(__file__).resolve().parents[1]
     example = Grid.from_toml(root / "examples" / "sweeps" / "noise.toml")

@@ -114,15 +114,19 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             require_distributed()
         except ImportError as exc:
             raise CommandError(str(exc)) from exc
-    outcome = run_sweep(
-        grid,
-        args.out,
-        scheduler=args.scheduler,
-        workers=args.workers,
-        serial=args.serial,
-        retry_failed=args.retry_failed,
-        progress=False if args.no_progress else None,
-    )
+    try:
+        outcome = run_sweep(
+            grid,
+            args.out,
+            scheduler=args.scheduler,
+            workers=args.workers,
+            serial=args.serial,
+            retry_failed=args.retry_failed,
+            progress=False if args.no_progress else None,
+        )
+    except OSError as exc:  # an unreachable scheduler, an unwritable folder
+        where = f"scheduler {args.scheduler}: " if args.scheduler else ""
+        raise CommandError(f"{where}{exc}") from exc
     print(
         f"{outcome.total} episodes: {outcome.skipped} already in {args.out}, "
         f"{outcome.done} run ({outcome.failed} failed); summary in {outcome.summary}"
