@@ -158,10 +158,11 @@ def test_serial_sweep_resumes_and_repairs_a_torn_file(tmp_path):
         assert float(t["goal"]) == by_key[t["key"]]["goal"]  # a field beyond the main metrics
 
 
-def test_error_rows_are_kept_unless_retried(tmp_path):
+def test_error_rows_are_kept_unless_retried(tmp_path, capsys):
     grid = Grid({"horizon": [0, 4]}, {**NO_HORIZON, "steps": 2})
-    first = run_sweep(grid, tmp_path, serial=True, progress=False)
+    first = run_sweep(grid, tmp_path, serial=True, progress=True)
     assert (first.done, first.failed) == (2, 1)
+    assert "2/2 failed 1, running 0" in capsys.readouterr().err  # the progress bar
     assert run_sweep(grid, tmp_path, serial=True, progress=False).done == 0
     retried = run_sweep(grid, tmp_path, serial=True, retry_failed=True, progress=False)
     assert (retried.skipped, retried.done, retried.failed) == (1, 1, 1)

@@ -174,6 +174,7 @@ def _run_dask(
             processing = client.processing()
             running(sum(1 for ks in processing.values() for k in ks if k in mine))
         time.sleep(0.05)
+    running(0)
 
 
 def run_sweep(
