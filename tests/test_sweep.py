@@ -439,8 +439,8 @@ def test_an_episode_lost_too_often_is_an_error_row(client, tmp_path):
         scheduler.allowed_failures = allowed
     rows = {f"rxspike-sweep-{r['key']}": r for r in _raw_lines(tmp_path)}
     assert len(rows) == 3 and result["outcome"].done == 3
-    for key, row in rows.items():
-        if key in lost:
-            assert row["status"] == "error" and "KilledWorker" in row["error"]
-        else:
-            assert row["status"] == "ok"
+    for key in lost:
+        assert rows[key]["status"] == "error" and "KilledWorker" in rows[key]["error"]
+    for row in rows.values():  # a task handed to the victim just after the look is lost too
+        assert row["status"] == "ok" or "KilledWorker" in row["error"]
+    assert any(row["status"] == "ok" for row in rows.values())  # the others ran on
