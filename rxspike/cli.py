@@ -61,12 +61,14 @@ def _subcommands() -> dict[str, tuple[Callable, Callable[[argparse.Namespace], i
         cmd_demo,
         cmd_mountain_car,
     )
+    from rxspike.sweep.cli import add_sweep, cmd_sweep
 
     return {
         "mountain-car": (add_mountain_car, cmd_mountain_car),
         "demo": (add_demo, cmd_demo),
         "trace": (_add_trace, _cmd_trace),
         "learn": (add_learn, cmd_learn),
+        "sweep": (add_sweep, cmd_sweep),
     }
 
 
