@@ -74,14 +74,8 @@ def kalman_rts(
 
 
 def kalman_rts_mpmath(
-    A: np.ndarray,
-    Q: np.ndarray,
-    C: np.ndarray,
-    R: np.ndarray,
-    m0: np.ndarray,
-    V0: np.ndarray,
-    ys: list[np.ndarray | None],
-    dps: int = 40,
+    A: np.ndarray, Q: np.ndarray, C: np.ndarray, R: np.ndarray,
+    m0: np.ndarray, V0: np.ndarray, ys: list[np.ndarray | None], dps: int = 40,
 ) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[tuple[np.ndarray, np.ndarray]]]:
     """The same recursions in mpmath (``dps`` digits); results converted to float arrays."""
     with mpmath.workdps(dps):

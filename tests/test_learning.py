@@ -39,14 +39,9 @@ from rxspike.learning import (
 )
 from rxspike.mountain_car.experiment import MountainCarRecord
 from rxspike.nef import rates
-from rxspike.spiking import (
-    OutputPopulation,
-    Piece,
-    SpikingFunctionSpec,
-    Term,
-    build_spiking_function,
-    load_spiking_function,
-)
+from rxspike.spiking import OutputPopulation, Piece, SpikingFunctionSpec, Term
+from rxspike.spiking.function import build_spiking_function
+from rxspike.spiking.io import load_spiking_function
 
 
 def two_term_spec(n: int = 60) -> SpikingFunctionSpec:

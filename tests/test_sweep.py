@@ -297,16 +297,8 @@ def test_cli_unreachable_scheduler_is_one_error_line(tmp_path, capsys):
     import dask
 
     with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):
-        argv = [
-            "sweep",
-            "--set",
-            "steps=2",
-            "--scheduler",
-            "tcp://127.0.0.1:9",
-            "--out",
-            str(tmp_path),
-            "--no-progress",
-        ]
+        argv = ["sweep", "--set", "steps=2", "--scheduler", "tcp://127.0.0.1:9"]
+        argv += ["--out", str(tmp_path), "--no-progress"]
         assert main(argv) == 2
     assert "scheduler tcp://127.0.0.1:9" in capsys.readouterr().err
 
