@@ -12,7 +12,7 @@ import numpy as np
 
 from rxspike._jit import jit
 
-__all__ = ["constant_trains", "network_post"]
+__all__ = ["constant_trains", "merge_sources", "network_post"]
 
 
 @jit
@@ -148,18 +148,36 @@ _BLOCK = 32  # intervals per bound block of the feed-forward kernel
 
 @jit
 def network_post(
-    ev_t, ev_off, w, es_all, erc_all, k_enc, beta, v0, tau_rc, tau_ref, tau_s, t_end, tol, cap
+    ev_t,
+    ev_off,
+    ev_idx,
+    dec,
+    es_all,
+    erc_all,
+    k_enc,
+    beta,
+    v0,
+    tau_rc,
+    tau_ref,
+    tau_s,
+    t_end,
+    tol,
+    cap,
+    t0,
+    tau_f,
 ):  # pragma: no cover - jitted
     """Post spikes of a feed-forward layer for all batch elements, skipping by bounds.
 
     ``ev_t`` flat input event times (sorted per batch element) with ``ev_off`` ``(b + 1,)``
-    offsets; ``w`` ``(total_events, k)`` the decoded increment of each event (a pre spike of
+    offsets; event ``e`` carries the decoded increment ``dec[ev_idx[e]]`` (a pre spike of
     neuron ``i`` carries ``d_i``: the synaptic state jumps by ``d_i / tau_s``); ``k_enc``
     ``(n, k)`` normalised drive encoders; ``beta`` ``(b, n)`` constant normalised currents;
     ``v0`` ``(b, n)`` start voltages. Post neuron ``j`` receives ``J_j = beta_j + k_j . s(t)``.
     ``es_all``, ``erc_all`` ``(total_events + b,)``: ``exp(-h / tau_s)`` and ``exp(-h / tau_rc)``
     of every interval length ``h`` (per batch element its ``K_b + 1`` intervals, the last one
-    ending at ``t_end``), computed vectorised by the caller.
+    ending at ``t_end``; :func:`merge_sources` gives ``h``), computed vectorised by the caller.
+    ``t0``, ``tau_f``: the read-out window ``[t0, t_end]`` and filter of the returned activity
+    (as :func:`rxspike.sim.spikes.filtered_mean`).
 
     The decoded state ``s`` and its membrane-filtered version ``X`` (``tau_rc dX/dt = s - X``)
     are computed once per batch element at the event times; below threshold every neuron's
@@ -168,11 +186,12 @@ def network_post(
     the earliest time the voltage can reach 1; the intervals before it are skipped, the others
     are checked exactly (bracketed root search where the voltage can reach 1).
 
-    Returns ``(times (b, n, cap), counts (b, n), overflow, scanned)``; ``scanned`` counts the
-    exact interval checks.
+    Returns ``(times, counts (b, n), overflow, scanned, activity (b, n))``: the spike times
+    flat, sorted by (batch, neuron, time) (valid unless ``overflow``: a neuron fired more than
+    ``cap`` times); ``scanned`` counts the exact interval checks.
     """
     nb, n = v0.shape
-    m = w.shape[1]
+    m = dec.shape[1]
     out = np.empty((nb, n, cap))
     counts = np.zeros((nb, n), dtype=np.int64)
     rho = tau_s / (tau_s - tau_rc)
@@ -180,60 +199,72 @@ def network_post(
     scanned = 0
     xr = np.empty(m)
     sr = np.empty(m)
+    g_hi = np.empty(m)
+    g_lo = np.empty(m)
+    # scratch for the longest batch element, reused by all
+    kmax = 0
+    for b in range(nb):
+        kmax = max(kmax, ev_off[b + 1] - ev_off[b])
+    t_all = np.empty(kmax + 2)
+    s_s = np.zeros((kmax + 1, m))  # synaptic state at each interval start (after the jump)
+    x_s = np.zeros((kmax + 1, m))  # membrane-filtered state at each interval start
+    es = np.empty(kmax + 1)
+    erc = np.empty(kmax + 1)
+    y_s = np.empty(kmax + 2)  # e^{-t / tau_rc} at the interval starts and at t_end
+    first_all = np.empty(kmax + 2, dtype=np.int64)
+    nblk_max = (kmax + _BLOCK) // _BLOCK
+    s_hi = np.empty((nblk_max, m))  # range of s per block (s moves monotonically toward 0
+    s_lo = np.empty((nblk_max, m))  # inside an interval)
     for b in range(nb):
         lo_e = ev_off[b]
         ne = ev_off[b + 1] - lo_e
         ni = ne + 1  # intervals [0, t_0), [t_0, t_1), ..., [t_{K-1}, t_end)
-        t_s = np.empty(ni + 1)
-        s_s = np.zeros((ni, m))  # synaptic state at each interval start (after the jump)
-        x_s = np.zeros((ni, m))  # membrane-filtered state at each interval start
-        es = np.empty(ni)
-        erc = np.empty(ni)
-        y_s = np.empty(ni + 1)  # e^{-t / tau_rc} at the interval starts and at t_end
-        t_s[0] = 0.0
-        for k in range(ne):
-            t_s[k + 1] = ev_t[lo_e + k]
-        t_s[ni] = t_end
+        t_s = t_all[: ni + 1]
         lo_i = lo_e + b  # this batch element's first interval in es_all / erc_all
+        t_s[0] = 0.0
         y_s[0] = 1.0
+        for q in range(m):
+            s_s[0, q] = 0.0
+            x_s[0, q] = 0.0
+            g_hi[q] = -np.inf
+            g_lo[q] = np.inf
+        # one pass: interval ends, decays, s and X at the interval starts, block ranges of s
         for i in range(ni):
-            es[i] = es_all[lo_i + i]
-            erc[i] = erc_all[lo_i + i]
-            y_s[i + 1] = y_s[i] * erc[i]
-        for i in range(1, ni):
+            t_s[i + 1] = ev_t[lo_e + i] if i < ne else t_end
+            e1 = es_all[lo_i + i]
+            e2 = erc_all[lo_i + i]
+            es[i] = e1
+            erc[i] = e2
+            y_s[i + 1] = y_s[i] * e2
+            bk = i // _BLOCK
+            fresh = i == bk * _BLOCK
             for q in range(m):
-                sp = s_s[i - 1, q]
-                x_s[i, q] = x_s[i - 1, q] * erc[i - 1] + rho * (es[i - 1] - erc[i - 1]) * sp
-                s_s[i, q] = sp * es[i - 1] + w[lo_e + i - 1, q] / tau_s
+                sp = s_s[i, q]
+                c = sp * e1
+                if fresh:
+                    s_hi[bk, q] = max(sp, c)
+                    s_lo[bk, q] = min(sp, c)
+                else:
+                    s_hi[bk, q] = max(s_hi[bk, q], max(sp, c))
+                    s_lo[bk, q] = min(s_lo[bk, q], min(sp, c))
+                if i + 1 < ni:
+                    x_s[i + 1, q] = x_s[i, q] * e2 + rho * (e1 - e2) * sp
+                    s_s[i + 1, q] = c + dec[ev_idx[lo_e + i], q] / tau_s
+        nblk = (ni + _BLOCK - 1) // _BLOCK
+        for bk in range(nblk):
+            for q in range(m):
+                g_hi[q] = max(g_hi[q], s_hi[bk, q])
+                g_lo[q] = min(g_lo[q], s_lo[bk, q])
         # lookup table: grid cell c of width t_end / ni -> last interval starting at or before
         # its left edge (the interval holding a time is then a step or two away)
         cell = t_end / ni
-        first = np.empty(ni + 1, dtype=np.int64)
+        first = first_all[: ni + 1]
         i = 0
         for c in range(ni + 1):
             edge = c * cell
             while i + 1 < ni and t_s[i + 1] <= edge:
                 i += 1
             first[c] = i
-        # range of s per block (s moves monotonically toward 0 inside an interval)
-        nblk = (ni + _BLOCK - 1) // _BLOCK
-        s_hi = np.empty((nblk, m))
-        s_lo = np.empty((nblk, m))
-        g_hi = np.full(m, -np.inf)
-        g_lo = np.full(m, np.inf)
-        for bk in range(nblk):
-            for q in range(m):
-                hi = -np.inf
-                low = np.inf
-                for i in range(bk * _BLOCK, min(ni, (bk + 1) * _BLOCK)):
-                    a = s_s[i, q]
-                    c = a * es[i]
-                    hi = max(hi, max(a, c))
-                    low = min(low, min(a, c))
-                s_hi[bk, q] = hi
-                s_lo[bk, q] = low
-                g_hi[q] = max(g_hi[q], hi)
-                g_lo[q] = min(g_lo[q], low)
         for j in range(n):
             bj = beta[b, j]
             jmax = bj
@@ -344,62 +375,98 @@ def network_post(
                     pe_s = es[i] / eh_s  # decay over the rest of the interval
                     pe_r = erc[i] / eh_r
                     part = True
-    return out, counts, overflow, scanned
+    act = np.zeros((nb, n))
+    if overflow:
+        return np.empty(0), counts, overflow, scanned, act
+    times = np.empty(counts.sum())
+    pos = 0
+    w_len = t_end - t0
+    for b in range(nb):
+        for j in range(n):
+            acc = 0.0
+            for c in range(counts[b, j]):
+                t = out[b, j, c]
+                times[pos + c] = t
+                if tau_f == 0.0:
+                    if t >= t0:
+                        acc += 1.0
+                else:
+                    acc += math.exp(-max(t0 - t, 0.0) / tau_f) - math.exp(-(t_end - t) / tau_f)
+            pos += counts[b, j]
+            act[b, j] = acc / w_len
+    return times, counts, overflow, scanned, act
 
 
 @jit
-def merge_order(times, group, n_groups, t_end):  # pragma: no cover - jitted
-    """Stable order sorting events by ``(group, time)`` and the ``(n_groups + 1,)`` group
-    offsets, for ``times`` in ``[0, t_end)``: a counting sort by (group, time bin) with about
-    one event per bin, then insertion sort inside each bin. O(events)."""
-    k = times.size
-    nbins = max(1, k // max(n_groups, 1))
-    cnt = np.zeros(n_groups * nbins + 1, dtype=np.int64)
+def merge_sources(times, offsets, row0, n_pre, dec0, delay, nb, t_end):  # pragma: no cover
+    """The pre spikes of every connection into one post population as events, sorted by
+    (batch element, arrival time), stable in (connection, row, spike) order.
+
+    ``times``/``offsets``: the pre spike trains in CSR layout (rows concatenated over the
+    connections); connection ``c`` owns rows ``row0[c] + b * n_pre[c] + i`` (batch element
+    ``b``, pre neuron ``i``), its spikes arrive ``delay[c]`` later and carry decoder row
+    ``dec0[c] + i``. Arrivals at or after ``t_end`` are dropped. A counting sort by (batch
+    element, time bin) with about one event per bin, then insertion sort inside each bin: O(K).
+
+    Returns ``(ev_t (K,), ev_idx (K,), ev_off (nb + 1,), h (K + nb,))``: ``h`` the interval
+    lengths per batch element (from 0 to its first event, ..., from its last event to ``t_end``).
+    """
+    nc = row0.size
+    k = 0
+    for c in range(nc):
+        for r in range(row0[c], row0[c] + nb * n_pre[c]):
+            for e in range(offsets[r], offsets[r + 1]):
+                if times[e] + delay[c] < t_end:
+                    k += 1
+    nbins = max(1, k // max(nb, 1))
+    cnt = np.zeros(nb * nbins + 1, dtype=np.int64)
     key = np.empty(k, dtype=np.int64)
-    for e in range(k):
-        b = int(times[e] / t_end * nbins)
-        b = min(max(b, 0), nbins - 1)
-        key[e] = group[e] * nbins + b
-        cnt[key[e] + 1] += 1
-    for q in range(n_groups * nbins):
+    raw_t = np.empty(k)
+    raw_i = np.empty(k, dtype=np.int64)
+    pos = 0
+    for c in range(nc):
+        npre = n_pre[c]
+        for r in range(nb * npre):
+            b = r // npre
+            rr = row0[c] + r
+            for e in range(offsets[rr], offsets[rr + 1]):
+                t = times[e] + delay[c]
+                if t < t_end:
+                    bn = min(max(int(t / t_end * nbins), 0), nbins - 1)
+                    key[pos] = b * nbins + bn
+                    cnt[key[pos] + 1] += 1
+                    raw_t[pos] = t
+                    raw_i[pos] = dec0[c] + r - b * npre
+                    pos += 1
+    for q in range(nb * nbins):
         cnt[q + 1] += cnt[q]
     fill = cnt[:-1].copy()
-    order = np.empty(k, dtype=np.int64)
+    ev_t = np.empty(k)
+    ev_i = np.empty(k, dtype=np.int64)
     for e in range(k):
-        order[fill[key[e]]] = e
-        fill[key[e]] += 1
-    for q in range(n_groups * nbins):
+        a = fill[key[e]]
+        ev_t[a] = raw_t[e]
+        ev_i[a] = raw_i[e]
+        fill[key[e]] = a + 1
+    for q in range(nb * nbins):
         for a in range(cnt[q] + 1, cnt[q + 1]):
-            e = order[a]
-            t = times[e]
+            t = ev_t[a]
+            d = ev_i[a]
             c = a - 1
-            while c >= cnt[q] and times[order[c]] > t:
-                order[c + 1] = order[c]
+            while c >= cnt[q] and ev_t[c] > t:
+                ev_t[c + 1] = ev_t[c]
+                ev_i[c + 1] = ev_i[c]
                 c -= 1
-            order[c + 1] = e
-    offsets = np.empty(n_groups + 1, dtype=np.int64)
-    for g in range(n_groups + 1):
-        offsets[g] = cnt[g * nbins]
-    return order, offsets
-
-
-@jit
-def gather_events(
-    times, offsets, n_pre, dec, delay, t_end, col0, out_t, out_g, out_w, pos
-):  # pragma: no cover - jitted
-    """Append the spikes of one connection's pre population (CSR rows ``b * n_pre + i``) as
-    events: arrival time ``t + delay`` (kept if ``< t_end``), batch element ``b`` and the
-    decoder row ``dec[i]`` in columns ``col0 ...``. Returns the next free position."""
-    k = dec.shape[1]
-    for r in range(offsets.size - 1):
-        b = r // n_pre
-        i = r - b * n_pre
-        for e in range(offsets[r], offsets[r + 1]):
-            t = times[e] + delay
-            if t < t_end:
-                out_t[pos] = t
-                out_g[pos] = b
-                for q in range(k):
-                    out_w[pos, col0 + q] = dec[i, q]
-                pos += 1
-    return pos
+            ev_t[c + 1] = t
+            ev_i[c + 1] = d
+    ev_off = np.empty(nb + 1, dtype=np.int64)
+    for b in range(nb + 1):
+        ev_off[b] = cnt[b * nbins]
+    h = np.empty(k + nb)
+    for b in range(nb):
+        prev = 0.0
+        for e in range(ev_off[b], ev_off[b + 1]):
+            h[e + b] = ev_t[e] - prev
+            prev = ev_t[e]
+        h[ev_off[b + 1] + b] = t_end - prev
+    return ev_t, ev_i, ev_off, h

@@ -18,9 +18,9 @@ import numpy as np
 
 from rxspike.errors import SimulationError
 from rxspike.sim.backend import kernels
-from rxspike.sim.spikes import SpikeTrains
+from rxspike.sim.spikes import SpikeTrains, filtered_mean
 
-__all__ = ["decoded_state", "feedforward_post", "merge_events"]
+__all__ = ["decoded_state", "feedforward_layer"]
 
 _MAX_TAUS = 600.0  # longest run, in post tau_rc, of the closed-form read-out
 _BLOCK_TAUS = 20.0  # time span (in tau_s) of one exponent-shifted cumulative-sum block
@@ -48,10 +48,8 @@ def decoded_state(times: np.ndarray, vectors: np.ndarray, tau_s: float) -> np.nd
     return out
 
 
-def feedforward_post(
-    ev_times: np.ndarray,
-    ev_vectors: np.ndarray,
-    ev_offsets: np.ndarray,
+def feedforward_layer(
+    incoming: list[tuple[SpikeTrains, np.ndarray, int, float]],
     k_enc: np.ndarray,
     beta: np.ndarray,
     v0: np.ndarray,
@@ -62,87 +60,123 @@ def feedforward_post(
     *,
     tol: float = 1e-12,
     backend: str = "auto",
-) -> tuple[SpikeTrains, int]:
-    """Spikes of a post population driven by known input events, exactly, for a batch.
+    readout: tuple[float, float] | None = None,
+) -> tuple[SpikeTrains, int, int, np.ndarray | None]:
+    """Spikes of a post population driven by its source populations' known spikes, exactly.
 
     Args:
-        ev_times: the input spike times (s), flat, sorted within each batch element; batch
-            element ``b`` owns ``ev_times[ev_offsets[b]:ev_offsets[b + 1]]``.
-        ev_vectors: ``(K, k)`` the decoded increment ``d_i`` carried by each event: the
-            synaptic state ``s`` jumps by ``d_i / tau_s`` and decays with ``tau_s``; post
-            neuron ``j`` receives the normalised current ``beta_j + k_enc_j . s(t)``.
-        ev_offsets: ``(b + 1,)`` event offsets per batch element.
-        k_enc: ``(n, k)`` normalised drive encoders (``alpha_j e_j / (scale span)``).
+        incoming: one ``(trains, dec, col0, delay)`` per connection: the pre spike trains
+            ``(b, n_pre)``, the decoders ``dec`` ``(n_pre, k_c)`` (a spike of pre neuron ``i``
+            adds ``dec[i] / tau_s`` to the decoded coordinates ``col0 ... col0 + k_c`` of the
+            synaptic state ``s``) and the transmission delay (s).
+        k_enc: ``(n, k)`` normalised drive encoders: post neuron ``j`` receives
+            ``beta_j + k_enc_j . s(t)``.
         beta: ``(b, n)`` constant normalised post currents; v0: ``(b, n)`` start voltages.
         tau_rc, tau_ref: post membrane time constant and refractory period (s).
         tau_s: synaptic time constant (s), != ``tau_rc``.
         t_end: end of the run (s), at most 600 ``tau_rc``; tol: tolerance (s) on spike times.
-        backend: ``numba`` (skips by bounds, see :func:`rxspike.sim._numba_kernels.network_post`)
-            or ``numpy`` (the reference: every interval of every neuron checked).
+        backend: ``numba`` (one merge of the pre spikes by a counting sort, then the post
+            kernel skipping by bounds, see :func:`rxspike.sim._numba_kernels.network_post`) or
+            ``numpy`` (the reference: every interval of every neuron checked).
+        readout: ``(t0, tau)``: also return the post neurons' filtered mean activity (as
+            :func:`rxspike.sim.spikes.filtered_mean`).
 
     Returns:
-        ``(trains, checks)``: the post spike trains ``(b, n)`` in ``[0, t_end)`` and the exact
-        (neuron, interval) checks done.
+        ``(trains, checks, deliveries, activity)``: the post spike trains ``(b, n)`` in
+        ``[0, t_end)``, the exact (neuron, interval) checks done, the pre spikes delivered
+        (arriving before ``t_end``) and the activity ``(b, n)`` (None without ``readout``).
     """
     name, kern = kernels(backend)
-    nb, n = v0.shape
+    nb = v0.shape[0]
     if t_end > _MAX_TAUS * tau_rc:
         raise SimulationError(
             f"t_end = {t_end} s exceeds {_MAX_TAUS:g} tau_rc ({tau_rc} s): too long a run "
             "for the closed-form membrane of the feed-forward path (use method='queue')"
         )
-    ev_times = np.ascontiguousarray(ev_times, dtype=float)
     k = k_enc.shape[1]
-    ev_vectors = np.ascontiguousarray(ev_vectors, dtype=float).reshape(-1, k)
-    ev_offsets = np.asarray(ev_offsets, dtype=np.int64)
+    t0, tau_f = readout if readout is not None else (0.0, 0.0)
     if name == "numpy":
-        parts = [slice(ev_offsets[b], ev_offsets[b + 1]) for b in range(nb)]
-        times_b = [ev_times[p] for p in parts]
-        drives = [decoded_state(ev_times[p], ev_vectors[p], tau_s) @ k_enc.T for p in parts]
-        times, counts = kern.network_post(
-            times_b, drives, beta, v0, tau_rc, tau_ref, tau_s, t_end, tol
+        trains, checks, delivered = _numpy_layer(
+            incoming, k_enc, beta, v0, tau_rc, tau_ref, tau_s, t_end, tol, kern
         )
-        return SpikeTrains.from_counts(times, counts), int((ev_times.size + nb) * n)
-    # interval lengths: per batch element from 0 to its first event, ..., its last to t_end
-    h = np.insert(ev_times, ev_offsets[1:], t_end) - np.insert(ev_times, ev_offsets[:-1], 0.0)
+        act = None if readout is None else filtered_mean(trains, t0, t_end, tau_f)
+        return trains, checks, delivered, act
+    # the decoder table (one row per connection and pre neuron) and the CSR of all pre spikes
+    n_pre = np.array([tr.n_neurons for tr, *_ in incoming], dtype=np.int64)
+    dec0 = np.zeros(len(incoming), dtype=np.int64)
+    np.cumsum(n_pre[:-1], out=dec0[1:])
+    table = np.zeros((int(n_pre.sum()), k))
+    for (_, dec, col0, _), d0, npre in zip(incoming, dec0, n_pre, strict=True):
+        table[d0 : d0 + npre, col0 : col0 + dec.shape[1]] = dec
+    rows = np.array([tr.batch * tr.n_neurons for tr, *_ in incoming], dtype=np.int64)
+    row0 = np.zeros(len(incoming), dtype=np.int64)
+    np.cumsum(rows[:-1], out=row0[1:])
+    if len(incoming) == 1:
+        times, offsets = incoming[0][0].times, incoming[0][0].offsets
+    else:
+        times = np.concatenate([tr.times for tr, *_ in incoming])
+        base = np.cumsum([0] + [tr.n_spikes for tr, *_ in incoming])
+        offsets = np.concatenate(
+            [tr.offsets[:-1] + b0 for (tr, *_), b0 in zip(incoming, base, strict=False)]
+            + [base[-1:]]
+        )
+    delay = np.array([float(dl) for *_, dl in incoming])
+    ev_t, ev_idx, ev_off, h = kern.merge_sources(
+        np.ascontiguousarray(times, dtype=float),
+        np.ascontiguousarray(offsets, dtype=np.int64),
+        row0,
+        n_pre,
+        dec0,
+        delay,
+        nb,
+        float(t_end),
+    )
     cap = int(t_end / max(tau_ref, 1e-4)) + 2
+    args = (
+        np.exp(-h / tau_s),
+        np.exp(-h / tau_rc),
+        np.ascontiguousarray(k_enc, dtype=float),
+        np.ascontiguousarray(beta, dtype=float),
+        np.ascontiguousarray(v0, dtype=float),
+        float(tau_rc),
+        float(tau_ref),
+        float(tau_s),
+        float(t_end),
+        float(tol),
+    )
     while True:
-        out, counts, overflow, checks = kern.network_post(
-            ev_times,
-            ev_offsets,
-            ev_vectors,
-            np.exp(-h / tau_s),
-            np.exp(-h / tau_rc),
-            np.ascontiguousarray(k_enc, dtype=float),
-            np.ascontiguousarray(beta, dtype=float),
-            np.ascontiguousarray(v0, dtype=float),
-            float(tau_rc),
-            float(tau_ref),
-            float(tau_s),
-            float(t_end),
-            float(tol),
-            cap,
+        out, counts, overflow, checks, act = kern.network_post(
+            ev_t, ev_off, ev_idx, table, *args, cap, float(t0), float(tau_f)
         )
         if not overflow:
             break
         cap *= 4
-    mask = np.arange(cap)[None, None, :] < counts[:, :, None]
-    return SpikeTrains.from_counts(out[mask], counts), int(checks)
+    trains = SpikeTrains.from_counts(out, counts)
+    return trains, int(checks), int(ev_t.size), None if readout is None else act
 
 
-def merge_events(
-    times: np.ndarray, group: np.ndarray, n_groups: int, backend: str = "auto"
-) -> tuple[np.ndarray, np.ndarray]:
-    """Stable order sorting events by ``(group, time)`` and the ``(n_groups + 1,)`` group
-    offsets; ``times`` ``(K,)`` finite and >= 0, ``group`` ``(K,)`` integers in
-    ``[0, n_groups)``. numba: a counting sort, O(K); numpy: ``lexsort``."""
-    times = np.ascontiguousarray(times, dtype=float)
-    group = np.ascontiguousarray(group, dtype=np.int64)
-    name, kern = kernels(backend)
-    if name == "numba" and times.size:
-        return kern.merge_order(
-            times, group, int(n_groups), float(times.max()) * (1 + 1e-12) + 1e-300
-        )
-    offsets = np.zeros(n_groups + 1, dtype=np.int64)
-    np.cumsum(np.bincount(group, minlength=n_groups), out=offsets[1:])
-    return np.lexsort((times, group)), offsets
+def _numpy_layer(incoming, k_enc, beta, v0, tau_rc, tau_ref, tau_s, t_end, tol, kern):
+    """The numpy reference of :func:`feedforward_layer` (without the read-out)."""
+    nb = v0.shape[0]
+    parts_t, parts_g, parts_w = [], [], []
+    for trains, dec, col0, delay in incoming:
+        row = np.repeat(np.arange(trains.batch * trains.n_neurons), np.diff(trains.offsets))
+        t = trains.times + delay
+        keep = t < t_end
+        w = np.zeros((int(np.count_nonzero(keep)), k_enc.shape[1]))
+        w[:, col0 : col0 + dec.shape[1]] = dec[row[keep] % trains.n_neurons]
+        parts_t.append(t[keep])
+        parts_g.append(row[keep] // trains.n_neurons)
+        parts_w.append(w)
+    flat_t, group, w = (np.concatenate(p) for p in (parts_t, parts_g, parts_w))
+    order = np.lexsort((flat_t, group))
+    ev_off = np.zeros(nb + 1, dtype=np.int64)
+    np.cumsum(np.bincount(group, minlength=nb), out=ev_off[1:])
+    flat_t, w = flat_t[order], w[order]
+    parts = [slice(ev_off[b], ev_off[b + 1]) for b in range(nb)]
+    drives = [decoded_state(flat_t[p], w[p], tau_s) @ k_enc.T for p in parts]
+    times, counts = kern.network_post(
+        [flat_t[p] for p in parts], drives, beta, v0, tau_rc, tau_ref, tau_s, t_end, tol
+    )
+    n = v0.shape[1]
+    return SpikeTrains.from_counts(times, counts), int((flat_t.size + nb) * n), int(flat_t.size)

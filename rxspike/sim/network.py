@@ -30,7 +30,7 @@ from rxspike.nef.connection import BuiltConnection
 from rxspike.nef.dists import as_generator
 from rxspike.nef.ensemble import BuiltEnsemble
 from rxspike.sim.backend import kernels
-from rxspike.sim.feedforward import feedforward_post, merge_events
+from rxspike.sim.feedforward import feedforward_layer
 from rxspike.sim.spikes import SpikeTrains, filtered_mean
 
 __all__ = ["METHODS", "Connection", "Network", "Population", "SimulationResult", "simulate"]
@@ -505,33 +505,10 @@ def _run_feedforward(
             incoming.append((k, dec, con.delay, spikes[net.populations[net.pre_of[c]].name]))
         starts = np.concatenate(([0], np.cumsum([e.shape[1] for e in blocks])))
         k_enc = np.ascontiguousarray(np.concatenate(blocks, axis=1), dtype=float)
-        total = sum(trains.n_spikes for *_, trains in incoming)
-        flat_t, group = np.empty(total), np.empty(total, dtype=np.int64)
-        w = (np.empty if len(blocks) == 1 else np.zeros)((total, int(starts[-1])))
-        at = 0
-        for k, dec, delay, trains in incoming:
-            at = _gather(
-                trains,
-                np.ascontiguousarray(dec, dtype=float),
-                float(delay),
-                t_end,
-                int(starts[k]),
-                flat_t,
-                group,
-                w,
-                at,
-                backend,
-            )
-        flat_t, group, w = flat_t[:at], group[:at], w[:at]
-        n_del += at
-        order, ev_off = merge_events(flat_t, group, b, backend)
-        beta = np.broadcast_to(pop.bias, (b, pop.n))
-        trains, checks = feedforward_post(
-            flat_t[order],
-            w[order],
-            ev_off,
+        trains, checks, delivered, act = feedforward_layer(
+            [(tr, dec, int(starts[k]), delay) for k, dec, delay, tr in incoming],
             k_enc,
-            beta,
+            np.broadcast_to(pop.bias, (b, pop.n)),
             v0[q],
             pop.tau_rc,
             pop.tau_ref,
@@ -539,10 +516,12 @@ def _run_feedforward(
             t_end,
             tol=tol,
             backend=backend,
+            readout=readout,
         )
+        n_del += delivered
         spikes[pop.name] = trains
         if readout is not None:
-            activity[pop.name] = filtered_mean(trains, readout[0], t_end, readout[1])
+            activity[pop.name] = act
         n_spikes += trains.n_spikes
         n_upd += checks
     return SimulationResult(
@@ -555,47 +534,6 @@ def _run_feedforward(
         method="feedforward",
         activity=None if readout is None else {p.name: activity[p.name] for p in net.populations},
     )
-
-
-def _gather(
-    trains: SpikeTrains,
-    dec: np.ndarray,
-    delay: float,
-    t_end: float,
-    col0: int,
-    out_t: np.ndarray,
-    out_g: np.ndarray,
-    out_w: np.ndarray,
-    pos: int,
-    backend: str,
-) -> int:
-    """Write one connection's pre spikes as events at ``pos`` (see
-    :func:`rxspike.sim._numba_kernels.gather_events`); returns the next free position."""
-    _, kern = kernels(backend)
-    if backend == "numba":
-        return int(
-            kern.gather_events(
-                trains.times,
-                trains.offsets,
-                trains.n_neurons,
-                dec,
-                delay,
-                t_end,
-                col0,
-                out_t,
-                out_g,
-                out_w,
-                pos,
-            )
-        )
-    row = np.repeat(np.arange(trains.batch * trains.n_neurons), np.diff(trains.offsets))
-    t = trains.times + delay
-    keep = t < t_end
-    n = int(np.count_nonzero(keep))
-    out_t[pos : pos + n] = t[keep]
-    out_g[pos : pos + n] = row[keep] // trains.n_neurons
-    out_w[pos : pos + n, col0 : col0 + dec.shape[1]] = dec[row[keep] % trains.n_neurons]
-    return pos + n
 
 
 def _run_queue(

@@ -55,6 +55,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -372,11 +373,10 @@ class SpikingFunction:
         """
         x = self._check_points(points)
         n = x.shape[0]
-        sel, sat, jobs = self.route(x)
-        names = self.population_names()
-        first = np.cumsum([0] + [len(ps) for ps in self.pieces])
-        job_names = [names[first[t] + k] for t, k, _, _ in jobs]
-        clipped = dict.fromkeys(names, 0)
+        sel, sat, jobs = self._route(x)
+        plan = self._plan
+        job_names = [plan.names[t][k] for t, k, _, _ in jobs]
+        clipped = dict.fromkeys(plan.all_names, 0)
         for (t, _, rows, _), name in zip(jobs, job_names, strict=True):
             clipped[name] = int(np.count_nonzero(sat[rows, t]))
         run = self._simulate(jobs, job_names, n)
@@ -421,6 +421,37 @@ class SpikingFunction:
 
     # -- internals ------------------------------------------------------------------------
 
+    @cached_property
+    def _plan(self) -> _Plan:
+        """What every evaluation reuses, derived once from the build (names, the output
+        population's drive matrices, the validated connections)."""
+        names = []
+        at = iter(self.population_names())
+        for ps in self.pieces:
+            names.append([next(at) for _ in ps])
+        if self.output is None:
+            return _Plan(names, [n for ns in names for n in ns], None, None, {})
+        post = self.output
+        k_enc = post.scaled_encoders / post.lif.span  # one array: the connections share s(t)
+        conns = {
+            (t, k): Connection(
+                names[t][k],
+                OUTPUT_NAME,
+                self.readout.tau_s,
+                encoders=k_enc,
+                decoders=p.ensemble.decoders.matrix,
+            )
+            for t, ps in enumerate(self.pieces)
+            for k, p in enumerate(ps)
+        }
+        return _Plan(
+            names,
+            [n for ns in names for n in ns],
+            post.effective_bias[None, :],
+            np.ascontiguousarray(post.scaled_encoders.T),
+            conns,
+        )
+
     def _check_points(self, points: np.ndarray) -> np.ndarray:
         x = np.asarray(points, dtype=float)
         if x.ndim != 2 or x.shape[1] != self.dim_in:
@@ -449,7 +480,11 @@ class SpikingFunction:
             ``(term, piece, rows, inputs)`` per population with at least one point: the point
             indices ``rows`` ``(r,)`` and their clipped term inputs ``(r, k)``.
         """
-        x = self._check_points(points)
+        return self._route(self._check_points(points))
+
+    def _route(
+        self, x: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int, np.ndarray, np.ndarray]]]:
         n = x.shape[0]
         sel = np.zeros((n, len(self.pieces)), dtype=np.int64)
         sat = np.zeros((n, len(self.pieces)), dtype=bool)
@@ -496,25 +531,14 @@ class SpikingFunction:
             pops.append(Population(name, bias, ens.lif.tau_rc, ens.lif.tau_ref))
         if self.form == "direct":
             return Network(pops)
-        post = self.output
-        lif = post.lif
+        plan = self._plan
+        lif = self.output.lif
         const = np.zeros((n, self.dim_sum))
         for t, k, rows, _ in jobs:
             const[rows] += self.pieces[t][k].ensemble.decoders.offset
-        beta = (post.effective_bias[None, :] + const @ post.scaled_encoders.T) / lif.span
+        beta = (plan.post_bias + const @ plan.post_encoders_t) / lif.span
         pops.append(Population(OUTPUT_NAME, beta, lif.tau_rc, lif.tau_ref))
-        k_enc = post.scaled_encoders / lif.span  # one array: the connections share s(t)
-        conns = [
-            Connection(
-                name,
-                OUTPUT_NAME,
-                self.readout.tau_s,
-                encoders=k_enc,
-                decoders=self.pieces[t][k].ensemble.decoders.matrix,
-            )
-            for (t, k, _, _), name in zip(jobs, names, strict=True)
-        ]
-        return Network(pops, conns)
+        return Network(pops, [plan.connections[t, k] for t, k, _, _ in jobs])
 
     def _simulate(self, jobs: list, names: list[str], n: int) -> SimulationResult:
         v0 = {
@@ -532,6 +556,20 @@ class SpikingFunction:
             backend=self.backend,
             readout=(r.settle, r.tau_s),
         )
+
+
+@dataclass(frozen=True, eq=False)
+class _Plan:
+    """Per-build data of :class:`SpikingFunction`'s evaluations: population names per term
+    and piece (and flat), the output population's ``effective_bias`` ``(1, n)`` and its
+    ``scaled_encoders.T`` ``(q, n)``, and the connection of each piece ``(term, piece)`` into
+    it (network form only; else None and empty)."""
+
+    names: list[list[str]]
+    all_names: list[str]
+    post_bias: np.ndarray | None
+    post_encoders_t: np.ndarray | None
+    connections: dict[tuple[int, int], Connection]
 
 
 # -- build ---------------------------------------------------------------------------------
