@@ -412,32 +412,31 @@ def merge_sources(times, offsets, row0, n_pre, dec0, delay, nb, t_end):  # pragm
     lengths per batch element (from 0 to its first event, ..., from its last event to ``t_end``).
     """
     nc = row0.size
+    k_ub = 0  # spikes of the connections' rows: every arrival when no delay pushes one out
+    for c in range(nc):
+        k_ub += offsets[row0[c] + nb * n_pre[c]] - offsets[row0[c]]
+    nbins = max(1, k_ub // max(nb, 1))
+    cnt = np.zeros(nb * nbins + 1, dtype=np.int64)
+    key = np.empty(k_ub, dtype=np.int64)
+    raw_t = np.empty(k_ub)
+    raw_i = np.empty(k_ub, dtype=np.int64)
+    scale = nbins / t_end  # monotone in t: a bin never holds a later time than the next one
     k = 0
     for c in range(nc):
-        for r in range(row0[c], row0[c] + nb * n_pre[c]):
-            for e in range(offsets[r], offsets[r + 1]):
-                if times[e] + delay[c] < t_end:
-                    k += 1
-    nbins = max(1, k // max(nb, 1))
-    cnt = np.zeros(nb * nbins + 1, dtype=np.int64)
-    key = np.empty(k, dtype=np.int64)
-    raw_t = np.empty(k)
-    raw_i = np.empty(k, dtype=np.int64)
-    pos = 0
-    for c in range(nc):
         npre = n_pre[c]
+        dl = delay[c]
         for r in range(nb * npre):
             b = r // npre
             rr = row0[c] + r
             for e in range(offsets[rr], offsets[rr + 1]):
-                t = times[e] + delay[c]
+                t = times[e] + dl
                 if t < t_end:
-                    bn = min(max(int(t / t_end * nbins), 0), nbins - 1)
-                    key[pos] = b * nbins + bn
-                    cnt[key[pos] + 1] += 1
-                    raw_t[pos] = t
-                    raw_i[pos] = dec0[c] + r - b * npre
-                    pos += 1
+                    bn = min(max(int(t * scale), 0), nbins - 1)
+                    key[k] = b * nbins + bn
+                    cnt[key[k] + 1] += 1
+                    raw_t[k] = t
+                    raw_i[k] = dec0[c] + r - b * npre
+                    k += 1
     for q in range(nb * nbins):
         cnt[q + 1] += cnt[q]
     fill = cnt[:-1].copy()
