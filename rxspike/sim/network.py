@@ -478,7 +478,8 @@ def _run_feedforward(
     for p, pop in enumerate(net.populations):  # sources: closed-form periodic trains
         if p in fed:
             continue
-        j = np.broadcast_to(pop.bias, (b, pop.n)).ravel()
+        bias = pop.bias if pop.bias.ndim == 2 else np.broadcast_to(pop.bias, (b, pop.n))
+        j = bias.ravel()
         t0, tau = readout if readout is not None else (0.0, 0.0)
         times, counts, act = kern.constant_trains(
             np.ascontiguousarray(j), v0[p].ravel(), pop.tau_rc, pop.tau_ref, t_end, t0, tau
@@ -508,7 +509,7 @@ def _run_feedforward(
         trains, checks, delivered, act = feedforward_layer(
             [(tr, dec, int(starts[k]), delay) for k, dec, delay, tr in incoming],
             k_enc,
-            np.broadcast_to(pop.bias, (b, pop.n)),
+            pop.bias if pop.bias.ndim == 2 else np.broadcast_to(pop.bias, (b, pop.n)),
             v0[q],
             pop.tau_rc,
             pop.tau_ref,

@@ -429,8 +429,14 @@ class SpikingFunction:
         at = iter(self.population_names())
         for ps in self.pieces:
             names.append([next(at) for _ in ps])
+        columns = [np.array(cols, dtype=np.intp) for cols in self.term_inputs]
+        boxes = [
+            (np.stack([p.low for p in ps])[None], np.stack([p.high for p in ps])[None])
+            for ps in self.pieces
+        ]
+        flat = [n for ns in names for n in ns]
         if self.output is None:
-            return _Plan(names, [n for ns in names for n in ns], None, None, {})
+            return _Plan(names, flat, columns, boxes, None, None, {})
         post = self.output
         k_enc = post.scaled_encoders / post.lif.span  # one array: the connections share s(t)
         conns = {
@@ -446,7 +452,9 @@ class SpikingFunction:
         }
         return _Plan(
             names,
-            [n for ns in names for n in ns],
+            flat,
+            columns,
+            boxes,
             post.effective_bias[None, :],
             np.ascontiguousarray(post.scaled_encoders.T),
             conns,
@@ -486,35 +494,31 @@ class SpikingFunction:
         self, x: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int, np.ndarray, np.ndarray]]]:
         n = x.shape[0]
+        plan = self._plan
         sel = np.zeros((n, len(self.pieces)), dtype=np.int64)
         sat = np.zeros((n, len(self.pieces)), dtype=bool)
         jobs = []
-        for t, (cols, pieces) in enumerate(zip(self.term_inputs, self.pieces, strict=True)):
-            sub = x[:, list(cols)]
-            if len(pieces) > 1:
-                dist = np.stack(
-                    [
-                        np.linalg.norm(
-                            np.maximum(np.maximum(p.low - sub, sub - p.high), 0.0), axis=1
-                        )
-                        for p in pieces
-                    ],
-                    axis=1,
-                )
-                sel[:, t] = np.argmin(dist, axis=1)
-            for k, p in enumerate(pieces):
-                rows = np.flatnonzero(sel[:, t] == k)
+        for t, (cols, pieces) in enumerate(zip(plan.columns, self.pieces, strict=True)):
+            sub = x[:, cols]
+            if len(pieces) > 1:  # distance to each piece's box, (n, pieces)
+                lows, highs = plan.boxes[t]
+                out = np.maximum(np.maximum(lows - sub[:, None], sub[:, None] - highs), 0.0)
+                sel[:, t] = np.argmin(np.sqrt(np.add.reduce(out * out, axis=2)), axis=1)
+                all_rows = [np.flatnonzero(sel[:, t] == k) for k in range(len(pieces))]
+            else:
+                all_rows = [np.arange(n)]
+            for k, (p, rows) in enumerate(zip(pieces, all_rows, strict=True)):
                 if rows.size == 0:
                     continue
                 raw = sub[rows]
-                clipped = np.clip(raw, p.low, p.high)
-                sat[rows, t] = np.any(clipped != raw, axis=1)
+                clipped = np.minimum(np.maximum(raw, p.low), p.high)
+                sat[rows, t] = (clipped != raw).any(axis=1)
                 jobs.append((t, k, rows, clipped))
         return sel, sat, jobs
 
     def _voltages(self, n_rows: int, v0: np.ndarray) -> np.ndarray:
         if self.voltage_rng is None:
-            return np.broadcast_to(v0, (n_rows, v0.shape[0]))
+            return np.repeat(v0[None, :], n_rows, axis=0)
         return self.voltage_rng.uniform(0.0, 1.0, size=(n_rows, v0.shape[0]))
 
     def network(self, jobs: list, names: list[str], n: int) -> Network:
@@ -561,12 +565,15 @@ class SpikingFunction:
 @dataclass(frozen=True, eq=False)
 class _Plan:
     """Per-build data of :class:`SpikingFunction`'s evaluations: population names per term
-    and piece (and flat), the output population's ``effective_bias`` ``(1, n)`` and its
+    and piece (and flat), per term its input columns and its pieces' boxes (low and high,
+    ``(1, pieces, k)`` each), the output population's ``effective_bias`` ``(1, n)`` and its
     ``scaled_encoders.T`` ``(q, n)``, and the connection of each piece ``(term, piece)`` into
     it (network form only; else None and empty)."""
 
     names: list[list[str]]
     all_names: list[str]
+    columns: list[np.ndarray]
+    boxes: list[tuple[np.ndarray, np.ndarray]]
     post_bias: np.ndarray | None
     post_encoders_t: np.ndarray | None
     connections: dict[tuple[int, int], Connection]
