@@ -119,6 +119,37 @@ def test_queue_matches_the_feed_forward_implementation(backend):
     np.testing.assert_array_equal(nef.spikes["post"].counts, ref.spikes["post"].counts)
 
 
+def test_feed_forward_merges_delayed_dense_and_low_rank_inputs():
+    """Two sources into one post population, one low-rank and one dense with a delay that
+    pushes late arrivals past t_end, batched: the merge of all pre spikes (numba counting sort
+    by batch element and time) gives the spikes of the numpy reference and of the queue."""
+    pre = build_ensemble(Ensemble(25, domain=(-1, 1)), seed=7)
+    post = build_ensemble(Ensemble(20, domain=(-1, 1)), seed=8)
+    conn = build_connection(pre, post, lambda x: -x[:, 0])
+    rng = np.random.default_rng(4)
+    xs = np.array([[-0.6], [0.1], [0.8]])
+    base = Network.nef(conn, xs, 0.005)
+    dense = Population("dense", 1.0 + rng.uniform(0.1, 2.0, (3, 6)), 0.02, 0.002)
+    weights = rng.normal(0.0, 0.02, (post.n_neurons, 6))
+    net = Network(
+        [*base.populations, dense],
+        [*base.connections, Connection("dense", "post", 0.005, weights=weights, delay=0.004)],
+    )
+    assert net.feedforward and net.batch == 3
+    runs = [
+        simulate(net, t_end=0.06, method=method, seed=5, backend=backend)
+        for method, backend in [("feedforward", b) for b in BACKENDS] + [("queue", "numpy")]
+    ]
+    ref = runs[-1]
+    late = int(np.count_nonzero(ref.spikes["dense"].times + 0.004 >= 0.06))
+    assert late > 0  # some delayed spikes arrive after t_end and are dropped
+    for res in runs[:-1]:
+        np.testing.assert_array_equal(res.spikes["post"].counts, ref.spikes["post"].counts)
+        assert np.max(np.abs(res.spikes["post"].times - ref.spikes["post"].times)) < 1e-9
+        assert res.n_deliveries == ref.n_deliveries
+    assert ref.spikes["post"].n_spikes > 30
+
+
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_batched_network_runs_each_row_alike(backend):
     pre = build_ensemble(Ensemble(20, domain=(-1, 1)), seed=5)
