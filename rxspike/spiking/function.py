@@ -55,6 +55,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -375,11 +376,10 @@ class SpikingFunction:
         """
         x = self._check_points(points)
         n = x.shape[0]
-        sel, sat, jobs = self.route(x)
-        names = self.population_names()
-        first = np.cumsum([0] + [len(ps) for ps in self.pieces])
-        job_names = [names[first[t] + k] for t, k, _, _ in jobs]
-        clipped = dict.fromkeys(names, 0)
+        sel, sat, jobs = self._route(x)
+        plan = self._plan
+        job_names = [plan.names[t][k] for t, k, _, _ in jobs]
+        clipped = dict.fromkeys(plan.all_names, 0)
         for (t, _, rows, _), name in zip(jobs, job_names, strict=True):
             clipped[name] = int(np.count_nonzero(sat[rows, t]))
         run = self._simulate(jobs, job_names, n)
@@ -424,6 +424,45 @@ class SpikingFunction:
 
     # -- internals ------------------------------------------------------------------------
 
+    @cached_property
+    def _plan(self) -> _Plan:
+        """What every evaluation reuses, derived once from the build (names, the output
+        population's drive matrices, the validated connections)."""
+        names = []
+        at = iter(self.population_names())
+        for ps in self.pieces:
+            names.append([next(at) for _ in ps])
+        columns = [np.array(cols, dtype=np.intp) for cols in self.term_inputs]
+        boxes = [
+            (np.stack([p.low for p in ps])[None], np.stack([p.high for p in ps])[None])
+            for ps in self.pieces
+        ]
+        flat = [n for ns in names for n in ns]
+        if self.output is None:
+            return _Plan(names, flat, columns, boxes, None, None, {})
+        post = self.output
+        k_enc = post.scaled_encoders / post.lif.span  # one array: the connections share s(t)
+        conns = {
+            (t, k): Connection(
+                names[t][k],
+                OUTPUT_NAME,
+                self.readout.tau_s,
+                encoders=k_enc,
+                decoders=p.ensemble.decoders.matrix,
+            )
+            for t, ps in enumerate(self.pieces)
+            for k, p in enumerate(ps)
+        }
+        return _Plan(
+            names,
+            flat,
+            columns,
+            boxes,
+            post.effective_bias[None, :],
+            np.ascontiguousarray(post.scaled_encoders.T),
+            conns,
+        )
+
     def _check_points(self, points: np.ndarray) -> np.ndarray:
         x = np.asarray(points, dtype=float)
         if x.ndim != 2 or x.shape[1] != self.dim_in:
@@ -452,37 +491,37 @@ class SpikingFunction:
             ``(term, piece, rows, inputs)`` per population with at least one point: the point
             indices ``rows`` ``(r,)`` and their clipped term inputs ``(r, k)``.
         """
-        x = self._check_points(points)
+        return self._route(self._check_points(points))
+
+    def _route(
+        self, x: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int, np.ndarray, np.ndarray]]]:
         n = x.shape[0]
+        plan = self._plan
         sel = np.zeros((n, len(self.pieces)), dtype=np.int64)
         sat = np.zeros((n, len(self.pieces)), dtype=bool)
         jobs = []
-        for t, (cols, pieces) in enumerate(zip(self.term_inputs, self.pieces, strict=True)):
-            sub = x[:, list(cols)]
-            if len(pieces) > 1:
-                dist = np.stack(
-                    [
-                        np.linalg.norm(
-                            np.maximum(np.maximum(p.low - sub, sub - p.high), 0.0), axis=1
-                        )
-                        for p in pieces
-                    ],
-                    axis=1,
-                )
-                sel[:, t] = np.argmin(dist, axis=1)
-            for k, p in enumerate(pieces):
-                rows = np.flatnonzero(sel[:, t] == k)
+        for t, (cols, pieces) in enumerate(zip(plan.columns, self.pieces, strict=True)):
+            sub = x[:, cols]
+            if len(pieces) > 1:  # distance to each piece's box, (n, pieces)
+                lows, highs = plan.boxes[t]
+                out = np.maximum(np.maximum(lows - sub[:, None], sub[:, None] - highs), 0.0)
+                sel[:, t] = np.argmin(np.sqrt(np.add.reduce(out * out, axis=2)), axis=1)
+                all_rows = [np.flatnonzero(sel[:, t] == k) for k in range(len(pieces))]
+            else:
+                all_rows = [np.arange(n)]
+            for k, (p, rows) in enumerate(zip(pieces, all_rows, strict=True)):
                 if rows.size == 0:
                     continue
                 raw = sub[rows]
-                clipped = np.clip(raw, p.low, p.high)
-                sat[rows, t] = np.any(clipped != raw, axis=1)
+                clipped = np.minimum(np.maximum(raw, p.low), p.high)
+                sat[rows, t] = (clipped != raw).any(axis=1)
                 jobs.append((t, k, rows, clipped))
         return sel, sat, jobs
 
     def _voltages(self, n_rows: int, v0: np.ndarray) -> np.ndarray:
         if self.voltage_rng is None:
-            return np.broadcast_to(v0, (n_rows, v0.shape[0]))
+            return np.repeat(v0[None, :], n_rows, axis=0)
         return self.voltage_rng.uniform(0.0, 1.0, size=(n_rows, v0.shape[0]))
 
     def network(self, jobs: list, names: list[str], n: int) -> Network:
@@ -499,25 +538,14 @@ class SpikingFunction:
             pops.append(Population(name, bias, ens.lif.tau_rc, ens.lif.tau_ref))
         if self.form == "direct":
             return Network(pops)
-        post = self.output
-        lif = post.lif
+        plan = self._plan
+        lif = self.output.lif
         const = np.zeros((n, self.dim_sum))
         for t, k, rows, _ in jobs:
             const[rows] += self.pieces[t][k].ensemble.decoders.offset
-        beta = (post.effective_bias[None, :] + const @ post.scaled_encoders.T) / lif.span
+        beta = (plan.post_bias + const @ plan.post_encoders_t) / lif.span
         pops.append(Population(OUTPUT_NAME, beta, lif.tau_rc, lif.tau_ref))
-        k_enc = post.scaled_encoders / lif.span  # one array: the connections share s(t)
-        conns = [
-            Connection(
-                name,
-                OUTPUT_NAME,
-                self.readout.tau_s,
-                encoders=k_enc,
-                decoders=self.pieces[t][k].ensemble.decoders.matrix,
-            )
-            for (t, k, _, _), name in zip(jobs, names, strict=True)
-        ]
-        return Network(pops, conns)
+        return Network(pops, [plan.connections[t, k] for t, k, _, _ in jobs])
 
     def _simulate(self, jobs: list, names: list[str], n: int) -> SimulationResult:
         v0 = {
@@ -535,6 +563,23 @@ class SpikingFunction:
             backend=self.backend,
             readout=(r.settle, r.tau_s),
         )
+
+
+@dataclass(frozen=True, eq=False)
+class _Plan:
+    """Per-build data of :class:`SpikingFunction`'s evaluations: population names per term
+    and piece (and flat), per term its input columns and its pieces' boxes (low and high,
+    ``(1, pieces, k)`` each), the output population's ``effective_bias`` ``(1, n)`` and its
+    ``scaled_encoders.T`` ``(q, n)``, and the connection of each piece ``(term, piece)`` into
+    it (network form only; else None and empty)."""
+
+    names: list[list[str]]
+    all_names: list[str]
+    columns: list[np.ndarray]
+    boxes: list[tuple[np.ndarray, np.ndarray]]
+    post_bias: np.ndarray | None
+    post_encoders_t: np.ndarray | None
+    connections: dict[tuple[int, int], Connection]
 
 
 # -- build ---------------------------------------------------------------------------------
