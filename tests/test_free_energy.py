@@ -13,7 +13,7 @@ from scipy import integrate
 from rxspike import Data, Equality, FactorGraph, Gaussian, LinearGaussian, Prior
 from rxspike.approx import Linearization, Unscented, batched
 from rxspike.engine import Node
-from rxspike.errors import RuleError
+from rxspike.errors import MessageError, RuleError
 from rxspike.inference import FilterSlice, NonlinearFilterSlice, build_chain
 
 
@@ -336,3 +336,42 @@ def test_deterministic_nodes_and_evidence_give_minus_log_evidence() -> None:
     log_z = float(Gaussian(m1, V1 + E).logpdf(e))
     log_z += float(Gaussian(A @ (m1p + m2) + b, A @ (V1p + V2) @ A.T + R).logpdf(y))
     assert values and math.isclose(values[-1], -log_z, rel_tol=1e-9)
+
+
+def test_two_dimensional_fast_paths_match_the_kernel() -> None:
+    """The Python-float paths for 2x2 (log-determinant, one free 2-D variable) agree with the
+    Cholesky kernel and with numpy, and refuse what the kernel refuses."""
+    from rxspike.rules import energy
+
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        F = rng.normal(size=(2, 2)) * 10.0 ** rng.uniform(-4, 4, size=2)[:, None]
+        P = F @ F.T + 1e-3 * np.eye(2)
+        assert energy.logdet_pd(P) == pytest.approx(np.linalg.slogdet(P)[1], rel=1e-10, abs=1e-9)
+        ok, logdet, _ = energy._factorise(energy._ro(P))
+        assert ok and energy.logdet_pd(P) == pytest.approx(logdet, rel=1e-12, abs=1e-11)
+        W = F.T @ F + np.eye(2)
+        message = Gaussian.from_canonical(rng.normal(size=2), W)
+        G, Lam = rng.normal(size=(2, 2)), np.linalg.inv(P)
+        Lam = 0.5 * (Lam + Lam.T)
+        c = rng.normal(size=2)
+        plan = energy.FactorPlan([G], [False], Lam)
+        U, H = energy.gaussian_factor([(message, G)], c, Lam, 1.5, plan)
+        empty = energy._ro(np.zeros((0, 0)))
+        ok, logdet, expected = energy._factor_kernel(
+            energy._ro(W),
+            energy._ro(message.xi),
+            empty,
+            energy._ro(np.zeros(0)),
+            plan.K,
+            plan.G,
+            energy._ro(c),
+            energy._ro(Lam),
+        )
+        assert ok
+        assert U == pytest.approx(0.5 * (2 * math.log(2 * math.pi) + 1.5 + expected), rel=1e-9)
+        assert H == pytest.approx(0.5 * (2 * (1 + math.log(2 * math.pi)) - logdet), rel=1e-9)
+    with pytest.raises(MessageError):
+        energy.logdet_pd(np.array([[1.0, 1.0], [1.0, 1.0]]))
+    with pytest.raises(MessageError):
+        energy.logdet_pd(np.array([[-1.0, 0.0], [0.0, 1.0]]))

@@ -164,8 +164,27 @@ def _ro(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def _factorise2(p: float, q: float, r: float) -> tuple[float, float, float, float] | None:
+    """:func:`_factorise` of ``[[p, q], [q, r]]`` on Python floats (the benchmarked ``n = 2``
+    fast path, same pivot test): ``(log det P, inverse's (i00, i01, i11))``, or None if ``P`` is
+    not numerically PD. The scaled factor's pivots are ``1`` and ``1 - q^2 / (p r)``."""
+    if not (p > 0.0 and r > 0.0):
+        return None
+    acc = 1.0 - (q / p) * (q / r)
+    if not acc > _PIVOT:
+        return None
+    det = (p * r) * acc
+    return math.log(p) + math.log(r) + math.log(acc), r / det, -q / det, p / det
+
+
 def logdet_pd(P: np.ndarray, what: str = "matrix") -> float:
     """``log det P`` of a positive definite ``P`` (MessageError if it is not)."""
+    if P.shape == (2, 2):
+        (p, q), (q2, r) = P.tolist()
+        small = _factorise2(p, 0.5 * (q + q2), r)
+        if small is None:
+            raise MessageError(f"{what} is not positive definite (not a normalisable Gaussian)")
+        return small[0]
     ok, logdet, _ = _factorise(_ro(P))
     if not ok:
         raise MessageError(f"{what} is not positive definite (not a normalisable Gaussian)")
@@ -285,6 +304,10 @@ def gaussian_factor(
                 f"Gaussian factor: the inbound message {message!r} is degenerate (a singular, "
                 "non-zero covariance has no canonical form)"
             )
+    if len(free) == 1 and precision.shape == (2, 2) and plan.K.shape == (2, 2):
+        small = _factor2(free[0], plan.G, plan.K, c, precision)
+        if small is not None:
+            return 0.5 * (base + small[1]), 0.5 * (2.0 * (1.0 + _LOG_2PI) - small[0])
     a = free[0]
     Wb, xib = (free[1].precision, free[1].xi) if len(free) > 1 else (_EMPTY_W, _EMPTY_XI)
     ok, logdet, expected = _factor_kernel(
@@ -296,6 +319,31 @@ def gaussian_factor(
         )
     n = plan.K.shape[0]
     return 0.5 * (base + expected), 0.5 * (n * (1.0 + _LOG_2PI) - logdet)
+
+
+def _factor2(
+    message: Gaussian, G: np.ndarray, K: np.ndarray, c: np.ndarray, Lam: np.ndarray
+) -> tuple[float, float] | None:
+    """:func:`_factor_kernel` for one free 2-D variable and a 2-D residual, on Python floats (the
+    benchmarked fast path; the numpy/numba kernel is the reference): ``(log det P, E_q[r^T Lam
+    r])``, or None if ``P`` is not numerically PD (the kernel then raises)."""
+    (w00, w01), (w10, w11) = message.precision.tolist()
+    x0, x1 = message.xi.tolist()
+    (k00, k01), (k10, k11) = K.tolist()
+    small = _factorise2(w00 + k00, 0.5 * (w01 + w10 + k01 + k10), w11 + k11)
+    if small is None:
+        return None
+    logdet, s00, s01, s11 = small
+    (l00, l01), (l10, l11) = Lam.tolist()
+    (g00, g01), (g10, g11) = G.tolist()
+    c0, c1 = c.tolist()
+    lc0, lc1 = l00 * c0 + l01 * c1, l10 * c0 + l11 * c1
+    h0, h1 = x0 - (g00 * lc0 + g10 * lc1), x1 - (g01 * lc0 + g11 * lc1)
+    mu0, mu1 = s00 * h0 + s01 * h1, s01 * h0 + s11 * h1
+    trace = k00 * s00 + (k01 + k10) * s01 + k11 * s11
+    e0, e1 = c0 + g00 * mu0 + g01 * mu1, c1 + g10 * mu0 + g11 * mu1
+    quad = e0 * (l00 * e0 + l01 * e1) + e1 * (l10 * e0 + l11 * e1)
+    return logdet, trace + quad
 
 
 def deterministic_linear(
