@@ -396,3 +396,24 @@ def test_invertibility_does_not_depend_on_units():
     # a point-mass backward message through the badly scaled A is a point mass
     out = linear.backward(Gaussian.point([2e6, 3e-7]), A, None)
     np.testing.assert_allclose(out.mean, [2.0, 3.0])
+
+
+def test_linear_gaussian_backward_2d_canonical_fast_path_matches_composition() -> None:
+    """The fused d = 2 backward (canonical out) equals convolve-then-map-back on numpy."""
+    from rxspike.rules import gaussian_node, linear, linear_gaussian
+
+    rng = np.random.default_rng(11)
+    for _ in range(30):
+        F = rng.normal(size=(2, 2))
+        W = F @ F.T + 1e-2 * np.eye(2)
+        m_out = Gaussian.from_canonical(rng.normal(size=2), W)
+        A = rng.normal(size=(2, 2))
+        A.setflags(write=False)
+        G = rng.normal(size=(2, 2))
+        Q = G @ G.T + 0.1 * np.eye(2)
+        Q.setflags(write=False)
+        b = rng.normal(size=2)
+        fast = linear_gaussian.backward(m_out, A, b, Q)
+        expected = linear.backward(gaussian_node.backward(m_out, Q), A, b)
+        np.testing.assert_allclose(fast.precision, expected.precision, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(fast.xi, expected.xi, rtol=1e-10, atol=1e-12)

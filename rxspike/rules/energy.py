@@ -285,16 +285,18 @@ def gaussian_factor(
     ``U = (k log 2 pi + log det Q + E_q[r^T Q^-1 r]) / 2``. MessageError if ``q`` is not a
     normalisable Gaussian.
     """
-    clamped = [message.is_point for message, _ in blocks]
-    if plan is None or plan.clamped != tuple(clamped):
-        plan = FactorPlan([G for _, G in blocks], clamped, precision)
     c = offset
     free: list[Gaussian] = []
-    for (message, G), point in zip(blocks, clamped, strict=True):
+    clamped: list[bool] = []
+    for message, G in blocks:
+        point = message.is_point
+        clamped.append(point)
         if point:
             c = c + G @ message.mean
         else:
             free.append(message)
+    if plan is None or plan.clamped != tuple(clamped):
+        plan = FactorPlan([G for _, G in blocks], clamped, precision)
     base = precision.shape[0] * _LOG_2PI + logdet_cov
     if not free:
         return 0.5 * (base + float(c @ precision @ c)), 0.0

@@ -84,9 +84,19 @@ _H = math.sqrt(0.5)
 def _convolve_proper2(
     xi: list[float], W: list[list[float]], cov: list[list[float]], shift: np.ndarray | None
 ) -> Gaussian | None:
+    """:func:`convolve_floats2` as a message (None: not proper)."""
+    out = convolve_floats2(xi, W, cov, shift)
+    if out is None:
+        return None
+    return Gaussian.from_floats2(out[0], out[1], canonical=True)
+
+
+def convolve_floats2(
+    xi: list[float], W: list[list[float]], cov: list[list[float]], shift: np.ndarray | None
+) -> tuple[tuple[float, float], tuple[float, float, float]] | None:
     """The square-root canonical convolution of :func:`convolve` for ``d = 2`` on Python floats
     (the benchmarked fast path, same formula as the numpy reference); None if the message is
-    not proper (then the numpy path decides).
+    not proper (then the numpy path decides). Returns ``xi'`` and the upper triangle of ``W'``.
 
     The scaled precision ``[[1, rho], [rho, 1]]`` has the exact eigenvectors
     ``(1, +-1) / sqrt(2)`` with eigenvalues ``1 +- rho``, so ``F`` is closed-form;
@@ -130,7 +140,7 @@ def _convolve_proper2(
     if shift is not None:
         h0, h1 = shift.tolist()
         z0, z1 = z0 + v00 * h0 + v01 * h1, z1 + v01 * h0 + v11 * h1
-    return Gaussian.from_floats2((z0, z1), (v00, v01, v11), canonical=True)
+    return (z0, z1), (v00, v01, v11)
 
 
 def forward(m_in: Gaussian, Sigma: np.ndarray) -> Gaussian:

@@ -129,6 +129,29 @@ def backward(m_out: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray
                     xi = (h00 * y0 + h01 * y1, h10 * y0 + h11 * y1)
                     return Gaussian.from_floats2(xi, W, canonical=True)
                 return Gaussian.from_canonical(H @ y, W, validate=False)
+    if (
+        m_out._W is not None
+        and m_out.native_form == "canonical"
+        and A.shape == (2, 2)
+        and Q.shape == (2, 2)
+        and not m_out.is_flat
+    ):
+        # d = 2, canonical out (the smoother's and the free energy's backward pass): the
+        # square-root convolution and the map back through A on Python floats, one message
+        small = gaussian_node.convolve_floats2(
+            m_out.xi.tolist(), m_out.precision.tolist(), Q.tolist(), None
+        )
+        if small is not None:
+            (x0, x1), (w00, w01, w11) = small
+            if b is not None:
+                b0, b1 = b.tolist()
+                x0, x1 = x0 - (w00 * b0 + w01 * b1), x1 - (w01 * b0 + w11 * b1)
+            (a00, a01), (a10, a11) = A.tolist()
+            return Gaussian.from_floats2(
+                (a00 * x0 + a10 * x1, a01 * x0 + a11 * x1),
+                sandwich2([[a00, a10], [a01, a11]], [[w00, w01], [w01, w11]]),
+                canonical=True,
+            )
     return linear.backward(gaussian_node.backward(m_out, Q), A, b)
 
 
