@@ -375,3 +375,38 @@ def test_two_dimensional_fast_paths_match_the_kernel() -> None:
         energy.logdet_pd(np.array([[1.0, 1.0], [1.0, 1.0]]))
     with pytest.raises(MessageError):
         energy.logdet_pd(np.array([[-1.0, 0.0], [0.0, 1.0]]))
+
+
+def test_two_dimensional_prior_and_observation_fast_paths_match_numpy_reference() -> None:
+    """The Python-float terms of a 2-D prior and of an observed 2-D output equal the generic
+    gaussian_factor (numpy/numba reference) on the same messages."""
+    from rxspike.rules import energy
+
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        F = rng.normal(size=(2, 2))
+        prior = Gaussian(rng.normal(size=2), F @ F.T + 0.1 * np.eye(2))
+        F = rng.normal(size=(2, 2))
+        other = Gaussian.from_canonical(rng.normal(size=2), F @ F.T + 0.1 * np.eye(2))
+        fast = energy.density_factor2(prior, other)
+        eye = np.eye(2)
+        W = prior.precision
+        reference = energy.gaussian_factor(
+            [(other, eye)], -prior.mean, W, -np.linalg.slogdet(W)[1], None
+        )
+        assert fast == pytest.approx(reference, rel=1e-9, abs=1e-12)
+        A = rng.normal(size=(2, 2))
+        Q = F @ F.T + 0.5 * np.eye(2)
+        Lam = np.linalg.inv(Q)
+        Lam = 0.5 * (Lam + Lam.T)
+        y = rng.normal(size=2)
+        plan = energy.FactorPlan([-A, np.eye(2)], [False, True], Lam)
+        c = y - 0.3
+        fast = energy.factor_floats2(
+            other, plan.G.tolist(), plan.K.tolist(), c.tolist(), Lam.tolist()
+        )
+        blocks = [(other, -A), (Gaussian.point(y), np.eye(2))]
+        U, H = energy.gaussian_factor(blocks, np.full(2, -0.3), Lam, np.linalg.slogdet(Q)[1])
+        log2pi = math.log(2 * math.pi)
+        assert 0.5 * (2 * log2pi + np.linalg.slogdet(Q)[1] + fast[1]) == pytest.approx(U, rel=1e-9)
+        assert 0.5 * (2 * (1 + log2pi) - fast[0]) == pytest.approx(H, rel=1e-9)

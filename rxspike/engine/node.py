@@ -199,11 +199,17 @@ class _Outbound:
 
     def run(self) -> None:
         stream = self.stream
-        if not stream.begin_update(self.failure):
-            return
+        # the common case inline (listened to, not terminated, no failure): one call saved
+        if not stream.observers or stream.is_stopped or self.failure is not None:
+            if not stream.begin_update(self.failure):
+                return
+        deps = self.deps
         try:
-            message = self.compute(*[dep.message for dep in self.deps])
-            if message is not None and message.dim != self.dim:
+            if len(deps) == 1:  # most rules have one input: no argument list to build
+                message = self.compute(deps[0].message)
+            else:
+                message = self.compute(*[dep.message for dep in deps])
+            if message is not None and message._d != self.dim:
                 raise ValueError(f"rule returned dimension {message.dim}, edge has {self.dim}")
         except Exception as exc:
             iface = self.iface

@@ -182,6 +182,10 @@ class _Settable(Node):
                 "with a positive definite covariance; its free energy is undefined"
             )
         other = self._latest(self._iface)
+        if self._dim == 2 and not other.is_point and other.has_canonical:
+            small = energy.density_factor2(message, other)  # Python floats; None: numpy decides
+            if small is not None:
+                return small
         W = message.precision
         cached = self._energy_cache
         if cached is None or cached[0] is not message:
@@ -444,5 +448,15 @@ def _noise_terms(
     offset = node._offset
     if offset is None:
         offset = node._offset = np.zeros(Q.shape[0]) if b is None else -b
+    if pattern == (False, True) and Q.shape == (2, 2) and m_in._d == 2 and m_in.has_canonical:
+        # an observed 2-D output (a Kalman update): Python floats, c = y - b
+        lists = plan.lists
+        if lists is None:
+            lists = plan.lists = (plan.G.tolist(), plan.K.tolist(), noise.precision.tolist())
+        (o0, o1), (y0, y1) = offset.tolist(), m_out.mean.tolist()
+        small = energy.factor_floats2(m_in, lists[0], lists[1], [o0 + y0, o1 + y1], lists[2])
+        if small is not None:
+            base = 2.0 * math.log(2.0 * math.pi) + noise.logdet
+            return 0.5 * (base + small[1]), 0.5 * (2.0 * (1.0 + math.log(2.0 * math.pi)) - small[0])
     blocks = [(m_in, plan.coefficients[0]), (m_out, plan.coefficients[1])]
     return energy.gaussian_factor(blocks, offset, noise.precision, noise.logdet, plan)

@@ -39,9 +39,11 @@ from rxspike.gaussian import Gaussian
 
 __all__ = [
     "FactorPlan",
+    "density_factor2",
     "deterministic_linear",
     "edge_entropy",
     "equality",
+    "factor_floats2",
     "gaussian_entropy_precision",
     "gaussian_factor",
     "logdet_pd",
@@ -241,7 +243,7 @@ class FactorPlan:
     """The constant part of :func:`gaussian_factor` for one node and one pattern of clamped
     variables: the residual's coefficients ``G`` of the free variables, ``K = G^T Q^-1 G``."""
 
-    __slots__ = ("G", "K", "clamped", "coefficients")
+    __slots__ = ("G", "K", "clamped", "coefficients", "lists")
 
     def __init__(
         self, coefficients: Sequence[np.ndarray], clamped: Sequence[bool], Lam: np.ndarray
@@ -251,6 +253,7 @@ class FactorPlan:
         self.clamped = tuple(clamped)
         self.G = _ro(np.hstack(free) if free else np.zeros((Lam.shape[0], 0)))
         self.K = _ro(self.G.T @ Lam @ self.G)
+        self.lists = None  # (G, K, Lam) as nested lists, for the 2-D fast paths (set by a node)
 
     @classmethod
     def identity(cls, eye: np.ndarray, precision: np.ndarray) -> FactorPlan:
@@ -258,6 +261,7 @@ class FactorPlan:
         plan = object.__new__(cls)
         plan.coefficients, plan.clamped = [eye], (False,)
         plan.G, plan.K = _ro(eye), _ro(precision)
+        plan.lists = None
         return plan
 
 
@@ -329,16 +333,27 @@ def _factor2(
     """:func:`_factor_kernel` for one free 2-D variable and a 2-D residual, on Python floats (the
     benchmarked fast path; the numpy/numba kernel is the reference): ``(log det P, E_q[r^T Lam
     r])``, or None if ``P`` is not numerically PD (the kernel then raises)."""
+    return factor_floats2(message, G.tolist(), K.tolist(), c.tolist(), Lam.tolist())
+
+
+def factor_floats2(
+    message: Gaussian,
+    G: list[list[float]],
+    K: list[list[float]],
+    c: list[float],
+    Lam: list[list[float]],
+) -> tuple[float, float] | None:
+    """:func:`_factor2` with the factor's constants as nested lists (a node keeps them)."""
     (w00, w01), (w10, w11) = message.precision.tolist()
     x0, x1 = message.xi.tolist()
-    (k00, k01), (k10, k11) = K.tolist()
+    (k00, k01), (k10, k11) = K
     small = _factorise2(w00 + k00, 0.5 * (w01 + w10 + k01 + k10), w11 + k11)
     if small is None:
         return None
     logdet, s00, s01, s11 = small
-    (l00, l01), (l10, l11) = Lam.tolist()
-    (g00, g01), (g10, g11) = G.tolist()
-    c0, c1 = c.tolist()
+    (l00, l01), (l10, l11) = Lam
+    (g00, g01), (g10, g11) = G
+    c0, c1 = c
     lc0, lc1 = l00 * c0 + l01 * c1, l10 * c0 + l11 * c1
     h0, h1 = x0 - (g00 * lc0 + g10 * lc1), x1 - (g01 * lc0 + g11 * lc1)
     mu0, mu1 = s00 * h0 + s01 * h1, s01 * h0 + s11 * h1
@@ -346,6 +361,30 @@ def _factor2(
     e0, e1 = c0 + g00 * mu0 + g01 * mu1, c1 + g10 * mu0 + g11 * mu1
     quad = e0 * (l00 * e0 + l01 * e1) + e1 * (l10 * e0 + l11 * e1)
     return logdet, trace + quad
+
+
+def density_factor2(message: Gaussian, other: Gaussian) -> tuple[float, float] | None:
+    """:func:`gaussian_factor` of a 2-D density factor ``N(x; m, V)`` (a prior) whose edge's
+    other message ``other`` has a canonical form, on Python floats (the benchmarked fast path;
+    ``gaussian_factor`` with ``G = I``, ``c = -m``, ``Q^-1 = V^-1`` is the reference): ``(U, H)``,
+    or None when the numpy path must decide (it raises for a non-PD precision or belief)."""
+    (w00, w01), (_, w11) = message.precision.tolist()
+    prior = _factorise2(w00, w01, w11)
+    if prior is None:
+        return None
+    (o00, o01), (o10, o11) = other.precision.tolist()
+    joint = _factorise2(w00 + o00, w01 + 0.5 * (o01 + o10), w11 + o11)
+    if joint is None:
+        return None
+    logdet, s00, s01, s11 = joint
+    m0, m1 = message.mean.tolist()
+    x0, x1 = other.xi.tolist()
+    h0, h1 = x0 + w00 * m0 + w01 * m1, x1 + w01 * m0 + w11 * m1
+    e0, e1 = s00 * h0 + s01 * h1 - m0, s01 * h0 + s11 * h1 - m1
+    expected = w00 * s00 + 2.0 * w01 * s01 + w11 * s11
+    expected += e0 * (w00 * e0 + w01 * e1) + e1 * (w01 * e0 + w11 * e1)
+    U = 0.5 * (2.0 * _LOG_2PI - prior[0] + expected)
+    return U, 0.5 * (2.0 * (1.0 + _LOG_2PI) - logdet)
 
 
 def deterministic_linear(
