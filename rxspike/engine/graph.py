@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from contextlib import AbstractContextManager
+from operator import attrgetter
 from typing import Any, TypeVar
 
 from rxspike.engine.edge import Edge
@@ -16,6 +17,7 @@ from rxspike.gaussian import Gaussian
 __all__ = ["FactorGraph"]
 
 _N = TypeVar("_N", bound=Node)
+_producer = attrgetter("producer")  # the task computing a stream (None: an open end)
 
 
 class FactorGraph:
@@ -57,7 +59,6 @@ class FactorGraph:
         self.nodes: dict[str, Node] = {}
         self.is_loopy = False
         self._tasks: list[_Outbound] = []
-        self._producers: dict[int, _Outbound] = {}
         self._propagator = Propagator(int(max_iterations), self._prepare)
         self._disposed = False
         self._tracer: Any = None
@@ -143,7 +144,7 @@ class FactorGraph:
         for task in tasks:
             task.same = same
             task.propagator = propagator
-            self._producers[id(task.stream)] = task
+            task.stream.producer = task
             task.stream.activate = task  # computes the stale stream on demand (Task.__call__)
         self._tasks.extend(tasks)
         propagator.structure_changed = True
@@ -224,12 +225,11 @@ class FactorGraph:
 
     def _prepare(self) -> None:
         """Recompute heights; emit flat messages on open ends and on streams closing cycles."""
-        producers = self._producers
-        back = compute_heights(self._tasks, lambda stream: producers.get(id(stream)))
+        back = compute_heights(self._tasks, _producer)
         self.is_loopy = self.is_loopy or bool(back)
         for stream in back:  # loopy BP starts the messages that close cycles from flat
             if stream.value is None:
-                stream.on_next(Gaussian.flat(producers[id(stream)].dim))
+                stream.on_next(Gaussian.flat(stream.producer.dim))
         for edge in self.edges.values():
             if edge.tail is None and not edge.opened_tail:
                 edge.opened_tail = True

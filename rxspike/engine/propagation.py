@@ -268,7 +268,7 @@ def compute_heights(tasks: Sequence[Any], producer: Callable[[Any], Any]) -> lis
     ready = []
     sources_of: dict[int, list[Any]] = {}  # id(task) -> producer of each input (looked up once)
     for task in tasks:
-        sources = [producer(stream) for stream in task.dep_streams]
+        sources = list(map(producer, task.dep_streams))
         sources_of[id(task)] = sources
         pending = 0
         for source in sources:

@@ -111,6 +111,8 @@ class Stream(Subject[_T], Generic[_T]):
         value: The latest emitted value, or ``None`` before the first emission (and while stale).
         stale: ``True`` when the producer skipped computing this stream for lack of observers.
         activate: Hook called when an observer attaches to a stale or empty stream.
+        producer: The engine task that computes the stream (None for an open edge end or a
+            stream made outside a graph).
     """
 
     def __init__(self, name: str) -> None:
@@ -130,6 +132,7 @@ class Stream(Subject[_T], Generic[_T]):
         self.value: _T | None = None
         self.stale = False
         self.activate: Callable[[], None] | None = None
+        self.producer: Any = None  # the engine task computing this stream, if any
 
     def begin_update(self, failure: Exception | None) -> bool:
         """Called by the task that produces this stream: whether to compute a new value now.
