@@ -8,7 +8,7 @@ from typing import Any, TypeVar
 
 from rxspike.engine.edge import Edge
 from rxspike.engine.free_energy import FreeEnergy, FreeEnergyTerms
-from rxspike.engine.node import TAIL, Node, _Outbound
+from rxspike.engine.node import HEAD, TAIL, Node, _Outbound
 from rxspike.engine.propagation import Propagator, compute_heights
 from rxspike.engine.stream import Stream
 from rxspike.errors import GraphError
@@ -126,8 +126,14 @@ class FactorGraph:
         if node.name in self.nodes:
             raise GraphError(f"node name {node.name!r} already used in this graph")
         ifaces = list(node._interfaces.values())
+        edges = self.edges
         for iface in ifaces:
-            self._check_end(node, iface.edge, iface.end)
+            edge = iface.edge
+            # the checks of _check_end, inline (graph.add runs ~4 times per chain slice)
+            if edges.get(edge.name) is not edge or (
+                edge.tail if iface.end == TAIL else edge.head
+            ) is not None:
+                self._check_end(node, edge, iface.end)
         node._resolve()
         node.graph = self
         self.nodes[node.name] = node
@@ -148,13 +154,18 @@ class FactorGraph:
             task.stream.activate = task  # computes the stale stream on demand (Task.__call__)
         self._tasks.extend(tasks)
         propagator.structure_changed = True
-        with propagator.hold():
+        propagator._batch_depth += 1  # propagator.hold(), without the context manager's calls
+        try:
             for iface in ifaces:
                 if iface.dependents:  # a DirectObserver, attached as it is (no wrapper)
-                    iface.subscription = iface.inbound._attach(iface, False)
+                    edge = iface.edge
+                    inbound = edge.forward if iface.end == HEAD else edge.backward
+                    iface.subscription = inbound._attach(iface, False)
             for task in tasks:
                 if not task.deps:
                     schedule(task)
+        finally:
+            propagator._batch_depth -= 1
         return node
 
     def batch(self) -> AbstractContextManager[None]:
