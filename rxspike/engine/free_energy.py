@@ -54,15 +54,16 @@ class FreeEnergyTerms:
 class _Watch(DirectObserver):
     """Observer of one message stream: schedules the free energy when the stream changes."""
 
-    __slots__ = ("is_stopped", "owner", "stream")
+    __slots__ = ("is_stopped", "owner", "schedule", "stream")
 
     def __init__(self, owner: FreeEnergy, stream: Stream[Any]) -> None:
         self.owner = owner
         self.stream = stream
+        self.schedule = owner.graph._propagator.schedule_last  # bound once: one call per message
         self.is_stopped = False
 
     def on_next(self, _value: Any) -> None:
-        self.owner.changed()
+        self.schedule(self.owner)
 
     def on_error(self, error: Exception) -> None:
         self.is_stopped = True
