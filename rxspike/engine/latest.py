@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any, Generic, TypeVar
 
+from rxspike.engine.stream import DirectObserver
 from rxspike.errors import GraphError
 
 __all__ = ["Latest"]
@@ -11,7 +12,7 @@ __all__ = ["Latest"]
 _T = TypeVar("_T")
 
 
-class Latest(Generic[_T]):
+class Latest(DirectObserver, Generic[_T]):
     """Observer of one stream (a marginal, the free energy) that keeps what it last received.
 
     Args:
@@ -24,20 +25,29 @@ class Latest(Generic[_T]):
         error: The first error the stream sent (it terminated), or None.
     """
 
-    __slots__ = ("error", "subscription", "value", "what")
+    __slots__ = ("error", "is_stopped", "subscription", "value", "what")
 
     def __init__(self, stream: Any, what: str) -> None:
         self.what = what
         self.value: _T | None = None
         self.error: Exception | None = None
-        self.subscription = stream.subscribe(self._next, self._error)
+        self.is_stopped = False
+        # an observer itself: a Stream attaches it without a callback wrapper
+        self.subscription = stream.subscribe(self)
 
-    def _next(self, value: _T) -> None:
-        self.value = value
+    def on_next(self, value: _T) -> None:
+        if not self.is_stopped:
+            self.value = value
 
-    def _error(self, error: Exception) -> None:
+    def on_error(self, error: Exception) -> None:
+        if self.is_stopped:
+            return
+        self.is_stopped = True
         if self.error is None:
             self.error = error
+
+    def on_completed(self) -> None:
+        self.is_stopped = True
 
     def clear(self) -> None:
         """Forget the value (before a wave that must produce a new one)."""

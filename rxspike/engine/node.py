@@ -360,16 +360,14 @@ class Node:
         Sources call this after changing the value their ``compute`` returns.
         """
         task = self._outbounds[name]
-        if self.graph is None:
+        graph = self.graph
+        if graph is None:
             return
-        self.graph._check_alive()
+        if graph._disposed:
+            graph._check_alive()  # raises GraphError
         if task.ready or task.check_ready():
-            self._schedule(task)
-        self.graph._propagator.drain()
-
-    def _schedule(self, task: _Outbound) -> None:
-        assert self.graph is not None
-        self.graph._propagator.schedule(task)
+            graph._schedule(task)
+        graph._propagator.drain()
 
     def _resolve(self) -> None:
         """Resolve the dependency lists (called by ``graph.add``)."""
