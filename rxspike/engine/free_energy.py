@@ -83,6 +83,19 @@ def _clamped(edge: Any) -> bool:
     return head is not None and getattr(head.node, "clamps", False)
 
 
+def _free_edges(graph: FactorGraph) -> list[tuple[Any, int, int]]:
+    """``(edge, id(tail node), id(head node))`` of every edge that is not clamped (observed or
+    missing data has no entropy term); an open end has id 0 (never a present node)."""
+    out = []
+    for edge in graph.edges.values():
+        if not _clamped(edge):
+            tail, head = edge.tail, edge.head
+            out.append(
+                (edge, 0 if tail is None else id(tail.node), 0 if head is None else id(head.node))
+            )
+    return out
+
+
 class FreeEnergy:
     """The task computing a graph's free energy (created by ``graph.free_energy``)."""
 
@@ -92,6 +105,7 @@ class FreeEnergy:
         "graph",
         "height",
         "label",
+        "layout",
         "scheduled",
         "stream",
         "terms",
@@ -108,6 +122,10 @@ class FreeEnergy:
             stream.stale = True
             stream.activate = self._activate
         self.watched: dict[int, _Watch] = {}
+        # (number of nodes, number of edges) -> the nodes, and the non-clamped edges with their
+        # end nodes: nodes and edges are only ever added, and an end is attached only by adding
+        # a node, so the counts identify the structure
+        self.layout: tuple[tuple[int, int], list[Any], list[tuple[Any, int, int]]] | None = None
         self.failure: Exception | None = None
         self.height = 0
         self.scheduled = False
@@ -182,7 +200,11 @@ class FreeEnergy:
         edges: dict[str, tuple[int, float]] = {}
         present: set[int] = set()
         total = 0.0
-        for node in graph.nodes.values():
+        layout = self.layout
+        key = (len(graph.nodes), len(graph.edges))
+        if layout is None or layout[0] != key:
+            layout = self.layout = (key, list(graph.nodes.values()), _free_edges(graph))
+        for node in layout[1]:
             try:
                 part = node.energy_terms()
             except Pending:
@@ -200,13 +222,8 @@ class FreeEnergy:
             total += part[0] - part[1]
             if detail:
                 nodes[node.name] = part
-        for edge in graph.edges.values():
-            if _clamped(edge):  # observed (a point mass) or missing (a flat, absent factor)
-                continue
-            degree = 0
-            for iface in (edge.tail, edge.head):
-                if iface is not None and id(iface.node) in present:
-                    degree += 1
+        for edge, tail, head in layout[2]:
+            degree = (tail in present) + (head in present)
             if degree < 2:
                 continue
             marginal = edge._marginal
