@@ -19,12 +19,15 @@ from a seeded simulation. Prints ONE JSON object (``--json``) or a readable summ
   with ``log p`` from the numpy filter's innovations.
 
 Times are medians over ``--repeats`` rounds; each round runs every variant once, one after the
-other, so machine load affects them alike (RxInfer reports 11.2 ms / 91.5 ms on an M4 Max).
+other, so machine load affects them alike, each after a full garbage collection (untimed), so
+that no variant pays for collecting another's cyclic garbage (RxInfer reports 11.2 ms / 91.5 ms
+on an M4 Max).
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import statistics
 import time
 from collections.abc import Callable
@@ -132,6 +135,7 @@ def interleaved_ms(fns: dict[str, Callable[[], Any]], repeats: int) -> dict[str,
     times: dict[str, list[float]] = {name: [] for name in fns}
     for _ in range(repeats):
         for name, fn in fns.items():
+            gc.collect()  # the previous variant's cyclic garbage is not charged to this one
             start = time.perf_counter()
             fn()
             times[name].append((time.perf_counter() - start) * 1e3)
