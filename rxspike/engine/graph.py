@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from contextlib import AbstractContextManager
+from operator import attrgetter
 from typing import Any, TypeVar
 
 from rxspike.engine.edge import Edge
 from rxspike.engine.free_energy import FreeEnergy, FreeEnergyTerms
-from rxspike.engine.node import TAIL, Node, _Outbound
+from rxspike.engine.node import HEAD, TAIL, Node, _Outbound
 from rxspike.engine.propagation import Propagator, compute_heights
 from rxspike.engine.stream import Stream
 from rxspike.errors import GraphError
@@ -16,6 +17,7 @@ from rxspike.gaussian import Gaussian
 __all__ = ["FactorGraph"]
 
 _N = TypeVar("_N", bound=Node)
+_producer = attrgetter("producer")  # the task computing a stream (None: an open end)
 
 
 class FactorGraph:
@@ -57,7 +59,6 @@ class FactorGraph:
         self.nodes: dict[str, Node] = {}
         self.is_loopy = False
         self._tasks: list[_Outbound] = []
-        self._producers: dict[int, _Outbound] = {}
         self._propagator = Propagator(int(max_iterations), self._prepare)
         self._disposed = False
         self._tracer: Any = None
@@ -125,8 +126,14 @@ class FactorGraph:
         if node.name in self.nodes:
             raise GraphError(f"node name {node.name!r} already used in this graph")
         ifaces = list(node._interfaces.values())
+        edges = self.edges
         for iface in ifaces:
-            self._check_end(node, iface.edge, iface.end)
+            edge = iface.edge
+            # the checks of _check_end, inline (graph.add runs ~4 times per chain slice)
+            if edges.get(edge.name) is not edge or (
+                edge.tail if iface.end == TAIL else edge.head
+            ) is not None:
+                self._check_end(node, edge, iface.end)
         node._resolve()
         node.graph = self
         self.nodes[node.name] = node
@@ -143,17 +150,22 @@ class FactorGraph:
         for task in tasks:
             task.same = same
             task.propagator = propagator
-            self._producers[id(task.stream)] = task
+            task.stream.producer = task
             task.stream.activate = task  # computes the stale stream on demand (Task.__call__)
         self._tasks.extend(tasks)
         propagator.structure_changed = True
-        with propagator.hold():
+        propagator._batch_depth += 1  # propagator.hold(), without the context manager's calls
+        try:
             for iface in ifaces:
                 if iface.dependents:  # a DirectObserver, attached as it is (no wrapper)
-                    iface.subscription = iface.inbound._attach(iface, False)
+                    edge = iface.edge
+                    inbound = edge.forward if iface.end == HEAD else edge.backward
+                    iface.subscription = inbound._attach(iface, False)
             for task in tasks:
                 if not task.deps:
                     schedule(task)
+        finally:
+            propagator._batch_depth -= 1
         return node
 
     def batch(self) -> AbstractContextManager[None]:
@@ -224,12 +236,11 @@ class FactorGraph:
 
     def _prepare(self) -> None:
         """Recompute heights; emit flat messages on open ends and on streams closing cycles."""
-        producers = self._producers
-        back = compute_heights(self._tasks, lambda stream: producers.get(id(stream)))
+        back = compute_heights(self._tasks, _producer)
         self.is_loopy = self.is_loopy or bool(back)
         for stream in back:  # loopy BP starts the messages that close cycles from flat
             if stream.value is None:
-                stream.on_next(Gaussian.flat(producers[id(stream)].dim))
+                stream.on_next(Gaussian.flat(stream.producer.dim))
         for edge in self.edges.values():
             if edge.tail is None and not edge.opened_tail:
                 edge.opened_tail = True
