@@ -116,18 +116,9 @@ class Stream(Subject[_T], Generic[_T]):
     """
 
     def __init__(self, name: str) -> None:
-        # The attributes ``Subject.__init__`` sets, without its chain of base initialisers and
-        # its RLock (streams are single-threaded and every method that would lock or call an
-        # observer handler is overridden here): a chain graph creates two streams per edge.
-        self.is_stopped = False
-        self.is_disposed = False
-        self.observers: list[abc.ObserverBase[_T]] = []
-        self.exception: Exception | None = None
+        super().__init__()  # reactivex's public initialiser (no private attribute is set here)
+        # Streams are single-threaded and every locking method is overridden here: no lock.
         self.lock = _NO_LOCK
-        self._subscribe = None
-        self._handler_on_next = _noop
-        self._handler_on_error = _raise
-        self._handler_on_completed = _noop
         self.name = name
         self.value: _T | None = None
         self.stale = False
