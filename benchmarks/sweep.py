@@ -35,6 +35,7 @@ import distributed
 
 from rxspike._args import add_json_flags, emit_json
 from rxspike.sweep import Grid, episode_row, run_sweep
+from rxspike.sweep.execute import local_cluster
 from rxspike.sweep.plugin import EpisodeImports
 
 
@@ -48,9 +49,7 @@ def cluster_run(grid: Grid, folder: str, workers: int) -> tuple:
     """(outcome, start-up s, total s) of one run on a new LocalCluster."""
     t0 = time.perf_counter()
     with (
-        distributed.LocalCluster(
-            n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
-        ) as cluster,
+        local_cluster(workers) as cluster,
         distributed.Client(cluster) as client,
     ):
         client.register_plugin(EpisodeImports())

@@ -44,6 +44,19 @@ def require_distributed() -> Any:
     return distributed
 
 
+def local_cluster(workers: int) -> Any:
+    """A ``distributed.LocalCluster`` of ``workers`` worker processes with one thread each, no
+    dashboard, and the workers' statistical profiler off (it samples the running task's stack
+    every 10 ms, which costs an episode CPU time and holds the GIL; a sweep does not read it)."""
+    import dask
+    import distributed
+
+    with dask.config.set({"distributed.worker.profile.enabled": False}):
+        return distributed.LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
+        )
+
+
 def restore_environ(environ: dict[str, str]) -> None:
     """Make ``os.environ`` equal to ``environ`` again (a LocalCluster's nannies leave
     ``OMP_NUM_THREADS=1``, ``OPENBLAS_NUM_THREADS=1``, ... in the starting process, which its
@@ -260,12 +273,7 @@ def run_sweep(
                 environ = dict(os.environ)  # the nanny sets OPENBLAS_NUM_THREADS=1 etc. here
                 try:
                     with (
-                        distributed.LocalCluster(
-                            n_workers=workers or default_workers(),
-                            threads_per_worker=1,
-                            processes=True,
-                            dashboard_address=None,
-                        ) as cluster,
+                        local_cluster(workers or default_workers()) as cluster,
                         distributed.Client(cluster) as own,
                     ):
                         times["startup"] = time.perf_counter() - t0
