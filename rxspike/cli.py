@@ -53,7 +53,8 @@ def _cmd_trace(args: argparse.Namespace) -> int:
 
 
 def _subcommands() -> dict[str, tuple[Callable, Callable[[argparse.Namespace], int]]]:
-    """name -> (declare, run) of every subcommand (the application's loaded here, on demand)."""
+    """name -> (declare, run) of every subcommand (the application's loaded here, on demand; it
+    registers its environment and its learning profile for ``learn`` and ``sweep``)."""
     from rxspike.learning.command import add_learn, cmd_learn
     from rxspike.mountain_car.commands import (
         add_demo,

@@ -1,12 +1,12 @@
 """Compiled (numba) kernels of the unscented transform and the conditioning for small nodes.
 
-For the few-dimensional nodes of the agent (Mountain Car: ``d = 3`` stacked inputs, ``p = 2``
-outputs) numpy's per-call overhead (1 to 5 us per small array operation, tens of calls per pass)
-costs far more than the arithmetic. Nodes whose stacked input and output dimensions are at most
-:data:`rxspike.approx.sqrt.SMALL` therefore run these kernels, one call per step, when numba is
-importable and :data:`ENABLED` is true (set it to False to force the numpy path; the tests compare
-both). They are the *same algorithms with the same operations* as the numpy code in
-:mod:`rxspike.approx.sqrt`, :mod:`rxspike.approx.unscented` and
+For the few-dimensional nodes of an agent (e.g. ``d = 3`` stacked inputs, ``p = 2`` outputs for a
+2-D state and a scalar control) numpy's per-call overhead (1 to 5 us per small array operation, tens
+of calls per pass) costs far more than the arithmetic. Nodes whose stacked input and output
+dimensions are at most :data:`rxspike.approx.sqrt.SMALL` therefore run these kernels, one call per
+step, when numba is importable and :data:`ENABLED` is true (set it to False to force the numpy path;
+the tests compare both). They are the *same algorithms with the same operations* as the numpy code
+in :mod:`rxspike.approx.sqrt`, :mod:`rxspike.approx.unscented` and
 :mod:`rxspike.approx.conditioning` (scaled Cholesky of the correlation matrix with the
 :data:`~rxspike.approx.sqrt.SINGULAR_TOL` pivot test, cancellation-free UT moments, modified
 Gram-Schmidt of ``[I; H_k]``); only the order of a few sums differs from BLAS, so the two paths

@@ -82,7 +82,7 @@ class Unscented(Approximation):
     ``kappa = 0`` the points sit at ``m +- sqrt(d) sigma`` and all weights are non-negative
     (``Wm_0 = 0``, ``Wc_0 = 2``), so every covariance the transform produces is PSD and the backward
     messages are proper. With ``alpha = 1e-3`` the points sit at ``+-0.0017 sigma`` with weights of
-    order ``-1e6``; in the Mountain Car agent, a 1e12-variance control prior then puts the points
+    order ``-1e6``; in the paper's agent, a 1e12-variance control prior then puts the points
     where ``tanh`` is flat and the UT reports an engine-force variance of about 533 (true bound:
     ``0.04^2``), the state covariances blow up and the agent fails; ``alpha = 1`` gives a bounded
     force variance (about 5e-4) and the agent reaches its goal (see docs/nonlinear-nodes.md).

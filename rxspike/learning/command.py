@@ -21,7 +21,7 @@ def add_learn(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "actions) with random exploration, fit the decoders of spiking populations to them "
         "and save the learned transition (.npz); print its held-out one-step error.",
     )
-    p.add_argument("--env", required=True, help="gymnasium id, e.g. rxspike/MountainCarParking-v0")
+    p.add_argument("--env", required=True, help="gymnasium id (registered by its package)")
     p.add_argument(
         "--transitions", type=non_negative_int, default=5000, help="transitions (default 5000)"
     )
@@ -90,7 +90,6 @@ def cmd_learn(args: argparse.Namespace) -> int:
     """Run ``rxspike learn``."""
     from gymnasium.error import Error as GymError
 
-    import rxspike.mountain_car  # noqa: F401  (registers its env and learning profile)
     from rxspike.learning import (
         coverage_report,
         plot_coverage,

@@ -130,8 +130,7 @@ def initial_state_options(
     low: Any, high: Any, key: str = "initial_state"
 ) -> Callable[[np.random.Generator], dict]:
     """``reset_options`` drawing the initial state uniformly in the box ``[low, high]``, passed
-    as ``reset(options={key: s0})`` (the key of :class:`rxspike.mountain_car.MountainCarParkingEnv`
-    by default)."""
+    as ``reset(options={key: s0})`` (default key ``"initial_state"``)."""
     lo = np.asarray(low, dtype=float)
     hi = np.asarray(high, dtype=float)
 

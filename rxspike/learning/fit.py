@@ -224,7 +224,8 @@ class LearnedTransition:
     Attributes:
         function: the spiking function (batched; network form unless asked otherwise).
         noise: ``Q`` ``(ds, ds)``: covariance of the held-out residuals (symmetric PSD; may be
-            singular when components share one error, as x and v of the Mountain Car).
+            singular when components share one error, as position and velocity do when
+            ``x' = x + v'``).
         held_out_rmse: ``(ds,)`` one-step RMSE per state component on the held-out data.
         meta: JSON description (kind, sizes, seed, reg, fit seconds, env, ...).
     """

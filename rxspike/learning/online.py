@@ -32,7 +32,7 @@ from rxspike.spiking import Evaluation, SpikingFunction, SpikingNode
 __all__ = ["DEFAULT_LEARNING_RATE", "OnlineLearningAgent", "OnlineTransition"]
 
 DEFAULT_LEARNING_RATE = 1e-5
-"""``kappa`` (1/Hz^2 per transition). For the Mountain Car's populations the summed correction
+"""``kappa`` (1/Hz^2 per transition). For the paper's transition populations the summed correction
 factor ``kappa * sum_p mean_i(a_i^2)`` is 0.4 to 1.15 over the valley (the rule diverges above 2,
 i.e. from about ``kappa = 3e-5``)."""
 

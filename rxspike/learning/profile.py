@@ -1,7 +1,7 @@
 """Per-environment defaults for learning a transition: exploration, initial states, structure.
 
-An environment package registers a :class:`LearningProfile` for its gymnasium id (the Mountain
-Car does so in :mod:`rxspike.mountain_car.learning`); :func:`record_and_learn` and the
+An environment package registers a :class:`LearningProfile` for its gymnasium id (the paper's
+application does so in its own package); :func:`record_and_learn` and the
 ``rxspike learn`` command use it. An environment without a profile is explored by uniform random
 controls over its (bounded) action space from its own initial states, and can be learned only
 in the unstructured form.

@@ -1,8 +1,8 @@
 """Spiking (NEF/LIF) realisations of nonlinear factor functions, evaluated event by event.
 
-:func:`build_spiking_function` turns any ``f(x) = linear @ x + combine @ sum_k term_k(x)`` into
-LIF populations simulated by :mod:`rxspike.sim`; :func:`build_mountain_car` configures it as the
-paper's Mountain Car transition ``g(s, u)``. The result is a batched function for the
+:func:`build_spiking_function` turns any ``f(x) = linear @ x + combine @ sum_k term_k(x)`` into LIF
+populations simulated by :mod:`rxspike.sim` (an application configures its own instance, e.g. the
+paper's transition ``g(s, u)`` in its application package). The result is a batched function for the
 unscented transform (:mod:`rxspike.approx`). See docs/spiking-node.md.
 """
 

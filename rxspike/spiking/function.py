@@ -6,9 +6,9 @@ A spiking function computes::
 
 where each *term* depends on a subset of the stacked input coordinates and is realised by LIF
 populations (NEF, :mod:`rxspike.nef`) whose spikes are simulated event by event
-(:mod:`rxspike.sim`). ``z`` lives in a shared ``q``-dimensional *sum space* (for the Mountain Car
-``q = 1``: the velocity increment). A term may be split into several *pieces*, each one
-population covering a box of the term's inputs (e.g. gravity for ``x < 0`` and ``x >= 0``).
+(:mod:`rxspike.sim`). ``z`` lives in a shared ``q``-dimensional *sum space* (for a transition whose
+terms are forces, ``q = 1``: the velocity increment). A term may be split into several *pieces*,
+each one population covering a box of the term's inputs (e.g. gravity for ``x < 0`` and ``x >= 0``).
 
 Piece selection and saturation
     For every point and term, the piece whose box is nearest to the point is used (distance

@@ -198,7 +198,7 @@ def spiking_node(
         inputs: Input edges in the function's input order (for a transition: ``s`` then ``u``).
         out: Output edge.
         function: A built spiking function (:func:`~rxspike.spiking.build_spiking_function`;
-            the paper's Mountain Car transition is :func:`rxspike.mountain_car.build_mountain_car`).
+            an application's instance of it, e.g. the paper's transition).
         method: The approximation; default ``Unscented()`` (alpha = 1).
 
     Add it to a graph with ``graph.add(...)``; ``node.evaluations`` counts simulator runs,

@@ -31,7 +31,7 @@ def spiking_forward(
     """Operator: input messages in, the forward message of ``function``'s output out.
 
     Args:
-        function: A built spiking function (e.g. :func:`rxspike.mountain_car.build_mountain_car`).
+        function: A built spiking function (:func:`~rxspike.spiking.build_spiking_function`).
         method: The approximation (default ``Unscented()``: alpha = 1, beta = 2, kappa = 0).
 
     Each item is a sequence of :class:`~rxspike.gaussian.Gaussian` messages in the order of
