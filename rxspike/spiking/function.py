@@ -747,20 +747,33 @@ def build_spiking_function(
         )
         output_v0 = volt_rng.uniform(0.0, 1.0, size=output.n_neurons)
     return SpikingFunction(
-        input_sizes=tuple(int(s) for s in spec.input_sizes),
-        term_names=tuple(t.name for t in spec.terms),
-        term_inputs=tuple(tuple(int(c) for c in t.inputs) for t in spec.terms),
-        pieces=tuple(built),
-        combine=combine,
-        linear=linear,
-        offset=offset,
+        **_layout(spec, built, combine, linear, offset),
         output=output,
         output_v0=output_v0,
-        readout=spec.readout,
         form=form,
         backend=backend,
-        name=spec.name,
     )
+
+
+def _layout(
+    spec: SpikingFunctionSpec,
+    built: list[tuple[BuiltPiece, ...]],
+    combine: np.ndarray,
+    linear: np.ndarray,
+    offset: np.ndarray,
+) -> dict[str, Any]:
+    """The :class:`SpikingFunction` fields fixed by the spec and the built term pieces."""
+    return {
+        "input_sizes": tuple(int(s) for s in spec.input_sizes),
+        "term_names": tuple(t.name for t in spec.terms),
+        "term_inputs": tuple(tuple(int(c) for c in t.inputs) for t in spec.terms),
+        "pieces": tuple(built),
+        "combine": combine,
+        "linear": linear,
+        "offset": offset,
+        "readout": spec.readout,
+        "name": spec.name,
+    }
 
 
 def _hook_decoders(
@@ -773,17 +786,7 @@ def _hook_decoders(
     q: int,
 ) -> list[tuple[BuiltPiece, ...]]:
     draft = SpikingFunction(
-        input_sizes=tuple(int(s) for s in spec.input_sizes),
-        term_names=tuple(t.name for t in spec.terms),
-        term_inputs=tuple(tuple(int(c) for c in t.inputs) for t in spec.terms),
-        pieces=tuple(built),
-        combine=combine,
-        linear=linear,
-        offset=offset,
-        output=None,
-        output_v0=None,
-        readout=spec.readout,
-        name=spec.name,
+        **_layout(spec, built, combine, linear, offset), output=None, output_v0=None
     )
     solved = hook(draft)
     out = []
