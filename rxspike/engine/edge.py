@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from rxspike.engine.stream import DirectObserver, Stream
+from rxspike.engine.stream import Stream, TaskObserver
 from rxspike.errors import RuleError
 
 if TYPE_CHECKING:
@@ -81,41 +81,6 @@ class Edge:
         return streams
 
 
-class _Source(DirectObserver):
-    """A marginal's observer of one message stream of its edge: schedules the marginal (attached
-    without a wrapper or a subscription object; :meth:`dispose` detaches it)."""
-
-    __slots__ = ("is_stopped", "owner", "schedule", "stream")
-
-    def __init__(self, owner: _Marginal, stream: Stream[Gaussian]) -> None:
-        self.owner = owner
-        self.stream = stream
-        self.schedule = owner.edge._propagator.schedule_final
-        self.is_stopped = False
-
-    def on_next(self, _message: Gaussian) -> None:
-        if not self.is_stopped:
-            self.schedule(self.owner)
-
-    def on_error(self, error: Exception) -> None:
-        if self.is_stopped:
-            return
-        self.is_stopped = True
-        owner = self.owner
-        if owner.failure is None:
-            owner.failure = error
-        self.schedule(owner)
-
-    def on_completed(self) -> None:
-        self.is_stopped = True
-
-    def dispose(self) -> None:
-        self.is_stopped = True
-        observers = self.stream.observers
-        if self in observers:
-            observers.remove(self)
-
-
 class _Marginal:
     """The task computing one edge's marginal (second phase of each wave)."""
 
@@ -151,7 +116,7 @@ class _Marginal:
         if not self.subscriptions:
             with propagator.batch():
                 for source in (self.edge.forward, self.edge.backward):
-                    observer = _Source(self, source)
+                    observer = TaskObserver(self, source, propagator.schedule_final)
                     self.subscriptions.append(observer)
                     source._attach(observer, False)
         else:

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from rxspike.engine.node import Pending
-from rxspike.engine.stream import DirectObserver, Stream
+from rxspike.engine.stream import Stream, TaskObserver
 from rxspike.errors import RuleError
 from rxspike.rules.energy import edge_entropy, product_entropy
 
@@ -49,31 +49,6 @@ class FreeEnergyTerms:
     total: float
     nodes: dict[str, tuple[float, float]]
     edges: dict[str, tuple[int, float]]
-
-
-class _Watch(DirectObserver):
-    """Observer of one message stream: schedules the free energy when the stream changes."""
-
-    __slots__ = ("is_stopped", "owner", "schedule", "stream")
-
-    def __init__(self, owner: FreeEnergy, stream: Stream[Any]) -> None:
-        self.owner = owner
-        self.stream = stream
-        self.schedule = owner.graph._propagator.schedule_last  # bound once: one call per message
-        self.is_stopped = False
-
-    def on_next(self, _value: Any) -> None:
-        self.schedule(self.owner)
-
-    def on_error(self, error: Exception) -> None:
-        self.is_stopped = True
-        owner = self.owner
-        if owner.failure is None:
-            owner.failure = error
-        owner.changed()
-
-    def on_completed(self) -> None:
-        self.is_stopped = True
 
 
 def _clamped(edge: Any) -> bool:
@@ -121,7 +96,7 @@ class FreeEnergy:
         for stream in (self.stream, self.terms):
             stream.stale = True
             stream.activate = self._activate
-        self.watched: dict[int, _Watch] = {}
+        self.watched: dict[int, TaskObserver] = {}
         # (number of nodes, number of edges) -> the nodes, and the non-clamped edges with their
         # end nodes: nodes and edges are only ever added, and an end is attached only by adding
         # a node, so the counts identify the structure
@@ -140,24 +115,20 @@ class FreeEnergy:
 
     def watch_all(self) -> None:
         """Subscribe to every message stream of the graph not watched yet."""
+        schedule = self.graph._propagator.schedule_last
         for edge in self.graph.edges.values():
             streams = [edge.backward]
             if not _clamped(edge):  # observed data: its forward message is never read
                 streams.append(edge.forward)
             for stream in streams:
                 if id(stream) not in self.watched:
-                    watch = _Watch(self, stream)
+                    watch = TaskObserver(self, stream, schedule)
                     self.watched[id(stream)] = watch
                     stream._attach(watch, False)
 
-    def changed(self) -> None:
-        self.graph._propagator.schedule_last(self)
-
     def dispose(self) -> None:
         for watch in self.watched.values():
-            watch.is_stopped = True
-            if watch in watch.stream.observers:
-                watch.stream.observers.remove(watch)
+            watch.dispose()
         self.watched = {}
         for stream in (self.stream, self.terms):
             stream.on_completed()

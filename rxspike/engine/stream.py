@@ -24,7 +24,7 @@ from reactivex import abc
 from reactivex.disposable import Disposable
 from reactivex.subject import Subject
 
-__all__ = ["DirectObserver", "Stream"]
+__all__ = ["DirectObserver", "Stream", "TaskObserver"]
 
 _T = TypeVar("_T")
 _NO_LOCK: Any = nullcontext()
@@ -47,6 +47,44 @@ class DirectObserver(abc.ObserverBase[Any]):
     """
 
     __slots__ = ()
+
+
+class TaskObserver(DirectObserver):
+    """Observer of one stream on behalf of an engine task ``owner`` (an edge's marginal, a
+    graph's free energy): every message schedules the task with ``schedule``; an error is kept
+    as the task's ``failure`` (the first one wins) and schedules the task too, so that it
+    reports the error. Attached without a wrapper or a subscription object; :meth:`dispose`
+    detaches it."""
+
+    __slots__ = ("is_stopped", "owner", "schedule", "stream")
+
+    def __init__(self, owner: Any, stream: Stream[Any], schedule: Callable[[Any], None]) -> None:
+        self.owner = owner
+        self.stream = stream
+        self.schedule = schedule  # bound once: one call per message
+        self.is_stopped = False
+
+    def on_next(self, _value: Any) -> None:
+        if not self.is_stopped:
+            self.schedule(self.owner)
+
+    def on_error(self, error: Exception) -> None:
+        if self.is_stopped:
+            return
+        self.is_stopped = True
+        owner = self.owner
+        if owner.failure is None:
+            owner.failure = error
+        self.schedule(owner)
+
+    def on_completed(self) -> None:
+        self.is_stopped = True
+
+    def dispose(self) -> None:
+        self.is_stopped = True
+        observers = self.stream.observers
+        if self in observers:
+            observers.remove(self)
 
 
 class _CallbackObserver(abc.ObserverBase[Any]):
