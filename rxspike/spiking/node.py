@@ -91,6 +91,8 @@ class SpikingNode(Nonlinear):
         spikes: Observable of :class:`Spikes` (see the module docstring).
         clipped: Per population, the clipped inputs summed over all evaluations.
         last_clipped: Per population, the clipped inputs of the latest evaluation.
+        spike_count: Spikes of all populations over all evaluations (counted whether or not
+            anyone subscribes to :attr:`spikes`; no batch is built for it).
         evaluations: Batched evaluations so far (one simulator run each).
     """
 
@@ -112,6 +114,7 @@ class SpikingNode(Nonlinear):
         self._subject: Subject[Spikes] = Subject()
         self.clipped: Counter[str] = Counter(dict.fromkeys(function.population_names(), 0))
         self.last_clipped: dict[str, int] = {}
+        self.spike_count = 0
         self._tracer_subscription: Disposable | None = None
         self._clip_tracer: Any = None
 
@@ -123,6 +126,7 @@ class SpikingNode(Nonlinear):
     def _record(self, ev: Evaluation) -> None:
         self.last_clipped = dict(ev.clipped)
         self.clipped.update(ev.clipped)
+        self.spike_count += sum(pop.trains.n_spikes for pop in ev.spikes)
         tracer = self._clip_tracer
         if not self._subject.observers and tracer is None:
             return  # nobody listens: no batch is built

@@ -128,30 +128,13 @@ def _numba_delta(before: dict[int, tuple[int, int]]) -> tuple[int, int]:
     return compiled, loaded
 
 
-class _SpikeCounter:
-    """Counts the spikes of every spiking transition node of an agent by subscribing to the
-    nodes' ``spikes`` streams (:class:`rxspike.spiking.SpikingNode`)."""
-
-    def __init__(self) -> None:
-        self.spikes = 0
-        self._subscriptions: list[Any] = []
-
-    def attach(self, agent: Any) -> None:
-        """Subscribe to the planning graph's and the state filter's transition nodes."""
-        planner, filt = getattr(agent, "planner", None), getattr(agent, "filter", None)
-        nodes = [*getattr(planner, "transitions", ()), getattr(filt, "transition", None)]
-        for node in nodes:
-            stream = getattr(node, "spikes", None)
-            if stream is not None:
-                self._subscriptions.append(stream.subscribe(self._count))
-
-    def _count(self, batch: Any) -> None:
-        self.spikes += len(batch)
-
-    def detach(self) -> None:
-        for subscription in self._subscriptions:
-            subscription.dispose()
-        self._subscriptions.clear()
+def _spike_count(agent: Any) -> int:
+    """Spikes of every spiking transition node of an agent (planning graph and state filter),
+    from the nodes' own counters (:attr:`rxspike.spiking.SpikingNode.spike_count`); 0 for an
+    agent without spiking nodes."""
+    planner, filt = getattr(agent, "planner", None), getattr(agent, "filter", None)
+    nodes = [*getattr(planner, "transitions", ()), getattr(filt, "transition", None)]
+    return sum(int(getattr(node, "spike_count", 0)) for node in nodes)
 
 
 def _one_blas_thread() -> contextlib.AbstractContextManager:
@@ -229,18 +212,15 @@ def episode_row(parameters: dict[str, Any]) -> dict[str, Any]:
     start = time.perf_counter()
     cpu_start = time.process_time()
     before = _numba_counts()
-    counter = _SpikeCounter()
     row: dict[str, Any] = {"parameters": dict(parameters)}
     try:
         with _one_blas_thread():
             check_parameters(parameters)
             env, agent, steps, seed = _build(parameters)
-            counter.attach(agent)
             record = MountainCarRecord(env.unwrapped.goal)
             try:
                 result = run_episode(env, agent, steps, hooks=(record,), progress=False, seed=seed)
             finally:
-                counter.detach()
                 env.close()
     except Exception as exc:  # an episode that raises is a row, and the sweep goes on
         compiled, loaded = _numba_delta(before)
@@ -261,7 +241,7 @@ def episode_row(parameters: dict[str, Any]) -> dict[str, Any]:
         goal_band=NEAR_GOAL,
         wall_s=result.wall_s,
         evaluations=getattr(agent, "evaluations", None),
-        spikes=counter.spikes,
+        spikes=_spike_count(agent),
         actions_sha256=actions_hash(result.actions),
         rxspike_version=__version__,
         **_numba_fields(compiled, loaded),
