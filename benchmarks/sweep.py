@@ -34,6 +34,7 @@ import time
 import distributed
 
 from rxspike._args import add_json_flags, emit_json
+from rxspike.mountain_car.sweep import APPLICATION
 from rxspike.sweep import Grid, episode_row, run_sweep
 from rxspike.sweep.execute import local_cluster
 from rxspike.sweep.plugin import EpisodeImports
@@ -41,7 +42,7 @@ from rxspike.sweep.plugin import EpisodeImports
 
 def warm_up() -> None:
     """Import the application and load numba's kernels in this process (one short episode)."""
-    row = episode_row({"controller": "reference", "steps": 1, "horizon": 2})
+    row = episode_row(APPLICATION, {"controller": "reference", "steps": 1, "horizon": 2})
     assert row["status"] == "ok", row["error"]
 
 
@@ -52,10 +53,10 @@ def cluster_run(grid: Grid, folder: str, workers: int) -> tuple:
         local_cluster(workers) as cluster,
         distributed.Client(cluster) as client,
     ):
-        client.register_plugin(EpisodeImports())
+        client.register_plugin(EpisodeImports(APPLICATION))
         client.run(warm_up)
         startup_s = time.perf_counter() - t0
-        outcome = run_sweep(grid, folder, client=client, progress=False)
+        outcome = run_sweep(grid, folder, application=APPLICATION, client=client, progress=False)
     return outcome, startup_s + outcome.startup_s, time.perf_counter() - t0
 
 
@@ -84,7 +85,9 @@ def main() -> None:
                 t0 = time.perf_counter()
                 warm_up()
                 warmups.append(time.perf_counter() - t0)
-                runs[mode].append(run_sweep(grid, folder, serial=True, progress=False))
+                quiet = {"serial": True, "progress": False}
+                serial = run_sweep(grid, folder, application=APPLICATION, **quiet)
+                runs[mode].append(serial)
             else:
                 outcome, startup_s, total_s = cluster_run(grid, folder, args.workers)
                 runs[mode].append(outcome)

@@ -15,53 +15,57 @@ The main layers (each a subpackage, importable on its own):
 The paper's application (its physics, gymnasium environment, spiking transition, agent factory
 and live demo) is a subpackage of its own, built on these layers; none of them imports it, and
 ``import rxspike`` imports neither it nor gymnasium.
+
+The names below are loaded on first use (:pep:`562`), so that ``import rxspike.cli`` is quick:
+the command line installs its Ctrl-C handling before numpy, scipy and reactivex load.
 """
 
-from rxspike._version import __version__
-from rxspike.approx import Linearization, Unscented, batched
-from rxspike.engine import (
-    Addition,
-    Data,
-    Edge,
-    Equality,
-    Evidence,
-    FactorGraph,
-    GaussianNode,
-    Linear,
-    LinearGaussian,
-    Node,
-    Prior,
-)
-from rxspike.engine.nonlinear_node import Nonlinear
-from rxspike.errors import BuildError, GraphError, MessageError, RuleError, SimulationError
-from rxspike.gaussian import Gaussian
-from rxspike.operators import kalman_filter, kalman_smoother, nonlinear_filter, rts_smoother
+from __future__ import annotations
 
-__all__ = [
-    "Addition",
-    "BuildError",
-    "Data",
-    "Edge",
-    "Equality",
-    "Evidence",
-    "FactorGraph",
-    "Gaussian",
-    "GaussianNode",
-    "GraphError",
-    "Linear",
-    "LinearGaussian",
-    "Linearization",
-    "MessageError",
-    "Node",
-    "Nonlinear",
-    "Prior",
-    "RuleError",
-    "SimulationError",
-    "Unscented",
-    "__version__",
-    "batched",
-    "kalman_filter",
-    "kalman_smoother",
-    "nonlinear_filter",
-    "rts_smoother",
-]
+import importlib
+from typing import Any
+
+from rxspike._version import __version__ as __version__
+
+_HOMES = {
+    "rxspike.approx": ("Linearization", "Unscented", "batched"),
+    "rxspike.engine": (
+        "Addition",
+        "Data",
+        "Edge",
+        "Equality",
+        "Evidence",
+        "FactorGraph",
+        "GaussianNode",
+        "Linear",
+        "LinearGaussian",
+        "Node",
+        "Prior",
+    ),
+    "rxspike.engine.nonlinear_node": ("Nonlinear",),
+    "rxspike.errors": ("BuildError", "GraphError", "MessageError", "RuleError", "SimulationError"),
+    "rxspike.gaussian": ("Gaussian",),
+    "rxspike.operators": ("kalman_filter", "kalman_smoother", "nonlinear_filter", "rts_smoother"),
+}
+_HOME_OF = {name: module for module, names in _HOMES.items() for name in names}
+
+__all__ = sorted([*_HOME_OF, "__version__"])
+
+
+def __getattr__(name: str) -> Any:
+    """Load a public name (or a subpackage, ``rxspike.engine``) on first use."""
+    module = _HOME_OF.get(name)
+    if module is not None:
+        value = getattr(importlib.import_module(module), name)
+        globals()[name] = value
+        return value
+    try:
+        return importlib.import_module(f"{__name__}.{name}")
+    except ModuleNotFoundError as exc:
+        if exc.name != f"{__name__}.{name}":
+            raise
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_HOME_OF})

@@ -15,12 +15,16 @@ import signal
 import sys
 import threading
 from collections.abc import Callable, Sequence
+from functools import partial
 
 from rxspike._args import non_negative_int, plot_path
 from rxspike._version import __version__
 from rxspike.errors import CommandError
 
-__all__ = ["build_parser", "main"]
+__all__ = ["SWEEP_APPLICATION", "build_parser", "main"]
+
+SWEEP_APPLICATION = "rxspike.mountain_car.sweep:APPLICATION"
+"""What ``rxspike sweep`` sweeps unless ``--app`` says otherwise: the paper's Mountain Car."""
 
 
 def _add_trace(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -69,7 +73,7 @@ def _subcommands() -> dict[str, tuple[Callable, Callable[[argparse.Namespace], i
         "demo": (add_demo, cmd_demo),
         "trace": (_add_trace, _cmd_trace),
         "learn": (add_learn, cmd_learn),
-        "sweep": (add_sweep, cmd_sweep),
+        "sweep": (partial(add_sweep, default_application=SWEEP_APPLICATION), cmd_sweep),
     }
 
 

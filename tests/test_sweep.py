@@ -22,7 +22,10 @@ import pytest
 from rxspike.cli import main
 from rxspike.mountain_car import mountain_car_agent
 from rxspike.mountain_car.experiment import run_mountain_car
-from rxspike.sweep import Grid, episode_row, parse_values, read_rows, row_key, run_sweep
+from rxspike.mountain_car.sweep import APPLICATION
+from rxspike.sweep import Application, Grid, parse_values, read_rows, row_key
+from rxspike.sweep import episode_row as generic_episode_row
+from rxspike.sweep import run_sweep as generic_run_sweep
 from rxspike.sweep.execute import restore_environ
 from rxspike.sweep.report import plot_report, print_report, setting_stats, swept_parameters
 from rxspike.sweep.results import ROWS_FILE, RowStore
@@ -31,6 +34,14 @@ distributed = pytest.importorskip("distributed")
 
 FAST = {"controller": "reference", "steps": 6, "horizon": 5}
 NO_HORIZON = {"controller": "reference", "steps": 6}
+
+
+def episode_row(parameters):
+    return generic_episode_row(APPLICATION, parameters)
+
+
+def run_sweep(grid, folder, **options):
+    return generic_run_sweep(grid, folder, application=APPLICATION, **options)
 
 
 def _raw_lines(folder) -> list[dict]:
@@ -86,7 +97,7 @@ def test_grid_from_toml_is_the_product_in_file_order(tmp_path):
 )
 def test_grid_rejects_bad_input_naming_the_parameter(axes, fixed, match):
     with pytest.raises(ValueError, match=match):
-        Grid(axes, fixed)
+        Grid(axes, fixed).check(APPLICATION)
 
 
 def test_parse_values_fixes_sweeps_and_ranges():
@@ -150,6 +161,102 @@ def test_episode_that_raises_is_an_error_row():
     assert row["status"] == "error"
     assert "horizon" in row["error"] and "Traceback" in row["traceback"]
     assert "'steps'" in episode_row({**FAST, "steps": 2.5})["error"]
+
+
+# -- another application: the sweep layer knows no environment -------------------------------
+
+
+class _Push:
+    """A controller for any 1-D continuous task: the same action every step."""
+
+    name = "push"
+
+    def __init__(self, force: float) -> None:
+        self.force = force
+
+    def reset(self, observation) -> None:
+        pass
+
+    def act(self) -> np.ndarray:
+        return np.array([self.force])
+
+    def observe(self, observation) -> None:
+        pass
+
+
+def _pendulum_parameters():
+    return ["force", "seed", "steps"]
+
+
+def _pendulum_check(parameters):
+    if not -2.0 <= parameters.get("force", 0.0) <= 2.0:
+        raise ValueError("pendulum: parameter 'force' must be in [-2, 2]")
+
+
+def _pendulum_run(parameters):
+    import gymnasium as gym
+
+    from rxspike.agent import run_episode
+    from rxspike.sweep import actions_hash
+
+    env = gym.make("Pendulum-v1")
+    try:
+        push = _Push(parameters.get("force", 0.0))
+        steps = parameters.get("steps", 5)
+        result = run_episode(env, push, steps, progress=False, seed=parameters.get("seed"))
+    finally:
+        env.close()
+    return {
+        "steps_run": result.steps,
+        "first_step_at_goal": None,
+        "actions_sha256": actions_hash(result.actions),
+        "actions": np.asarray(result.actions).ravel().tolist(),
+        "rewards": result.rewards,
+    }
+
+
+PENDULUM = Application("pendulum", _pendulum_run, _pendulum_parameters, _pendulum_check)
+
+
+def test_a_sweep_of_another_gymnasium_task_through_its_own_application(tmp_path):
+    """The generic layer runs any application: the rows hold its fields and the generic ones,
+    its checks run before any episode, and the actions equal those of a direct run."""
+    grid = Grid({"force": [-1.0, 0.5], "seed": [0, 1]}, {"steps": 4})
+    outcome = generic_run_sweep(grid, tmp_path, application=PENDULUM, serial=True, progress=False)
+    assert (outcome.total, outcome.done, outcome.failed) == (4, 4, 0)
+    for row in outcome.rows:
+        assert row["status"] == "ok" and row["steps_run"] == 4
+        assert row["actions"] == [row["parameters"]["force"]] * 4
+        assert row["actions_sha256"] == hashlib.sha256(
+            np.full(4, row["parameters"]["force"]).tobytes()
+        ).hexdigest()
+        assert row["cpu_s"] > 0 and row["rxspike_version"] and len(row["rewards"]) == 4
+    # the seed changes the pendulum's start, hence its rewards under the same force
+    by = {(r["parameters"]["force"], r["parameters"]["seed"]): r["rewards"] for r in outcome.rows}
+    assert by[(0.5, 0)] != by[(0.5, 1)]
+    for bad, match in (({"force": [3.0]}, "'force' must be"), ({"horizon": [3]}, "horizon")):
+        with pytest.raises(ValueError, match=match):
+            generic_run_sweep(Grid(bad), tmp_path / "bad", application=PENDULUM, serial=True)
+    assert not (tmp_path / "bad").exists()
+    with pytest.raises(ValueError, match="unknown parameter 'horizon'"):
+        Grid({"horizon": [3]}).check(PENDULUM)
+
+
+def test_cli_app_flag_names_an_application_and_rejects_bad_ones(tmp_path, capsys):
+    from rxspike.sweep import load_application
+
+    assert load_application("rxspike.mountain_car.sweep:APPLICATION") is APPLICATION
+    for spec, match in (
+        ("nocolon", "MODULE:NAME"),
+        ("no_such_module_xyz:APP", "cannot import"),
+        ("rxspike.mountain_car.sweep:RESERVED", "must be an rxspike.sweep.Application"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            load_application(spec)
+        argv = ["sweep", "--set", "steps=2", "--out", str(tmp_path), "--serial", "--app", spec]
+        assert main(argv) == 2
+        assert match in capsys.readouterr().err
+    assert not (tmp_path / ROWS_FILE).exists()
 
 
 # -- serial runs, resuming, results -----------------------------------------------------------

@@ -21,8 +21,11 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def add_sweep(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Declare ``rxspike sweep``."""
+def add_sweep(
+    sub: argparse._SubParsersAction, default_application: str
+) -> argparse.ArgumentParser:
+    """Declare ``rxspike sweep``; ``--app`` defaults to ``default_application`` (a
+    ``MODULE:NAME`` spec, loaded only when a sweep runs)."""
     p = sub.add_parser(
         "sweep",
         help="run a grid of episodes on a Dask cluster, or report on the results",
@@ -42,6 +45,13 @@ def add_sweep(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "(repeatable; overrides the grid file)",
     )
     p.add_argument("--out", metavar="DIR", default=None, help="results folder")
+    p.add_argument(
+        "--app",
+        metavar="MODULE:NAME",
+        default=default_application,
+        help="the application whose episodes are swept, an rxspike.sweep.Application "
+        "(default: %(default)s)",
+    )
     p.add_argument("--scheduler", metavar="ADDRESS", default=None, help="existing scheduler")
     p.add_argument(
         "--workers",
@@ -90,6 +100,7 @@ def _report(args: argparse.Namespace) -> int:
 def cmd_sweep(args: argparse.Namespace) -> int:
     """Run ``rxspike sweep``; returns the exit status (0 also when some episodes failed: their
     rows hold the error text)."""
+    from rxspike.sweep.application import load_application
     from rxspike.sweep.grid import Grid, parse_values
 
     if args.report is not None:
@@ -105,6 +116,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     try:
         grid = Grid.from_toml(args.grid) if args.grid is not None else Grid()
         grid = grid.with_values(parse_values(text) for text in args.settings)
+        application = load_application(args.app)
+        grid.check(application)
     except (OSError, ValueError) as exc:
         raise CommandError(str(exc)) from exc
     from rxspike.sweep.execute import require_distributed, run_sweep
@@ -118,6 +131,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         outcome = run_sweep(
             grid,
             args.out,
+            application=application,
             scheduler=args.scheduler,
             workers=args.workers,
             serial=args.serial,

@@ -5,7 +5,8 @@ and skips the rows already in the folder, so running the same grid again resumes
 that dies takes its running tasks with it; the scheduler runs them again on another worker (up
 to ``distributed.scheduler.allowed-failures`` times, default 3), and only the finished copy
 is written. An episode that raises is a row with the error text (see
-:func:`rxspike.sweep.episode.episode_row`).
+:func:`rxspike.sweep.episode.episode_row`). What an episode is comes from the
+:class:`~rxspike.sweep.application.Application` given to :func:`run_sweep`.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rxspike.sweep.application import Application
 from rxspike.sweep.episode import episode_row, error_row
 from rxspike.sweep.grid import Grid, row_key
 from rxspike.sweep.results import SUMMARY_FILE, RowStore, write_summary
@@ -93,11 +95,11 @@ class SweepOutcome:
     run_s: float = 0.0
 
 
-def _task(parameters: dict[str, Any], key: str) -> dict[str, Any]:
+def _task(application: Application, parameters: dict[str, Any], key: str) -> dict[str, Any]:
     """The Dask task: one episode's row, stamped with its key and the worker's address."""
     from distributed import get_worker
 
-    row = episode_row(parameters)
+    row = episode_row(application, parameters)
     row["key"] = key
     row["worker"] = get_worker().address
     return row
@@ -139,11 +141,13 @@ class _Progress:
 
 
 def _run_serial(
-    todo: list[tuple[str, dict[str, Any]]], write: Callable[[dict[str, Any]], None]
+    application: Application,
+    todo: list[tuple[str, dict[str, Any]]],
+    write: Callable[[dict[str, Any]], None],
 ) -> None:
     worker = f"local:{socket.gethostname()}:{os.getpid()}"
     for key, params in todo:
-        row = episode_row(params)
+        row = episode_row(application, params)
         row["key"] = key
         row["worker"] = worker
         write(row)
@@ -151,6 +155,7 @@ def _run_serial(
 
 def _run_dask(
     client: Any,
+    application: Application,
     todo: list[tuple[str, dict[str, Any]]],
     write: Callable[[dict[str, Any]], None],
     running: Callable[[int], None],
@@ -158,7 +163,10 @@ def _run_dask(
     from distributed import as_completed
 
     keys = [f"rxspike-sweep-{key}" for key, _ in todo]
-    futures = client.map(_task, [p for _, p in todo], [k for k, _ in todo], key=keys, pure=False)
+    n = len(todo)
+    futures = client.map(
+        _task, [application] * n, [p for _, p in todo], [k for k, _ in todo], key=keys, pure=False
+    )
     owner = {f.key: item for f, item in zip(futures, todo, strict=True)}
     mine = set(owner)
     pending = as_completed(futures)
@@ -194,6 +202,7 @@ def run_sweep(
     grid: Grid,
     out: str | Path,
     *,
+    application: Application,
     client: Any = None,
     scheduler: str | None = None,
     workers: int | None = None,
@@ -205,6 +214,9 @@ def run_sweep(
 
     Args:
         grid: The episodes.
+        application: What an episode is (the application's
+            :class:`~rxspike.sweep.application.Application`). Every episode's parameters are
+            checked against it before anything runs.
         out: Results folder (created): ``rows.jsonl`` and, at the end, ``summary.csv``.
         client: An existing ``distributed.Client`` to use (not closed here).
         scheduler: Address of an existing scheduler (``tcp://host:8786``); with ``workers``,
@@ -217,12 +229,14 @@ def run_sweep(
 
     Raises:
         ImportError: Dask distributed is needed and missing (with the install hint).
-        ValueError: ``workers`` < 1, or both ``client`` and ``scheduler``.
+        ValueError: ``workers`` < 1, both ``client`` and ``scheduler``, or a parameter the
+            application rejects (naming it).
     """
     if workers is not None and workers < 1:
         raise ValueError(f"run_sweep: workers must be >= 1, got {workers}")
     if client is not None and scheduler is not None:
         raise ValueError("run_sweep: give client or scheduler, not both")
+    grid.check(application)
     keyed = [(row_key(p), p) for p in grid.episodes()]
     out = Path(out)
     store = RowStore(out, drop_failed=retry_failed)
@@ -246,13 +260,13 @@ def run_sweep(
         if own is not None:
             from rxspike.sweep.plugin import EpisodeImports
 
-            own.register_plugin(EpisodeImports())  # also on workers that join later
+            own.register_plugin(EpisodeImports(application))  # also on workers that join later
             times["startup"] += time.perf_counter() - t0
             t0 = time.perf_counter()
         if own is None:
-            _run_serial(todo, write)
+            _run_serial(application, todo, write)
         else:
-            _run_dask(own, todo, write, running)
+            _run_dask(own, application, todo, write, running)
         times["run"] = time.perf_counter() - t0
 
     try:

@@ -1,6 +1,7 @@
 """Sweep grids: swept axes (cartesian product) and fixed parameters, from TOML or CLI flags.
 
-A grid file has two tables; every key is a parameter of :func:`rxspike.sweep.episode_row`::
+A grid file has two tables; every key is a parameter of the swept application's episodes
+(:class:`~rxspike.sweep.application.Application`), for example::
 
     [grid]                                  # swept: each value is a list (or a seed range)
     controller = ["reference", "spiking"]
@@ -26,6 +27,8 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from rxspike.sweep.application import Application
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -77,17 +80,15 @@ class Grid:
     """Swept ``axes`` (name -> list of values) and ``fixed`` parameters (name -> value).
 
     Raises:
-        ValueError: a name both swept and fixed, an empty or repeating axis, a value that is
-            not plain JSON, or (checked against the episode's accepted parameters) an unknown
-            parameter name or controller.
+        ValueError: a name both swept and fixed, an empty or repeating axis, or a value that
+            is not plain JSON. Names and values are checked against an application by
+            :meth:`check`.
     """
 
     axes: dict[str, list[Any]] = field(default_factory=dict)
     fixed: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        from rxspike.sweep.episode import check_parameters
-
         axes = {str(k): _axis(str(k), v) for k, v in self.axes.items()}
         object.__setattr__(self, "axes", axes)
         object.__setattr__(self, "fixed", {str(k): v for k, v in self.fixed.items()})
@@ -103,9 +104,6 @@ class Grid:
                         f"grid: parameter {name!r} has the value {value!r}, which is not plain "
                         f"JSON (numbers, strings, booleans, lists, tables; no NaN or inf): {exc}"
                     ) from None
-        check_parameters({**self.fixed, **{k: v[0] for k, v in axes.items()}})
-        for controller in axes.get("controller", ()):
-            check_parameters({"controller": controller})
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any]) -> Grid:
@@ -138,6 +136,16 @@ class Grid:
             else:
                 axes[name] = list(values)
         return Grid(axes, fixed)
+
+    def check(self, application: Application) -> None:
+        """Check every episode's parameters against ``application`` (names and values).
+
+        Raises:
+            ValueError: naming the first unknown parameter or bad value.
+        """
+        accepted = set(application.parameters())
+        for parameters in self.episodes():
+            application.check_episode(parameters, accepted)
 
     def episodes(self) -> list[dict[str, Any]]:
         """The parameters of every episode, in grid order."""

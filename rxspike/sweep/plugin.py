@@ -4,18 +4,20 @@ from __future__ import annotations
 
 from distributed import WorkerPlugin
 
+from rxspike.sweep.application import Application
+
 __all__ = ["EpisodeImports"]
 
 
 class EpisodeImports(WorkerPlugin):
-    """Import the episode's application modules (agent, environment, runner) when a worker
+    """Run the application's ``setup`` (its imports: environment, agent, runner) when a worker
     joins, so that no episode pays for the imports. numba kernels are still loaded from the
     disk cache (or compiled) by the worker's first episode that needs them, which its row
     records."""
 
-    name = "rxspike-sweep-imports"
+    def __init__(self, application: Application) -> None:
+        self.application = application
+        self.name = f"rxspike-sweep-imports-{application.name}"
 
     def setup(self, worker: object) -> None:
-        from rxspike.sweep.episode import accepted_parameters
-
-        accepted_parameters()  # imports rxspike.mountain_car, gymnasium and the runner
+        self.application.setup()
