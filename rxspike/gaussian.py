@@ -55,6 +55,7 @@ arrays passed in (they are made read-only, not copied).
 from __future__ import annotations
 
 import math
+import struct
 from typing import Any
 
 import numpy as np
@@ -92,18 +93,19 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
+_PACK2 = struct.Struct("2d").pack
+_PACK4 = struct.Struct("4d").pack
+_SHAPE2 = (2, 2)
+
+
 def _pair(x0: float, x1: float) -> np.ndarray:
-    """A read-only ``(2,)`` array."""
-    out = np.array((x0, x1))
-    out.setflags(write=False)
-    return out
+    """A read-only ``(2,)`` array: a view of immutable bytes (no copy, no flag to set)."""
+    return np.frombuffer(_PACK2(x0, x1))
 
 
 def _sym2(a00: float, a01: float, a11: float) -> np.ndarray:
-    """A read-only, exactly symmetric ``(2, 2)`` array."""
-    out = np.array(((a00, a01), (a01, a11)))
-    out.setflags(write=False)
-    return out
+    """A read-only, exactly symmetric ``(2, 2)`` array (a view of immutable bytes)."""
+    return np.frombuffer(_PACK4(a00, a01, a01, a11)).reshape(_SHAPE2)
 
 
 def _inverse_apply(mat: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
@@ -448,33 +450,43 @@ class Gaussian:
         message (canonical).
         """
         x0, x1 = loc
-        if isinstance(mat, np.ndarray):
-            if mat.shape != (2, 2) or mat.flags.writeable:
-                raise MessageError("from_floats2: a shared matrix must be a read-only (2, 2) array")
-            arr = mat
-            nonzero = True
-        else:
+        if type(mat) is tuple:
             a00, a01, a11 = mat
             if not math.isfinite(a00 + a01 + a11):
                 if not (math.isfinite(a00) and math.isfinite(a01) and math.isfinite(a11)):
                     what = "precision" if canonical else "covariance"
                     raise MessageError(f"{what} is not finite (NaN or inf)")
-            arr = _sym2(a00, a01, a11)
+            arr = np.frombuffer(_PACK4(a00, a01, a01, a11)).reshape(_SHAPE2)
             nonzero = bool(a00 or a01 or a11)
+        else:
+            if not isinstance(mat, np.ndarray) or mat.shape != _SHAPE2 or mat.flags.writeable:
+                raise MessageError("from_floats2: a shared matrix must be a read-only (2, 2) array")
+            arr = mat
+            nonzero = True
         if not math.isfinite(x0 + x1) and not (math.isfinite(x0) and math.isfinite(x1)):
             what = "weighted mean xi" if canonical else "mean"
             raise MessageError(f"{what} is not finite (NaN or inf)")
+        # the slots of ``_set``, assigned here: this constructor runs several times per step
         g = object.__new__(cls)
+        g._d = 2
+        g._L = None
+        loc_arr = np.frombuffer(_PACK2(x0, x1))
         if canonical:
-            flag = _REGULAR if (nonzero or x0 or x1) else _FLAT
-            g._set(2, None, None, _pair(x0, x1), arr, flag)
-            if flag == _FLAT:
-                g._mom = False
+            g._m = g._V = None
+            g._xi, g._W = loc_arr, arr
+            g._can, g._native_moments, g._proper = True, False, None
+            if nonzero or x0 or x1:
+                g._mom, g._flag = None, _REGULAR
+            else:
+                g._mom, g._flag = False, _FLAT
         else:
-            flag = _REGULAR if nonzero else _POINT
-            g._set(2, _pair(x0, x1), arr, None, None, flag)
-            if flag == _POINT:
-                g._can = False
+            g._xi = g._W = None
+            g._m, g._V = loc_arr, arr
+            g._mom, g._native_moments, g._proper = True, True, True
+            if nonzero:
+                g._can, g._flag = None, _REGULAR
+            else:
+                g._can, g._flag = False, _POINT
         return g
 
     @classmethod
@@ -654,6 +666,10 @@ class Gaussian:
             return a
         if a._flag == _FLAT:
             return b
+        if a._d == 2 and a._can is not False and b._can is not False:
+            product = _product2(a, b)
+            if product is not None:
+                return product
         if a._W is not None and b._W is not None:
             return _checked_canonical(a._xi + b._xi, a._W + b._W, "product")  # type: ignore[operator]
         ka, kb = a._kind(), b._kind()
@@ -833,6 +849,48 @@ class Gaussian:
             f"Gaussian.from_canonical(xi={self._xi.tolist()}, "  # type: ignore[union-attr]
             f"precision={self._W.tolist()})"  # type: ignore[union-attr]
         )
+
+
+def _canonical_floats2(g: Gaussian) -> tuple[float, float, float, float, float] | None:
+    """``(xi0, xi1, w00, w01, w11)`` of a 2-D message on Python floats: the stored canonical
+    form, or the inverse of a PD covariance (:func:`inverse2`, not cached on ``g``); None when
+    the covariance is not safely PD (a point mass or a degenerate message)."""
+    W = g._W
+    if W is not None:
+        (w00, w01), (_, w11) = W.tolist()
+        x0, x1 = g._xi.tolist()  # type: ignore[union-attr]
+        return x0, x1, w00, w01, w11
+    (p, q), (_, r) = g._V.tolist()  # type: ignore[union-attr]
+    inv = inverse2(p, q, r)
+    if inv is None:
+        return None
+    w00, w01, w11 = inv
+    m0, m1 = g._m.tolist()  # type: ignore[union-attr]
+    return w00 * m0 + w01 * m1, w01 * m0 + w11 * m1, w00, w01, w11
+
+
+def _product2(a: Gaussian, b: Gaussian) -> Gaussian | None:
+    """``a * b`` of two 2-D messages with canonical forms (stored, or of a PD covariance) on
+    Python floats: natural parameters add, as in the numpy path (the same operations, without
+    caching a moment-form factor's canonical form). None when a factor has no such form (the
+    general rules decide)."""
+    fa = _canonical_floats2(a)
+    if fa is None:
+        return None
+    fb = _canonical_floats2(b)
+    if fb is None:
+        return None
+    x0, x1 = fa[0] + fb[0], fa[1] + fb[1]
+    w00, w01, w11 = fa[2] + fb[2], fa[3] + fb[3], fa[4] + fb[4]
+    if not math.isfinite(x0 + x1 + w00 + w01 + w11):
+        if not all(map(math.isfinite, (x0, x1, w00, w01, w11))):
+            raise MessageError(
+                "product overflows: the natural parameters (precision or weighted mean) are "
+                "not finite in float64"
+            )
+    g = object.__new__(Gaussian)
+    g._set(2, None, None, _pair(x0, x1), _sym2(w00, w01, w11), None)
+    return g
 
 
 def _checked_canonical(xi: np.ndarray, W: np.ndarray, what: str) -> Gaussian:
