@@ -73,7 +73,14 @@ from rxspike.linalg import (
     symmetrize,
 )
 
-__all__ = ["POINT_RTOL", "PSD_TOL", "SYMMETRY_RTOL", "Gaussian"]
+__all__ = [
+    "POINT_RTOL",
+    "PSD_TOL",
+    "SYMMETRY_RTOL",
+    "Gaussian",
+    "canonical_floats2",
+    "moments_floats2",
+]
 
 SYMMETRY_RTOL = 1e-9
 PSD_TOL = 1e-9
@@ -851,7 +858,26 @@ class Gaussian:
         )
 
 
-def _canonical_floats2(g: Gaussian) -> tuple[float, float, float, float, float] | None:
+def moments_floats2(g: Gaussian) -> tuple[float, float, float, float, float] | None:
+    """``(m0, m1, v00, v01, v11)`` of a 2-D message on Python floats (the rules' ``d = 2`` fast
+    paths): the stored moment form, or the inverse of a PD precision (:func:`inverse2`, the
+    same operations as the cached conversion, but nothing is cached on ``g``); None when the
+    precision is not safely PD (flat, partly flat, improper: the general rules decide)."""
+    V = g._V
+    if V is not None:
+        (v00, v01), (_, v11) = V.tolist()
+        m0, m1 = g._m.tolist()  # type: ignore[union-attr]
+        return m0, m1, v00, v01, v11
+    (p, q), (_, r) = g._W.tolist()  # type: ignore[union-attr]
+    inv = inverse2(p, q, r)
+    if inv is None:
+        return None
+    v00, v01, v11 = inv
+    x0, x1 = g._xi.tolist()  # type: ignore[union-attr]
+    return v00 * x0 + v01 * x1, v01 * x0 + v11 * x1, v00, v01, v11
+
+
+def canonical_floats2(g: Gaussian) -> tuple[float, float, float, float, float] | None:
     """``(xi0, xi1, w00, w01, w11)`` of a 2-D message on Python floats: the stored canonical
     form, or the inverse of a PD covariance (:func:`inverse2`, not cached on ``g``); None when
     the covariance is not safely PD (a point mass or a degenerate message)."""
@@ -874,10 +900,10 @@ def _product2(a: Gaussian, b: Gaussian) -> Gaussian | None:
     Python floats: natural parameters add, as in the numpy path (the same operations, without
     caching a moment-form factor's canonical form). None when a factor has no such form (the
     general rules decide)."""
-    fa = _canonical_floats2(a)
+    fa = canonical_floats2(a)
     if fa is None:
         return None
-    fb = _canonical_floats2(b)
+    fb = canonical_floats2(b)
     if fb is None:
         return None
     x0, x1 = fa[0] + fb[0], fa[1] + fb[1]
