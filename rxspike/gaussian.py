@@ -639,12 +639,14 @@ class Gaussian:
     @property
     def is_point(self) -> bool:
         """True for a point mass (moment form with zero covariance)."""
-        return self._kind() == _POINT
+        flag = self._flag
+        return (self._kind() if flag is None else flag) == _POINT
 
     @property
     def is_flat(self) -> bool:
         """True for the flat message (zero precision and zero weighted mean)."""
-        return self._kind() == _FLAT
+        flag = self._flag
+        return (self._kind() if flag is None else flag) == _FLAT
 
     @property
     def is_proper(self) -> bool:

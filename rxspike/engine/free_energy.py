@@ -166,7 +166,6 @@ class FreeEnergy:
         self, detail: bool
     ) -> tuple[float | None, dict[str, tuple[float, float]], dict[str, tuple[int, float]]]:
         graph = self.graph
-        wave = graph._propagator.wave
         nodes: dict[str, tuple[float, float]] = {}
         edges: dict[str, tuple[int, float]] = {}
         present: set[int] = set()
@@ -175,27 +174,28 @@ class FreeEnergy:
         key = (len(graph.nodes), len(graph.edges))
         if layout is None or layout[0] != key:
             layout = self.layout = (key, list(graph.nodes.values()), _free_edges(graph))
-        for node in layout[1]:
-            try:
+        node = None
+        try:  # one handler for the loop (free in CPython 3.11 until something raises)
+            for node in layout[1]:
                 part = node.energy_terms()
-            except Pending:
-                return None, nodes, edges
-            except Exception as exc:
-                error = RuleError(
-                    f"free energy of node {node.name!r} ({type(node).__name__}) failed: "
-                    f"{type(exc).__name__}: {exc}"
-                )
-                error.__cause__ = exc
-                raise error from exc
-            if part is None:
-                continue
-            present.add(id(node))
-            total += part[0] - part[1]
-            if detail:
-                nodes[node.name] = part
+                if part is not None:
+                    present.add(id(node))
+                    total += part[0] - part[1]
+                    if detail:
+                        nodes[node.name] = part
+        except Pending:
+            return None, nodes, edges
+        except Exception as exc:
+            error = RuleError(
+                f"free energy of node {node.name!r} ({type(node).__name__}) failed: "  # type: ignore[union-attr]
+                f"{type(exc).__name__}: {exc}"
+            )
+            error.__cause__ = exc
+            raise error from exc
+        wave = graph._propagator.wave
         for edge, tail, head in layout[2]:
-            degree = (tail in present) + (head in present)
-            if degree < 2:
+            # an edge has two ends: deg_i - 1 is 1 when both nodes take part, else 0
+            if tail not in present or head not in present:
                 continue
             marginal = edge._marginal
             if marginal is not None and marginal.stream.observers and marginal.wave == wave:
@@ -216,9 +216,9 @@ class FreeEnergy:
                 raise error from exc
             if entropy is None:
                 continue
-            total += (degree - 1) * entropy
+            total += entropy
             if detail:
-                edges[edge.name] = (degree - 1, entropy)
+                edges[edge.name] = (1, entropy)
         if not math.isfinite(total):
             raise RuleError(f"free energy: the total is not finite ({total!r})")
         return total, nodes, edges

@@ -91,6 +91,7 @@ def _offset(node: str, value: Any, edge: Edge) -> np.ndarray | None:
 
 
 _FLATS: dict[int, Gaussian] = {}
+_LOG_2PI = math.log(2.0 * math.pi)
 
 
 class _NoiseEnergy:
@@ -176,16 +177,16 @@ class _Settable(Node):
             return None
         if message.is_point:
             return 0.0, 0.0
+        other = self._latest(self._iface)
+        if self._dim == 2 and not other.is_point:
+            small = energy.density_factor2(message, other)  # Python floats; None: numpy decides
+            if small is not None:
+                return small
         if not (message.has_moments and message.has_canonical):
             raise MessageError(
                 f"{type(self).__name__} {self.name!r}: the message {message!r} is not a density "
                 "with a positive definite covariance; its free energy is undefined"
             )
-        other = self._latest(self._iface)
-        if self._dim == 2 and not other.is_point and other.has_canonical:
-            small = energy.density_factor2(message, other)  # Python floats; None: numpy decides
-            if small is not None:
-                return small
         W = message.precision
         cached = self._energy_cache
         if cached is None or cached[0] is not message:
@@ -448,15 +449,23 @@ def _noise_terms(
     offset = node._offset
     if offset is None:
         offset = node._offset = np.zeros(Q.shape[0]) if b is None else -b
-    if pattern == (False, True) and Q.shape == (2, 2) and m_in._d == 2 and m_in.has_canonical:
-        # an observed 2-D output (a Kalman update): Python floats, c = y - b
+    if Q.shape == (2, 2) and m_in._d == 2 and not pattern[0]:
+        # a 2-D transition (both free) or an observed 2-D output (a Kalman update, c = y - b):
+        # Python floats; None: the numpy/numba kernel decides
         lists = plan.lists
         if lists is None:
             lists = plan.lists = (plan.G.tolist(), plan.K.tolist(), noise.precision.tolist())
-        (o0, o1), (y0, y1) = offset.tolist(), m_out.mean.tolist()
-        small = energy.factor_floats2(m_in, lists[0], lists[1], [o0 + y0, o1 + y1], lists[2])
+        if pattern[1]:
+            (o0, o1), (y0, y1) = offset.tolist(), m_out.mean.tolist()
+            small = energy.factor_floats2(m_in, lists[0], lists[1], [o0 + y0, o1 + y1], lists[2])
+            n = 2
+        else:
+            small = energy.factor_pair_floats2(
+                m_in, m_out, lists[0], lists[1], offset.tolist(), lists[2]
+            )
+            n = 4
         if small is not None:
-            base = 2.0 * math.log(2.0 * math.pi) + noise.logdet
-            return 0.5 * (base + small[1]), 0.5 * (2.0 * (1.0 + math.log(2.0 * math.pi)) - small[0])
+            base = 2.0 * _LOG_2PI + noise.logdet
+            return 0.5 * (base + small[1]), 0.5 * (n * (1.0 + _LOG_2PI) - small[0])
     blocks = [(m_in, plan.coefficients[0]), (m_out, plan.coefficients[1])]
     return energy.gaussian_factor(blocks, offset, noise.precision, noise.logdet, plan)

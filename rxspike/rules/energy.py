@@ -35,7 +35,7 @@ import numpy as np
 
 from rxspike._jit import jit
 from rxspike.errors import MessageError
-from rxspike.gaussian import Gaussian
+from rxspike.gaussian import Gaussian, canonical_floats2
 
 __all__ = [
     "FactorPlan",
@@ -44,6 +44,7 @@ __all__ = [
     "edge_entropy",
     "equality",
     "factor_floats2",
+    "factor_pair_floats2",
     "gaussian_entropy_precision",
     "gaussian_factor",
     "logdet_pd",
@@ -176,6 +177,8 @@ def _factorise2(p: float, q: float, r: float) -> tuple[float, float, float, floa
     if not acc > _PIVOT:
         return None
     det = (p * r) * acc
+    if 1e-300 < det < 1e300:  # one logarithm where the product cannot under- or overflow
+        return math.log(det), r / det, -q / det, p / det
     return math.log(p) + math.log(r) + math.log(acc), r / det, -q / det, p / det
 
 
@@ -209,6 +212,12 @@ def edge_entropy(marginal: Gaussian) -> float | None:
     MessageError for a marginal that is flat, partly flat, improper or degenerate."""
     if marginal.is_point:
         return None
+    if marginal._d == 2:  # Python floats, nothing cached on the marginal
+        form = canonical_floats2(marginal)
+        if form is not None:
+            small = _factorise2(form[2], form[3], form[4])
+            if small is not None:
+                return 0.5 * (2.0 * (1.0 + _LOG_2PI) - small[0])
     if marginal.has_canonical:
         return gaussian_entropy_precision(marginal.precision, "edge marginal")
     raise MessageError(
@@ -221,6 +230,12 @@ def product_entropy(forward: Gaussian, backward: Gaussian) -> float | None:
     both messages have a canonical form (the entropy needs no mean), else of the product."""
     if forward.is_point or backward.is_point:
         return None
+    if forward._d == 2:  # Python floats, nothing cached on the messages
+        fa, fb = canonical_floats2(forward), canonical_floats2(backward)
+        if fa is not None and fb is not None:
+            small = _factorise2(fa[2] + fb[2], fa[3] + fb[3], fa[4] + fb[4])
+            if small is not None:
+                return 0.5 * (2.0 * (1.0 + _LOG_2PI) - small[0])
     if forward.has_canonical and backward.has_canonical:
         return gaussian_entropy_precision(forward.precision + backward.precision, "edge marginal")
     return edge_entropy(forward * backward)
@@ -343,11 +358,15 @@ def factor_floats2(
     c: list[float],
     Lam: list[list[float]],
 ) -> tuple[float, float] | None:
-    """:func:`_factor2` with the factor's constants as nested lists (a node keeps them)."""
-    (w00, w01), (w10, w11) = message.precision.tolist()
-    x0, x1 = message.xi.tolist()
+    """:func:`_factor2` with the factor's constants as nested lists (a node keeps them); the
+    message's canonical form is read on Python floats (:func:`canonical_floats2`, nothing
+    cached on it). None also when the message has no canonical form."""
+    form = canonical_floats2(message)
+    if form is None:
+        return None
+    x0, x1, w00, w01, w11 = form
     (k00, k01), (k10, k11) = K
-    small = _factorise2(w00 + k00, 0.5 * (w01 + w10 + k01 + k10), w11 + k11)
+    small = _factorise2(w00 + k00, w01 + 0.5 * (k01 + k10), w11 + k11)
     if small is None:
         return None
     logdet, s00, s01, s11 = small
@@ -363,23 +382,105 @@ def factor_floats2(
     return logdet, trace + quad
 
 
+def factor_pair_floats2(
+    first: Gaussian,
+    second: Gaussian,
+    G: list[list[float]],
+    K: list[list[float]],
+    c: list[float],
+    Lam: list[list[float]],
+) -> tuple[float, float] | None:
+    """:func:`_factor_kernel` for two free 2-D variables (``z = (first, second)``) and a 2-D
+    residual ``r = G z + c`` on Python floats, by blocks (the benchmarked fast path of a
+    transition ``N(x'; A x + b, Q)``; the numpy/numba kernel is the reference): ``(log det P,
+    E_q[r^T Lam r])``, or None when a message has no canonical form or a block pivot fails the
+    kernel's test (the kernel then decides).
+
+    ``P = [[M, N], [N^T, R]]`` (``M = W_1 + K_11``, ``N = K_12``, ``R = W_2 + K_22``) is factored
+    as ``M`` and its Schur complement ``S = R - N^T M^-1 N``: ``log det P = log det M + log det
+    S``, ``P^-1 = [[M^-1 + U S^-1 U^T, -U S^-1], [., S^-1]]`` with ``U = M^-1 N``. ``G``
+    ``(2, 4)``, ``K = G^T Lam G`` ``(4, 4)``, ``c`` ``(2,)``, ``Lam`` ``(2, 2)`` as nested lists.
+    """
+    fa = canonical_floats2(first)
+    if fa is None:
+        return None
+    fb = canonical_floats2(second)
+    if fb is None:
+        return None
+    xa0, xa1, a00, a01, a11 = fa
+    xb0, xb1, b00, b01, b11 = fb
+    (k00, k01, n00, n01), (k10, k11, n10, n11), (_, _, r00, r01), (_, _, r10, r11) = K
+    m = _factorise2(a00 + k00, a01 + 0.5 * (k01 + k10), a11 + k11)
+    if m is None:
+        return None
+    logdet_m, i00, i01, i11 = m
+    u00, u01 = i00 * n00 + i01 * n10, i00 * n01 + i01 * n11  # U = M^-1 N
+    u10, u11 = i01 * n00 + i11 * n10, i01 * n01 + i11 * n11
+    schur = _factorise2(
+        b00 + r00 - (n00 * u00 + n10 * u10),
+        b01 + 0.5 * (r01 + r10) - (n00 * u01 + n10 * u11),
+        b11 + r11 - (n01 * u01 + n11 * u11),
+    )
+    if schur is None:
+        return None
+    logdet_s, j00, j01, j11 = schur
+    (l00, l01), (l10, l11) = Lam
+    (g00, g01, g02, g03), (g10, g11, g12, g13) = G
+    c0, c1 = c
+    lc0, lc1 = l00 * c0 + l01 * c1, l10 * c0 + l11 * c1
+    h0, h1 = xa0 - (g00 * lc0 + g10 * lc1), xa1 - (g01 * lc0 + g11 * lc1)
+    h2, h3 = xb0 - (g02 * lc0 + g12 * lc1), xb1 - (g03 * lc0 + g13 * lc1)
+    # P mu = h: y = M^-1 h_1, S mu_2 = h_2 - N^T y, mu_1 = y - U mu_2
+    y0, y1 = i00 * h0 + i01 * h1, i01 * h0 + i11 * h1
+    t0, t1 = h2 - (n00 * y0 + n10 * y1), h3 - (n01 * y0 + n11 * y1)
+    mu2, mu3 = j00 * t0 + j01 * t1, j01 * t0 + j11 * t1
+    mu0, mu1 = y0 - (u00 * mu2 + u01 * mu3), y1 - (u10 * mu2 + u11 * mu3)
+    v00, v01 = u00 * j00 + u01 * j01, u00 * j01 + u01 * j11  # U S^-1 (= -P^-1 off-block)
+    v10, v11 = u10 * j00 + u11 * j01, u10 * j01 + u11 * j11
+    trace = (
+        k00 * (i00 + v00 * u00 + v01 * u01)
+        + (k01 + k10) * (i01 + v00 * u10 + v01 * u11)
+        + k11 * (i11 + v10 * u10 + v11 * u11)
+        - 2.0 * (n00 * v00 + n01 * v01 + n10 * v10 + n11 * v11)
+        + r00 * j00
+        + (r01 + r10) * j01
+        + r11 * j11
+    )
+    e0 = c0 + g00 * mu0 + g01 * mu1 + g02 * mu2 + g03 * mu3
+    e1 = c1 + g10 * mu0 + g11 * mu1 + g12 * mu2 + g13 * mu3
+    quad = e0 * (l00 * e0 + l01 * e1) + e1 * (l10 * e0 + l11 * e1)
+    return logdet_m + logdet_s, trace + quad
+
+
 def density_factor2(message: Gaussian, other: Gaussian) -> tuple[float, float] | None:
     """:func:`gaussian_factor` of a 2-D density factor ``N(x; m, V)`` (a prior) whose edge's
     other message ``other`` has a canonical form, on Python floats (the benchmarked fast path;
     ``gaussian_factor`` with ``G = I``, ``c = -m``, ``Q^-1 = V^-1`` is the reference): ``(U, H)``,
-    or None when the numpy path must decide (it raises for a non-PD precision or belief)."""
-    (w00, w01), (_, w11) = message.precision.tolist()
+    or None when the numpy path must decide (it raises for a non-PD precision or belief).
+
+    Both messages are read on Python floats (:func:`canonical_floats2`; nothing is cached on
+    them); ``m`` is the stored mean, or ``V xi`` from the factorisation of ``V^-1``."""
+    form = canonical_floats2(message)
+    if form is None:
+        return None
+    x0, x1, w00, w01, w11 = form
     prior = _factorise2(w00, w01, w11)
     if prior is None:
         return None
-    (o00, o01), (o10, o11) = other.precision.tolist()
-    joint = _factorise2(w00 + o00, w01 + 0.5 * (o01 + o10), w11 + o11)
+    if message._m is not None:
+        m0, m1 = message._m.tolist()
+    else:
+        _, v00, v01, v11 = prior
+        m0, m1 = v00 * x0 + v01 * x1, v01 * x0 + v11 * x1
+    form = canonical_floats2(other)
+    if form is None:
+        return None
+    y0, y1, o00, o01, o11 = form
+    joint = _factorise2(w00 + o00, w01 + o01, w11 + o11)
     if joint is None:
         return None
     logdet, s00, s01, s11 = joint
-    m0, m1 = message.mean.tolist()
-    x0, x1 = other.xi.tolist()
-    h0, h1 = x0 + w00 * m0 + w01 * m1, x1 + w01 * m0 + w11 * m1
+    h0, h1 = y0 + w00 * m0 + w01 * m1, y1 + w01 * m0 + w11 * m1
     e0, e1 = s00 * h0 + s01 * h1 - m0, s01 * h0 + s11 * h1 - m1
     expected = w00 * s00 + 2.0 * w01 * s01 + w11 * s11
     expected += e0 * (w00 * e0 + w01 * e1) + e1 * (w01 * e0 + w11 * e1)

@@ -21,11 +21,14 @@ Backward: ``linear.backward(gaussian_node.backward(m_out, Q), A, b)``, i.e. add 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from scipy.linalg import solve_triangular
 
 from rxspike.errors import MessageError
-from rxspike.gaussian import Gaussian, moments_floats2
-from rxspike.linalg import pd_inverse_or_none, psd_factor, sandwich2, symmetrize
+from rxspike.gaussian import PSD_TOL, Gaussian, moments_floats2
+from rxspike.linalg import pd_inverse_or_none, psd_factor, symmetrize
 from rxspike.rules import gaussian_node, linear
 
 __all__ = ["backward", "forward"]
@@ -34,6 +37,10 @@ __all__ = ["backward", "forward"]
 # the backward message of a point-mass observation has a constant precision.
 _POINT_CACHE: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
 _POINT_CACHE_SIZE = 256
+# (A, Q, b) -> the factors of the 2-D backward rule (``_noise_factors2``), for frozen parameters
+_FACTOR_CACHE: dict[
+    tuple[int, int, int], tuple[np.ndarray, np.ndarray, np.ndarray | None, tuple[float, ...] | None]
+] = {}
 
 
 def _range_inverse(P: np.ndarray, xi: np.ndarray) -> np.ndarray:
@@ -140,15 +147,25 @@ def backward(m_out: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray
                 return Gaussian.from_canonical(H @ y, W, validate=False)
     if (
         m_out._W is not None
-        and m_out.native_form == "canonical"
+        and not m_out._native_moments
         and A.shape == (2, 2)
         and Q.shape == (2, 2)
         and not m_out.is_flat
     ):
-        # d = 2, canonical out (the smoother's and the free energy's backward pass): the
-        # square-root convolution and the map back through A on Python floats, one message
+        # d = 2, canonical out (the smoother's and the free energy's backward pass) on Python
+        # floats, one message: through the factor of a frozen PD Q (computed once), else the
+        # square-root convolution of gaussian_node
+        if not (A.flags.writeable or Q.flags.writeable or (b is not None and b.flags.writeable)):
+            factors = _noise_factors2(A, Q, b)
+            if factors is not None:
+                message = _backward_factored2(m_out, factors)
+                if message is not None:
+                    return message
         small = gaussian_node.convolve_floats2(
-            m_out.xi.tolist(), m_out.precision.tolist(), Q.tolist(), None
+            m_out._xi.tolist(),  # type: ignore[union-attr]
+            m_out._W.tolist(),
+            Q.tolist(),
+            None,
         )
         if small is not None:
             (x0, x1), (w00, w01, w11) = small
@@ -156,12 +173,72 @@ def backward(m_out: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray
                 b0, b1 = b.tolist()
                 x0, x1 = x0 - (w00 * b0 + w01 * b1), x1 - (w01 * b0 + w11 * b1)
             (a00, a01), (a10, a11) = A.tolist()
+            # A^T W A, exactly symmetric
+            p00, p01 = a00 * w00 + a10 * w01, a00 * w01 + a10 * w11
+            p10, p11 = a01 * w00 + a11 * w01, a01 * w01 + a11 * w11
             return Gaussian.from_floats2(
                 (a00 * x0 + a10 * x1, a01 * x0 + a11 * x1),
-                sandwich2([[a00, a10], [a01, a11]], [[w00, w01], [w01, w11]]),
+                (p00 * a00 + p01 * a10, p00 * a01 + p01 * a11, p10 * a01 + p11 * a11),
                 canonical=True,
             )
     return linear.backward(gaussian_node.backward(m_out, Q), A, b)
+
+
+def _noise_factors2(
+    A: np.ndarray, Q: np.ndarray, b: np.ndarray | None
+) -> tuple[float, ...] | None:
+    """Cached ``(l00, l10, l11, f00, f01, f10, f11, g0, g1)`` of frozen 2x2 ``A``, PD ``Q`` and
+    ``b``: ``Q = L L^T`` (Cholesky), ``F = L^-1 A``, ``g = L^-1 b`` (zero without ``b``); None
+    if ``Q`` is not safely PD (the square-root convolution is used then)."""
+    key = (id(A), id(Q), id(b))
+    entry = _FACTOR_CACHE.get(key)
+    if entry is not None and entry[0] is A and entry[1] is Q and entry[2] is b:
+        return entry[3]
+    factors: tuple[float, ...] | None = None
+    scale = np.sqrt(np.diagonal(Q))
+    if (scale > 0.0).all() and np.linalg.cond(Q / np.outer(scale, scale)) < 1e12:
+        L = np.linalg.cholesky(symmetrize(Q))
+        F = solve_triangular(L, A, lower=True)
+        g = np.zeros(2) if b is None else solve_triangular(L, b, lower=True)
+        values = (L[0, 0], L[1, 0], L[1, 1], *F.ravel().tolist(), *g.tolist())
+        if all(map(math.isfinite, values)):
+            factors = tuple(float(v) for v in values)
+    if len(_FACTOR_CACHE) >= _POINT_CACHE_SIZE:
+        _FACTOR_CACHE.clear()
+    _FACTOR_CACHE[key] = (A, Q, b, factors)
+    return factors
+
+
+def _backward_factored2(m_out: Gaussian, factors: tuple[float, ...]) -> Gaussian | None:
+    """The 2-D backward message through ``Q = L L^T``: with ``B = L^T W L`` (PSD),
+    ``(I + B)^-1 = adj(I + B) / d`` and ``B (I + B)^-1 = (B + det(B) I) / d``, ``d = 1 + tr B +
+    det B >= 1`` (Cayley-Hamilton), so ``W' = F^T (B + det(B) I) F / d`` is PSD by construction
+    (no subtraction of matrices) and ``xi' = F^T (adj(I + B) L^T xi - (B + det(B) I) g) / d``.
+    None for an improper ``out`` (``B`` not PSD): the square-root path decides."""
+    l00, l10, l11, f00, f01, f10, f11, g0, g1 = factors
+    (w00, w01), (_, w11) = m_out._W.tolist()  # type: ignore[union-attr]
+    x0, x1 = m_out._xi.tolist()  # type: ignore[union-attr]
+    t00, t01 = w00 * l00 + w01 * l10, w01 * l11  # W L
+    t10, t11 = w01 * l00 + w11 * l10, w11 * l11
+    b00, b01, b11 = l00 * t00 + l10 * t10, l00 * t01 + l10 * t11, l11 * t11
+    det = b00 * b11 - b01 * b01
+    if not (b00 >= 0.0 and b11 >= 0.0 and det >= -PSD_TOL * b00 * b11):
+        return None
+    det = max(det, 0.0)
+    d = 1.0 + b00 + b11 + det
+    z0, z1 = l00 * x0 + l10 * x1, l11 * x1  # L^T xi
+    y0, y1 = (1.0 + b11) * z0 - b01 * z1, (1.0 + b00) * z1 - b01 * z0
+    s00, s01, s11 = (b00 + det) / d, b01 / d, (b11 + det) / d
+    p00, p01 = f00 * s00 + f10 * s01, f00 * s01 + f10 * s11  # F^T X
+    p10, p11 = f01 * s00 + f11 * s01, f01 * s01 + f11 * s11
+    return Gaussian.from_floats2(
+        (
+            (f00 * y0 + f10 * y1) / d - (p00 * g0 + p01 * g1),
+            (f01 * y0 + f11 * y1) / d - (p10 * g0 + p11 * g1),
+        ),
+        (p00 * f00 + p01 * f10, p00 * f01 + p01 * f11, p10 * f01 + p11 * f11),
+        canonical=True,
+    )
 
 
 def _point_factors(
