@@ -410,3 +410,46 @@ def test_two_dimensional_prior_and_observation_fast_paths_match_numpy_reference(
         log2pi = math.log(2 * math.pi)
         assert 0.5 * (2 * log2pi + np.linalg.slogdet(Q)[1] + fast[1]) == pytest.approx(U, rel=1e-9)
         assert 0.5 * (2 * (1 + log2pi) - fast[0]) == pytest.approx(H, rel=1e-9)
+
+
+def test_two_dimensional_transition_fast_path_matches_the_kernel() -> None:
+    """The block (Schur complement) Python-float path for two free 2-D variables equals the
+    numpy/numba Cholesky kernel on the same messages, including offsets."""
+    from rxspike.rules import energy
+
+    rng = np.random.default_rng(8)
+    for _ in range(30):
+        A = rng.normal(size=(2, 2))
+        F = rng.normal(size=(2, 2))
+        Q = F @ F.T + 0.1 * np.eye(2)
+        Lam = np.linalg.inv(Q)
+        Lam = 0.5 * (Lam + Lam.T)
+        messages = []
+        for _ in range(2):
+            F = rng.normal(size=(2, 2)) * 10.0 ** rng.uniform(-2, 2)
+            messages.append(Gaussian.from_canonical(rng.normal(size=2), F @ F.T + 1e-3 * np.eye(2)))
+        c = rng.normal(size=2)
+        plan = energy.FactorPlan([-A, np.eye(2)], [False, False], Lam)
+        fast = energy.factor_pair_floats2(
+            messages[0], messages[1], plan.G.tolist(), plan.K.tolist(), c.tolist(), Lam.tolist()
+        )
+        ok, logdet, expected = energy._factor_kernel(
+            energy._ro(messages[0].precision),
+            energy._ro(messages[0].xi),
+            energy._ro(messages[1].precision),
+            energy._ro(messages[1].xi),
+            plan.K,
+            plan.G,
+            energy._ro(c),
+            energy._ro(Lam),
+        )
+        assert ok and fast is not None
+        assert fast[0] == pytest.approx(logdet, rel=1e-9, abs=1e-9)
+        assert fast[1] == pytest.approx(expected, rel=1e-9, abs=1e-12)
+    flat = Gaussian.flat(2)
+    assert (
+        energy.factor_pair_floats2(
+            flat, flat, plan.G.tolist(), plan.K.tolist(), [0, 0], Lam.tolist()
+        )
+        is None
+    )

@@ -417,3 +417,38 @@ def test_linear_gaussian_backward_2d_canonical_fast_path_matches_composition() -
         expected = linear.backward(gaussian_node.backward(m_out, Q), A, b)
         np.testing.assert_allclose(fast.precision, expected.precision, rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(fast.xi, expected.xi, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("with_b", [False, True])
+def test_linear_gaussian_factored_backward_matches_dense_conditioning(with_b: bool) -> None:
+    """The 2-D backward rule through the cached Cholesky factor of a frozen PD ``Q`` equals the
+    dense formula ``A^T (W^-1 + Q)^-1 A`` (PD ``W``), agrees with the square-root path for a
+    singular ``W`` and stays PSD; a writable ``Q`` takes the square-root path."""
+    rng = np.random.default_rng(11)
+    for trial in range(40):
+        A = rng.normal(size=(2, 2))
+        Q = rand_cov(rng, 2, 10.0 ** rng.uniform(-3, 3))
+        b = rng.normal(size=2) if with_b else None
+        F = rng.normal(size=(2, 2)) * 10.0 ** rng.uniform(-2, 2)
+        W = F @ F.T if trial % 4 else np.outer(F[0], F[0])  # PD, or rank 1 (partly flat)
+        xi = W @ rng.normal(size=2)
+        msg = Gaussian.from_canonical(xi, W)
+        frozen = [M.copy() for M in (A, Q)] + ([b.copy()] if with_b else [])
+        for M in frozen:
+            M.setflags(write=False)
+        fast = linear_gaussian.backward(msg, frozen[0], frozen[2] if with_b else None, frozen[1])
+        slow = linear_gaussian.backward(msg, A, b, Q)  # writable: the square-root path
+        scale = np.abs(slow.precision).max()
+        np.testing.assert_allclose(fast.precision, slow.precision, rtol=RTOL, atol=RTOL * scale)
+        np.testing.assert_allclose(
+            fast.xi, slow.xi, rtol=RTOL, atol=RTOL * (np.abs(slow.xi).max() + scale)
+        )
+        assert np.linalg.eigvalsh(fast.precision).min() >= -1e-12 * scale
+        if trial % 4:
+            Wc = np.linalg.inv(np.linalg.inv(W) + Q)
+            shift = np.zeros(2) if b is None else b
+            m_b = np.linalg.solve(W, xi)
+            np.testing.assert_allclose(fast.precision, A.T @ Wc @ A, rtol=RTOL, atol=RTOL * scale)
+            np.testing.assert_allclose(
+                fast.xi, A.T @ Wc @ (m_b - shift), rtol=RTOL, atol=RTOL * scale
+            )
