@@ -516,13 +516,14 @@ class Gaussian:
             _check_finite(m, "point value")
         else:
             m = _fast_vector(value, "point value")
-        g = object.__new__(cls)
         d = m.shape[0]
         zeros = _ZEROS.get(d)
         if zeros is None:
             zeros = _ZEROS[d] = _readonly(np.zeros((d, d)))
-        g._set(d, _readonly(m), zeros, None, None, _POINT)
-        g._can = False
+        m.setflags(write=False)
+        g = object.__new__(cls)  # the slots of ``_set``, assigned here (one push per wave)
+        g._d, g._m, g._V, g._xi, g._W, g._L = d, m, zeros, None, None, None
+        g._mom, g._can, g._native_moments, g._flag, g._proper = True, False, True, _POINT, True
         return g
 
     # ------------------------------------------------------------------ form conversion
@@ -916,8 +917,11 @@ def _product2(a: Gaussian, b: Gaussian) -> Gaussian | None:
                 "product overflows: the natural parameters (precision or weighted mean) are "
                 "not finite in float64"
             )
-    g = object.__new__(Gaussian)
-    g._set(2, None, None, _pair(x0, x1), _sym2(w00, w01, w11), None)
+    g = object.__new__(Gaussian)  # the slots of ``_set``, assigned here (once per marginal)
+    g._d, g._m, g._V, g._L = 2, None, None, None
+    g._xi = np.frombuffer(_PACK2(x0, x1))
+    g._W = np.frombuffer(_PACK4(w00, w01, w01, w11)).reshape(_SHAPE2)
+    g._mom, g._can, g._native_moments, g._flag, g._proper = None, True, False, None, None
     return g
 
 
