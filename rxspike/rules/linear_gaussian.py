@@ -132,6 +132,42 @@ def backward(m_out: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray
     with frozen (read-only) ``A`` and ``Q`` (node parameters) ``A^T Q^-1`` and the precision are
     computed once and shared by all such messages.
     """
+    if (
+        m_out._W is not None
+        and not m_out._native_moments
+        and A.shape == (2, 2)
+        and Q.shape == (2, 2)
+    ):
+        # d = 2, canonical out (the smoother's and the free energy's backward pass) on Python
+        # floats, one message: through the factor of a frozen PD Q (computed once; a flat out
+        # gives the flat message), else the square-root convolution of gaussian_node
+        if not (A.flags.writeable or Q.flags.writeable or (b is not None and b.flags.writeable)):
+            factors = _noise_factors2(A, Q, b)
+            if factors is not None:
+                message = _backward_factored2(m_out, factors)
+                if message is not None:
+                    return message
+        if not m_out.is_flat:
+            small = gaussian_node.convolve_floats2(
+                m_out._xi.tolist(),  # type: ignore[union-attr]
+                m_out._W.tolist(),
+                Q.tolist(),
+                None,
+            )
+            if small is not None:
+                (x0, x1), (w00, w01, w11) = small
+                if b is not None:
+                    b0, b1 = b.tolist()
+                    x0, x1 = x0 - (w00 * b0 + w01 * b1), x1 - (w01 * b0 + w11 * b1)
+                (a00, a01), (a10, a11) = A.tolist()
+                # A^T W A, exactly symmetric
+                p00, p01 = a00 * w00 + a10 * w01, a00 * w01 + a10 * w11
+                p10, p11 = a01 * w00 + a11 * w01, a01 * w01 + a11 * w11
+                return Gaussian.from_floats2(
+                    (a00 * x0 + a10 * x1, a01 * x0 + a11 * x1),
+                    (p00 * a00 + p01 * a10, p00 * a01 + p01 * a11, p10 * a01 + p11 * a11),
+                    canonical=True,
+                )
     if m_out.is_point and not (A.flags.writeable or Q.flags.writeable):
         k = m_out.dim
         if A.ndim == 2 and A.shape[0] == k and Q.shape == (k, k):
@@ -145,42 +181,6 @@ def backward(m_out: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray
                     xi = (h00 * y0 + h01 * y1, h10 * y0 + h11 * y1)
                     return Gaussian.from_floats2(xi, W, canonical=True)
                 return Gaussian.from_canonical(H @ y, W, validate=False)
-    if (
-        m_out._W is not None
-        and not m_out._native_moments
-        and A.shape == (2, 2)
-        and Q.shape == (2, 2)
-        and not m_out.is_flat
-    ):
-        # d = 2, canonical out (the smoother's and the free energy's backward pass) on Python
-        # floats, one message: through the factor of a frozen PD Q (computed once), else the
-        # square-root convolution of gaussian_node
-        if not (A.flags.writeable or Q.flags.writeable or (b is not None and b.flags.writeable)):
-            factors = _noise_factors2(A, Q, b)
-            if factors is not None:
-                message = _backward_factored2(m_out, factors)
-                if message is not None:
-                    return message
-        small = gaussian_node.convolve_floats2(
-            m_out._xi.tolist(),  # type: ignore[union-attr]
-            m_out._W.tolist(),
-            Q.tolist(),
-            None,
-        )
-        if small is not None:
-            (x0, x1), (w00, w01, w11) = small
-            if b is not None:
-                b0, b1 = b.tolist()
-                x0, x1 = x0 - (w00 * b0 + w01 * b1), x1 - (w01 * b0 + w11 * b1)
-            (a00, a01), (a10, a11) = A.tolist()
-            # A^T W A, exactly symmetric
-            p00, p01 = a00 * w00 + a10 * w01, a00 * w01 + a10 * w11
-            p10, p11 = a01 * w00 + a11 * w01, a01 * w01 + a11 * w11
-            return Gaussian.from_floats2(
-                (a00 * x0 + a10 * x1, a01 * x0 + a11 * x1),
-                (p00 * a00 + p01 * a10, p00 * a01 + p01 * a11, p10 * a01 + p11 * a11),
-                canonical=True,
-            )
     return linear.backward(gaussian_node.backward(m_out, Q), A, b)
 
 
