@@ -317,10 +317,12 @@ class Gaussian:
         "_L",
         "_V",
         "_W",
+        "_c2",
         "_can",
         "_d",
         "_flag",
         "_m",
+        "_m2",
         "_mom",
         "_native_moments",
         "_proper",
@@ -337,6 +339,8 @@ class Gaussian:
     _flag: int | None
     _proper: bool | None
     _L: np.ndarray | None
+    _c2: tuple[float, float, float, float, float] | None
+    _m2: tuple[float, float, float, float, float] | None
     _native_moments: bool
 
     def __init__(self, mean: Any, cov: Any, *, validate: bool = True) -> None:
@@ -398,6 +402,7 @@ class Gaussian:
         self._flag = flag
         self._proper = True if V is not None else None
         self._L = None
+        self._c2 = self._m2 = None
 
     @classmethod
     def _raw_moments(cls, m: np.ndarray, V: np.ndarray, flag: int | None = None) -> Gaussian:
@@ -465,20 +470,24 @@ class Gaussian:
                     raise MessageError(f"{what} is not finite (NaN or inf)")
             arr = np.frombuffer(_PACK4(a00, a01, a01, a11)).reshape(_SHAPE2)
             nonzero = bool(a00 or a01 or a11)
+            floats: tuple[float, float, float, float, float] | None = (x0, x1, a00, a01, a11)
         else:
             if not isinstance(mat, np.ndarray) or mat.shape != _SHAPE2 or mat.flags.writeable:
                 raise MessageError("from_floats2: a shared matrix must be a read-only (2, 2) array")
             arr = mat
             nonzero = True
+            floats = None
         if not math.isfinite(x0 + x1) and not (math.isfinite(x0) and math.isfinite(x1)):
             what = "weighted mean xi" if canonical else "mean"
             raise MessageError(f"{what} is not finite (NaN or inf)")
-        # the slots of ``_set``, assigned here: this constructor runs several times per step
+        # the slots of ``_set``, assigned here (several messages per step); the floats are kept
+        # for the 2-D paths (``canonical_floats2``, ``moments_floats2``)
         g = object.__new__(cls)
         g._d = 2
         g._L = None
         loc_arr = np.frombuffer(_PACK2(x0, x1))
         if canonical:
+            g._c2, g._m2 = floats, None
             g._m = g._V = None
             g._xi, g._W = loc_arr, arr
             g._can, g._native_moments, g._proper = True, False, None
@@ -487,6 +496,7 @@ class Gaussian:
             else:
                 g._mom, g._flag = False, _FLAT
         else:
+            g._c2, g._m2 = None, floats
             g._xi = g._W = None
             g._m, g._V = loc_arr, arr
             g._mom, g._native_moments, g._proper = True, True, True
@@ -523,6 +533,7 @@ class Gaussian:
         m.setflags(write=False)
         g = object.__new__(cls)  # the slots of ``_set``, assigned here (one push per wave)
         g._d, g._m, g._V, g._xi, g._W, g._L = d, m, zeros, None, None, None
+        g._c2 = g._m2 = None
         g._mom, g._can, g._native_moments, g._flag, g._proper = True, False, True, _POINT, True
         return g
 
@@ -863,46 +874,66 @@ class Gaussian:
 
 def moments_floats2(g: Gaussian) -> tuple[float, float, float, float, float] | None:
     """``(m0, m1, v00, v01, v11)`` of a 2-D message on Python floats (the rules' ``d = 2`` fast
-    paths): the stored moment form, or the inverse of a PD precision (:func:`inverse2`, the
-    same operations as the cached conversion, but nothing is cached on ``g``); None when the
-    precision is not safely PD (flat, partly flat, improper: the general rules decide)."""
+    paths): the floats it was built from, the stored moment form, or the inverse of a PD
+    precision (:func:`inverse2`, the same operations as the array conversion); remembered on the
+    (immutable) message, no arrays are built. None when the precision is not safely PD (flat,
+    partly flat, improper: the general rules decide)."""
+    floats = g._m2
+    if floats is not None:
+        return floats
     V = g._V
     if V is not None:
         (v00, v01), (_, v11) = V.tolist()
         m0, m1 = g._m.tolist()  # type: ignore[union-attr]
-        return m0, m1, v00, v01, v11
-    (p, q), (_, r) = g._W.tolist()  # type: ignore[union-attr]
-    inv = inverse2(p, q, r)
-    if inv is None:
-        return None
-    v00, v01, v11 = inv
-    x0, x1 = g._xi.tolist()  # type: ignore[union-attr]
-    return v00 * x0 + v01 * x1, v01 * x0 + v11 * x1, v00, v01, v11
+    else:
+        canonical = g._c2
+        if canonical is None:
+            (p, q), (_, r) = g._W.tolist()  # type: ignore[union-attr]
+            x0, x1 = g._xi.tolist()  # type: ignore[union-attr]
+        else:
+            x0, x1, p, q, r = canonical
+        inv = inverse2(p, q, r)
+        if inv is None:
+            return None
+        v00, v01, v11 = inv
+        m0, m1 = v00 * x0 + v01 * x1, v01 * x0 + v11 * x1
+    floats = g._m2 = (m0, m1, v00, v01, v11)
+    return floats
 
 
 def canonical_floats2(g: Gaussian) -> tuple[float, float, float, float, float] | None:
-    """``(xi0, xi1, w00, w01, w11)`` of a 2-D message on Python floats: the stored canonical
-    form, or the inverse of a PD covariance (:func:`inverse2`, not cached on ``g``); None when
-    the covariance is not safely PD (a point mass or a degenerate message)."""
+    """``(xi0, xi1, w00, w01, w11)`` of a 2-D message on Python floats: the floats it was built
+    from, the stored canonical form, or the inverse of a PD covariance (:func:`inverse2`),
+    remembered on the message (no arrays are built); None when the covariance is not safely PD
+    (a point mass or a degenerate message)."""
+    floats = g._c2
+    if floats is not None:
+        return floats
     W = g._W
     if W is not None:
         (w00, w01), (_, w11) = W.tolist()
         x0, x1 = g._xi.tolist()  # type: ignore[union-attr]
-        return x0, x1, w00, w01, w11
-    (p, q), (_, r) = g._V.tolist()  # type: ignore[union-attr]
-    inv = inverse2(p, q, r)
-    if inv is None:
-        return None
-    w00, w01, w11 = inv
-    m0, m1 = g._m.tolist()  # type: ignore[union-attr]
-    return w00 * m0 + w01 * m1, w01 * m0 + w11 * m1, w00, w01, w11
+    else:
+        moments = g._m2
+        if moments is None:
+            (p, q), (_, r) = g._V.tolist()  # type: ignore[union-attr]
+            m0, m1 = g._m.tolist()  # type: ignore[union-attr]
+        else:
+            m0, m1, p, q, r = moments
+        inv = inverse2(p, q, r)
+        if inv is None:
+            return None
+        w00, w01, w11 = inv
+        x0, x1 = w00 * m0 + w01 * m1, w01 * m0 + w11 * m1
+    floats = g._c2 = (x0, x1, w00, w01, w11)
+    return floats
 
 
 def _product2(a: Gaussian, b: Gaussian) -> Gaussian | None:
     """``a * b`` of two 2-D messages with canonical forms (stored, or of a PD covariance) on
-    Python floats: natural parameters add, as in the numpy path (the same operations, without
-    caching a moment-form factor's canonical form). None when a factor has no such form (the
-    general rules decide)."""
+    Python floats (:func:`canonical_floats2`): natural parameters add, as in the numpy path (the
+    same operations, without building a moment-form factor's canonical arrays). None when a
+    factor has no such form (the general rules decide)."""
     fa = canonical_floats2(a)
     if fa is None:
         return None
@@ -918,7 +949,8 @@ def _product2(a: Gaussian, b: Gaussian) -> Gaussian | None:
                 "not finite in float64"
             )
     g = object.__new__(Gaussian)  # the slots of ``_set``, assigned here (once per marginal)
-    g._d, g._m, g._V, g._L = 2, None, None, None
+    g._d, g._m, g._V, g._L, g._m2 = 2, None, None, None, None
+    g._c2 = (x0, x1, w00, w01, w11)
     g._xi = np.frombuffer(_PACK2(x0, x1))
     g._W = np.frombuffer(_PACK4(w00, w01, w01, w11)).reshape(_SHAPE2)
     g._mom, g._can, g._native_moments, g._flag, g._proper = None, True, False, None, None

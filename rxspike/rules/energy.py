@@ -35,7 +35,7 @@ import numpy as np
 
 from rxspike._jit import jit
 from rxspike.errors import MessageError
-from rxspike.gaussian import Gaussian, canonical_floats2
+from rxspike.gaussian import Gaussian, canonical_floats2, moments_floats2
 
 __all__ = [
     "FactorPlan",
@@ -212,7 +212,7 @@ def edge_entropy(marginal: Gaussian) -> float | None:
     MessageError for a marginal that is flat, partly flat, improper or degenerate."""
     if marginal.is_point:
         return None
-    if marginal._d == 2:  # Python floats, nothing cached on the marginal
+    if marginal._d == 2:  # Python floats, no arrays built
         form = canonical_floats2(marginal)
         if form is not None:
             small = _factorise2(form[2], form[3], form[4])
@@ -230,7 +230,7 @@ def product_entropy(forward: Gaussian, backward: Gaussian) -> float | None:
     both messages have a canonical form (the entropy needs no mean), else of the product."""
     if forward.is_point or backward.is_point:
         return None
-    if forward._d == 2:  # Python floats, nothing cached on the messages
+    if forward._d == 2:  # Python floats, no arrays built
         fa, fb = canonical_floats2(forward), canonical_floats2(backward)
         if fa is not None and fb is not None:
             small = _factorise2(fa[2] + fb[2], fa[3] + fb[3], fa[4] + fb[4])
@@ -359,8 +359,8 @@ def factor_floats2(
     Lam: list[list[float]],
 ) -> tuple[float, float] | None:
     """:func:`_factor2` with the factor's constants as nested lists (a node keeps them); the
-    message's canonical form is read on Python floats (:func:`canonical_floats2`, nothing
-    cached on it). None also when the message has no canonical form."""
+    message's canonical form is read on Python floats (:func:`canonical_floats2`, no arrays are
+    built). None also when the message has no canonical form."""
     form = canonical_floats2(message)
     if form is None:
         return None
@@ -458,8 +458,8 @@ def density_factor2(message: Gaussian, other: Gaussian) -> tuple[float, float] |
     ``gaussian_factor`` with ``G = I``, ``c = -m``, ``Q^-1 = V^-1`` is the reference): ``(U, H)``,
     or None when the numpy path must decide (it raises for a non-PD precision or belief).
 
-    Both messages are read on Python floats (:func:`canonical_floats2`; nothing is cached on
-    them); ``m`` is the stored mean, or ``V xi`` from the factorisation of ``V^-1``."""
+    Both messages are read on Python floats (:func:`canonical_floats2`, no arrays are built);
+    ``m`` is the known mean, or ``V xi`` from the factorisation of ``V^-1``."""
     form = canonical_floats2(message)
     if form is None:
         return None
@@ -467,8 +467,8 @@ def density_factor2(message: Gaussian, other: Gaussian) -> tuple[float, float] |
     prior = _factorise2(w00, w01, w11)
     if prior is None:
         return None
-    if message._m is not None:
-        m0, m1 = message._m.tolist()
+    if message._m2 is not None or message._m is not None:
+        m0, m1 = moments_floats2(message)[:2]  # type: ignore[index]
     else:
         _, v00, v01, v11 = prior
         m0, m1 = v00 * x0 + v01 * x1, v01 * x0 + v11 * x1
