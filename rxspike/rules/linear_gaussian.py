@@ -24,11 +24,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.linalg import solve_triangular
 
 from rxspike.errors import MessageError
 from rxspike.gaussian import PSD_TOL, Gaussian, moments_floats2
-from rxspike.linalg import pd_inverse_or_none, psd_factor, symmetrize
+from rxspike.linalg import inverse2, pd_inverse_or_none, psd_factor, symmetrize
 from rxspike.rules import gaussian_node, linear
 
 __all__ = ["backward", "forward"]
@@ -188,21 +187,28 @@ def _noise_factors2(
     A: np.ndarray, Q: np.ndarray, b: np.ndarray | None
 ) -> tuple[float, ...] | None:
     """Cached ``(l00, l10, l11, f00, f01, f10, f11, g0, g1)`` of frozen 2x2 ``A``, PD ``Q`` and
-    ``b``: ``Q = L L^T`` (Cholesky), ``F = L^-1 A``, ``g = L^-1 b`` (zero without ``b``); None
-    if ``Q`` is not safely PD (the square-root convolution is used then)."""
+    ``b``: ``Q = L L^T`` (Cholesky), ``F = L^-1 A``, ``g = L^-1 b`` (zero without ``b``), on
+    Python floats (no LAPACK call, whose thread pool would wake up); None if ``Q`` is not safely
+    PD (:func:`~rxspike.linalg.inverse2`'s test; the square-root convolution is used then)."""
     key = (id(A), id(Q), id(b))
     entry = _FACTOR_CACHE.get(key)
     if entry is not None and entry[0] is A and entry[1] is Q and entry[2] is b:
         return entry[3]
     factors: tuple[float, ...] | None = None
-    scale = np.sqrt(np.diagonal(Q))
-    if (scale > 0.0).all() and np.linalg.cond(Q / np.outer(scale, scale)) < 1e12:
-        L = np.linalg.cholesky(symmetrize(Q))
-        F = solve_triangular(L, A, lower=True)
-        g = np.zeros(2) if b is None else solve_triangular(L, b, lower=True)
-        values = (L[0, 0], L[1, 0], L[1, 1], *F.ravel().tolist(), *g.tolist())
-        if all(map(math.isfinite, values)):
-            factors = tuple(float(v) for v in values)
+    (q00, q01), (q10, q11) = Q.tolist()
+    q01 = 0.5 * (q01 + q10)
+    if inverse2(q00, q01, q11) is not None:  # PD: q00, q11 > 0 and 1 - rho^2 safely > 0
+        rho = (q01 / math.sqrt(q00)) / math.sqrt(q11)
+        l00 = math.sqrt(q00)
+        l10 = q01 / l00
+        l11 = math.sqrt(q11) * math.sqrt((1.0 - rho) * (1.0 + rho))  # no cancellation
+        (a00, a01), (a10, a11) = A.tolist()
+        b0, b1 = (0.0, 0.0) if b is None else b.tolist()
+        f00, f01, g0 = a00 / l00, a01 / l00, b0 / l00  # forward substitution: L^-1 [A, b]
+        f10, f11, g1 = (a10 - l10 * f00) / l11, (a11 - l10 * f01) / l11, (b1 - l10 * g0) / l11
+        values = (l00, l10, l11, f00, f01, f10, f11, g0, g1)
+        if math.isfinite(sum(values)):
+            factors = values
     if len(_FACTOR_CACHE) >= _POINT_CACHE_SIZE:
         _FACTOR_CACHE.clear()
     _FACTOR_CACHE[key] = (A, Q, b, factors)
