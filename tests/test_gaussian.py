@@ -460,3 +460,35 @@ def test_point_mass_outside_a_degenerate_support_is_an_error():
 def test_validation_at_mixed_scales(cov, match):
     with pytest.raises(MessageError, match=match):
         Gaussian([0.0, 0.0], cov)
+
+
+def test_two_dimensional_float_forms_match_the_arrays() -> None:
+    """canonical_floats2 / moments_floats2 (the 2-D rules' reads) equal the array forms, refuse
+    what has no such form, and the 2-D product on floats adds the natural parameters."""
+    from rxspike.gaussian import canonical_floats2, moments_floats2
+
+    rng = np.random.default_rng(21)
+    for _ in range(20):
+        F = rng.normal(size=(2, 2)) * 10.0 ** rng.uniform(-3, 3)
+        S = F @ F.T + 1e-2 * np.eye(2)
+        built = [
+            Gaussian(rng.normal(size=2), S),
+            Gaussian.from_canonical(rng.normal(size=2), S),
+            Gaussian.from_floats2((1.0, -2.0), (S[0, 0], S[0, 1], S[1, 1]), canonical=True),
+            Gaussian.from_floats2((1.0, -2.0), (S[0, 0], S[0, 1], S[1, 1]), canonical=False),
+        ]
+        for g in built:
+            fresh = Gaussian.from_moments(g.mean, g.cov)  # arrays of the same message
+            c, m = canonical_floats2(g), moments_floats2(g)
+            np.testing.assert_allclose(c[:2], fresh.xi, rtol=1e-9)
+            np.testing.assert_allclose(
+                [c[2], c[3], c[4]], fresh.precision.ravel()[[0, 1, 3]], rtol=1e-9
+            )
+            np.testing.assert_allclose(m[:2], fresh.mean, rtol=1e-9)
+            np.testing.assert_allclose([m[2], m[3], m[4]], fresh.cov.ravel()[[0, 1, 3]], rtol=1e-9)
+        a, b = built[0], built[1]
+        product = a * b
+        np.testing.assert_allclose(product.precision, a.precision + b.precision, rtol=1e-12)
+        np.testing.assert_allclose(product.xi, a.xi + b.xi, rtol=1e-12)
+    assert canonical_floats2(Gaussian.point([1.0, 2.0])) is None
+    assert moments_floats2(Gaussian.flat(2)) is None
