@@ -103,6 +103,7 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 _PACK2 = struct.Struct("2d").pack
 _PACK4 = struct.Struct("4d").pack
 _SHAPE2 = (2, 2)
+_F64 = np.dtype(np.float64)
 
 
 def _pair(x0: float, x1: float) -> np.ndarray:
@@ -112,7 +113,7 @@ def _pair(x0: float, x1: float) -> np.ndarray:
 
 def _sym2(a00: float, a01: float, a11: float) -> np.ndarray:
     """A read-only, exactly symmetric ``(2, 2)`` array (a view of immutable bytes)."""
-    return np.frombuffer(_PACK4(a00, a01, a01, a11)).reshape(_SHAPE2)
+    return np.ndarray(_SHAPE2, _F64, _PACK4(a00, a01, a01, a11))
 
 
 def _inverse_apply(mat: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
@@ -468,7 +469,7 @@ class Gaussian:
                 if not (math.isfinite(a00) and math.isfinite(a01) and math.isfinite(a11)):
                     what = "precision" if canonical else "covariance"
                     raise MessageError(f"{what} is not finite (NaN or inf)")
-            arr = np.frombuffer(_PACK4(a00, a01, a01, a11)).reshape(_SHAPE2)
+            arr = np.ndarray(_SHAPE2, _F64, _PACK4(a00, a01, a01, a11))
             nonzero = bool(a00 or a01 or a11)
             floats: tuple[float, float, float, float, float] | None = (x0, x1, a00, a01, a11)
         else:
@@ -952,7 +953,7 @@ def _product2(a: Gaussian, b: Gaussian) -> Gaussian | None:
     g._d, g._m, g._V, g._L, g._m2 = 2, None, None, None, None
     g._c2 = (x0, x1, w00, w01, w11)
     g._xi = np.frombuffer(_PACK2(x0, x1))
-    g._W = np.frombuffer(_PACK4(w00, w01, w01, w11)).reshape(_SHAPE2)
+    g._W = np.ndarray(_SHAPE2, _F64, _PACK4(w00, w01, w01, w11))
     g._mom, g._can, g._native_moments, g._flag, g._proper = None, True, False, None, None
     return g
 
