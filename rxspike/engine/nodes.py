@@ -327,6 +327,7 @@ class GaussianNode(Node):
         self._noise: _NoiseEnergy | None = None
         self._plans: dict[tuple[bool, bool], energy.FactorPlan] = {}
         self._offset: np.ndarray | None = None
+        self._floats2: tuple[Any, ...] | None = None
         self.declare_interface("in", inp, HEAD)
         self.declare_interface("out", out, TAIL, inp.dim)
         self.declare_outbound("out", self._forward)
@@ -383,6 +384,7 @@ class LinearGaussian(Node):
         self._noise: _NoiseEnergy | None = None
         self._plans: dict[tuple[bool, bool], energy.FactorPlan] = {}
         self._offset: np.ndarray | None = None
+        self._floats2: tuple[Any, ...] | None = None
         self.declare_interface("in", inp, HEAD)
         self.declare_interface("out", out, TAIL)
         self.declare_outbound("out", self._forward)
@@ -440,32 +442,58 @@ def _noise_terms(
     m_in, m_out = node._latest("in"), node._latest("out")
     if noise.precision is None:
         return energy.deterministic_linear([(m_in, A)], b, m_out)
-    pattern = (m_in.is_point, m_out.is_point)
+    in_point, out_point = m_in.is_point, m_out.is_point
+    if not in_point and m_in._d == 2 and Q.shape == (2, 2):
+        # a 2-D transition (both free) or an observed 2-D output (a Kalman update, c = y - b):
+        # Python floats with the node's constants as lists; None: the numpy/numba kernel decides
+        floats = node._floats2
+        if floats is None:
+            floats = node._floats2 = _floats2(node, Q, A, b, noise)
+        offset, Lam, base, G1, K1, G2, K2 = floats
+        if out_point:
+            y0, y1 = m_out.mean.tolist()
+            c = [offset[0] + y0, offset[1] + y1]
+            small = energy.factor_floats2(m_in, G1, K1, c, Lam)
+            n = 2
+        else:
+            small = energy.factor_pair_floats2(m_in, m_out, G2, K2, offset, Lam)
+            n = 4
+        if small is not None:
+            return 0.5 * (base + small[1]), 0.5 * (n * (1.0 + _LOG_2PI) - small[0])
+    pattern = (in_point, out_point)
     plan = node._plans.get(pattern)
     if plan is None:
         k = Q.shape[0]
         coefficients = [-np.eye(k) if A is None else -A, np.eye(k)]
         plan = node._plans[pattern] = energy.FactorPlan(coefficients, pattern, noise.precision)
+    blocks = [(m_in, plan.coefficients[0]), (m_out, plan.coefficients[1])]
+    return energy.gaussian_factor(
+        blocks, _energy_offset(node, Q, b), noise.precision, noise.logdet, plan
+    )
+
+
+def _energy_offset(node: Any, Q: np.ndarray, b: np.ndarray | None) -> np.ndarray:
+    """``c = -b`` (zeros without ``b``) of ``N(out; A in + b, Q)``, made once per node."""
     offset = node._offset
     if offset is None:
         offset = node._offset = np.zeros(Q.shape[0]) if b is None else -b
-    if Q.shape == (2, 2) and m_in._d == 2 and not pattern[0]:
-        # a 2-D transition (both free) or an observed 2-D output (a Kalman update, c = y - b):
-        # Python floats; None: the numpy/numba kernel decides
-        lists = plan.lists
-        if lists is None:
-            lists = plan.lists = (plan.G.tolist(), plan.K.tolist(), noise.precision.tolist())
-        if pattern[1]:
-            (o0, o1), (y0, y1) = offset.tolist(), m_out.mean.tolist()
-            small = energy.factor_floats2(m_in, lists[0], lists[1], [o0 + y0, o1 + y1], lists[2])
-            n = 2
-        else:
-            small = energy.factor_pair_floats2(
-                m_in, m_out, lists[0], lists[1], offset.tolist(), lists[2]
-            )
-            n = 4
-        if small is not None:
-            base = 2.0 * _LOG_2PI + noise.logdet
-            return 0.5 * (base + small[1]), 0.5 * (n * (1.0 + _LOG_2PI) - small[0])
-    blocks = [(m_in, plan.coefficients[0]), (m_out, plan.coefficients[1])]
-    return energy.gaussian_factor(blocks, offset, noise.precision, noise.logdet, plan)
+    return offset
+
+
+def _floats2(
+    node: Any, Q: np.ndarray, A: np.ndarray | None, b: np.ndarray | None, noise: _NoiseEnergy
+) -> tuple[Any, ...]:
+    """A 2-D noise node's free-energy constants as Python floats, made once: ``(c, Q^-1,
+    2 log 2 pi + log det Q)`` and ``(G, K)`` of its two plans (observed output; both free)."""
+    coefficients = [-np.eye(2) if A is None else -A, np.eye(2)]
+    obs = energy.FactorPlan(coefficients, (False, True), noise.precision)
+    pair = energy.FactorPlan(coefficients, (False, False), noise.precision)
+    return (
+        _energy_offset(node, Q, b).tolist(),
+        noise.precision.tolist(),  # type: ignore[union-attr]
+        2.0 * _LOG_2PI + noise.logdet,
+        obs.G.tolist(),
+        obs.K.tolist(),
+        pair.G.tolist(),
+        pair.K.tolist(),
+    )

@@ -258,7 +258,7 @@ class FactorPlan:
     """The constant part of :func:`gaussian_factor` for one node and one pattern of clamped
     variables: the residual's coefficients ``G`` of the free variables, ``K = G^T Q^-1 G``."""
 
-    __slots__ = ("G", "K", "clamped", "coefficients", "lists")
+    __slots__ = ("G", "K", "clamped", "coefficients")
 
     def __init__(
         self, coefficients: Sequence[np.ndarray], clamped: Sequence[bool], Lam: np.ndarray
@@ -268,7 +268,6 @@ class FactorPlan:
         self.clamped = tuple(clamped)
         self.G = _ro(np.hstack(free) if free else np.zeros((Lam.shape[0], 0)))
         self.K = _ro(self.G.T @ Lam @ self.G)
-        self.lists = None  # (G, K, Lam) as nested lists, for the 2-D fast paths (set by a node)
 
     @classmethod
     def identity(cls, eye: np.ndarray, precision: np.ndarray) -> FactorPlan:
@@ -276,7 +275,6 @@ class FactorPlan:
         plan = object.__new__(cls)
         plan.coefficients, plan.clamped = [eye], (False,)
         plan.G, plan.K = _ro(eye), _ro(precision)
-        plan.lists = None
         return plan
 
 
