@@ -55,6 +55,7 @@ arrays passed in (they are made read-only, not copied).
 from __future__ import annotations
 
 import math
+import struct
 from typing import Any
 
 import numpy as np
@@ -72,7 +73,14 @@ from rxspike.linalg import (
     symmetrize,
 )
 
-__all__ = ["POINT_RTOL", "PSD_TOL", "SYMMETRY_RTOL", "Gaussian"]
+__all__ = [
+    "POINT_RTOL",
+    "PSD_TOL",
+    "SYMMETRY_RTOL",
+    "Gaussian",
+    "canonical_floats2",
+    "moments_floats2",
+]
 
 SYMMETRY_RTOL = 1e-9
 PSD_TOL = 1e-9
@@ -92,18 +100,20 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
+_PACK2 = struct.Struct("2d").pack
+_PACK4 = struct.Struct("4d").pack
+_SHAPE2 = (2, 2)
+_F64 = np.dtype(np.float64)
+
+
 def _pair(x0: float, x1: float) -> np.ndarray:
-    """A read-only ``(2,)`` array."""
-    out = np.array((x0, x1))
-    out.setflags(write=False)
-    return out
+    """A read-only ``(2,)`` array: a view of immutable bytes (no copy, no flag to set)."""
+    return np.frombuffer(_PACK2(x0, x1))
 
 
 def _sym2(a00: float, a01: float, a11: float) -> np.ndarray:
-    """A read-only, exactly symmetric ``(2, 2)`` array."""
-    out = np.array(((a00, a01), (a01, a11)))
-    out.setflags(write=False)
-    return out
+    """A read-only, exactly symmetric ``(2, 2)`` array (a view of immutable bytes)."""
+    return np.ndarray(_SHAPE2, _F64, _PACK4(a00, a01, a01, a11))
 
 
 def _inverse_apply(mat: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
@@ -308,10 +318,12 @@ class Gaussian:
         "_L",
         "_V",
         "_W",
+        "_c2",
         "_can",
         "_d",
         "_flag",
         "_m",
+        "_m2",
         "_mom",
         "_native_moments",
         "_proper",
@@ -328,6 +340,8 @@ class Gaussian:
     _flag: int | None
     _proper: bool | None
     _L: np.ndarray | None
+    _c2: tuple[float, float, float, float, float] | None
+    _m2: tuple[float, float, float, float, float] | None
     _native_moments: bool
 
     def __init__(self, mean: Any, cov: Any, *, validate: bool = True) -> None:
@@ -389,6 +403,7 @@ class Gaussian:
         self._flag = flag
         self._proper = True if V is not None else None
         self._L = None
+        self._c2 = self._m2 = None
 
     @classmethod
     def _raw_moments(cls, m: np.ndarray, V: np.ndarray, flag: int | None = None) -> Gaussian:
@@ -448,33 +463,48 @@ class Gaussian:
         message (canonical).
         """
         x0, x1 = loc
-        if isinstance(mat, np.ndarray):
-            if mat.shape != (2, 2) or mat.flags.writeable:
-                raise MessageError("from_floats2: a shared matrix must be a read-only (2, 2) array")
-            arr = mat
-            nonzero = True
-        else:
+        if type(mat) is tuple:
             a00, a01, a11 = mat
             if not math.isfinite(a00 + a01 + a11):
                 if not (math.isfinite(a00) and math.isfinite(a01) and math.isfinite(a11)):
                     what = "precision" if canonical else "covariance"
                     raise MessageError(f"{what} is not finite (NaN or inf)")
-            arr = _sym2(a00, a01, a11)
+            arr = np.ndarray(_SHAPE2, _F64, _PACK4(a00, a01, a01, a11))
             nonzero = bool(a00 or a01 or a11)
+            floats: tuple[float, float, float, float, float] | None = (x0, x1, a00, a01, a11)
+        else:
+            if not isinstance(mat, np.ndarray) or mat.shape != _SHAPE2 or mat.flags.writeable:
+                raise MessageError("from_floats2: a shared matrix must be a read-only (2, 2) array")
+            arr = mat
+            nonzero = True
+            floats = None
         if not math.isfinite(x0 + x1) and not (math.isfinite(x0) and math.isfinite(x1)):
             what = "weighted mean xi" if canonical else "mean"
             raise MessageError(f"{what} is not finite (NaN or inf)")
+        # the slots of ``_set``, assigned here (several messages per step); the floats are kept
+        # for the 2-D paths (``canonical_floats2``, ``moments_floats2``)
         g = object.__new__(cls)
+        g._d = 2
+        g._L = None
+        loc_arr = np.frombuffer(_PACK2(x0, x1))
         if canonical:
-            flag = _REGULAR if (nonzero or x0 or x1) else _FLAT
-            g._set(2, None, None, _pair(x0, x1), arr, flag)
-            if flag == _FLAT:
-                g._mom = False
+            g._c2, g._m2 = floats, None
+            g._m = g._V = None
+            g._xi, g._W = loc_arr, arr
+            g._can, g._native_moments, g._proper = True, False, None
+            if nonzero or x0 or x1:
+                g._mom, g._flag = None, _REGULAR
+            else:
+                g._mom, g._flag = False, _FLAT
         else:
-            flag = _REGULAR if nonzero else _POINT
-            g._set(2, _pair(x0, x1), arr, None, None, flag)
-            if flag == _POINT:
-                g._can = False
+            g._c2, g._m2 = None, floats
+            g._xi = g._W = None
+            g._m, g._V = loc_arr, arr
+            g._mom, g._native_moments, g._proper = True, True, True
+            if nonzero:
+                g._can, g._flag = None, _REGULAR
+            else:
+                g._can, g._flag = False, _POINT
         return g
 
     @classmethod
@@ -497,13 +527,15 @@ class Gaussian:
             _check_finite(m, "point value")
         else:
             m = _fast_vector(value, "point value")
-        g = object.__new__(cls)
         d = m.shape[0]
         zeros = _ZEROS.get(d)
         if zeros is None:
             zeros = _ZEROS[d] = _readonly(np.zeros((d, d)))
-        g._set(d, _readonly(m), zeros, None, None, _POINT)
-        g._can = False
+        m.setflags(write=False)
+        g = object.__new__(cls)  # the slots of ``_set``, assigned here (one push per wave)
+        g._d, g._m, g._V, g._xi, g._W, g._L = d, m, zeros, None, None, None
+        g._c2 = g._m2 = None
+        g._mom, g._can, g._native_moments, g._flag, g._proper = True, False, True, _POINT, True
         return g
 
     # ------------------------------------------------------------------ form conversion
@@ -620,12 +652,14 @@ class Gaussian:
     @property
     def is_point(self) -> bool:
         """True for a point mass (moment form with zero covariance)."""
-        return self._kind() == _POINT
+        flag = self._flag
+        return (self._kind() if flag is None else flag) == _POINT
 
     @property
     def is_flat(self) -> bool:
         """True for the flat message (zero precision and zero weighted mean)."""
-        return self._kind() == _FLAT
+        flag = self._flag
+        return (self._kind() if flag is None else flag) == _FLAT
 
     @property
     def is_proper(self) -> bool:
@@ -654,6 +688,10 @@ class Gaussian:
             return a
         if a._flag == _FLAT:
             return b
+        if a._d == 2 and a._can is not False and b._can is not False:
+            product = _product2(a, b)
+            if product is not None:
+                return product
         if a._W is not None and b._W is not None:
             return _checked_canonical(a._xi + b._xi, a._W + b._W, "product")  # type: ignore[operator]
         ka, kb = a._kind(), b._kind()
@@ -833,6 +871,91 @@ class Gaussian:
             f"Gaussian.from_canonical(xi={self._xi.tolist()}, "  # type: ignore[union-attr]
             f"precision={self._W.tolist()})"  # type: ignore[union-attr]
         )
+
+
+def moments_floats2(g: Gaussian) -> tuple[float, float, float, float, float] | None:
+    """``(m0, m1, v00, v01, v11)`` of a 2-D message on Python floats (the rules' ``d = 2`` fast
+    paths): the floats it was built from, the stored moment form, or the inverse of a PD
+    precision (:func:`inverse2`, the same operations as the array conversion); remembered on the
+    (immutable) message, no arrays are built. None when the precision is not safely PD (flat,
+    partly flat, improper: the general rules decide)."""
+    floats = g._m2
+    if floats is not None:
+        return floats
+    V = g._V
+    if V is not None:
+        (v00, v01), (_, v11) = V.tolist()
+        m0, m1 = g._m.tolist()  # type: ignore[union-attr]
+    else:
+        canonical = g._c2
+        if canonical is None:
+            (p, q), (_, r) = g._W.tolist()  # type: ignore[union-attr]
+            x0, x1 = g._xi.tolist()  # type: ignore[union-attr]
+        else:
+            x0, x1, p, q, r = canonical
+        inv = inverse2(p, q, r)
+        if inv is None:
+            return None
+        v00, v01, v11 = inv
+        m0, m1 = v00 * x0 + v01 * x1, v01 * x0 + v11 * x1
+    floats = g._m2 = (m0, m1, v00, v01, v11)
+    return floats
+
+
+def canonical_floats2(g: Gaussian) -> tuple[float, float, float, float, float] | None:
+    """``(xi0, xi1, w00, w01, w11)`` of a 2-D message on Python floats: the floats it was built
+    from, the stored canonical form, or the inverse of a PD covariance (:func:`inverse2`),
+    remembered on the message (no arrays are built); None when the covariance is not safely PD
+    (a point mass or a degenerate message)."""
+    floats = g._c2
+    if floats is not None:
+        return floats
+    W = g._W
+    if W is not None:
+        (w00, w01), (_, w11) = W.tolist()
+        x0, x1 = g._xi.tolist()  # type: ignore[union-attr]
+    else:
+        moments = g._m2
+        if moments is None:
+            (p, q), (_, r) = g._V.tolist()  # type: ignore[union-attr]
+            m0, m1 = g._m.tolist()  # type: ignore[union-attr]
+        else:
+            m0, m1, p, q, r = moments
+        inv = inverse2(p, q, r)
+        if inv is None:
+            return None
+        w00, w01, w11 = inv
+        x0, x1 = w00 * m0 + w01 * m1, w01 * m0 + w11 * m1
+    floats = g._c2 = (x0, x1, w00, w01, w11)
+    return floats
+
+
+def _product2(a: Gaussian, b: Gaussian) -> Gaussian | None:
+    """``a * b`` of two 2-D messages with canonical forms (stored, or of a PD covariance) on
+    Python floats (:func:`canonical_floats2`): natural parameters add, as in the numpy path (the
+    same operations, without building a moment-form factor's canonical arrays). None when a
+    factor has no such form (the general rules decide)."""
+    fa = canonical_floats2(a)
+    if fa is None:
+        return None
+    fb = canonical_floats2(b)
+    if fb is None:
+        return None
+    x0, x1 = fa[0] + fb[0], fa[1] + fb[1]
+    w00, w01, w11 = fa[2] + fb[2], fa[3] + fb[3], fa[4] + fb[4]
+    if not math.isfinite(x0 + x1 + w00 + w01 + w11):
+        if not all(map(math.isfinite, (x0, x1, w00, w01, w11))):
+            raise MessageError(
+                "product overflows: the natural parameters (precision or weighted mean) are "
+                "not finite in float64"
+            )
+    g = object.__new__(Gaussian)  # the slots of ``_set``, assigned here (once per marginal)
+    g._d, g._m, g._V, g._L, g._m2 = 2, None, None, None, None
+    g._c2 = (x0, x1, w00, w01, w11)
+    g._xi = np.frombuffer(_PACK2(x0, x1))
+    g._W = np.ndarray(_SHAPE2, _F64, _PACK4(w00, w01, w01, w11))
+    g._mom, g._can, g._native_moments, g._flag, g._proper = None, True, False, None, None
+    return g
 
 
 def _checked_canonical(xi: np.ndarray, W: np.ndarray, what: str) -> Gaussian:

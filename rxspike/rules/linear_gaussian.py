@@ -21,11 +21,13 @@ Backward: ``linear.backward(gaussian_node.backward(m_out, Q), A, b)``, i.e. add 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from rxspike.errors import MessageError
-from rxspike.gaussian import Gaussian
-from rxspike.linalg import pd_inverse_or_none, psd_factor, sandwich2, symmetrize
+from rxspike.gaussian import PSD_TOL, Gaussian, moments_floats2
+from rxspike.linalg import inverse2, pd_inverse_or_none, psd_factor, symmetrize
 from rxspike.rules import gaussian_node, linear
 
 __all__ = ["backward", "forward"]
@@ -34,6 +36,10 @@ __all__ = ["backward", "forward"]
 # the backward message of a point-mass observation has a constant precision.
 _POINT_CACHE: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
 _POINT_CACHE_SIZE = 256
+# (A, Q, b) -> the factors of the 2-D backward rule (``_noise_factors2``), for frozen parameters
+_FACTOR_CACHE: dict[
+    tuple[int, int, int], tuple[np.ndarray, np.ndarray, np.ndarray | None, tuple[float, ...] | None]
+] = {}
 
 
 def _range_inverse(P: np.ndarray, xi: np.ndarray) -> np.ndarray:
@@ -58,20 +64,29 @@ def _range_inverse(P: np.ndarray, xi: np.ndarray) -> np.ndarray:
 
 def forward(m_in: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray) -> Gaussian:
     """Message toward ``out`` (see module docstring)."""
-    linear.check_shape(A, m_in.dim, 1, "forward")
-    if m_in.has_moments:
-        if A.shape == (2, 2) and Q.shape == (2, 2):  # Python floats: ~5x fewer numpy calls
-            a = A.tolist()
-            m0, m1 = m_in.mean.tolist()
-            s00, s01, s11 = sandwich2(a, m_in.cov.tolist())
+    if m_in._d == 2 and A.shape == (2, 2) and Q.shape == (2, 2):
+        moments = moments_floats2(m_in)  # Python floats: ~5x fewer numpy calls
+        if moments is not None:
+            m0, m1, v00, v01, v11 = moments
+            (a00, a01), (a10, a11) = A.tolist()
+            p00, p01 = a00 * v00 + a01 * v01, a00 * v01 + a01 * v11
+            p10, p11 = a10 * v00 + a11 * v01, a10 * v01 + a11 * v11
             (q00, q01), (q10, q11) = Q.tolist()
-            y0, y1 = a[0][0] * m0 + a[0][1] * m1, a[1][0] * m0 + a[1][1] * m1
+            y0, y1 = a00 * m0 + a01 * m1, a10 * m0 + a11 * m1
             if b is not None:
                 b0, b1 = b.tolist()
                 y0, y1 = y0 + b0, y1 + b1
             return Gaussian.from_floats2(
-                (y0, y1), (s00 + q00, s01 + 0.5 * (q01 + q10), s11 + q11), canonical=False
+                (y0, y1),
+                (
+                    p00 * a00 + p01 * a01 + q00,
+                    p00 * a10 + p01 * a11 + 0.5 * (q01 + q10),
+                    p10 * a10 + p11 * a11 + q11,
+                ),
+                canonical=False,
             )
+    linear.check_shape(A, m_in.dim, 1, "forward")
+    if m_in.has_moments:
         m = A @ m_in.mean
         if b is not None:
             m = m + b
@@ -116,6 +131,42 @@ def backward(m_out: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray
     with frozen (read-only) ``A`` and ``Q`` (node parameters) ``A^T Q^-1`` and the precision are
     computed once and shared by all such messages.
     """
+    if (
+        m_out._W is not None
+        and not m_out._native_moments
+        and A.shape == (2, 2)
+        and Q.shape == (2, 2)
+    ):
+        # d = 2, canonical out (the smoother's and the free energy's backward pass) on Python
+        # floats, one message: through the factor of a frozen PD Q (computed once; a flat out
+        # gives the flat message), else the square-root convolution of gaussian_node
+        if not (A.flags.writeable or Q.flags.writeable or (b is not None and b.flags.writeable)):
+            factors = _noise_factors2(A, Q, b)
+            if factors is not None:
+                message = _backward_factored2(m_out, factors)
+                if message is not None:
+                    return message
+        if not m_out.is_flat:
+            small = gaussian_node.convolve_floats2(
+                m_out._xi.tolist(),  # type: ignore[union-attr]
+                m_out._W.tolist(),
+                Q.tolist(),
+                None,
+            )
+            if small is not None:
+                (x0, x1), (w00, w01, w11) = small
+                if b is not None:
+                    b0, b1 = b.tolist()
+                    x0, x1 = x0 - (w00 * b0 + w01 * b1), x1 - (w01 * b0 + w11 * b1)
+                (a00, a01), (a10, a11) = A.tolist()
+                # A^T W A, exactly symmetric
+                p00, p01 = a00 * w00 + a10 * w01, a00 * w01 + a10 * w11
+                p10, p11 = a01 * w00 + a11 * w01, a01 * w01 + a11 * w11
+                return Gaussian.from_floats2(
+                    (a00 * x0 + a10 * x1, a01 * x0 + a11 * x1),
+                    (p00 * a00 + p01 * a10, p00 * a01 + p01 * a11, p10 * a01 + p11 * a11),
+                    canonical=True,
+                )
     if m_out.is_point and not (A.flags.writeable or Q.flags.writeable):
         k = m_out.dim
         if A.ndim == 2 and A.shape[0] == k and Q.shape == (k, k):
@@ -129,30 +180,71 @@ def backward(m_out: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray
                     xi = (h00 * y0 + h01 * y1, h10 * y0 + h11 * y1)
                     return Gaussian.from_floats2(xi, W, canonical=True)
                 return Gaussian.from_canonical(H @ y, W, validate=False)
-    if (
-        m_out._W is not None
-        and m_out.native_form == "canonical"
-        and A.shape == (2, 2)
-        and Q.shape == (2, 2)
-        and not m_out.is_flat
-    ):
-        # d = 2, canonical out (the smoother's and the free energy's backward pass): the
-        # square-root convolution and the map back through A on Python floats, one message
-        small = gaussian_node.convolve_floats2(
-            m_out.xi.tolist(), m_out.precision.tolist(), Q.tolist(), None
-        )
-        if small is not None:
-            (x0, x1), (w00, w01, w11) = small
-            if b is not None:
-                b0, b1 = b.tolist()
-                x0, x1 = x0 - (w00 * b0 + w01 * b1), x1 - (w01 * b0 + w11 * b1)
-            (a00, a01), (a10, a11) = A.tolist()
-            return Gaussian.from_floats2(
-                (a00 * x0 + a10 * x1, a01 * x0 + a11 * x1),
-                sandwich2([[a00, a10], [a01, a11]], [[w00, w01], [w01, w11]]),
-                canonical=True,
-            )
     return linear.backward(gaussian_node.backward(m_out, Q), A, b)
+
+
+def _noise_factors2(
+    A: np.ndarray, Q: np.ndarray, b: np.ndarray | None
+) -> tuple[float, ...] | None:
+    """Cached ``(l00, l10, l11, f00, f01, f10, f11, g0, g1)`` of frozen 2x2 ``A``, PD ``Q`` and
+    ``b``: ``Q = L L^T`` (Cholesky), ``F = L^-1 A``, ``g = L^-1 b`` (zero without ``b``), on
+    Python floats (no LAPACK call, whose thread pool would wake up); None if ``Q`` is not safely
+    PD (:func:`~rxspike.linalg.inverse2`'s test; the square-root convolution is used then)."""
+    key = (id(A), id(Q), id(b))
+    entry = _FACTOR_CACHE.get(key)
+    if entry is not None and entry[0] is A and entry[1] is Q and entry[2] is b:
+        return entry[3]
+    factors: tuple[float, ...] | None = None
+    (q00, q01), (q10, q11) = Q.tolist()
+    q01 = 0.5 * (q01 + q10)
+    if inverse2(q00, q01, q11) is not None:  # PD: q00, q11 > 0 and 1 - rho^2 safely > 0
+        rho = (q01 / math.sqrt(q00)) / math.sqrt(q11)
+        l00 = math.sqrt(q00)
+        l10 = q01 / l00
+        l11 = math.sqrt(q11) * math.sqrt((1.0 - rho) * (1.0 + rho))  # no cancellation
+        (a00, a01), (a10, a11) = A.tolist()
+        b0, b1 = (0.0, 0.0) if b is None else b.tolist()
+        f00, f01, g0 = a00 / l00, a01 / l00, b0 / l00  # forward substitution: L^-1 [A, b]
+        f10, f11, g1 = (a10 - l10 * f00) / l11, (a11 - l10 * f01) / l11, (b1 - l10 * g0) / l11
+        values = (l00, l10, l11, f00, f01, f10, f11, g0, g1)
+        if math.isfinite(sum(values)):
+            factors = values
+    if len(_FACTOR_CACHE) >= _POINT_CACHE_SIZE:
+        _FACTOR_CACHE.clear()
+    _FACTOR_CACHE[key] = (A, Q, b, factors)
+    return factors
+
+
+def _backward_factored2(m_out: Gaussian, factors: tuple[float, ...]) -> Gaussian | None:
+    """The 2-D backward message through ``Q = L L^T``: with ``B = L^T W L`` (PSD),
+    ``(I + B)^-1 = adj(I + B) / d`` and ``B (I + B)^-1 = (B + det(B) I) / d``, ``d = 1 + tr B +
+    det B >= 1`` (Cayley-Hamilton), so ``W' = F^T (B + det(B) I) F / d`` is PSD by construction
+    (no subtraction of matrices) and ``xi' = F^T (adj(I + B) L^T xi - (B + det(B) I) g) / d``.
+    None for an improper ``out`` (``B`` not PSD): the square-root path decides."""
+    l00, l10, l11, f00, f01, f10, f11, g0, g1 = factors
+    (w00, w01), (_, w11) = m_out._W.tolist()  # type: ignore[union-attr]
+    x0, x1 = m_out._xi.tolist()  # type: ignore[union-attr]
+    t00, t01 = w00 * l00 + w01 * l10, w01 * l11  # W L
+    t10, t11 = w01 * l00 + w11 * l10, w11 * l11
+    b00, b01, b11 = l00 * t00 + l10 * t10, l00 * t01 + l10 * t11, l11 * t11
+    det = b00 * b11 - b01 * b01
+    if not (b00 >= 0.0 and b11 >= 0.0 and det >= -PSD_TOL * b00 * b11):
+        return None
+    det = max(det, 0.0)
+    d = 1.0 + b00 + b11 + det
+    z0, z1 = l00 * x0 + l10 * x1, l11 * x1  # L^T xi
+    y0, y1 = (1.0 + b11) * z0 - b01 * z1, (1.0 + b00) * z1 - b01 * z0
+    s00, s01, s11 = (b00 + det) / d, b01 / d, (b11 + det) / d
+    p00, p01 = f00 * s00 + f10 * s01, f00 * s01 + f10 * s11  # F^T X
+    p10, p11 = f01 * s00 + f11 * s01, f01 * s01 + f11 * s11
+    return Gaussian.from_floats2(
+        (
+            (f00 * y0 + f10 * y1) / d - (p00 * g0 + p01 * g1),
+            (f01 * y0 + f11 * y1) / d - (p10 * g0 + p11 * g1),
+        ),
+        (p00 * f00 + p01 * f10, p00 * f01 + p01 * f11, p10 * f01 + p11 * f11),
+        canonical=True,
+    )
 
 
 def _point_factors(
