@@ -32,6 +32,7 @@ from rxspike.approx.base import Approximation
 from rxspike.engine import Data, Edge, Equality, FactorGraph, LinearGaussian, Prior
 from rxspike.engine.latest import Latest
 from rxspike.engine.propagation import paused_gc
+from rxspike.engine.template import SliceTemplate
 from rxspike.errors import GraphError, MessageError
 from rxspike.gaussian import Gaussian
 from rxspike.linalg import as_covariance, as_matrix
@@ -221,26 +222,24 @@ def _chain(
     A: np.ndarray, Q: np.ndarray, C: np.ndarray, R: np.ndarray, prior: Gaussian, n: int
 ) -> Chain:
     d, k = A.shape[0], C.shape[0]
+    # one slice built (and its parameters validated) once, then stamped n times
+    scratch = FactorGraph()
+    x_prev, s, x, o = (scratch.edge(name, d) for name in ("x_prev", "s", "x", "o"))
+    y = scratch.edge("y", k)
+    scratch.add(LinearGaussian("transition", x_prev, s, A, Q))
+    scratch.add(Equality("equality", [s], [x, o]))
+    scratch.add(LinearGaussian("observation", o, y, C, R))
+    scratch.add(Data("data", y))
+    template = SliceTemplate(scratch, [x_prev])
     g = FactorGraph()
     x = g.edge("x0", d)
     prior_node = g.add(Prior("prior", x, prior))
     data: list[Data] = []
     states: list[Edge] = []
     for t in range(1, n + 1):
-        s, x_next, o, y = (
-            g.edge(f"s{t}", d),
-            g.edge(f"x{t}", d),
-            g.edge(f"o{t}", d),
-            g.edge(f"y{t}", k),
-        )
-        transition = g.add(LinearGaussian(f"transition{t}", x, s, A, Q))
-        g.add(Equality(f"equality{t}", [s], [x_next, o]))
-        observation = g.add(LinearGaussian(f"observation{t}", o, y, C, R))
-        # reuse the validated (frozen) parameters: later nodes skip re-validation
-        A, Q, C, R = transition.A, transition.Q, observation.A, observation.Q
-        data.append(g.add(Data(f"data{t}", y)))
+        (s, x, _, _), nodes = template.stamp(g, str(t), [x])
+        data.append(nodes[3])  # type: ignore[arg-type]
         states.append(s)
-        x = x_next
     return Chain(g, prior_node, data, states)
 
 

@@ -8,7 +8,7 @@ from typing import Any, TypeVar
 
 from rxspike.engine.edge import Edge
 from rxspike.engine.free_energy import FreeEnergy, FreeEnergyTerms
-from rxspike.engine.node import HEAD, TAIL, Node, _Outbound
+from rxspike.engine.node import HEAD, TAIL, Interface, Node, _Outbound
 from rxspike.engine.propagation import Propagator, compute_heights
 from rxspike.engine.stream import Stream
 from rxspike.errors import GraphError
@@ -135,6 +135,14 @@ class FactorGraph:
             ) is not None:
                 self._check_end(node, edge, iface.end)
         node._resolve()
+        self._wire(node, ifaces)
+        return node
+
+    def _wire(self, node: Node, ifaces: list[Interface]) -> None:
+        """Attach a node whose edge ends and dependencies are known to be valid: set the edge
+        ends, register its tasks and subscribe its interfaces to their inbound streams
+        (:meth:`add`, after its checks, and :meth:`SliceTemplate.stamp
+        <rxspike.engine.template.SliceTemplate.stamp>`, whose template passed them)."""
         node.graph = self
         self.nodes[node.name] = node
         if self._tracer is not None:
@@ -166,7 +174,6 @@ class FactorGraph:
                     schedule(task)
         finally:
             propagator._batch_depth -= 1
-        return node
 
     def batch(self) -> AbstractContextManager[None]:
         """Defer propagation until the block exits, so several pushes form one wave.

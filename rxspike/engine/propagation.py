@@ -262,20 +262,21 @@ def compute_heights(tasks: Sequence[Any], producer: Callable[[Any], Any]) -> lis
     is processed using the heights of its already-processed inputs only; its inputs that were not
     processed yet are *back streams* (returned, in discovery order; empty: no directed cycle).
     """
+    # Each task starts at the height its open inputs give it (a stream without a producer
+    # counts as height 0) and is raised by each input's producer as that one is processed
+    # (pending: its unprocessed producers; -1 once processed).
     for task in tasks:
         task.consumers = []
-        task.height = -1
     ready = []
-    sources_of: dict[int, list[Any]] = {}  # id(task) -> producer of each input (looked up once)
     for task in tasks:
-        sources = list(map(producer, task.dep_streams))
-        sources_of[id(task)] = sources
-        pending = 0
-        for source in sources:
-            if source is not None:
+        pending, height = 0, 0
+        for source in map(producer, task.dep_streams):
+            if source is None:
+                height = 1
+            else:
                 source.consumers.append(task)
                 pending += 1
-        task.pending = pending
+        task.pending, task.height = pending, height
         if pending == 0:
             ready.append(task)
     back: list[Any] = []
@@ -283,30 +284,28 @@ def compute_heights(tasks: Sequence[Any], producer: Callable[[Any], Any]) -> lis
     remaining = len(tasks)
     while remaining:
         if not ready:
-            while tasks[cursor].height >= 0:
+            while tasks[cursor].pending < 0:
                 cursor += 1
             forced = tasks[cursor]
             ready.append(forced)
-            for stream, source in zip(forced.dep_streams, sources_of[id(forced)], strict=True):
-                if source is not None and source.height < 0:
+            for stream in forced.dep_streams:
+                source = producer(stream)
+                if source is not None and source.pending >= 0:
                     back.append(stream)
         while ready:
             task = ready.pop()
-            if task.height >= 0:
+            if task.pending < 0:
                 continue
+            task.pending = -1
             remaining -= 1
-            height = -1
-            for source in sources_of[id(task)]:
-                if source is None:
-                    if height < 0:
-                        height = 0
-                elif source.height > height:
-                    height = source.height
-            task.height = height + 1
+            height = task.height + 1
             for consumer in task.consumers:
-                consumer.pending -= 1
-                if consumer.pending == 0 and consumer.height < 0:
-                    ready.append(consumer)
+                if consumer.pending > 0:
+                    if consumer.height < height:
+                        consumer.height = height
+                    consumer.pending -= 1
+                    if consumer.pending == 0:
+                        ready.append(consumer)
     for task in tasks:
         task.consumers = None
     return back

@@ -1,0 +1,216 @@
+"""Slice templates: one time slice of a repeated model, built and validated once, stamped N times.
+
+A chain of ``N`` time slices is the same few nodes and edges ``N`` times. Building each slice with
+the node constructors and ``graph.add`` repeats, per slice, work whose outcome is already known:
+parameter coercion and validation, interface and dependency declarations by name, edge-end
+checks. A :class:`SliceTemplate` is one slice built that way on a scratch graph; each
+:meth:`SliceTemplate.stamp` copies it into a real graph: new edges and nodes (named with a
+suffix), the nodes sharing the template's validated parameters, wired exactly as ``graph.add``
+wires them. A stamped node is an ordinary node of its class: it can be inspected, subscribed
+to and traced like a hand-built one, and it behaves the same.
+"""
+
+from __future__ import annotations
+
+import types
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from rxspike.engine.edge import Edge
+from rxspike.engine.graph import FactorGraph
+from rxspike.engine.node import TAIL, Interface, Node, _Outbound
+from rxspike.engine.stream import Stream
+from rxspike.errors import GraphError
+
+__all__ = ["SliceTemplate"]
+
+# attributes of a Node set by the engine; a copy gets its own
+_ENGINE = frozenset({"name", "graph", "_interfaces", "_outbounds", "_depends"})
+_WIRING = (Edge, Interface, Node, Stream, FactorGraph)
+
+
+class SliceTemplate:
+    """A slice (its nodes and the edges between them) that :meth:`stamp` copies into graphs.
+
+    Args:
+        scratch: A graph holding the slice alone, its nodes added with ``graph.add`` (so every
+            parameter, dimension, edge end and dependency was checked once) and no wave run.
+        inputs: The edges of ``scratch`` that a stamp replaces by edges of the target graph
+            (typically the state edge coming from the previous slice). Every other edge of
+            ``scratch`` is created anew by each stamp.
+
+    Each node's state is copied shallowly: arrays the node validated (read-only) and every other
+    immutable attribute are shared between all copies; ``dict``, ``list`` and ``set`` attributes
+    and writable arrays are copied, methods bound to the node are rebound. A node whose state
+    refers to edges, nodes or streams, or whose message rule is a closure over the node itself,
+    cannot be copied: GraphError naming the node (write the rule as a method instead).
+    """
+
+    def __init__(self, scratch: FactorGraph, inputs: Sequence[Edge]) -> None:
+        if scratch.disposed:
+            raise GraphError("slice template: the scratch graph was disposed")
+        for edge in inputs:
+            if scratch.edges.get(edge.name) is not edge:
+                raise GraphError(f"slice template: input edge {edge.name!r} is not in the graph")
+        self.inputs = list(inputs)
+        self.edges = [edge for edge in scratch.edges.values() if edge not in self.inputs]
+        self.nodes = list(scratch.nodes.values())
+        self._fresh = [_fresh_state(node) for node in self.nodes]
+        self._computes = [_computes(node) for node in self.nodes]
+        # the ends of the input edges the slice attaches to (each must be free at a stamp)
+        self._input_ends = [
+            (index, iface.end, iface.node.name)
+            for index, edge in enumerate(self.inputs)
+            for iface in (edge.tail, edge.head)
+            if iface is not None
+        ]
+
+    def __repr__(self) -> str:
+        return f"SliceTemplate({len(self.nodes)} nodes, {len(self.edges)} edges)"
+
+    def stamp(
+        self, graph: FactorGraph, suffix: str, inputs: Sequence[Edge]
+    ) -> tuple[list[Edge], list[Node]]:
+        """Copy the slice into ``graph``: edges and nodes named ``template name + suffix``.
+
+        Args:
+            graph: The target graph.
+            suffix: Appended to every edge and node name (e.g. the slice index).
+            inputs: Edges of ``graph`` standing for :attr:`inputs`, in that order (same
+                dimensions, the ends the slice attaches to still free).
+
+        Returns:
+            The new edges (in the order of :attr:`edges`) and the new nodes (of :attr:`nodes`),
+            attached as ``graph.add`` attaches them. GraphError for a name already used, an
+            input of another graph, of another dimension or with the end already taken.
+        """
+        if len(inputs) != len(self.inputs):
+            raise GraphError(
+                f"slice template: {len(self.inputs)} input edges needed, got {len(inputs)}"
+            )
+        mapping: dict[Edge, Edge] = {}
+        for template_edge, edge in zip(self.inputs, inputs, strict=True):
+            if graph.edges.get(edge.name) is not edge:
+                raise GraphError(f"slice template: edge {edge.name!r} belongs to another graph")
+            if edge.dim != template_edge.dim:
+                raise GraphError(
+                    f"slice template: edge {edge.name!r} has dimension {edge.dim}, input "
+                    f"{template_edge.name!r} needs {template_edge.dim}"
+                )
+            mapping[template_edge] = edge
+        for index, end, name in self._input_ends:
+            edge = inputs[index]
+            attached = edge.tail if end == TAIL else edge.head
+            if attached is not None:
+                raise GraphError(
+                    f"node {name + suffix!r}: the {end} of edge {edge.name!r} is already "
+                    f"attached to node {attached.node.name!r}"
+                )
+        for node in self.nodes:
+            if node.name + suffix in graph.nodes:
+                raise GraphError(f"node name {node.name + suffix!r} already used in this graph")
+        edges = [graph.edge(edge.name + suffix, edge.dim) for edge in self.edges]
+        mapping.update(zip(self.edges, edges, strict=True))
+        nodes = [
+            self._copy(graph, node, suffix, mapping, fresh, computes)
+            for node, fresh, computes in zip(self.nodes, self._fresh, self._computes, strict=True)
+        ]
+        return edges, nodes
+
+    @staticmethod
+    def _copy(
+        graph: FactorGraph,
+        node: Node,
+        suffix: str,
+        mapping: dict[Edge, Edge],
+        fresh: list[tuple[str, Callable[[Any, Node], Any]]],
+        computes: list[tuple[str, Callable[[Node], Any]]],
+    ) -> Node:
+        clone = object.__new__(type(node))
+        state = clone.__dict__
+        state.update(node.__dict__)  # validated parameters and immutable settings: shared
+        for key, copy in fresh:
+            state[key] = copy(state[key], clone)
+        clone.name = node.name + suffix
+        clone.graph = None
+        interfaces = {
+            name: Interface(clone, name, mapping[iface.edge], iface.end)
+            for name, iface in node._interfaces.items()
+        }
+        clone._interfaces = interfaces
+        clone._outbounds = {name: _Outbound(interfaces[name], bind(clone)) for name, bind in computes}
+        clone._resolve()  # the template's dependency names, checked when it was added
+        graph._wire(clone, list(interfaces.values()))
+        return clone
+
+
+def _fresh_state(node: Node) -> list[tuple[str, Callable[[Any, Node], Any]]]:
+    """How each mutable attribute of ``node`` is renewed for a copy (GraphError if one refers
+    to the graph's wiring)."""
+    fresh: list[tuple[str, Callable[[Any, Node], Any]]] = []
+    for key, value in vars(node).items():
+        if key in _ENGINE:
+            continue
+        items = value.values() if isinstance(value, dict) else value
+        if isinstance(value, _WIRING) or (
+            isinstance(value, (dict, list, set, tuple))
+            and any(isinstance(item, _WIRING) for item in items)
+        ):
+            raise GraphError(
+                f"node {node.name!r}: attribute {key!r} refers to the graph's edges, nodes or "
+                "streams; the node cannot be copied from a slice template"
+            )
+        if isinstance(value, types.MethodType) and value.__self__ is node:
+            fresh.append((key, _rebind))
+        elif type(value) in (dict, list, set):
+            fresh.append((key, _shallow))
+        elif isinstance(value, np.ndarray) and value.flags.writeable:
+            fresh.append((key, _array))
+    return fresh
+
+
+def _computes(node: Node) -> list[tuple[str, Callable[[Node], Any]]]:
+    """For each outbound of ``node``: its rule for a copy of the node."""
+    computes: list[tuple[str, Callable[[Node], Any]]] = []
+    for name, task in node._outbounds.items():
+        compute = task.compute
+        if isinstance(compute, types.MethodType) and compute.__self__ is node:
+            computes.append((name, _method(compute.__func__)))
+            continue
+        cells = getattr(compute, "__closure__", None) or ()
+        if any(_cell(cell) is node for cell in cells):
+            raise GraphError(
+                f"node {node.name!r}: the rule of outbound {name!r} is a closure over the node; "
+                "the node cannot be copied from a slice template (make the rule a method)"
+            )
+        computes.append((name, _shared(compute)))
+    return computes
+
+
+def _method(function: Callable[..., Any]) -> Callable[[Node], Any]:
+    return lambda clone: types.MethodType(function, clone)
+
+
+def _shared(compute: Callable[..., Any]) -> Callable[[Node], Any]:
+    return lambda _clone: compute
+
+
+def _cell(cell: Any) -> Any:
+    try:
+        return cell.cell_contents
+    except ValueError:  # an empty cell
+        return None
+
+
+def _rebind(value: types.MethodType, clone: Node) -> types.MethodType:
+    return types.MethodType(value.__func__, clone)
+
+
+def _shallow(value: Any, _clone: Node) -> Any:
+    return value.copy()
+
+
+def _array(value: np.ndarray, _clone: Node) -> np.ndarray:
+    return value.copy()
