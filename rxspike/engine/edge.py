@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from rxspike.engine.stream import Stream, TaskObserver
+from rxspike.engine.stream import DirectObserver, Stream
 from rxspike.errors import RuleError
 
 if TYPE_CHECKING:
@@ -81,19 +81,23 @@ class Edge:
         return streams
 
 
-class _Marginal:
-    """The task computing one edge's marginal (second phase of each wave)."""
+class _Marginal(DirectObserver):
+    """The task computing one edge's marginal (second phase of each wave), and the observer of
+    the edge's two message streams (attached without a wrapper once the marginal is observed):
+    each message schedules it; an error is kept as its ``failure`` (the first one wins) and
+    schedules it too, so that it reports the error."""
 
     __slots__ = (
         "count",
         "edge",
         "failure",
         "height",
+        "is_stopped",
         "label",
         "scheduled",
         "stream",
-        "subscriptions",
         "tracer",
+        "watching",
         "wave",
     )
 
@@ -102,8 +106,9 @@ class _Marginal:
         self.label = f"{edge.name}.marginal"
         self.stream: Stream[Gaussian] = Stream(self.label)
         self.stream.stale = True
-        self.stream.activate = self._activate
-        self.subscriptions: list[Any] = []
+        self.stream.activate = self  # computes the marginal on demand (__call__)
+        self.watching = False
+        self.is_stopped = False
         self.tracer: Any = None
         self.failure: Exception | None = None
         self.height = 0
@@ -111,17 +116,33 @@ class _Marginal:
         self.wave = -1
         self.count = 0
 
-    def _activate(self) -> None:
+    def __call__(self) -> None:
+        """The ``activate`` hook of the marginal stream: watch the messages (the first time) or
+        recompute now."""
         propagator = self.edge._propagator
-        if not self.subscriptions:
+        if not self.watching:
+            self.watching = True
             with propagator.batch():
-                for source in (self.edge.forward, self.edge.backward):
-                    observer = TaskObserver(self, source, propagator.schedule_final)
-                    self.subscriptions.append(observer)
-                    source._attach(observer, False)
+                self.edge.forward._attach(self, False)
+                self.edge.backward._attach(self, False)
         else:
             propagator.schedule_final(self)
             propagator.drain()
+
+    def on_next(self, _message: Gaussian) -> None:
+        if not self.is_stopped:
+            self.edge._propagator.schedule_final(self)
+
+    def on_error(self, error: Exception) -> None:
+        if self.is_stopped:
+            return
+        self.is_stopped = True
+        if self.failure is None:
+            self.failure = error
+        self.edge._propagator.schedule_final(self)
+
+    def on_completed(self) -> None:
+        self.is_stopped = True
 
     def run(self) -> None:
         stream = self.stream

@@ -109,12 +109,30 @@ class FactorGraph:
             raise GraphError(f"edge {name!r}: dim must be a positive integer, got {dim!r}")
         edge = Edge(name, int(dim), self._propagator, self._same_method)
         self.edges[name] = edge
+        self._edges_added([edge])
+        return edge
+
+    def _edges(self, names: list[str], dims: list[int]) -> list[Edge]:
+        """New edges ``names[i]`` of dimension ``dims[i]`` (valid positive ints), for a slice
+        template's stamp (GraphError if a name is taken)."""
+        self._check_alive()
+        edges, propagator, same = self.edges, self._propagator, self._same_method
+        for name in names:
+            if name in edges:
+                raise GraphError(f"edge {name!r} already exists")
+        new = [Edge(name, dim, propagator, same) for name, dim in zip(names, dims, strict=True)]
+        for edge in new:
+            edges[edge.name] = edge
+        self._edges_added(new)
+        return new
+
+    def _edges_added(self, edges: list[Edge]) -> None:
         if self._tracer is not None:
-            edge.set_tracer(self._tracer)
+            for edge in edges:
+                edge.set_tracer(self._tracer)
         if self._free_energy is not None and self._free_energy.watched:
             self._free_energy.watch_all()
         self._propagator.structure_changed = True
-        return edge
 
     def add(self, node: _N) -> _N:
         """Attach ``node`` to its edges, subscribe it to its inbound streams and return it."""
@@ -130,9 +148,10 @@ class FactorGraph:
         for iface in ifaces:
             edge = iface.edge
             # the checks of _check_end, inline (graph.add runs ~4 times per chain slice)
-            if edges.get(edge.name) is not edge or (
-                edge.tail if iface.end == TAIL else edge.head
-            ) is not None:
+            if (
+                edges.get(edge.name) is not edge
+                or (edge.tail if iface.end == TAIL else edge.head) is not None
+            ):
                 self._check_end(node, edge, iface.end)
         node._resolve()
         self._wire(node, ifaces)
@@ -168,7 +187,7 @@ class FactorGraph:
                 if iface.dependents:  # a DirectObserver, attached as it is (no wrapper)
                     edge = iface.edge
                     inbound = edge.forward if iface.end == HEAD else edge.backward
-                    iface.subscription = inbound._attach(iface, False)
+                    inbound._attach(iface, False)
             for task in tasks:
                 if not task.deps:
                     schedule(task)
@@ -205,14 +224,9 @@ class FactorGraph:
         self._propagator.clear()
         if self._free_energy is not None:
             self._free_energy.dispose()
-        for node in self.nodes.values():
-            for iface in node._interfaces.values():
-                if iface.subscription is not None:
-                    iface.detach()
+        # completing a stream stops its observers: the node interfaces, the marginals' watches
+        # (their on_completed only sets is_stopped) and the user's subscriptions
         for edge in self.edges.values():
-            if edge._marginal is not None:
-                for subscription in edge._marginal.subscriptions:
-                    subscription.dispose()
             for stream in edge.streams():
                 stream.on_completed()
                 stream.dispose()

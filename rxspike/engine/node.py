@@ -78,7 +78,6 @@ class Interface(DirectObserver):
         "name",
         "node",
         "schedule",
-        "subscription",
     )
 
     def __init__(self, node: Node, name: str, edge: Edge, end: str) -> None:
@@ -88,7 +87,6 @@ class Interface(DirectObserver):
         self.end = end
         self.message: Gaussian | None = None
         self.dependents: list[_Outbound] = []
-        self.subscription: Stream[Gaussian] | None = None  # the inbound stream, once attached
         self.schedule: Callable[[Any], None] = _unattached
         self.is_stopped = False
 
@@ -125,15 +123,8 @@ class Interface(DirectObserver):
             self.schedule(task)
 
     def on_completed(self) -> None:
-        """Completion only happens on disposal."""
+        """Completion only happens on disposal: the interface stops."""
         self.is_stopped = True
-
-    def detach(self) -> None:
-        """Stop observing the inbound stream (used on disposal)."""
-        self.is_stopped = True
-        stream, self.subscription = self.subscription, None
-        if stream is not None and self in stream.observers:
-            stream.observers.remove(self)
 
 
 class _Outbound:
@@ -188,6 +179,15 @@ class _Outbound:
         if self.ready or self.check_ready():
             propagator.schedule(self)
         propagator.drain()
+
+    def depend_on(self, deps: tuple[Interface, ...]) -> None:
+        """Compute from the inbound messages of ``deps`` (set once, when the node is attached)."""
+        self.deps = deps
+        self.dep_streams = tuple(
+            [d.edge.forward if d.end == HEAD else d.edge.backward for d in deps]
+        )
+        for dep in deps:
+            dep.dependents.append(self)
 
     def check_ready(self) -> bool:
         for dep in self.deps:
@@ -384,12 +384,7 @@ class Node:
                             f"interface {dep!r}"
                         )
                 deps = tuple([interfaces[dep] for dep in depends])
-            task.deps = deps
-            task.dep_streams = tuple(
-                [d.edge.forward if d.end == HEAD else d.edge.backward for d in deps]
-            )
-            for dep in deps:
-                dep.dependents.append(task)
+            task.depend_on(deps)
 
     def _tasks(self) -> list[_Outbound]:
         return list(self._outbounds.values())

@@ -50,11 +50,11 @@ class DirectObserver(abc.ObserverBase[Any]):
 
 
 class TaskObserver(DirectObserver):
-    """Observer of one stream on behalf of an engine task ``owner`` (an edge's marginal, a
-    graph's free energy): every message schedules the task with ``schedule``; an error is kept
-    as the task's ``failure`` (the first one wins) and schedules the task too, so that it
-    reports the error. Attached without a wrapper or a subscription object; :meth:`dispose`
-    detaches it."""
+    """Observer of one stream on behalf of an engine task ``owner`` (a graph's free energy,
+    which watches every message stream): every message schedules the task with ``schedule``;
+    an error is kept as the task's ``failure`` (the first one wins) and schedules the task too,
+    so that it reports the error. Attached without a wrapper or a subscription object;
+    :meth:`dispose` detaches it."""
 
     __slots__ = ("is_stopped", "owner", "schedule", "stream")
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import types
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -57,8 +57,9 @@ class SliceTemplate:
         self.inputs = list(inputs)
         self.edges = [edge for edge in scratch.edges.values() if edge not in self.inputs]
         self.nodes = list(scratch.nodes.values())
-        self._fresh = [_fresh_state(node) for node in self.nodes]
-        self._computes = [_computes(node) for node in self.nodes]
+        # position of each edge in a stamp's edge list: the inputs, then the new edges
+        position = {id(edge): i for i, edge in enumerate([*self.inputs, *self.edges])}
+        self._plans = [_plan(node, position) for node in self.nodes]
         # the ends of the input edges the slice attaches to (each must be free at a stamp)
         self._input_ends = [
             (index, iface.end, iface.node.name)
@@ -90,7 +91,6 @@ class SliceTemplate:
             raise GraphError(
                 f"slice template: {len(self.inputs)} input edges needed, got {len(inputs)}"
             )
-        mapping: dict[Edge, Edge] = {}
         for template_edge, edge in zip(self.inputs, inputs, strict=True):
             if graph.edges.get(edge.name) is not edge:
                 raise GraphError(f"slice template: edge {edge.name!r} belongs to another graph")
@@ -99,7 +99,6 @@ class SliceTemplate:
                     f"slice template: edge {edge.name!r} has dimension {edge.dim}, input "
                     f"{template_edge.name!r} needs {template_edge.dim}"
                 )
-            mapping[template_edge] = edge
         for index, end, name in self._input_ends:
             edge = inputs[index]
             attached = edge.tail if end == TAIL else edge.head
@@ -111,39 +110,65 @@ class SliceTemplate:
         for node in self.nodes:
             if node.name + suffix in graph.nodes:
                 raise GraphError(f"node name {node.name + suffix!r} already used in this graph")
-        edges = [graph.edge(edge.name + suffix, edge.dim) for edge in self.edges]
-        mapping.update(zip(self.edges, edges, strict=True))
-        nodes = [
-            self._copy(graph, node, suffix, mapping, fresh, computes)
-            for node, fresh, computes in zip(self.nodes, self._fresh, self._computes, strict=True)
-        ]
-        return edges, nodes
+        edges = graph._edges(
+            [edge.name + suffix for edge in self.edges], [edge.dim for edge in self.edges]
+        )
+        slots = [*inputs, *edges]
+        return edges, [_copy(graph, plan, suffix, slots) for plan in self._plans]
 
-    @staticmethod
-    def _copy(
-        graph: FactorGraph,
-        node: Node,
-        suffix: str,
-        mapping: dict[Edge, Edge],
-        fresh: list[tuple[str, Callable[[Any, Node], Any]]],
-        computes: list[tuple[str, Callable[[Node], Any]]],
-    ) -> Node:
-        clone = object.__new__(type(node))
-        state = clone.__dict__
-        state.update(node.__dict__)  # validated parameters and immutable settings: shared
-        for key, copy in fresh:
-            state[key] = copy(state[key], clone)
-        clone.name = node.name + suffix
-        clone.graph = None
-        interfaces = {
-            name: Interface(clone, name, mapping[iface.edge], iface.end)
-            for name, iface in node._interfaces.items()
-        }
-        clone._interfaces = interfaces
-        clone._outbounds = {name: _Outbound(interfaces[name], bind(clone)) for name, bind in computes}
-        clone._resolve()  # the template's dependency names, checked when it was added
-        graph._wire(clone, list(interfaces.values()))
-        return clone
+
+class _Plan(NamedTuple):
+    """How to copy one node of a template (positions index a stamp's edge list)."""
+
+    cls: type[Node]
+    name: str
+    state: dict[str, Any]  # the node's own attributes, shared by the copies
+    fresh: list[tuple[str, Callable[[Any, Node], Any]]]
+    depends: dict[str, tuple[str, ...] | None]
+    interfaces: list[tuple[str, int, str]]  # (name, edge position, end)
+    outbounds: list[tuple[str, int, Callable[[Node], Any], tuple[int, ...]]]
+
+
+def _plan(node: Node, position: dict[int, int]) -> _Plan:
+    names = list(node._interfaces)
+    outbounds = [
+        (
+            name,
+            names.index(name),
+            _rule(node, name, task.compute),
+            tuple([names.index(dep.name) for dep in task.deps]),
+        )
+        for name, task in node._outbounds.items()
+    ]
+    return _Plan(
+        type(node),
+        node.name,
+        {key: value for key, value in vars(node).items() if key not in _ENGINE},
+        _fresh_state(node),
+        node._depends,
+        [(iface.name, position[id(iface.edge)], iface.end) for iface in node._interfaces.values()],
+        outbounds,
+    )
+
+
+def _copy(graph: FactorGraph, plan: _Plan, suffix: str, slots: list[Edge]) -> Node:
+    clone = object.__new__(plan.cls)
+    state = clone.__dict__
+    state.update(plan.state)  # validated parameters and immutable settings: shared
+    for key, copy in plan.fresh:
+        state[key] = copy(state[key], clone)
+    clone.name = plan.name + suffix
+    clone.graph = None
+    clone._depends = plan.depends  # read only when a node is added (never again for a copy)
+    interfaces = [Interface(clone, name, slots[edge], end) for name, edge, end in plan.interfaces]
+    clone._interfaces = {iface.name: iface for iface in interfaces}
+    outbounds = {}
+    for name, index, rule, deps in plan.outbounds:
+        task = outbounds[name] = _Outbound(interfaces[index], rule(clone))
+        task.depend_on(tuple([interfaces[dep] for dep in deps]))
+    clone._outbounds = outbounds
+    graph._wire(clone, interfaces)
+    return clone
 
 
 def _fresh_state(node: Node) -> list[tuple[str, Callable[[Any, Node], Any]]]:
@@ -171,22 +196,17 @@ def _fresh_state(node: Node) -> list[tuple[str, Callable[[Any, Node], Any]]]:
     return fresh
 
 
-def _computes(node: Node) -> list[tuple[str, Callable[[Node], Any]]]:
-    """For each outbound of ``node``: its rule for a copy of the node."""
-    computes: list[tuple[str, Callable[[Node], Any]]] = []
-    for name, task in node._outbounds.items():
-        compute = task.compute
-        if isinstance(compute, types.MethodType) and compute.__self__ is node:
-            computes.append((name, _method(compute.__func__)))
-            continue
-        cells = getattr(compute, "__closure__", None) or ()
-        if any(_cell(cell) is node for cell in cells):
-            raise GraphError(
-                f"node {node.name!r}: the rule of outbound {name!r} is a closure over the node; "
-                "the node cannot be copied from a slice template (make the rule a method)"
-            )
-        computes.append((name, _shared(compute)))
-    return computes
+def _rule(node: Node, name: str, compute: Callable[..., Any]) -> Callable[[Node], Any]:
+    """The rule of outbound ``name`` for a copy of ``node``: a method of the node is rebound."""
+    if isinstance(compute, types.MethodType) and compute.__self__ is node:
+        return _method(compute.__func__)
+    cells = getattr(compute, "__closure__", None) or ()
+    if any(_cell(cell) is node for cell in cells):
+        raise GraphError(
+            f"node {node.name!r}: the rule of outbound {name!r} is a closure over the node; "
+            "the node cannot be copied from a slice template (make the rule a method)"
+        )
+    return _shared(compute)
 
 
 def _method(function: Callable[..., Any]) -> Callable[[Node], Any]:
