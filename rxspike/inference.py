@@ -251,16 +251,15 @@ def smooth(
     ``observations[t]`` is ``(k,)`` or None (missing). Raises MessageError for bad data and the
     RuleError of a failing rule.
     """
-    # one large wave over ~10 objects per slice: the cyclic collector would rescan them all
+    # one large wave over ~100 objects per slice: the cyclic collector would rescan them all.
+    # The graph is private to this call (nothing outside subscribes to it): it is not disposed,
+    # only released on return.
     with paused_gc():
         chain = build_chain(A, Q, C, R, prior, len(observations))
-        try:
-            with chain.graph.batch():
-                for node, value in zip(chain.data, observations, strict=True):
-                    node.push(value)
-                marginals = [
-                    Latest(edge.marginal, f"the marginal of {edge.name!r}") for edge in chain.states
-                ]
-            return [marginal.get() for marginal in marginals]
-        finally:
-            chain.graph.dispose()
+        with chain.graph.batch():
+            for node, value in zip(chain.data, observations, strict=True):
+                node.push(value)
+            marginals = [
+                Latest(edge.marginal, f"the marginal of {edge.name!r}") for edge in chain.states
+            ]
+        return [marginal.get() for marginal in marginals]

@@ -107,7 +107,7 @@ class Interface(DirectObserver):
         for task in self.dependents:
             if task.ready or task.check_ready():
                 stream = task.stream
-                if stream.observers or stream.is_stopped or task.failure is not None:
+                if stream.is_stopped or task.failure is not None or _listened(stream):
                     self.schedule(task)
                 else:  # what ``task.run`` would do, without a trip through the heap
                     stream.stale = True
@@ -176,8 +176,14 @@ class _Outbound:
         stream got an observer, so compute it now (once its dependencies have messages)."""
         propagator = self.propagator
         assert propagator is not None
-        if self.ready or self.check_ready():
-            propagator.schedule(self)
+        with propagator.hold():
+            for inbound in self.dep_streams:
+                if inbound.stale and inbound.activate is not None:
+                    # skipped because this outbound was its only reader (see _listened)
+                    inbound.stale = False
+                    inbound.activate()
+            if self.ready or self.check_ready():
+                propagator.schedule(self)
         propagator.drain()
 
     def depend_on(self, deps: tuple[Interface, ...]) -> None:
@@ -236,6 +242,22 @@ class _Outbound:
                 wave=self.wave,
             )
         stream.on_next(message)
+
+
+def _listened(stream: Stream[Gaussian]) -> bool:
+    """Whether a message on ``stream`` would be used now: it has an observer that is not a node
+    interface (a marginal, the free energy, a user), or an interface with an outbound that has
+    observers (or must run to report an error). A stream read only by outbounds nobody listens
+    to is skipped like an unobserved one (one level up: the message into a node whose outputs
+    nobody reads) and computed on demand when one of them gets an observer."""
+    for observer in stream.observers:
+        if type(observer) is not Interface:
+            return True
+        for task in observer.dependents:
+            out = task.stream
+            if out.observers or out.is_stopped or task.failure is not None:
+                return True
+    return False
 
 
 class Pending(GraphError):
