@@ -22,6 +22,7 @@ from rxspike.engine import (
     Node,
     Prior,
     PropagationWarning,
+    SliceTemplate,
     Stream,
 )
 from rxspike.errors import GraphError, MessageError, RuleError
@@ -484,3 +485,63 @@ def test_a_failing_push_inside_a_batch_still_propagates_the_others():
     other = g.edge("z", 1)
     g.add(Prior("q", other, Gaussian(3.0, 1.0)))
     assert means == [0.0, 10.0]
+
+
+def test_slice_template_stamps_copies_and_rejects_bad_stamps():
+    scratch = FactorGraph()
+    a, b = scratch.edge("a", 1), scratch.edge("b", 1)
+    scratch.add(LinearGaussian("f", a, b, [[2.0]], [[0.5]]))
+    template = SliceTemplate(scratch, [a])
+    g = FactorGraph()
+    x = g.edge("x", 1)
+    g.add(Prior("p", x, Gaussian([1.0], [[1.0]])))
+    (b1,), (f1,) = template.stamp(g, "1", [x])
+    (b2,), (f2,) = template.stamp(g, "2", [b1])
+    assert (b1.name, f1.name, f2.interfaces["in"].edge) == ("b1", "f1", b1)
+    assert f2.A is f1.A is template.nodes[0].A  # the validated parameters are shared
+    got = []
+    b2.marginal.subscribe(got.append)  # x ~ N(1, 1) -> b1 ~ N(2, 4.5) -> b2 ~ N(4, 18.5)
+    np.testing.assert_allclose([got[0].mean[0], got[0].cov[0, 0]], [4.0, 18.5], rtol=1e-12)
+    with pytest.raises(GraphError, match="the head of edge 'x' is already attached to node 'f1'"):
+        template.stamp(g, "3", [x])
+    with pytest.raises(GraphError, match="edge 'z' belongs to another graph"):
+        template.stamp(g, "3", [FactorGraph().edge("z", 1)])
+    with pytest.raises(GraphError, match="edge 'w' has dimension 2, input 'a' needs 1"):
+        template.stamp(g, "3", [g.edge("w", 2)])
+    with pytest.raises(GraphError, match="node name 'f2' already used"):
+        template.stamp(g, "2", [b2])
+    assert "b3" not in g.edges  # a rejected stamp adds nothing
+
+
+def test_slice_template_rejects_nodes_tied_to_their_wiring():
+    class Scaled(Node):
+        def __init__(self, name, inp, out, closure, keep_edge):
+            super().__init__(name)
+            self.scale = 2.0
+            if keep_edge:
+                self.target = out
+            self.declare_interface("in", inp, HEAD)
+            self.declare_interface("out", out, TAIL)
+            self.declare_outbound("out", (lambda m: self._out(m)) if closure else self._out)
+
+        def _out(self, m):
+            return Gaussian(self.scale * m.mean, m.cov)
+
+    cases = (((True, False), "closure over the node"), ((False, True), "attribute 'target'"))
+    for flags, what in cases:
+        scratch = FactorGraph()
+        a, b = scratch.edge("a", 1), scratch.edge("b", 1)
+        scratch.add(Scaled("n", a, b, *flags))
+        with pytest.raises(GraphError, match=f"node 'n': .*{what}"):
+            SliceTemplate(scratch, [a])
+    scratch = FactorGraph()
+    a, b = scratch.edge("a", 1), scratch.edge("b", 1)
+    scratch.add(Scaled("n", a, b, False, False))
+    g = FactorGraph()
+    x = g.edge("x", 1)
+    g.add(Prior("p", x, Gaussian([1.0], [[1.0]])))
+    _, (copy,) = SliceTemplate(scratch, [a]).stamp(g, "1", [x])
+    copy.scale = 3.0  # the copy's rule is its own method, reading its own attributes
+    got = []
+    copy.interfaces["out"].edge.marginal.subscribe(got.append)
+    assert got[0].mean[0] == 3.0

@@ -7,6 +7,7 @@ import pytest
 import reactivex
 from reactivex import operators as ops
 
+from rxspike.engine import Data, Equality, FactorGraph, LinearGaussian, Prior
 from rxspike.errors import MessageError, RuleError
 from rxspike.gaussian import Gaussian
 from rxspike.inference import FilterSlice, build_chain, smooth
@@ -217,6 +218,89 @@ def test_smoother_explicit_chain_and_pipe_agree():
     fm, fV, _ = numpy_kalman(A, Q, C, R, m0, V0, ys)
     np.testing.assert_allclose(explicit[-1].mean, fm[-1], rtol=RTOL)
     np.testing.assert_allclose(explicit[-1].cov, fV[-1], rtol=RTOL)
+
+
+def _hand_built_chain(A, Q, C, R, prior, n):
+    """The graph of build_chain, built node by node with graph.add (no slice template)."""
+    d, k = A.shape[0], C.shape[0]
+    g = FactorGraph()
+    x = g.edge("x0", d)
+    g.add(Prior("prior", x, prior))
+    data, states = [], []
+    for t in range(1, n + 1):
+        s, x_next, o, y = (
+            g.edge(f"s{t}", d),
+            g.edge(f"x{t}", d),
+            g.edge(f"o{t}", d),
+            g.edge(f"y{t}", k),
+        )
+        g.add(LinearGaussian(f"transition{t}", x, s, A, Q))
+        g.add(Equality(f"equality{t}", [s], [x_next, o]))
+        g.add(LinearGaussian(f"observation{t}", o, y, C, R))
+        data.append(g.add(Data(f"data{t}", y)))
+        states.append(s)
+        x = x_next
+    return g, data, states
+
+
+def test_template_built_chain_equals_hand_built_chain_and_rts():
+    rng = np.random.default_rng(11)
+    A, Q, C, R, m0, V0 = random_system(rng, 3, 2)
+    ys = simulate(rng, A, Q, C, R, m0, V0, 25, p_missing=0.2)
+    prior = Gaussian(m0, V0)
+    chain = build_chain(A, Q, C, R, prior, len(ys))
+    hand, hand_data, hand_states = _hand_built_chain(A, Q, C, R, prior, len(ys))
+
+    def wiring(graph):
+        nodes = [
+            (
+                node.name,
+                type(node),
+                [(i.name, i.edge.name, i.end) for i in node.interfaces.values()],
+            )
+            for node in graph.nodes.values()
+        ]
+        return nodes, [(edge.name, edge.dim) for edge in graph.edges.values()]
+
+    assert wiring(chain.graph) == wiring(hand)
+    assert chain.graph.nodes["transition7"].A is chain.graph.nodes["transition1"].A  # shared
+    results = []
+    for graph, data, states in (
+        (chain.graph, chain.data, chain.states),
+        (hand, hand_data, hand_states),
+    ):
+        with graph.batch():
+            for node, y in zip(data, ys, strict=True):
+                node.push(y)
+        marginals = []
+        for edge in states:
+            edge.marginal.subscribe(marginals.append)
+        results.append(marginals)
+        # the observation's forward message is read by nobody: neither it nor the equality's
+        # message into the observation node is computed
+        assert graph.edges["o3"].forward.value is None and graph.edges["y3"].forward.value is None
+    assert_gaussians(results[0], *numpy_rts(A, Q, C, R, m0, V0, ys))
+    for a, b in zip(*results, strict=True):
+        np.testing.assert_array_equal(a.mean, b.mean)
+        np.testing.assert_array_equal(a.cov, b.cov)
+
+
+def test_skipped_chain_message_is_computed_on_demand():
+    rng = np.random.default_rng(12)
+    A, Q, C, R, m0, V0 = random_system(rng, 2, 2)
+    ys = simulate(rng, A, Q, C, R, m0, V0, 10)
+    chain = build_chain(A, Q, C, R, Gaussian(m0, V0), len(ys))
+    with chain.graph.batch():
+        for node, y in zip(chain.data, ys, strict=True):
+            node.push(y)
+    got = []
+    chain.graph.edges["y4"].forward.subscribe(got.append)
+    # the prediction of y_4 from every other observation: the smoothed x_4 without y_4
+    others = list(ys)
+    others[3] = None
+    sm, sV = numpy_rts(A, Q, C, R, m0, V0, others)
+    np.testing.assert_allclose(got[-1].mean, C @ sm[3], rtol=RTOL)
+    np.testing.assert_allclose(got[-1].cov, C @ sV[3] @ C.T + R, rtol=RTOL)
 
 
 def test_smoother_empty_and_errors():

@@ -21,6 +21,7 @@ from rxspike.engine.nodes import (
 )
 from rxspike.engine.propagation import PropagationWarning
 from rxspike.engine.stream import Stream
+from rxspike.engine.template import SliceTemplate
 
 __all__ = [
     "HEAD",
@@ -38,5 +39,6 @@ __all__ = [
     "Node",
     "Prior",
     "PropagationWarning",
+    "SliceTemplate",
     "Stream",
 ]
