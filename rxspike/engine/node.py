@@ -34,7 +34,7 @@ order (:mod:`rxspike.engine.propagation`). If ``compute`` raises, the outbound s
 with a :class:`~rxspike.errors.RuleError` naming the node, the interface and the edge; an inbound
 ``on_error`` is forwarded (through the same trampoline) on every outbound that depends on it.
 Outbounds nobody listens to are not computed (they go *stale* and are computed on demand when
-something subscribes).
+something subscribes), nor are outbounds read only by such outbounds (see ``_listened``).
 """
 
 from __future__ import annotations
@@ -176,14 +176,18 @@ class _Outbound:
         stream got an observer, so compute it now (once its dependencies have messages)."""
         propagator = self.propagator
         assert propagator is not None
-        with propagator.hold():
-            for inbound in self.dep_streams:
-                if inbound.stale and inbound.activate is not None:
-                    # skipped because this outbound was its only reader (see _listened)
-                    inbound.stale = False
-                    inbound.activate()
-            if self.ready or self.check_ready():
-                propagator.schedule(self)
+        for inbound in self.dep_streams:
+            if inbound.stale and inbound.activate is not None:
+                # skipped because this outbound was its only reader (see _listened): schedule
+                # them first, so that one drain computes them and then this one
+                with propagator.hold():
+                    for stale in self.dep_streams:
+                        if stale.stale and stale.activate is not None:
+                            stale.stale = False
+                            stale.activate()
+                break
+        if self.ready or self.check_ready():
+            propagator.schedule(self)
         propagator.drain()
 
     def depend_on(self, deps: tuple[Interface, ...]) -> None:

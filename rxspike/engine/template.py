@@ -159,7 +159,7 @@ def _copy(graph: FactorGraph, plan: _Plan, suffix: str, slots: list[Edge]) -> No
         state[key] = copy(state[key], clone)
     clone.name = plan.name + suffix
     clone.graph = None
-    clone._depends = plan.depends  # read only when a node is added (never again for a copy)
+    clone._depends = dict(plan.depends)
     interfaces = [Interface(clone, name, slots[edge], end) for name, edge, end in plan.interfaces]
     clone._interfaces = {iface.name: iface for iface in interfaces}
     outbounds = {}
