@@ -107,7 +107,14 @@ class Interface(DirectObserver):
         for task in self.dependents:
             if task.ready or task.check_ready():
                 stream = task.stream
-                if stream.is_stopped or task.failure is not None or _listened(stream):
+                observers = stream.observers
+                if (
+                    # usually a marginal or a user, attached after the nodes: no loop
+                    (observers and type(observers[-1]) is not Interface)
+                    or stream.is_stopped
+                    or task.failure is not None
+                    or _listened(stream)
+                ):
                     self.schedule(task)
                 else:  # what ``task.run`` would do, without a trip through the heap
                     stream.stale = True
