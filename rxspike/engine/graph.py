@@ -8,7 +8,7 @@ from typing import Any, TypeVar
 
 from rxspike.engine.edge import Edge
 from rxspike.engine.free_energy import FreeEnergy, FreeEnergyTerms
-from rxspike.engine.node import HEAD, TAIL, Interface, Node, _Outbound
+from rxspike.engine.node import TAIL, Interface, Node, _Outbound
 from rxspike.engine.propagation import Propagator, compute_heights
 from rxspike.engine.stream import Stream
 from rxspike.errors import GraphError
@@ -167,26 +167,27 @@ class FactorGraph:
         if self._tracer is not None:
             node.set_tracer(self._tracer)
         schedule, same, propagator = self._schedule, self._same_method, self._propagator
-        for iface in ifaces:
-            iface.schedule = schedule
-            if iface.end == TAIL:
-                iface.edge.tail = iface
-            else:
-                iface.edge.head = iface
         tasks = node._tasks()
         for task in tasks:
             task.same = same
             task.propagator = propagator
-            task.stream.producer = task
-            task.stream.activate = task  # computes the stale stream on demand (Task.__call__)
+            stream = task.stream
+            stream.producer = task
+            stream.activate = task  # computes the stale stream on demand (Task.__call__)
         self._tasks.extend(tasks)
         propagator.structure_changed = True
         propagator._batch_depth += 1  # propagator.hold(), without the context manager's calls
         try:
             for iface in ifaces:
+                iface.schedule = schedule
+                edge = iface.edge
+                if iface.end == TAIL:
+                    edge.tail = iface
+                    inbound = edge.backward
+                else:
+                    edge.head = iface
+                    inbound = edge.forward
                 if iface.dependents:  # a DirectObserver, attached as it is (no wrapper)
-                    edge = iface.edge
-                    inbound = edge.forward if iface.end == HEAD else edge.backward
                     inbound._attach(iface, False)
             for task in tasks:
                 if not task.deps:

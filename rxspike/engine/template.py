@@ -152,21 +152,21 @@ def _plan(node: Node, position: dict[int, int]) -> _Plan:
 
 
 def _copy(graph: FactorGraph, plan: _Plan, suffix: str, slots: list[Edge]) -> Node:
-    clone = object.__new__(plan.cls)
+    cls, name, shared, fresh, depends, interface_plan, outbound_plan = plan
+    clone = object.__new__(cls)
     state = clone.__dict__
-    state.update(plan.state)  # validated parameters and immutable settings: shared
-    for key, copy in plan.fresh:
+    state.update(shared)  # validated parameters and immutable settings: shared
+    for key, copy in fresh:
         state[key] = copy(state[key], clone)
-    clone.name = plan.name + suffix
-    clone.graph = None
-    clone._depends = dict(plan.depends)
-    interfaces = [Interface(clone, name, slots[edge], end) for name, edge, end in plan.interfaces]
-    clone._interfaces = {iface.name: iface for iface in interfaces}
-    outbounds = {}
-    for name, index, rule, deps in plan.outbounds:
-        task = outbounds[name] = _Outbound(interfaces[index], rule(clone))
+    state["name"] = name + suffix
+    state["graph"] = None
+    state["_depends"] = dict(depends)
+    interfaces = [Interface(clone, iface, slots[edge], end) for iface, edge, end in interface_plan]
+    state["_interfaces"] = {iface.name: iface for iface in interfaces}
+    outbounds = state["_outbounds"] = {}
+    for outbound, index, rule, deps in outbound_plan:
+        task = outbounds[outbound] = _Outbound(interfaces[index], rule(clone))
         task.depend_on(tuple([interfaces[dep] for dep in deps]))
-    clone._outbounds = outbounds
     graph._wire(clone, interfaces)
     return clone
 
