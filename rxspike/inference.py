@@ -209,7 +209,9 @@ def build_chain(A: Any, Q: Any, C: Any, R: Any, prior: Gaussian, n: int) -> Chai
 
     Slice ``t``: ``x_{t-1} -> LinearGaussian(A, Q) -> s_t -> Equality -> (x_t, o_t)``,
     ``o_t -> LinearGaussian(C, R) -> y_t -> Data``; ``x_n`` has an open (flat) end. ``states[t-1]``
-    is ``s_t`` (its marginal is the posterior of ``x_t``).
+    is ``s_t`` (its marginal is the posterior of ``x_t``). Node names: ``transition{t}``,
+    ``equality{t}``, ``observation{t}``, ``data{t}``; the slices are stamped from one
+    :class:`~rxspike.engine.SliceTemplate` (parameters validated once, shared by every slice).
     """
     A, Q, C, R = _model(A, Q, C, R, prior)
     if int(n) < 1:
