@@ -154,16 +154,18 @@ def _plan(node: Node, position: dict[int, int]) -> _Plan:
 def _copy(graph: FactorGraph, plan: _Plan, suffix: str, slots: list[Edge]) -> Node:
     cls, name, shared, fresh, depends, interface_plan, outbound_plan = plan
     clone = object.__new__(cls)
-    state = clone.__dict__
-    state.update(shared)  # validated parameters and immutable settings: shared
+    # attribute by attribute, as a constructor sets them (no instance dict is materialised)
+    for key, value in shared.items():  # validated parameters and immutable settings: shared
+        setattr(clone, key, value)
     for key, copy in fresh:
-        state[key] = copy(state[key], clone)
-    state["name"] = name + suffix
-    state["graph"] = None
-    state["_depends"] = dict(depends)
+        setattr(clone, key, copy(shared[key], clone))
+    clone.name = name + suffix
+    clone.graph = None
+    clone._depends = dict(depends)
     interfaces = [Interface(clone, iface, slots[edge], end) for iface, edge, end in interface_plan]
-    state["_interfaces"] = {iface.name: iface for iface in interfaces}
-    outbounds = state["_outbounds"] = {}
+    clone._interfaces = {iface.name: iface for iface in interfaces}
+    outbounds: dict[str, _Outbound] = {}
+    clone._outbounds = outbounds
     for outbound, index, rule, deps in outbound_plan:
         task = outbounds[outbound] = _Outbound(interfaces[index], rule(clone))
         task.depend_on(tuple([interfaces[dep] for dep in deps]))
