@@ -171,14 +171,15 @@ class Propagator:
             while heap:
                 task = pop(heap)[2]
                 task.scheduled = False
-                if task.wave != wave:
+                if task.wave != wave:  # its first computation in this wave (budget >= 1)
                     task.wave = wave
-                    task.count = 0
-                task.count += 1
-                if task.count > budget:
-                    if task.count == budget + 1:
-                        self._warn_exhausted(task)
-                    continue
+                    task.count = 1
+                else:
+                    task.count += 1
+                    if task.count > budget:
+                        if task.count == budget + 1:
+                            self._warn_exhausted(task)
+                        continue
                 try:
                     task.run()
                 except Exception as exc:  # a subscriber's callback raised
