@@ -32,6 +32,7 @@ from rxspike.approx.base import Approximation
 from rxspike.engine import Data, Edge, Equality, FactorGraph, LinearGaussian, Prior
 from rxspike.engine.latest import Latest
 from rxspike.engine.propagation import paused_gc
+from rxspike.engine.template import SliceTemplate
 from rxspike.errors import GraphError, MessageError
 from rxspike.gaussian import Gaussian
 from rxspike.linalg import as_covariance, as_matrix
@@ -208,7 +209,9 @@ def build_chain(A: Any, Q: Any, C: Any, R: Any, prior: Gaussian, n: int) -> Chai
 
     Slice ``t``: ``x_{t-1} -> LinearGaussian(A, Q) -> s_t -> Equality -> (x_t, o_t)``,
     ``o_t -> LinearGaussian(C, R) -> y_t -> Data``; ``x_n`` has an open (flat) end. ``states[t-1]``
-    is ``s_t`` (its marginal is the posterior of ``x_t``).
+    is ``s_t`` (its marginal is the posterior of ``x_t``). Node names: ``transition{t}``,
+    ``equality{t}``, ``observation{t}``, ``data{t}``; the slices are stamped from one
+    :class:`~rxspike.engine.SliceTemplate` (parameters validated once, shared by every slice).
     """
     A, Q, C, R = _model(A, Q, C, R, prior)
     if int(n) < 1:
@@ -221,26 +224,24 @@ def _chain(
     A: np.ndarray, Q: np.ndarray, C: np.ndarray, R: np.ndarray, prior: Gaussian, n: int
 ) -> Chain:
     d, k = A.shape[0], C.shape[0]
+    # one slice built (and its parameters validated) once, then stamped n times
+    scratch = FactorGraph()
+    x_prev, s, x, o = (scratch.edge(name, d) for name in ("x_prev", "s", "x", "o"))
+    y = scratch.edge("y", k)
+    scratch.add(LinearGaussian("transition", x_prev, s, A, Q))
+    scratch.add(Equality("equality", [s], [x, o]))
+    scratch.add(LinearGaussian("observation", o, y, C, R))
+    scratch.add(Data("data", y))
+    template = SliceTemplate(scratch, [x_prev])
     g = FactorGraph()
     x = g.edge("x0", d)
     prior_node = g.add(Prior("prior", x, prior))
     data: list[Data] = []
     states: list[Edge] = []
     for t in range(1, n + 1):
-        s, x_next, o, y = (
-            g.edge(f"s{t}", d),
-            g.edge(f"x{t}", d),
-            g.edge(f"o{t}", d),
-            g.edge(f"y{t}", k),
-        )
-        transition = g.add(LinearGaussian(f"transition{t}", x, s, A, Q))
-        g.add(Equality(f"equality{t}", [s], [x_next, o]))
-        observation = g.add(LinearGaussian(f"observation{t}", o, y, C, R))
-        # reuse the validated (frozen) parameters: later nodes skip re-validation
-        A, Q, C, R = transition.A, transition.Q, observation.A, observation.Q
-        data.append(g.add(Data(f"data{t}", y)))
+        (s, x, _, _), nodes = template.stamp(g, str(t), [x])
+        data.append(nodes[3])  # type: ignore[arg-type]
         states.append(s)
-        x = x_next
     return Chain(g, prior_node, data, states)
 
 
@@ -252,16 +253,15 @@ def smooth(
     ``observations[t]`` is ``(k,)`` or None (missing). Raises MessageError for bad data and the
     RuleError of a failing rule.
     """
-    # one large wave over ~10 objects per slice: the cyclic collector would rescan them all
+    # one large wave over ~100 objects per slice: the cyclic collector would rescan them all.
+    # The graph is private to this call (nothing outside subscribes to it): it is not disposed,
+    # only released on return.
     with paused_gc():
         chain = build_chain(A, Q, C, R, prior, len(observations))
-        try:
-            with chain.graph.batch():
-                for node, value in zip(chain.data, observations, strict=True):
-                    node.push(value)
-                marginals = [
-                    Latest(edge.marginal, f"the marginal of {edge.name!r}") for edge in chain.states
-                ]
-            return [marginal.get() for marginal in marginals]
-        finally:
-            chain.graph.dispose()
+        with chain.graph.batch():
+            for node, value in zip(chain.data, observations, strict=True):
+                node.push(value)
+            marginals = [
+                Latest(edge.marginal, f"the marginal of {edge.name!r}") for edge in chain.states
+            ]
+        return [marginal.get() for marginal in marginals]

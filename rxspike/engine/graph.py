@@ -8,7 +8,7 @@ from typing import Any, TypeVar
 
 from rxspike.engine.edge import Edge
 from rxspike.engine.free_energy import FreeEnergy, FreeEnergyTerms
-from rxspike.engine.node import HEAD, TAIL, Node, _Outbound
+from rxspike.engine.node import TAIL, Interface, Node, _Outbound
 from rxspike.engine.propagation import Propagator, compute_heights
 from rxspike.engine.stream import Stream
 from rxspike.errors import GraphError
@@ -109,12 +109,30 @@ class FactorGraph:
             raise GraphError(f"edge {name!r}: dim must be a positive integer, got {dim!r}")
         edge = Edge(name, int(dim), self._propagator, self._same_method)
         self.edges[name] = edge
+        self._edges_added([edge])
+        return edge
+
+    def _edges(self, names: list[str], dims: list[int]) -> list[Edge]:
+        """New edges ``names[i]`` of dimension ``dims[i]`` (valid positive ints), for a slice
+        template's stamp (GraphError if a name is taken)."""
+        self._check_alive()
+        edges, propagator, same = self.edges, self._propagator, self._same_method
+        for name in names:
+            if name in edges:
+                raise GraphError(f"edge {name!r} already exists")
+        new = [Edge(name, dim, propagator, same) for name, dim in zip(names, dims, strict=True)]
+        for edge in new:
+            edges[edge.name] = edge
+        self._edges_added(new)
+        return new
+
+    def _edges_added(self, edges: list[Edge]) -> None:
         if self._tracer is not None:
-            edge.set_tracer(self._tracer)
+            for edge in edges:
+                edge.set_tracer(self._tracer)
         if self._free_energy is not None and self._free_energy.watched:
             self._free_energy.watch_all()
         self._propagator.structure_changed = True
-        return edge
 
     def add(self, node: _N) -> _N:
         """Attach ``node`` to its edges, subscribe it to its inbound streams and return it."""
@@ -130,43 +148,52 @@ class FactorGraph:
         for iface in ifaces:
             edge = iface.edge
             # the checks of _check_end, inline (graph.add runs ~4 times per chain slice)
-            if edges.get(edge.name) is not edge or (
-                edge.tail if iface.end == TAIL else edge.head
-            ) is not None:
+            if (
+                edges.get(edge.name) is not edge
+                or (edge.tail if iface.end == TAIL else edge.head) is not None
+            ):
                 self._check_end(node, edge, iface.end)
         node._resolve()
+        self._wire(node, ifaces)
+        return node
+
+    def _wire(self, node: Node, ifaces: list[Interface]) -> None:
+        """Attach a node whose edge ends and dependencies are known to be valid: set the edge
+        ends, register its tasks and subscribe its interfaces to their inbound streams
+        (:meth:`add`, after its checks, and :meth:`SliceTemplate.stamp
+        <rxspike.engine.template.SliceTemplate.stamp>`, whose template passed them)."""
         node.graph = self
         self.nodes[node.name] = node
         if self._tracer is not None:
             node.set_tracer(self._tracer)
         schedule, same, propagator = self._schedule, self._same_method, self._propagator
-        for iface in ifaces:
-            iface.schedule = schedule
-            if iface.end == TAIL:
-                iface.edge.tail = iface
-            else:
-                iface.edge.head = iface
         tasks = node._tasks()
         for task in tasks:
             task.same = same
             task.propagator = propagator
-            task.stream.producer = task
-            task.stream.activate = task  # computes the stale stream on demand (Task.__call__)
+            stream = task.stream
+            stream.producer = task
+            stream.activate = task  # computes the stale stream on demand (Task.__call__)
         self._tasks.extend(tasks)
         propagator.structure_changed = True
         propagator._batch_depth += 1  # propagator.hold(), without the context manager's calls
         try:
             for iface in ifaces:
+                iface.schedule = schedule
+                edge = iface.edge
+                if iface.end == TAIL:
+                    edge.tail = iface
+                    inbound = edge.backward
+                else:
+                    edge.head = iface
+                    inbound = edge.forward
                 if iface.dependents:  # a DirectObserver, attached as it is (no wrapper)
-                    edge = iface.edge
-                    inbound = edge.forward if iface.end == HEAD else edge.backward
-                    iface.subscription = inbound._attach(iface, False)
+                    inbound._attach(iface, False)
             for task in tasks:
                 if not task.deps:
                     schedule(task)
         finally:
             propagator._batch_depth -= 1
-        return node
 
     def batch(self) -> AbstractContextManager[None]:
         """Defer propagation until the block exits, so several pushes form one wave.
@@ -198,14 +225,9 @@ class FactorGraph:
         self._propagator.clear()
         if self._free_energy is not None:
             self._free_energy.dispose()
-        for node in self.nodes.values():
-            for iface in node._interfaces.values():
-                if iface.subscription is not None:
-                    iface.detach()
+        # completing a stream stops its observers: the node interfaces, the marginals' watches
+        # (their on_completed only sets is_stopped) and the user's subscriptions
         for edge in self.edges.values():
-            if edge._marginal is not None:
-                for subscription in edge._marginal.subscriptions:
-                    subscription.dispose()
             for stream in edge.streams():
                 stream.on_completed()
                 stream.dispose()

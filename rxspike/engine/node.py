@@ -34,7 +34,7 @@ order (:mod:`rxspike.engine.propagation`). If ``compute`` raises, the outbound s
 with a :class:`~rxspike.errors.RuleError` naming the node, the interface and the edge; an inbound
 ``on_error`` is forwarded (through the same trampoline) on every outbound that depends on it.
 Outbounds nobody listens to are not computed (they go *stale* and are computed on demand when
-something subscribes).
+something subscribes), nor are outbounds read only by such outbounds (see ``_listened``).
 """
 
 from __future__ import annotations
@@ -78,7 +78,6 @@ class Interface(DirectObserver):
         "name",
         "node",
         "schedule",
-        "subscription",
     )
 
     def __init__(self, node: Node, name: str, edge: Edge, end: str) -> None:
@@ -88,7 +87,6 @@ class Interface(DirectObserver):
         self.end = end
         self.message: Gaussian | None = None
         self.dependents: list[_Outbound] = []
-        self.subscription: Stream[Gaussian] | None = None  # the inbound stream, once attached
         self.schedule: Callable[[Any], None] = _unattached
         self.is_stopped = False
 
@@ -109,7 +107,14 @@ class Interface(DirectObserver):
         for task in self.dependents:
             if task.ready or task.check_ready():
                 stream = task.stream
-                if stream.observers or stream.is_stopped or task.failure is not None:
+                observers = stream.observers
+                if (
+                    # usually a marginal or a user, attached after the nodes: no loop
+                    (observers and type(observers[-1]) is not Interface)
+                    or stream.is_stopped
+                    or task.failure is not None
+                    or _listened(stream)
+                ):
                     self.schedule(task)
                 else:  # what ``task.run`` would do, without a trip through the heap
                     stream.stale = True
@@ -125,15 +130,8 @@ class Interface(DirectObserver):
             self.schedule(task)
 
     def on_completed(self) -> None:
-        """Completion only happens on disposal."""
+        """Completion only happens on disposal: the interface stops."""
         self.is_stopped = True
-
-    def detach(self) -> None:
-        """Stop observing the inbound stream (used on disposal)."""
-        self.is_stopped = True
-        stream, self.subscription = self.subscription, None
-        if stream is not None and self in stream.observers:
-            stream.observers.remove(self)
 
 
 class _Outbound:
@@ -185,9 +183,28 @@ class _Outbound:
         stream got an observer, so compute it now (once its dependencies have messages)."""
         propagator = self.propagator
         assert propagator is not None
+        for inbound in self.dep_streams:
+            if inbound.stale and inbound.activate is not None:
+                # skipped because this outbound was its only reader (see _listened): schedule
+                # them first, so that one drain computes them and then this one
+                with propagator.hold():
+                    for stale in self.dep_streams:
+                        if stale.stale and stale.activate is not None:
+                            stale.stale = False
+                            stale.activate()
+                break
         if self.ready or self.check_ready():
             propagator.schedule(self)
         propagator.drain()
+
+    def depend_on(self, deps: tuple[Interface, ...]) -> None:
+        """Compute from the inbound messages of ``deps`` (set once, when the node is attached)."""
+        self.deps = deps
+        self.dep_streams = tuple(
+            [d.edge.forward if d.end == HEAD else d.edge.backward for d in deps]
+        )
+        for dep in deps:
+            dep.dependents.append(self)
 
     def check_ready(self) -> bool:
         for dep in self.deps:
@@ -236,6 +253,22 @@ class _Outbound:
                 wave=self.wave,
             )
         stream.on_next(message)
+
+
+def _listened(stream: Stream[Gaussian]) -> bool:
+    """Whether a message on ``stream`` would be used now: it has an observer that is not a node
+    interface (a marginal, the free energy, a user), or an interface with an outbound that has
+    observers (or must run to report an error). A stream read only by outbounds nobody listens
+    to is skipped like an unobserved one (one level up: the message into a node whose outputs
+    nobody reads) and computed on demand when one of them gets an observer."""
+    for observer in stream.observers:
+        if type(observer) is not Interface:
+            return True
+        for task in observer.dependents:
+            out = task.stream
+            if out.observers or out.is_stopped or task.failure is not None:
+                return True
+    return False
 
 
 class Pending(GraphError):
@@ -384,12 +417,7 @@ class Node:
                             f"interface {dep!r}"
                         )
                 deps = tuple([interfaces[dep] for dep in depends])
-            task.deps = deps
-            task.dep_streams = tuple(
-                [d.edge.forward if d.end == HEAD else d.edge.backward for d in deps]
-            )
-            for dep in deps:
-                dep.dependents.append(task)
+            task.depend_on(deps)
 
     def _tasks(self) -> list[_Outbound]:
         return list(self._outbounds.values())

@@ -1,0 +1,238 @@
+"""Slice templates: one time slice of a repeated model, built and validated once, stamped N times.
+
+A chain of ``N`` time slices is the same few nodes and edges ``N`` times. Building each slice with
+the node constructors and ``graph.add`` repeats, per slice, work whose outcome is already known:
+parameter coercion and validation, interface and dependency declarations by name, edge-end
+checks. A :class:`SliceTemplate` is one slice built that way on a scratch graph; each
+:meth:`SliceTemplate.stamp` copies it into a real graph: new edges and nodes (named with a
+suffix), the nodes sharing the template's validated parameters, wired exactly as ``graph.add``
+wires them. A stamped node is an ordinary node of its class: it can be inspected, subscribed
+to and traced like a hand-built one, and it behaves the same.
+"""
+
+from __future__ import annotations
+
+import types
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from rxspike.engine.edge import Edge
+from rxspike.engine.graph import FactorGraph
+from rxspike.engine.node import TAIL, Interface, Node, _Outbound
+from rxspike.engine.stream import Stream
+from rxspike.errors import GraphError
+
+__all__ = ["SliceTemplate"]
+
+# attributes of a Node set by the engine; a copy gets its own
+_ENGINE = frozenset({"name", "graph", "_interfaces", "_outbounds", "_depends"})
+_WIRING = (Edge, Interface, Node, Stream, FactorGraph)
+
+
+class SliceTemplate:
+    """A slice (its nodes and the edges between them) that :meth:`stamp` copies into graphs.
+
+    Args:
+        scratch: A graph holding the slice alone, its nodes added with ``graph.add`` (so every
+            parameter, dimension, edge end and dependency was checked once) and no wave run.
+        inputs: The edges of ``scratch`` that a stamp replaces by edges of the target graph
+            (typically the state edge coming from the previous slice). Every other edge of
+            ``scratch`` is created anew by each stamp.
+
+    Each node's state is copied shallowly: arrays the node validated (read-only) and every other
+    immutable attribute are shared between all copies; ``dict``, ``list`` and ``set`` attributes
+    and writable arrays are copied, methods bound to the node are rebound. A node whose state
+    refers to edges, nodes or streams, or whose message rule is a closure over the node itself,
+    cannot be copied: GraphError naming the node (write the rule as a method instead).
+    """
+
+    def __init__(self, scratch: FactorGraph, inputs: Sequence[Edge]) -> None:
+        if scratch.disposed:
+            raise GraphError("slice template: the scratch graph was disposed")
+        for edge in inputs:
+            if scratch.edges.get(edge.name) is not edge:
+                raise GraphError(f"slice template: input edge {edge.name!r} is not in the graph")
+        self.inputs = list(inputs)
+        self.edges = [edge for edge in scratch.edges.values() if edge not in self.inputs]
+        self.nodes = list(scratch.nodes.values())
+        # position of each edge in a stamp's edge list: the inputs, then the new edges
+        position = {id(edge): i for i, edge in enumerate([*self.inputs, *self.edges])}
+        self._plans = [_plan(node, position) for node in self.nodes]
+        # the ends of the input edges the slice attaches to (each must be free at a stamp)
+        self._input_ends = [
+            (index, iface.end, iface.node.name)
+            for index, edge in enumerate(self.inputs)
+            for iface in (edge.tail, edge.head)
+            if iface is not None
+        ]
+
+    def __repr__(self) -> str:
+        return f"SliceTemplate({len(self.nodes)} nodes, {len(self.edges)} edges)"
+
+    def stamp(
+        self, graph: FactorGraph, suffix: str, inputs: Sequence[Edge]
+    ) -> tuple[list[Edge], list[Node]]:
+        """Copy the slice into ``graph``: edges and nodes named ``template name + suffix``.
+
+        Args:
+            graph: The target graph.
+            suffix: Appended to every edge and node name (e.g. the slice index).
+            inputs: Edges of ``graph`` standing for :attr:`inputs`, in that order (same
+                dimensions, the ends the slice attaches to still free).
+
+        Returns:
+            The new edges (in the order of :attr:`edges`) and the new nodes (of :attr:`nodes`),
+            attached as ``graph.add`` attaches them. GraphError for a name already used, an
+            input of another graph, of another dimension or with the end already taken.
+        """
+        if len(inputs) != len(self.inputs):
+            raise GraphError(
+                f"slice template: {len(self.inputs)} input edges needed, got {len(inputs)}"
+            )
+        for template_edge, edge in zip(self.inputs, inputs, strict=True):
+            if graph.edges.get(edge.name) is not edge:
+                raise GraphError(f"slice template: edge {edge.name!r} belongs to another graph")
+            if edge.dim != template_edge.dim:
+                raise GraphError(
+                    f"slice template: edge {edge.name!r} has dimension {edge.dim}, input "
+                    f"{template_edge.name!r} needs {template_edge.dim}"
+                )
+        for index, end, name in self._input_ends:
+            edge = inputs[index]
+            attached = edge.tail if end == TAIL else edge.head
+            if attached is not None:
+                raise GraphError(
+                    f"node {name + suffix!r}: the {end} of edge {edge.name!r} is already "
+                    f"attached to node {attached.node.name!r}"
+                )
+        for node in self.nodes:
+            if node.name + suffix in graph.nodes:
+                raise GraphError(f"node name {node.name + suffix!r} already used in this graph")
+        edges = graph._edges(
+            [edge.name + suffix for edge in self.edges], [edge.dim for edge in self.edges]
+        )
+        slots = [*inputs, *edges]
+        return edges, [_copy(graph, plan, suffix, slots) for plan in self._plans]
+
+
+class _Plan(NamedTuple):
+    """How to copy one node of a template (positions index a stamp's edge list)."""
+
+    cls: type[Node]
+    name: str
+    state: dict[str, Any]  # the node's own attributes, shared by the copies
+    fresh: list[tuple[str, Callable[[Any, Node], Any]]]
+    depends: dict[str, tuple[str, ...] | None]
+    interfaces: list[tuple[str, int, str]]  # (name, edge position, end)
+    outbounds: list[tuple[str, int, Callable[[Node], Any], tuple[int, ...]]]
+
+
+def _plan(node: Node, position: dict[int, int]) -> _Plan:
+    names = list(node._interfaces)
+    outbounds = [
+        (
+            name,
+            names.index(name),
+            _rule(node, name, task.compute),
+            tuple([names.index(dep.name) for dep in task.deps]),
+        )
+        for name, task in node._outbounds.items()
+    ]
+    return _Plan(
+        type(node),
+        node.name,
+        {key: value for key, value in vars(node).items() if key not in _ENGINE},
+        _fresh_state(node),
+        node._depends,
+        [(iface.name, position[id(iface.edge)], iface.end) for iface in node._interfaces.values()],
+        outbounds,
+    )
+
+
+def _copy(graph: FactorGraph, plan: _Plan, suffix: str, slots: list[Edge]) -> Node:
+    cls, name, shared, fresh, depends, interface_plan, outbound_plan = plan
+    clone = object.__new__(cls)
+    # attribute by attribute, as a constructor sets them (no instance dict is materialised)
+    for key, value in shared.items():  # validated parameters and immutable settings: shared
+        setattr(clone, key, value)
+    for key, copy in fresh:
+        setattr(clone, key, copy(shared[key], clone))
+    clone.name = name + suffix
+    clone.graph = None
+    clone._depends = dict(depends)
+    interfaces = [Interface(clone, iface, slots[edge], end) for iface, edge, end in interface_plan]
+    clone._interfaces = {iface.name: iface for iface in interfaces}
+    outbounds: dict[str, _Outbound] = {}
+    clone._outbounds = outbounds
+    for outbound, index, rule, deps in outbound_plan:
+        task = outbounds[outbound] = _Outbound(interfaces[index], rule(clone))
+        task.depend_on(tuple([interfaces[dep] for dep in deps]))
+    graph._wire(clone, interfaces)
+    return clone
+
+
+def _fresh_state(node: Node) -> list[tuple[str, Callable[[Any, Node], Any]]]:
+    """How each mutable attribute of ``node`` is renewed for a copy (GraphError if one refers
+    to the graph's wiring)."""
+    fresh: list[tuple[str, Callable[[Any, Node], Any]]] = []
+    for key, value in vars(node).items():
+        if key in _ENGINE:
+            continue
+        items = value.values() if isinstance(value, dict) else value
+        if isinstance(value, _WIRING) or (
+            isinstance(value, (dict, list, set, tuple))
+            and any(isinstance(item, _WIRING) for item in items)
+        ):
+            raise GraphError(
+                f"node {node.name!r}: attribute {key!r} refers to the graph's edges, nodes or "
+                "streams; the node cannot be copied from a slice template"
+            )
+        if isinstance(value, types.MethodType) and value.__self__ is node:
+            fresh.append((key, _rebind))
+        elif type(value) in (dict, list, set):
+            fresh.append((key, _shallow))
+        elif isinstance(value, np.ndarray) and value.flags.writeable:
+            fresh.append((key, _array))
+    return fresh
+
+
+def _rule(node: Node, name: str, compute: Callable[..., Any]) -> Callable[[Node], Any]:
+    """The rule of outbound ``name`` for a copy of ``node``: a method of the node is rebound."""
+    if isinstance(compute, types.MethodType) and compute.__self__ is node:
+        return _method(compute.__func__)
+    cells = getattr(compute, "__closure__", None) or ()
+    if any(_cell(cell) is node for cell in cells):
+        raise GraphError(
+            f"node {node.name!r}: the rule of outbound {name!r} is a closure over the node; "
+            "the node cannot be copied from a slice template (make the rule a method)"
+        )
+    return _shared(compute)
+
+
+def _method(function: Callable[..., Any]) -> Callable[[Node], Any]:
+    return lambda clone: types.MethodType(function, clone)
+
+
+def _shared(compute: Callable[..., Any]) -> Callable[[Node], Any]:
+    return lambda _clone: compute
+
+
+def _cell(cell: Any) -> Any:
+    try:
+        return cell.cell_contents
+    except ValueError:  # an empty cell
+        return None
+
+
+def _rebind(value: types.MethodType, clone: Node) -> types.MethodType:
+    return types.MethodType(value.__func__, clone)
+
+
+def _shallow(value: Any, _clone: Node) -> Any:
+    return value.copy()
+
+
+def _array(value: np.ndarray, _clone: Node) -> np.ndarray:
+    return value.copy()
