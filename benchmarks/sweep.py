@@ -2,8 +2,9 @@
 
 Every run goes through :func:`rxspike.sweep.run_sweep` into a fresh folder (nothing is
 skipped): serially in this process, or on a new ``distributed.LocalCluster(n_workers=2,
-threads_per_worker=1)`` (the sweep's defaults). With ``--rounds 2`` the order is serial,
-cluster, cluster, serial (ABBA) and the means are reported.
+threads_per_worker=1)`` with the sweep's Dask settings
+(:data:`rxspike.sweep.execute.QUIET_CONFIG`), as ``rxspike sweep`` starts it. With
+``--rounds 2`` the order is serial, cluster, cluster, serial (ABBA) and the means are reported.
 
 Per-process start-up is outside the timed runs and reported on its own, for both sides alike:
 this process and each worker first import the application and run one 1-step episode (which
@@ -18,8 +19,10 @@ own times) / episodes`` (worker time not spent in episodes: scheduling, transfer
 the CPU seconds the episodes took in each mode (equal work; wall time above CPU time means the
 processes waited for a core), ``cpu_bound_speedup_estimate`` (serial CPU seconds over the
 busiest worker's CPU seconds: what idle cores would give, scheduling aside),
-``identical_actions`` (every episode's action hash equal in every run) and the 1-minute load
-average before and after: the measured speedup needs idle cores.
+``identical_actions`` (every episode's action hash equal in every run), the 1-minute load
+average before and after, and ``other_processes_cpu_s`` (per timed run, the CPU seconds that
+processes other than this one and its workers used meanwhile, from psutil, which comes with
+distributed; near 0 on an idle machine): the measured speedup needs idle cores.
 
     python benchmarks/sweep.py --json
 """
@@ -32,6 +35,7 @@ import tempfile
 import time
 
 import distributed
+import psutil
 
 from rxspike._args import add_json_flags, emit_json
 from rxspike.sweep import Grid, episode_row, run_sweep
@@ -45,8 +49,24 @@ def warm_up() -> None:
     assert row["status"] == "ok", row["error"]
 
 
+def others_cpu_s() -> float:
+    """CPU seconds the machine has used since boot minus those of this process and its
+    children (the workers): a difference over a run is the other processes' load."""
+    t = psutil.cpu_times()
+    busy = t.user + t.nice + t.system + getattr(t, "irq", 0.0) + getattr(t, "softirq", 0.0)
+    me = psutil.Process()
+    own = 0.0
+    for proc in [me, *me.children(recursive=True)]:
+        try:
+            c = proc.cpu_times()
+        except psutil.NoSuchProcess:
+            continue
+        own += c.user + c.system
+    return busy - own
+
+
 def cluster_run(grid: Grid, folder: str, workers: int) -> tuple:
-    """(outcome, start-up s, total s) of one run on a new LocalCluster."""
+    """(outcome, start-up s, total s, other processes' CPU s) of one run on a new LocalCluster."""
     t0 = time.perf_counter()
     with (
         local_cluster(workers) as cluster,
@@ -55,8 +75,10 @@ def cluster_run(grid: Grid, folder: str, workers: int) -> tuple:
         client.register_plugin(EpisodeImports())
         client.run(warm_up)
         startup_s = time.perf_counter() - t0
+        others = others_cpu_s()
         outcome = run_sweep(grid, folder, client=client, progress=False)
-    return outcome, startup_s + outcome.startup_s, time.perf_counter() - t0
+        others = others_cpu_s() - others
+    return outcome, startup_s + outcome.startup_s, time.perf_counter() - t0, others
 
 
 def main() -> None:
@@ -76,6 +98,7 @@ def main() -> None:
     )
     load_before = os.getloadavg()[0]
     runs: dict[str, list] = {"serial": [], "cluster": []}
+    others: dict[str, list] = {"serial": [], "cluster": []}
     totals, startups, warmups = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         for i, mode in enumerate(order):
@@ -84,10 +107,13 @@ def main() -> None:
                 t0 = time.perf_counter()
                 warm_up()
                 warmups.append(time.perf_counter() - t0)
+                before = others_cpu_s()
                 runs[mode].append(run_sweep(grid, folder, serial=True, progress=False))
+                others[mode].append(others_cpu_s() - before)
             else:
-                outcome, startup_s, total_s = cluster_run(grid, folder, args.workers)
+                outcome, startup_s, total_s, other_s = cluster_run(grid, folder, args.workers)
                 runs[mode].append(outcome)
+                others[mode].append(other_s)
                 startups.append(startup_s)
                 totals.append(total_s)
 
@@ -131,6 +157,7 @@ def main() -> None:
         "cpu_count": os.cpu_count(),
         "load_avg_1min_before": round(load_before, 2),
         "load_avg_1min_after": round(os.getloadavg()[0], 2),
+        "other_processes_cpu_s": {m: [round(v, 2) for v in others[m]] for m in others},
         "goal": {"speedup_min": 1.6, "on": "2 idle cores"},
     }
     emit_json(args, results)

@@ -23,7 +23,7 @@ from rxspike.cli import main
 from rxspike.mountain_car import mountain_car_agent
 from rxspike.mountain_car.experiment import run_mountain_car
 from rxspike.sweep import Grid, episode_row, parse_values, read_rows, row_key, run_sweep
-from rxspike.sweep.execute import restore_environ
+from rxspike.sweep.execute import QUIET_CONFIG, local_cluster, restore_environ
 from rxspike.sweep.report import plot_report, print_report, setting_stats, swept_parameters
 from rxspike.sweep.results import ROWS_FILE, RowStore
 
@@ -317,21 +317,49 @@ def test_example_noise_grid_is_the_one_in_the_docs(tmp_path):
 # -- real 2-worker LocalClusters --------------------------------------------------------------
 
 
-def _cluster():
-    return distributed.LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
-    )
-
-
 @pytest.fixture(scope="module")
 def client():
     environ = dict(os.environ)
     try:
-        with _cluster() as cluster, distributed.Client(cluster) as c:
+        with local_cluster(2) as cluster, distributed.Client(cluster) as c:
             c.wait_for_workers(2, timeout=120)
             yield c
     finally:
         restore_environ(environ)  # the nannies set OPENBLAS_NUM_THREADS=1 etc. in this process
+
+
+def _intervals_ms(server) -> dict[str, float]:
+    return {name: pc.callback_time for name, pc in server.periodic_callbacks.items()}
+
+
+def test_local_cluster_workers_and_scheduler_run_with_the_quiet_config(client):
+    import dask
+    from dask.utils import parse_timedelta
+
+    expect = {
+        name: 1000 * parse_timedelta(QUIET_CONFIG[key])
+        for name, key in (
+            ("tick", "distributed.admin.tick.interval"),
+            ("monitor", "distributed.admin.system-monitor.interval"),
+            ("memory_monitor", "distributed.worker.memory.monitor-interval"),
+        )
+    }
+    workers = client.run(lambda dask_worker: _intervals_ms(dask_worker))
+    assert len(workers) == 2
+    for intervals in workers.values():
+        assert "profile" not in intervals  # the statistical profiler is off
+        assert {name: intervals[name] for name in expect} == expect
+    scheduler = _intervals_ms(client.cluster.scheduler)
+    assert (scheduler["tick"], scheduler["monitor"]) == (expect["tick"], expect["monitor"])
+    tick = "distributed.admin.tick.interval"
+    assert dask.config.get(tick) != QUIET_CONFIG[tick]  # set for the cluster's start only
+
+
+def test_cluster_sweep_with_the_progress_bar(client, tmp_path, capsys):
+    grid = Grid({"seed": [0, 1, 2]}, {**FAST, "steps": 2})
+    outcome = run_sweep(grid, tmp_path, client=client, progress=True)
+    assert (outcome.done, outcome.failed) == (3, 0)
+    assert "3/3 failed 0, running 0" in capsys.readouterr().err
 
 
 def test_cluster_rows_equal_a_serial_run_and_workers_load_the_numba_cache(client, tmp_path):

@@ -25,8 +25,10 @@ from rxspike.sweep.results import SUMMARY_FILE, RowStore, write_summary
 
 __all__ = [
     "INSTALL_HINT",
+    "QUIET_CONFIG",
     "SweepOutcome",
     "default_workers",
+    "local_cluster",
     "require_distributed",
     "restore_environ",
     "run_sweep",
@@ -44,14 +46,34 @@ def require_distributed() -> Any:
     return distributed
 
 
+QUIET_CONFIG: dict[str, Any] = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+"""The Dask settings of :func:`local_cluster` (Dask's defaults: profiler on, 20 ms, 500 ms,
+100 ms). An episode holds the GIL almost all the time, and every wake-up of a worker's event
+loop takes the GIL from it: the statistical profiler samples the task's stack every 10 ms,
+the tick (which only measures how late the event loop runs) fires every 20 ms, the memory
+monitor reads the process's memory every 100 ms and the system monitor (CPU, memory, network
+and disk counters for the dashboard) every 500 ms, and each of them hands the GIL back and
+forth several times (once per system call). Measured with ``strace`` on 2 workers running
+episodes: several hundred GIL hand-overs (futex calls) a second per worker with the defaults,
+about 60 with these; an idle 2-worker cluster's processes use about 70 ms of CPU a second with
+the defaults and about 14 ms with these. The scheduler and the nannies (in the process that
+starts the cluster) run the same callbacks and compete with the workers for the cores.
+Costs: the memory limits (pause, spill, restart) are checked once a second instead of ten
+times, and the dashboard's system graphs update every 5 s. See docs/sweeps.md."""
+
+
 def local_cluster(workers: int) -> Any:
     """A ``distributed.LocalCluster`` of ``workers`` worker processes with one thread each, no
-    dashboard, and the workers' statistical profiler off (it samples the running task's stack
-    every 10 ms, which costs an episode CPU time and holds the GIL; a sweep does not read it)."""
+    dashboard, and :data:`QUIET_CONFIG` for the workers, their nannies and the scheduler."""
     import dask
     import distributed
 
-    with dask.config.set({"distributed.worker.profile.enabled": False}):
+    with dask.config.set(QUIET_CONFIG):
         return distributed.LocalCluster(
             n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
         )
@@ -128,6 +150,7 @@ class _Progress:
             console=console,
             disable=not console.is_terminal if enabled is None else not enabled,
         )
+        self.enabled = not self.bar.disable
         self.task = self.bar.add_task("sweep", total=total, failed=0, running=0)
         self.bar.start()
 
@@ -153,8 +176,11 @@ def _run_dask(
     client: Any,
     todo: list[tuple[str, dict[str, Any]]],
     write: Callable[[dict[str, Any]], None],
-    running: Callable[[int], None],
+    running: Callable[[int], None] | None,
 ) -> None:
+    """Submit every episode at once and write each row as it comes back. The calling thread
+    sleeps until a task finishes; with ``running`` (the progress bar) it also wakes every
+    0.5 s to ask the scheduler how many of the sweep's tasks are running."""
     from distributed import as_completed
 
     keys = [f"rxspike-sweep-{key}" for key, _ in todo]
@@ -163,9 +189,16 @@ def _run_dask(
     mine = set(owner)
     pending = as_completed(futures)
     del futures
-    last_poll = 0.0
     while not pending.is_empty():
-        batch = pending.next_batch(block=False) if pending.has_ready() else []
+        if running is None:
+            batch = pending.next_batch(block=True)
+        else:
+            with pending.thread_condition:  # notified when a future joins the queue
+                if not pending.has_ready():
+                    pending.thread_condition.wait(timeout=0.5)
+            batch = pending.next_batch(block=False)
+            processing = client.processing()
+            running(sum(1 for ks in processing.values() for k in ks if k in mine))
         for future in batch:
             key, params = owner[future.key]
             if future.status == "finished":
@@ -179,15 +212,8 @@ def _run_dask(
                 row.update(key=key, worker=None)
             future.release()
             write(row)
-        if batch:
-            continue
-        now = time.monotonic()
-        if now - last_poll > 0.5:
-            last_poll = now
-            processing = client.processing()
-            running(sum(1 for ks in processing.values() for k in ks if k in mine))
-        time.sleep(0.05)
-    running(0)
+    if running is not None:
+        running(0)
 
 
 def run_sweep(
@@ -252,7 +278,7 @@ def run_sweep(
         if own is None:
             _run_serial(todo, write)
         else:
-            _run_dask(own, todo, write, running)
+            _run_dask(own, todo, write, running if bar.enabled else None)
         times["run"] = time.perf_counter() - t0
 
     try:
