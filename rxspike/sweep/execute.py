@@ -179,8 +179,8 @@ def _run_dask(
     running: Callable[[int], None] | None,
 ) -> None:
     """Submit every episode at once and write each row as it comes back. The calling thread
-    sleeps until a task finishes; with ``running`` (the progress bar) it also wakes every
-    0.5 s to ask the scheduler how many of the sweep's tasks are running."""
+    sleeps until a task finishes; with ``running`` (the progress bar) it also asks the
+    scheduler, at most every 0.5 s, how many of the sweep's tasks are running."""
     from distributed import as_completed
 
     keys = [f"rxspike-sweep-{key}" for key, _ in todo]
@@ -189,6 +189,7 @@ def _run_dask(
     mine = set(owner)
     pending = as_completed(futures)
     del futures
+    last_poll = 0.0
     while not pending.is_empty():
         if running is None:
             batch = pending.next_batch(block=True)
@@ -197,8 +198,10 @@ def _run_dask(
                 if not pending.has_ready():
                     pending.thread_condition.wait(timeout=0.5)
             batch = pending.next_batch(block=False)
-            processing = client.processing()
-            running(sum(1 for ks in processing.values() for k in ks if k in mine))
+            if time.monotonic() - last_poll >= 0.5:
+                last_poll = time.monotonic()
+                processing = client.processing()
+                running(sum(1 for ks in processing.values() for k in ks if k in mine))
         for future in batch:
             key, params = owner[future.key]
             if future.status == "finished":
