@@ -358,7 +358,7 @@ def test_two_dimensional_fast_paths_match_the_kernel() -> None:
         plan = energy.FactorPlan([G], [False], Lam)
         U, H = energy.gaussian_factor([(message, G)], c, Lam, 1.5, plan)
         empty = energy._ro(np.zeros((0, 0)))
-        ok, logdet, expected = energy._factor_kernel(
+        ok, logdet, expected, mean, cov = energy._factor_kernel(
             energy._ro(W),
             energy._ro(message.xi),
             empty,
@@ -369,6 +369,14 @@ def test_two_dimensional_fast_paths_match_the_kernel() -> None:
             energy._ro(Lam),
         )
         assert ok
+        # the kernel's belief is N(P^-1 h, P^-1) with P = W + G^T Lam G, h = xi - G^T Lam c
+        P = W + G.T @ Lam @ G
+        np.testing.assert_allclose(cov, np.linalg.inv(P), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(
+            mean, np.linalg.solve(P, message.xi - G.T @ Lam @ c), rtol=1e-9, atol=1e-12
+        )
+        _, _, (q,) = energy.gaussian_factor_beliefs([(message, G)], c, Lam, 1.5, plan)
+        assert q == pytest.approx((*mean, cov[0, 0], cov[0, 1], cov[1, 1]), rel=1e-9, abs=1e-12)
         assert U == pytest.approx(0.5 * (2 * math.log(2 * math.pi) + 1.5 + expected), rel=1e-9)
         assert H == pytest.approx(0.5 * (2 * (1 + math.log(2 * math.pi)) - logdet), rel=1e-9)
     with pytest.raises(MessageError):
@@ -433,7 +441,7 @@ def test_two_dimensional_transition_fast_path_matches_the_kernel() -> None:
         fast = energy.factor_pair_floats2(
             messages[0], messages[1], plan.G.tolist(), plan.K.tolist(), c.tolist(), Lam.tolist()
         )
-        ok, logdet, expected = energy._factor_kernel(
+        ok, logdet, expected, mean, cov = energy._factor_kernel(
             energy._ro(messages[0].precision),
             energy._ro(messages[0].xi),
             energy._ro(messages[1].precision),
@@ -446,6 +454,10 @@ def test_two_dimensional_transition_fast_path_matches_the_kernel() -> None:
         assert ok and fast is not None
         assert fast[0] == pytest.approx(logdet, rel=1e-9, abs=1e-9)
         assert fast[1] == pytest.approx(expected, rel=1e-9, abs=1e-12)
+        for q, block in ((fast[2], slice(0, 2)), (fast[3], slice(2, 4))):
+            V = cov[block, block]
+            reference = (*mean[block], V[0, 0], V[0, 1], V[1, 1])
+            assert q == pytest.approx(reference, rel=1e-8, abs=1e-10)
     flat = Gaussian.flat(2)
     assert (
         energy.factor_pair_floats2(
@@ -453,3 +465,44 @@ def test_two_dimensional_transition_fast_path_matches_the_kernel() -> None:
         )
         is None
     )
+
+
+def test_source_terms_cancel_and_borrow_the_neighbours_belief() -> None:
+    """A source's entropy cancels against its edge's, and its edge marginal comes from the
+    neighbouring LinearGaussian's joint belief: the breakdown's x_prev entropy and the prior's
+    average energy equal those from forward * backward (computed once the marginal is watched),
+    and an Evidence on a LinearGaussian's output gives -log N(e; A m + b, A V A^T + Q + E)."""
+    from rxspike.engine import Evidence
+    from rxspike.rules import energy
+
+    rng = np.random.default_rng(11)
+    for d in (1, 2, 3):
+        A, Q, C, R, prior = _system(rng, d, d)
+        filt = FilterSlice(A, Q, C, R, prior)
+        terms = []
+        filt.graph.free_energy_terms.subscribe(terms.append)
+        filt.step(rng.normal(size=d))
+        backward = filt.graph.edges["x_prev"].backward
+        assert backward.value is None  # nothing computes the message to x_prev
+        marginals = []
+        filt.graph.edges["x_prev"].marginal.subscribe(marginals.append)
+        filt.step(rng.normal(size=d))
+        q = marginals[-1]  # forward * backward, now that something listens
+        record = terms[-1]
+        assert record.edges["x_prev"][1] == pytest.approx(energy.edge_entropy(q), rel=1e-10)
+        U, H = filt.prior_node.energy_terms()  # the full term from the messages
+        assert record.nodes["x_prev.prior"] == pytest.approx((U, H), rel=1e-10)
+
+        m, V = rng.normal(size=d), np.eye(d) * 0.8
+        e, E = rng.normal(size=d), np.eye(d) * 0.3
+        g = FactorGraph()
+        x, z = g.edge("x", d), g.edge("z", d)
+        g.add(Prior("p", x, Gaussian(m, V)))
+        g.add(LinearGaussian("t", x, z, A, Q))
+        values: list[float] = []
+        g.free_energy.subscribe(values.append)
+        g.add(Evidence("ev", z, Gaussian(e, E)))
+        with g.batch():
+            pass
+        ref = -float(Gaussian(A @ m, A @ V @ A.T + Q + E).logpdf(e))
+        assert math.isclose(values[-1], ref, rel_tol=1e-10)

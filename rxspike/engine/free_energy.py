@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 from rxspike.engine.node import Pending
 from rxspike.engine.stream import Stream, TaskObserver
 from rxspike.errors import RuleError
-from rxspike.rules.energy import edge_entropy, product_entropy
+from rxspike.rules.energy import edge_entropy, moments_entropy, product_entropy
 
 if TYPE_CHECKING:
     from rxspike.engine.graph import FactorGraph
@@ -58,21 +58,103 @@ def _clamped(edge: Any) -> bool:
     return head is not None and getattr(head.node, "clamps", False)
 
 
-def _free_edges(graph: FactorGraph) -> list[tuple[Any, int, int]]:
-    """``(edge, id(tail node), id(head node))`` of every edge that is not clamped (observed or
-    missing data has no entropy term); an open end has id 0 (never a present node)."""
-    out = []
-    for edge in graph.edges.values():
-        if not _clamped(edge):
-            tail, head = edge.tail, edge.head
-            out.append(
-                (edge, 0 if tail is None else id(tail.node), 0 if head is None else id(head.node))
-            )
-    return out
+class _Layout:
+    """What one graph structure asks of the free energy, worked out once per structure.
+
+    Attributes:
+        key: ``(number of nodes, number of edges)``: nodes and edges are only ever added, and an
+            end is attached only by adding a node, so the counts identify the structure.
+        terms: ``(node, slot)`` of every node whose full ``(U_a, H[q_a])`` is computed; ``slot``
+            >= 0 for a node that lends its belief marginals (``energy_beliefs``, kept in
+            ``beliefs[slot]``), else -1.
+        sources: ``(source, edge, slot, index, id(other end node))`` of every single-interface
+            source (``energy_given``) whose edge's other end is a node with two or more
+            interfaces: its entropy cancels against its edge's (see :class:`FreeEnergy`).
+            ``slot >= 0``: the edge marginal is ``beliefs[slot][index]``, from the other end's
+            joint belief (the source's inbound message is then not needed); ``-1``: from the
+            source's own ``energy_terms`` (``forward * backward``).
+        edges: ``(edge, id(tail node), id(head node))`` of every other edge that is not clamped
+            (an open end has id 0, never a present node).
+        streams: The message streams the terms read.
+        beliefs: One slot per lending node, rewritten each wave.
+    """
+
+    __slots__ = ("beliefs", "edges", "key", "sources", "streams", "terms")
+
+    def __init__(self, graph: FactorGraph) -> None:
+        self.key = (len(graph.nodes), len(graph.edges))
+        reduced: dict[int, tuple[Any, Any, Any]] = {}  # id(source) -> (source, edge, other end)
+        for node in graph.nodes.values():
+            interfaces = node._interfaces
+            if len(interfaces) != 1 or not callable(getattr(node, "energy_given", None)):
+                continue
+            (iface,) = interfaces.values()
+            edge = iface.edge
+            other = edge.head if iface is edge.tail else edge.tail
+            if other is not None and len(other.node._interfaces) >= 2:
+                reduced[id(node)] = (node, edge, other)
+        self.terms: list[tuple[Any, int]] = []
+        slots: dict[int, int] = {}
+        lenders = {id(other.node) for _, _, other in reduced.values() if _lends(other.node)}
+        for node in graph.nodes.values():
+            if id(node) in reduced:
+                continue
+            slot = -1
+            if id(node) in lenders:
+                slot = slots[id(node)] = len(slots)
+            self.terms.append((node, slot))
+        self.beliefs: list[Any] = [None] * len(slots)
+        self.sources: list[tuple[Any, Any, int, int, int]] = []
+        borrowed: set[int] = set()  # ids of the streams no term reads
+        for node, edge, other in reduced.values():
+            slot = slots.get(id(other.node), -1)
+            index = list(other.node._interfaces).index(other.name)
+            self.sources.append((node, edge, slot, index, id(other.node)))
+            if slot >= 0:
+                borrowed.add(id(other.outbound))  # the source's inbound message
+        skip = {id(edge) for _, edge, _ in reduced.values()}
+        self.edges: list[tuple[Any, int, int]] = []
+        self.streams: list[Any] = []
+        for edge in graph.edges.values():
+            clamped = _clamped(edge)
+            if not clamped and id(edge) not in skip:
+                tail, head = edge.tail, edge.head
+                self.edges.append(
+                    (
+                        edge,
+                        0 if tail is None else id(tail.node),
+                        0 if head is None else id(head.node),
+                    )
+                )
+            # observed data: its forward message is never read
+            for stream in (edge.backward,) if clamped else (edge.backward, edge.forward):
+                if id(stream) not in borrowed:
+                    self.streams.append(stream)
+
+
+def _lends(node: Any) -> bool:
+    """Whether ``node`` gives its joint belief's marginals (``energy_beliefs``): exact
+    sum-product messages, so each equals its edge's ``forward * backward``."""
+    return bool(getattr(node, "lends_beliefs", False)) and callable(
+        getattr(node, "energy_beliefs", None)
+    )
 
 
 class FreeEnergy:
-    """The task computing a graph's free energy (created by ``graph.free_energy``)."""
+    """The task computing a graph's free energy (created by ``graph.free_energy``).
+
+    Assembly: ``F = sum_a (U_a - H[q_a]) + sum_i (deg_i - 1) H[q_i]``, with one exact
+    cancellation. A source with one interface (``Prior``, ``Evidence``: ``energy_given``) has the
+    local belief ``q_a ~ f_a * (inbound message)``, and its outbound message *is* ``f_a``, so
+    ``q_a`` is the edge marginal ``q_i``: when the edge's other end is a node with two or more
+    interfaces (``deg_i = 2``), ``-H[q_a]`` and ``+(deg_i - 1) H[q_i]`` are equal and opposite,
+    and neither is computed. The source adds its ``U_a = -E_{q_i}[log f_a]`` only. If that other
+    node lends its belief marginals (``LinearGaussian``, ``GaussianNode``: exact rules, so its
+    joint belief's marginal on the edge is ``forward * backward``), ``q_i`` is read from its
+    joint belief, which its own term factorises anyway, and the source's inbound message is not
+    watched (nothing computes it unless something else listens). The breakdown
+    (``free_energy_terms``) still lists ``H[q_a] = H[q_i]`` for such a source and edge.
+    """
 
     __slots__ = (
         "count",
@@ -97,10 +179,7 @@ class FreeEnergy:
             stream.stale = True
             stream.activate = self._activate
         self.watched: dict[int, TaskObserver] = {}
-        # (number of nodes, number of edges) -> the nodes, and the non-clamped edges with their
-        # end nodes: nodes and edges are only ever added, and an end is attached only by adding
-        # a node, so the counts identify the structure
-        self.layout: tuple[tuple[int, int], list[Any], list[tuple[Any, int, int]]] | None = None
+        self.layout: _Layout | None = None
         self.failure: Exception | None = None
         self.height = 0
         self.scheduled = False
@@ -113,18 +192,21 @@ class FreeEnergy:
             self.watch_all()
             propagator.schedule_last(self)
 
+    def _layout(self) -> _Layout:
+        graph = self.graph
+        layout = self.layout
+        if layout is None or layout.key != (len(graph.nodes), len(graph.edges)):
+            layout = self.layout = _Layout(graph)
+        return layout
+
     def watch_all(self) -> None:
-        """Subscribe to every message stream of the graph not watched yet."""
+        """Subscribe to every message stream the terms read, not watched yet."""
         schedule = self.graph._propagator.schedule_last
-        for edge in self.graph.edges.values():
-            streams = [edge.backward]
-            if not _clamped(edge):  # observed data: its forward message is never read
-                streams.append(edge.forward)
-            for stream in streams:
-                if id(stream) not in self.watched:
-                    watch = TaskObserver(self, stream, schedule)
-                    self.watched[id(stream)] = watch
-                    stream._attach(watch, False)
+        for stream in self._layout().streams:
+            if id(stream) not in self.watched:
+                watch = TaskObserver(self, stream, schedule)
+                self.watched[id(stream)] = watch
+                stream._attach(watch, False)
 
     def dispose(self) -> None:
         for watch in self.watched.values():
@@ -170,19 +252,45 @@ class FreeEnergy:
         edges: dict[str, tuple[int, float]] = {}
         present: set[int] = set()
         total = 0.0
-        layout = self.layout
-        key = (len(graph.nodes), len(graph.edges))
-        if layout is None or layout[0] != key:
-            layout = self.layout = (key, list(graph.nodes.values()), _free_edges(graph))
+        layout = self._layout()
+        beliefs = layout.beliefs
         node = None
-        try:  # one handler for the loop (free in CPython 3.11 until something raises)
-            for node in layout[1]:
-                part = node.energy_terms()
-                if part is not None:
-                    present.add(id(node))
-                    total += part[0] - part[1]
+        try:  # one handler for the loops (free in CPython 3.11 until something raises)
+            for node, slot in layout.terms:
+                if slot < 0:
+                    part = node.energy_terms()
+                    if part is None:
+                        continue
+                    U, H = part
+                else:
+                    U, H, beliefs[slot] = node.energy_beliefs()
+                present.add(id(node))
+                total += U - H
+                if detail:
+                    nodes[node.name] = (U, H)
+            for node, edge, slot, index, other in layout.sources:
+                if slot >= 0:
+                    q = beliefs[slot][index]
+                    U = node.energy_given(q)
+                    if U is None:
+                        continue
+                    total += U  # - H[q_a] + H[q_i] = 0
                     if detail:
-                        nodes[node.name] = part
+                        H = 0.0 if q is None else moments_entropy(q, "edge marginal")
+                        nodes[node.name] = (U, H)
+                        if q is not None:
+                            edges[edge.name] = (1, H)
+                    continue
+                part = node.energy_terms()
+                if part is None:
+                    continue
+                U, H = part
+                cancels = other in present  # deg_i = 2: the edge's entropy is H[q_a]
+                total += U if cancels else U - H
+                if detail:
+                    nodes[node.name] = (U, H)
+                    if cancels and not node.message.is_point:
+                        edges[edge.name] = (1, H)
         except Pending:
             return None, nodes, edges
         except Exception as exc:
@@ -193,7 +301,7 @@ class FreeEnergy:
             error.__cause__ = exc
             raise error from exc
         wave = graph._propagator.wave
-        for edge, tail, head in layout[2]:
+        for edge, tail, head in layout.edges:
             # an edge has two ends: deg_i - 1 is 1 when both nodes take part, else 0
             if tail not in present or head not in present:
                 continue

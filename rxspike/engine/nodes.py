@@ -200,6 +200,24 @@ class _Settable(Node):
         plan = None if other.is_point else energy.FactorPlan.identity(eye, W)
         return energy.gaussian_factor([(other, eye)], cached[1], W, cached[2], plan)
 
+    def energy_given(self, q: energy.Moments | None) -> float | None:
+        """``U_a`` of the message as a factor under ``q``, the marginal of its edge in moment form
+        (None when the edge is clamped): what the free energy needs once the node's entropy has
+        cancelled against the edge's (:mod:`rxspike.engine.free_energy`). A flat (or unset)
+        message is a constant factor: None; a point mass: ``0``. A message that is not a density
+        with a PD covariance raises MessageError."""
+        message = self._message
+        if message is None or message.is_flat:
+            return None
+        if message.is_point:
+            return 0.0
+        if q is None:
+            raise MessageError(
+                f"{type(self).__name__} {self.name!r}: no belief on its edge (clamped by a "
+                "point mass the node did not send)"
+            )
+        return energy.density_energy(message, q, f"{type(self).__name__} {self.name!r}")
+
     def push(self, message: Gaussian) -> None:
         """Set the message (MessageError, raised here, for a wrong type or dimension) and
         propagate (one wave unless inside ``graph.batch()``)."""
@@ -342,6 +360,18 @@ class GaussianNode(Node):
     def energy_terms(self) -> tuple[float, float]:
         """``(U, H)`` of ``N(out; in, cov)`` with the inbound messages (``cov = 0``:
         deterministic)."""
+        U, H, _ = _noise_terms(self, self.cov, None, None)
+        return U, H
+
+    @property
+    def lends_beliefs(self) -> bool:
+        """Whether :meth:`energy_beliefs` gives the edge marginals (not for ``cov = 0``)."""
+        return bool(self.cov.any())
+
+    def energy_beliefs(self) -> tuple[float, float, list[energy.Moments | None]]:
+        """``(U, H, [q_in, q_out])``: :meth:`energy_terms` and the marginals of the local joint
+        belief (moment form; None where clamped). The messages are exact, so ``q_in``, ``q_out``
+        equal the marginals of the edges (``forward * backward``)."""
         return _noise_terms(self, self.cov, None, None)
 
 
@@ -399,6 +429,18 @@ class LinearGaussian(Node):
     def energy_terms(self) -> tuple[float, float]:
         """``(U, H)`` of ``N(out; A in + b, Q)`` with the inbound messages (``Q = 0``:
         deterministic)."""
+        U, H, _ = _noise_terms(self, self.Q, self.A, self.b)
+        return U, H
+
+    @property
+    def lends_beliefs(self) -> bool:
+        """Whether :meth:`energy_beliefs` gives the edge marginals (not for ``Q = 0``)."""
+        return bool(self.Q.any())
+
+    def energy_beliefs(self) -> tuple[float, float, list[energy.Moments | None]]:
+        """``(U, H, [q_in, q_out])``: :meth:`energy_terms` and the marginals of the local joint
+        belief (moment form; None where clamped). The messages are exact, so ``q_in``, ``q_out``
+        equal the marginals of the edges (``forward * backward``)."""
         return _noise_terms(self, self.Q, self.A, self.b)
 
 
@@ -427,8 +469,9 @@ _NOISE: dict[int, tuple[np.ndarray, _NoiseEnergy]] = {}
 
 def _noise_terms(
     node: Any, Q: np.ndarray, A: np.ndarray | None, b: np.ndarray | None
-) -> tuple[float, float]:
-    """Free-energy terms of ``N(out; A in + b, Q)`` (``A`` None: the identity) at ``node``."""
+) -> tuple[float, float, list[energy.Moments | None]]:
+    """Free-energy terms of ``N(out; A in + b, Q)`` (``A`` None: the identity) at ``node``, and
+    the joint belief's marginals on ``(in, out)`` (None: clamped, or a deterministic node)."""
     noise = node._noise
     if noise is None:
         entry = _NOISE.get(id(Q))
@@ -441,7 +484,8 @@ def _noise_terms(
         noise = node._noise = entry[1]
     m_in, m_out = node._latest("in"), node._latest("out")
     if noise.precision is None:
-        return energy.deterministic_linear([(m_in, A)], b, m_out)
+        U, H = energy.deterministic_linear([(m_in, A)], b, m_out)
+        return U, H, [None, None]
     in_point, out_point = m_in.is_point, m_out.is_point
     if not in_point and m_in._d == 2 and Q.shape == (2, 2):
         # a 2-D transition (both free) or an observed 2-D output (a Kalman update, c = y - b):
@@ -453,13 +497,15 @@ def _noise_terms(
         if out_point:
             y0, y1 = m_out.mean.tolist()
             c = [offset[0] + y0, offset[1] + y1]
-            small = energy.factor_floats2(m_in, G1, K1, c, Lam)
-            n = 2
+            one = energy.factor_floats2(m_in, G1, K1, c, Lam)
+            if one is not None:
+                U, H = 0.5 * (base + one[1]), 0.5 * (2.0 * (1.0 + _LOG_2PI) - one[0])
+                return U, H, [one[2], None]
         else:
-            small = energy.factor_pair_floats2(m_in, m_out, G2, K2, offset, Lam)
-            n = 4
-        if small is not None:
-            return 0.5 * (base + small[1]), 0.5 * (n * (1.0 + _LOG_2PI) - small[0])
+            pair = energy.factor_pair_floats2(m_in, m_out, G2, K2, offset, Lam)
+            if pair is not None:
+                U, H = 0.5 * (base + pair[1]), 0.5 * (4.0 * (1.0 + _LOG_2PI) - pair[0])
+                return U, H, [pair[2], pair[3]]
     pattern = (in_point, out_point)
     plan = node._plans.get(pattern)
     if plan is None:
@@ -467,7 +513,7 @@ def _noise_terms(
         coefficients = [-np.eye(k) if A is None else -A, np.eye(k)]
         plan = node._plans[pattern] = energy.FactorPlan(coefficients, pattern, noise.precision)
     blocks = [(m_in, plan.coefficients[0]), (m_out, plan.coefficients[1])]
-    return energy.gaussian_factor(
+    return energy.gaussian_factor_beliefs(
         blocks, _energy_offset(node, Q, b), noise.precision, noise.logdet, plan
     )
 

@@ -39,6 +39,8 @@ from rxspike.gaussian import Gaussian, canonical_floats2, moments_floats2
 
 __all__ = [
     "FactorPlan",
+    "Moments",
+    "density_energy",
     "density_factor2",
     "deterministic_linear",
     "edge_entropy",
@@ -47,12 +49,19 @@ __all__ = [
     "factor_pair_floats2",
     "gaussian_entropy_precision",
     "gaussian_factor",
+    "gaussian_factor_beliefs",
     "logdet_pd",
     "moment_entropy",
+    "moments_entropy",
     "product_entropy",
 ]
 
 _LOG_2PI = math.log(2.0 * math.pi)
+
+Moments = tuple[float, float, float, float, float] | tuple[np.ndarray, np.ndarray]
+"""A Gaussian belief in moment form: ``(m0, m1, v00, v01, v11)`` on Python floats for a 2-D
+variable (the 2-D fast paths, the layout of :func:`~rxspike.gaussian.moments_floats2`), else
+``(mean (d,), covariance (d, d))`` arrays."""
 
 # Scaled Cholesky pivots below this (squared: 1e-7 on the diagonal of the factor of the
 # correlation matrix) count as singular: the belief is not a normalisable Gaussian.
@@ -116,9 +125,10 @@ def _factor_kernel(
     G: np.ndarray,
     c: np.ndarray,
     Lam: np.ndarray,
-) -> tuple[bool, float, float]:
-    """``(ok, log det P, E_q[r^T Lam r])`` for ``P = blkdiag(Wa, Wb) + K`` (``K = G^T Lam G``),
-    ``h = (xia, xib) - G^T Lam c``, ``q = N(P^-1 h, P^-1)`` and ``r = G z + c``."""
+) -> tuple[bool, float, float, np.ndarray, np.ndarray]:
+    """``(ok, log det P, E_q[r^T Lam r], mean, cov)`` for ``P = blkdiag(Wa, Wb) + K`` (``K = G^T
+    Lam G``), ``h = (xia, xib) - G^T Lam c``, ``q = N(P^-1 h, P^-1)`` (its mean and covariance;
+    empty arrays when not ok) and ``r = G z + c``."""
     n = K.shape[0]
     na = Wa.shape[0]
     k = c.shape[0]
@@ -131,7 +141,7 @@ def _factor_kernel(
             P[na + i, na + j] += Wb[i, j]
     ok, logdet, cov = _factorise(P)
     if not ok:
-        return False, 0.0, 0.0
+        return False, 0.0, 0.0, np.zeros(0), np.zeros((0, 0))
     lc = np.zeros(k)
     for i in range(k):
         for j in range(k):
@@ -155,7 +165,7 @@ def _factor_kernel(
     for i in range(k):
         for j in range(k):
             quad += e[i] * Lam[i, j] * e[j]
-    return True, logdet, trace + quad
+    return True, logdet, trace + quad, mu, cov
 
 
 def _ro(a: np.ndarray) -> np.ndarray:
@@ -302,6 +312,23 @@ def gaussian_factor(
     ``U = (k log 2 pi + log det Q + E_q[r^T Q^-1 r]) / 2``. MessageError if ``q`` is not a
     normalisable Gaussian.
     """
+    U, H, _ = gaussian_factor_beliefs(blocks, offset, precision, logdet_cov, plan)
+    return U, H
+
+
+def gaussian_factor_beliefs(
+    blocks: Sequence[tuple[Gaussian, np.ndarray]],
+    offset: np.ndarray,
+    precision: np.ndarray,
+    logdet_cov: float,
+    plan: FactorPlan | None = None,
+) -> tuple[float, float, list[Moments | None]]:
+    """:func:`gaussian_factor` with the marginals of the joint belief ``q`` on each variable:
+    ``(U, H, [q_j])``, ``q_j`` in moment form (:data:`Moments`; None for a clamped variable).
+
+    For a node whose messages are exact (sum-product) rules, ``q_j`` is the marginal
+    ``forward * backward`` of variable ``j``'s edge, computed from this node's inbound messages
+    only."""
     c = offset
     free: list[Gaussian] = []
     clamped: list[bool] = []
@@ -316,7 +343,7 @@ def gaussian_factor(
         plan = FactorPlan([G for _, G in blocks], clamped, precision)
     base = precision.shape[0] * _LOG_2PI + logdet_cov
     if not free:
-        return 0.5 * (base + float(c @ precision @ c)), 0.0
+        return 0.5 * (base + float(c @ precision @ c)), 0.0, [None] * len(blocks)
     for message in free:
         if not message.has_canonical:
             raise MessageError(
@@ -326,10 +353,11 @@ def gaussian_factor(
     if len(free) == 1 and precision.shape == (2, 2) and plan.K.shape == (2, 2):
         small = _factor2(free[0], plan.G, plan.K, c, precision)
         if small is not None:
-            return 0.5 * (base + small[1]), 0.5 * (2.0 * (1.0 + _LOG_2PI) - small[0])
+            U, H = 0.5 * (base + small[1]), 0.5 * (2.0 * (1.0 + _LOG_2PI) - small[0])
+            return U, H, [None if point else small[2] for point in clamped]
     a = free[0]
     Wb, xib = (free[1].precision, free[1].xi) if len(free) > 1 else (_EMPTY_W, _EMPTY_XI)
-    ok, logdet, expected = _factor_kernel(
+    ok, logdet, expected, mean, cov = _factor_kernel(
         _ro(a.precision), _ro(a.xi), _ro(Wb), _ro(xib), plan.K, plan.G, _ro(c), _ro(precision)
     )
     if not ok:
@@ -337,15 +365,25 @@ def gaussian_factor(
             "local joint belief precision is not positive definite (not a normalisable Gaussian)"
         )
     n = plan.K.shape[0]
-    return 0.5 * (base + expected), 0.5 * (n * (1.0 + _LOG_2PI) - logdet)
+    marginals: list[Moments | None] = []
+    start = 0
+    for message, point in zip([m for m, _ in blocks], clamped, strict=True):
+        if point:
+            marginals.append(None)
+            continue
+        stop = start + message.dim
+        marginals.append((mean[start:stop], cov[start:stop, start:stop]))
+        start = stop
+    return 0.5 * (base + expected), 0.5 * (n * (1.0 + _LOG_2PI) - logdet), marginals
 
 
 def _factor2(
     message: Gaussian, G: np.ndarray, K: np.ndarray, c: np.ndarray, Lam: np.ndarray
-) -> tuple[float, float] | None:
+) -> tuple[float, float, Moments] | None:
     """:func:`_factor_kernel` for one free 2-D variable and a 2-D residual, on Python floats (the
     benchmarked fast path; the numpy/numba kernel is the reference): ``(log det P, E_q[r^T Lam
-    r])``, or None if ``P`` is not numerically PD (the kernel then raises)."""
+    r], q)`` (``q`` the belief in moment form, :data:`Moments`), or None if ``P`` is not
+    numerically PD (the kernel then raises)."""
     return factor_floats2(message, G.tolist(), K.tolist(), c.tolist(), Lam.tolist())
 
 
@@ -355,7 +393,7 @@ def factor_floats2(
     K: list[list[float]],
     c: list[float],
     Lam: list[list[float]],
-) -> tuple[float, float] | None:
+) -> tuple[float, float, Moments] | None:
     """:func:`_factor2` with the factor's constants as nested lists (a node keeps them); the
     message's canonical form is read on Python floats (:func:`canonical_floats2`, no arrays are
     built). None also when the message has no canonical form."""
@@ -377,7 +415,7 @@ def factor_floats2(
     trace = k00 * s00 + (k01 + k10) * s01 + k11 * s11
     e0, e1 = c0 + g00 * mu0 + g01 * mu1, c1 + g10 * mu0 + g11 * mu1
     quad = e0 * (l00 * e0 + l01 * e1) + e1 * (l10 * e0 + l11 * e1)
-    return logdet, trace + quad
+    return logdet, trace + quad, (mu0, mu1, s00, s01, s11)
 
 
 def factor_pair_floats2(
@@ -387,12 +425,13 @@ def factor_pair_floats2(
     K: list[list[float]],
     c: list[float],
     Lam: list[list[float]],
-) -> tuple[float, float] | None:
+) -> tuple[float, float, Moments, Moments] | None:
     """:func:`_factor_kernel` for two free 2-D variables (``z = (first, second)``) and a 2-D
     residual ``r = G z + c`` on Python floats, by blocks (the benchmarked fast path of a
     transition ``N(x'; A x + b, Q)``; the numpy/numba kernel is the reference): ``(log det P,
-    E_q[r^T Lam r])``, or None when a message has no canonical form or a block pivot fails the
-    kernel's test (the kernel then decides).
+    E_q[r^T Lam r], q_first, q_second)`` (the belief's marginals on the two variables in
+    moment form, :data:`Moments`), or None when a message has no canonical form or a block pivot
+    fails the kernel's test (the kernel then decides).
 
     ``P = [[M, N], [N^T, R]]`` (``M = W_1 + K_11``, ``N = K_12``, ``R = W_2 + K_22``) is factored
     as ``M`` and its Schur complement ``S = R - N^T M^-1 N``: ``log det P = log det M + log det
@@ -435,10 +474,13 @@ def factor_pair_floats2(
     mu0, mu1 = y0 - (u00 * mu2 + u01 * mu3), y1 - (u10 * mu2 + u11 * mu3)
     v00, v01 = u00 * j00 + u01 * j01, u00 * j01 + u01 * j11  # U S^-1 (= -P^-1 off-block)
     v10, v11 = u10 * j00 + u11 * j01, u10 * j01 + u11 * j11
+    c00 = i00 + v00 * u00 + v01 * u01  # the first block of P^-1: M^-1 + U S^-1 U^T
+    c01 = i01 + v00 * u10 + v01 * u11
+    c11 = i11 + v10 * u10 + v11 * u11
     trace = (
-        k00 * (i00 + v00 * u00 + v01 * u01)
-        + (k01 + k10) * (i01 + v00 * u10 + v01 * u11)
-        + k11 * (i11 + v10 * u10 + v11 * u11)
+        k00 * c00
+        + (k01 + k10) * c01
+        + k11 * c11
         - 2.0 * (n00 * v00 + n01 * v01 + n10 * v10 + n11 * v11)
         + r00 * j00
         + (r01 + r10) * j01
@@ -447,7 +489,8 @@ def factor_pair_floats2(
     e0 = c0 + g00 * mu0 + g01 * mu1 + g02 * mu2 + g03 * mu3
     e1 = c1 + g10 * mu0 + g11 * mu1 + g12 * mu2 + g13 * mu3
     quad = e0 * (l00 * e0 + l01 * e1) + e1 * (l10 * e0 + l11 * e1)
-    return logdet_m + logdet_s, trace + quad
+    first, second = (mu0, mu1, c00, c01, c11), (mu2, mu3, j00, j01, j11)
+    return logdet_m + logdet_s, trace + quad, first, second
 
 
 def density_factor2(message: Gaussian, other: Gaussian) -> tuple[float, float] | None:
@@ -484,6 +527,57 @@ def density_factor2(message: Gaussian, other: Gaussian) -> tuple[float, float] |
     expected += e0 * (w00 * e0 + w01 * e1) + e1 * (w01 * e0 + w11 * e1)
     U = 0.5 * (2.0 * _LOG_2PI - prior[0] + expected)
     return U, 0.5 * (2.0 * (1.0 + _LOG_2PI) - logdet)
+
+
+def density_energy(message: Gaussian, q: Moments, what: str) -> float:
+    """``U = -E_q[log N(x; m, V)]`` (nats) of a density factor (a prior's message ``N(x; m, V)``)
+    under a belief ``q`` on its variable given in moment form (:data:`Moments`): ``(d log 2 pi +
+    log det V + tr(V^-1 Sigma) + (mu - m)^T V^-1 (mu - m)) / 2``.
+
+    MessageError (naming ``what``) if the message is not a density with a PD covariance."""
+    if len(q) == 5 and message._d == 2:  # Python floats, no arrays built
+        form = canonical_floats2(message)
+        if form is not None:
+            x0, x1, w00, w01, w11 = form
+            prior = _factorise2(w00, w01, w11)
+            if prior is not None:
+                if message._m2 is not None or message._m is not None:
+                    m0, m1 = moments_floats2(message)[:2]  # type: ignore[index]
+                else:
+                    _, v00, v01, v11 = prior
+                    m0, m1 = v00 * x0 + v01 * x1, v01 * x0 + v11 * x1
+                mu0, mu1, s00, s01, s11 = q  # type: ignore[misc]
+                e0, e1 = mu0 - m0, mu1 - m1
+                expected = w00 * s00 + 2.0 * w01 * s01 + w11 * s11
+                expected += e0 * (w00 * e0 + w01 * e1) + e1 * (w01 * e0 + w11 * e1)
+                return 0.5 * (2.0 * _LOG_2PI - prior[0] + expected)
+    if not (message.has_moments and message.has_canonical):
+        raise MessageError(
+            f"{what}: the message {message!r} is not a density with a positive definite "
+            "covariance; its free energy is undefined"
+        )
+    mean, cov = _moment_arrays(q)
+    W = message.precision
+    e = mean - message.mean
+    expected = float(np.sum(W * cov) + e @ W @ e)
+    logdet_cov = -logdet_pd(W, f"{what} precision")
+    return 0.5 * (message.dim * _LOG_2PI + logdet_cov + expected)
+
+
+def _moment_arrays(q: Moments) -> tuple[np.ndarray, np.ndarray]:
+    if len(q) == 5:
+        m0, m1, v00, v01, v11 = q  # type: ignore[misc]
+        return np.array([m0, m1]), np.array([[v00, v01], [v01, v11]])
+    return q  # type: ignore[return-value]
+
+
+def moments_entropy(q: Moments, what: str = "belief") -> float:
+    """Entropy (nats) of a belief in moment form (:data:`Moments`), PD (MessageError if not)."""
+    if len(q) == 5:
+        small = _factorise2(q[2], q[3], q[4])  # type: ignore[misc]
+        if small is not None:
+            return 0.5 * (2.0 * (1.0 + _LOG_2PI) + small[0])
+    return moment_entropy(_moment_arrays(q)[1], what)
 
 
 def deterministic_linear(
