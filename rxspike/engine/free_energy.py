@@ -64,9 +64,12 @@ class _Layout:
     Attributes:
         key: ``(number of nodes, number of edges)``: nodes and edges are only ever added, and an
             end is attached only by adding a node, so the counts identify the structure.
-        terms: ``(node, slot)`` of every node whose full ``(U_a, H[q_a])`` is computed; ``slot``
-            >= 0 for a node that lends its belief marginals (``energy_beliefs``, kept in
-            ``beliefs[slot]``), else -1.
+        terms: ``(node, slot, ends)`` of every node but the reduced sources. ``slot >= 0`` for a
+            node that lends its belief marginals (``energy_beliefs``, kept in
+            ``beliefs[slot]``), else -1. ``ends`` (None unless the node lends): per interface,
+            its edge if that edge has an entropy term, else None: when the node's belief has that
+            variable as its only free one in a wave (the others clamped), the belief is the
+            edge's marginal and its entropy cancels one unit of the edge's.
         sources: ``(source, edge, slot, index, id(other end node))`` of every single-interface
             source (``energy_given``) whose edge's other end is a node with two or more
             interfaces: its entropy cancels against its edge's (see :class:`FreeEnergy`).
@@ -93,16 +96,10 @@ class _Layout:
             other = edge.head if iface is edge.tail else edge.tail
             if other is not None and len(other.node._interfaces) >= 2:
                 reduced[id(node)] = (node, edge, other)
-        self.terms: list[tuple[Any, int]] = []
         slots: dict[int, int] = {}
-        lenders = {id(other.node) for _, _, other in reduced.values() if _lends(other.node)}
         for node in graph.nodes.values():
-            if id(node) in reduced:
-                continue
-            slot = -1
-            if id(node) in lenders:
-                slot = slots[id(node)] = len(slots)
-            self.terms.append((node, slot))
+            if id(node) not in reduced and _lends(node):
+                slots[id(node)] = len(slots)
         self.beliefs: list[Any] = [None] * len(slots)
         self.sources: list[tuple[Any, Any, int, int, int]] = []
         borrowed: set[int] = set()  # ids of the streams no term reads
@@ -115,9 +112,11 @@ class _Layout:
         skip = {id(edge) for _, edge, _ in reduced.values()}
         self.edges: list[tuple[Any, int, int]] = []
         self.streams: list[Any] = []
+        entropic: set[int] = set()
         for edge in graph.edges.values():
             clamped = _clamped(edge)
             if not clamped and id(edge) not in skip:
+                entropic.add(id(edge))
                 tail, head = edge.tail, edge.head
                 self.edges.append(
                     (
@@ -130,6 +129,20 @@ class _Layout:
             for stream in (edge.backward,) if clamped else (edge.backward, edge.forward):
                 if id(stream) not in borrowed:
                     self.streams.append(stream)
+        self.terms: list[tuple[Any, int, Any]] = []
+        for node in graph.nodes.values():
+            if id(node) in reduced:
+                continue
+            slot = slots.get(id(node), -1)
+            ends = None
+            if slot >= 0:
+                ends = [
+                    iface.edge if id(iface.edge) in entropic else None
+                    for iface in node._interfaces.values()
+                ]
+                if not any(ends):
+                    ends = None
+            self.terms.append((node, slot, ends))
 
 
 def _lends(node: Any) -> bool:
@@ -138,6 +151,17 @@ def _lends(node: Any) -> bool:
     return bool(getattr(node, "lends_beliefs", False)) and callable(
         getattr(node, "energy_beliefs", None)
     )
+
+
+def _only_free(beliefs: list[Any]) -> int:
+    """The index of the only free (not None) variable of a lent belief, else -1."""
+    free = -1
+    for index, q in enumerate(beliefs):
+        if q is not None:
+            if free >= 0:
+                return -1
+            free = index
+    return free
 
 
 class FreeEnergy:
@@ -251,19 +275,35 @@ class FreeEnergy:
         nodes: dict[str, tuple[float, float]] = {}
         edges: dict[str, tuple[int, float]] = {}
         present: set[int] = set()
+        cut: dict[int, int] = {}  # id(edge) -> units of its entropy cancelled this wave
         total = 0.0
         layout = self._layout()
         beliefs = layout.beliefs
+        wave = graph._propagator.wave
         node = None
         try:  # one handler for the loops (free in CPython 3.11 until something raises)
-            for node, slot in layout.terms:
+            for node, slot, ends in layout.terms:
                 if slot < 0:
                     part = node.energy_terms()
                     if part is None:
                         continue
                     U, H = part
                 else:
-                    U, H, beliefs[slot] = node.energy_beliefs()
+                    U, H, lent = node.energy_beliefs()
+                    beliefs[slot] = lent
+                    present.add(id(node))
+                    if detail:
+                        nodes[node.name] = (U, H)
+                    free = -1 if ends is None else _only_free(lent)
+                    if free >= 0 and ends[free] is not None:  # type: ignore[index]
+                        # one free variable: the belief is its edge's marginal, its entropy
+                        # one unit of the edge's
+                        key = id(ends[free])  # type: ignore[index]
+                        cut[key] = cut.get(key, 0) + 1
+                        total += U
+                    else:
+                        total += U - H
+                    continue
                 present.add(id(node))
                 total += U - H
                 if detail:
@@ -300,10 +340,12 @@ class FreeEnergy:
             )
             error.__cause__ = exc
             raise error from exc
-        wave = graph._propagator.wave
         for edge, tail, head in layout.edges:
-            # an edge has two ends: deg_i - 1 is 1 when both nodes take part, else 0
-            if tail not in present or head not in present:
+            # an edge has two ends: deg_i - 1 is 1 when both nodes take part, else 0; less the
+            # units cancelled by nodes whose belief is this edge's marginal
+            degree = 1 if tail in present and head in present else 0
+            coefficient = degree - cut.get(id(edge), 0) if cut else degree
+            if coefficient == 0 and not (detail and degree):
                 continue
             marginal = edge._marginal
             if marginal is not None and marginal.stream.observers and marginal.wave == wave:
@@ -324,9 +366,9 @@ class FreeEnergy:
                 raise error from exc
             if entropy is None:
                 continue
-            total += entropy
-            if detail:
-                edges[edge.name] = (1, entropy)
+            total += coefficient * entropy
+            if detail and degree:
+                edges[edge.name] = (degree, entropy)
         if not math.isfinite(total):
             raise RuleError(f"free energy: the total is not finite ({total!r})")
         return total, nodes, edges

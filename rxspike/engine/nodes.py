@@ -467,11 +467,8 @@ class Addition(Node):
 _NOISE: dict[int, tuple[np.ndarray, _NoiseEnergy]] = {}
 
 
-def _noise_terms(
-    node: Any, Q: np.ndarray, A: np.ndarray | None, b: np.ndarray | None
-) -> tuple[float, float, list[energy.Moments | None]]:
-    """Free-energy terms of ``N(out; A in + b, Q)`` (``A`` None: the identity) at ``node``, and
-    the joint belief's marginals on ``(in, out)`` (None: clamped, or a deterministic node)."""
+def _noise_of(node: Any, Q: np.ndarray) -> _NoiseEnergy:
+    """The node's ``(Q^-1, log det Q)``, shared by the nodes with the same frozen ``Q``."""
     noise = node._noise
     if noise is None:
         entry = _NOISE.get(id(Q))
@@ -482,6 +479,15 @@ def _noise_terms(
                     _NOISE.clear()
                 _NOISE[id(Q)] = entry
         noise = node._noise = entry[1]
+    return noise
+
+
+def _noise_terms(
+    node: Any, Q: np.ndarray, A: np.ndarray | None, b: np.ndarray | None
+) -> tuple[float, float, list[energy.Moments | None]]:
+    """Free-energy terms of ``N(out; A in + b, Q)`` (``A`` None: the identity) at ``node``, and
+    the joint belief's marginals on ``(in, out)`` (None: clamped, or a deterministic node)."""
+    noise = _noise_of(node, Q)
     m_in, m_out = node._latest("in"), node._latest("out")
     if noise.precision is None:
         U, H = energy.deterministic_linear([(m_in, A)], b, m_out)
