@@ -66,7 +66,8 @@ class _Layout:
             end is attached only by adding a node, so the counts identify the structure.
         terms: ``(node, slot, ends)`` of every node but the reduced sources. ``slot >= 0`` for a
             node that lends its belief marginals (``energy_beliefs``, kept in
-            ``beliefs[slot]``), else -1. ``ends`` (None unless the node lends): per interface,
+            ``beliefs[slot]``), else -1. ``ends`` (None unless the node lends and has two
+            interfaces): per interface,
             its edge if that edge has an entropy term, else None: when the node's belief has that
             variable as its only free one in a wave (the others clamped), the belief is the
             edge's marginal and its entropy cancels one unit of the edge's.
@@ -76,13 +77,16 @@ class _Layout:
             ``slot >= 0``: the edge marginal is ``beliefs[slot][index]``, from the other end's
             joint belief (the source's inbound message is then not needed); ``-1``: from the
             source's own ``energy_terms`` (``forward * backward``).
+        data: The ``Data`` nodes (``clamps``): an observation's term is ``(0, 0)`` and a missing
+            one's is None (a constant factor), so they add nothing and are only listed in the
+            breakdown.
         edges: ``(edge, id(tail node), id(head node))`` of every other edge that is not clamped
             (an open end has id 0, never a present node).
         streams: The message streams the terms read.
         beliefs: One slot per lending node, rewritten each wave.
     """
 
-    __slots__ = ("beliefs", "edges", "key", "sources", "streams", "terms")
+    __slots__ = ("beliefs", "data", "edges", "key", "sources", "streams", "terms")
 
     def __init__(self, graph: FactorGraph) -> None:
         self.key = (len(graph.nodes), len(graph.edges))
@@ -130,12 +134,16 @@ class _Layout:
                 if id(stream) not in borrowed:
                     self.streams.append(stream)
         self.terms: list[tuple[Any, int, Any]] = []
+        self.data: list[Any] = []
         for node in graph.nodes.values():
             if id(node) in reduced:
                 continue
+            if getattr(node, "clamps", False):
+                self.data.append(node)
+                continue
             slot = slots.get(id(node), -1)
             ends = None
-            if slot >= 0:
+            if slot >= 0 and len(node._interfaces) == 2:
                 ends = [
                     iface.edge if id(iface.edge) in entropic else None
                     for iface in node._interfaces.values()
@@ -151,17 +159,6 @@ def _lends(node: Any) -> bool:
     return bool(getattr(node, "lends_beliefs", False)) and callable(
         getattr(node, "energy_beliefs", None)
     )
-
-
-def _only_free(beliefs: list[Any]) -> int:
-    """The index of the only free (not None) variable of a lent belief, else -1."""
-    free = -1
-    for index, q in enumerate(beliefs):
-        if q is not None:
-            if free >= 0:
-                return -1
-            free = index
-    return free
 
 
 class FreeEnergy:
@@ -294,20 +291,26 @@ class FreeEnergy:
                     present.add(id(node))
                     if detail:
                         nodes[node.name] = (U, H)
-                    free = -1 if ends is None else _only_free(lent)
-                    if free >= 0 and ends[free] is not None:  # type: ignore[index]
+                    if ends is not None and (lent[0] is None) != (lent[1] is None):
                         # one free variable: the belief is its edge's marginal, its entropy
-                        # one unit of the edge's
-                        key = id(ends[free])  # type: ignore[index]
-                        cut[key] = cut.get(key, 0) + 1
-                        total += U
-                    else:
-                        total += U - H
+                        # one unit of the edge's (if that edge has an entropy term)
+                        edge = ends[0] if lent[1] is None else ends[1]
+                        if edge is not None:
+                            key = id(edge)
+                            cut[key] = cut.get(key, 0) + 1
+                            total += U
+                            continue
+                    total += U - H
                     continue
                 present.add(id(node))
                 total += U - H
                 if detail:
                     nodes[node.name] = (U, H)
+            if detail:
+                for node in layout.data:
+                    part = node.energy_terms()
+                    if part is not None:
+                        nodes[node.name] = part
             for node, edge, slot, index, other in layout.sources:
                 if slot >= 0:
                     q = beliefs[slot][index]

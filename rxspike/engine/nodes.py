@@ -346,6 +346,7 @@ class GaussianNode(Node):
         self._plans: dict[tuple[bool, bool], energy.FactorPlan] = {}
         self._offset: np.ndarray | None = None
         self._floats2: tuple[Any, ...] | None = None
+        self._inbound2: tuple[Any, Any] | None = None
         self.declare_interface("in", inp, HEAD)
         self.declare_interface("out", out, TAIL, inp.dim)
         self.declare_outbound("out", self._forward)
@@ -415,6 +416,7 @@ class LinearGaussian(Node):
         self._plans: dict[tuple[bool, bool], energy.FactorPlan] = {}
         self._offset: np.ndarray | None = None
         self._floats2: tuple[Any, ...] | None = None
+        self._inbound2: tuple[Any, Any] | None = None
         self.declare_interface("in", inp, HEAD)
         self.declare_interface("out", out, TAIL)
         self.declare_outbound("out", self._forward)
@@ -488,7 +490,13 @@ def _noise_terms(
     """Free-energy terms of ``N(out; A in + b, Q)`` (``A`` None: the identity) at ``node``, and
     the joint belief's marginals on ``(in, out)`` (None: clamped, or a deterministic node)."""
     noise = _noise_of(node, Q)
-    m_in, m_out = node._latest("in"), node._latest("out")
+    streams = node._inbound2
+    if streams is None:  # the inbound streams of (in, out), looked up once
+        interfaces = node._interfaces
+        streams = node._inbound2 = (interfaces["in"].inbound, interfaces["out"].inbound)
+    m_in, m_out = streams[0].value, streams[1].value
+    if m_in is None or m_out is None:
+        node._latest("in" if m_in is None else "out")  # raises Pending naming the interface
     if noise.precision is None:
         U, H = energy.deterministic_linear([(m_in, A)], b, m_out)
         return U, H, [None, None]
