@@ -12,9 +12,16 @@ with a missing observation, a flat ``Prior``/``Evidence``) is a constant factor 
 does the open end of an edge. On a tree with exact messages ``F = -log Z``: for a state-space
 model, ``-log p(y_1:N)``.
 
-Cost: subscribing makes every message of the graph computed each wave (otherwise messages
-nobody listens to stay stale), plus one small dense solve per stochastic node and one entropy per
-non-clamped edge of degree 2 or more.
+Two exact cancellations keep equal terms of opposite sign from being computed (see
+:class:`FreeEnergy`): a one-interface source's entropy against its edge's, and the entropy of a
+linear-Gaussian node's belief on its only free variable (the other one clamped, as in a Kalman
+update) against one unit of that edge's. A source's edge marginal is then read from the
+neighbouring linear-Gaussian node's joint belief, so the message to the source is not needed.
+
+Cost: subscribing makes every message the terms read computed each wave (otherwise messages
+nobody listens to stay stale): all of them except the observed data's forward messages and the
+messages to sources whose neighbour lends its belief. On top of that, one small dense solve per
+stochastic node and one entropy per remaining edge term.
 """
 
 from __future__ import annotations
@@ -164,8 +171,8 @@ def _lends(node: Any) -> bool:
 class FreeEnergy:
     """The task computing a graph's free energy (created by ``graph.free_energy``).
 
-    Assembly: ``F = sum_a (U_a - H[q_a]) + sum_i (deg_i - 1) H[q_i]``, with one exact
-    cancellation. A source with one interface (``Prior``, ``Evidence``: ``energy_given``) has the
+    Assembly: ``F = sum_a (U_a - H[q_a]) + sum_i (deg_i - 1) H[q_i]``, with two exact
+    cancellations. A source with one interface (``Prior``, ``Evidence``: ``energy_given``) has the
     local belief ``q_a ~ f_a * (inbound message)``, and its outbound message *is* ``f_a``, so
     ``q_a`` is the edge marginal ``q_i``: when the edge's other end is a node with two or more
     interfaces (``deg_i = 2``), ``-H[q_a]`` and ``+(deg_i - 1) H[q_i]`` are equal and opposite,
@@ -173,8 +180,17 @@ class FreeEnergy:
     node lends its belief marginals (``LinearGaussian``, ``GaussianNode``: exact rules, so its
     joint belief's marginal on the edge is ``forward * backward``), ``q_i`` is read from its
     joint belief, which its own term factorises anyway, and the source's inbound message is not
-    watched (nothing computes it unless something else listens). The breakdown
-    (``free_energy_terms``) still lists ``H[q_a] = H[q_i]`` for such a source and edge.
+    watched (nothing computes it unless something else listens).
+
+    The second: a lending node whose belief has one free variable in a wave (its other inbound
+    message a point mass, e.g. an observed output) has that edge's marginal as its belief (exact
+    messages), so its ``-H[q_a]`` cancels one unit of the edge's ``(deg_i - 1) H[q_i]``; it adds
+    ``U_a`` only, and the edge's coefficient is lowered (to 0 on a chain: no entropy computed).
+
+    Both are identities, not approximations: the value is the same Bethe sum. The breakdown
+    (``free_energy_terms``) lists every term as if nothing cancelled: ``(U_a, H[q_a])`` per node
+    (``H[q_a] = H[q_i]`` for a source) and ``(deg_i - 1, H[q_i])`` per edge, computed only when
+    it has an observer.
     """
 
     __slots__ = (

@@ -140,6 +140,7 @@ class _Settable(Node):
         self._dim = edge.dim
         self._message: Gaussian | None = None
         self._energy_cache: tuple[Gaussian, np.ndarray, float] | None = None
+        self._label = f"{type(self).__name__} {name!r}"  # names the node in an error
         self._eye: np.ndarray | None = None
         if message is not None:
             self._message = self._checked(message)
@@ -216,7 +217,7 @@ class _Settable(Node):
                 f"{type(self).__name__} {self.name!r}: no belief on its edge (clamped by a "
                 "point mass the node did not send)"
             )
-        return energy.density_energy(message, q, f"{type(self).__name__} {self.name!r}")
+        return energy.density_energy(message, q, self._label)
 
     def push(self, message: Gaussian) -> None:
         """Set the message (MessageError, raised here, for a wrong type or dimension) and
