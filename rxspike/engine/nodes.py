@@ -140,7 +140,6 @@ class _Settable(Node):
         self._dim = edge.dim
         self._message: Gaussian | None = None
         self._energy_cache: tuple[Gaussian, np.ndarray, float] | None = None
-        self._label = f"{type(self).__name__} {name!r}"  # names the node in an error
         self._eye: np.ndarray | None = None
         if message is not None:
             self._message = self._checked(message)
@@ -217,7 +216,10 @@ class _Settable(Node):
                 f"{type(self).__name__} {self.name!r}: no belief on its edge (clamped by a "
                 "point mass the node did not send)"
             )
-        return energy.density_energy(message, q, self._label)
+        try:
+            return energy.density_energy(message, q)
+        except MessageError as exc:
+            raise MessageError(f"{type(self).__name__} {self.name!r}: {exc}") from None
 
     def push(self, message: Gaussian) -> None:
         """Set the message (MessageError, raised here, for a wrong type or dimension) and
@@ -347,7 +349,6 @@ class GaussianNode(Node):
         self._plans: dict[tuple[bool, bool], energy.FactorPlan] = {}
         self._offset: np.ndarray | None = None
         self._floats2: tuple[Any, ...] | None = None
-        self._inbound2: tuple[Any, Any] | None = None
         self.declare_interface("in", inp, HEAD)
         self.declare_interface("out", out, TAIL, inp.dim)
         self.declare_outbound("out", self._forward)
@@ -417,7 +418,6 @@ class LinearGaussian(Node):
         self._plans: dict[tuple[bool, bool], energy.FactorPlan] = {}
         self._offset: np.ndarray | None = None
         self._floats2: tuple[Any, ...] | None = None
-        self._inbound2: tuple[Any, Any] | None = None
         self.declare_interface("in", inp, HEAD)
         self.declare_interface("out", out, TAIL)
         self.declare_outbound("out", self._forward)
@@ -491,13 +491,7 @@ def _noise_terms(
     """Free-energy terms of ``N(out; A in + b, Q)`` (``A`` None: the identity) at ``node``, and
     the joint belief's marginals on ``(in, out)`` (None: clamped, or a deterministic node)."""
     noise = _noise_of(node, Q)
-    streams = node._inbound2
-    if streams is None:  # the inbound streams of (in, out), looked up once
-        interfaces = node._interfaces
-        streams = node._inbound2 = (interfaces["in"].inbound, interfaces["out"].inbound)
-    m_in, m_out = streams[0].value, streams[1].value
-    if m_in is None or m_out is None:
-        node._latest("in" if m_in is None else "out")  # raises Pending naming the interface
+    m_in, m_out = node._latest("in"), node._latest("out")
     if noise.precision is None:
         U, H = energy.deterministic_linear([(m_in, A)], b, m_out)
         return U, H, [None, None]

@@ -529,12 +529,12 @@ def density_factor2(message: Gaussian, other: Gaussian) -> tuple[float, float] |
     return U, 0.5 * (2.0 * (1.0 + _LOG_2PI) - logdet)
 
 
-def density_energy(message: Gaussian, q: Moments, what: str) -> float:
+def density_energy(message: Gaussian, q: Moments) -> float:
     """``U = -E_q[log N(x; m, V)]`` (nats) of a density factor (a prior's message ``N(x; m, V)``)
     under a belief ``q`` on its variable given in moment form (:data:`Moments`): ``(d log 2 pi +
     log det V + tr(V^-1 Sigma) + (mu - m)^T V^-1 (mu - m)) / 2``.
 
-    MessageError (naming ``what``) if the message is not a density with a PD covariance."""
+    MessageError if the message is not a density with a PD covariance."""
     if len(q) == 5 and message._d == 2:  # Python floats, no arrays built
         form = canonical_floats2(message)
         if form is not None:
@@ -553,14 +553,14 @@ def density_energy(message: Gaussian, q: Moments, what: str) -> float:
                 return 0.5 * (2.0 * _LOG_2PI - prior[0] + expected)
     if not (message.has_moments and message.has_canonical):
         raise MessageError(
-            f"{what}: the message {message!r} is not a density with a positive definite "
-            "covariance; its free energy is undefined"
+            f"the message {message!r} is not a density with a positive definite covariance; "
+            "its free energy is undefined"
         )
     mean, cov = _moment_arrays(q)
     W = message.precision
     e = mean - message.mean
     expected = float(np.sum(W * cov) + e @ W @ e)
-    logdet_cov = -logdet_pd(W, f"{what} precision")
+    logdet_cov = -logdet_pd(W, "precision")
     return 0.5 * (message.dim * _LOG_2PI + logdet_cov + expected)
 
 
