@@ -74,10 +74,10 @@ class _Layout:
         terms: ``(node, slot, ends)`` of every node but the reduced sources. ``slot >= 0`` for a
             node that lends its belief marginals (``energy_beliefs``, kept in
             ``beliefs[slot]``), else -1. ``ends`` (None unless the node lends and has two
-            interfaces): per interface,
-            its edge if that edge has an entropy term, else None: when the node's belief has that
-            variable as its only free one in a wave (the others clamped), the belief is the
-            edge's marginal and its entropy cancels one unit of the edge's.
+            interfaces): per interface, its edge if that edge has an entropy term, else None.
+            When the node's belief has that variable as its only free one in a wave (the other
+            clamped), the belief is the edge's marginal and its entropy cancels one unit of the
+            edge's.
         sources: ``(source, edge, slot, index, id(other end node))`` of every single-interface
             source (``energy_given``) whose edge's other end is a node with two or more
             interfaces: its entropy cancels against its edge's (see :class:`FreeEnergy`).
