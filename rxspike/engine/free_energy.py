@@ -12,9 +12,16 @@ with a missing observation, a flat ``Prior``/``Evidence``) is a constant factor 
 does the open end of an edge. On a tree with exact messages ``F = -log Z``: for a state-space
 model, ``-log p(y_1:N)``.
 
-Cost: subscribing makes every message of the graph computed each wave (otherwise messages
-nobody listens to stay stale), plus one small dense solve per stochastic node and one entropy per
-non-clamped edge of degree 2 or more.
+Two exact cancellations keep equal terms of opposite sign from being computed (see
+:class:`FreeEnergy`): a one-interface source's entropy against its edge's, and the entropy of a
+linear-Gaussian node's belief on its only free variable (the other one clamped, as in a Kalman
+update) against one unit of that edge's. A source's edge marginal is then read from the
+neighbouring linear-Gaussian node's joint belief, so the message to the source is not needed.
+
+Cost: subscribing makes every message the terms read computed each wave (otherwise messages
+nobody listens to stay stale): all of them except the observed data's forward messages and the
+messages to sources whose neighbour lends its belief. On top of that, one small dense solve per
+stochastic node and one entropy per remaining edge term.
 """
 
 from __future__ import annotations
@@ -26,7 +33,7 @@ from typing import TYPE_CHECKING, Any
 from rxspike.engine.node import Pending
 from rxspike.engine.stream import Stream, TaskObserver
 from rxspike.errors import RuleError
-from rxspike.rules.energy import edge_entropy, product_entropy
+from rxspike.rules.energy import edge_entropy, moments_entropy, product_entropy
 
 if TYPE_CHECKING:
     from rxspike.engine.graph import FactorGraph
@@ -58,21 +65,133 @@ def _clamped(edge: Any) -> bool:
     return head is not None and getattr(head.node, "clamps", False)
 
 
-def _free_edges(graph: FactorGraph) -> list[tuple[Any, int, int]]:
-    """``(edge, id(tail node), id(head node))`` of every edge that is not clamped (observed or
-    missing data has no entropy term); an open end has id 0 (never a present node)."""
-    out = []
-    for edge in graph.edges.values():
-        if not _clamped(edge):
-            tail, head = edge.tail, edge.head
-            out.append(
-                (edge, 0 if tail is None else id(tail.node), 0 if head is None else id(head.node))
-            )
-    return out
+class _Layout:
+    """What one graph structure asks of the free energy, worked out once per structure.
+
+    Attributes:
+        key: ``(number of nodes, number of edges)``: nodes and edges are only ever added, and an
+            end is attached only by adding a node, so the counts identify the structure.
+        terms: ``(node, slot, ends)`` of every node but the reduced sources. ``slot >= 0`` for a
+            node that lends its belief marginals (``energy_beliefs``, kept in
+            ``beliefs[slot]``), else -1. ``ends`` (None unless the node lends and has two
+            interfaces): per interface, its edge if that edge has an entropy term, else None.
+            When the node's belief has that variable as its only free one in a wave (the other
+            clamped), the belief is the edge's marginal and its entropy cancels one unit of the
+            edge's.
+        sources: ``(source, edge, slot, index, id(other end node))`` of every single-interface
+            source (``energy_given``) whose edge's other end is a node with two or more
+            interfaces: its entropy cancels against its edge's (see :class:`FreeEnergy`).
+            ``slot >= 0``: the edge marginal is ``beliefs[slot][index]``, from the other end's
+            joint belief (the source's inbound message is then not needed); ``-1``: from the
+            source's own ``energy_terms`` (``forward * backward``).
+        data: The ``Data`` nodes (``clamps``): an observation's term is ``(0, 0)`` and a missing
+            one's is None (a constant factor), so they add nothing and are only listed in the
+            breakdown.
+        edges: ``(edge, id(tail node), id(head node))`` of every other edge that is not clamped
+            (an open end has id 0, never a present node).
+        streams: The message streams the terms read.
+        beliefs: One slot per lending node, rewritten each wave.
+    """
+
+    __slots__ = ("beliefs", "data", "edges", "key", "sources", "streams", "terms")
+
+    def __init__(self, graph: FactorGraph) -> None:
+        self.key = (len(graph.nodes), len(graph.edges))
+        reduced: dict[int, tuple[Any, Any, Any]] = {}  # id(source) -> (source, edge, other end)
+        for node in graph.nodes.values():
+            interfaces = node._interfaces
+            if len(interfaces) != 1 or not callable(getattr(node, "energy_given", None)):
+                continue
+            (iface,) = interfaces.values()
+            edge = iface.edge
+            other = edge.head if iface is edge.tail else edge.tail
+            if other is not None and len(other.node._interfaces) >= 2:
+                reduced[id(node)] = (node, edge, other)
+        slots: dict[int, int] = {}
+        for node in graph.nodes.values():
+            if id(node) not in reduced and _lends(node):
+                slots[id(node)] = len(slots)
+        self.beliefs: list[Any] = [None] * len(slots)
+        self.sources: list[tuple[Any, Any, int, int, int]] = []
+        borrowed: set[int] = set()  # ids of the streams no term reads
+        for node, edge, other in reduced.values():
+            slot = slots.get(id(other.node), -1)
+            index = list(other.node._interfaces).index(other.name)
+            self.sources.append((node, edge, slot, index, id(other.node)))
+            if slot >= 0:
+                borrowed.add(id(other.outbound))  # the source's inbound message
+        skip = {id(edge) for _, edge, _ in reduced.values()}
+        self.edges: list[tuple[Any, int, int]] = []
+        self.streams: list[Any] = []
+        entropic: set[int] = set()
+        for edge in graph.edges.values():
+            clamped = _clamped(edge)
+            if not clamped and id(edge) not in skip:
+                entropic.add(id(edge))
+                tail, head = edge.tail, edge.head
+                self.edges.append(
+                    (
+                        edge,
+                        0 if tail is None else id(tail.node),
+                        0 if head is None else id(head.node),
+                    )
+                )
+            # observed data: its forward message is never read
+            for stream in (edge.backward,) if clamped else (edge.backward, edge.forward):
+                if id(stream) not in borrowed:
+                    self.streams.append(stream)
+        self.terms: list[tuple[Any, int, Any]] = []
+        self.data: list[Any] = []
+        for node in graph.nodes.values():
+            if id(node) in reduced:
+                continue
+            if getattr(node, "clamps", False):
+                self.data.append(node)
+                continue
+            slot = slots.get(id(node), -1)
+            ends = None
+            if slot >= 0 and len(node._interfaces) == 2:
+                ends = [
+                    iface.edge if id(iface.edge) in entropic else None
+                    for iface in node._interfaces.values()
+                ]
+                if not any(ends):
+                    ends = None
+            self.terms.append((node, slot, ends))
+
+
+def _lends(node: Any) -> bool:
+    """Whether ``node`` gives its joint belief's marginals (``energy_beliefs``): exact
+    sum-product messages, so each equals its edge's ``forward * backward``."""
+    return bool(getattr(node, "lends_beliefs", False)) and callable(
+        getattr(node, "energy_beliefs", None)
+    )
 
 
 class FreeEnergy:
-    """The task computing a graph's free energy (created by ``graph.free_energy``)."""
+    """The task computing a graph's free energy (created by ``graph.free_energy``).
+
+    Assembly: ``F = sum_a (U_a - H[q_a]) + sum_i (deg_i - 1) H[q_i]``, with two exact
+    cancellations. A source with one interface (``Prior``, ``Evidence``: ``energy_given``) has the
+    local belief ``q_a ~ f_a * (inbound message)``, and its outbound message *is* ``f_a``, so
+    ``q_a`` is the edge marginal ``q_i``: when the edge's other end is a node with two or more
+    interfaces (``deg_i = 2``), ``-H[q_a]`` and ``+(deg_i - 1) H[q_i]`` are equal and opposite,
+    and neither is computed. The source adds its ``U_a = -E_{q_i}[log f_a]`` only. If that other
+    node lends its belief marginals (``LinearGaussian``, ``GaussianNode``: exact rules, so its
+    joint belief's marginal on the edge is ``forward * backward``), ``q_i`` is read from its
+    joint belief, which its own term factorises anyway, and the source's inbound message is not
+    watched (nothing computes it unless something else listens).
+
+    The second: a lending node whose belief has one free variable in a wave (its other inbound
+    message a point mass, e.g. an observed output) has that edge's marginal as its belief (exact
+    messages), so its ``-H[q_a]`` cancels one unit of the edge's ``(deg_i - 1) H[q_i]``; it adds
+    ``U_a`` only, and the edge's coefficient is lowered (to 0 on a chain: no entropy computed).
+
+    Both are identities, not approximations: the value is the same Bethe sum. The breakdown
+    (``free_energy_terms``) lists every term as if nothing cancelled: ``(U_a, H[q_a])`` per node
+    (``H[q_a] = H[q_i]`` for a source) and ``(deg_i - 1, H[q_i])`` per edge, computed only when
+    it has an observer.
+    """
 
     __slots__ = (
         "count",
@@ -97,10 +216,7 @@ class FreeEnergy:
             stream.stale = True
             stream.activate = self._activate
         self.watched: dict[int, TaskObserver] = {}
-        # (number of nodes, number of edges) -> the nodes, and the non-clamped edges with their
-        # end nodes: nodes and edges are only ever added, and an end is attached only by adding
-        # a node, so the counts identify the structure
-        self.layout: tuple[tuple[int, int], list[Any], list[tuple[Any, int, int]]] | None = None
+        self.layout: _Layout | None = None
         self.failure: Exception | None = None
         self.height = 0
         self.scheduled = False
@@ -113,18 +229,21 @@ class FreeEnergy:
             self.watch_all()
             propagator.schedule_last(self)
 
+    def _layout(self) -> _Layout:
+        graph = self.graph
+        layout = self.layout
+        if layout is None or layout.key != (len(graph.nodes), len(graph.edges)):
+            layout = self.layout = _Layout(graph)
+        return layout
+
     def watch_all(self) -> None:
-        """Subscribe to every message stream of the graph not watched yet."""
+        """Subscribe to every message stream the terms read, not watched yet."""
         schedule = self.graph._propagator.schedule_last
-        for edge in self.graph.edges.values():
-            streams = [edge.backward]
-            if not _clamped(edge):  # observed data: its forward message is never read
-                streams.append(edge.forward)
-            for stream in streams:
-                if id(stream) not in self.watched:
-                    watch = TaskObserver(self, stream, schedule)
-                    self.watched[id(stream)] = watch
-                    stream._attach(watch, False)
+        for stream in self._layout().streams:
+            if id(stream) not in self.watched:
+                watch = TaskObserver(self, stream, schedule)
+                self.watched[id(stream)] = watch
+                stream._attach(watch, False)
 
     def dispose(self) -> None:
         for watch in self.watched.values():
@@ -169,20 +288,68 @@ class FreeEnergy:
         nodes: dict[str, tuple[float, float]] = {}
         edges: dict[str, tuple[int, float]] = {}
         present: set[int] = set()
+        cut: dict[int, int] = {}  # id(edge) -> units of its entropy cancelled this wave
         total = 0.0
-        layout = self.layout
-        key = (len(graph.nodes), len(graph.edges))
-        if layout is None or layout[0] != key:
-            layout = self.layout = (key, list(graph.nodes.values()), _free_edges(graph))
+        layout = self._layout()
+        beliefs = layout.beliefs
+        wave = graph._propagator.wave
         node = None
-        try:  # one handler for the loop (free in CPython 3.11 until something raises)
-            for node in layout[1]:
-                part = node.energy_terms()
-                if part is not None:
+        try:  # one handler for the loops (free in CPython 3.11 until something raises)
+            for node, slot, ends in layout.terms:
+                if slot < 0:
+                    part = node.energy_terms()
+                    if part is None:
+                        continue
+                    U, H = part
+                else:
+                    U, H, lent = node.energy_beliefs()
+                    beliefs[slot] = lent
                     present.add(id(node))
-                    total += part[0] - part[1]
                     if detail:
+                        nodes[node.name] = (U, H)
+                    if ends is not None and (lent[0] is None) != (lent[1] is None):
+                        # one free variable: the belief is its edge's marginal, its entropy
+                        # one unit of the edge's (if that edge has an entropy term)
+                        edge = ends[0] if lent[1] is None else ends[1]
+                        if edge is not None:
+                            key = id(edge)
+                            cut[key] = cut.get(key, 0) + 1
+                            total += U
+                            continue
+                    total += U - H
+                    continue
+                present.add(id(node))
+                total += U - H
+                if detail:
+                    nodes[node.name] = (U, H)
+            if detail:
+                for node in layout.data:
+                    part = node.energy_terms()
+                    if part is not None:
                         nodes[node.name] = part
+            for node, edge, slot, index, other in layout.sources:
+                if slot >= 0:
+                    q = beliefs[slot][index]
+                    U = node.energy_given(q)
+                    if U is None:
+                        continue
+                    total += U  # - H[q_a] + H[q_i] = 0
+                    if detail:
+                        H = 0.0 if q is None else moments_entropy(q, "edge marginal")
+                        nodes[node.name] = (U, H)
+                        if q is not None:
+                            edges[edge.name] = (1, H)
+                    continue
+                part = node.energy_terms()
+                if part is None:
+                    continue
+                U, H = part
+                cancels = other in present  # deg_i = 2: the edge's entropy is H[q_a]
+                total += U if cancels else U - H
+                if detail:
+                    nodes[node.name] = (U, H)
+                    if cancels and not node.message.is_point:
+                        edges[edge.name] = (1, H)
         except Pending:
             return None, nodes, edges
         except Exception as exc:
@@ -192,10 +359,12 @@ class FreeEnergy:
             )
             error.__cause__ = exc
             raise error from exc
-        wave = graph._propagator.wave
-        for edge, tail, head in layout[2]:
-            # an edge has two ends: deg_i - 1 is 1 when both nodes take part, else 0
-            if tail not in present or head not in present:
+        for edge, tail, head in layout.edges:
+            # an edge has two ends: deg_i - 1 is 1 when both nodes take part, else 0; less the
+            # units cancelled by nodes whose belief is this edge's marginal
+            degree = 1 if tail in present and head in present else 0
+            coefficient = degree - cut.get(id(edge), 0) if cut else degree
+            if coefficient == 0 and not (detail and degree):
                 continue
             marginal = edge._marginal
             if marginal is not None and marginal.stream.observers and marginal.wave == wave:
@@ -216,9 +385,9 @@ class FreeEnergy:
                 raise error from exc
             if entropy is None:
                 continue
-            total += entropy
-            if detail:
-                edges[edge.name] = (1, entropy)
+            total += coefficient * entropy
+            if detail and degree:
+                edges[edge.name] = (degree, entropy)
         if not math.isfinite(total):
             raise RuleError(f"free energy: the total is not finite ({total!r})")
         return total, nodes, edges
