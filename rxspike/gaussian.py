@@ -873,6 +873,29 @@ class Gaussian:
         )
 
 
+def _floats2(
+    M: np.ndarray | None, v: np.ndarray | None, dual: tuple | None, dM: Any, dv: Any
+) -> tuple[float, float, float, float, float] | None:
+    """``(v0, v1, M00, M01, M11)`` of one form of a 2-D message from its arrays ``M``, ``v``
+    if stored, else from the dual form (its floats ``dual``, or its arrays ``dM``, ``dv``): the
+    inverse of the dual matrix (:func:`inverse2`) times the dual vector. None when the dual
+    matrix is not safely PD. A moment form's dual is the canonical form, and vice versa."""
+    if M is not None:
+        (a, b), (_, c) = M.tolist()
+        v0, v1 = v.tolist()  # type: ignore[union-attr]
+        return v0, v1, a, b, c
+    if dual is None:
+        (p, q), (_, r) = dM.tolist()
+        y0, y1 = dv.tolist()
+    else:
+        y0, y1, p, q, r = dual
+    inv = inverse2(p, q, r)
+    if inv is None:
+        return None
+    a, b, c = inv
+    return a * y0 + b * y1, b * y0 + c * y1, a, b, c
+
+
 def moments_floats2(g: Gaussian) -> tuple[float, float, float, float, float] | None:
     """``(m0, m1, v00, v01, v11)`` of a 2-D message on Python floats (the rules' ``d = 2`` fast
     paths): the floats it was built from, the stored moment form, or the inverse of a PD
@@ -880,25 +903,8 @@ def moments_floats2(g: Gaussian) -> tuple[float, float, float, float, float] | N
     (immutable) message, no arrays are built. None when the precision is not safely PD (flat,
     partly flat, improper: the general rules decide)."""
     floats = g._m2
-    if floats is not None:
-        return floats
-    V = g._V
-    if V is not None:
-        (v00, v01), (_, v11) = V.tolist()
-        m0, m1 = g._m.tolist()  # type: ignore[union-attr]
-    else:
-        canonical = g._c2
-        if canonical is None:
-            (p, q), (_, r) = g._W.tolist()  # type: ignore[union-attr]
-            x0, x1 = g._xi.tolist()  # type: ignore[union-attr]
-        else:
-            x0, x1, p, q, r = canonical
-        inv = inverse2(p, q, r)
-        if inv is None:
-            return None
-        v00, v01, v11 = inv
-        m0, m1 = v00 * x0 + v01 * x1, v01 * x0 + v11 * x1
-    floats = g._m2 = (m0, m1, v00, v01, v11)
+    if floats is None:
+        floats = g._m2 = _floats2(g._V, g._m, g._c2, g._W, g._xi)
     return floats
 
 
@@ -908,25 +914,8 @@ def canonical_floats2(g: Gaussian) -> tuple[float, float, float, float, float] |
     remembered on the message (no arrays are built); None when the covariance is not safely PD
     (a point mass or a degenerate message)."""
     floats = g._c2
-    if floats is not None:
-        return floats
-    W = g._W
-    if W is not None:
-        (w00, w01), (_, w11) = W.tolist()
-        x0, x1 = g._xi.tolist()  # type: ignore[union-attr]
-    else:
-        moments = g._m2
-        if moments is None:
-            (p, q), (_, r) = g._V.tolist()  # type: ignore[union-attr]
-            m0, m1 = g._m.tolist()  # type: ignore[union-attr]
-        else:
-            m0, m1, p, q, r = moments
-        inv = inverse2(p, q, r)
-        if inv is None:
-            return None
-        w00, w01, w11 = inv
-        x0, x1 = w00 * m0 + w01 * m1, w01 * m0 + w11 * m1
-    floats = g._c2 = (x0, x1, w00, w01, w11)
+    if floats is None:
+        floats = g._c2 = _floats2(g._W, g._xi, g._m2, g._V, g._m)
     return floats
 
 
