@@ -493,6 +493,40 @@ def factor_pair_floats2(
     return logdet_m + logdet_s, trace + quad, first, second
 
 
+def _density2(message: Gaussian) -> tuple[float, float, float, float, float, float] | None:
+    """``(m0, m1, w00, w01, w11, log det W)`` of a 2-D density factor ``N(x; m, V)``
+    (``W = V^-1``) on Python floats (:func:`canonical_floats2`, no arrays are built): ``m`` is
+    the known mean, or ``V xi`` from the factorisation of ``W``. None when the message has no
+    canonical form or ``W`` fails the kernel's pivot test."""
+    form = canonical_floats2(message)
+    if form is None:
+        return None
+    x0, x1, w00, w01, w11 = form
+    prior = _factorise2(w00, w01, w11)
+    if prior is None:
+        return None
+    logdet, v00, v01, v11 = prior
+    if message._m2 is not None or message._m is not None:
+        m0, m1 = moments_floats2(message)[:2]  # type: ignore[index]
+    else:
+        m0, m1 = v00 * x0 + v01 * x1, v01 * x0 + v11 * x1
+    return m0, m1, w00, w01, w11, logdet
+
+
+def _density_energy2(
+    density: tuple[float, float, float, float, float, float],
+    q: tuple[float, float, float, float, float],
+) -> float:
+    """``U = -E_q[log N(x; m, V)]`` on Python floats: ``density`` from :func:`_density2`, ``q``
+    the belief ``(mu0, mu1, s00, s01, s11)``."""
+    m0, m1, w00, w01, w11, logdet_w = density
+    mu0, mu1, s00, s01, s11 = q
+    e0, e1 = mu0 - m0, mu1 - m1
+    expected = w00 * s00 + 2.0 * w01 * s01 + w11 * s11
+    expected += e0 * (w00 * e0 + w01 * e1) + e1 * (w01 * e0 + w11 * e1)
+    return 0.5 * (2.0 * _LOG_2PI - logdet_w + expected)
+
+
 def density_factor2(message: Gaussian, other: Gaussian) -> tuple[float, float] | None:
     """:func:`gaussian_factor` of a 2-D density factor ``N(x; m, V)`` (a prior) whose edge's
     other message ``other`` has a canonical form, on Python floats (the benchmarked fast path;
@@ -501,18 +535,10 @@ def density_factor2(message: Gaussian, other: Gaussian) -> tuple[float, float] |
 
     Both messages are read on Python floats (:func:`canonical_floats2`, no arrays are built);
     ``m`` is the known mean, or ``V xi`` from the factorisation of ``V^-1``."""
-    form = canonical_floats2(message)
-    if form is None:
+    density = _density2(message)
+    if density is None:
         return None
-    x0, x1, w00, w01, w11 = form
-    prior = _factorise2(w00, w01, w11)
-    if prior is None:
-        return None
-    if message._m2 is not None or message._m is not None:
-        m0, m1 = moments_floats2(message)[:2]  # type: ignore[index]
-    else:
-        _, v00, v01, v11 = prior
-        m0, m1 = v00 * x0 + v01 * x1, v01 * x0 + v11 * x1
+    m0, m1, w00, w01, w11, _ = density
     form = canonical_floats2(other)
     if form is None:
         return None
@@ -522,11 +548,8 @@ def density_factor2(message: Gaussian, other: Gaussian) -> tuple[float, float] |
         return None
     logdet, s00, s01, s11 = joint
     h0, h1 = y0 + w00 * m0 + w01 * m1, y1 + w01 * m0 + w11 * m1
-    e0, e1 = s00 * h0 + s01 * h1 - m0, s01 * h0 + s11 * h1 - m1
-    expected = w00 * s00 + 2.0 * w01 * s01 + w11 * s11
-    expected += e0 * (w00 * e0 + w01 * e1) + e1 * (w01 * e0 + w11 * e1)
-    U = 0.5 * (2.0 * _LOG_2PI - prior[0] + expected)
-    return U, 0.5 * (2.0 * (1.0 + _LOG_2PI) - logdet)
+    q = (s00 * h0 + s01 * h1, s01 * h0 + s11 * h1, s00, s01, s11)
+    return _density_energy2(density, q), 0.5 * (2.0 * (1.0 + _LOG_2PI) - logdet)
 
 
 def density_energy(message: Gaussian, q: Moments) -> float:
@@ -536,21 +559,9 @@ def density_energy(message: Gaussian, q: Moments) -> float:
 
     MessageError if the message is not a density with a PD covariance."""
     if len(q) == 5 and message._d == 2:  # Python floats, no arrays built
-        form = canonical_floats2(message)
-        if form is not None:
-            x0, x1, w00, w01, w11 = form
-            prior = _factorise2(w00, w01, w11)
-            if prior is not None:
-                if message._m2 is not None or message._m is not None:
-                    m0, m1 = moments_floats2(message)[:2]  # type: ignore[index]
-                else:
-                    _, v00, v01, v11 = prior
-                    m0, m1 = v00 * x0 + v01 * x1, v01 * x0 + v11 * x1
-                mu0, mu1, s00, s01, s11 = q  # type: ignore[misc]
-                e0, e1 = mu0 - m0, mu1 - m1
-                expected = w00 * s00 + 2.0 * w01 * s01 + w11 * s11
-                expected += e0 * (w00 * e0 + w01 * e1) + e1 * (w01 * e0 + w11 * e1)
-                return 0.5 * (2.0 * _LOG_2PI - prior[0] + expected)
+        density = _density2(message)
+        if density is not None:
+            return _density_energy2(density, q)  # type: ignore[arg-type]
     if not (message.has_moments and message.has_canonical):
         raise MessageError(
             f"the message {message!r} is not a density with a positive definite covariance; "
