@@ -304,24 +304,19 @@ class FreeEnergy:
                 else:
                     U, H, lent = node.energy_beliefs()
                     beliefs[slot] = lent
-                    present.add(id(node))
-                    if detail:
-                        nodes[node.name] = (U, H)
-                    if ends is not None and (lent[0] is None) != (lent[1] is None):
-                        # one free variable: the belief is its edge's marginal, its entropy
-                        # one unit of the edge's (if that edge has an entropy term)
-                        edge = ends[0] if lent[1] is None else ends[1]
-                        if edge is not None:
-                            key = id(edge)
-                            cut[key] = cut.get(key, 0) + 1
-                            total += U
-                            continue
-                    total += U - H
-                    continue
                 present.add(id(node))
-                total += U - H
                 if detail:
                     nodes[node.name] = (U, H)
+                if ends is not None and (lent[0] is None) != (lent[1] is None):
+                    # one free variable: the belief is its edge's marginal, its entropy one
+                    # unit of the edge's (if that edge has an entropy term)
+                    edge = ends[0] if lent[1] is None else ends[1]
+                    if edge is not None:
+                        key = id(edge)
+                        cut[key] = cut.get(key, 0) + 1
+                        total += U
+                        continue
+                total += U - H
             if detail:
                 for node in layout.data:
                     part = node.energy_terms()
