@@ -339,16 +339,45 @@ class Equality(Node):
         return energy.equality([self._latest(name) for name in self._interfaces])
 
 
-class GaussianNode(Node):
+class _NoiseFactor(Node):
+    """Base of the nodes whose factor is ``N(out; A in + b, Q)`` (:class:`GaussianNode`: ``A =
+    I``, ``b = 0``): their free-energy terms and the beliefs they lend (:func:`_noise_terms`),
+    with the constants each node makes once."""
+
+    def _init_energy(self) -> None:
+        self._noise: _NoiseEnergy | None = None
+        self._plans: dict[tuple[bool, bool], energy.FactorPlan] = {}
+        self._offset: np.ndarray | None = None
+        self._floats2: tuple[Any, ...] | None = None
+
+    def _factor(self) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """``(Q, A, b)`` of the factor (``A``, ``b`` None: the identity, no offset)."""
+        raise NotImplementedError
+
+    def energy_terms(self) -> tuple[float, float]:
+        """``(U, H)`` of the factor with the inbound messages (``Q = 0``: deterministic)."""
+        U, H, _ = _noise_terms(self, *self._factor())
+        return U, H
+
+    @property
+    def lends_beliefs(self) -> bool:
+        """Whether :meth:`energy_beliefs` gives the edge marginals (not for ``Q = 0``)."""
+        return bool(self._factor()[0].any())
+
+    def energy_beliefs(self) -> tuple[float, float, list[energy.Moments | None]]:
+        """``(U, H, [q_in, q_out])``: :meth:`energy_terms` and the marginals of the local joint
+        belief (moment form; None where clamped). The messages are exact, so ``q_in``, ``q_out``
+        equal the marginals of the edges (``forward * backward``)."""
+        return _noise_terms(self, *self._factor())
+
+
+class GaussianNode(_NoiseFactor):
     """``out ~ N(in, cov)``: additive Gaussian noise of covariance ``cov`` ``(d, d)``."""
 
     def __init__(self, name: str, inp: Edge, out: Edge, cov: Any) -> None:
         super().__init__(name)
         self.cov = _covariance(name, "cov", cov, inp)
-        self._noise: _NoiseEnergy | None = None
-        self._plans: dict[tuple[bool, bool], energy.FactorPlan] = {}
-        self._offset: np.ndarray | None = None
-        self._floats2: tuple[Any, ...] | None = None
+        self._init_energy()
         self.declare_interface("in", inp, HEAD)
         self.declare_interface("out", out, TAIL, inp.dim)
         self.declare_outbound("out", self._forward)
@@ -360,22 +389,8 @@ class GaussianNode(Node):
     def _backward(self, m: Gaussian) -> Gaussian:
         return gaussian_node.backward(m, self.cov)
 
-    def energy_terms(self) -> tuple[float, float]:
-        """``(U, H)`` of ``N(out; in, cov)`` with the inbound messages (``cov = 0``:
-        deterministic)."""
-        U, H, _ = _noise_terms(self, self.cov, None, None)
-        return U, H
-
-    @property
-    def lends_beliefs(self) -> bool:
-        """Whether :meth:`energy_beliefs` gives the edge marginals (not for ``cov = 0``)."""
-        return bool(self.cov.any())
-
-    def energy_beliefs(self) -> tuple[float, float, list[energy.Moments | None]]:
-        """``(U, H, [q_in, q_out])``: :meth:`energy_terms` and the marginals of the local joint
-        belief (moment form; None where clamped). The messages are exact, so ``q_in``, ``q_out``
-        equal the marginals of the edges (``forward * backward``)."""
-        return _noise_terms(self, self.cov, None, None)
+    def _factor(self) -> tuple[np.ndarray, None, None]:
+        return self.cov, None, None
 
 
 class Linear(Node):
@@ -403,7 +418,7 @@ class Linear(Node):
         )
 
 
-class LinearGaussian(Node):
+class LinearGaussian(_NoiseFactor):
     """``out ~ N(A in + b, Q)`` (fused linear map and Gaussian noise).
 
     ``A`` ``(d_out, d_in)``, ``Q`` ``(d_out, d_out)`` PSD, ``b`` ``(d_out,)`` or None.
@@ -414,10 +429,7 @@ class LinearGaussian(Node):
         self.A = _matrix(name, "A", A, out, inp)
         self.Q = _covariance(name, "Q", Q, out)
         self.b = _offset(name, b, out)
-        self._noise: _NoiseEnergy | None = None
-        self._plans: dict[tuple[bool, bool], energy.FactorPlan] = {}
-        self._offset: np.ndarray | None = None
-        self._floats2: tuple[Any, ...] | None = None
+        self._init_energy()
         self.declare_interface("in", inp, HEAD)
         self.declare_interface("out", out, TAIL)
         self.declare_outbound("out", self._forward)
@@ -429,22 +441,8 @@ class LinearGaussian(Node):
     def _backward(self, m: Gaussian) -> Gaussian:
         return linear_gaussian.backward(m, self.A, self.b, self.Q)
 
-    def energy_terms(self) -> tuple[float, float]:
-        """``(U, H)`` of ``N(out; A in + b, Q)`` with the inbound messages (``Q = 0``:
-        deterministic)."""
-        U, H, _ = _noise_terms(self, self.Q, self.A, self.b)
-        return U, H
-
-    @property
-    def lends_beliefs(self) -> bool:
-        """Whether :meth:`energy_beliefs` gives the edge marginals (not for ``Q = 0``)."""
-        return bool(self.Q.any())
-
-    def energy_beliefs(self) -> tuple[float, float, list[energy.Moments | None]]:
-        """``(U, H, [q_in, q_out])``: :meth:`energy_terms` and the marginals of the local joint
-        belief (moment form; None where clamped). The messages are exact, so ``q_in``, ``q_out``
-        equal the marginals of the edges (``forward * backward``)."""
-        return _noise_terms(self, self.Q, self.A, self.b)
+    def _factor(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        return self.Q, self.A, self.b
 
 
 class Addition(Node):
