@@ -22,6 +22,7 @@ Shapes: square matrices are ``(n, n)`` float arrays; vectors are ``(n,)``.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -271,11 +272,14 @@ def check_symmetric_psd(
     return arr
 
 
-def sandwich2(a: list[list[float]], v: list[list[float]]) -> tuple[float, float, float]:
-    """Upper triangle ``(s00, s01, s11)`` of ``A V A^T`` for ``(2, 2)`` nested lists ``A``, ``V``
-    (``V`` symmetric), on Python floats: the result is exactly symmetric."""
+def sandwich2(
+    a: Sequence[Sequence[float]], v: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """Upper triangle ``(s00, s01, s11)`` of ``A V A^T`` for a ``(2, 2)`` ``A`` (nested
+    sequences) and a symmetric ``V`` given by its upper triangle ``(v00, v01, v11)``, on Python
+    floats: the result is exactly symmetric."""
     (a00, a01), (a10, a11) = a
-    (v00, v01), (_, v11) = v
+    v00, v01, v11 = v
     p00, p01 = a00 * v00 + a01 * v01, a00 * v01 + a01 * v11
     p10, p11 = a10 * v00 + a11 * v01, a10 * v01 + a11 * v11
     return p00 * a00 + p01 * a01, p00 * a10 + p01 * a11, p10 * a10 + p11 * a11

@@ -27,7 +27,7 @@ import numpy as np
 
 from rxspike.errors import MessageError
 from rxspike.gaussian import PSD_TOL, Gaussian, moments_floats2
-from rxspike.linalg import inverse2, pd_inverse_or_none, psd_factor, symmetrize
+from rxspike.linalg import inverse2, pd_inverse_or_none, psd_factor, sandwich2, symmetrize
 from rxspike.rules import gaussian_node, linear
 
 __all__ = ["backward", "forward"]
@@ -67,23 +67,17 @@ def forward(m_in: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray) 
     if m_in._d == 2 and A.shape == (2, 2) and Q.shape == (2, 2):
         moments = moments_floats2(m_in)  # Python floats: ~5x fewer numpy calls
         if moments is not None:
-            m0, m1, v00, v01, v11 = moments
-            (a00, a01), (a10, a11) = A.tolist()
-            p00, p01 = a00 * v00 + a01 * v01, a00 * v01 + a01 * v11
-            p10, p11 = a10 * v00 + a11 * v01, a10 * v01 + a11 * v11
+            m0, m1 = moments[0], moments[1]
+            a = A.tolist()
+            (a00, a01), (a10, a11) = a
+            s00, s01, s11 = sandwich2(a, moments[2:])  # type: ignore[arg-type]
             (q00, q01), (q10, q11) = Q.tolist()
             y0, y1 = a00 * m0 + a01 * m1, a10 * m0 + a11 * m1
             if b is not None:
                 b0, b1 = b.tolist()
                 y0, y1 = y0 + b0, y1 + b1
             return Gaussian.from_floats2(
-                (y0, y1),
-                (
-                    p00 * a00 + p01 * a01 + q00,
-                    p00 * a10 + p01 * a11 + 0.5 * (q01 + q10),
-                    p10 * a10 + p11 * a11 + q11,
-                ),
-                canonical=False,
+                (y0, y1), (s00 + q00, s01 + 0.5 * (q01 + q10), s11 + q11), canonical=False
             )
     linear.check_shape(A, m_in.dim, 1, "forward")
     if m_in.has_moments:
@@ -159,12 +153,9 @@ def backward(m_out: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray
                     b0, b1 = b.tolist()
                     x0, x1 = x0 - (w00 * b0 + w01 * b1), x1 - (w01 * b0 + w11 * b1)
                 (a00, a01), (a10, a11) = A.tolist()
-                # A^T W A, exactly symmetric
-                p00, p01 = a00 * w00 + a10 * w01, a00 * w01 + a10 * w11
-                p10, p11 = a01 * w00 + a11 * w01, a01 * w01 + a11 * w11
                 return Gaussian.from_floats2(
                     (a00 * x0 + a10 * x1, a01 * x0 + a11 * x1),
-                    (p00 * a00 + p01 * a10, p00 * a01 + p01 * a11, p10 * a01 + p11 * a11),
+                    sandwich2(((a00, a10), (a01, a11)), (w00, w01, w11)),  # A^T W A
                     canonical=True,
                 )
     if m_out.is_point and not (A.flags.writeable or Q.flags.writeable):
