@@ -67,17 +67,25 @@ def forward(m_in: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray) 
     if m_in._d == 2 and A.shape == (2, 2) and Q.shape == (2, 2):
         moments = moments_floats2(m_in)  # Python floats: ~5x fewer numpy calls
         if moments is not None:
-            m0, m1 = moments[0], moments[1]
-            a = A.tolist()
-            (a00, a01), (a10, a11) = a
-            s00, s01, s11 = sandwich2(a, moments[2:])  # type: ignore[arg-type]
+            m0, m1, v00, v01, v11 = moments
+            (a00, a01), (a10, a11) = A.tolist()
+            # linalg.sandwich2 written out: this is the filter's per-step rule, and the call
+            # with its argument tuple costs about 2% of a 2-D filter step (benchmarks/lgssm.py)
+            p00, p01 = a00 * v00 + a01 * v01, a00 * v01 + a01 * v11
+            p10, p11 = a10 * v00 + a11 * v01, a10 * v01 + a11 * v11
             (q00, q01), (q10, q11) = Q.tolist()
             y0, y1 = a00 * m0 + a01 * m1, a10 * m0 + a11 * m1
             if b is not None:
                 b0, b1 = b.tolist()
                 y0, y1 = y0 + b0, y1 + b1
             return Gaussian.from_floats2(
-                (y0, y1), (s00 + q00, s01 + 0.5 * (q01 + q10), s11 + q11), canonical=False
+                (y0, y1),
+                (
+                    p00 * a00 + p01 * a01 + q00,
+                    p00 * a10 + p01 * a11 + 0.5 * (q01 + q10),
+                    p10 * a10 + p11 * a11 + q11,
+                ),
+                canonical=False,
             )
     linear.check_shape(A, m_in.dim, 1, "forward")
     if m_in.has_moments:
