@@ -14,14 +14,20 @@ from a seeded simulation. Prints ONE JSON object (``--json``) or a readable summ
   directly) when ``graph.free_energy`` is subscribed, against the same loop without it;
   ``free_energy_overhead`` is that extra divided by ``filter_ms``;
 - ``filter_ratio``, ``smooth_ratio``: ``filter_ms`` and ``smooth_ms`` over ``numpy_filter_ms``;
+- ``smooth_garbage_ms``: what the smoother leaves to the cyclic garbage collector (its graph's
+  nodes, interfaces, tasks and streams hold reference cycles): the full collection right after
+  the smoother, less the one right after the numpy filter (the collector's walk over the live
+  objects of the process); ``smooth_ratio_with_garbage`` is ``smooth_ms`` plus that, over
+  ``numpy_filter_ms`` (``smooth_ms`` itself excludes it, as it excludes every variant's
+  collections);
 - ``max_abs_diff``: max |rxspike filter mean - numpy filter mean| over all steps;
 - ``free_energy_rel_err``: |sum of the per-step free energies + log p(y_1:N)| / |log p(y_1:N)|,
   with ``log p`` from the numpy filter's innovations.
 
 Times are medians over ``--repeats`` rounds; each round runs every variant once, one after the
-other, so machine load affects them alike, each after a full garbage collection (untimed), so
-that no variant pays for collecting another's cyclic garbage (RxInfer reports 11.2 ms / 91.5 ms
-on an M4 Max).
+other, so machine load affects them alike, each followed by a full garbage collection (timed on
+its own, not in the variant's time), so that no variant pays for collecting another's cyclic
+garbage (RxInfer reports 11.2 ms / 91.5 ms on an M4 Max).
 """
 
 from __future__ import annotations
@@ -130,16 +136,27 @@ def rx_smoother(ys: list[np.ndarray]) -> list[Gaussian]:
     return out[0]
 
 
-def interleaved_ms(fns: dict[str, Callable[[], Any]], repeats: int) -> dict[str, float]:
-    """Median wall time (ms) of each function; each round calls all of them once, in turn."""
+def interleaved_ms(
+    fns: dict[str, Callable[[], Any]], repeats: int
+) -> tuple[dict[str, float], dict[str, float]]:
+    """Median wall times (ms) of each function and of the full garbage collection right after
+    it; each round calls all of them once, in turn."""
     times: dict[str, list[float]] = {name: [] for name in fns}
+    collections: dict[str, list[float]] = {name: [] for name in fns}
+    gc.collect()
     for _ in range(repeats):
         for name, fn in fns.items():
-            gc.collect()  # the previous variant's cyclic garbage is not charged to this one
             start = time.perf_counter()
             fn()
-            times[name].append((time.perf_counter() - start) * 1e3)
-    return {name: statistics.median(values) for name, values in times.items()}
+            stop = time.perf_counter()
+            gc.collect()  # this variant's cyclic garbage, not charged to the next one
+            collections[name].append((time.perf_counter() - stop) * 1e3)
+            times[name].append((stop - start) * 1e3)
+    median = statistics.median
+    return (
+        {name: median(values) for name, values in times.items()},
+        {name: median(values) for name, values in collections.items()},
+    )
 
 
 def main() -> None:
@@ -154,7 +171,7 @@ def main() -> None:
     slice_filter(ys[:10], True)
     filtered, smoothed = rx_filter(ys), rx_smoother(ys)
     reference = numpy_filter(ys)
-    ms = interleaved_ms(
+    ms, collect_ms = interleaved_ms(
         {
             "numpy": lambda: numpy_filter(ys),
             "filter": lambda: rx_filter(ys),
@@ -169,6 +186,7 @@ def main() -> None:
     log_evidence = numpy_log_evidence(ys)
     fe_err = abs(sum(slice_filter(ys, True)) + log_evidence) / abs(log_evidence)
     fe_ms = ms["slice_fe"] - ms["slice"]
+    garbage_ms = collect_ms["smooth"] - collect_ms["numpy"]
     result = {
         "n_obs": args.n,
         "filter_ms": round(ms["filter"], 2),
@@ -179,6 +197,8 @@ def main() -> None:
         "filter_ratio": round(ms["filter"] / ms["numpy"], 3),
         "smooth_ratio": round(ms["smooth"] / ms["numpy"], 3),
         "free_energy_overhead": round(fe_ms / ms["filter"], 3),
+        "smooth_garbage_ms": round(garbage_ms, 2),
+        "smooth_ratio_with_garbage": round((ms["smooth"] + garbage_ms) / ms["numpy"], 3),
         "max_abs_diff": diff,
         "free_energy_rel_err": fe_err,
     }
