@@ -1,7 +1,7 @@
 """What tracing costs: the agent with tracing off against a build without the hooks, and on.
 
 The "no hooks" build is made in this run from the engine's own source: the
-``if self.tracer is not None: ...`` blocks are cut out of ``_Outbound.run`` and
+``if self.tracer is not None: ...`` blocks are cut out of ``Interface.run`` and
 ``_Marginal.run`` (and the spiking function's evaluate) and the edited functions replace the
 originals, so both variants run the same code but for the hook. Prints one JSON object:
 the fastest episode per variant over several alternating repeats, and the slowdown of
@@ -50,7 +50,7 @@ def _without_hook(cls: type, name: str) -> object:
 
 
 PATCHES = [
-    (node_module._Outbound, "run"),
+    (node_module.Interface, "run"),
     (edge_module._Marginal, "run"),
     (function_module.SpikingFunction, "evaluate"),
 ]

@@ -254,14 +254,19 @@ def smooth(
     RuleError of a failing rule.
     """
     # one large wave over ~100 objects per slice: the cyclic collector would rescan them all.
-    # The graph is private to this call (nothing outside subscribes to it): it is not disposed,
-    # only released on return.
+    # The graph is private to this call: disposed (which frees its objects by reference
+    # counting) before the collector resumes, so it neither scans them nor collects them later.
     with paused_gc():
         chain = build_chain(A, Q, C, R, prior, len(observations))
-        with chain.graph.batch():
-            for node, value in zip(chain.data, observations, strict=True):
-                node.push(value)
-            marginals = [
-                Latest(edge.marginal, f"the marginal of {edge.name!r}") for edge in chain.states
-            ]
-        return [marginal.get() for marginal in marginals]
+        try:
+            with chain.graph.batch():
+                for node, value in zip(chain.data, observations, strict=True):
+                    node.push(value)
+                marginals = [
+                    Latest(edge.marginal, f"the marginal of {edge.name!r}")
+                    for edge in chain.states
+                ]
+            return [marginal.get() for marginal in marginals]
+        finally:
+            chain.graph.dispose()
+            del chain

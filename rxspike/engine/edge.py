@@ -41,6 +41,21 @@ class Edge:
         head: The node interface attached as head, or ``None`` (open end).
     """
 
+    __slots__ = (
+        "_marginal",
+        "_propagator",
+        "_same",
+        "_tracer",
+        "backward",
+        "dim",
+        "forward",
+        "head",
+        "name",
+        "opened_head",
+        "opened_tail",
+        "tail",
+    )
+
     def __init__(self, name: str, dim: int, propagator: Propagator, same: Any) -> None:
         self.name = name
         self.dim = dim

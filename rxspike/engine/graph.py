@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 from contextlib import AbstractContextManager
-from operator import attrgetter
 from typing import Any, TypeVar
 
 from rxspike.engine.edge import Edge
 from rxspike.engine.free_energy import FreeEnergy, FreeEnergyTerms
-from rxspike.engine.node import TAIL, Interface, Node, _Outbound
+from rxspike.engine.node import TAIL, Interface, Node
 from rxspike.engine.propagation import Propagator, compute_heights
 from rxspike.engine.stream import Stream
 from rxspike.errors import GraphError
@@ -17,7 +16,6 @@ from rxspike.gaussian import Gaussian
 __all__ = ["FactorGraph"]
 
 _N = TypeVar("_N", bound=Node)
-_producer = attrgetter("producer")  # the task computing a stream (None: an open end)
 
 
 class FactorGraph:
@@ -58,7 +56,7 @@ class FactorGraph:
         self.edges: dict[str, Edge] = {}
         self.nodes: dict[str, Node] = {}
         self.is_loopy = False
-        self._tasks: list[_Outbound] = []
+        self._tasks: list[Interface] = []
         self._propagator = Propagator(int(max_iterations), self._prepare)
         self._disposed = False
         self._tracer: Any = None
@@ -188,7 +186,7 @@ class FactorGraph:
                     edge.head = iface
                     inbound = edge.forward
                 if iface.dependents:  # a DirectObserver, attached as it is (no wrapper)
-                    inbound._attach(iface, False)
+                    inbound._attach_reader(iface)
             for task in tasks:
                 if not task.deps:
                     schedule(task)
@@ -214,10 +212,16 @@ class FactorGraph:
             edge.set_tracer(tracer)
 
     def dispose(self) -> None:
-        """Unsubscribe every node, complete every stream and drop pending work.
+        """Unsubscribe every node, complete every stream, drop pending work and release the
+        graph's objects.
 
         Afterwards nothing is emitted; pushes and new edges/nodes raise GraphError; subscribing
-        to a stream of the graph completes immediately.
+        to a stream of the graph completes immediately. The graph forgets its nodes and edges
+        (``nodes`` and ``edges`` are empty) and cuts the references between its nodes,
+        interfaces, tasks, edges and streams that form reference cycles (an edge's ``tail`` and
+        ``head`` and an interface's ``node`` become None; a node keeps its name, parameters
+        and interfaces, an interface its edge), so that reference counting frees them at once
+        instead of leaving cyclic garbage for Python's collector.
         """
         if self._disposed:
             return
@@ -225,12 +229,24 @@ class FactorGraph:
         self._propagator.clear()
         if self._free_energy is not None:
             self._free_energy.dispose()
+        edges, nodes = self.edges, self.nodes
+        self.edges, self.nodes, self._tasks = {}, {}, []
         # completing a stream stops its observers: the node interfaces, the marginals' watches
         # (their on_completed only sets is_stopped) and the user's subscriptions
-        for edge in self.edges.values():
+        for edge in edges.values():
             for stream in edge.streams():
                 stream.on_completed()
                 stream.dispose()
+                stream.producer = stream.activate = None  # stream <-> task
+            marginal = edge._marginal
+            if marginal is not None:
+                marginal.edge = None  # marginal <-> edge
+            edge.tail = edge.head = None  # edge <-> interface
+        for node in nodes.values():
+            for iface in node._interfaces.values():
+                iface.node = None  # interface <-> node
+                iface.dependents = []  # interface <-> task
+            node._outbounds = {}  # node <-> task (a rule bound to the node)
 
     @property
     def disposed(self) -> bool:
@@ -258,7 +274,7 @@ class FactorGraph:
 
     def _prepare(self) -> None:
         """Recompute heights; emit flat messages on open ends and on streams closing cycles."""
-        back = compute_heights(self._tasks, _producer)
+        back = compute_heights(self._tasks)
         self.is_loopy = self.is_loopy or bool(back)
         for stream in back:  # loopy BP starts the messages that close cycles from flat
             if stream.value is None:

@@ -4,10 +4,14 @@ from __future__ import annotations
 
 from typing import Any, Generic, TypeVar
 
+from reactivex.disposable import Disposable
+
 from rxspike.engine.stream import DirectObserver
 from rxspike.errors import GraphError
 
 __all__ = ["Latest"]
+
+_ENDED = Disposable()  # the subscription of an observer whose stream has ended
 
 _T = TypeVar("_T")
 
@@ -45,9 +49,13 @@ class Latest(DirectObserver, Generic[_T]):
         self.is_stopped = True
         if self.error is None:
             self.error = error
+        self.subscription = _ENDED
 
     def on_completed(self) -> None:
         self.is_stopped = True
+        # the stream ended and dropped its observers: nothing is left to unsubscribe, and the
+        # subscription (which refers back to this observer) would hold a reference cycle
+        self.subscription = _ENDED
 
     def clear(self) -> None:
         """Forget the value (before a wave that must produce a new one)."""

@@ -59,47 +59,89 @@ HEAD = "head"
 
 
 class Interface(DirectObserver):
-    """One edge end of a node (and the observer of its inbound stream).
+    """One edge end of a node: the observer of its inbound stream and, when the node declares an
+    outbound message there, the engine task computing it (one object per end, so that a slice of
+    a long chain costs as few objects as possible).
 
     Attributes:
-        node: The owning node.
+        node: The owning node (None once the graph is disposed).
         name: Interface name, unique within the node (``"in"``, ``"out"``...).
         edge: The attached edge.
         end: ``TAIL`` or ``HEAD``.
         message: Latest inbound message (``None`` before the first one).
+        compute: The rule of the outbound message (None: the interface sends nothing).
+        deps: The interfaces whose inbound messages the rule reads, in its argument order.
     """
 
     __slots__ = (
+        "compute",
+        "consumers",
+        "count",
         "dependents",
+        "deps",
+        "dim",
         "edge",
         "end",
+        "failure",
+        "height",
         "is_stopped",
+        "label",
         "message",
         "name",
         "node",
+        "pending",
+        "propagator",
+        "ready",
+        "same",
         "schedule",
+        "scheduled",
+        "source",
+        "stream",
+        "tracer",
+        "wave",
     )
 
     def __init__(self, node: Node, name: str, edge: Edge, end: str) -> None:
-        self.node = node
+        self.node: Node | None = node
         self.name = name
         self.edge = edge
         self.end = end
+        if end == HEAD:
+            self.source, self.stream = edge.forward, edge.backward
+        else:
+            self.source, self.stream = edge.backward, edge.forward
         self.message: Gaussian | None = None
-        self.dependents: list[_Outbound] = []
+        self.dependents: list[Interface] = []
         self.schedule: Callable[[Any], None] = _unattached
         self.is_stopped = False
+        # the outbound task (see Node.declare_outbound and the propagator's Task protocol)
+        self.compute: Callable[..., Gaussian | None] | None = None
+        self.deps: tuple[Interface, ...] = ()
+        self.consumers: list[Interface] | None = None
+        self.pending = 0
+        self.dim = edge.dim
+        self.label = self.stream.name
+        self.failure: Exception | None = None
+        self.ready = False
+        self.same: Callable[[Any, Any], bool] = _never_same
+        self.height = 0
+        self.scheduled = False
+        self.tracer: Any = None
+        self.wave = -1
+        self.count = 0
+        self.propagator: Propagator | None = None
 
     @property
     def inbound(self) -> Stream[Gaussian]:
         """The stream of messages arriving at this interface."""
-        return self.edge.forward if self.end == HEAD else self.edge.backward
+        return self.source
 
     @property
     def outbound(self) -> Stream[Gaussian]:
         """The stream of messages this interface sends."""
-        return self.edge.backward if self.end == HEAD else self.edge.forward
+        return self.stream
 
+    # ------------------------------------------------------------------ the inbound observer
     def on_next(self, message: Gaussian) -> None:
         if self.is_stopped:
             return
@@ -116,7 +158,7 @@ class Interface(DirectObserver):
                     or _listened(stream)
                 ):
                     self.schedule(task)
-                else:  # what ``task.run`` would do, without a trip through the heap
+                else:  # what ``task.run`` would do, without a trip through the propagator
                     stream.stale = True
                     stream.value = None
 
@@ -133,62 +175,20 @@ class Interface(DirectObserver):
         """Completion only happens on disposal: the interface stops."""
         self.is_stopped = True
 
-
-class _Outbound:
-    """The task computing one outbound message of a node."""
-
-    __slots__ = (
-        "compute",
-        "consumers",
-        "count",
-        "dep_streams",
-        "deps",
-        "dim",
-        "failure",
-        "height",
-        "iface",
-        "label",
-        "pending",
-        "propagator",
-        "ready",
-        "same",
-        "scheduled",
-        "stream",
-        "tracer",
-        "wave",
-    )
-
-    def __init__(self, iface: Interface, compute: Callable[..., Gaussian | None]) -> None:
-        self.iface = iface
-        self.compute = compute
-        self.deps: tuple[Interface, ...] = ()
-        self.dep_streams: tuple[Stream[Gaussian], ...] = ()
-        self.consumers: list[_Outbound] | None = None
-        self.pending = 0
-        self.stream = iface.outbound
-        self.dim = iface.edge.dim
-        self.label = self.stream.name
-        self.failure: Exception | None = None
-        self.ready = False
-        self.same: Callable[[Any, Any], bool] = _never_same
-        self.height = 0
-        self.scheduled = False
-        self.tracer: Any = None
-        self.wave = -1
-        self.count = 0
-        self.propagator: Propagator | None = None
-
+    # ------------------------------------------------------------------ the outbound task
     def __call__(self) -> None:
         """The ``activate`` hook of the outbound stream (set by ``graph.add``): a stale or empty
         stream got an observer, so compute it now (once its dependencies have messages)."""
         propagator = self.propagator
         assert propagator is not None
-        for inbound in self.dep_streams:
+        for dep in self.deps:
+            inbound = dep.source
             if inbound.stale and inbound.activate is not None:
                 # skipped because this outbound was its only reader (see _listened): schedule
                 # them first, so that one drain computes them and then this one
                 with propagator.hold():
-                    for stale in self.dep_streams:
+                    for other in self.deps:
+                        stale = other.source
                         if stale.stale and stale.activate is not None:
                             stale.stale = False
                             stale.activate()
@@ -200,9 +200,6 @@ class _Outbound:
     def depend_on(self, deps: tuple[Interface, ...]) -> None:
         """Compute from the inbound messages of ``deps`` (set once, when the node is attached)."""
         self.deps = deps
-        self.dep_streams = tuple(
-            [d.edge.forward if d.end == HEAD else d.edge.backward for d in deps]
-        )
         for dep in deps:
             dep.dependents.append(self)
 
@@ -223,17 +220,17 @@ class _Outbound:
         deps = self.deps
         try:
             if len(deps) == 1:  # most rules have one input: no argument list to build
-                message = self.compute(deps[0].message)
+                message = self.compute(deps[0].message)  # type: ignore[misc]
             else:
-                message = self.compute(*[dep.message for dep in deps])
+                message = self.compute(*[dep.message for dep in deps])  # type: ignore[misc]
             if message is not None and message._d != self.dim:
                 raise ValueError(f"rule returned dimension {message.dim}, edge has {self.dim}")
         except Exception as exc:
-            iface = self.iface
+            node = self.node
             error = RuleError(
-                f"node {iface.node.name!r}: rule for outbound interface {iface.name!r} "
-                f"(edge {iface.edge.name!r}, {stream.name.rsplit('.', 1)[1]} message) failed: "
-                f"{type(exc).__name__}: {exc}"
+                f"node {node.name if node is not None else '?'!r}: rule for outbound interface "
+                f"{self.name!r} (edge {self.edge.name!r}, {stream.name.rsplit('.', 1)[1]} "
+                f"message) failed: {type(exc).__name__}: {exc}"
             )
             error.__cause__ = exc
             stream.on_error(error)
@@ -244,11 +241,10 @@ class _Outbound:
         if previous is not None and self.same(message, previous):
             return
         if self.tracer is not None:
-            iface = self.iface
             self.tracer.message(
-                iface.edge.name,
-                "backward" if iface.end == HEAD else "forward",
-                iface.node.name,
+                self.edge.name,
+                "backward" if self.end == HEAD else "forward",
+                self.node.name,  # type: ignore[union-attr]
                 message,
                 wave=self.wave,
             )
@@ -296,7 +292,7 @@ class Node:
         self.name = name
         self.graph: FactorGraph | None = None
         self._interfaces: dict[str, Interface] = {}
-        self._outbounds: dict[str, _Outbound] = {}
+        self._outbounds: dict[str, Interface] = {}
         self._depends: dict[str, tuple[str, ...] | None] = {}
 
     def __repr__(self) -> str:
@@ -354,7 +350,9 @@ class Node:
             raise GraphError(f"node {self.name!r}: outbound {name!r} is not a declared interface")
         if name in self._outbounds:
             raise GraphError(f"node {self.name!r}: outbound {name!r} declared twice")
-        self._outbounds[name] = _Outbound(self._interfaces[name], compute)
+        iface = self._interfaces[name]
+        iface.compute = compute
+        self._outbounds[name] = iface
         self._depends[name] = None if depends is None else tuple(depends)
 
     def set_tracer(self, tracer: Any) -> None:
@@ -392,12 +390,12 @@ class Node:
 
         Sources call this after changing the value their ``compute`` returns.
         """
-        task = self._outbounds[name]
         graph = self.graph
         if graph is None:
             return
         if graph._disposed:
             graph._check_alive()  # raises GraphError
+        task = self._outbounds[name]
         if task.ready or task.check_ready():
             graph._schedule(task)
         graph._propagator.drain()
@@ -419,5 +417,5 @@ class Node:
                 deps = tuple([interfaces[dep] for dep in depends])
             task.depend_on(deps)
 
-    def _tasks(self) -> list[_Outbound]:
+    def _tasks(self) -> list[Interface]:
         return list(self._outbounds.values())

@@ -1,11 +1,12 @@
 """Glitch-free propagation: a height-ordered trampoline, batch waves and the loop budget.
 
 A *task* recomputes one stream: a node's outbound message, or an edge's marginal. Message tasks
-wait in a heap keyed by the *height* of their stream in the message-dependency graph (a source
-stream has height 0; any other stream has height 1 + the largest height of the streams it is
-computed from). Draining the heap pops the lowest height first, so on a tree every stream is
-computed once per wave, after all its inputs have settled, however many of its inputs changed:
-scheduling a task that is already pending is a no-op (coalescing). Marginal tasks run in a second
+wait in a bucket queue keyed by the *height* of their stream in the message-dependency graph (a
+source stream has height 0; any other stream has height 1 + the largest height of the streams it
+is computed from): one FIFO per height, and the lowest non-empty height runs first (the order of a
+heap keyed by ``(height, arrival)``, at O(1) per task). So on a tree every stream is computed once
+per wave, after all its inputs have settled, however many of its inputs changed: scheduling a task
+that is already pending is a no-op (coalescing). Marginal tasks run in a second
 phase, after the message heap is empty, so a marginal is emitted once per wave even on a loopy
 graph; the free energy runs in a third phase, after the marginals. The loop below is the only
 place computations run: there is no Python recursion along the graph.
@@ -23,9 +24,8 @@ stream and that stream stops for the rest of the wave, so a non-converging loop 
 from __future__ import annotations
 
 import gc
-import heapq
-import itertools
 import warnings
+from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any, Protocol
@@ -74,10 +74,13 @@ class Propagator:
         self.wave = 0
         self.exhausted: list[str] = []
         self._prepare = prepare
-        self._heap: list[tuple[int, int, Any]] = []
+        # the bucket queue: _buckets[h] holds the pending tasks of height h in arrival order;
+        # _low is at most the lowest non-empty height, _pending counts the tasks in it
+        self._buckets: list[deque[Any]] = [deque()]
+        self._low = 0
+        self._pending = 0
         self._final: list[Any] = []
         self._last: list[Any] = []
-        self._seq = itertools.count()
         self._batch_depth = 0
         self._draining = False
         self._batch = _Batch(self, True)
@@ -92,7 +95,15 @@ class Propagator:
         """Queue a message task by height (no-op when it is already pending)."""
         if not task.scheduled:
             task.scheduled = True
-            heapq.heappush(self._heap, (task.height, next(self._seq), task))
+            height = task.height
+            try:
+                self._buckets[height].append(task)
+            except IndexError:  # a height beyond the queue (heights are recomputed at a drain)
+                self._buckets.extend(deque() for _ in range(height + 1 - len(self._buckets)))
+                self._buckets[height].append(task)
+            self._pending += 1
+            if height < self._low:
+                self._low = height
 
     def schedule_final(self, task: Task) -> None:
         """Queue a task for the end of the wave (marginals); no-op when already pending."""
@@ -128,7 +139,7 @@ class Propagator:
         """
         if self._draining or self._batch_depth:
             return
-        if len(self._heap) >= GC_PAUSE_TASKS and gc.isenabled():
+        if self._pending >= GC_PAUSE_TASKS and gc.isenabled():
             with paused_gc():
                 self._drain()
         else:
@@ -140,8 +151,7 @@ class Propagator:
             if self.structure_changed:
                 self.structure_changed = False
                 self._prepare()
-                self._heap = [(task.height, seq, task) for _, seq, task in self._heap]
-                heapq.heapify(self._heap)
+                self._requeue()
             self.wave += 1
             if self.exhausted:
                 self.exhausted = []
@@ -149,13 +159,25 @@ class Propagator:
         finally:
             self._draining = False
 
+    def _requeue(self) -> None:
+        """Re-queue the pending tasks by their (recomputed) heights, keeping their order."""
+        pending = [task for bucket in self._buckets for task in bucket]
+        pending.sort(key=_height)  # stable: arrival order within a height
+        top = max([task.height for task in pending], default=0)
+        self._buckets = [deque() for _ in range(max(top + 1, len(self._buckets)))]
+        for task in pending:
+            self._buckets[task.height].append(task)
+        self._low = 0
+
     def clear(self) -> None:
         """Drop every pending task (used on disposal)."""
-        for _, _, task in self._heap:
-            task.scheduled = False
+        for bucket in self._buckets:
+            for task in bucket:
+                task.scheduled = False
+            bucket.clear()
         for task in self._final + self._last:
             task.scheduled = False
-        self._heap = []
+        self._pending = 0
         self._final = []
         self._last = []
 
@@ -164,12 +186,17 @@ class Propagator:
         ``on_error``); an exception raised by a subscriber's own callback does not abort the
         wave either: the wave completes, so every stream stays consistent, and then the first
         such exception is re-raised to the caller that pushed."""
-        heap, pop = self._heap, heapq.heappop
+        buckets = self._buckets
         wave, budget = self.wave, self.max_iterations
         failure: BaseException | None = None
-        while heap or self._final or self._last:
-            while heap:
-                task = pop(heap)[2]
+        while self._pending or self._final or self._last:
+            while self._pending:
+                bucket = buckets[self._low]
+                if not bucket:
+                    self._low += 1
+                    continue
+                task = bucket.popleft()
+                self._pending -= 1
                 task.scheduled = False
                 if task.wave != wave:  # its first computation in this wave (budget >= 1)
                     task.wave = wave
@@ -185,7 +212,7 @@ class Propagator:
                 except Exception as exc:  # a subscriber's callback raised
                     failure = failure or exc
             final, self._final = self._final, []
-            if not final and not heap:  # messages and marginals settled: the last phase
+            if not final and not self._pending:  # messages and marginals settled: last phase
                 final, self._last = self._last, []
             for task in final:
                 task.scheduled = False
@@ -227,6 +254,10 @@ def paused_gc() -> Iterator[None]:
             gc.enable()
 
 
+def _height(task: Any) -> int:
+    return task.height
+
+
 class _Batch:
     """Reusable (re-entrant) context manager of :meth:`Propagator.batch` / ``hold``: a class
     instead of a generator-based ``contextmanager``, which costs several microseconds per use."""
@@ -250,13 +281,14 @@ class _Batch:
         return False
 
 
-def compute_heights(tasks: Sequence[Any], producer: Callable[[Any], Any]) -> list[Any]:
+def compute_heights(tasks: Sequence[Any]) -> list[Any]:
     """Assign ``task.height`` for every task with Kahn's algorithm; return the back streams.
 
     Args:
-        tasks: Message tasks in registration (discovery) order; each has ``dep_streams`` (the
-            streams it is computed from) and scratch attributes ``pending`` and ``consumers``.
-        producer: Maps a stream to the task computing it, or None (open end, source-less).
+        tasks: Message tasks (node interfaces with an outbound rule) in registration (discovery)
+            order; each has ``deps`` (the interfaces whose inbound streams it is computed from;
+            a stream's ``producer`` is the task computing it, or None for an open end) and
+            scratch attributes ``pending`` and ``consumers``.
 
     A task without inputs has height 0; a stream without a producing task counts as height 0.
     When Kahn's algorithm stalls (a directed cycle), the first unprocessed task in discovery order
@@ -271,7 +303,8 @@ def compute_heights(tasks: Sequence[Any], producer: Callable[[Any], Any]) -> lis
     ready = []
     for task in tasks:
         pending, height = 0, 0
-        for source in map(producer, task.dep_streams):
+        for dep in task.deps:
+            source = dep.source.producer
             if source is None:
                 height = 1
             else:
@@ -289,8 +322,9 @@ def compute_heights(tasks: Sequence[Any], producer: Callable[[Any], Any]) -> lis
                 cursor += 1
             forced = tasks[cursor]
             ready.append(forced)
-            for stream in forced.dep_streams:
-                source = producer(stream)
+            for dep in forced.deps:
+                stream = dep.source
+                source = stream.producer
                 if source is not None and source.pending >= 0:
                     back.append(stream)
         while ready:

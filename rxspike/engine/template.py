@@ -20,7 +20,7 @@ import numpy as np
 
 from rxspike.engine.edge import Edge
 from rxspike.engine.graph import FactorGraph
-from rxspike.engine.node import TAIL, Interface, Node, _Outbound
+from rxspike.engine.node import TAIL, Interface, Node
 from rxspike.engine.stream import Stream
 from rxspike.errors import GraphError
 
@@ -164,10 +164,11 @@ def _copy(graph: FactorGraph, plan: _Plan, suffix: str, slots: list[Edge]) -> No
     clone._depends = dict(depends)
     interfaces = [Interface(clone, iface, slots[edge], end) for iface, edge, end in interface_plan]
     clone._interfaces = {iface.name: iface for iface in interfaces}
-    outbounds: dict[str, _Outbound] = {}
+    outbounds: dict[str, Interface] = {}
     clone._outbounds = outbounds
     for outbound, index, rule, deps in outbound_plan:
-        task = outbounds[outbound] = _Outbound(interfaces[index], rule(clone))
+        task = outbounds[outbound] = interfaces[index]
+        task.compute = rule(clone)
         task.depend_on(tuple([interfaces[dep] for dep in deps]))
     graph._wire(clone, interfaces)
     return clone
