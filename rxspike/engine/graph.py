@@ -245,8 +245,9 @@ class FactorGraph:
         for node in nodes.values():
             for iface in node._interfaces.values():
                 iface.node = None  # interface <-> node
-                iface.dependents = []  # interface <-> task
-            node._outbounds = {}  # node <-> task (a rule bound to the node)
+                iface.compute = None  # interface -> a rule bound to the node
+                iface.dependents, iface.deps = [], ()  # interface <-> interface
+            node._outbounds = {}
 
     @property
     def disposed(self) -> bool:
@@ -274,7 +275,7 @@ class FactorGraph:
 
     def _prepare(self) -> None:
         """Recompute heights; emit flat messages on open ends and on streams closing cycles."""
-        back = compute_heights(self._tasks)
+        back = compute_heights(self._tasks, Interface)
         self.is_loopy = self.is_loopy or bool(back)
         for stream in back:  # loopy BP starts the messages that close cycles from flat
             if stream.value is None:

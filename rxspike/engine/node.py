@@ -75,7 +75,6 @@ class Interface(DirectObserver):
 
     __slots__ = (
         "compute",
-        "consumers",
         "count",
         "dependents",
         "deps",
@@ -117,7 +116,6 @@ class Interface(DirectObserver):
         # the outbound task (see Node.declare_outbound and the propagator's Task protocol)
         self.compute: Callable[..., Gaussian | None] | None = None
         self.deps: tuple[Interface, ...] = ()
-        self.consumers: list[Interface] | None = None
         self.pending = 0
         self.dim = edge.dim
         self.label = self.stream.name

@@ -99,7 +99,8 @@ class Propagator:
             try:
                 self._buckets[height].append(task)
             except IndexError:  # a height beyond the queue (heights are recomputed at a drain)
-                self._buckets.extend(deque() for _ in range(height + 1 - len(self._buckets)))
+                grow = max(height + 1, 2 * len(self._buckets)) - len(self._buckets)
+                self._buckets.extend([deque() for _ in range(grow)])
                 self._buckets[height].append(task)
             self._pending += 1
             if height < self._low:
@@ -162,7 +163,6 @@ class Propagator:
     def _requeue(self) -> None:
         """Re-queue the pending tasks by their (recomputed) heights, keeping their order."""
         pending = [task for bucket in self._buckets for task in bucket]
-        pending.sort(key=_height)  # stable: arrival order within a height
         top = max([task.height for task in pending], default=0)
         self._buckets = [deque() for _ in range(max(top + 1, len(self._buckets)))]
         for task in pending:
@@ -254,10 +254,6 @@ def paused_gc() -> Iterator[None]:
             gc.enable()
 
 
-def _height(task: Any) -> int:
-    return task.height
-
-
 class _Batch:
     """Reusable (re-entrant) context manager of :meth:`Propagator.batch` / ``hold``: a class
     instead of a generator-based ``contextmanager``, which costs several microseconds per use."""
@@ -281,16 +277,20 @@ class _Batch:
         return False
 
 
-def compute_heights(tasks: Sequence[Any]) -> list[Any]:
+def compute_heights(tasks: Sequence[Any], reader: type) -> list[Any]:
     """Assign ``task.height`` for every task with Kahn's algorithm; return the back streams.
 
     Args:
         tasks: Message tasks (node interfaces with an outbound rule) in registration (discovery)
-            order; each has ``deps`` (the interfaces whose inbound streams it is computed from;
-            a stream's ``producer`` is the task computing it, or None for an open end) and
-            scratch attributes ``pending`` and ``consumers``.
+            order; each has ``deps`` (the interfaces whose inbound ``source`` streams it is
+            computed from; a stream's ``producer`` is the task computing it, or None for an
+            open end), its own output ``stream`` and a scratch attribute ``pending``.
+        reader: The class of the node interfaces: a stream's observers of that class are the
+            readers whose ``dependents`` are the tasks computed from it (the graph's wiring is
+            the adjacency; other observers, such as marginals, are not tasks).
 
-    A task without inputs has height 0; a stream without a producing task counts as height 0.
+    A task without inputs has height 0; a stream without a producing task, or one that has
+    terminated (it sends nothing more), counts as height 0.
     When Kahn's algorithm stalls (a directed cycle), the first unprocessed task in discovery order
     is processed using the heights of its already-processed inputs only; its inputs that were not
     processed yet are *back streams* (returned, in discovery order; empty: no directed cycle).
@@ -298,17 +298,14 @@ def compute_heights(tasks: Sequence[Any]) -> list[Any]:
     # Each task starts at the height its open inputs give it (a stream without a producer
     # counts as height 0) and is raised by each input's producer as that one is processed
     # (pending: its unprocessed producers; -1 once processed).
-    for task in tasks:
-        task.consumers = []
     ready = []
     for task in tasks:
         pending, height = 0, 0
         for dep in task.deps:
-            source = dep.source.producer
-            if source is None:
+            stream = dep.source
+            if stream.producer is None or stream.is_stopped:  # an open end, or terminated
                 height = 1
             else:
-                source.consumers.append(task)
                 pending += 1
         task.pending, task.height = pending, height
         if pending == 0:
@@ -325,7 +322,7 @@ def compute_heights(tasks: Sequence[Any]) -> list[Any]:
             for dep in forced.deps:
                 stream = dep.source
                 source = stream.producer
-                if source is not None and source.pending >= 0:
+                if source is not None and source.pending >= 0 and not stream.is_stopped:
                     back.append(stream)
         while ready:
             task = ready.pop()
@@ -334,13 +331,14 @@ def compute_heights(tasks: Sequence[Any]) -> list[Any]:
             task.pending = -1
             remaining -= 1
             height = task.height + 1
-            for consumer in task.consumers:
-                if consumer.pending > 0:
-                    if consumer.height < height:
-                        consumer.height = height
-                    consumer.pending -= 1
-                    if consumer.pending == 0:
-                        ready.append(consumer)
-    for task in tasks:
-        task.consumers = None
+            for observer in task.stream.observers:
+                if type(observer) is not reader:
+                    continue
+                for consumer in observer.dependents:
+                    if consumer.pending > 0:
+                        if consumer.height < height:
+                            consumer.height = height
+                        consumer.pending -= 1
+                        if consumer.pending == 0:
+                            ready.append(consumer)
     return back
