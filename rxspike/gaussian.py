@@ -103,6 +103,7 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 _PACK2 = struct.Struct("2d").pack
 _PACK4 = struct.Struct("4d").pack
 _SHAPE2 = (2, 2)
+_PENDING: Any = object()  # a 2-D form's array slot before its arrays are built from the floats
 _F64 = np.dtype(np.float64)
 
 
@@ -316,25 +317,29 @@ class Gaussian:
 
     __slots__ = (
         "_L",
-        "_V",
-        "_W",
+        "_Va",
+        "_Wa",
         "_c2",
         "_can",
         "_d",
         "_flag",
-        "_m",
         "_m2",
+        "_ma",
         "_mom",
         "_native_moments",
         "_proper",
-        "_xi",
+        "_xia",
     )
 
+    # The stored forms' arrays: ``_m``, ``_V`` (moments) and ``_xi``, ``_W`` (canonical), each
+    # None when that form is not stored. A 2-D message built from Python floats
+    # (:meth:`from_floats2`, the 2-D product) keeps only its floats (``_m2`` / ``_c2``) and
+    # builds the read-only arrays on first use: the slots hold ``_PENDING`` until then.
     _d: int
-    _m: np.ndarray | None
-    _V: np.ndarray | None
-    _xi: np.ndarray | None
-    _W: np.ndarray | None
+    _ma: Any
+    _Va: Any
+    _xia: Any
+    _Wa: Any
     _mom: bool | None
     _can: bool | None
     _flag: int | None
@@ -343,6 +348,66 @@ class Gaussian:
     _c2: tuple[float, float, float, float, float] | None
     _m2: tuple[float, float, float, float, float] | None
     _native_moments: bool
+
+    @property
+    def _m(self) -> np.ndarray | None:
+        m = self._ma
+        if m is _PENDING:
+            m = self._moment_arrays()
+        return m
+
+    @_m.setter
+    def _m(self, value: np.ndarray | None) -> None:
+        self._ma = value
+
+    @property
+    def _V(self) -> np.ndarray | None:
+        V = self._Va
+        if V is _PENDING:
+            self._moment_arrays()
+            V = self._Va
+        return V
+
+    @_V.setter
+    def _V(self, value: np.ndarray | None) -> None:
+        self._Va = value
+
+    @property
+    def _xi(self) -> np.ndarray | None:
+        xi = self._xia
+        if xi is _PENDING:
+            xi = self._canonical_arrays()
+        return xi
+
+    @_xi.setter
+    def _xi(self, value: np.ndarray | None) -> None:
+        self._xia = value
+
+    @property
+    def _W(self) -> np.ndarray | None:
+        W = self._Wa
+        if W is _PENDING:
+            self._canonical_arrays()
+            W = self._Wa
+        return W
+
+    @_W.setter
+    def _W(self, value: np.ndarray | None) -> None:
+        self._Wa = value
+
+    def _moment_arrays(self) -> np.ndarray:
+        """Build the pending moment arrays of a 2-D message from its floats; return the mean."""
+        m0, m1, v00, v01, v11 = self._m2  # type: ignore[misc]
+        m = self._ma = np.frombuffer(_PACK2(m0, m1))
+        self._Va = np.ndarray(_SHAPE2, _F64, _PACK4(v00, v01, v01, v11))
+        return m
+
+    def _canonical_arrays(self) -> np.ndarray:
+        """Build the pending canonical arrays of a 2-D message from its floats; return xi."""
+        x0, x1, w00, w01, w11 = self._c2  # type: ignore[misc]
+        xi = self._xia = np.frombuffer(_PACK2(x0, x1))
+        self._Wa = np.ndarray(_SHAPE2, _F64, _PACK4(w00, w01, w01, w11))
+        return xi
 
     def __init__(self, mean: Any, cov: Any, *, validate: bool = True) -> None:
         m, V = self._prep_moments(mean, cov, validate)
@@ -393,10 +458,10 @@ class Gaussian:
         flag: int | None,
     ) -> None:
         self._d = d
-        self._m = m
-        self._V = V
-        self._xi = xi
-        self._W = W
+        self._ma = m
+        self._Va = V
+        self._xia = xi
+        self._Wa = W
         self._mom = True if V is not None else None
         self._can = True if W is not None else None
         self._native_moments = V is not None
@@ -469,7 +534,7 @@ class Gaussian:
                 if not (math.isfinite(a00) and math.isfinite(a01) and math.isfinite(a11)):
                     what = "precision" if canonical else "covariance"
                     raise MessageError(f"{what} is not finite (NaN or inf)")
-            arr = np.ndarray(_SHAPE2, _F64, _PACK4(a00, a01, a01, a11))
+            arr = _PENDING
             nonzero = bool(a00 or a01 or a11)
             floats: tuple[float, float, float, float, float] | None = (x0, x1, a00, a01, a11)
         else:
@@ -486,11 +551,12 @@ class Gaussian:
         g = object.__new__(cls)
         g._d = 2
         g._L = None
-        loc_arr = np.frombuffer(_PACK2(x0, x1))
+        # floats: the arrays are built on first use; a shared matrix: the vector is built now
+        loc_arr = _PENDING if floats is not None else np.frombuffer(_PACK2(x0, x1))
         if canonical:
             g._c2, g._m2 = floats, None
-            g._m = g._V = None
-            g._xi, g._W = loc_arr, arr
+            g._ma = g._Va = None
+            g._xia, g._Wa = loc_arr, arr
             g._can, g._native_moments, g._proper = True, False, None
             if nonzero or x0 or x1:
                 g._mom, g._flag = None, _REGULAR
@@ -498,8 +564,8 @@ class Gaussian:
                 g._mom, g._flag = False, _FLAT
         else:
             g._c2, g._m2 = None, floats
-            g._xi = g._W = None
-            g._m, g._V = loc_arr, arr
+            g._xia = g._Wa = None
+            g._ma, g._Va = loc_arr, arr
             g._mom, g._native_moments, g._proper = True, True, True
             if nonzero:
                 g._can, g._flag = None, _REGULAR
@@ -533,7 +599,7 @@ class Gaussian:
             zeros = _ZEROS[d] = _readonly(np.zeros((d, d)))
         m.setflags(write=False)
         g = object.__new__(cls)  # the slots of ``_set``, assigned here (one push per wave)
-        g._d, g._m, g._V, g._xi, g._W, g._L = d, m, zeros, None, None, None
+        g._d, g._ma, g._Va, g._xia, g._Wa, g._L = d, m, zeros, None, None, None
         g._c2 = g._m2 = None
         g._mom, g._can, g._native_moments, g._flag, g._proper = True, False, True, _POINT, True
         return g
@@ -904,7 +970,8 @@ def moments_floats2(g: Gaussian) -> tuple[float, float, float, float, float] | N
     partly flat, improper: the general rules decide)."""
     floats = g._m2
     if floats is None:
-        floats = g._m2 = _floats2(g._V, g._m, g._c2, g._W, g._xi)
+        # the stored slots (a pending form always has its floats, so it is not read here)
+        floats = g._m2 = _floats2(g._Va, g._ma, g._c2, g._Wa, g._xia)
     return floats
 
 
@@ -915,7 +982,7 @@ def canonical_floats2(g: Gaussian) -> tuple[float, float, float, float, float] |
     (a point mass or a degenerate message)."""
     floats = g._c2
     if floats is None:
-        floats = g._c2 = _floats2(g._W, g._xi, g._m2, g._V, g._m)
+        floats = g._c2 = _floats2(g._Wa, g._xia, g._m2, g._Va, g._ma)
     return floats
 
 
@@ -939,10 +1006,9 @@ def _product2(a: Gaussian, b: Gaussian) -> Gaussian | None:
                 "not finite in float64"
             )
     g = object.__new__(Gaussian)  # the slots of ``_set``, assigned here (once per marginal)
-    g._d, g._m, g._V, g._L, g._m2 = 2, None, None, None, None
+    g._d, g._ma, g._Va, g._L, g._m2 = 2, None, None, None, None
     g._c2 = (x0, x1, w00, w01, w11)
-    g._xi = np.frombuffer(_PACK2(x0, x1))
-    g._W = np.ndarray(_SHAPE2, _F64, _PACK4(w00, w01, w01, w11))
+    g._xia = g._Wa = _PENDING  # built from the floats on first use
     g._mom, g._can, g._native_moments, g._flag, g._proper = None, True, False, None, None
     return g
 
