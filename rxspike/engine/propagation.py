@@ -175,6 +175,7 @@ class Propagator:
             for task in bucket:
                 task.scheduled = False
             bucket.clear()
+        self._buckets = [deque()]
         for task in self._final + self._last:
             task.scheduled = False
         self._pending = 0
