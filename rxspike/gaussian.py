@@ -706,11 +706,19 @@ class Gaussian:
 
     def _kind(self) -> int:
         if self._flag is None:
-            if self._W is not None and self._V is None:
-                flat = not _nonzero(self._W) and not _nonzero(self._xi)  # type: ignore[arg-type]
+            # the raw slots: a form whose arrays are pending is stored, and its floats are the
+            # stored values (read instead of building the arrays)
+            if self._Wa is not None and self._Va is None:
+                c2 = self._c2
+                if c2 is not None:
+                    flat = not (c2[0] or c2[1] or c2[2] or c2[3] or c2[4])
+                else:
+                    flat = not _nonzero(self._Wa) and not _nonzero(self._xia)
                 self._flag = _FLAT if flat else _REGULAR
-            elif self._V is not None and self._W is None:
-                self._flag = _REGULAR if _nonzero(self._V) else _POINT
+            elif self._Va is not None and self._Wa is None:
+                m2 = self._m2
+                nonzero = (m2[2] or m2[3] or m2[4]) if m2 is not None else _nonzero(self._Va)
+                self._flag = _REGULAR if nonzero else _POINT
             else:
                 self._flag = _REGULAR
         return self._flag

@@ -186,7 +186,7 @@ class FactorGraph:
                     edge.head = iface
                     inbound = edge.forward
                 if iface.dependents:  # a DirectObserver, attached as it is (no wrapper)
-                    inbound._attach_reader(iface)
+                    inbound._attach(iface, False)
             for task in tasks:
                 if not task.deps:
                     schedule(task)

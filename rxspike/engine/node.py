@@ -344,6 +344,8 @@ class Node:
                 of ``depends`` in that order.
             depends: Interfaces it needs (``None``: all others; ``()``: a source).
         """
+        if self.graph is not None:
+            raise GraphError(f"node {self.name!r}: cannot declare outbounds after graph.add")
         if name not in self._interfaces:
             raise GraphError(f"node {self.name!r}: outbound {name!r} is not a declared interface")
         if name in self._outbounds:

@@ -254,23 +254,6 @@ class Stream(Subject[_T], Generic[_T]):
     ) -> abc.DisposableBase:
         return self.subscribe(observer)
 
-    def _attach_reader(self, observer: DirectObserver) -> None:
-        """Attach a node's interface (the engine wiring a node): like ``_attach(observer,
-        False)``, except that a stream without a value that is not stale is not activated. Its
-        producer has not run yet (its inputs are missing, or it is pending in the propagator),
-        or its rule returned nothing for the current inputs; the new reader changes neither,
-        and the producer runs when its inputs arrive (the reader makes the stream listened)."""
-        if self.is_stopped or self.is_disposed:
-            self._attach(observer, False)
-            return
-        self.observers.append(observer)
-        if self.stale:
-            if self.activate is not None:
-                self.stale = False
-                self.activate()
-        elif self.value is not None:
-            observer.on_next(self.value)
-
     def _attach(self, observer: Any, disposable: bool = True) -> Any:
         """Attach ``observer`` (replaying the latest value) and return its subscription.
 

@@ -161,7 +161,7 @@ def _copy(graph: FactorGraph, plan: _Plan, suffix: str, slots: list[Edge]) -> No
         setattr(clone, key, copy(shared[key], clone))
     clone.name = name + suffix
     clone.graph = None
-    clone._depends = dict(depends)
+    clone._depends = depends  # read only when a node is added: shared by the copies
     interfaces = [Interface(clone, iface, slots[edge], end) for iface, edge, end in interface_plan]
     clone._interfaces = {iface.name: iface for iface in interfaces}
     outbounds: dict[str, Interface] = {}

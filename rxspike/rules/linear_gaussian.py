@@ -26,7 +26,7 @@ import math
 import numpy as np
 
 from rxspike.errors import MessageError
-from rxspike.gaussian import PSD_TOL, Gaussian, moments_floats2
+from rxspike.gaussian import PSD_TOL, Gaussian, canonical_floats2, moments_floats2
 from rxspike.linalg import inverse2, pd_inverse_or_none, psd_factor, sandwich2, symmetrize
 from rxspike.rules import gaussian_node, linear
 
@@ -134,7 +134,7 @@ def backward(m_out: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray
     computed once and shared by all such messages.
     """
     if (
-        m_out._W is not None
+        m_out._Wa is not None  # a stored canonical form (its arrays possibly still pending)
         and not m_out._native_moments
         and A.shape == (2, 2)
         and Q.shape == (2, 2)
@@ -149,11 +149,9 @@ def backward(m_out: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray
                 if message is not None:
                     return message
         if not m_out.is_flat:
+            x0, x1, w00, w01, w11 = canonical_floats2(m_out)  # type: ignore[misc]
             small = gaussian_node.convolve_floats2(
-                m_out._xi.tolist(),  # type: ignore[union-attr]
-                m_out._W.tolist(),
-                Q.tolist(),
-                None,
+                [x0, x1], [[w00, w01], [w01, w11]], Q.tolist(), None
             )
             if small is not None:
                 (x0, x1), (w00, w01, w11) = small
@@ -221,8 +219,7 @@ def _backward_factored2(m_out: Gaussian, factors: tuple[float, ...]) -> Gaussian
     (no subtraction of matrices) and ``xi' = F^T (adj(I + B) L^T xi - (B + det(B) I) g) / d``.
     None for an improper ``out`` (``B`` not PSD): the square-root path decides."""
     l00, l10, l11, f00, f01, f10, f11, g0, g1 = factors
-    (w00, w01), (_, w11) = m_out._W.tolist()  # type: ignore[union-attr]
-    x0, x1 = m_out._xi.tolist()  # type: ignore[union-attr]
+    x0, x1, w00, w01, w11 = canonical_floats2(m_out)  # type: ignore[misc]  # the stored form
     t00, t01 = w00 * l00 + w01 * l10, w01 * l11  # W L
     t10, t11 = w01 * l00 + w11 * l10, w11 * l11
     b00, b01, b11 = l00 * t00 + l10 * t10, l00 * t01 + l10 * t11, l11 * t11
