@@ -138,8 +138,12 @@ class _Marginal(DirectObserver):
         if not self.watching:
             self.watching = True
             with propagator.batch():
-                self.edge.forward._attach(self, False)
-                self.edge.backward._attach(self, False)
+                if propagator.skipped:
+                    self.edge.forward._attach(self, False)
+                    self.edge.backward._attach(self, False)
+                else:
+                    self.edge.forward._attach_quiet(self)
+                    self.edge.backward._attach_quiet(self)
         else:
             propagator.schedule_final(self)
             propagator.drain()

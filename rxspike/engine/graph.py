@@ -186,7 +186,10 @@ class FactorGraph:
                     edge.head = iface
                     inbound = edge.forward
                 if iface.dependents:  # a DirectObserver, attached as it is (no wrapper)
-                    inbound._attach(iface, False)
+                    if propagator.skipped:
+                        inbound._attach(iface, False)
+                    else:
+                        inbound._attach_quiet(iface)
             for task in tasks:
                 if not task.deps:
                     schedule(task)

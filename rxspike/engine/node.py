@@ -159,6 +159,7 @@ class Interface(DirectObserver):
                 else:  # what ``task.run`` would do, without a trip through the propagator
                     stream.stale = True
                     stream.value = None
+                    task.propagator.skipped = True  # type: ignore[union-attr]
 
     def on_error(self, error: Exception) -> None:
         if self.is_stopped:
@@ -214,6 +215,8 @@ class Interface(DirectObserver):
         # the common case inline (listened to, not terminated, no failure): one call saved
         if not stream.observers or stream.is_stopped or self.failure is not None:
             if not stream.begin_update(self.failure):
+                if stream.stale:
+                    self.propagator.skipped = True  # type: ignore[union-attr]
                 return
         deps = self.deps
         try:

@@ -71,6 +71,10 @@ class Propagator:
     def __init__(self, max_iterations: int, prepare: Callable[[], None]) -> None:
         self.max_iterations = max_iterations
         self.structure_changed = True
+        # whether a message stream of the graph was ever skipped (left stale for lack of
+        # listeners); until then a new reader of a stream without a value needs no activation
+        # (Stream._attach_quiet)
+        self.skipped = False
         self.wave = 0
         self.exhausted: list[str] = []
         self._prepare = prepare

@@ -254,6 +254,20 @@ class Stream(Subject[_T], Generic[_T]):
     ) -> abc.DisposableBase:
         return self.subscribe(observer)
 
+    def _attach_quiet(self, observer: DirectObserver) -> None:
+        """Attach an engine observer (a node's interface, a marginal's watch) while no message
+        stream of the graph has ever been skipped (``Propagator.skipped`` is False): like
+        ``_attach(observer, False)``, but a stream without a value that is not stale is not
+        activated. Its producer is then pending, waits for inputs that will arrive (none of
+        them was skipped), or returned nothing for its current inputs: activating it would
+        change nothing."""
+        if self.is_stopped or self.is_disposed or self.stale:
+            self._attach(observer, False)
+            return
+        self.observers.append(observer)
+        if self.value is not None:
+            observer.on_next(self.value)
+
     def _attach(self, observer: Any, disposable: bool = True) -> Any:
         """Attach ``observer`` (replaying the latest value) and return its subscription.
 
