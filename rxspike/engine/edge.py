@@ -137,7 +137,7 @@ class _Marginal(DirectObserver):
         propagator = self.edge._propagator
         if not self.watching:
             self.watching = True
-            with propagator.batch():
+            with propagator.batch():  # one drain for both streams
                 if propagator.skipped:
                     self.edge.forward._attach(self, False)
                     self.edge.backward._attach(self, False)

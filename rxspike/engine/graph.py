@@ -176,20 +176,18 @@ class FactorGraph:
         propagator.structure_changed = True
         propagator._batch_depth += 1  # propagator.hold(), without the context manager's calls
         try:
+            quiet = not propagator.skipped
             for iface in ifaces:
                 iface.schedule = schedule
-                edge = iface.edge
                 if iface.end == TAIL:
-                    edge.tail = iface
-                    inbound = edge.backward
+                    iface.edge.tail = iface
                 else:
-                    edge.head = iface
-                    inbound = edge.forward
+                    iface.edge.head = iface
                 if iface.dependents:  # a DirectObserver, attached as it is (no wrapper)
-                    if propagator.skipped:
-                        inbound._attach(iface, False)
+                    if quiet:
+                        iface.source._attach_quiet(iface)
                     else:
-                        inbound._attach_quiet(iface)
+                        iface.source._attach(iface, False)
             for task in tasks:
                 if not task.deps:
                     schedule(task)
@@ -237,12 +235,11 @@ class FactorGraph:
         # completing a stream stops its observers: the node interfaces, the marginals' watches
         # (their on_completed only sets is_stopped) and the user's subscriptions
         for edge in edges.values():
-            for stream in edge.streams():
-                stream.on_completed()
-                stream.dispose()
-                stream.producer = stream.activate = None  # stream <-> task
+            edge.forward._close()
+            edge.backward._close()
             marginal = edge._marginal
             if marginal is not None:
+                marginal.stream._close()
                 marginal.edge = None  # marginal <-> edge
             edge.tail = edge.head = None  # edge <-> interface
         for node in nodes.values():

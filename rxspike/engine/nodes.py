@@ -429,6 +429,7 @@ class LinearGaussian(_NoiseFactor):
         self.A = _matrix(name, "A", A, out, inp)
         self.Q = _covariance(name, "Q", Q, out)
         self.b = _offset(name, b, out)
+        self._plan2 = linear_gaussian.plan2(self.A, self.b, self.Q)  # the 2-D rules' floats
         self._init_energy()
         self.declare_interface("in", inp, HEAD)
         self.declare_interface("out", out, TAIL)
@@ -436,10 +437,10 @@ class LinearGaussian(_NoiseFactor):
         self.declare_outbound("in", self._backward)
 
     def _forward(self, m: Gaussian) -> Gaussian:
-        return linear_gaussian.forward(m, self.A, self.b, self.Q)
+        return linear_gaussian.forward(m, self.A, self.b, self.Q, self._plan2)
 
     def _backward(self, m: Gaussian) -> Gaussian:
-        return linear_gaussian.backward(m, self.A, self.b, self.Q)
+        return linear_gaussian.backward(m, self.A, self.b, self.Q, self._plan2)
 
     def _factor(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         return self.Q, self.A, self.b

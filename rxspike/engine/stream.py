@@ -220,6 +220,18 @@ class Stream(Subject[_T], Generic[_T]):
         for observer in observers:
             observer.on_completed()
 
+    def _close(self) -> None:
+        """Complete and dispose the stream, and forget its producer and activation hook (a
+        graph's disposal: the stream <-> task reference cycle is cut)."""
+        if not (self.is_stopped or self.is_disposed):
+            self.is_stopped = True
+            observers, self.observers = self.observers, []
+            for observer in observers:
+                observer.on_completed()
+        self.is_disposed = self.is_stopped = True
+        self.observers = []
+        self.value = self.producer = self.activate = None
+
     def dispose(self) -> None:
         """Drop every observer; later subscribers are completed immediately."""
         self.is_disposed = True

@@ -126,7 +126,8 @@ class _Plan(NamedTuple):
     fresh: list[tuple[str, Callable[[Any, Node], Any]]]
     depends: dict[str, tuple[str, ...] | None]
     interfaces: list[tuple[str, int, str]]  # (name, edge position, end)
-    outbounds: list[tuple[str, int, Callable[[Node], Any], tuple[int, ...]]]
+    # (name, interface position, rule, whether the rule is a method to bind, dependency positions)
+    outbounds: list[tuple[str, int, Callable[..., Any], bool, tuple[int, ...]]]
 
 
 def _plan(node: Node, position: dict[int, int]) -> _Plan:
@@ -135,7 +136,7 @@ def _plan(node: Node, position: dict[int, int]) -> _Plan:
         (
             name,
             names.index(name),
-            _rule(node, name, task.compute),
+            *_rule(node, name, task.compute),
             tuple([names.index(dep.name) for dep in task.deps]),
         )
         for name, task in node._outbounds.items()
@@ -166,9 +167,9 @@ def _copy(graph: FactorGraph, plan: _Plan, suffix: str, slots: list[Edge]) -> No
     clone._interfaces = {iface.name: iface for iface in interfaces}
     outbounds: dict[str, Interface] = {}
     clone._outbounds = outbounds
-    for outbound, index, rule, deps in outbound_plan:
+    for outbound, index, rule, bound, deps in outbound_plan:
         task = outbounds[outbound] = interfaces[index]
-        task.compute = rule(clone)
+        task.compute = types.MethodType(rule, clone) if bound else rule
         task.depend_on(tuple([interfaces[dep] for dep in deps]))
     graph._wire(clone, interfaces)
     return clone
@@ -199,25 +200,18 @@ def _fresh_state(node: Node) -> list[tuple[str, Callable[[Any, Node], Any]]]:
     return fresh
 
 
-def _rule(node: Node, name: str, compute: Callable[..., Any]) -> Callable[[Node], Any]:
-    """The rule of outbound ``name`` for a copy of ``node``: a method of the node is rebound."""
+def _rule(node: Node, name: str, compute: Callable[..., Any]) -> tuple[Callable[..., Any], bool]:
+    """The rule of outbound ``name`` for the copies of ``node``: a method of the node (its
+    function, bound to each copy) or a callable shared by all copies."""
     if isinstance(compute, types.MethodType) and compute.__self__ is node:
-        return _method(compute.__func__)
+        return compute.__func__, True
     cells = getattr(compute, "__closure__", None) or ()
     if any(_cell(cell) is node for cell in cells):
         raise GraphError(
             f"node {node.name!r}: the rule of outbound {name!r} is a closure over the node; "
             "the node cannot be copied from a slice template (make the rule a method)"
         )
-    return _shared(compute)
-
-
-def _method(function: Callable[..., Any]) -> Callable[[Node], Any]:
-    return lambda clone: types.MethodType(function, clone)
-
-
-def _shared(compute: Callable[..., Any]) -> Callable[[Node], Any]:
-    return lambda _clone: compute
+    return compute, False
 
 
 def _cell(cell: Any) -> Any:

@@ -22,6 +22,7 @@ Backward: ``linear.backward(gaussian_node.backward(m_out, Q), A, b)``, i.e. add 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -30,7 +31,7 @@ from rxspike.gaussian import PSD_TOL, Gaussian, canonical_floats2, moments_float
 from rxspike.linalg import inverse2, pd_inverse_or_none, psd_factor, sandwich2, symmetrize
 from rxspike.rules import gaussian_node, linear
 
-__all__ = ["backward", "forward"]
+__all__ = ["Plan2", "backward", "forward", "plan2"]
 
 # (A, Q) -> (A^T Q^-1, A^T Q^-1 A) for frozen (read-only) parameter arrays, which cannot change:
 # the backward message of a point-mass observation has a constant precision.
@@ -62,22 +63,75 @@ def _range_inverse(P: np.ndarray, xi: np.ndarray) -> np.ndarray:
     return (Uk / lam[keep]) @ Uk.T
 
 
-def forward(m_in: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray) -> Gaussian:
-    """Message toward ``out`` (see module docstring)."""
-    if m_in._d == 2 and A.shape == (2, 2) and Q.shape == (2, 2):
-        moments = moments_floats2(m_in)  # Python floats: ~5x fewer numpy calls
-        if moments is not None:
+class Plan2(NamedTuple):
+    """Python floats of 2x2 parameters ``A``, ``b``, ``Q`` for the ``d = 2`` paths of the rules
+    (:func:`plan2`; a node makes its plan once, from its validated parameters).
+
+    Attributes:
+        A, Q: The matrices as nested tuples of floats; ``b``: a pair, or None.
+        factors: For frozen (read-only) parameters and a safely PD ``Q``: ``L`` of ``Q = L L^T``,
+            ``L^-1 A`` and ``L^-1 b`` (see :func:`_noise_factors2`), else None.
+        H, W: For frozen ``A`` and ``Q`` and a PD ``Q``: ``A^T Q^-1`` (nested floats) and the
+            upper triangle of ``A^T Q^-1 A`` (PSD by construction), the precision of every
+            point-mass backward message, else None.
+    """
+
+    A: tuple[tuple[float, float], tuple[float, float]]
+    b: tuple[float, float] | None
+    Q: tuple[tuple[float, float], tuple[float, float]]
+    factors: tuple[float, ...] | None
+    H: tuple[tuple[float, float], tuple[float, float]] | None
+    W: tuple[float, float, float] | None
+
+
+def plan2(A: np.ndarray, b: np.ndarray | None, Q: np.ndarray) -> Plan2 | None:
+    """The :class:`Plan2` of ``(2, 2)`` ``A`` and ``Q`` (``b`` ``(2,)`` or None); None for other
+    shapes. Without the factors (a ``Q`` that is not safely PD, or writable arrays) the rules use
+    the square-root convolution or the general numpy path."""
+    if A.shape != (2, 2) or Q.shape != (2, 2):
+        return None
+    frozen = not (A.flags.writeable or Q.flags.writeable)
+    factors = None
+    if frozen and not (b is not None and b.flags.writeable):
+        factors = _noise_factors2(A, Q, b)
+    H = W = None
+    if frozen:
+        entry = _point_factors(A, Q)
+        if entry is not None:
+            (h00, h01), (h10, h11) = entry[2].tolist()
+            (w00, w01), (_, w11) = entry[3].tolist()
+            H, W = ((h00, h01), (h10, h11)), (w00, w01, w11)
+    (a00, a01), (a10, a11) = A.tolist()
+    (q00, q01), (q10, q11) = Q.tolist()
+    offset = None if b is None else (float(b[0]), float(b[1]))
+    return Plan2(((a00, a01), (a10, a11)), offset, ((q00, q01), (q10, q11)), factors, H, W)
+
+
+def forward(
+    m_in: Gaussian,
+    A: np.ndarray,
+    b: np.ndarray | None,
+    Q: np.ndarray,
+    plan: Plan2 | None = None,
+) -> Gaussian:
+    """Message toward ``out`` (see module docstring). ``plan``: the :func:`plan2` of ``A``,
+    ``b``, ``Q`` if the caller keeps one (a node does), else it is made here when ``d = 2``."""
+    if m_in._d == 2:
+        if plan is None:
+            plan = plan2(A, b, Q)
+        moments = moments_floats2(m_in) if plan is not None else None
+        if moments is not None:  # Python floats: ~5x fewer numpy calls
             m0, m1, v00, v01, v11 = moments
-            (a00, a01), (a10, a11) = A.tolist()
+            (a00, a01), (a10, a11) = plan.A  # type: ignore[union-attr]
             # linalg.sandwich2 written out: this is the filter's per-step rule, and the call
             # with its argument tuple costs about 2% of a 2-D filter step (benchmarks/lgssm.py)
             p00, p01 = a00 * v00 + a01 * v01, a00 * v01 + a01 * v11
             p10, p11 = a10 * v00 + a11 * v01, a10 * v01 + a11 * v11
-            (q00, q01), (q10, q11) = Q.tolist()
+            (q00, q01), (q10, q11) = plan.Q  # type: ignore[union-attr]
             y0, y1 = a00 * m0 + a01 * m1, a10 * m0 + a11 * m1
-            if b is not None:
-                b0, b1 = b.tolist()
-                y0, y1 = y0 + b0, y1 + b1
+            offset = plan.b  # type: ignore[union-attr]
+            if offset is not None:
+                y0, y1 = y0 + offset[0], y1 + offset[1]
             return Gaussian.from_floats2(
                 (y0, y1),
                 (
@@ -126,58 +180,78 @@ def forward(m_in: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray) 
     return Gaussian.from_canonical(xi, W, validate=False)
 
 
-def backward(m_out: Gaussian, A: np.ndarray, b: np.ndarray | None, Q: np.ndarray) -> Gaussian:
+def backward(
+    m_out: Gaussian,
+    A: np.ndarray,
+    b: np.ndarray | None,
+    Q: np.ndarray,
+    plan: Plan2 | None = None,
+) -> Gaussian:
     """Message toward ``in``: ``linear.backward(gaussian_node.backward(m_out, Q), A, b)``.
 
     For a point-mass ``out`` at ``y`` and PD ``Q`` this is ``(A^T Q^-1 (y - b), A^T Q^-1 A)``;
     with frozen (read-only) ``A`` and ``Q`` (node parameters) ``A^T Q^-1`` and the precision are
-    computed once and shared by all such messages.
+    computed once and shared by all such messages. ``plan``: as in :func:`forward`.
     """
-    if (
-        m_out._Wa is not None  # a stored canonical form (its arrays possibly still pending)
-        and not m_out._native_moments
-        and A.shape == (2, 2)
-        and Q.shape == (2, 2)
-    ):
-        # d = 2, canonical out (the smoother's and the free energy's backward pass) on Python
-        # floats, one message: through the factor of a frozen PD Q (computed once; a flat out
-        # gives the flat message), else the square-root convolution of gaussian_node
-        if not (A.flags.writeable or Q.flags.writeable or (b is not None and b.flags.writeable)):
-            factors = _noise_factors2(A, Q, b)
-            if factors is not None:
-                message = _backward_factored2(m_out, factors)
-                if message is not None:
-                    return message
-        if not m_out.is_flat:
-            x0, x1, w00, w01, w11 = canonical_floats2(m_out)  # type: ignore[misc]
-            small = gaussian_node.convolve_floats2(
-                [x0, x1], [[w00, w01], [w01, w11]], Q.tolist(), None
-            )
-            if small is not None:
-                (x0, x1), (w00, w01, w11) = small
-                if b is not None:
-                    b0, b1 = b.tolist()
-                    x0, x1 = x0 - (w00 * b0 + w01 * b1), x1 - (w01 * b0 + w11 * b1)
-                (a00, a01), (a10, a11) = A.tolist()
-                return Gaussian.from_floats2(
-                    (a00 * x0 + a10 * x1, a01 * x0 + a11 * x1),
-                    sandwich2(((a00, a10), (a01, a11)), (w00, w01, w11)),  # A^T W A
-                    canonical=True,
-                )
+    if m_out._d == 2:
+        if plan is None:
+            plan = plan2(A, b, Q)
+        if plan is not None:
+            message = _backward2(m_out, plan)
+            if message is not None:
+                return message
     if m_out.is_point and not (A.flags.writeable or Q.flags.writeable):
         k = m_out.dim
         if A.ndim == 2 and A.shape[0] == k and Q.shape == (k, k):
             entry = _point_factors(A, Q)
             if entry is not None:
-                H, W = entry[2], entry[3]
+                H, W = entry[2], entry[3]  # (the 2x2 case is the plan's, above)
                 y = m_out.mean if b is None else m_out.mean - b
-                if H.shape == (2, 2):  # Python floats (W was checked once, when cached)
-                    (h00, h01), (h10, h11) = H.tolist()
-                    y0, y1 = y.tolist()
-                    xi = (h00 * y0 + h01 * y1, h10 * y0 + h11 * y1)
-                    return Gaussian.from_floats2(xi, W, canonical=True)
                 return Gaussian.from_canonical(H @ y, W, validate=False)
     return linear.backward(gaussian_node.backward(m_out, Q), A, b)
+
+
+def _backward2(m_out: Gaussian, plan: Plan2) -> Gaussian | None:
+    """The ``d = 2`` backward message on Python floats, or None (the general rules decide).
+
+    A canonical ``out`` (the smoother's backward pass) goes through the factor of a frozen PD
+    ``Q`` (a flat ``out`` gives the flat message), else through the square-root convolution of
+    :mod:`gaussian_node`; a point-mass ``out`` (an observation) through ``A^T Q^-1``."""
+    if m_out._Wa is not None and not m_out._native_moments:  # a stored canonical form
+        factors = plan.factors
+        if factors is not None:
+            message = _backward_factored2(m_out, factors)
+            if message is not None:
+                return message
+        if m_out.is_flat:
+            return None
+        x0, x1, w00, w01, w11 = canonical_floats2(m_out)  # type: ignore[misc]
+        small = gaussian_node.convolve_floats2(
+            [x0, x1], [[w00, w01], [w01, w11]], plan.Q, None  # type: ignore[arg-type]
+        )
+        if small is None:
+            return None
+        (x0, x1), (w00, w01, w11) = small
+        if plan.b is not None:
+            b0, b1 = plan.b
+            x0, x1 = x0 - (w00 * b0 + w01 * b1), x1 - (w01 * b0 + w11 * b1)
+        (a00, a01), (a10, a11) = plan.A
+        return Gaussian.from_floats2(
+            (a00 * x0 + a10 * x1, a01 * x0 + a11 * x1),
+            sandwich2(((a00, a10), (a01, a11)), (w00, w01, w11)),  # A^T W A
+            canonical=True,
+        )
+    H = plan.H
+    if H is not None and m_out.is_point:
+        floats = m_out._m2
+        y0, y1 = (floats[0], floats[1]) if floats is not None else m_out._ma.tolist()
+        if plan.b is not None:
+            y0, y1 = y0 - plan.b[0], y1 - plan.b[1]
+        (h00, h01), (h10, h11) = H
+        return Gaussian.from_floats2(
+            (h00 * y0 + h01 * y1, h10 * y0 + h11 * y1), plan.W, canonical=True  # type: ignore[arg-type]
+        )
+    return None
 
 
 def _noise_factors2(
