@@ -165,7 +165,7 @@ class FactorGraph:
         if self._tracer is not None:
             node.set_tracer(self._tracer)
         schedule, same, propagator = self._schedule, self._same_method, self._propagator
-        tasks = node._tasks()
+        tasks = [*node._outbounds.values()]
         for task in tasks:
             task.same = same
             task.propagator = propagator

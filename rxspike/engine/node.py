@@ -420,5 +420,3 @@ class Node:
                 deps = tuple([interfaces[dep] for dep in depends])
             task.depend_on(deps)
 
-    def _tasks(self) -> list[Interface]:
-        return list(self._outbounds.values())

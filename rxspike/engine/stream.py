@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from contextlib import nullcontext
+from types import BuiltinFunctionType, FunctionType
 from typing import Any, Generic, TypeVar
 
 from reactivex import abc
@@ -28,6 +29,21 @@ __all__ = ["DirectObserver", "Stream", "TaskObserver"]
 
 _T = TypeVar("_T")
 _NO_LOCK: Any = nullcontext()
+
+
+def _initial_state() -> dict[str, Any] | None:
+    """The instance state ``Subject.__init__`` gives a new subject, captured once from
+    reactivex's own initialiser, without the per-instance ``observers`` list and ``lock``; None
+    (every stream then calls the initialiser) if any other part of it is not immutable, so that
+    copying it into each stream is the same as initialising it."""
+    state = dict(vars(Subject()))
+    state.pop("observers", None)
+    state.pop("lock", None)
+    immutable = (type(None), bool, int, float, str, tuple, FunctionType, BuiltinFunctionType)
+    return state if all(isinstance(value, immutable) for value in state.values()) else None
+
+
+_SUBJECT_STATE = _initial_state()
 
 
 def _noop(*_: Any) -> None:
@@ -154,7 +170,13 @@ class Stream(Subject[_T], Generic[_T]):
     """
 
     def __init__(self, name: str) -> None:
-        super().__init__()  # reactivex's public initialiser (no private attribute is set here)
+        if _SUBJECT_STATE is not None:
+            # what reactivex's initialiser sets, copied from a subject it initialised (a stream
+            # is made per edge direction: this saves about half of the initialiser's cost)
+            self.__dict__.update(_SUBJECT_STATE)
+            self.observers = []
+        else:
+            super().__init__()
         # Streams are single-threaded and every locking method is overridden here: no lock.
         self.lock = _NO_LOCK
         self.name = name

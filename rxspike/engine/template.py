@@ -60,6 +60,9 @@ class SliceTemplate:
         # position of each edge in a stamp's edge list: the inputs, then the new edges
         position = {id(edge): i for i, edge in enumerate([*self.inputs, *self.edges])}
         self._plans = [_plan(node, position) for node in self.nodes]
+        self._node_names = [node.name for node in self.nodes]
+        self._edge_names = [edge.name for edge in self.edges]
+        self._edge_dims = [edge.dim for edge in self.edges]
         # the ends of the input edges the slice attaches to (each must be free at a stamp)
         self._input_ends = [
             (index, iface.end, iface.node.name)
@@ -87,6 +90,7 @@ class SliceTemplate:
             attached as ``graph.add`` attaches them. GraphError for a name already used, an
             input of another graph, of another dimension or with the end already taken.
         """
+        graph._check_alive()
         if len(inputs) != len(self.inputs):
             raise GraphError(
                 f"slice template: {len(self.inputs)} input edges needed, got {len(inputs)}"
@@ -107,14 +111,16 @@ class SliceTemplate:
                     f"node {name + suffix!r}: the {end} of edge {edge.name!r} is already "
                     f"attached to node {attached.node.name!r}"
                 )
-        for node in self.nodes:
-            if node.name + suffix in graph.nodes:
-                raise GraphError(f"node name {node.name + suffix!r} already used in this graph")
-        edges = graph._edges(
-            [edge.name + suffix for edge in self.edges], [edge.dim for edge in self.edges]
-        )
+        names = [name + suffix for name in self._node_names]
+        taken = graph.nodes
+        for name in names:
+            if name in taken:
+                raise GraphError(f"node name {name!r} already used in this graph")
+        edges = graph._edges([name + suffix for name in self._edge_names], self._edge_dims)
         slots = [*inputs, *edges]
-        return edges, [_copy(graph, plan, suffix, slots) for plan in self._plans]
+        return edges, [
+            _copy(graph, plan, name, slots) for plan, name in zip(self._plans, names, strict=True)
+        ]
 
 
 class _Plan(NamedTuple):
@@ -125,6 +131,7 @@ class _Plan(NamedTuple):
     state: dict[str, Any]  # the node's own attributes, shared by the copies
     fresh: list[tuple[str, Callable[[Any, Node], Any]]]
     depends: dict[str, tuple[str, ...] | None]
+    names: tuple[str, ...]  # the interface names, in declaration order
     interfaces: list[tuple[str, int, str]]  # (name, edge position, end)
     # (name, interface position, rule, whether the rule is a method to bind, dependency positions)
     outbounds: list[tuple[str, int, Callable[..., Any], bool, tuple[int, ...]]]
@@ -147,24 +154,25 @@ def _plan(node: Node, position: dict[int, int]) -> _Plan:
         {key: value for key, value in vars(node).items() if key not in _ENGINE},
         _fresh_state(node),
         node._depends,
+        tuple(names),
         [(iface.name, position[id(iface.edge)], iface.end) for iface in node._interfaces.values()],
         outbounds,
     )
 
 
-def _copy(graph: FactorGraph, plan: _Plan, suffix: str, slots: list[Edge]) -> Node:
-    cls, name, shared, fresh, depends, interface_plan, outbound_plan = plan
+def _copy(graph: FactorGraph, plan: _Plan, name: str, slots: list[Edge]) -> Node:
+    cls, _, shared, fresh, depends, names, interface_plan, outbound_plan = plan
     clone = object.__new__(cls)
     # attribute by attribute, as a constructor sets them (no instance dict is materialised)
     for key, value in shared.items():  # validated parameters and immutable settings: shared
         setattr(clone, key, value)
     for key, copy in fresh:
         setattr(clone, key, copy(shared[key], clone))
-    clone.name = name + suffix
+    clone.name = name
     clone.graph = None
     clone._depends = depends  # read only when a node is added: shared by the copies
     interfaces = [Interface(clone, iface, slots[edge], end) for iface, edge, end in interface_plan]
-    clone._interfaces = {iface.name: iface for iface in interfaces}
+    clone._interfaces = dict(zip(names, interfaces, strict=True))
     outbounds: dict[str, Interface] = {}
     clone._outbounds = outbounds
     for outbound, index, rule, bound, deps in outbound_plan:
