@@ -30,7 +30,7 @@ import numpy as np
 
 from rxspike.approx.base import Approximation
 from rxspike.engine import Data, Edge, Equality, FactorGraph, LinearGaussian, Prior
-from rxspike.engine.latest import Latest
+from rxspike.engine.latest import latest_value, watch
 from rxspike.engine.propagation import paused_gc
 from rxspike.engine.template import SliceTemplate
 from rxspike.errors import GraphError, MessageError
@@ -262,11 +262,13 @@ def smooth(
             with chain.graph.batch():
                 for node, value in zip(chain.data, observations, strict=True):
                     node.push(value)
-                marginals = [
-                    Latest(edge.marginal, f"the marginal of {edge.name!r}")
-                    for edge in chain.states
-                ]
-            return [marginal.get() for marginal in marginals]
+                marginals = [edge.marginal for edge in chain.states]
+                for marginal in marginals:
+                    watch(marginal)
+            for marginal, edge in zip(marginals, chain.states, strict=True):
+                if marginal.value is None or marginal.exception is not None:  # raised here
+                    latest_value(marginal, f"the marginal of {edge.name!r}")
+            return [marginal.value for marginal in marginals]
         finally:
             chain.graph.dispose()
             del chain

@@ -6,10 +6,10 @@ from typing import Any, Generic, TypeVar
 
 from reactivex.disposable import Disposable
 
-from rxspike.engine.stream import DirectObserver
+from rxspike.engine.stream import DirectObserver, Stream
 from rxspike.errors import GraphError
 
-__all__ = ["Latest"]
+__all__ = ["Latest", "latest_value", "watch"]
 
 _ENDED = Disposable()  # the subscription of an observer whose stream has ended
 
@@ -72,3 +72,41 @@ class Latest(DirectObserver, Generic[_T]):
     def dispose(self) -> None:
         """Unsubscribe."""
         self.subscription.dispose()
+
+
+class _Watch(DirectObserver):
+    """An observer that keeps streams observed (so that they are computed) and ignores what
+    they send; one instance watches any number of streams (it never stops)."""
+
+    __slots__ = ()
+    is_stopped = False
+
+    def on_next(self, value: Any) -> None:
+        pass
+
+    def on_error(self, error: Exception) -> None:
+        pass
+
+    def on_completed(self) -> None:
+        pass
+
+
+_WATCH = _Watch()
+
+
+def watch(stream: Stream[Any]) -> None:
+    """Keep ``stream`` observed for as long as it lives, so that it is computed each wave (a
+    marginal is computed only while observed); read it with :func:`latest_value`. No object is
+    made per stream (unlike :class:`Latest`); the watch ends with the stream's graph."""
+    stream._attach(_WATCH, False)
+
+
+def latest_value(stream: Stream[_T], what: str) -> _T:
+    """The latest value of a watched replay-latest stream: raises the error that terminated
+    it, or GraphError naming ``what`` if no value arrived."""
+    if stream.exception is not None:
+        raise stream.exception
+    value = stream.value
+    if value is None:
+        raise GraphError(f"{what} was not computed")
+    return value

@@ -279,6 +279,11 @@ class Data(Node):
     def _as_message(self, value: Any) -> Gaussian:
         if value is None:
             return self._flat
+        if self._dim == 2 and type(value) is np.ndarray and value.shape == (2,):
+            if value.dtype.kind == "f":  # the d = 2 fast path: a point mass from its floats
+                y0, y1 = value.tolist()
+                if math.isfinite(y0 + y1):
+                    return Gaussian.from_floats2((y0, y1), (0.0, 0.0, 0.0), canonical=False)
         try:
             arr = np.array(value, dtype=float)
         except (TypeError, ValueError) as exc:
