@@ -51,8 +51,6 @@ class Edge:
         "forward",
         "head",
         "name",
-        "opened_head",
-        "opened_tail",
         "tail",
     )
 
@@ -63,8 +61,6 @@ class Edge:
         self.backward: Stream[Gaussian] = Stream(f"{name}.backward")
         self.tail: Interface | None = None
         self.head: Interface | None = None
-        self.opened_tail = False
-        self.opened_head = False
         self._propagator = propagator
         self._same = same
         self._marginal: _Marginal | None = None

@@ -57,6 +57,7 @@ class FactorGraph:
         self.nodes: dict[str, Node] = {}
         self.is_loopy = False
         self._tasks: list[Interface] = []
+        self._new_edges: list[Edge] = []  # edges created since the last wave (open-end check)
         self._propagator = Propagator(int(max_iterations), self._prepare)
         self._disposed = False
         self._tracer: Any = None
@@ -125,6 +126,7 @@ class FactorGraph:
         return new
 
     def _edges_added(self, edges: list[Edge]) -> None:
+        self._new_edges.extend(edges)
         if self._tracer is not None:
             for edge in edges:
                 edge.set_tracer(self._tracer)
@@ -231,7 +233,7 @@ class FactorGraph:
         if self._free_energy is not None:
             self._free_energy.dispose()
         edges, nodes = self.edges, self.nodes
-        self.edges, self.nodes, self._tasks = {}, {}, []
+        self.edges, self.nodes, self._tasks, self._new_edges = {}, {}, [], []
         # completing a stream stops its observers: the node interfaces, the marginals' watches
         # (their on_completed only sets is_stopped) and the user's subscriptions
         for edge in edges.values():
@@ -280,10 +282,10 @@ class FactorGraph:
         for stream in back:  # loopy BP starts the messages that close cycles from flat
             if stream.value is None:
                 stream.on_next(Gaussian.flat(stream.producer.dim))
-        for edge in self.edges.values():
-            if edge.tail is None and not edge.opened_tail:
-                edge.opened_tail = True
+        # an end is open if no node was attached by its first wave: only new edges are checked
+        new, self._new_edges = self._new_edges, []
+        for edge in new:
+            if edge.tail is None:
                 edge.forward.on_next(Gaussian.flat(edge.dim))
-            if edge.head is None and not edge.opened_head:
-                edge.opened_head = True
+            if edge.head is None:
                 edge.backward.on_next(Gaussian.flat(edge.dim))
