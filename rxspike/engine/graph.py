@@ -232,7 +232,7 @@ class FactorGraph:
         self._propagator.clear()
         if self._free_energy is not None:
             self._free_energy.dispose()
-        edges, nodes = self.edges, self.nodes
+        edges = self.edges
         self.edges, self.nodes, self._tasks, self._new_edges = {}, {}, [], []
         # completing a stream stops its observers: the node interfaces, the marginals' watches
         # (their on_completed only sets is_stopped) and the user's subscriptions
@@ -243,13 +243,13 @@ class FactorGraph:
             if marginal is not None:
                 marginal.stream._close()
                 marginal.edge = None  # marginal <-> edge
+            # every interface is one end of one edge
+            for iface in (edge.tail, edge.head):
+                if iface is not None:
+                    iface.node = None  # interface <-> node
+                    iface.compute = None  # interface -> a rule bound to the node
+                    iface.dependents, iface.deps = [], ()  # interface <-> interface
             edge.tail = edge.head = None  # edge <-> interface
-        for node in nodes.values():
-            for iface in node._interfaces.values():
-                iface.node = None  # interface <-> node
-                iface.compute = None  # interface -> a rule bound to the node
-                iface.dependents, iface.deps = [], ()  # interface <-> interface
-            node._outbounds = {}
 
     @property
     def disposed(self) -> bool:
