@@ -303,19 +303,22 @@ def compute_heights(tasks: Sequence[Any], reader: type) -> list[Any]:
     # Each task starts at the height its open inputs give it (a stream without a producer
     # counts as height 0) and is raised by each input's producer as that one is processed
     # (pending: its unprocessed producers; -1 once processed).
-    ready = []
+    ready: list[Any] = []
+    push = ready.append
     for task in tasks:
-        pending, height = 0, 0
+        pending = height = 0
         for dep in task.deps:
             stream = dep.source
             if stream.producer is None or stream.is_stopped:  # an open end, or terminated
                 height = 1
             else:
                 pending += 1
-        task.pending, task.height = pending, height
-        if pending == 0:
-            ready.append(task)
+        task.pending = pending
+        task.height = height
+        if not pending:
+            push(task)
     back: list[Any] = []
+    pop = ready.pop
     cursor = 0
     remaining = len(tasks)
     while remaining:
@@ -323,27 +326,27 @@ def compute_heights(tasks: Sequence[Any], reader: type) -> list[Any]:
             while tasks[cursor].pending < 0:
                 cursor += 1
             forced = tasks[cursor]
-            ready.append(forced)
+            push(forced)
             for dep in forced.deps:
                 stream = dep.source
                 source = stream.producer
                 if source is not None and source.pending >= 0 and not stream.is_stopped:
                     back.append(stream)
         while ready:
-            task = ready.pop()
+            task = pop()
             if task.pending < 0:
                 continue
             task.pending = -1
             remaining -= 1
             height = task.height + 1
             for observer in task.stream.observers:
-                if type(observer) is not reader:
-                    continue
-                for consumer in observer.dependents:
-                    if consumer.pending > 0:
-                        if consumer.height < height:
-                            consumer.height = height
-                        consumer.pending -= 1
-                        if consumer.pending == 0:
-                            ready.append(consumer)
+                if type(observer) is reader:
+                    for consumer in observer.dependents:
+                        waiting = consumer.pending
+                        if waiting > 0:
+                            if consumer.height < height:
+                                consumer.height = height
+                            consumer.pending = waiting - 1
+                            if waiting == 1:
+                                push(consumer)
     return back

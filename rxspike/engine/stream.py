@@ -170,13 +170,20 @@ class Stream(Subject[_T], Generic[_T]):
     """
 
     def __init__(self, name: str) -> None:
-        if _SUBJECT_STATE is not None:
-            # what reactivex's initialiser sets, copied from a subject it initialised (a stream
-            # is made per edge direction: this saves about half of the initialiser's cost)
-            self.__dict__.update(_SUBJECT_STATE)
-            self.observers = []
-        else:
-            super().__init__()
+        if _INITIAL is not None:
+            # Subject's initial state, copied from a subject reactivex's initialiser made, with
+            # this class's own attributes: one dict copy instead of the initialiser's calls (a
+            # stream is made per edge direction; this saves 40% of a stream's cost)
+            state = _INITIAL.copy()
+            state["name"] = name
+            state["observers"] = []
+            self.__dict__ = state
+            return
+        super().__init__()
+        self._own(name)
+
+    def _own(self, name: str) -> None:
+        """This class's attributes (see ``_INITIAL``)."""
         # Streams are single-threaded and every locking method is overridden here: no lock.
         self.lock = _NO_LOCK
         self.name = name
@@ -326,3 +333,20 @@ class Stream(Subject[_T], Generic[_T]):
         else:
             observer.on_next(self.value)
         return subscription
+
+
+def _initial_stream() -> dict[str, Any] | None:
+    """The instance dict of a new stream (its ``name`` and ``observers`` aside), built once
+    from Subject's captured initial state and :meth:`Stream._own`; None if that state could not
+    be captured (each stream then runs reactivex's initialiser)."""
+    if _SUBJECT_STATE is None:
+        return None
+    model = object.__new__(Stream)
+    model.__dict__.update(_SUBJECT_STATE)
+    model._own("")
+    state = dict(vars(model))
+    del state["name"]
+    return state
+
+
+_INITIAL = _initial_stream()
