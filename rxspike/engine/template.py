@@ -12,6 +12,7 @@ to and traced like a hand-built one, and it behaves the same.
 
 from __future__ import annotations
 
+import operator
 import types
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
@@ -131,10 +132,10 @@ class _Plan(NamedTuple):
     state: dict[str, Any]  # the node's own attributes, shared by the copies
     fresh: list[tuple[str, Callable[[Any, Node], Any]]]
     depends: dict[str, tuple[str, ...] | None]
-    names: tuple[str, ...]  # the interface names, in declaration order
     interfaces: list[tuple[str, int, str]]  # (name, edge position, end)
-    # (name, interface position, rule, whether the rule is a method to bind, dependency positions)
-    outbounds: list[tuple[str, int, Callable[..., Any], bool, tuple[int, ...]]]
+    # (name, interface position, rule, whether the rule is a method to bind, the dependencies:
+    # None, the position of the only one, or an itemgetter of their positions; see _picker)
+    outbounds: list[tuple[str, int, Callable[..., Any], bool, Any]]
 
 
 def _plan(node: Node, position: dict[int, int]) -> _Plan:
@@ -144,7 +145,7 @@ def _plan(node: Node, position: dict[int, int]) -> _Plan:
             name,
             names.index(name),
             *_rule(node, name, task.compute),
-            tuple([names.index(dep.name) for dep in task.deps]),
+            _picker([names.index(dep.name) for dep in task.deps]),
         )
         for name, task in node._outbounds.items()
     ]
@@ -154,14 +155,13 @@ def _plan(node: Node, position: dict[int, int]) -> _Plan:
         {key: value for key, value in vars(node).items() if key not in _ENGINE},
         _fresh_state(node),
         node._depends,
-        tuple(names),
         [(iface.name, position[id(iface.edge)], iface.end) for iface in node._interfaces.values()],
         outbounds,
     )
 
 
 def _copy(graph: FactorGraph, plan: _Plan, name: str, slots: list[Edge]) -> Node:
-    cls, _, shared, fresh, depends, names, interface_plan, outbound_plan = plan
+    cls, _, shared, fresh, depends, interface_plan, outbound_plan = plan
     clone = object.__new__(cls)
     # attribute by attribute, as a constructor sets them (no instance dict is materialised)
     for key, value in shared.items():  # validated parameters and immutable settings: shared
@@ -172,13 +172,18 @@ def _copy(graph: FactorGraph, plan: _Plan, name: str, slots: list[Edge]) -> Node
     clone.graph = None
     clone._depends = depends  # read only when a node is added: shared by the copies
     interfaces = [Interface(clone, iface, slots[edge], end) for iface, edge, end in interface_plan]
-    clone._interfaces = dict(zip(names, interfaces, strict=True))
+    clone._interfaces = {iface.name: iface for iface in interfaces}
     outbounds: dict[str, Interface] = {}
     clone._outbounds = outbounds
-    for outbound, index, rule, bound, deps in outbound_plan:
+    for outbound, index, rule, bound, pick in outbound_plan:
         task = outbounds[outbound] = interfaces[index]
         task.compute = types.MethodType(rule, clone) if bound else rule
-        task.depend_on(tuple([interfaces[dep] for dep in deps]))
+        if pick is None:
+            task.depend_on(())
+        elif type(pick) is int:
+            task.depend_on((interfaces[pick],))
+        else:
+            task.depend_on(pick(interfaces))
     graph._wire(clone, interfaces)
     return clone
 
@@ -206,6 +211,16 @@ def _fresh_state(node: Node) -> list[tuple[str, Callable[[Any, Node], Any]]]:
         elif isinstance(value, np.ndarray) and value.flags.writeable:
             fresh.append((key, _array))
     return fresh
+
+
+def _picker(positions: list[int]) -> Any:
+    """How a copy picks an outbound's dependencies from its interfaces: None (a source), the
+    position of the only one, or an ``itemgetter`` of two or more (which returns a tuple)."""
+    if not positions:
+        return None
+    if len(positions) == 1:
+        return positions[0]
+    return operator.itemgetter(*positions)
 
 
 def _rule(node: Node, name: str, compute: Callable[..., Any]) -> tuple[Callable[..., Any], bool]:
