@@ -96,7 +96,7 @@ class SliceTemplate:
             raise GraphError(
                 f"slice template: {len(self.inputs)} input edges needed, got {len(inputs)}"
             )
-        for template_edge, edge in zip(self.inputs, inputs, strict=True):
+        for template_edge, edge in zip(self.inputs, inputs, strict=False):  # lengths checked
             if graph.edges.get(edge.name) is not edge:
                 raise GraphError(f"slice template: edge {edge.name!r} belongs to another graph")
             if edge.dim != template_edge.dim:
@@ -120,7 +120,7 @@ class SliceTemplate:
         edges = graph._edges([name + suffix for name in self._edge_names], self._edge_dims)
         slots = [*inputs, *edges]
         return edges, [
-            _copy(graph, plan, name, slots) for plan, name in zip(self._plans, names, strict=True)
+            _copy(graph, plan, name, slots) for plan, name in zip(self._plans, names, strict=False)
         ]
 
 
