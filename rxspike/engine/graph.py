@@ -277,7 +277,7 @@ class FactorGraph:
 
     def _prepare(self) -> None:
         """Recompute heights; emit flat messages on open ends and on streams closing cycles."""
-        back = compute_heights(self._tasks, Interface)
+        back = compute_heights(self._tasks)
         self.is_loopy = self.is_loopy or bool(back)
         for stream in back:  # loopy BP starts the messages that close cycles from flat
             if stream.value is None:

@@ -30,6 +30,8 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any, Protocol
 
+from rxspike.engine.node import TAIL
+
 __all__ = [
     "GC_PAUSE_TASKS",
     "PropagationWarning",
@@ -282,17 +284,17 @@ class _Batch:
         return False
 
 
-def compute_heights(tasks: Sequence[Any], reader: type) -> list[Any]:
+def compute_heights(tasks: Sequence[Any]) -> list[Any]:
     """Assign ``task.height`` for every task with Kahn's algorithm; return the back streams.
 
     Args:
-        tasks: Message tasks (node interfaces with an outbound rule) in registration (discovery)
-            order; each has ``deps`` (the interfaces whose inbound ``source`` streams it is
-            computed from; a stream's ``producer`` is the task computing it, or None for an
-            open end), its own output ``stream`` and a scratch attribute ``pending``.
-        reader: The class of the node interfaces: a stream's observers of that class are the
-            readers whose ``dependents`` are the tasks computed from it (the graph's wiring is
-            the adjacency; other observers, such as marginals, are not tasks).
+        tasks: Message tasks (node interfaces with an outbound rule, see
+            :class:`~rxspike.engine.node.Interface`) in registration (discovery) order; each has
+            ``deps`` (the interfaces whose inbound ``source`` streams it is computed from; a
+            stream's ``producer`` is the task computing it, or None for an open end), its
+            output ``stream`` on its ``edge`` (read by the interface at the edge's other end,
+            whose ``dependents`` are the tasks computed from it: the wiring is the adjacency)
+            and a scratch attribute ``pending``.
 
     A task without inputs has height 0; a stream without a producing task, or one that has
     terminated (it sends nothing more), counts as height 0.
@@ -338,15 +340,17 @@ def compute_heights(tasks: Sequence[Any], reader: type) -> list[Any]:
                 continue
             task.pending = -1
             remaining -= 1
+            edge = task.edge
+            reader = edge.head if task.end == TAIL else edge.tail  # the other end
+            if reader is None or task.stream.is_stopped:  # nobody reads it, or it never will
+                continue
             height = task.height + 1
-            for observer in task.stream.observers:
-                if type(observer) is reader:
-                    for consumer in observer.dependents:
-                        waiting = consumer.pending
-                        if waiting > 0:
-                            if consumer.height < height:
-                                consumer.height = height
-                            consumer.pending = waiting - 1
-                            if waiting == 1:
-                                push(consumer)
+            for consumer in reader.dependents:
+                waiting = consumer.pending
+                if waiting > 0:
+                    if consumer.height < height:
+                        consumer.height = height
+                    consumer.pending = waiting - 1
+                    if waiting == 1:
+                        push(consumer)
     return back
