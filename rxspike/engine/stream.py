@@ -18,7 +18,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from contextlib import nullcontext
-from types import BuiltinFunctionType, FunctionType
 from typing import Any, Generic, TypeVar
 
 from reactivex import abc
@@ -31,19 +30,27 @@ _T = TypeVar("_T")
 _NO_LOCK: Any = nullcontext()
 
 
-def _initial_state() -> dict[str, Any] | None:
-    """The instance state ``Subject.__init__`` gives a new subject, captured once from
-    reactivex's own initialiser, without the per-instance ``observers`` list and ``lock``; None
-    (every stream then calls the initialiser) if any other part of it is not immutable, so that
-    copying it into each stream is the same as initialising it."""
-    state = dict(vars(Subject()))
-    state.pop("observers", None)
-    state.pop("lock", None)
-    immutable = (type(None), bool, int, float, str, tuple, FunctionType, BuiltinFunctionType)
-    return state if all(isinstance(value, immutable) for value in state.values()) else None
+def _subject_handlers() -> tuple[Any, Any, Any] | None:
+    """The three handlers ``Subject.__init__`` stores, taken from a subject that reactivex's own
+    initialiser made, if its initial state is exactly the one :meth:`Stream.__init__` writes
+    (checked once, at import); None otherwise (a reactivex release that initialises subjects
+    differently): every stream then runs the initialiser."""
+    state = vars(Subject())
+    expected = {
+        "is_stopped": False,
+        "_subscribe": None,
+        "is_disposed": False,
+        "exception": None,
+    }
+    handlers = ("_handler_on_next", "_handler_on_error", "_handler_on_completed")
+    if set(state) != {*expected, *handlers, "observers", "lock"}:
+        return None
+    if any(state[key] is not value for key, value in expected.items()) or state["observers"]:
+        return None
+    return state[handlers[0]], state[handlers[1]], state[handlers[2]]
 
 
-_SUBJECT_STATE = _initial_state()
+_HANDLERS = _subject_handlers()
 
 
 def _noop(*_: Any) -> None:
@@ -170,20 +177,19 @@ class Stream(Subject[_T], Generic[_T]):
     """
 
     def __init__(self, name: str) -> None:
-        if _INITIAL is not None:
-            # Subject's initial state, copied from a subject reactivex's initialiser made, with
-            # this class's own attributes: one dict copy instead of the initialiser's calls (a
-            # stream is made per edge direction; this saves 40% of a stream's cost)
-            state = _INITIAL.copy()
-            state["name"] = name
-            state["observers"] = []
-            self.__dict__ = state
-            return
-        super().__init__()
-        self._own(name)
-
-    def _own(self, name: str) -> None:
-        """This class's attributes (see ``_INITIAL``)."""
+        handlers = _HANDLERS
+        if handlers is not None:
+            # Subject's initial state, written here (a stream is made per edge direction: this
+            # costs 40% of the initialiser's calls); _subject_handlers checked at import that it
+            # is exactly what this reactivex release's initialiser sets
+            self.is_stopped = False
+            self._handler_on_next, self._handler_on_error, self._handler_on_completed = handlers
+            self._subscribe = None
+            self.is_disposed = False
+            self.observers: list[Any] = []
+            self.exception: Exception | None = None
+        else:
+            super().__init__()
         # Streams are single-threaded and every locking method is overridden here: no lock.
         self.lock = _NO_LOCK
         self.name = name
@@ -334,19 +340,3 @@ class Stream(Subject[_T], Generic[_T]):
             observer.on_next(self.value)
         return subscription
 
-
-def _initial_stream() -> dict[str, Any] | None:
-    """The instance dict of a new stream (its ``name`` and ``observers`` aside), built once
-    from Subject's captured initial state and :meth:`Stream._own`; None if that state could not
-    be captured (each stream then runs reactivex's initialiser)."""
-    if _SUBJECT_STATE is None:
-        return None
-    model = object.__new__(Stream)
-    model.__dict__.update(_SUBJECT_STATE)
-    model._own("")
-    state = dict(vars(model))
-    del state["name"]
-    return state
-
-
-_INITIAL = _initial_stream()
