@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import gc
 import warnings
-from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any, Protocol
@@ -80,9 +79,9 @@ class Propagator:
         self.wave = 0
         self.exhausted: list[str] = []
         self._prepare = prepare
-        # the bucket queue: _buckets[h] holds the pending tasks of height h in arrival order;
+        # the bucket queue: _buckets[h] lists the pending tasks of height h in arrival order;
         # _low is at most the lowest non-empty height, _pending counts the tasks in it
-        self._buckets: list[deque[Any]] = [deque()]
+        self._buckets: list[list[Any]] = [[]]
         self._low = 0
         self._pending = 0
         self._final: list[Any] = []
@@ -106,7 +105,7 @@ class Propagator:
                 self._buckets[height].append(task)
             except IndexError:  # a height beyond the queue (heights are recomputed at a drain)
                 grow = max(height + 1, 2 * len(self._buckets)) - len(self._buckets)
-                self._buckets.extend([deque() for _ in range(grow)])
+                self._buckets.extend([[] for _ in range(grow)])
                 self._buckets[height].append(task)
             self._pending += 1
             if height < self._low:
@@ -170,7 +169,7 @@ class Propagator:
         """Re-queue the pending tasks by their (recomputed) heights, keeping their order."""
         pending = [task for bucket in self._buckets for task in bucket]
         top = max([task.height for task in pending], default=0)
-        self._buckets = [deque() for _ in range(max(top + 1, len(self._buckets)))]
+        self._buckets = [[] for _ in range(max(top + 1, len(self._buckets)))]
         for task in pending:
             self._buckets[task.height].append(task)
         self._low = 0
@@ -181,7 +180,7 @@ class Propagator:
             for task in bucket:
                 task.scheduled = False
             bucket.clear()
-        self._buckets = [deque()]
+        self._buckets = [[]]
         for task in self._final + self._last:
             task.scheduled = False
         self._pending = 0
@@ -198,26 +197,35 @@ class Propagator:
         failure: BaseException | None = None
         while self._pending or self._final or self._last:
             while self._pending:
-                bucket = buckets[self._low]
+                low = self._low
+                bucket = buckets[low]
                 if not bucket:
-                    self._low += 1
+                    self._low = low + 1
                     continue
-                task = bucket.popleft()
-                self._pending -= 1
-                task.scheduled = False
-                if task.wave != wave:  # its first computation in this wave (budget >= 1)
-                    task.wave = wave
-                    task.count = 1
-                else:
-                    task.count += 1
-                    if task.count > budget:
-                        if task.count == budget + 1:
-                            self._warn_exhausted(task)
-                        continue
-                try:
-                    task.run()
-                except Exception as exc:  # a subscriber's callback raised
-                    failure = failure or exc
+                # the bucket in arrival order (tasks of its height scheduled meanwhile, on a
+                # loop, are appended and run too), until a lower height is scheduled (a loop)
+                index = 0
+                while index < len(bucket):
+                    task = bucket[index]
+                    index += 1
+                    self._pending -= 1
+                    task.scheduled = False
+                    if task.wave != wave:  # its first computation in this wave (budget >= 1)
+                        task.wave = wave
+                        task.count = 1
+                    else:
+                        task.count += 1
+                        if task.count > budget:
+                            if task.count == budget + 1:
+                                self._warn_exhausted(task)
+                            continue
+                    try:
+                        task.run()
+                    except Exception as exc:  # a subscriber's callback raised
+                        failure = failure or exc
+                    if self._low < low:
+                        break
+                del bucket[:index]
             final, self._final = self._final, []
             if not final and not self._pending:  # messages and marginals settled: last phase
                 final, self._last = self._last, []
