@@ -32,8 +32,15 @@ from typing import TYPE_CHECKING, Any
 
 from rxspike.engine.node import Pending
 from rxspike.engine.stream import Stream, TaskObserver
-from rxspike.errors import RuleError
-from rxspike.rules.energy import edge_entropy, moments_entropy, product_entropy
+from rxspike.errors import MessageError, RuleError
+from rxspike.rules.energy import (
+    Moments,
+    density_energy,
+    edge_entropy,
+    is_density,
+    moments_entropy,
+    product_entropy,
+)
 
 if TYPE_CHECKING:
     from rxspike.engine.graph import FactorGraph
@@ -93,9 +100,20 @@ class _Layout:
         beliefs: One slot per lending node, rewritten each wave.
     """
 
-    __slots__ = ("beliefs", "data", "edges", "key", "sources", "streams", "terms")
+    __slots__ = (
+        "beliefs",
+        "chains",
+        "data",
+        "edges",
+        "fast",
+        "key",
+        "observed",
+        "sources",
+        "streams",
+        "terms",
+    )
 
-    def __init__(self, graph: FactorGraph) -> None:
+    def __init__(self, graph: FactorGraph, chains: bool = False) -> None:
         self.key = (len(graph.nodes), len(graph.edges))
         reduced: dict[int, tuple[Any, Any, Any]] = {}  # id(source) -> (source, edge, other end)
         for node in graph.nodes.values():
@@ -107,9 +125,18 @@ class _Layout:
             other = edge.head if iface is edge.tail else edge.tail
             if other is not None and len(other.node._interfaces) >= 2:
                 reduced[id(node)] = (node, edge, other)
+        found: list[_Chain] = []
+        folded: set[int] = set()  # ids of the nodes and edges of the chains
+        if chains:
+            for source, edge, _ in list(reduced.values()):
+                chain = _Chain.find(source, edge)
+                if chain is not None:
+                    found.append(chain)
+                    del reduced[id(source)]
+                    folded.update(id(item) for item in (source, *chain.nodes, *chain.edges))
         slots: dict[int, int] = {}
         for node in graph.nodes.values():
-            if id(node) not in reduced and _lends(node):
+            if id(node) not in reduced and id(node) not in folded and _lends(node):
                 slots[id(node)] = len(slots)
         self.beliefs: list[Any] = [None] * len(slots)
         self.sources: list[tuple[Any, Any, int, int, int]] = []
@@ -120,7 +147,15 @@ class _Layout:
             self.sources.append((node, edge, slot, index, id(other.node)))
             if slot >= 0:
                 borrowed.add(id(other.outbound))  # the source's inbound message
-        skip = {id(edge) for _, edge, _ in reduced.values()}
+        self.terms: list[tuple[Any, int, Any]] = []
+        for chain in found:
+            if chain.data is not None:  # ends in an observation: a term of its own
+                self.terms.append((chain, -1, None))
+                continue
+            end = chain.edges[-1].head  # a lending node: its belief gives the edge marginal
+            index = list(end.node._interfaces).index(end.name)
+            self.sources.append((chain, chain.edges[-1], slots[id(end.node)], index, 0))
+        skip = {id(edge) for _, edge, _ in reduced.values()} | folded
         self.edges: list[tuple[Any, int, int]] = []
         self.streams: list[Any] = []
         entropic: set[int] = set()
@@ -140,10 +175,9 @@ class _Layout:
             for stream in (edge.backward,) if clamped else (edge.backward, edge.forward):
                 if id(stream) not in borrowed:
                     self.streams.append(stream)
-        self.terms: list[tuple[Any, int, Any]] = []
         self.data: list[Any] = []
         for node in graph.nodes.values():
-            if id(node) in reduced:
+            if id(node) in reduced or id(node) in folded:
                 continue
             if getattr(node, "clamps", False):
                 self.data.append(node)
@@ -158,6 +192,126 @@ class _Layout:
                 if not any(ends):
                     ends = None
             self.terms.append((node, slot, ends))
+        self.chains = found
+        # the chains, when each ends in data and nothing else has a term (a filter slice)
+        self.observed: list[_Chain] | None = None
+        if found and not self.sources and not self.edges:
+            if all(isinstance(node, _Chain) for node, _, _ in self.terms):
+                self.observed = [chain for chain, _, _ in self.terms]
+        self.fast: _Layout | None = None
+        if not chains and reduced:  # the same sum with the chains folded (see FreeEnergy)
+            fast = _Layout(graph, True)
+            self.fast = fast if fast.chains else None
+
+
+class _Fallback(Exception):
+    """A chain's identity does not hold in this wave (a flat, point-mass or improper source, a
+    deterministic node): the free energy is assembled without the chains."""
+
+
+class _Chain:
+    """A source ``f_s`` sending forward into ``a_1 -> ... -> a_k``, each a normalised density of
+    its ``out`` given its ``in`` (``N(out; A in + b, Q)``, ``Q`` PD), folded into one term (see
+    :class:`FreeEnergy`): its ``U - H`` is ``-E_q[log o_k]`` (``o_k`` the last forward message,
+    ``q`` the belief of the lending node at the end), or ``-log o_k(y)`` when the last output is
+    observed at ``y`` (0 when it is missing).
+
+    Attributes:
+        source, nodes: ``f_s`` and ``a_1 ... a_k``.
+        edges: The source's edge and every ``a_j``'s output edge (the last one ends at the data,
+            or at the lending node whose belief gives ``q``).
+        data: The ``Data`` node observing the last output, or None.
+        name: For error messages (a chain never reports one: it falls back).
+    """
+
+    __slots__ = ("data", "edges", "name", "nodes", "normalised", "source")
+
+    def __init__(self, source: Any, nodes: list[Any], edges: list[Any], data: Any) -> None:
+        self.source, self.nodes, self.edges, self.data = source, nodes, edges, data
+        self.name = " -> ".join([source.name, *[node.name for node in nodes]])
+        self.normalised = False
+
+    @classmethod
+    def find(cls, source: Any, edge: Any) -> _Chain | None:
+        """The chain from ``source`` (on ``edge``), or None when the source is not the tail of
+        ``edge`` or no normalised-density node follows it."""
+        tail = edge.tail
+        if tail is None or tail.node is not source:
+            return None
+        nodes: list[Any] = []
+        edges = [edge]
+        end = edge.head
+        while end is not None and end.name == "in" and _conditional(end.node):
+            nodes.append(end.node)
+            edge = end.node._interfaces["out"].edge
+            edges.append(edge)
+            end = edge.head
+            if end is not None and getattr(end.node, "clamps", False):
+                return cls(source, nodes, edges, end.node)
+        if end is None or not _lends(end.node):  # the last node's belief gives q instead
+            if nodes:
+                nodes.pop()
+                edges.pop()
+        return cls(source, nodes, edges, None) if nodes else None
+
+    def _check(self) -> None:
+        """Raise _Fallback unless the identity holds: the source is a normalisable density and
+        every node's ``Q`` is positive definite."""
+        message = self.source.message
+        if message is None or not is_density(message):
+            raise _Fallback
+        if not self.normalised:
+            try:
+                normalised = all([node.normalised() for node in self.nodes])
+            except MessageError:
+                raise _Fallback from None
+            if not normalised:
+                raise _Fallback
+            self.normalised = True  # parameters are fixed once a node is built
+
+    def energy_given(self, q: Moments | None) -> float:
+        """``-E_q[log o_k]``: ``q`` the end node's belief on the last edge."""
+        self._check()
+        forward = self.edges[-1].forward.value
+        if forward is None or q is None:
+            raise _Fallback
+        try:
+            return density_energy(forward, q)
+        except MessageError:
+            raise _Fallback from None
+
+    def energy_terms(self) -> tuple[float, float]:
+        """``(-log o_k(y), 0)`` for an observation ``y``, ``(0, 0)`` when it is missing."""
+        return self.observed(), 0.0
+
+    def observed(self) -> float:
+        """``-log o_k(y)`` (``o_k`` from the last node's inbound message on ``in``), 0 when the
+        observation is missing; Pending before the first one."""
+        if not self.normalised:
+            self._check()
+        message = self.source.message
+        if message is None or not is_density(message):
+            raise _Fallback
+        last = self.nodes[-1]
+        point = last._latest("out")  # the data's message
+        if point.is_flat:
+            return 0.0
+        if not point.is_point:
+            raise _Fallback
+        try:
+            return last.energy_at(last._latest("in"), point)
+        except MessageError:
+            raise _Fallback from None
+
+
+def _conditional(node: Any) -> bool:
+    """Whether ``node`` may be folded into a chain: a lending node with interfaces ``in`` and
+    ``out`` whose factor can be a normalised density of ``out`` given ``in`` (``energy_at``)."""
+    return (
+        callable(getattr(node, "energy_at", None))
+        and _lends(node)
+        and list(node._interfaces) == ["in", "out"]
+    )
 
 
 def _lends(node: Any) -> bool:
@@ -284,13 +438,32 @@ class FreeEnergy:
     def _compute(
         self, detail: bool
     ) -> tuple[float | None, dict[str, tuple[float, float]], dict[str, tuple[int, float]]]:
+        layout = self._layout()
+        fast = layout.fast
+        if fast is not None and not detail:
+            try:
+                if fast.observed is None:
+                    return self._assemble(fast, False)
+                total = 0.0  # every term is a chain ending in data
+                for chain in fast.observed:
+                    total += chain.observed()
+                if math.isfinite(total):
+                    return total, {}, {}
+            except _Fallback:
+                pass
+            except Pending:
+                return None, {}, {}
+        return self._assemble(layout, detail)
+
+    def _assemble(
+        self, layout: _Layout, detail: bool
+    ) -> tuple[float | None, dict[str, tuple[float, float]], dict[str, tuple[int, float]]]:
         graph = self.graph
         nodes: dict[str, tuple[float, float]] = {}
         edges: dict[str, tuple[int, float]] = {}
         present: set[int] = set()
         cut: dict[int, int] = {}  # id(edge) -> units of its entropy cancelled this wave
         total = 0.0
-        layout = self._layout()
         beliefs = layout.beliefs
         wave = graph._propagator.wave
         node = None
@@ -347,6 +520,8 @@ class FreeEnergy:
                         edges[edge.name] = (1, H)
         except Pending:
             return None, nodes, edges
+        except _Fallback:
+            raise
         except Exception as exc:
             error = RuleError(
                 f"free energy of node {node.name!r} ({type(node).__name__}) failed: "  # type: ignore[union-attr]

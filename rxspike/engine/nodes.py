@@ -17,7 +17,7 @@ import numpy as np
 from rxspike.engine.edge import Edge
 from rxspike.engine.node import HEAD, TAIL, Node
 from rxspike.errors import GraphError, MessageError
-from rxspike.gaussian import Gaussian
+from rxspike.gaussian import Gaussian, moments_floats2
 from rxspike.linalg import as_covariance, as_matrix, as_vector
 from rxspike.rules import addition, energy, equality, gaussian_node, linear, linear_gaussian
 
@@ -349,6 +349,7 @@ class _NoiseFactor(Node):
         self._plans: dict[tuple[bool, bool], energy.FactorPlan] = {}
         self._offset: np.ndarray | None = None
         self._floats2: tuple[Any, ...] | None = None
+        self._predict2: tuple[float, ...] | None = None
 
     def _factor(self) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         """``(Q, A, b)`` of the factor (``A``, ``b`` None: the identity, no offset)."""
@@ -369,6 +370,33 @@ class _NoiseFactor(Node):
         belief (moment form; None where clamped). The messages are exact, so ``q_in``, ``q_out``
         equal the marginals of the edges (``forward * backward``)."""
         return _noise_terms(self, *self._factor())
+
+    def normalised(self) -> bool:
+        """Whether the factor is a normalised density of ``out`` given ``in`` (``Q`` positive
+        definite; False for ``Q = 0``, MessageError for a singular non-zero ``Q``): the free
+        energy then folds it into a chain from a source (:mod:`rxspike.engine.free_energy`)."""
+        return _noise_of(self, self._factor()[0]).precision is not None
+
+    def energy_at(self, message: Gaussian, point: Gaussian) -> float:
+        """``-log N(y; A m + b, A V A^T + Q)``: minus the log density of this node's forward
+        message, from the density ``message = N(m, V)`` on ``in``, at the point ``y`` of
+        ``point`` on ``out`` (:func:`~rxspike.rules.energy.predictive_energy`; 2-D on Python
+        floats). MessageError if ``message`` has no moment form."""
+        constants = self._predict2
+        if constants is not None and message._d == 2:
+            moments = moments_floats2(message)
+            if moments is not None:
+                value = energy.predictive_floats2(moments, point.mean.tolist(), constants)
+                if value is not None:
+                    return value
+        Q, A, b = self._factor()
+        if constants is None and message._d == 2 and Q.shape == (2, 2):
+            a = [1.0, 0.0, 0.0, 1.0] if A is None else A.ravel().tolist()
+            c = [0.0, 0.0] if b is None else b.tolist()
+            (q00, q01), (_, q11) = Q.tolist()
+            self._predict2 = (*a, *c, q00, q01, q11)
+            return self.energy_at(message, point)
+        return energy.predictive_energy(message, point.mean, A, b, Q)
 
 
 class GaussianNode(_NoiseFactor):

@@ -50,9 +50,12 @@ __all__ = [
     "gaussian_entropy_precision",
     "gaussian_factor",
     "gaussian_factor_beliefs",
+    "is_density",
     "logdet_pd",
     "moment_entropy",
     "moments_entropy",
+    "predictive_energy",
+    "predictive_floats2",
     "product_entropy",
 ]
 
@@ -190,6 +193,24 @@ def _factorise2(p: float, q: float, r: float) -> tuple[float, float, float, floa
     if 1e-300 < det < 1e300:  # one logarithm where the product cannot under- or overflow
         return math.log(det), r / det, -q / det, p / det
     return math.log(p) + math.log(r) + math.log(acc), r / det, -q / det, p / det
+
+
+def _pd2(p: float, q: float, r: float) -> bool:
+    """Whether ``[[p, q], [q, r]]`` passes :func:`_factorise2`'s test (no logarithm taken)."""
+    return p > 0.0 and r > 0.0 and 1.0 - (q / p) * (q / r) > _PIVOT
+
+
+def is_density(message: Gaussian) -> bool:
+    """Whether ``message`` is a normalisable density ``N(x; m, V)`` with a numerically positive
+    definite covariance (the same pivot test as the free-energy rules), so that it is a factor
+    with a finite free energy: False for flat, partly flat, improper, degenerate and point-mass
+    messages. 2-D messages are tested on Python floats (:func:`canonical_floats2`)."""
+    if message._d == 2:
+        form = canonical_floats2(message)
+        return form is not None and _pd2(form[2], form[3], form[4])
+    if message.is_point or not (message.has_moments and message.has_canonical):
+        return False
+    return bool(_factorise(_ro(message.precision))[0])
 
 
 def logdet_pd(P: np.ndarray, what: str = "matrix") -> float:
@@ -638,3 +659,61 @@ def equality(messages: Sequence[Gaussian]) -> tuple[float, float]:
         return 0.0, 0.0
     _, W = _canonical(product, "equality node")
     return 0.0, gaussian_entropy_precision(W, "equality node's belief")
+
+
+def predictive_floats2(
+    moments: tuple[float, float, float, float, float],
+    y: tuple[float, float] | list[float],
+    constants: tuple[float, ...],
+) -> float | None:
+    """:func:`predictive_energy` of a 2-D input and a 2-D output on Python floats (the
+    benchmarked Kalman-update path; the numpy path is the reference): ``moments`` the input's
+    ``(m0, m1, v00, v01, v11)``, ``y`` the point, ``constants`` the factor's ``(a00, a01, a10,
+    a11, b0, b1, q00, q01, q11)``. None when ``A V A^T + Q`` fails the pivot test of
+    :func:`_factorise2` (the numpy path then decides)."""
+    m0, m1, v00, v01, v11 = moments
+    a00, a01, a10, a11, b0, b1, q00, q01, q11 = constants
+    r0 = y[0] - (a00 * m0 + a01 * m1 + b0)
+    r1 = y[1] - (a10 * m0 + a11 * m1 + b1)
+    t00, t01 = a00 * v00 + a01 * v01, a00 * v01 + a01 * v11  # rows of A V
+    t10, t11 = a10 * v00 + a11 * v01, a10 * v01 + a11 * v11
+    s00 = t00 * a00 + t01 * a01 + q00
+    s01 = t00 * a10 + t01 * a11 + q01
+    s11 = t10 * a10 + t11 * a11 + q11
+    small = _factorise2(s00, s01, s11)
+    if small is None:
+        return None
+    logdet, i00, i01, i11 = small
+    quad = r0 * (i00 * r0 + i01 * r1) + r1 * (i01 * r0 + i11 * r1)
+    return 0.5 * (2.0 * _LOG_2PI + logdet + quad)
+
+
+def predictive_energy(
+    message: Gaussian,
+    y: np.ndarray,
+    A: np.ndarray | None,
+    b: np.ndarray | None,
+    Q: np.ndarray,
+) -> float:
+    """``-log N(y; A m + b, A V A^T + Q)`` (nats): minus the log density, at a point ``y``
+    ``(k,)``, of the forward message of the factor ``N(out; A in + b, Q)`` whose input
+    message is the density ``message = N(m, V)`` (``A`` None: the identity; ``b`` None: zero).
+
+    In the free energy this is ``U - H`` of a chain of normalised factors ending in an observed
+    output (:mod:`rxspike.engine.free_energy`). ``A V A^T + Q`` is factorised by the Cholesky
+    kernel (no LAPACK call); MessageError if the message has no moment form or that matrix is
+    not numerically positive definite."""
+    if not message.has_moments:
+        raise MessageError(f"the message {message!r} has no moment form")
+    m, V = message.mean, message.cov
+    S = (V if A is None else A @ V @ A.T) + Q
+    r = y - (m if A is None else A @ m)
+    if b is not None:
+        r = r - b
+    ok, logdet, inv = _factorise(_ro(0.5 * (S + S.T)))
+    if not ok:
+        raise MessageError(
+            "the predictive covariance A V A^T + Q is not positive definite (not a normalisable "
+            "Gaussian)"
+        )
+    return 0.5 * (y.shape[0] * _LOG_2PI + logdet + float(r @ inv @ r))
