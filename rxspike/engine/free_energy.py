@@ -39,6 +39,7 @@ from rxspike.rules.energy import (
     edge_entropy,
     is_density,
     moments_entropy,
+    observed_floats2,
     product_entropy,
 )
 
@@ -224,12 +225,26 @@ class _Chain:
         name: For error messages (a chain never reports one: it falls back).
     """
 
-    __slots__ = ("data", "edges", "name", "nodes", "normalised", "source")
+    __slots__ = (
+        "constants",
+        "data",
+        "edges",
+        "into",
+        "name",
+        "nodes",
+        "normalised",
+        "point",
+        "source",
+    )
 
     def __init__(self, source: Any, nodes: list[Any], edges: list[Any], data: Any) -> None:
         self.source, self.nodes, self.edges, self.data = source, nodes, edges, data
         self.name = " -> ".join([source.name, *[node.name for node in nodes]])
         self.normalised = False
+        last = nodes[-1]._interfaces
+        # the last node's inbound streams, and its 2-D constants (ending in data)
+        self.into, self.point = last["in"].inbound, last["out"].inbound
+        self.constants = None if data is None else nodes[-1].constants2()
 
     @classmethod
     def find(cls, source: Any, edge: Any) -> _Chain | None:
@@ -290,6 +305,12 @@ class _Chain:
         if not self.normalised:
             self._check()
         message = self.source.message
+        into, point = self.into.value, self.point.value
+        if message is not None and into is not None and point is not None:
+            if self.constants is not None and into._d == 2:  # one call on Python floats
+                value = observed_floats2(message, into, point, self.constants)
+                if value is not None:
+                    return value
         if message is None or not is_density(message):
             raise _Fallback
         last = self.nodes[-1]
@@ -320,6 +341,18 @@ def _lends(node: Any) -> bool:
     return bool(getattr(node, "lends_beliefs", False)) and callable(
         getattr(node, "energy_beliefs", None)
     )
+
+
+class _Watch(TaskObserver):
+    """A :class:`TaskObserver` that schedules the free energy only if it is not pending yet:
+    every message stream of the graph is watched, and all but the first message of a wave
+    find it scheduled (one call saved per message)."""
+
+    __slots__ = ()
+
+    def on_next(self, _value: Any) -> None:
+        if not self.owner.scheduled and not self.is_stopped:
+            self.schedule(self.owner)
 
 
 class FreeEnergy:
@@ -395,7 +428,7 @@ class FreeEnergy:
         schedule = self.graph._propagator.schedule_last
         for stream in self._layout().streams:
             if id(stream) not in self.watched:
-                watch = TaskObserver(self, stream, schedule)
+                watch = _Watch(self, stream, schedule)
                 self.watched[id(stream)] = watch
                 stream._attach(watch, False)
 
@@ -409,6 +442,11 @@ class FreeEnergy:
 
     def run(self) -> None:
         stream, terms = self.stream, self.terms
+        if stream.observers and not terms.observers and self.failure is None:
+            total = self._observed()  # the common case of a filter slice, in one call
+            if total is not None:
+                stream.on_next(total)
+                return
         if stream.is_stopped and terms.is_stopped:
             return
         if not stream.observers and not terms.observers:
@@ -434,6 +472,23 @@ class FreeEnergy:
         stream.on_next(total)
         if terms.observers:
             terms.on_next(FreeEnergyTerms(total, nodes, edges))
+
+    def _observed(self) -> float | None:
+        """The total when the current structure's sum is the chains ending in data only, else
+        None (also when a chain falls back or a message is pending: :meth:`_compute` decides)."""
+        layout, graph = self.layout, self.graph
+        if layout is None or layout.key != (len(graph.nodes), len(graph.edges)):
+            return None
+        fast = layout.fast
+        if fast is None or fast.observed is None:
+            return None
+        total = 0.0
+        try:
+            for chain in fast.observed:
+                total += chain.observed()
+        except (_Fallback, Pending):
+            return None
+        return total if math.isfinite(total) else None
 
     def _compute(
         self, detail: bool

@@ -382,7 +382,7 @@ class _NoiseFactor(Node):
         message, from the density ``message = N(m, V)`` on ``in``, at the point ``y`` of
         ``point`` on ``out`` (:func:`~rxspike.rules.energy.predictive_energy`; 2-D on Python
         floats). MessageError if ``message`` has no moment form."""
-        constants = self._predict2
+        constants = self.constants2()
         if constants is not None and message._d == 2:
             moments = moments_floats2(message)
             if moments is not None:
@@ -390,13 +390,22 @@ class _NoiseFactor(Node):
                 if value is not None:
                     return value
         Q, A, b = self._factor()
-        if constants is None and message._d == 2 and Q.shape == (2, 2):
+        return energy.predictive_energy(message, point.mean, A, b, Q)
+
+    def constants2(self) -> tuple[float, ...] | None:
+        """``(a00, a01, a10, a11, b0, b1, q00, q01, q11)`` of a factor with a 2-D input and a
+        2-D output as Python floats, made once (:func:`~rxspike.rules.energy.predictive_floats2`);
+        None for other shapes."""
+        constants = self._predict2
+        if constants is None:
+            Q, A, b = self._factor()
+            if Q.shape != (2, 2) or (A is not None and A.shape != (2, 2)):
+                return None
             a = [1.0, 0.0, 0.0, 1.0] if A is None else A.ravel().tolist()
             c = [0.0, 0.0] if b is None else b.tolist()
             (q00, q01), (_, q11) = Q.tolist()
-            self._predict2 = (*a, *c, q00, q01, q11)
-            return self.energy_at(message, point)
-        return energy.predictive_energy(message, point.mean, A, b, Q)
+            constants = self._predict2 = (*a, *c, q00, q01, q11)
+        return constants
 
 
 class GaussianNode(_NoiseFactor):

@@ -54,6 +54,7 @@ __all__ = [
     "logdet_pd",
     "moment_entropy",
     "moments_entropy",
+    "observed_floats2",
     "predictive_energy",
     "predictive_floats2",
     "product_entropy",
@@ -680,12 +681,39 @@ def predictive_floats2(
     s00 = t00 * a00 + t01 * a01 + q00
     s01 = t00 * a10 + t01 * a11 + q01
     s11 = t10 * a10 + t11 * a11 + q11
-    small = _factorise2(s00, s01, s11)
-    if small is None:
+    # _factorise2's test and log-determinant, inlined (no inverse: one division for the quad)
+    if not (s00 > 0.0 and s11 > 0.0):
         return None
-    logdet, i00, i01, i11 = small
-    quad = r0 * (i00 * r0 + i01 * r1) + r1 * (i01 * r0 + i11 * r1)
+    acc = 1.0 - (s01 / s00) * (s01 / s11)
+    if not acc > _PIVOT:
+        return None
+    det = (s00 * s11) * acc
+    if 1e-300 < det < 1e300:
+        logdet = math.log(det)
+    else:
+        logdet = math.log(s00) + math.log(s11) + math.log(acc)
+    quad = (s11 * r0 * r0 - 2.0 * s01 * r0 * r1 + s00 * r1 * r1) / det
     return 0.5 * (2.0 * _LOG_2PI + logdet + quad)
+
+
+def observed_floats2(
+    density: Gaussian, message: Gaussian, point: Gaussian, constants: tuple[float, ...]
+) -> float | None:
+    """:func:`predictive_floats2` of the 2-D ``message`` at the 2-D ``point`` when ``density``
+    (the source that starts the chain, :mod:`rxspike.engine.free_energy`) passes
+    :func:`is_density`, in one call (the benchmarked filter slice's whole free energy). None
+    when ``density`` fails that test, ``point`` is not a point mass, or a float path refuses
+    (the caller then decides)."""
+    form = canonical_floats2(density)
+    if form is None or not point.is_point:
+        return None
+    _, _, p, q, r = form
+    if not (p > 0.0 and r > 0.0 and 1.0 - (q / p) * (q / r) > _PIVOT):  # _pd2, inlined
+        return None
+    moments = moments_floats2(message)
+    if moments is None:
+        return None
+    return predictive_floats2(moments, point.mean.tolist(), constants)
 
 
 def predictive_energy(
