@@ -39,7 +39,7 @@ from rxspike.rules.energy import (
     edge_entropy,
     is_density,
     moments_entropy,
-    observed_floats2,
+    predictive_floats2,
     product_entropy,
 )
 
@@ -202,7 +202,10 @@ class _Layout:
         self.fast: _Layout | None = None
         if not chains and reduced:  # the same sum with the chains folded (see FreeEnergy)
             fast = _Layout(graph, True)
-            self.fast = fast if fast.chains else None
+            if fast.chains:
+                self.fast = fast
+                if fast.observed is not None and all(c.constants for c in fast.observed):
+                    self.observed = fast.observed  # FreeEnergy.run sums them in its frame
 
 
 class _Fallback(Exception):
@@ -234,6 +237,7 @@ class _Chain:
         "nodes",
         "normalised",
         "point",
+        "sent",
         "source",
     )
 
@@ -243,7 +247,7 @@ class _Chain:
         self.normalised = False
         last = nodes[-1]._interfaces
         # the last node's inbound streams, and its 2-D constants (ending in data)
-        self.into, self.point = last["in"].inbound, last["out"].inbound
+        self.sent, self.into, self.point = edges[0].forward, last["in"].inbound, last["out"].inbound
         self.constants = None if data is None else nodes[-1].constants2()
 
     @classmethod
@@ -305,12 +309,6 @@ class _Chain:
         if not self.normalised:
             self._check()
         message = self.source.message
-        into, point = self.into.value, self.point.value
-        if message is not None and into is not None and point is not None:
-            if self.constants is not None and into._d == 2:  # one call on Python floats
-                value = observed_floats2(message, into, point, self.constants)
-                if value is not None:
-                    return value
         if message is None or not is_density(message):
             raise _Fallback
         last = self.nodes[-1]
@@ -442,9 +440,29 @@ class FreeEnergy:
 
     def run(self) -> None:
         stream, terms = self.stream, self.terms
-        if stream.observers and not terms.observers and self.failure is None:
-            total = self._observed()  # the common case of a filter slice, in one call
-            if total is not None:
+        layout, graph = self.layout, self.graph
+        if (
+            layout is not None
+            and layout.observed is not None
+            and stream.observers
+            and not terms.observers
+            and self.failure is None
+            and layout.key == (len(graph.nodes), len(graph.edges))
+        ):
+            # the sum is chains ending in data (a filter slice): 2-D ones in one call each, in
+            # this frame; anything else (None) is left to _compute
+            total: float | None = 0.0
+            for chain in layout.observed:
+                density, into, point = chain.sent.value, chain.into.value, chain.point.value
+                if not chain.normalised or density is None or into is None or point is None:
+                    total = None
+                    break
+                value = predictive_floats2(into, point, chain.constants, density)
+                if value is None:
+                    total = None
+                    break
+                total += value
+            if total is not None and math.isfinite(total):
                 stream.on_next(total)
                 return
         if stream.is_stopped and terms.is_stopped:
@@ -472,23 +490,6 @@ class FreeEnergy:
         stream.on_next(total)
         if terms.observers:
             terms.on_next(FreeEnergyTerms(total, nodes, edges))
-
-    def _observed(self) -> float | None:
-        """The total when the current structure's sum is the chains ending in data only, else
-        None (also when a chain falls back or a message is pending: :meth:`_compute` decides)."""
-        layout, graph = self.layout, self.graph
-        if layout is None or layout.key != (len(graph.nodes), len(graph.edges)):
-            return None
-        fast = layout.fast
-        if fast is None or fast.observed is None:
-            return None
-        total = 0.0
-        try:
-            for chain in fast.observed:
-                total += chain.observed()
-        except (_Fallback, Pending):
-            return None
-        return total if math.isfinite(total) else None
 
     def _compute(
         self, detail: bool

@@ -17,7 +17,7 @@ import numpy as np
 from rxspike.engine.edge import Edge
 from rxspike.engine.node import HEAD, TAIL, Node
 from rxspike.errors import GraphError, MessageError
-from rxspike.gaussian import Gaussian, moments_floats2
+from rxspike.gaussian import Gaussian
 from rxspike.linalg import as_covariance, as_matrix, as_vector
 from rxspike.rules import addition, energy, equality, gaussian_node, linear, linear_gaussian
 
@@ -384,11 +384,9 @@ class _NoiseFactor(Node):
         floats). MessageError if ``message`` has no moment form."""
         constants = self.constants2()
         if constants is not None and message._d == 2:
-            moments = moments_floats2(message)
-            if moments is not None:
-                value = energy.predictive_floats2(moments, point.mean.tolist(), constants)
-                if value is not None:
-                    return value
+            value = energy.predictive_floats2(message, point, constants)
+            if value is not None:
+                return value
         Q, A, b = self._factor()
         return energy.predictive_energy(message, point.mean, A, b, Q)
 

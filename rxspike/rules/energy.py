@@ -54,7 +54,6 @@ __all__ = [
     "logdet_pd",
     "moment_entropy",
     "moments_entropy",
-    "observed_floats2",
     "predictive_energy",
     "predictive_floats2",
     "product_entropy",
@@ -663,19 +662,34 @@ def equality(messages: Sequence[Gaussian]) -> tuple[float, float]:
 
 
 def predictive_floats2(
-    moments: tuple[float, float, float, float, float],
-    y: tuple[float, float] | list[float],
+    message: Gaussian,
+    point: Gaussian,
     constants: tuple[float, ...],
+    density: Gaussian | None = None,
 ) -> float | None:
-    """:func:`predictive_energy` of a 2-D input and a 2-D output on Python floats (the
-    benchmarked Kalman-update path; the numpy path is the reference): ``moments`` the input's
-    ``(m0, m1, v00, v01, v11)``, ``y`` the point, ``constants`` the factor's ``(a00, a01, a10,
-    a11, b0, b1, q00, q01, q11)``. None when ``A V A^T + Q`` fails the pivot test of
-    :func:`_factorise2` (the numpy path then decides)."""
+    """:func:`predictive_energy` of a 2-D input ``message`` at a 2-D ``point`` on Python floats
+    (the benchmarked Kalman-update path, in one call; the numpy path is the reference):
+    ``constants`` the factor's ``(a00, a01, a10, a11, b0, b1, q00, q01, q11)``.
+
+    None, for the caller to decide, when ``message`` has no moment form, ``point`` is not a
+    point mass, ``A V A^T + Q`` fails the pivot test of :func:`_factorise2`, or ``density``
+    (when given: the source that starts a chain, :mod:`rxspike.engine.free_energy`) fails
+    :func:`is_density`."""
+    if density is not None:
+        form = density._c2 or canonical_floats2(density)  # the stored floats: no call
+        if form is None:
+            return None
+        _, _, p, q, r = form
+        if not (p > 0.0 and r > 0.0 and 1.0 - (q / p) * (q / r) > _PIVOT):  # _pd2, inlined
+            return None
+    moments = message._m2 or moments_floats2(message)
+    if moments is None or not point.is_point:
+        return None
     m0, m1, v00, v01, v11 = moments
+    y0, y1 = point.mean.tolist()
     a00, a01, a10, a11, b0, b1, q00, q01, q11 = constants
-    r0 = y[0] - (a00 * m0 + a01 * m1 + b0)
-    r1 = y[1] - (a10 * m0 + a11 * m1 + b1)
+    r0 = y0 - (a00 * m0 + a01 * m1 + b0)
+    r1 = y1 - (a10 * m0 + a11 * m1 + b1)
     t00, t01 = a00 * v00 + a01 * v01, a00 * v01 + a01 * v11  # rows of A V
     t10, t11 = a10 * v00 + a11 * v01, a10 * v01 + a11 * v11
     s00 = t00 * a00 + t01 * a01 + q00
@@ -694,26 +708,6 @@ def predictive_floats2(
         logdet = math.log(s00) + math.log(s11) + math.log(acc)
     quad = (s11 * r0 * r0 - 2.0 * s01 * r0 * r1 + s00 * r1 * r1) / det
     return 0.5 * (2.0 * _LOG_2PI + logdet + quad)
-
-
-def observed_floats2(
-    density: Gaussian, message: Gaussian, point: Gaussian, constants: tuple[float, ...]
-) -> float | None:
-    """:func:`predictive_floats2` of the 2-D ``message`` at the 2-D ``point`` when ``density``
-    (the source that starts the chain, :mod:`rxspike.engine.free_energy`) passes
-    :func:`is_density`, in one call (the benchmarked filter slice's whole free energy). None
-    when ``density`` fails that test, ``point`` is not a point mass, or a float path refuses
-    (the caller then decides)."""
-    form = canonical_floats2(density)
-    if form is None or not point.is_point:
-        return None
-    _, _, p, q, r = form
-    if not (p > 0.0 and r > 0.0 and 1.0 - (q / p) * (q / r) > _PIVOT):  # _pd2, inlined
-        return None
-    moments = moments_floats2(message)
-    if moments is None:
-        return None
-    return predictive_floats2(moments, point.mean.tolist(), constants)
 
 
 def predictive_energy(
