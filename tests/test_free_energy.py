@@ -506,3 +506,132 @@ def test_source_terms_cancel_and_borrow_the_neighbours_belief() -> None:
             pass
         ref = -float(Gaussian(A @ m, A @ V @ A.T + Q + E).logpdf(e))
         assert math.isclose(values[-1], ref, rel_tol=1e-10)
+
+
+def _totals_fast_and_general(build, pushes):
+    """Per wave: the free energy alone (the chains folded) and the total of the breakdown (the
+    general sum, every term computed), on two copies of one graph fed the same pushes."""
+    fast_graph, fast_sources = build()
+    general_graph, general_sources = build()
+    fast: list[float] = []
+    general: list = []
+    fast_graph.free_energy.subscribe(fast.append)
+    general_graph.free_energy_terms.subscribe(general.append)
+    for push in pushes:
+        for graph, sources in ((fast_graph, fast_sources), (general_graph, general_sources)):
+            with graph.batch():
+                for name, value in push.items():
+                    sources[name].push(value)
+    assert fast_graph._free_energy.layout.fast is not None  # a chain was folded
+    return fast, [record.total for record in general]
+
+
+def test_folded_chains_equal_the_general_sum_and_the_closed_form() -> None:
+    """A prior, a LinearGaussian and a GaussianNode folded into one chain that ends at the
+    LinearGaussian before an Equality (q from that node's belief): the free energy equals the
+    general Bethe sum (the breakdown's total) and -log p(y1, y2) in closed form, in 1-4
+    dimensions, with a missing observation, and with a point-mass prior (no chain then)."""
+    from rxspike.engine import Equality, GaussianNode
+
+    rng = np.random.default_rng(21)
+    for d in (1, 2, 3, 4):
+        A, Q, C, R, prior = _system(rng, d, d)
+        B = rng.normal(size=(d, d))
+        N = 0.3 * np.eye(d)
+
+        def build(A=A, Q=Q, C=C, R=R, B=B, N=N, d=d):
+            g = FactorGraph()
+            x0, x1, z, u, za, zb, y1, w, y2 = (
+                g.edge(n, d) for n in ("x0", "x1", "z", "u", "za", "zb", "y1", "w", "y2")
+            )
+            p = g.add(Prior("p", x0))
+            g.add(LinearGaussian("t", x0, x1, A, Q, b=np.full(d, 0.2)))
+            g.add(GaussianNode("n", x1, z, N))
+            g.add(LinearGaussian("m", z, u, np.eye(d), N))  # the chain's end: its belief gives q
+            g.add(Equality("eq", [u], [za, zb]))
+            g.add(LinearGaussian("o1", za, y1, C, R))
+            g.add(LinearGaussian("o2", zb, w, B, R))
+            g.add(GaussianNode("n2", w, y2, N))
+            d1, d2 = g.add(Data("d1", y1)), g.add(Data("d2", y2))
+            return g, {"p": p, "d1": d1, "d2": d2}
+
+        ys = [(rng.normal(size=d), rng.normal(size=d)) for _ in range(3)]
+        pushes = [{"p": prior, "d1": y1v, "d2": y2v} for y1v, y2v in ys]
+        pushes.append({"p": prior, "d1": None, "d2": ys[0][1]})  # a missing observation
+        pushes.append({"p": Gaussian.point(prior.mean), "d1": ys[1][0], "d2": ys[1][1]})
+        fast, general = _totals_fast_and_general(build, pushes)
+        assert len(fast) == len(general) == len(pushes)
+        for a, b in zip(fast, general, strict=True):
+            assert a == pytest.approx(b, rel=1e-9, abs=1e-9)
+        # closed form: z ~ N(m, V) (prior through t and n), y1 = C z + r1, y2 = B z + n2' + r2
+        for push, value in zip(pushes, fast, strict=True):
+            p = push["p"]
+            m0, V0 = p.mean, (np.zeros((d, d)) if p.is_point else p.cov)
+            m, V = A @ m0 + 0.2, A @ V0 @ A.T + Q + 2 * N
+            rows, offsets, noises = [], [], []
+            if push["d1"] is not None:
+                rows.append(C), offsets.append(push["d1"]), noises.append(R)
+            rows.append(B), offsets.append(push["d2"]), noises.append(R + N)
+            H = np.vstack(rows)
+            S = H @ V @ H.T
+            k = 0
+            for noise in noises:
+                S[k : k + d, k : k + d] += noise
+                k += d
+            log_z = float(Gaussian(H @ m, S).logpdf(np.concatenate(offsets)))
+            assert value == pytest.approx(-log_z, rel=1e-8)
+
+
+def test_predictive_floats2_matches_numpy_and_refuses_what_it_cannot_do() -> None:
+    """The 2-D float path of -log N(y; A m + b, A V A^T + Q) equals the numpy path (and
+    scipy's density) and returns None for a non-point y, a degenerate input or a source that is
+    not a density."""
+    from scipy import stats
+
+    from rxspike.rules import energy
+
+    rng = np.random.default_rng(9)
+    for _ in range(40):
+        A, b = rng.normal(size=(2, 2)), rng.normal(size=2)
+        F = rng.normal(size=(2, 2)) * 10.0 ** rng.uniform(-3, 3)
+        Q = F @ F.T + 1e-2 * np.eye(2)
+        F = rng.normal(size=(2, 2)) * 10.0 ** rng.uniform(-3, 3)
+        message = Gaussian(rng.normal(size=2), F @ F.T + 1e-3 * np.eye(2))
+        y = Gaussian.point(rng.normal(size=2))
+        constants = (*A.ravel().tolist(), *b.tolist(), Q[0, 0], Q[0, 1], Q[1, 1])
+        fast = energy.predictive_floats2(message, y, constants, density=message)
+        reference = energy.predictive_energy(message, y.mean, A, b, Q)
+        S = A @ message.cov @ A.T + Q
+        oracle = -stats.multivariate_normal(A @ message.mean + b, S).logpdf(y.mean)
+        assert fast == pytest.approx(reference, rel=1e-9, abs=1e-9)
+        assert reference == pytest.approx(oracle, rel=1e-8, abs=1e-8)
+    assert energy.predictive_floats2(message, message, constants) is None  # not a point
+    for bad in (Gaussian.flat(2), Gaussian.point(np.zeros(2))):
+        assert energy.predictive_floats2(message, y, constants, density=bad) is None
+        assert not energy.is_density(bad)
+    improper = Gaussian.from_canonical(np.zeros(2), np.diag([1.0, -1.0]), allow_improper=True)
+    assert energy.predictive_floats2(message, y, constants, density=improper) is None
+    assert not energy.is_density(improper) and energy.is_density(message)
+    assert not energy.is_density(Gaussian(np.zeros(3), np.diag([1.0, 1.0, 0.0])))
+    assert energy.is_density(Gaussian(np.zeros(3), np.eye(3)))
+
+
+def test_filter_slice_chain_equals_the_breakdown_total() -> None:
+    """The filter slice's folded chain (prior -> transition -> observation -> data, computed in
+    FreeEnergy.run's own frame in 2-D) equals the breakdown's general sum at every step,
+    including a missing observation, in 1-3 dimensions."""
+    rng = np.random.default_rng(4)
+    for d in (1, 2, 3):
+        A, Q, C, R, prior = _system(rng, d, d)
+        ys = _simulate(rng, A, Q, C, R, prior, 6, {2})
+        fast_slice, general_slice = FilterSlice(A, Q, C, R, prior), FilterSlice(A, Q, C, R, prior)
+        fast: list[float] = []
+        general: list = []
+        fast_slice.graph.free_energy.subscribe(fast.append)
+        general_slice.graph.free_energy_terms.subscribe(general.append)
+        for y in ys:
+            fast_slice.step(y)
+            general_slice.step(y)
+        assert fast_slice.graph._free_energy.layout.fast.observed  # the chain was folded
+        assert fast == pytest.approx([record.total for record in general], rel=1e-10, abs=1e-10)
+        assert fast[2] == 0.0  # missing: -log of a density's integral
