@@ -12,16 +12,21 @@ with a missing observation, a flat ``Prior``/``Evidence``) is a constant factor 
 does the open end of an edge. On a tree with exact messages ``F = -log Z``: for a state-space
 model, ``-log p(y_1:N)``.
 
-Two exact cancellations keep equal terms of opposite sign from being computed (see
-:class:`FreeEnergy`): a one-interface source's entropy against its edge's, and the entropy of a
+Three exact cancellations keep equal terms of opposite sign from being computed (see
+:class:`FreeEnergy`): a one-interface source's entropy against its edge's; the entropy of a
 linear-Gaussian node's belief on its only free variable (the other one clamped, as in a Kalman
-update) against one unit of that edge's. A source's edge marginal is then read from the
-neighbouring linear-Gaussian node's joint belief, so the message to the source is not needed.
+update) against one unit of that edge's; and a *chain*, a source followed by normalised
+conditional densities (``N(out; A in + b, Q)``, ``Q`` PD), whose terms and inner entropies sum to
+one term read off the chain's last forward message: on a filter slice the whole free energy is
+``-log N(y; C m + b, C V C^T + R)`` from the transition's forward message ``N(m, V)``. A
+source's edge marginal is read from the neighbouring linear-Gaussian node's joint belief, so the
+message to the source is not needed.
 
 Cost: subscribing makes every message the terms read computed each wave (otherwise messages
 nobody listens to stay stale): all of them except the observed data's forward messages and the
 messages to sources whose neighbour lends its belief. On top of that, one small dense solve per
-stochastic node and one entropy per remaining edge term.
+stochastic node outside the chains, one entropy per remaining edge term and one density per
+chain.
 """
 
 from __future__ import annotations
@@ -99,6 +104,14 @@ class _Layout:
             (an open end has id 0, never a present node).
         streams: The message streams the terms read.
         beliefs: One slot per lending node, rewritten each wave.
+        chains: The chains folded (:class:`_Chain`; empty unless built with ``chains``). A chain
+            ending in data is in ``terms`` (``slot = -1``); one ending at a lending node is in
+            ``sources``, with that node's slot.
+        fast: The same graph's layout with its chains folded (None when it has none): the sum
+            used unless the breakdown is observed or a chain falls back.
+        observed: With ``chains``: the chains when every term is a chain ending in data (a
+            filter slice), else None. On the graph's own layout: the same list when each of
+            them is 2-D (:meth:`FreeEnergy.run` adds them in its own frame), else None.
     """
 
     __slots__ = (
@@ -356,7 +369,7 @@ class _Watch(TaskObserver):
 class FreeEnergy:
     """The task computing a graph's free energy (created by ``graph.free_energy``).
 
-    Assembly: ``F = sum_a (U_a - H[q_a]) + sum_i (deg_i - 1) H[q_i]``, with two exact
+    Assembly: ``F = sum_a (U_a - H[q_a]) + sum_i (deg_i - 1) H[q_i]``, with three exact
     cancellations. A source with one interface (``Prior``, ``Evidence``: ``energy_given``) has the
     local belief ``q_a ~ f_a * (inbound message)``, and its outbound message *is* ``f_a``, so
     ``q_a`` is the edge marginal ``q_i``: when the edge's other end is a node with two or more
@@ -372,10 +385,29 @@ class FreeEnergy:
     messages), so its ``-H[q_a]`` cancels one unit of the edge's ``(deg_i - 1) H[q_i]``; it adds
     ``U_a`` only, and the edge's coefficient is lowered (to 0 on a chain: no entropy computed).
 
-    Both are identities, not approximations: the value is the same Bethe sum. The breakdown
+    The third folds a chain (:class:`_Chain`): a source ``s`` that sends the density ``f_s``
+    forward into a node ``a`` whose factor ``f_a = N(out; A in + b, Q)`` (``Q`` PD) is a
+    normalised density of ``out`` given ``in``. With exact messages, ``q_a = f_a f_s n / Z_a``
+    (``n`` the inbound message on ``out``), and ``a``'s forward message ``o = int f_a f_s d in``
+    is a normalised density with ``Z_a = int o n``. Then ``U_s + U_a - H[q_a] = -log Z_a +
+    E_q[log n]`` and, with the entropy of ``q_out = o n / Z_a``, ``U_s + U_a - H[q_a] +
+    H[q_out] = -E_{q_out}[log o]``: the pair is one source on ``out`` whose factor is ``o``. It
+    folds again into the next such node, and ends (a) at a node that lends its belief, which
+    gives ``q_out`` (the chain adds ``-E_{q_out}[log o_k]``, :func:`density_energy`, and the
+    end's own term is computed as usual) or (b) in ``Data``: an observation ``y`` clamps
+    ``out`` (no entropy), and the chain adds ``-log Z = -log o_k(y)`` (``energy_at``: for a
+    filter slice, ``-log N(y; C m + b, C V C^T + R)``, ``N(m, V)`` the transition's forward
+    message); a missing one adds ``-log int o_k = 0``. Each wave the chain checks that the
+    identity holds: the source is a normalisable density (a flat, point-mass or improper source
+    falls back to the sum without chains) and every ``Q`` is positive definite. The forward
+    messages are read as they stand on their streams, like the marginals: the graph's rules
+    computed them from the current inbound messages (equal to the rule's output up to the
+    suppression tolerance of a graph that suppresses unchanged emissions).
+
+    All three are identities, not approximations: the value is the same Bethe sum. The breakdown
     (``free_energy_terms``) lists every term as if nothing cancelled: ``(U_a, H[q_a])`` per node
     (``H[q_a] = H[q_i]`` for a source) and ``(deg_i - 1, H[q_i])`` per edge, computed only when
-    it has an observer.
+    it has an observer (then without the chains: every node's own term).
     """
 
     __slots__ = (
