@@ -213,8 +213,8 @@ class _Layout:
             if all(isinstance(node, _Chain) for node, _, _ in self.terms):
                 self.observed = [chain for chain, _, _ in self.terms]
         self.fast: _Layout | None = None
-        if not chains and reduced:  # the same sum with the chains folded (see FreeEnergy)
-            fast = _Layout(graph, True)
+        if not chains and any(_Chain.find(node, edge) for node, edge, _ in reduced.values()):
+            fast = _Layout(graph, True)  # the same sum with the chains folded (see FreeEnergy)
             if fast.chains:
                 self.fast = fast
                 if fast.observed is not None and all(c.constants for c in fast.observed):
