@@ -635,3 +635,29 @@ def test_filter_slice_chain_equals_the_breakdown_total() -> None:
         assert fast_slice.graph._free_energy.layout.fast.observed  # the chain was folded
         assert fast == pytest.approx([record.total for record in general], rel=1e-10, abs=1e-10)
         assert fast[2] == 0.0  # missing: -log of a density's integral
+
+
+def test_chain_from_a_three_dimensional_source_into_two_dimensional_data() -> None:
+    """prior (3-D) -> LinearGaussian (2x3) -> x (2-D) -> observation -> data: one chain mixing
+    the numpy density test with the 2-D predictive path; F = -log N(y; C (A m + b), ...)."""
+    rng = np.random.default_rng(6)
+    A, C = rng.normal(size=(2, 3)), rng.normal(size=(2, 2))
+    Q, R = 0.4 * np.eye(2), np.array([[0.5, 0.1], [0.1, 0.3]])
+    m, V = rng.normal(size=3), np.diag([1.0, 2.0, 0.5])
+    g = FactorGraph(suppress=False)
+    x0, x, y = g.edge("x0", 3), g.edge("x", 2), g.edge("y", 2)
+    p = g.add(Prior("p", x0, Gaussian(m, V)))
+    g.add(LinearGaussian("t", x0, x, A, Q, b=np.array([0.1, -0.2])))
+    g.add(LinearGaussian("o", x, y, C, R))
+    data = g.add(Data("d", y))
+    values: list[float] = []
+    g.free_energy.subscribe(values.append)
+    for _ in range(3):
+        observed = rng.normal(size=2)
+        with g.batch():
+            p.push(Gaussian(m, V))
+            data.push(observed)
+        mf, Vf = A @ m + np.array([0.1, -0.2]), A @ V @ A.T + Q
+        ref = -float(Gaussian(C @ mf, C @ Vf @ C.T + R).logpdf(observed))
+        assert math.isclose(values[-1], ref, rel_tol=1e-10)
+    assert g._free_energy.layout.fast.observed

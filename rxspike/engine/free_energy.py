@@ -259,9 +259,11 @@ class _Chain:
         self.name = " -> ".join([source.name, *[node.name for node in nodes]])
         self.normalised = False
         last = nodes[-1]._interfaces
-        # the last node's inbound streams, and its 2-D constants (ending in data)
+        # the source's message as sent, the last node's inbound messages, and (ending in data,
+        # every end 2-D) the last node's constants for predictive_floats2
         self.sent, self.into, self.point = edges[0].forward, last["in"].inbound, last["out"].inbound
-        self.constants = None if data is None else nodes[-1].constants2()
+        floats = data is not None and edges[0].dim == 2
+        self.constants = nodes[-1].constants2() if floats else None
 
     @classmethod
     def find(cls, source: Any, edge: Any) -> _Chain | None:

@@ -673,7 +673,7 @@ def predictive_floats2(
 
     None, for the caller to decide, when ``message`` has no moment form, ``point`` is not a
     point mass, ``A V A^T + Q`` fails the pivot test of :func:`_factorise2`, or ``density``
-    (when given: the source that starts a chain, :mod:`rxspike.engine.free_energy`) fails
+    (when given: the 2-D source that starts a chain, :mod:`rxspike.engine.free_energy`) fails
     :func:`is_density`."""
     if density is not None:
         form = density._c2 or canonical_floats2(density)  # the stored floats: no call
