@@ -661,3 +661,25 @@ def test_chain_from_a_three_dimensional_source_into_two_dimensional_data() -> No
         ref = -float(Gaussian(C @ mf, C @ Vf @ C.T + R).logpdf(observed))
         assert math.isclose(values[-1], ref, rel_tol=1e-10)
     assert g._free_energy.layout.fast.observed
+
+
+@pytest.mark.parametrize("suppress", [True, False])
+def test_free_energy_follows_every_push_when_messages_repeat(suppress: bool) -> None:
+    """An observation matrix of zeros makes the message into x the same flat message whatever
+    y is: the free energy must still follow y (-log N(y; 0, R)) and the prior, whether the graph
+    suppresses unchanged emissions (every source watched) or not (the sources' messages are
+    relayed by their LinearGaussian neighbours, which always emit)."""
+    A, Q, R = np.array([[0.9, 0.2], [0.0, 0.8]]), 0.3 * np.eye(2), np.diag([0.5, 2.0])
+    g = FactorGraph(suppress=suppress)
+    x0, x, y = g.edge("x0", 2), g.edge("x", 2), g.edge("y", 2)
+    p = g.add(Prior("p", x0, Gaussian(np.zeros(2), np.eye(2))))
+    g.add(LinearGaussian("t", x0, x, A, Q))
+    g.add(LinearGaussian("o", x, y, np.zeros((2, 2)), R))
+    data = g.add(Data("d", y))
+    values: list[float] = []
+    g.free_energy.subscribe(values.append)
+    for value in ([0.5, -1.0], [2.0, 1.0], [0.5, -1.0]):
+        data.push(np.array(value))
+        assert values[-1] == pytest.approx(-float(Gaussian(np.zeros(2), R).logpdf(value)))
+    p.push(Gaussian(np.ones(2), 0.5 * np.eye(2)))  # the value does not depend on the prior here
+    assert len(values) == 4 and values[-1] == pytest.approx(values[-2])

@@ -82,8 +82,9 @@ class _Layout:
     """What one graph structure asks of the free energy, worked out once per structure.
 
     Attributes:
-        key: ``(number of nodes, number of edges)``: nodes and edges are only ever added, and an
-            end is attached only by adding a node, so the counts identify the structure.
+        key: ``(number of nodes, number of edges, graph.suppress)``: nodes and edges are only
+            ever added, and an end is attached only by adding a node, so the counts identify
+            the structure (``suppress`` decides which streams need a watch).
         terms: ``(node, slot, ends)`` of every node but the reduced sources. ``slot >= 0`` for a
             node that lends its belief marginals (``energy_beliefs``, kept in
             ``beliefs[slot]``), else -1. ``ends`` (None unless the node lends and has two
@@ -102,7 +103,8 @@ class _Layout:
             breakdown.
         edges: ``(edge, id(tail node), id(head node))`` of every other edge that is not clamped
             (an open end has id 0, never a present node).
-        streams: The message streams the terms read.
+        streams: The message streams the terms read, less those of sources whose every message
+            is relayed to a watched stream in the same wave (:func:`_relayed`).
         beliefs: One slot per lending node, rewritten each wave.
         chains: The chains folded (:class:`_Chain`; empty unless built with ``chains``). A chain
             ending in data is in ``terms`` (``slot = -1``); one ending at a lending node is in
@@ -128,7 +130,7 @@ class _Layout:
     )
 
     def __init__(self, graph: FactorGraph, chains: bool = False) -> None:
-        self.key = (len(graph.nodes), len(graph.edges))
+        self.key = (len(graph.nodes), len(graph.edges), graph.suppress)
         reduced: dict[int, tuple[Any, Any, Any]] = {}  # id(source) -> (source, edge, other end)
         for node in graph.nodes.values():
             interfaces = node._interfaces
@@ -189,6 +191,9 @@ class _Layout:
             for stream in (edge.backward,) if clamped else (edge.backward, edge.forward):
                 if id(stream) not in borrowed:
                     self.streams.append(stream)
+        if not graph.suppress:
+            relayed = _relayed(graph, self.streams)
+            self.streams = [stream for stream in self.streams if id(stream) not in relayed]
         self.data: list[Any] = []
         for node in graph.nodes.values():
             if id(node) in reduced or id(node) in folded:
@@ -338,6 +343,34 @@ class _Chain:
             raise _Fallback from None
 
 
+def _relayed(graph: FactorGraph, streams: list[Any]) -> set[int]:
+    """The ids of the source streams (a ``Prior``'s, an ``Evidence``'s or a ``Data`` node's
+    message: an outbound with no dependencies) in ``streams`` that need no watch, on a graph
+    that does not suppress unchanged emissions: the source's neighbour is a ``LinearGaussian`` or
+    ``GaussianNode``, whose rule on its other interface depends only on the source's message and
+    always emits (a message or an error), and that outbound is in ``streams``. Every message of
+    the source then makes a watched stream emit in the same wave, which schedules the free
+    energy; the source's own stream keeps a single observer (its neighbour)."""
+    watched = {id(stream) for stream in streams}
+    relayed: set[int] = set()
+    for node in graph.nodes.values():
+        interfaces = node._interfaces
+        if len(interfaces) != 1:
+            continue
+        (iface,) = interfaces.values()
+        task = node._outbounds.get(iface.name)
+        if task is None or task.deps:  # not a source
+            continue
+        edge = iface.edge
+        other = edge.head if iface is edge.tail else edge.tail
+        if other is None or not callable(getattr(other.node, "energy_at", None)):
+            continue
+        relays = [i for i in other.node._interfaces.values() if i is not other]
+        if len(relays) == 1 and id(relays[0].outbound) in watched:
+            relayed.add(id(iface.outbound))
+    return relayed
+
+
 def _conditional(node: Any) -> bool:
     """Whether ``node`` may be folded into a chain: a lending node with interfaces ``in`` and
     ``out`` whose factor can be a normalised density of ``out`` given ``in`` (``energy_at``)."""
@@ -451,8 +484,14 @@ class FreeEnergy:
     def _layout(self) -> _Layout:
         graph = self.graph
         layout = self.layout
-        if layout is None or layout.key != (len(graph.nodes), len(graph.edges)):
+        if layout is None or layout.key != (len(graph.nodes), len(graph.edges), graph.suppress):
             layout = self.layout = _Layout(graph)
+            if self.watched:  # watching: the new structure may read a stream not watched yet
+                scheduled, self.scheduled = self.scheduled, True  # a replay must not rerun it
+                try:
+                    self.watch_all()
+                finally:
+                    self.scheduled = scheduled
         return layout
 
     def watch_all(self) -> None:
@@ -481,7 +520,7 @@ class FreeEnergy:
             and stream.observers
             and not terms.observers
             and self.failure is None
-            and layout.key == (len(graph.nodes), len(graph.edges))
+            and layout.key == (len(graph.nodes), len(graph.edges), graph.suppress)
         ):
             # the sum is chains ending in data (a filter slice): 2-D ones in one call each, in
             # this frame; anything else (None) is left to _compute
