@@ -24,7 +24,9 @@ message to the source is not needed.
 
 Cost: subscribing makes every message the terms read computed each wave (otherwise messages
 nobody listens to stay stale): all of them except the observed data's forward messages and the
-messages to sources whose neighbour lends its belief. On top of that, one small dense solve per
+messages to sources whose neighbour lends its belief. Each read stream is watched (a message
+schedules the task), except, on a graph without suppression, a source's message that its
+linear-Gaussian neighbour always relays to a watched stream. On top of that, one small dense solve per
 stochastic node outside the chains, one entropy per remaining edge term and one density per
 chain.
 """
