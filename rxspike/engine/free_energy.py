@@ -26,9 +26,9 @@ Cost: subscribing makes every message the terms read computed each wave (otherwi
 nobody listens to stay stale): all of them except the observed data's forward messages and the
 messages to sources whose neighbour lends its belief. Each read stream is watched (a message
 schedules the task), except, on a graph without suppression, a source's message that its
-linear-Gaussian neighbour always relays to a watched stream. On top of that, one small dense solve per
-stochastic node outside the chains, one entropy per remaining edge term and one density per
-chain.
+linear-Gaussian neighbour always relays to a watched stream. On top of that, one small dense
+solve per stochastic node outside the chains, one entropy per remaining edge term and one
+density per chain.
 """
 
 from __future__ import annotations
