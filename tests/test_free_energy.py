@@ -683,3 +683,33 @@ def test_free_energy_follows_every_push_when_messages_repeat(suppress: bool) -> 
         assert values[-1] == pytest.approx(-float(Gaussian(np.zeros(2), R).logpdf(value)))
     p.push(Gaussian(np.ones(2), 0.5 * np.eye(2)))  # the value does not depend on the prior here
     assert len(values) == 4 and values[-1] == pytest.approx(values[-2])
+
+
+@pytest.mark.parametrize("suppress", [True, False])
+def test_free_energy_follows_pushes_on_a_graph_grown_after_subscribing(suppress: bool) -> None:
+    """Subscribed before the observation exists: prior -> transition -> x (an open end), then an
+    observation and its data are added. Every push of the prior or the data changes F, which
+    must equal -log N(y; C (A m), C (A V A^T + Q) C^T + R) each time."""
+    A, Q = np.array([[1.0, 0.3], [-0.2, 0.9]]), 0.2 * np.eye(2)
+    C, R = np.array([[1.0, 0.5], [0.0, 2.0]]), np.diag([0.4, 0.7])
+    g = FactorGraph(suppress=suppress)
+    x0, x = g.edge("x0", 2), g.edge("x", 2)
+    p = g.add(Prior("p", x0, Gaussian(np.zeros(2), np.eye(2))))
+    g.add(LinearGaussian("t", x0, x, A, Q))
+    values: list[float] = []
+    g.free_energy.subscribe(values.append)
+    y = g.edge("y", 2)
+    g.add(LinearGaussian("o", x, y, C, R))
+    data = g.add(Data("d", y))
+    rng = np.random.default_rng(2)
+    observed = np.zeros(2)
+    for step in range(6):
+        if step % 2:
+            p.push(Gaussian(rng.normal(size=2), (0.5 + step) * np.eye(2)))
+        else:
+            observed = rng.normal(size=2)
+            data.push(observed)
+        prior = p.message
+        S = C @ (A @ prior.cov @ A.T + Q) @ C.T + R
+        ref = -float(Gaussian(C @ A @ prior.mean, S).logpdf(observed))
+        assert values[-1] == pytest.approx(ref, rel=1e-10)
