@@ -84,9 +84,10 @@ class _Layout:
     """What one graph structure asks of the free energy, worked out once per structure.
 
     Attributes:
-        key: ``(number of nodes, number of edges, graph.suppress)``: nodes and edges are only
-            ever added, and an end is attached only by adding a node, so the counts identify
-            the structure (``suppress`` decides which streams need a watch).
+        key: ``(graph._version, graph.suppress)``: the graph counts its structural changes
+            (edges and nodes are only ever added, and an end is attached only by adding a
+            node), so the count identifies the structure (``suppress`` decides which streams
+            need a watch).
         terms: ``(node, slot, ends)`` of every node but the reduced sources. ``slot >= 0`` for a
             node that lends its belief marginals (``energy_beliefs``, kept in
             ``beliefs[slot]``), else -1. ``ends`` (None unless the node lends and has two
@@ -132,7 +133,7 @@ class _Layout:
     )
 
     def __init__(self, graph: FactorGraph, chains: bool = False) -> None:
-        self.key = (len(graph.nodes), len(graph.edges), graph.suppress)
+        self.key = (graph._version, graph.suppress)
         reduced: dict[int, tuple[Any, Any, Any]] = {}  # id(source) -> (source, edge, other end)
         for node in graph.nodes.values():
             interfaces = node._interfaces
@@ -486,7 +487,7 @@ class FreeEnergy:
     def _layout(self) -> _Layout:
         graph = self.graph
         layout = self.layout
-        if layout is None or layout.key != (len(graph.nodes), len(graph.edges), graph.suppress):
+        if layout is None or layout.key != (graph._version, graph.suppress):
             layout = self.layout = _Layout(graph)
             if self.watched:  # watching: the new structure may read a stream not watched yet
                 scheduled, self.scheduled = self.scheduled, True  # a replay must not rerun it
@@ -522,7 +523,8 @@ class FreeEnergy:
             and stream.observers
             and not terms.observers
             and self.failure is None
-            and layout.key == (len(graph.nodes), len(graph.edges), graph.suppress)
+            and layout.key[0] == graph._version
+            and layout.key[1] == graph.suppress
         ):
             # the sum is chains ending in data (a filter slice): 2-D ones in one call each, in
             # this frame; anything else (None) is left to _compute

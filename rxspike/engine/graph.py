@@ -58,6 +58,7 @@ class FactorGraph:
         self.is_loopy = False
         self._tasks: list[Interface] = []
         self._new_edges: list[Edge] = []  # edges created since the last wave (open-end check)
+        self._version = 0  # counts the structure's changes (edges and nodes added)
         self._propagator = Propagator(int(max_iterations), self._prepare)
         self._disposed = False
         self._tracer: Any = None
@@ -126,6 +127,7 @@ class FactorGraph:
         return new
 
     def _edges_added(self, edges: list[Edge]) -> None:
+        self._version += 1
         self._new_edges.extend(edges)
         if self._tracer is not None:
             for edge in edges:
@@ -164,6 +166,7 @@ class FactorGraph:
         <rxspike.engine.template.SliceTemplate.stamp>`, whose template passed them)."""
         node.graph = self
         self.nodes[node.name] = node
+        self._version += 1
         if self._tracer is not None:
             node.set_tracer(self._tracer)
         schedule, same, propagator = self._schedule, self._same_method, self._propagator

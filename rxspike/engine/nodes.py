@@ -543,7 +543,8 @@ def _noise_terms(
             floats = node._floats2 = _floats2(node, Q, A, b, noise)
         offset, Lam, base, G1, K1, G2, K2 = floats
         if out_point:
-            y0, y1 = m_out.mean.tolist()
+            at = m_out._m2  # observed data built from floats: no arrays
+            y0, y1 = (at[0], at[1]) if at is not None else m_out.mean.tolist()
             c = [offset[0] + y0, offset[1] + y1]
             one = energy.factor_floats2(m_in, G1, K1, c, Lam)
             if one is not None:

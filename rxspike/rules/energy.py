@@ -686,8 +686,35 @@ def predictive_floats2(
     if moments is None or not point.is_point:
         return None
     m0, m1, v00, v01, v11 = moments
-    y0, y1 = point.mean.tolist()
+    at = point._m2  # a point built from floats (observed data) keeps them: no arrays
+    y0, y1 = (at[0], at[1]) if at is not None else point.mean.tolist()
     a00, a01, a10, a11, b0, b1, q00, q01, q11 = constants
+    value = _predictive2(m0, m1, v00, v01, v11, y0, y1, a00, a01, a10, a11, b0, b1, q00, q01, q11)
+    return None if value != value else value  # NaN: the pivot test failed
+
+
+@jit
+def _predictive2(
+    m0: float,
+    m1: float,
+    v00: float,
+    v01: float,
+    v11: float,
+    y0: float,
+    y1: float,
+    a00: float,
+    a01: float,
+    a10: float,
+    a11: float,
+    b0: float,
+    b1: float,
+    q00: float,
+    q01: float,
+    q11: float,
+) -> float:
+    """``-log N(y; A m + b, S)``, ``S = A V A^T + Q``, for 2-D floats (the kernel of
+    :func:`predictive_floats2`: compiled, one call per filter step; as Python it is the same
+    arithmetic): NaN when ``S`` fails :func:`_factorise2`'s pivot test."""
     r0 = y0 - (a00 * m0 + a01 * m1 + b0)
     r1 = y1 - (a10 * m0 + a11 * m1 + b1)
     t00, t01 = a00 * v00 + a01 * v01, a00 * v01 + a01 * v11  # rows of A V
@@ -697,10 +724,10 @@ def predictive_floats2(
     s11 = t10 * a10 + t11 * a11 + q11
     # _factorise2's test and log-determinant, inlined (no inverse: one division for the quad)
     if not (s00 > 0.0 and s11 > 0.0):
-        return None
+        return math.nan
     acc = 1.0 - (s01 / s00) * (s01 / s11)
     if not acc > _PIVOT:
-        return None
+        return math.nan
     det = (s00 * s11) * acc
     if 1e-300 < det < 1e300:
         logdet = math.log(det)
