@@ -667,8 +667,9 @@ def predictive_floats2(
     constants: tuple[float, ...],
     density: Gaussian | None = None,
 ) -> float | None:
-    """:func:`predictive_energy` of a 2-D input ``message`` at a 2-D ``point`` on Python floats
-    (the benchmarked Kalman-update path, in one call; the numpy path is the reference):
+    """:func:`predictive_energy` of a 2-D input ``message`` at a 2-D ``point`` from the messages'
+    floats, in one call of a compiled kernel (the benchmarked Kalman-update path; the numpy
+    path is the reference):
     ``constants`` the factor's ``(a00, a01, a10, a11, b0, b1, q00, q01, q11)``.
 
     None, for the caller to decide, when ``message`` has no moment form, ``point`` is not a
@@ -680,8 +681,8 @@ def predictive_floats2(
         if form is None:
             return None
         _, _, p, q, r = form
-        if not (p > 0.0 and r > 0.0 and 1.0 - (q / p) * (q / r) > _PIVOT):  # _pd2, inlined
-            return None
+    else:
+        p, q, r = 1.0, 0.0, 1.0  # nothing to test
     moments = message._m2 or moments_floats2(message)
     if moments is None or not point.is_point:
         return None
@@ -689,12 +690,17 @@ def predictive_floats2(
     at = point._m2  # a point built from floats (observed data) keeps them: no arrays
     y0, y1 = (at[0], at[1]) if at is not None else point.mean.tolist()
     a00, a01, a10, a11, b0, b1, q00, q01, q11 = constants
-    value = _predictive2(m0, m1, v00, v01, v11, y0, y1, a00, a01, a10, a11, b0, b1, q00, q01, q11)
-    return None if value != value else value  # NaN: the pivot test failed
+    value = _predictive2(
+        p, q, r, m0, m1, v00, v01, v11, y0, y1, a00, a01, a10, a11, b0, b1, q00, q01, q11
+    )
+    return None if value != value else value  # NaN: a test failed
 
 
 @jit
 def _predictive2(
+    p: float,
+    q: float,
+    r: float,
     m0: float,
     m1: float,
     v00: float,
@@ -714,7 +720,10 @@ def _predictive2(
 ) -> float:
     """``-log N(y; A m + b, S)``, ``S = A V A^T + Q``, for 2-D floats (the kernel of
     :func:`predictive_floats2`: compiled, one call per filter step; as Python it is the same
-    arithmetic): NaN when ``S`` fails :func:`_factorise2`'s pivot test."""
+    arithmetic): NaN when ``S``, or the source's precision ``[[p, q], [q, r]]``, fails
+    :func:`_factorise2`'s pivot test (``_pd2``)."""
+    if not (p > 0.0 and r > 0.0 and 1.0 - (q / p) * (q / r) > _PIVOT):
+        return math.nan
     r0 = y0 - (a00 * m0 + a01 * m1 + b0)
     r1 = y1 - (a10 * m0 + a11 * m1 + b1)
     t00, t01 = a00 * v00 + a01 * v01, a00 * v01 + a01 * v11  # rows of A V
