@@ -259,12 +259,13 @@ def test_compiled_predictive_density_equals_its_python_arithmetic():
     kernel = energy._predictive2
     python = getattr(kernel, "py_func", kernel)
     rng = np.random.default_rng(5)
+    # (source xi0, xi1, p, q, r; m0, m1, v00, v01, v11; y0, y1; A, b, Q upper triangle)
     for _ in range(50):
-        args = list(rng.normal(size=19))
-        args[0], args[2], args[1] = 2.0, 1.5, 0.3  # a PD source precision
-        args[5], args[7], args[6] = 1.0 + abs(args[5]), 1.0 + abs(args[7]), 0.1  # PD V
-        args[16], args[18], args[17] = 0.5, 0.7, 0.05  # PD Q
+        args = list(rng.normal(size=21))
+        args[2], args[3], args[4] = 2.0, 0.3, 1.5  # a PD source precision
+        args[7], args[8], args[9] = 1.0 + abs(args[7]), 0.1, 1.0 + abs(args[9])  # PD V
+        args[18], args[19], args[20] = 0.5, 0.05, 0.7  # PD Q
         assert kernel(*args) == pytest.approx(python(*args), rel=1e-12)
-    args[0] = -1.0  # not a density
+    args[2] = -1.0  # not a density
     assert np.isnan(kernel(*args)) and np.isnan(python(*args))
 

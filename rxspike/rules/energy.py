@@ -676,28 +676,27 @@ def predictive_floats2(
     point mass, ``A V A^T + Q`` fails the pivot test of :func:`_factorise2`, or ``density``
     (when given: the 2-D source that starts a chain, :mod:`rxspike.engine.free_energy`) fails
     :func:`is_density`."""
-    if density is not None:
+    if density is None:
+        form = _NO_SOURCE  # nothing to test
+    else:
         form = density._c2 or canonical_floats2(density)  # the stored floats: no call
         if form is None:
             return None
-        _, _, p, q, r = form
-    else:
-        p, q, r = 1.0, 0.0, 1.0  # nothing to test
     moments = message._m2 or moments_floats2(message)
     if moments is None or not point.is_point:
         return None
-    m0, m1, v00, v01, v11 = moments
-    at = point._m2  # a point built from floats (observed data) keeps them: no arrays
-    y0, y1 = (at[0], at[1]) if at is not None else point.mean.tolist()
-    a00, a01, a10, a11, b0, b1, q00, q01, q11 = constants
-    value = _predictive2(
-        p, q, r, m0, m1, v00, v01, v11, y0, y1, a00, a01, a10, a11, b0, b1, q00, q01, q11
-    )
+    at = point._m2 or point.mean.tolist()  # observed data built from floats keeps them
+    value = _predictive2(*form, *moments, at[0], at[1], *constants)
     return None if value != value else value  # NaN: a test failed
+
+
+_NO_SOURCE = (0.0, 0.0, 1.0, 0.0, 1.0)  # canonical floats of a PD precision (no test)
 
 
 @jit
 def _predictive2(
+    x0: float,
+    x1: float,
     p: float,
     q: float,
     r: float,
@@ -720,8 +719,10 @@ def _predictive2(
 ) -> float:
     """``-log N(y; A m + b, S)``, ``S = A V A^T + Q``, for 2-D floats (the kernel of
     :func:`predictive_floats2`: compiled, one call per filter step; as Python it is the same
-    arithmetic): NaN when ``S``, or the source's precision ``[[p, q], [q, r]]``, fails
-    :func:`_factorise2`'s pivot test (``_pd2``)."""
+    arithmetic; the arguments are the floats of the source's canonical form, of the input's
+    moments, ``y`` and the factor's constants, as the messages keep them): NaN when ``S``, or
+    the source's precision ``[[p, q], [q, r]]``, fails :func:`_factorise2`'s pivot test
+    (``_pd2``). ``x0``, ``x1`` (the source's weighted mean) are not used."""
     if not (p > 0.0 and r > 0.0 and 1.0 - (q / p) * (q / r) > _PIVOT):
         return math.nan
     r0 = y0 - (a00 * m0 + a01 * m1 + b0)
