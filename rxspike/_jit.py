@@ -22,12 +22,16 @@ AVAILABLE = numba is not None
 """Whether numba is importable."""
 
 
-def jit(fn: Callable[..., Any]) -> Callable[..., Any]:
-    """``numba.njit(cache=True, nogil=True)(fn)``; without a writable cache, uncached; without
-    numba, ``fn`` itself."""
+def jit(fn: Callable[..., Any] | None = None, *, nogil: bool = True) -> Any:
+    """``numba.njit(cache=True, nogil=nogil)(fn)``; without a writable cache, uncached; without
+    numba, ``fn`` itself. ``@jit`` or ``@jit(nogil=False)``: a kernel of a few dozen operations
+    called once per wave keeps the GIL (releasing and taking it back costs more than the
+    arithmetic)."""
+    if fn is None:
+        return lambda function: jit(function, nogil=nogil)
     if numba is None:
         return fn
     try:
-        return numba.njit(cache=True, nogil=True)(fn)
+        return numba.njit(cache=True, nogil=nogil)(fn)
     except RuntimeError:  # "cannot cache function ...: no locator available"
-        return numba.njit(cache=False, nogil=True)(fn)
+        return numba.njit(cache=False, nogil=nogil)(fn)

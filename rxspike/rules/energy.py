@@ -693,7 +693,7 @@ def predictive_floats2(
 _NO_SOURCE = (0.0, 0.0, 1.0, 0.0, 1.0)  # canonical floats of a PD precision (no test)
 
 
-@jit
+@jit(nogil=False)
 def _predictive2(
     x0: float,
     x1: float,
