@@ -103,7 +103,19 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 _PACK2 = struct.Struct("2d").pack
 _PACK4 = struct.Struct("4d").pack
 _SHAPE2 = (2, 2)
-_PENDING: Any = object()  # a 2-D form's array slot before its arrays are built from the floats
+
+
+class _Pending:
+    """The value of a 2-D form's array slot before its arrays are built from the floats; one
+    instance, kept by ``copy`` and ``pickle`` (which look it up by name)."""
+
+    __slots__ = ()
+
+    def __reduce__(self) -> str:
+        return "_PENDING"
+
+
+_PENDING: Any = _Pending()
 _F64 = np.dtype(np.float64)
 
 

@@ -6,6 +6,7 @@ compiled predictive density) against the general numpy rules."""
 from __future__ import annotations
 
 import gc
+import warnings
 
 import numpy as np
 import pytest
@@ -14,7 +15,8 @@ from reactivex.subject import Subject
 from rxspike.engine import Data, Evidence, FactorGraph, GaussianNode, LinearGaussian, Prior, Stream
 from rxspike.engine import stream as stream_module
 from rxspike.engine.latest import latest_value, watch
-from rxspike.engine.propagation import Propagator
+from rxspike.engine.nonlinear_node import Nonlinear
+from rxspike.engine.propagation import PropagationWarning, Propagator
 from rxspike.errors import GraphError, MessageError
 from rxspike.gaussian import Gaussian
 from rxspike.inference import build_chain
@@ -255,17 +257,83 @@ def test_data_points_from_floats_equal_the_general_path():
             data.push(bad)
 
 
-def test_compiled_predictive_density_equals_its_python_arithmetic():
-    kernel = energy._predictive2
-    python = getattr(kernel, "py_func", kernel)
+def test_compiled_predictive_density_equals_the_numpy_reference():
     rng = np.random.default_rng(5)
-    # (source xi0, xi1, p, q, r; m0, m1, v00, v01, v11; y0, y1; A, b, Q upper triangle)
-    for _ in range(50):
-        args = list(rng.normal(size=21))
-        args[2], args[3], args[4] = 2.0, 0.3, 1.5  # a PD source precision
-        args[7], args[8], args[9] = 1.0 + abs(args[7]), 0.1, 1.0 + abs(args[9])  # PD V
-        args[18], args[19], args[20] = 0.5, 0.05, 0.7  # PD Q
-        assert kernel(*args) == pytest.approx(python(*args), rel=1e-12)
-    args[2] = -1.0  # not a density
-    assert np.isnan(kernel(*args)) and np.isnan(python(*args))
+    for _ in range(30):
+        m, V = _random_2d(rng)
+        source_xi, source_W = _random_2d(rng)
+        A, b, y = rng.normal(size=(2, 2)), rng.normal(size=2), rng.normal(size=2)
+        _, Q = _random_2d(rng)
+        message = Gaussian.from_floats2(tuple(m), (V[0, 0], V[0, 1], V[1, 1]), canonical=False)
+        point = Gaussian.from_floats2(tuple(y), (0.0, 0.0, 0.0), canonical=False)
+        source = Gaussian.from_floats2(
+            tuple(source_xi), (source_W[0, 0], source_W[0, 1], source_W[1, 1]), canonical=True
+        )
+        constants = (*A.ravel(), *b, Q[0, 0], Q[0, 1], Q[1, 1])
+        fast = energy.predictive_floats2(message, point, constants, source)
+        reference = energy.predictive_energy(Gaussian(m, V), y, A, b, Q)
+        assert fast == pytest.approx(reference, rel=1e-10)
+    improper = Gaussian.from_floats2((0.0, 0.0), (-1.0, 0.0, 1.0), canonical=True)
+    assert energy.predictive_floats2(message, point, constants, improper) is None
 
+
+def test_messages_from_floats_survive_copy_and_pickle():
+    import copy
+    import pickle
+
+    moments = Gaussian.from_floats2((1.0, 2.0), (1.0, 0.1, 2.0), canonical=False)
+    product = moments * Gaussian.from_floats2((0.5, 1.0), (2.0, 0.0, 1.0), canonical=True)
+    for message in (moments, product):
+        clones = (pickle.loads(pickle.dumps(message)), copy.deepcopy(message), copy.copy(message))
+        for clone in clones:
+            np.testing.assert_array_equal(clone.mean, message.mean)
+            np.testing.assert_array_equal(clone.precision, message.precision)
+
+
+def test_a_warning_raised_as_an_error_leaves_the_queue_consistent():
+    log: list[str] = []
+    propagator = Propagator(2, lambda: None)
+    loop = _Task("loop", 1, log)
+    loop.then = [loop]  # reschedules itself: the budget of 2 runs per wave is reached
+    loop.propagator = propagator
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", PropagationWarning)
+        with pytest.raises(PropagationWarning):
+            propagator.schedule(loop)
+            propagator.drain()
+    assert log == ["loop", "loop"]
+    loop.then = []
+    propagator.schedule(loop)
+    propagator.drain()  # the next wave runs it once, with a consistent queue
+    assert log == ["loop", "loop", "loop"] and propagator._pending == 0
+
+
+def test_a_node_wired_after_a_skip_gets_its_inputs_computed():
+    # the nonlinear node's backward rule reads its own output's inbound message: attaching the
+    # noise node replays x0's message, which is skipped downstream, then the next attach must
+    # activate (the closed form: e3 = 3 x1, x1 ~ N(x0, 1), evidence N(2, 0.5) on e3)
+    g = FactorGraph()
+    x0 = g.edge("x0", 1)
+    g.add(Prior("p", x0, Gaussian([0.0], [[1.0]])))
+    x0.forward.subscribe(lambda _m: None)
+    e2, e3 = g.edge("e2", 1), g.edge("e3", 1)
+    g.add(Nonlinear("f", [e2], e3, lambda x: 3.0 * x))
+    g.add(Evidence("e", e3, Gaussian([2.0], [[0.5]])))
+    g.add(GaussianNode("n", x0, e2, [[1.0]]))
+    posterior: list[Gaussian] = []
+    x0.marginal.subscribe(posterior.append)
+    # x0 ~ N(0, 1), 3 x0 + noise of variance 9 * 1 + 0.5 observed at 2
+    precision = 1.0 + 9.0 / 9.5
+    mean = (3.0 * 2.0 / 9.5) / precision
+    np.testing.assert_allclose(posterior[-1].mean, [mean], rtol=1e-9)
+    np.testing.assert_allclose(posterior[-1].cov, [[1 / precision]], rtol=1e-9)
+
+
+def test_a_marginal_first_asked_for_after_disposal_completes_at_once():
+    g = FactorGraph()
+    x = g.edge("x", 1)
+    g.add(Prior("p", x, Gaussian([0.0], [[1.0]])))
+    g.dispose()
+    completed: list[int] = []
+    x.marginal.subscribe(lambda _m: None, on_completed=lambda: completed.append(1))
+    assert completed == [1]

@@ -75,6 +75,9 @@ class Edge:
         if self._marginal is None:
             self._marginal = _Marginal(self)
             self._marginal.tracer = self._tracer
+            if self.forward.is_disposed:  # the graph was disposed: subscribers complete at once
+                self._marginal.stream._close()
+                self._marginal.edge = None
         return self._marginal.stream
 
     def set_tracer(self, tracer: Any) -> None:
@@ -83,14 +86,6 @@ class Edge:
         self._tracer = tracer
         if self._marginal is not None:
             self._marginal.tracer = tracer
-
-    def streams(self) -> list[Stream[Any]]:
-        """The forward, backward and (if created) marginal streams."""
-        streams: list[Stream[Any]] = [self.forward, self.backward]
-        if self._marginal is not None:
-            streams.append(self._marginal.stream)
-        return streams
-
 
 class _Marginal(DirectObserver):
     """The task computing one edge's marginal (second phase of each wave), and the observer of
@@ -134,12 +129,11 @@ class _Marginal(DirectObserver):
         if not self.watching:
             self.watching = True
             with propagator.batch():  # one drain for both streams
-                if propagator.skipped:
-                    self.edge.forward._attach(self, False)
-                    self.edge.backward._attach(self, False)
-                else:
-                    self.edge.forward._attach_quiet(self)
-                    self.edge.backward._attach_quiet(self)
+                for stream in (self.edge.forward, self.edge.backward):
+                    if propagator.skipped:
+                        stream._attach(self, False)
+                    else:
+                        stream._attach_quiet(self)
         else:
             propagator.schedule_final(self)
             propagator.drain()

@@ -392,7 +392,7 @@ def _lends(node: Any) -> bool:
     )
 
 
-class _Watch(TaskObserver):
+class _EnergyWatch(TaskObserver):
     """A :class:`TaskObserver` that schedules the free energy only if it is not pending yet:
     every message stream of the graph is watched, and all but the first message of a wave
     find it scheduled (one call saved per message)."""
@@ -502,7 +502,7 @@ class FreeEnergy:
         schedule = self.graph._propagator.schedule_last
         for stream in self._layout().streams:
             if id(stream) not in self.watched:
-                watch = _Watch(self, stream, schedule)
+                watch = _EnergyWatch(self, stream, schedule)
                 self.watched[id(stream)] = watch
                 stream._attach(watch, False)
 

@@ -176,12 +176,11 @@ class FactorGraph:
             task.propagator = propagator
             stream = task.stream
             stream.producer = task
-            stream.activate = task  # computes the stale stream on demand (Task.__call__)
+            stream.activate = task  # computes the stale stream on demand (Interface.__call__)
         self._tasks.extend(tasks)
         propagator.structure_changed = True
         propagator._batch_depth += 1  # propagator.hold(), without the context manager's calls
         try:
-            quiet = not propagator.skipped
             for iface in ifaces:
                 iface.schedule = schedule
                 if iface.end == TAIL:
@@ -189,10 +188,12 @@ class FactorGraph:
                 else:
                     iface.edge.head = iface
                 if iface.dependents:  # a DirectObserver, attached as it is (no wrapper)
-                    if quiet:
-                        iface.source._attach_quiet(iface)
-                    else:
+                    # checked per interface: attaching one may replay a message whose
+                    # consumer is then skipped, and the next ones must see that
+                    if propagator.skipped:
                         iface.source._attach(iface, False)
+                    else:
+                        iface.source._attach_quiet(iface)
             for task in tasks:
                 if not task.deps:
                     schedule(task)

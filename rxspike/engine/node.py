@@ -394,11 +394,11 @@ class Node:
         Sources call this after changing the value their ``compute`` returns.
         """
         graph = self.graph
-        if graph is None:
-            return
-        if graph._disposed:
+        if graph is not None and graph._disposed:
             graph._check_alive()  # raises GraphError
         task = self._outbounds[name]
+        if graph is None:
+            return
         if task.ready or task.check_ready():
             graph._schedule(task)
         graph._propagator.drain()

@@ -7,7 +7,7 @@ is computed from): one FIFO per height, and the lowest non-empty height runs fir
 heap keyed by ``(height, arrival)``, at O(1) per task). So on a tree every stream is computed once
 per wave, after all its inputs have settled, however many of its inputs changed: scheduling a task
 that is already pending is a no-op (coalescing). Marginal tasks run in a second
-phase, after the message heap is empty, so a marginal is emitted once per wave even on a loopy
+phase, after the message queue is empty, so a marginal is emitted once per wave even on a loopy
 graph; the free energy runs in a third phase, after the marginals. The loop below is the only
 place computations run: there is no Python recursion along the graph.
 
@@ -166,7 +166,9 @@ class Propagator:
             self._draining = False
 
     def _requeue(self) -> None:
-        """Re-queue the pending tasks by their (recomputed) heights, keeping their order."""
+        """Re-queue the pending tasks by their (recomputed) heights: within a height, in the
+        order of their old heights, then of arrival (the same as arrival order unless the
+        structure changed while they were pending)."""
         pending = [task for bucket in self._buckets for task in bucket]
         top = max([task.height for task in pending], default=0)
         self._buckets = [[] for _ in range(max(top + 1, len(self._buckets)))]
@@ -181,6 +183,7 @@ class Propagator:
                 task.scheduled = False
             bucket.clear()
         self._buckets = [[]]
+        self._low = 0
         for task in self._final + self._last:
             task.scheduled = False
         self._pending = 0
@@ -205,27 +208,29 @@ class Propagator:
                 # the bucket in arrival order (tasks of its height scheduled meanwhile, on a
                 # loop, are appended and run too), until a lower height is scheduled (a loop)
                 index = 0
-                while index < len(bucket):
-                    task = bucket[index]
-                    index += 1
-                    self._pending -= 1
-                    task.scheduled = False
-                    if task.wave != wave:  # its first computation in this wave (budget >= 1)
-                        task.wave = wave
-                        task.count = 1
-                    else:
-                        task.count += 1
-                        if task.count > budget:
-                            if task.count == budget + 1:
-                                self._warn_exhausted(task)
-                            continue
-                    try:
-                        task.run()
-                    except Exception as exc:  # a subscriber's callback raised
-                        failure = failure or exc
-                    if self._low < low:
-                        break
-                del bucket[:index]
+                try:
+                    while index < len(bucket):
+                        task = bucket[index]
+                        index += 1
+                        self._pending -= 1
+                        task.scheduled = False
+                        if task.wave != wave:  # its first computation in this wave
+                            task.wave = wave
+                            task.count = 1
+                        else:
+                            task.count += 1
+                            if task.count > budget:
+                                if task.count == budget + 1:
+                                    self._warn_exhausted(task)
+                                continue
+                        try:
+                            task.run()
+                        except Exception as exc:  # a subscriber's callback raised
+                            failure = failure or exc
+                        if self._low < low:
+                            break
+                finally:  # also when a warning raised as an error (or an interrupt) escapes
+                    del bucket[:index]
             # the two phases' loops are written out: a helper call per phase measured 0.4 us
             # slower per filter step with the free energy subscribed (benchmarks/lgssm.py)
             final, self._final = self._final, []

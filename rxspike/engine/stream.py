@@ -9,7 +9,9 @@ so emissions never recurse along the graph anyway.
 A stream may be *stale*: its producer skipped a computation because nobody was listening.
 When an observer attaches to a stale stream, or to one that has no value yet, the stream calls
 its ``activate`` hook (set by the producer), which schedules the computation and propagates,
-instead of replaying an outdated value.
+instead of replaying an outdated value. The engine's own observers (node interfaces, marginals)
+skip that call for a stream without a value while their graph has never skipped a message
+(:meth:`Stream._attach_quiet`): the producer is then pending or waits for inputs that will come.
 
 Streams are not thread-safe: all pushes into one graph must come from one thread.
 """
@@ -47,7 +49,10 @@ def _subject_handlers() -> tuple[Any, Any, Any] | None:
         return None
     if any(state[key] is not value for key, value in expected.items()) or state["observers"]:
         return None
-    return state[handlers[0]], state[handlers[1]], state[handlers[2]]
+    found = state[handlers[0]], state[handlers[1]], state[handlers[2]]
+    if any(getattr(handler, "__self__", None) is not None for handler in found):
+        return None  # bound to the probe: not shareable
+    return found
 
 
 _HANDLERS = _subject_handlers()
@@ -171,7 +176,8 @@ class Stream(Subject[_T], Generic[_T]):
         name: The label.
         value: The latest emitted value, or ``None`` before the first emission (and while stale).
         stale: ``True`` when the producer skipped computing this stream for lack of observers.
-        activate: Hook called when an observer attaches to a stale or empty stream.
+        activate: Hook called when an observer attaches to a stale or empty stream (for an
+            engine observer of a graph that never skipped a message: a stale one only).
         producer: The engine task that computes the stream (None for an open edge end or a
             stream made outside a graph).
     """
@@ -179,9 +185,9 @@ class Stream(Subject[_T], Generic[_T]):
     def __init__(self, name: str) -> None:
         handlers = _HANDLERS
         if handlers is not None:
-            # Subject's initial state, written here (a stream is made per edge direction: this
-            # costs 40% of the initialiser's calls); _subject_handlers checked at import that it
-            # is exactly what this reactivex release's initialiser sets
+            # Subject's initial state, written here (a stream is made per edge direction: 0.25
+            # instead of 0.86 us); _subject_handlers checked at import that it is exactly what
+            # this reactivex release's initialiser sets
             self.is_stopped = False
             self._handler_on_next, self._handler_on_error, self._handler_on_completed = handlers
             self._subscribe = None
@@ -303,11 +309,12 @@ class Stream(Subject[_T], Generic[_T]):
 
     def _attach_quiet(self, observer: DirectObserver) -> None:
         """Attach an engine observer (a node's interface, a marginal's watch) while no message
-        stream of the graph has ever been skipped (``Propagator.skipped`` is False): like
-        ``_attach(observer, False)``, but a stream without a value that is not stale is not
-        activated. Its producer is then pending, waits for inputs that will arrive (none of
-        them was skipped), or returned nothing for its current inputs: activating it would
-        change nothing."""
+        stream of the graph has ever been skipped (``Propagator.skipped`` is False, checked by
+        the caller right before each attach: attaching may replay a message whose consumer is
+        then skipped): like ``_attach(observer, False)``, but a stream without a value that is
+        not stale is not activated. Its producer is then pending, waits for inputs that will
+        arrive (none of them was skipped), or returned nothing for its current inputs:
+        activating it would change nothing."""
         if self.is_stopped or self.is_disposed or self.stale:
             self._attach(observer, False)
             return
