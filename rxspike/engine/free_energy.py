@@ -55,6 +55,8 @@ if TYPE_CHECKING:
 
 __all__ = ["FreeEnergyTerms"]
 
+_INF = math.inf
+
 
 @dataclass(frozen=True)
 class FreeEnergyTerms:
@@ -517,21 +519,20 @@ class FreeEnergy:
     def run(self) -> None:
         stream, terms = self.stream, self.terms
         layout, graph = self.layout, self.graph
+        observed = None if layout is None else layout.observed
         if (
-            layout is not None
-            and layout.observed is not None
+            observed is not None
             and stream.observers
             and not terms.observers
             and self.failure is None
-            and layout.key[0] == graph._version
-            and layout.key[1] == graph.suppress
+            and layout.key == (graph._version, graph.suppress)  # type: ignore[union-attr]
         ):
             # the sum is chains ending in data (a filter slice): 2-D ones in one call each, in
             # this frame; anything else (None) is left to _compute
             total: float | None = 0.0
-            for chain in layout.observed:
+            for chain in observed:
                 density, into, point = chain.sent.value, chain.into.value, chain.point.value
-                if not chain.normalised or density is None or into is None or point is None:
+                if density is None or into is None or point is None or not chain.normalised:
                     total = None
                     break
                 value = predictive_floats2(into, point, chain.constants, density)
@@ -539,7 +540,7 @@ class FreeEnergy:
                     total = None
                     break
                 total += value
-            if total is not None and math.isfinite(total):
+            if total is not None and -_INF < total < _INF:  # finite (not NaN, not inf)
                 stream.on_next(total)
                 return
         if stream.is_stopped and terms.is_stopped:
