@@ -129,11 +129,8 @@ class _Marginal(DirectObserver):
         if not self.watching:
             self.watching = True
             with propagator.batch():  # one drain for both streams
-                for stream in (self.edge.forward, self.edge.backward):
-                    if propagator.skipped:
-                        stream._attach(self, False)
-                    else:
-                        stream._attach_quiet(self)
+                self.edge.forward._attach_engine(self, propagator.skipped)
+                self.edge.backward._attach_engine(self, propagator.skipped)
         else:
             propagator.schedule_final(self)
             propagator.drain()

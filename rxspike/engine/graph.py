@@ -190,10 +190,7 @@ class FactorGraph:
                 if iface.dependents:  # a DirectObserver, attached as it is (no wrapper)
                     # checked per interface: attaching one may replay a message whose
                     # consumer is then skipped, and the next ones must see that
-                    if propagator.skipped:
-                        iface.source._attach(iface, False)
-                    else:
-                        iface.source._attach_quiet(iface)
+                    iface.source._attach_engine(iface, propagator.skipped)
             for task in tasks:
                 if not task.deps:
                     schedule(task)

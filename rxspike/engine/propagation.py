@@ -74,7 +74,7 @@ class Propagator:
         self.structure_changed = True
         # whether a message stream of the graph was ever skipped (left stale for lack of
         # listeners); until then a new reader of a stream without a value needs no activation
-        # (Stream._attach_quiet)
+        # (Stream._attach_engine)
         self.skipped = False
         self.wave = 0
         self.exhausted: list[str] = []
@@ -231,25 +231,19 @@ class Propagator:
                             break
                 finally:  # also when a warning raised as an error (or an interrupt) escapes
                     del bucket[:index]
-            # the two phases' loops are written out: a helper call per phase measured 0.4 us
-            # slower per filter step with the free energy subscribed (benchmarks/lgssm.py)
-            final, self._final = self._final, []
-            for task in final:
-                task.scheduled = False
-                task.wave = wave
-                try:
-                    task.run()
-                except Exception as exc:
-                    failure = failure or exc
-            if self._last and not (self._pending or self._final):  # all settled: last phase
-                last, self._last = self._last, []
-                for task in last:
+            # the marginals, then (once nothing new is pending) the last phase, in this pass
+            phase, self._final = self._final, []
+            while True:
+                for task in phase:
                     task.scheduled = False
                     task.wave = wave
                     try:
                         task.run()
                     except Exception as exc:
                         failure = failure or exc
+                if self._pending or self._final or not self._last:
+                    break
+                phase, self._last = self._last, []
         if failure is not None:
             raise failure
 

@@ -11,7 +11,8 @@ When an observer attaches to a stale stream, or to one that has no value yet, th
 its ``activate`` hook (set by the producer), which schedules the computation and propagates,
 instead of replaying an outdated value. The engine's own observers (node interfaces, marginals)
 skip that call for a stream without a value while their graph has never skipped a message
-(:meth:`Stream._attach_quiet`): the producer is then pending or waits for inputs that will come.
+(:meth:`Stream._attach_engine`): the producer is then pending or waits for inputs that will
+come.
 
 Streams are not thread-safe: all pushes into one graph must come from one thread.
 """
@@ -264,14 +265,9 @@ class Stream(Subject[_T], Generic[_T]):
     def _close(self) -> None:
         """Complete and dispose the stream, and forget its producer and activation hook (a
         graph's disposal: the stream <-> task reference cycle is cut)."""
-        if not (self.is_stopped or self.is_disposed):
-            self.is_stopped = True
-            observers, self.observers = self.observers, []
-            for observer in observers:
-                observer.on_completed()
-        self.is_disposed = self.is_stopped = True
-        self.observers = []
-        self.value = self.producer = self.activate = None
+        self.on_completed()
+        self.dispose()
+        self.producer = self.activate = None
 
     def dispose(self) -> None:
         """Drop every observer; later subscribers are completed immediately."""
@@ -307,15 +303,15 @@ class Stream(Subject[_T], Generic[_T]):
     ) -> abc.DisposableBase:
         return self.subscribe(observer)
 
-    def _attach_quiet(self, observer: DirectObserver) -> None:
-        """Attach an engine observer (a node's interface, a marginal's watch) while no message
-        stream of the graph has ever been skipped (``Propagator.skipped`` is False, checked by
-        the caller right before each attach: attaching may replay a message whose consumer is
-        then skipped): like ``_attach(observer, False)``, but a stream without a value that is
-        not stale is not activated. Its producer is then pending, waits for inputs that will
-        arrive (none of them was skipped), or returned nothing for its current inputs:
-        activating it would change nothing."""
-        if self.is_stopped or self.is_disposed or self.stale:
+    def _attach_engine(self, observer: DirectObserver, skipped: bool) -> None:
+        """Attach an engine observer (a node's interface, a marginal's watch) without a
+        subscription object. ``skipped``: whether the observer's graph ever skipped a message
+        (``Propagator.skipped``, read by the caller right before each attach: attaching may
+        replay a message whose consumer is then skipped). Until then a stream without a value
+        that is not stale is not activated: its producer is pending, waits for inputs that will
+        arrive (none of them was skipped), or returned nothing for its current inputs, and
+        activating it would change nothing. Otherwise this is ``_attach(observer, False)``."""
+        if skipped or self.is_stopped or self.is_disposed or self.stale:
             self._attach(observer, False)
             return
         self.observers.append(observer)
