@@ -13,6 +13,7 @@ __all__ = [
     "MessageError",
     "RuleError",
     "SimulationError",
+    "WaveError",
 ]
 
 
@@ -34,6 +35,26 @@ class RuleError(RuntimeError):
     Inside a graph this error is not raised to the caller that pushed the data: it reaches the
     subscribers of the node's outbound streams through ``on_error``.
     """
+
+
+class WaveError(RuleError):
+    """A rule failed in one wave of a graph whose error policy is ``"rollback"``.
+
+    The wave was rolled back: none of its messages was emitted and the last settled messages
+    stay in force. The error is reported on the graph's ``errors`` stream (and raised by the
+    filters' ``step``); the original exception is its ``__cause__``.
+
+    Attributes:
+        node: Name of the node whose rule failed (None for a marginal's product).
+        edge: Name of the edge the failed message was for.
+        wave: Number of the failed wave (``1`` for a graph's first wave).
+    """
+
+    def __init__(self, message: str, *, node: str | None, edge: str, wave: int) -> None:
+        super().__init__(message)
+        self.node = node
+        self.edge = edge
+        self.wave = wave
 
 
 class BuildError(ValueError):

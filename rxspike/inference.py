@@ -67,6 +67,9 @@ class FilterSlice(OneSlice):
         prior: Belief about the state before the first observation (``x_0``).
         free_energy: Also record each step's free energy ``-log p(y_t | y_1:t-1)`` in
             :attr:`free_energy`.
+        errors: The graph's error policy (``"terminate"`` or ``"rollback"``, see
+            :class:`~rxspike.engine.FactorGraph`); under ``"rollback"`` a failed step raises its
+            :class:`~rxspike.errors.WaveError` and keeps :attr:`posterior`.
 
     Attributes:
         graph, prior_node, data_node: The slice's graph and its two sources.
@@ -78,10 +81,18 @@ class FilterSlice(OneSlice):
     """
 
     def __init__(
-        self, A: Any, Q: Any, C: Any, R: Any, prior: Gaussian, *, free_energy: bool = False
+        self,
+        A: Any,
+        Q: Any,
+        C: Any,
+        R: Any,
+        prior: Gaussian,
+        *,
+        free_energy: bool = False,
+        errors: str = "terminate",
     ) -> None:
         A, Q, C, R = _model(A, Q, C, R, prior)
-        super().__init__(A, Q, C, R, A.shape[0], free_energy=free_energy)
+        super().__init__(A, Q, C, R, A.shape[0], free_energy=free_energy, errors=errors)
         self.posterior = prior
 
     def step(self, observation: Any) -> Gaussian:  # type: ignore[override]
@@ -122,6 +133,7 @@ class NonlinearFilterSlice(OneSlice):
             shared by the transition and observation nodes.
         control_dim: ``c`` if ``f`` takes a control, else None.
         free_energy: Also record each step's free energy in :attr:`free_energy`.
+        errors: The graph's error policy, as in :class:`FilterSlice`.
 
     Attributes:
         graph, prior_node, control_node, data_node: The graph and its sources (``control_node``
@@ -147,6 +159,7 @@ class NonlinearFilterSlice(OneSlice):
         method: Approximation | None = None,
         control_dim: int | None = None,
         free_energy: bool = False,
+        errors: str = "terminate",
     ) -> None:
         if not isinstance(prior, Gaussian):
             raise MessageError(f"prior must be a Gaussian, got {type(prior).__name__}")
@@ -164,6 +177,7 @@ class NonlinearFilterSlice(OneSlice):
             control_dim=control_dim,
             method=method,
             free_energy=free_energy,
+            errors=errors,
         )
         self.posterior = prior
 

@@ -8,7 +8,15 @@ Example::
 
 Each subscription builds its own graph (one time slice for the filter), so independent
 subscribers do not share state; disposing the subscription disposes that graph. Errors of the
-source stream, bad observations (MessageError) and failing rules (RuleError) reach ``on_error``.
+source stream reach ``on_error``. What a failed step does is the filter's ``errors`` policy:
+
+* ``"terminate"`` (default, Rx semantics): a bad observation (MessageError) or a failing rule
+  (RuleError naming the node) ends the output stream through ``on_error``.
+* ``"skip"``: the step is skipped and reported to ``on_fault(t, error)`` (``t`` counts the
+  observations from 0): nothing is emitted for it, the filter keeps its previous belief, and
+  the step's prediction and update are not made (its graph rolls the failed wave back, see
+  :class:`~rxspike.engine.FactorGraph`). The next observation is predicted from that belief,
+  as if the failed one had not arrived.
 """
 
 from __future__ import annotations
@@ -22,17 +30,36 @@ from reactivex import Observable, abc
 from reactivex.disposable import CompositeDisposable, Disposable
 
 from rxspike.approx.base import Approximation
-from rxspike.errors import MessageError
+from rxspike.errors import GraphError, MessageError, RuleError
 from rxspike.gaussian import Gaussian
 from rxspike.inference import FilterSlice, NonlinearFilterSlice, _model, smooth
 
-__all__ = ["kalman_filter", "kalman_smoother", "nonlinear_filter", "rts_smoother"]
+__all__ = ["FaultHandler", "kalman_filter", "kalman_smoother", "nonlinear_filter", "rts_smoother"]
+
+
+FaultHandler = Callable[[int, Exception], None]
+"""``on_fault(t, error)``: called for each skipped step ``t`` (0-based) with its error."""
+
+_STEP_POLICIES = ("terminate", "skip")
+
+
+def _graph_policy(errors: str) -> str:
+    """The slice graph's error policy for a filter's step policy (GraphError if unknown)."""
+    if errors not in _STEP_POLICIES:
+        raise GraphError(f"errors must be one of {_STEP_POLICIES}, got {errors!r}")
+    return "rollback" if errors == "skip" else "terminate"
 
 
 def _slice_operator(
-    make: Callable[[], Any], step: Callable[[Any, int, Any], Gaussian]
+    make: Callable[[], Any],
+    step: Callable[[Any, int, Any], Gaussian],
+    skip: bool = False,
+    on_fault: FaultHandler | None = None,
 ) -> Callable[[Observable[Any]], Observable[Gaussian]]:
-    """Operator running ``step(slice, t, observation)`` on a slice built per subscription."""
+    """Operator running ``step(slice, t, observation)`` on a slice built per subscription.
+
+    With ``skip``, a step that raises MessageError (bad data, nothing was pushed) or RuleError
+    (a failed wave, rolled back) is reported to ``on_fault`` and emits nothing."""
 
     def operator(source: Observable[Any]) -> Observable[Gaussian]:
         def subscribe(
@@ -48,6 +75,16 @@ def _slice_operator(
                     return
                 try:
                     posterior = step(filt, count, observation)
+                except (MessageError, RuleError) as exc:
+                    if not skip:
+                        stopped = True
+                        filt.dispose()
+                        observer.on_error(exc)
+                        return
+                    count += 1
+                    if on_fault is not None:
+                        on_fault(count - 1, exc)
+                    return
                 except Exception as exc:
                     stopped = True
                     filt.dispose()
@@ -73,16 +110,30 @@ def _slice_operator(
 
 
 def kalman_filter(
-    A: Any, Q: Any, C: Any, R: Any, prior: Gaussian
+    A: Any,
+    Q: Any,
+    C: Any,
+    R: Any,
+    prior: Gaussian,
+    *,
+    errors: str = "terminate",
+    on_fault: FaultHandler | None = None,
 ) -> Callable[[Observable[Any]], Observable[Gaussian]]:
     """Operator emitting the filtered posterior ``p(x_t | y_1..t)`` for every observation.
 
     Model: ``x_t ~ N(A x_{t-1}, Q)``, ``y_t ~ N(C x_t, R)``, ``x_0 ~ prior``. Observations are
     arrays ``(k,)`` (scalars for ``k = 1``) or None (missing: the prediction is emitted). One
     reactive time slice is built per subscription; each observation is one batch wave.
+    ``errors`` (``"terminate"`` or ``"skip"``) and ``on_fault``: see the module docstring.
     """
     _model(A, Q, C, R, prior)
-    return _slice_operator(lambda: FilterSlice(A, Q, C, R, prior), lambda filt, _t, y: filt.step(y))
+    policy = _graph_policy(errors)
+    return _slice_operator(
+        lambda: FilterSlice(A, Q, C, R, prior, errors=policy),
+        lambda filt, _t, y: filt.step(y),
+        errors == "skip",
+        on_fault,
+    )
 
 
 def nonlinear_filter(
@@ -94,6 +145,8 @@ def nonlinear_filter(
     *,
     method: Approximation | None = None,
     controls: Sequence[Any] | None = None,
+    errors: str = "terminate",
+    on_fault: FaultHandler | None = None,
 ) -> Callable[[Observable[Any]], Observable[Gaussian]]:
     """Operator emitting the filtered posterior of a nonlinear state-space model per observation.
 
@@ -109,12 +162,15 @@ def nonlinear_filter(
         controls: Optional sequence of ``u_1, u_2, ...``, one per observation: arrays ``(c,)``
             (known controls, point masses) or Gaussians (uncertain controls). When given, ``f``
             takes ``(x, u)``; a stream longer than ``controls`` ends with a MessageError.
+        errors, on_fault: What a failed step does (see the module docstring); with ``"skip"``
+            a step whose ``f`` or ``h`` raises is skipped, and its control ``u_t`` with it.
 
     One reactive time slice (:class:`~rxspike.inference.NonlinearFilterSlice`) is built per
     subscription, not per step; each observation is one batch wave in which ``f`` and ``h`` are
-    evaluated once each. A failing ``f`` or ``h`` reaches ``on_error`` as a RuleError naming the
-    node (``'x.g'`` for ``f``, ``'y.h'`` for ``h``).
+    evaluated once each. A failing ``f`` or ``h`` is a RuleError naming the node (``'x.g'`` for
+    ``f``, ``'y.h'`` for ``h``).
     """
+    policy = _graph_policy(errors)
     us: list[Gaussian] | None = None
     control_dim: int | None = None
     if controls is not None:
@@ -130,7 +186,9 @@ def nonlinear_filter(
                 )
 
     def make() -> NonlinearFilterSlice:
-        return NonlinearFilterSlice(f, Q, h, R, prior, method=method, control_dim=control_dim)
+        return NonlinearFilterSlice(
+            f, Q, h, R, prior, method=method, control_dim=control_dim, errors=policy
+        )
 
     make().dispose()  # validate the model now, at operator creation
 
@@ -143,7 +201,7 @@ def nonlinear_filter(
             )
         return filt.step(y, us[t])
 
-    return _slice_operator(make, step)
+    return _slice_operator(make, step, errors == "skip", on_fault)
 
 
 def rts_smoother(

@@ -19,7 +19,7 @@ from rxspike.approx.base import Approximation
 from rxspike.engine import Data, Edge, FactorGraph, GaussianNode, LinearGaussian, Node, Prior
 from rxspike.engine.latest import Latest
 from rxspike.engine.nonlinear_node import Nonlinear
-from rxspike.errors import GraphError, MessageError
+from rxspike.errors import GraphError, MessageError, WaveError
 from rxspike.gaussian import Gaussian
 
 __all__ = ["OneSlice", "add_observation", "add_transition"]
@@ -99,8 +99,12 @@ class OneSlice:
         method: Approximation of the nonlinear nodes (default ``Unscented()``, shared).
         state: Name of the state edge (``state + "_prev"`` is the previous state's).
         free_energy: Also record each wave's free energy in :attr:`free_energy`.
-        graph: Graph to build in (default ``FactorGraph(suppress=False)``: every wave brings a
-            new prior and observation, so suppression would only cost).
+        graph: Graph to build in (default ``FactorGraph(suppress=False, errors=errors)``: every
+            wave brings a new prior and observation, so suppression would only cost).
+        errors: The error policy of the default graph (see
+            :class:`~rxspike.engine.FactorGraph`). Under ``"rollback"`` a step whose wave fails
+            raises the :class:`~rxspike.errors.WaveError` and leaves the slice as it was before
+            the step, ready for the next one.
 
     Attributes:
         graph, prior_node, control_node, data_node: The graph and its sources (``control_node``
@@ -126,9 +130,13 @@ class OneSlice:
         state: str = "x",
         free_energy: bool = False,
         graph: FactorGraph | None = None,
+        errors: str = "terminate",
     ) -> None:
-        g = FactorGraph(suppress=False) if graph is None else graph
+        g = FactorGraph(suppress=False, errors=errors) if graph is None else graph
         self.graph = g
+        self._wave_errors: list[Exception] = []
+        self._free_energy_failure: Exception | None = None
+        self._errors = g.errors.subscribe(self._wave_errors.append)
         if callable(transition) or callable(observation):
             method = Unscented() if method is None else method
         previous = g.edge(f"{state}_prev", dim)
@@ -158,16 +166,21 @@ class OneSlice:
 
     @property
     def free_energy_error(self) -> Exception | None:
-        """Why the free energy is undefined (its stream terminated), or None."""
-        return None if self._free_energy is None else self._free_energy.error
+        """Why the free energy is undefined (its stream terminated; under the rollback policy:
+        why it was not computed in the last step), or None."""
+        if self._free_energy is None:
+            return None
+        return self._free_energy.error or self._free_energy_failure
 
     def step(self, belief: Gaussian, observation: Any, control: Gaussian | None = None) -> Gaussian:
         """One wave: ``belief`` about the previous state, the control ``u_t`` (a Gaussian, a point
         mass for a known control; required iff the slice has one) and the observation
         (``(k,)``; None: missing, predict only). Returns the posterior.
 
-        Raises MessageError for bad data, or the RuleError that reached the marginal (naming the
-        node). A failing free energy does not stop the filter (see :attr:`free_energy_error`)."""
+        Raises MessageError for bad data (nothing is pushed then), or the RuleError that
+        reached the marginal (naming the node); under the rollback policy, the WaveError of
+        the failed wave (the slice is left as before the step). A failing free energy does not
+        stop the filter (see :attr:`free_energy_error`)."""
         if (control is None) != (self.control_node is None):
             raise MessageError(
                 "filter slice: the transition takes a control, but none was given"
@@ -177,16 +190,23 @@ class OneSlice:
         self._posterior.clear()
         if self._free_energy is not None:
             self._free_energy.clear()
+        self._wave_errors.clear()
         with self.graph.batch():
-            self.prior_node.push(belief)
+            self.data_node.push(observation)  # first: bad data raises before anything changed
             if self.control_node is not None:
                 self.control_node.push(control)  # type: ignore[arg-type]
-            self.data_node.push(observation)
+            self.prior_node.push(belief)
+        self._free_energy_failure = None
+        for error in self._wave_errors:
+            if isinstance(error, WaveError):
+                raise error
+            self._free_energy_failure = error  # an undefined free energy is no step failure
         return self._posterior.get()
 
     def dispose(self) -> None:
         """Release the slice's graph."""
         self._posterior.dispose()
+        self._errors.dispose()
         if self._free_energy is not None:
             self._free_energy.dispose()
         self.graph.dispose()

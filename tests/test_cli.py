@@ -26,7 +26,7 @@ from rxspike.mountain_car.experiment import (
 # the record's keys, as the runner's and the Mountain Car hook's docstrings state them
 GENERIC_KEYS = set(
     "controller horizon steps initial_observation actions observations rewards free_energy "
-    "total_reward "
+    "faults total_reward "
     "terminated truncated wall_s".split()
 )
 KEYS = GENERIC_KEYS | set(

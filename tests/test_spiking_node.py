@@ -148,3 +148,27 @@ def test_clip_counts_reach_the_trace(function, tmp_path):
     assert [c.counts for c in clips] == [{"engine[0]": 2}]
     assert summarize(path).clipped_per_population == {"gravity[1]": 7, "engine[0]": 2}
     assert "clipped inputs per population" in summarize(path).to_text()
+
+
+def test_spiking_forward_skips_failed_items(function):
+    """With errors="skip" a failed item emits nothing and is reported; the others are mapped as
+    the analytic g's UT gives them (the tolerances of the test above)."""
+    import reactivex
+
+    from rxspike.approx import Unscented
+    from rxspike.errors import MessageError
+    from rxspike.spiking import spiking_forward
+
+    good = (Gaussian([-0.6, 0.02], 1e-4 * np.eye(2)), Gaussian([0.0], [[1.0]]))
+    items = [good, (Gaussian([0.0], [[1.0]]),), (Gaussian.flat(2), Gaussian([0.0], [[1.0]])), good]
+    got, faults, errors = [], [], []
+    reactivex.from_iterable(items).pipe(
+        spiking_forward(function, errors="skip", on_fault=lambda i, e: faults.append((i, e)))
+    ).subscribe(got.append, errors.append)
+    assert not errors and [i for i, _ in faults] == [1, 2]
+    assert all(isinstance(e, MessageError) for _, e in faults)
+    ref = nonlinear.forward(nonlinear.statistics(Unscented(), batched(transition), good))
+    assert len(got) == 2
+    for q in got:
+        np.testing.assert_allclose(q.mean, ref.mean, atol=2e-3)
+        np.testing.assert_allclose(q.cov, ref.cov, rtol=0.05, atol=1e-6)

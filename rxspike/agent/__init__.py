@@ -4,7 +4,7 @@ and the generic episode runner that drives them (or any controller) in a gymnasi
 from __future__ import annotations
 
 from rxspike.agent.actions import Action, ActionRule, ExpectedEffect, PosteriorMean, posterior_mean
-from rxspike.agent.agent import ActiveInferenceAgent
+from rxspike.agent.agent import ActiveInferenceAgent, StepFault
 from rxspike.agent.model import GoalSchedule, StateSpaceModel
 from rxspike.agent.planner import PlanningGraph
 from rxspike.agent.runner import Controller, EpisodeHook, EpisodeResult, run_episode
@@ -23,6 +23,7 @@ __all__ = [
     "PosteriorMean",
     "StateFilter",
     "StateSpaceModel",
+    "StepFault",
     "posterior_mean",
     "run_episode",
 ]

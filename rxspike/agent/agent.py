@@ -17,6 +17,8 @@ Both graphs are built once, and serve every episode::
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
@@ -26,10 +28,36 @@ from rxspike.agent.planner import PlanningGraph
 from rxspike.agent.state_filter import StateFilter
 from rxspike.approx import Unscented
 from rxspike.approx.base import Approximation
-from rxspike.errors import GraphError
+from rxspike.errors import GraphError, MessageError, RuleError
 from rxspike.gaussian import Gaussian
 
-__all__ = ["ActiveInferenceAgent"]
+__all__ = ["ERROR_POLICIES", "ActiveInferenceAgent", "StepFault"]
+
+ERROR_POLICIES = ("terminate", "fallback")
+
+
+@dataclass(frozen=True)
+class StepFault:
+    """A failed planning or filtering step that the agent survived (``errors="fallback"``).
+
+    Attributes:
+        step: The agent's step ``t`` when it failed (the ``act()`` before the ``t + 1``-th
+            observation, or the ``observe()`` of the ``t + 1``-th).
+        phase: ``"plan"`` (an :meth:`ActiveInferenceAgent.act`) or ``"filter"`` (an
+            :meth:`ActiveInferenceAgent.observe`).
+        error: The error, as ``"Type: message"``.
+        fallback: What the agent did instead: ``"plan k"`` (the ``k``-th control of its last
+            plan, ``k >= 1``), ``"safe control"``, or ``"belief kept"`` (the update skipped).
+    """
+
+    step: int
+    phase: str
+    error: str
+    fallback: str
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON record of the fault."""
+        return asdict(self)
 
 
 class ActiveInferenceAgent:
@@ -52,6 +80,19 @@ class ActiveInferenceAgent:
             :mod:`rxspike.agent.actions`); default the posterior mean, for an env that takes
             the model's control itself (the paper).
         name: Recorded in results.
+        errors: What a failed step does. ``"terminate"`` (default): the error is raised from
+            :meth:`act` or :meth:`observe` (a RuleError naming the node) and the agent must be
+            rebuilt. ``"fallback"``: both graphs roll the failed wave back
+            (:class:`~rxspike.engine.FactorGraph`), the failure is recorded in :attr:`faults`,
+            and the agent goes on: a failed plan acts with the next control of its last plan
+            (the one for this step), or with ``safe_control`` when that plan is used up or
+            there is none; a failed update keeps the belief (the step's prediction and update
+            are skipped, as the filters' ``"skip"`` policy does).
+        safe_control: The model's control a failed plan falls back on (shape ``(du,)``;
+            default zeros), turned into an action by ``action_rule`` as a point mass.
+
+    Attributes:
+        faults: The :class:`StepFault` of every failed step of the current episode.
     """
 
     def __init__(
@@ -64,8 +105,22 @@ class ActiveInferenceAgent:
         method: Approximation | None = None,
         action_rule: ActionRule = posterior_mean,
         name: str = "active-inference",
+        errors: str = "terminate",
+        safe_control: np.ndarray | None = None,
     ) -> None:
         du = model.control_dim
+        if errors not in ERROR_POLICIES:
+            raise GraphError(f"ActiveInferenceAgent: errors must be one of {ERROR_POLICIES}")
+        safe = np.zeros(du) if safe_control is None else np.atleast_1d(safe_control)
+        if safe.shape != (du,) or not np.isfinite(safe).all():
+            raise GraphError(
+                f"ActiveInferenceAgent: safe_control must be finite with shape ({du},), got "
+                f"{safe_control!r}"
+            )
+        self.errors = errors
+        self.safe_control = safe.astype(float)
+        self.faults: list[StepFault] = []
+        self._plan_step = 0  # the step t of the last successful plan (self.controls)
         if control_prior is None:
             control_prior = Gaussian(np.zeros(du), 1e12 * np.eye(du))
         if method is None:
@@ -78,8 +133,9 @@ class ActiveInferenceAgent:
         self.initial_belief = initial_belief
         self.action_rule: ActionRule = action_rule
         self.method = method
-        self.planner = PlanningGraph(model, goal, self.horizon, control_prior, method)
-        self.filter = StateFilter(model, method)
+        policy = "rollback" if errors == "fallback" else "terminate"
+        self.planner = PlanningGraph(model, goal, self.horizon, control_prior, method, policy)
+        self.filter = StateFilter(model, method, policy)
         self.t = 0
         self.belief = initial_belief if isinstance(initial_belief, Gaussian) else None
         self.controls: list[Gaussian] = []
@@ -116,6 +172,7 @@ class ActiveInferenceAgent:
         self.t = 0
         self.controls = []
         self.control = None
+        self.faults = []
         if belief is None and callable(self.initial_belief):
             if observation is None:
                 raise GraphError("ActiveInferenceAgent.reset: initial_belief needs an observation")
@@ -159,11 +216,20 @@ class ActiveInferenceAgent:
 
         The model's control it amounts to is kept in :attr:`control`, for :meth:`observe`.
 
+        Under ``errors="fallback"`` a failed plan (a RuleError or MessageError) is recorded in
+        :attr:`faults` and the fallback control is used (see the class docstring).
+
         Raises:
             GraphError: the action rule returned a control of the wrong shape, or a
                 non-finite action or control.
         """
-        decided = self.action_rule(self.plan()[0])
+        try:
+            decided = self.action_rule(self.plan()[0])
+            self._plan_step = self.t
+        except (RuleError, MessageError) as exc:
+            if self.errors != "fallback":
+                raise
+            decided = self._fallback(exc)
         if not isinstance(decided, Action):
             decided = Action(env=decided, control=decided)
         control = np.atleast_1d(np.asarray(decided.control, dtype=float))
@@ -176,6 +242,17 @@ class ActiveInferenceAgent:
             raise GraphError(f"ActiveInferenceAgent: action rule returned {decided!r}")
         self.control = control
         return action
+
+    def _fallback(self, exc: Exception) -> Action | Any:
+        """The decision of a failed plan: the next control of the last plan, else the safe
+        control (recorded in :attr:`faults`)."""
+        ahead = self.t - self._plan_step
+        if self.controls and 0 < ahead < len(self.controls):
+            fallback, q = f"plan {ahead}", self.controls[ahead]
+        else:
+            fallback, q = "safe control", Gaussian.point(self.safe_control)
+        self.faults.append(StepFault(self.t, "plan", f"{type(exc).__name__}: {exc}", fallback))
+        return self.action_rule(q)
 
     def observe(self, observation: np.ndarray | None, control: np.ndarray | None = None) -> None:
         """Update the belief with the new ``observation`` (None: missing, predict only); slide.
@@ -193,7 +270,14 @@ class ActiveInferenceAgent:
         executed = self.control if control is None else np.atleast_1d(control)
         if executed is None:
             raise GraphError("ActiveInferenceAgent.observe: no control: call act() first")
-        self.belief = self.filter.update(self.belief, executed, observation)
+        try:
+            self.belief = self.filter.update(self.belief, executed, observation)
+        except (RuleError, MessageError) as exc:
+            if self.errors != "fallback":
+                raise
+            self.faults.append(
+                StepFault(self.t, "filter", f"{type(exc).__name__}: {exc}", "belief kept")
+            )
         self.control = None
         self.t += 1
 

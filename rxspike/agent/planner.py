@@ -20,7 +20,7 @@ from rxspike.engine import Equality, Evidence, FactorGraph, Prior
 from rxspike.engine.latest import Latest
 from rxspike.engine.nonlinear_node import Nonlinear
 from rxspike.engine.stream import Stream
-from rxspike.errors import GraphError
+from rxspike.errors import GraphError, WaveError
 from rxspike.gaussian import Gaussian
 from rxspike.slices import add_observation, add_transition
 
@@ -36,6 +36,9 @@ class PlanningGraph:
         horizon: ``T`` (>= 1).
         control_prior: ``p(u_k)``, the same for every step (default ``N(0, 1e12 I)``).
         method: The approximation of the transition (and a nonlinear observation) nodes.
+        errors: The graph's error policy (see :class:`~rxspike.engine.FactorGraph`): under
+            ``"rollback"`` a failed planning wave raises its :class:`~rxspike.errors.WaveError`
+            from :meth:`plan` and the graph stays usable.
     """
 
     def __init__(
@@ -45,6 +48,7 @@ class PlanningGraph:
         horizon: int,
         control_prior: Gaussian,
         method: Approximation,
+        errors: str = "terminate",
     ) -> None:
         if int(horizon) < 1:
             raise GraphError(f"PlanningGraph: horizon must be >= 1, got {horizon!r}")
@@ -56,8 +60,10 @@ class PlanningGraph:
         self.model = model
         self.set_goal(goal)
         self.horizon = int(horizon)
-        self.graph = FactorGraph()
+        self.graph = FactorGraph(errors=errors)
         g = self.graph
+        self._wave_errors: list[Exception] = []
+        g.errors.subscribe(self._wave_errors.append)
         state = g.edge("s0", model.state_dim)
         self.state_prior = g.add(Prior("s0.prior", state))
         self.transitions: list[Nonlinear] = []
@@ -110,15 +116,21 @@ class PlanningGraph:
         """Plan from the state belief ``p(s_t | y_1:t)`` at time ``t``.
 
         Returns the control posteriors ``q(u_{t+1}), ..., q(u_{t+T})`` (one wave of the graph).
-        A rule that failed in the graph (it reached the marginal streams through ``on_error``)
-        is raised here, a :class:`~rxspike.errors.RuleError` naming the node; the graph is then
-        unusable (its streams have terminated) and the agent must be rebuilt.
+        A rule that failed in the graph is raised here, a :class:`~rxspike.errors.RuleError`
+        naming the node. Under the ``"terminate"`` policy (it reached the marginal streams
+        through ``on_error``) the graph is then unusable and the agent must be rebuilt; under
+        ``"rollback"`` it is the wave's :class:`~rxspike.errors.WaveError`, and the graph keeps
+        the previous plan's messages.
         """
         variances = self.goal.variances(t, self.horizon)
+        self._wave_errors.clear()
         with self.graph.batch():
             self.state_prior.push(belief)
             for node, variance in zip(self.goals, variances, strict=True):
                 node.push(self.goal.message(float(variance)))
+        for failed in self._wave_errors:
+            if isinstance(failed, WaveError):
+                raise failed
         error = self.error
         if error is not None:
             raise error

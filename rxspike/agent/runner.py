@@ -40,6 +40,7 @@ _BASE_KEYS = (
     "observations",
     "rewards",
     "free_energy",
+    "faults",
     "total_reward",
     "terminated",
     "truncated",
@@ -79,6 +80,9 @@ class EpisodeResult:
         actions, observations: Per step, the executed action and the observation that
             followed it (each flattened to a list of floats).
         rewards: Per step, the environment's reward.
+        faults: The failed steps the controller survived (its ``faults``, e.g. an
+            :class:`~rxspike.agent.agent.ActiveInferenceAgent` with ``errors="fallback"``):
+            one record each (``step``, ``phase``, ``error``, ``fallback``); empty otherwise.
         free_energy: Per step, the controller's free energy after taking in the observation
             (nats: the surprise of the observation under its model, from its state filter;
             ``controller.free_energy``), None where the controller reports none.
@@ -97,6 +101,7 @@ class EpisodeResult:
     observations: list[list[float]] = field(default_factory=list)
     rewards: list[float] = field(default_factory=list)
     free_energy: list[float | None] = field(default_factory=list)
+    faults: list[dict[str, Any]] = field(default_factory=list)
     terminated: bool = False
     truncated: bool = False
     wall_s: float = 0.0
@@ -119,8 +124,8 @@ class EpisodeResult:
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON record: the generic keys (controller, horizon, steps, initial_observation,
-        actions, observations, rewards, free_energy, total_reward, terminated, truncated,
-        wall_s), then the application's series and fields, at the top level.
+        actions, observations, rewards, free_energy, faults, total_reward, terminated,
+        truncated, wall_s), then the application's series and fields, at the top level.
 
         Raises:
             ValueError: a series or field reuses a generic key or another's name.
@@ -289,6 +294,8 @@ def run_episode(
                 break
     finally:
         result.wall_s = time.perf_counter() - start
+        faults = getattr(controller, "faults", None) or ()
+        result.faults = [fault.to_dict() for fault in faults]
         for hook in watchers:
             hook.end(result)
     return result

@@ -26,6 +26,8 @@ class StateFilter(OneSlice):
     Args:
         model: The generative model.
         method: Approximation of the nonlinear nodes.
+        errors: The graph's error policy (``"terminate"`` or ``"rollback"``: a failed update
+            raises its WaveError and the slice stays usable).
 
     Attributes:
         free_energy: The Bethe free energy (nats) of the last update's wave (None if undefined,
@@ -33,7 +35,9 @@ class StateFilter(OneSlice):
             ``-log p(y_t | y_1:t-1, u_t)``.
     """
 
-    def __init__(self, model: StateSpaceModel, method: Approximation) -> None:
+    def __init__(
+        self, model: StateSpaceModel, method: Approximation, errors: str = "terminate"
+    ) -> None:
         self.model = model
         # every update brings a new prior, action and observation, so nothing is suppressed:
         # a posterior equal to the previous one (a parked car, a filter at its fixed point) is
@@ -48,6 +52,7 @@ class StateFilter(OneSlice):
             method=method,
             state="s",
             free_energy=True,
+            errors=errors,
         )
 
     def update(

@@ -17,7 +17,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from rxspike.engine.stream import DirectObserver, Stream
-from rxspike.errors import RuleError
+from rxspike.errors import RuleError, WaveError
 
 if TYPE_CHECKING:
     from rxspike.engine.node import Interface
@@ -57,8 +57,8 @@ class Edge:
     def __init__(self, name: str, dim: int, propagator: Propagator, same: Any) -> None:
         self.name = name
         self.dim = dim
-        self.forward: Stream[Gaussian] = Stream(f"{name}.forward")
-        self.backward: Stream[Gaussian] = Stream(f"{name}.backward")
+        self.forward: Stream[Gaussian] = propagator.stream(f"{name}.forward")
+        self.backward: Stream[Gaussian] = propagator.stream(f"{name}.backward")
         self.tail: Interface | None = None
         self.head: Interface | None = None
         self._propagator = propagator
@@ -106,11 +106,12 @@ class _Marginal(DirectObserver):
         "watching",
         "wave",
     )
+    _role = 1
 
     def __init__(self, edge: Edge) -> None:
         self.edge = edge
         self.label = f"{edge.name}.marginal"
-        self.stream: Stream[Gaussian] = Stream(self.label)
+        self.stream: Stream[Gaussian] = edge._propagator.stream(self.label)
         self.stream.stale = True
         self.stream.activate = self  # computes the marginal on demand (__call__)
         self.watching = False
@@ -160,10 +161,20 @@ class _Marginal(DirectObserver):
         try:
             marginal = forward * backward
         except Exception as exc:
-            error = RuleError(
+            text = (
                 f"marginal of edge {self.edge.name!r}: product of the forward and backward "
                 f"messages failed: {type(exc).__name__}: {exc}"
             )
+            propagator = self.edge._propagator
+            if propagator.journal is not None:
+                error: RuleError = WaveError(
+                    f"wave {propagator.wave}: {text}", node=None, edge=self.edge.name,
+                    wave=propagator.wave,
+                )
+                error.__cause__ = exc
+                propagator.abort(error)
+                return
+            error = RuleError(text)
             error.__cause__ = exc
             stream.on_error(error)
             return

@@ -560,6 +560,10 @@ class FreeEnergy:
         try:
             total, nodes, edges = self._compute(bool(terms.observers))
         except Exception as exc:
+            propagator = graph._propagator
+            if propagator.journal is not None:  # rollback policy: nothing for this wave
+                propagator.report(exc)
+                return
             stream.on_error(exc)
             terms.on_error(exc)
             return

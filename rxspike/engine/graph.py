@@ -8,7 +8,7 @@ from typing import Any, TypeVar
 from rxspike.engine.edge import Edge
 from rxspike.engine.free_energy import FreeEnergy, FreeEnergyTerms
 from rxspike.engine.node import TAIL, Interface, Node
-from rxspike.engine.propagation import Propagator, compute_heights
+from rxspike.engine.propagation import ERROR_POLICIES, Propagator, compute_heights
 from rxspike.engine.stream import Stream
 from rxspike.errors import GraphError
 from rxspike.gaussian import Gaussian
@@ -31,6 +31,16 @@ class FactorGraph:
         suppress: Whether to suppress unchanged emissions (the comparison costs about as much
             as a cheap rule). Turn it off only for tree-shaped graphs whose every wave brings
             new data (e.g. a filter time slice); loopy graphs need it to stop iterating.
+        errors: What a failing rule does. ``"terminate"`` (default, Rx semantics): the failing
+            message's stream ends with a :class:`~rxspike.errors.RuleError` naming the node and
+            edge, and so does every stream computed from it. ``"rollback"``: the wave is
+            undone instead; none of its messages or marginals is emitted, the last settled
+            ones stay in force, and a :class:`~rxspike.errors.WaveError` naming the node, edge
+            and wave is emitted on :attr:`errors` once the wave has ended. The next push
+            recomputes as usual. Under this policy user observers receive each wave's settled
+            values when the wave has succeeded, after the engine's own observers; a free
+            energy that is undefined in one wave is reported on :attr:`errors` and not emitted
+            for that wave.
 
     Attributes:
         edges: Edges by name.
@@ -45,7 +55,10 @@ class FactorGraph:
         atol: float = 0.0,
         max_iterations: int = 1000,
         suppress: bool = True,
+        errors: str = "terminate",
     ) -> None:
+        if errors not in ERROR_POLICIES:
+            raise GraphError(f"errors must be one of {ERROR_POLICIES}, got {errors!r}")
         if not (rtol >= 0 and atol >= 0):
             raise GraphError(f"rtol and atol must be >= 0, got rtol={rtol!r}, atol={atol!r}")
         if int(max_iterations) < 1:
@@ -59,7 +72,12 @@ class FactorGraph:
         self._tasks: list[Interface] = []
         self._new_edges: list[Edge] = []  # edges created since the last wave (open-end check)
         self._version = 0  # counts the structure's changes (edges and nodes added)
-        self._propagator = Propagator(int(max_iterations), self._prepare)
+        self.error_policy = errors
+        self._errors: Stream[Exception] = Stream("errors")
+        self._propagator = Propagator(
+            int(max_iterations), self._prepare, rollback=errors == "rollback",
+            report=self._errors.on_next,
+        )
         self._disposed = False
         self._tracer: Any = None
         self._free_energy: FreeEnergy | None = None
@@ -74,6 +92,13 @@ class FactorGraph:
     def exhausted(self) -> list[str]:
         """Streams that hit the iteration budget in the last wave."""
         return list(self._propagator.exhausted)
+
+    @property
+    def errors(self) -> Stream[Exception]:
+        """Stream of the errors of failed waves under the ``"rollback"`` policy
+        (:class:`~rxspike.errors.WaveError`, or the error of an undefined free energy), one per
+        failed wave, emitted after the wave; not replayed to later subscribers."""
+        return self._errors
 
     @property
     def free_energy(self) -> Stream[float]:
@@ -231,6 +256,7 @@ class FactorGraph:
             return
         self._disposed = True
         self._propagator.clear()
+        self._errors._close()
         if self._free_energy is not None:
             self._free_energy.dispose()
         edges = self.edges

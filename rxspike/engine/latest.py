@@ -80,6 +80,7 @@ class _Watch(DirectObserver):
 
     __slots__ = ()
     is_stopped = False
+    _role = 1
 
     def on_next(self, value: Any) -> None:
         pass

@@ -43,7 +43,7 @@ from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 from rxspike.engine.stream import DirectObserver
-from rxspike.errors import GraphError, RuleError
+from rxspike.errors import GraphError, RuleError, WaveError
 
 if TYPE_CHECKING:
     from rxspike.engine.edge import Edge
@@ -99,6 +99,7 @@ class Interface(DirectObserver):
         "tracer",
         "wave",
     )
+    _role = 2
 
     def __init__(self, node: Node, name: str, edge: Edge, end: str) -> None:
         self.node: Node | None = node
@@ -228,11 +229,22 @@ class Interface(DirectObserver):
                 raise ValueError(f"rule returned dimension {message.dim}, edge has {self.dim}")
         except Exception as exc:
             node = self.node
-            error = RuleError(
-                f"node {node.name if node is not None else '?'!r}: rule for outbound interface "
-                f"{self.name!r} (edge {self.edge.name!r}, {stream.name.rsplit('.', 1)[1]} "
-                f"message) failed: {type(exc).__name__}: {exc}"
+            name = node.name if node is not None else "?"
+            text = (
+                f"node {name!r}: rule for outbound interface {self.name!r} (edge "
+                f"{self.edge.name!r}, {stream.name.rsplit('.', 1)[1]} message) failed: "
+                f"{type(exc).__name__}: {exc}"
             )
+            propagator = self.propagator
+            if propagator is not None and propagator.journal is not None:
+                error: RuleError = WaveError(
+                    f"wave {propagator.wave}: {text}", node=name, edge=self.edge.name,
+                    wave=propagator.wave,
+                )
+                error.__cause__ = exc
+                propagator.abort(error)
+                return
+            error = RuleError(text)
             error.__cause__ = exc
             stream.on_error(error)
             return

@@ -224,7 +224,10 @@ class _Settable(Node):
     def push(self, message: Gaussian) -> None:
         """Set the message (MessageError, raised here, for a wrong type or dimension) and
         propagate (one wave unless inside ``graph.batch()``)."""
-        self._message = self._checked(message)
+        message = self._checked(message)
+        if self.graph is not None:
+            self.graph._propagator.remember(self, "_message")
+        self._message = message
         self.invalidate(self._iface)
 
 
@@ -314,7 +317,10 @@ class Data(Node):
 
     def push(self, value: Any) -> None:
         """Observe ``value`` (``None``: missing, sends the flat message) and propagate."""
-        self._message = self._as_message(value)
+        message = self._as_message(value)
+        if self.graph is not None:
+            self.graph._propagator.remember(self, "_message")
+        self._message = message
         self.invalidate("in")
 
 

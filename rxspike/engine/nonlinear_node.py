@@ -108,6 +108,7 @@ class Nonlinear(Node):
         self._stats_inputs: tuple[Gaussian, ...] = ()
         self._stats: JointStatistics | None = None
         self._stats_error: Exception | None = None
+        self._stats_wave = -1  # the wave of the latest evaluation (a failure is kept for it only)
         self._backward: tuple[Gaussian, ...] = ()
         self._backward_key: tuple[object, ...] = ()
 
@@ -126,11 +127,17 @@ class Nonlinear(Node):
     def _statistics(self, messages: tuple[Gaussian, ...]) -> JointStatistics:
         """Joint statistics for these input messages; ``f`` is evaluated only for new ones."""
         cached = self._stats_inputs
-        if len(cached) != len(messages) or any(
-            a is not b for a, b in zip(cached, messages, strict=True)
+        wave = -1 if self.graph is None else self.graph._propagator.wave
+        if (
+            len(cached) != len(messages)
+            or any(a is not b for a, b in zip(cached, messages, strict=True))
+            or (self._stats_error is not None and self._stats_wave != wave)
         ):
+            # a failure is not reused by a later wave: f may fail transiently (the rollback
+            # error policy retries it when the same messages come again)
             self._stats, self._stats_error = None, None
             self._stats_inputs = messages
+            self._stats_wave = wave
             self.evaluations += 1
             try:
                 stats = nonlinear.statistics(self.method, self.f, messages, self._out_dim)

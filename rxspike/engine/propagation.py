@@ -30,9 +30,12 @@ from contextlib import contextmanager
 from typing import Any, Protocol
 
 from rxspike.engine.node import TAIL
+from rxspike.engine.stream import Stream, TransactionStream
 
 __all__ = [
+    "ERROR_POLICIES",
     "GC_PAUSE_TASKS",
+    "Journal",
     "PropagationWarning",
     "Propagator",
     "Task",
@@ -41,6 +44,7 @@ __all__ = [
 ]
 
 GC_PAUSE_TASKS = 512
+ERROR_POLICIES = ("terminate", "rollback")
 
 
 class PropagationWarning(RuntimeWarning):
@@ -60,6 +64,59 @@ class Task(Protocol):
         """Recompute the stream and emit the result (or an error) on it."""
 
 
+class Journal:
+    """What one wave of a graph with the ``"rollback"`` error policy has changed, so that a
+    failed wave can be undone (:meth:`Propagator.abort`) and a successful one committed.
+
+    Attributes:
+        active: Whether a wave is running (streams journal only then).
+        streams: ``(stream, previous value, previous stale flag)`` of every stream the wave
+            emitted on, once each (:class:`~rxspike.engine.stream.TransactionStream`).
+        messages: ``(interface, previous inbound message)`` per delivery to a node interface.
+        attributes: ``(object, attribute, previous value)`` recorded by :meth:`remember` (a
+            source's pushed message).
+        notify: The streams whose user observers wait for the wave's settled value.
+        epoch: Counts the journal's commits and undos; a stream journals its previous value
+            once per epoch.
+    """
+
+    __slots__ = ("active", "attributes", "epoch", "messages", "notify", "streams")
+
+    def __init__(self) -> None:
+        self.active = False
+        self.epoch = 0
+        self.streams: list[tuple[Any, Any, bool]] = []
+        self.messages: list[tuple[Any, Any]] = []
+        self.attributes: list[tuple[Any, str, Any]] = []
+        self.notify: list[Any] = []
+
+    def remember(self, owner: Any, attribute: str) -> None:
+        """Record ``owner.attribute`` before a change that a failed wave must undo."""
+        self.attributes.append((owner, attribute, getattr(owner, attribute)))
+
+    def undo(self) -> None:
+        """Restore everything recorded, newest first, and forget it."""
+        for iface, message in reversed(self.messages):
+            iface.message = message
+            if message is None:  # it had no message before the wave: its readers wait again
+                for task in iface.dependents:
+                    task.ready = False
+        for stream, value, stale in reversed(self.streams):
+            stream.value = value
+            stream.stale = stale
+        for owner, attribute, value in reversed(self.attributes):
+            setattr(owner, attribute, value)
+        self.forget()
+
+    def forget(self) -> None:
+        """Drop the records (a committed or undone wave) and start a new epoch."""
+        self.epoch += 1
+        self.streams.clear()
+        self.messages.clear()
+        self.attributes.clear()
+        self.notify.clear()
+
+
 class Propagator:
     """The trampoline that owns all pending computations of one graph.
 
@@ -67,9 +124,24 @@ class Propagator:
         max_iterations: Per-wave budget of computations of one stream (>= 1).
         prepare: Called before a drain when :attr:`structure_changed` is set (the graph
             recomputes the heights and emits the flat messages of open edge ends there).
+        rollback: The ``"rollback"`` error policy: a rule error aborts the wave, which is
+            undone (:class:`Journal`), and ``report`` receives the error once the wave has
+            ended; without it (``"terminate"``) the failing stream terminates with the error.
+        report: Called after a drain with each error :meth:`abort` or :meth:`report` got.
     """
 
-    def __init__(self, max_iterations: int, prepare: Callable[[], None]) -> None:
+    def __init__(
+        self,
+        max_iterations: int,
+        prepare: Callable[[], None],
+        *,
+        rollback: bool = False,
+        report: Callable[[Exception], None] | None = None,
+    ) -> None:
+        self.journal: Journal | None = Journal() if rollback else None
+        self._report = report
+        self._aborted: Exception | None = None
+        self._reports: list[Exception] = []
         self.max_iterations = max_iterations
         self.structure_changed = True
         # whether a message stream of the graph was ever skipped (left stale for lack of
@@ -90,6 +162,44 @@ class Propagator:
         self._draining = False
         self._batch = _Batch(self, True)
         self._hold = _Batch(self, False)
+
+    def stream(self, name: str) -> Stream[Any]:
+        """A new message stream of this graph (journaled under the rollback policy)."""
+        if self.journal is None:
+            return Stream(name)
+        return TransactionStream(name, self.journal)
+
+    def remember(self, owner: Any, attribute: str) -> None:
+        """Under the rollback policy, record ``owner.attribute`` before it changes for the next
+        wave (a source's message), so that a failed wave restores it; no-op otherwise."""
+        journal = self.journal
+        if journal is not None:
+            journal.remember(owner, attribute)
+
+    def abort(self, error: Exception) -> None:
+        """Abort the running wave (rollback policy): drop its pending work, undo what it
+        changed, and report ``error`` once the drain has ended. Only the first error of a wave
+        is kept; the wave stops at it."""
+        if self._aborted is not None:
+            return
+        self._aborted = error
+        self._reports.append(error)
+        for bucket in self._buckets:
+            for task in bucket:
+                task.scheduled = False
+            bucket.clear()
+        self._pending = 0
+        for task in self._final + self._last:
+            task.scheduled = False
+        self._final.clear()
+        self._last.clear()
+        assert self.journal is not None
+        self.journal.undo()
+
+    def report(self, error: Exception) -> None:
+        """Report ``error`` after the drain without aborting the wave (rollback policy: a free
+        energy that is undefined for one wave)."""
+        self._reports.append(error)
 
     @property
     def idle(self) -> bool:
@@ -153,17 +263,48 @@ class Propagator:
 
     def _drain(self) -> None:
         self._draining = True
+        journal = self.journal
         try:
-            if self.structure_changed:
+            if self.structure_changed:  # (outside the journal: never undone)
                 self.structure_changed = False
                 self._prepare()
                 self._requeue()
             self.wave += 1
             if self.exhausted:
                 self.exhausted = []
-            self._run_wave()
+            if journal is None:
+                self._run_wave()
+            else:
+                self._run_journaled(journal)
         finally:
             self._draining = False
+            if journal is not None:
+                journal.active = False
+        self._aborted = None
+        if self._reports:
+            reports, self._reports = self._reports, []
+            if self._report is not None:
+                for error in reports:
+                    self._report(error)
+
+    def _run_journaled(self, journal: Journal) -> None:
+        """Run the wave under the rollback policy: journaled, then committed (user observers
+        get the settled values) unless a rule error aborted it. A user callback that pushes
+        during the commit starts another journaled round of the same wave."""
+        failure: BaseException | None = None
+        while True:
+            journal.active = True
+            try:
+                self._run_wave()
+            except Exception as exc:  # a subscriber's callback raised; the wave completed
+                failure = failure or exc
+            if self._aborted is not None:
+                break
+            failure = self._commit(journal) or failure
+            if not (self._pending or self._final or self._last):
+                break
+        if failure is not None:
+            raise failure
 
     def _requeue(self) -> None:
         """Re-queue the pending tasks by their (recomputed) heights: within a height, in the
@@ -227,7 +368,7 @@ class Propagator:
                             task.run()
                         except Exception as exc:  # a subscriber's callback raised
                             failure = failure or exc
-                        if self._low < low:
+                        if self._low < low or self._aborted is not None:
                             break
                 finally:  # also when a warning raised as an error (or an interrupt) escapes
                     del bucket[:index]
@@ -241,11 +382,33 @@ class Propagator:
                         task.run()
                     except Exception as exc:
                         failure = failure or exc
+                    if self._aborted is not None:
+                        break
                 if self._pending or self._final or not self._last:
                     break
                 phase, self._last = self._last, []
         if failure is not None:
             raise failure
+
+    @staticmethod
+    def _commit(journal: Journal) -> Exception | None:
+        """Send the settled values of a successful wave to the user observers that waited for
+        them; return the first exception a callback raised (after all were called)."""
+        failure: Exception | None = None
+        journal.active = False
+        notify = journal.notify[:]
+        journal.forget()  # (a callback's push journals afresh, for the next round)
+        for stream in notify:
+            value = stream.value
+            if value is None or stream.is_stopped:
+                continue
+            for observer in tuple(stream.observers):
+                if not getattr(observer, "_role", 0):
+                    try:
+                        observer.on_next(value)
+                    except Exception as exc:
+                        failure = failure or exc
+        return failure
 
     def _warn_exhausted(self, task: Task) -> None:
         self.exhausted.append(task.label)

@@ -27,7 +27,7 @@ from reactivex import abc
 from reactivex.disposable import Disposable
 from reactivex.subject import Subject
 
-__all__ = ["DirectObserver", "Stream", "TaskObserver"]
+__all__ = ["DirectObserver", "Stream", "TaskObserver", "TransactionStream"]
 
 _T = TypeVar("_T")
 _NO_LOCK: Any = nullcontext()
@@ -73,9 +73,15 @@ class DirectObserver(abc.ObserverBase[Any]):
     A subclass implements ``on_next``, ``on_error`` and ``on_completed``, has an ``is_stopped``
     attribute and honours it (the stream's subscription sets it on disposal). The engine's node
     interfaces use it to save one call per message.
+
+    ``_role`` tells a :class:`TransactionStream` how to treat the observer during a wave: 0
+    (a user's observer, or a :class:`~rxspike.engine.latest.Latest`: notified once the wave
+    has succeeded), 1 (engine state: notified at once) or 2 (a node interface: notified at once,
+    and its previous inbound message journaled so that a failed wave can restore it).
     """
 
     __slots__ = ()
+    _role = 0
 
 
 class TaskObserver(DirectObserver):
@@ -86,6 +92,7 @@ class TaskObserver(DirectObserver):
     :meth:`dispose` detaches it."""
 
     __slots__ = ("is_stopped", "owner", "schedule", "stream")
+    _role = 1
 
     def __init__(self, owner: Any, stream: Stream[Any], schedule: Callable[[Any], None]) -> None:
         self.owner = owner
@@ -343,3 +350,45 @@ class Stream(Subject[_T], Generic[_T]):
             observer.on_next(self.value)
         return subscription
 
+
+
+class TransactionStream(Stream[_T]):
+    """The stream of a graph whose error policy is ``"rollback"``: inside a wave it keeps what
+    a failed wave must undo.
+
+    During a wave (while ``journal.active``), the first emission of the wave records the
+    stream's previous value in ``journal`` (a :class:`~rxspike.engine.propagation.Journal`),
+    engine observers are notified at once (node interfaces after their previous message is
+    recorded), and the other observers (users, :class:`~rxspike.engine.latest.Latest`) are
+    notified of the settled value only when the wave has succeeded (``journal.commit``). Outside
+    a wave it is a plain :class:`Stream`.
+    """
+
+    def __init__(self, name: str, journal: Any) -> None:
+        super().__init__(name)
+        self.journal = journal
+        self.logged = -1  # the journal epoch that holds this stream's previous value
+        self.deferred = -1  # the journal epoch whose commit notifies its user observers
+
+    def on_next(self, value: _T) -> None:
+        journal = self.journal
+        if not journal.active or self.is_stopped or self.is_disposed:
+            super().on_next(value)
+            return
+        epoch = journal.epoch
+        if self.logged != epoch:
+            self.logged = epoch
+            journal.streams.append((self, self.value, self.stale))
+        self.value = value
+        defer = False
+        for observer in tuple(self.observers):
+            kind = getattr(observer, "_role", 0)
+            if kind == 2:
+                journal.messages.append((observer, observer.message))
+            if kind:
+                observer.on_next(value)
+            else:
+                defer = True
+        if defer and self.deferred != epoch:
+            self.deferred = epoch
+            journal.notify.append(self)

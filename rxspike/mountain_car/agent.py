@@ -72,6 +72,7 @@ def mountain_car_agent(
     method: Unscented | None = None,
     spiking_options: dict | None = None,
     transition: Callable[..., np.ndarray] | None = None,
+    errors: str = "terminate",
 ) -> ActiveInferenceAgent:
     """The agent of the paper's experiment, with its values as defaults.
 
@@ -97,6 +98,8 @@ def mountain_car_agent(
         transition: A transition ``g(s, u)`` to plan with instead of the analytic or built one
             (e.g. a learned spiking function, :mod:`rxspike.learning`); ``transition_kind``
             then only names the agent.
+        errors: ``"terminate"`` or ``"fallback"`` (survive failed steps, see
+            :class:`~rxspike.agent.ActiveInferenceAgent`).
 
     The agent's ``transition_record`` (``{"kind", "form", "seed"}``) is what
     :func:`rxspike.mountain_car.experiment.run_episode` records as the episode's transition.
@@ -126,6 +129,7 @@ def mountain_car_agent(
         method=method,
         action_rule=posterior_mean if action_rule == "mean" else engine_force_rule(),
         name=transition_kind,
+        errors=errors,
     )
     agent.transition_record = {
         "kind": transition_kind,
