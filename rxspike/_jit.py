@@ -1,37 +1,81 @@
-"""numba compilation shared by the simulator and the UT kernels.
+"""numba compilation shared by the simulator and the UT kernels, loaded on first use.
+
+``@jit`` does not import numba: it returns a :class:`_Kernel` that stands for the function until
+its first call. That call imports numba, replaces every kernel of the same module (in the
+module's namespace) by its numba dispatcher, so that kernels calling one another are compiled
+together, and runs the dispatcher. So ``import rxspike`` and ``from rxspike import FactorGraph``
+load no numba; the first run of a kernel pays the import and the compilation.
 
 Kernels are compiled on first call and cached on disk (numba's ``cache=True``: next to the
 module if that is writable, else in the user's cache directory), so only the first run after an
 install pays the compile time (a few seconds); later processes load the machine code. Where no
 cache location is writable the kernels are compiled in memory in every process instead.
+Without numba the functions run as plain Python.
 """
 
 from __future__ import annotations
 
+import functools
+import importlib
+import importlib.util
+import sys
+import threading
 from collections.abc import Callable
 from typing import Any
 
-try:
-    import numba
-except ImportError:  # the numpy paths are complete without numba
-    numba = None
-
 __all__ = ["AVAILABLE", "jit"]
 
-AVAILABLE = numba is not None
-"""Whether numba is importable."""
+AVAILABLE = importlib.util.find_spec("numba") is not None
+"""Whether numba is importable (found without importing it)."""
+
+_LOCK = threading.Lock()
 
 
-def jit(fn: Callable[..., Any] | None = None, *, nogil: bool = True) -> Any:
-    """``numba.njit(cache=True, nogil=nogil)(fn)``; without a writable cache, uncached; without
-    numba, ``fn`` itself. ``@jit`` or ``@jit(nogil=False)``: a kernel of a few dozen operations
-    called once per wave keeps the GIL (releasing and taking it back costs more than the
-    arithmetic)."""
-    if fn is None:
-        return lambda function: jit(function, nogil=nogil)
-    if numba is None:
+def _compiled(fn: Callable[..., Any], nogil: bool) -> Any:
+    """``numba.njit(cache=True, nogil=nogil)(fn)``; uncached without a writable cache
+    location; ``fn`` itself without numba."""
+    if not AVAILABLE:
         return fn
+    numba = importlib.import_module("numba")
     try:
         return numba.njit(cache=True, nogil=nogil)(fn)
     except RuntimeError:  # "cannot cache function ...: no locator available"
         return numba.njit(cache=False, nogil=nogil)(fn)
+
+
+class _Kernel:
+    """A function to be compiled by numba on its first call (see the module docstring)."""
+
+    def __init__(self, fn: Callable[..., Any], nogil: bool) -> None:
+        functools.update_wrapper(self, fn)
+        self.nogil = nogil
+        self.dispatcher: Any = None
+
+    def __call__(self, *args: Any) -> Any:
+        dispatcher = self.dispatcher
+        if dispatcher is None:
+            dispatcher = self._materialise()
+        return dispatcher(*args)
+
+    def _materialise(self) -> Any:
+        """Make the dispatchers of every kernel of this kernel's module (once, thread-safe)."""
+        with _LOCK:
+            if self.dispatcher is None:
+                module = sys.modules[self.__wrapped__.__module__]
+                for name, value in list(vars(module).items()):
+                    if isinstance(value, _Kernel) and value.__module__ == module.__name__:
+                        if value.dispatcher is None:
+                            value.dispatcher = _compiled(value.__wrapped__, value.nogil)
+                        setattr(module, name, value.dispatcher)
+                if self.dispatcher is None:  # not bound to a module-level name
+                    self.dispatcher = _compiled(self.__wrapped__, self.nogil)
+        return self.dispatcher
+
+
+def jit(fn: Callable[..., Any] | None = None, *, nogil: bool = True) -> Any:
+    """Mark ``fn`` as a numba kernel, compiled (``njit(cache=True, nogil=nogil)``) on its first
+    call. ``@jit`` or ``@jit(nogil=False)``: a kernel of a few dozen operations called once per
+    wave keeps the GIL (releasing and taking it back costs more than the arithmetic)."""
+    if fn is None:
+        return lambda function: jit(function, nogil=nogil)
+    return _Kernel(fn, nogil)

@@ -59,7 +59,6 @@ import struct
 from typing import Any
 
 import numpy as np
-from scipy.linalg import solve_triangular
 
 from rxspike.errors import MessageError
 from rxspike.linalg import (
@@ -1081,6 +1080,8 @@ def _product_degenerate_canonical(deg: Gaussian, can: Gaussian) -> Gaussian:
 
 def _solve_lower(R: np.ndarray, B: np.ndarray) -> np.ndarray:
     """``R^-1 B`` for a lower-triangular ``R``."""
+    from scipy.linalg import solve_triangular  # (scipy loads on first use)
+
     return solve_triangular(R, B, lower=True, check_finite=False)
 
 

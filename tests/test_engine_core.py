@@ -10,10 +10,8 @@ import warnings
 
 import numpy as np
 import pytest
-from reactivex.subject import Subject
 
 from rxspike.engine import Data, Evidence, FactorGraph, GaussianNode, LinearGaussian, Prior, Stream
-from rxspike.engine import stream as stream_module
 from rxspike.engine.latest import latest_value, watch
 from rxspike.engine.nonlinear_node import Nonlinear
 from rxspike.engine.propagation import PropagationWarning, Propagator
@@ -60,30 +58,32 @@ def test_queue_runs_lowest_height_first_in_arrival_order_and_lets_a_loop_preempt
 
 
 # ----------------------------------------------------------------------------- streams
-@pytest.mark.parametrize("captured", [True, False])
-def test_stream_starts_in_the_state_reactivex_gives_a_subject(captured, monkeypatch):
-    if not captured:  # a reactivex release that initialises subjects differently
-        monkeypatch.setattr(stream_module, "_HANDLERS", None)
-    stream = Stream("s")
-    for key, value in vars(Subject()).items():
-        if key != "lock":  # streams are single-threaded: no lock
-            assert getattr(stream, key) == value, key
-    seen: list[int] = []
-    stream.subscribe(seen.append)
-    stream.on_next(3)
+def test_stream_composes_with_reactivex_operators_and_replays_the_latest():
+    import reactivex
+    from reactivex import operators as ops
+
+    a, b = Stream("a"), Stream("b")
+    doubled: list[int] = []
+    pairs: list[tuple[int, int]] = []
+    sums: list[int] = []
+    a.pipe(ops.map(lambda v: 2 * v)).subscribe(doubled.append)
+    reactivex.combine_latest(a, b).subscribe(pairs.append)
+    reactivex.merge(a, b).pipe(ops.scan(lambda acc, v: acc + v, 0)).subscribe(sums.append)
+    a.on_next(1)
+    b.on_next(10)
+    a.on_next(2)
+    assert doubled == [2, 4] and pairs == [(1, 10), (2, 10)] and sums == [1, 11, 13]
     late: list[int] = []
-    stream.subscribe(late.append)  # replay-latest
-    assert seen == [3] and late == [3]
-
-
-def test_subject_handlers_are_only_used_when_the_initial_state_is_as_expected(monkeypatch):
-    class Odd(Subject):
-        def __init__(self) -> None:
-            super().__init__()
-            self.extra = 1
-
-    monkeypatch.setattr(stream_module, "Subject", Odd)
-    assert stream_module._subject_handlers() is None
+    subscription = a.subscribe(late.append)  # replay-latest
+    assert late == [2]
+    subscription.dispose()
+    a.on_next(3)
+    assert late == [2]
+    errors: list[Exception] = []
+    c = Stream("c")
+    c.on_error(ValueError("x"))
+    c.subscribe(late.append, on_error=errors.append)  # a terminated stream replays its error
+    assert len(errors) == 1 and isinstance(errors[0], ValueError)
 
 
 # ----------------------------------------------------------------------------- disposal
@@ -337,3 +337,17 @@ def test_a_marginal_first_asked_for_after_disposal_completes_at_once():
     completed: list[int] = []
     x.marginal.subscribe(lambda _m: None, on_completed=lambda: completed.append(1))
     assert completed == [1]
+
+
+def test_the_engine_loads_neither_numba_nor_scipy():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from rxspike import FactorGraph\n"
+        "import rxspike.engine, rxspike.gaussian, rxspike.operators\n"
+        "print(sorted(m for m in ('numba', 'scipy') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

@@ -1,10 +1,13 @@
 """Replay-latest message streams: the observables that carry messages along an edge.
 
-:class:`Stream` is a light :class:`reactivex.subject.Subject` subclass. It remembers the latest
-value and replays it to a new subscriber (like ``ReplaySubject(1)``, at a fraction of its cost),
-and it subscribes observers synchronously, without reactivex's ``CurrentThreadScheduler``
-trampoline: the propagation engine (:mod:`rxspike.engine.propagation`) owns its own trampoline,
-so emissions never recurse along the graph anyway.
+:class:`Stream` is a small hot observable of rxspike's own, built on reactivex's public
+abstract bases (:class:`reactivex.abc.SubjectBase`: it is an observable and an observer). It
+remembers the latest value and replays it to a new subscriber (like ``ReplaySubject(1)``, at a
+fraction of its cost), and it subscribes observers synchronously, without reactivex's
+``CurrentThreadScheduler`` trampoline: the propagation engine (:mod:`rxspike.engine.propagation`)
+owns its own trampoline, so emissions never recurse along the graph anyway. It composes with
+reactivex operators (``stream.pipe(ops.map(...))``, ``reactivex.combine_latest(a, b)``), which
+only call ``subscribe``.
 
 A stream may be *stale*: its producer skipped a computation because nobody was listening.
 When an observer attaches to a stale stream, or to one that has no value yet, the stream calls
@@ -20,43 +23,15 @@ Streams are not thread-safe: all pushes into one graph must come from one thread
 from __future__ import annotations
 
 from collections.abc import Callable
-from contextlib import nullcontext
 from typing import Any, Generic, TypeVar
 
+import reactivex
 from reactivex import abc
 from reactivex.disposable import Disposable
-from reactivex.subject import Subject
 
 __all__ = ["DirectObserver", "Stream", "TaskObserver", "TransactionStream"]
 
 _T = TypeVar("_T")
-_NO_LOCK: Any = nullcontext()
-
-
-def _subject_handlers() -> tuple[Any, Any, Any] | None:
-    """The three handlers ``Subject.__init__`` stores, taken from a subject that reactivex's own
-    initialiser made, if its initial state is exactly the one :meth:`Stream.__init__` writes
-    (checked once, at import); None otherwise (a reactivex release that initialises subjects
-    differently): every stream then runs the initialiser."""
-    state = vars(Subject())
-    expected = {
-        "is_stopped": False,
-        "_subscribe": None,
-        "is_disposed": False,
-        "exception": None,
-    }
-    handlers = ("_handler_on_next", "_handler_on_error", "_handler_on_completed")
-    if set(state) != {*expected, *handlers, "observers", "lock"}:
-        return None
-    if any(state[key] is not value for key, value in expected.items()) or state["observers"]:
-        return None
-    found = state[handlers[0]], state[handlers[1]], state[handlers[2]]
-    if any(getattr(handler, "__self__", None) is not None for handler in found):
-        return None  # bound to the probe: not shareable
-    return found
-
-
-_HANDLERS = _subject_handlers()
 
 
 def _noop(*_: Any) -> None:
@@ -174,7 +149,7 @@ class _Subscription(abc.DisposableBase):
             observers.remove(self._observer)
 
 
-class Stream(Subject[_T], Generic[_T]):
+class Stream(abc.SubjectBase[_T], Generic[_T]):
     """A hot, replay-latest subject carrying messages (or marginals) of one edge direction.
 
     Args:
@@ -190,22 +165,23 @@ class Stream(Subject[_T], Generic[_T]):
             stream made outside a graph).
     """
 
+    __slots__ = (
+        "activate",
+        "exception",
+        "is_disposed",
+        "is_stopped",
+        "name",
+        "observers",
+        "producer",
+        "stale",
+        "value",
+    )
+
     def __init__(self, name: str) -> None:
-        handlers = _HANDLERS
-        if handlers is not None:
-            # Subject's initial state, written here (a stream is made per edge direction: 0.25
-            # instead of 0.86 us); _subject_handlers checked at import that it is exactly what
-            # this reactivex release's initialiser sets
-            self.is_stopped = False
-            self._handler_on_next, self._handler_on_error, self._handler_on_completed = handlers
-            self._subscribe = None
-            self.is_disposed = False
-            self.observers: list[Any] = []
-            self.exception: Exception | None = None
-        else:
-            super().__init__()
-        # Streams are single-threaded and every locking method is overridden here: no lock.
-        self.lock = _NO_LOCK
+        self.is_stopped = False
+        self.is_disposed = False
+        self.observers: list[Any] = []
+        self.exception: Exception | None = None
         self.name = name
         self.value: _T | None = None
         self.stale = False
@@ -291,7 +267,8 @@ class Stream(Subject[_T], Generic[_T]):
         *,
         scheduler: abc.SchedulerBase | None = None,
     ) -> abc.DisposableBase:
-        """Subscribe an observer or callbacks, synchronously (same contract as reactivex).
+        """Subscribe an observer or callbacks, synchronously (same contract as reactivex;
+        ``scheduler`` is accepted and not used).
 
         The latest value, if any, is replayed to the new observer before this returns. Without
         ``on_error`` an error is raised to the emitter, as in reactivex.
@@ -305,10 +282,10 @@ class Stream(Subject[_T], Generic[_T]):
             observer = _CallbackObserver(on_next, on_error, on_completed)  # type: ignore[arg-type]
         return self._attach(observer)
 
-    def _subscribe_core(
-        self, observer: abc.ObserverBase[_T], scheduler: abc.SchedulerBase | None = None
-    ) -> abc.DisposableBase:
-        return self.subscribe(observer)
+    def pipe(self, *operators: Callable[[Any], Any]) -> Any:
+        """Compose reactivex operators left to right: ``stream.pipe(op1, op2)`` is
+        ``op2(op1(stream))``."""
+        return reactivex.compose(*operators)(self)
 
     def _attach_engine(self, observer: DirectObserver, skipped: bool) -> None:
         """Attach an engine observer (a node's interface, a marginal's watch) without a
@@ -363,6 +340,8 @@ class TransactionStream(Stream[_T]):
     notified of the settled value only when the wave has succeeded (``journal.commit``). Outside
     a wave it is a plain :class:`Stream`.
     """
+
+    __slots__ = ("deferred", "journal", "logged")
 
     def __init__(self, name: str, journal: Any) -> None:
         super().__init__(name)
