@@ -44,8 +44,8 @@ import reactivex
 
 from rxspike._args import add_json_flags, emit_json
 from rxspike.gaussian import Gaussian
-from rxspike.inference import FilterSlice, build_chain
-from rxspike.operators import kalman_filter, rts_smoother
+from rxspike.models.operators import kalman_filter, rts_smoother
+from rxspike.models.state_space import FilterSlice, build_chain
 
 
 def model() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, Gaussian]:

@@ -12,7 +12,7 @@ import reactivex
 from reactivex import operators as ops
 
 from rxspike.gaussian import Gaussian
-from rxspike.operators import kalman_filter
+from rxspike.models.operators import kalman_filter
 
 
 def main() -> None:

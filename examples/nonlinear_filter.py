@@ -15,8 +15,8 @@ from reactivex import operators as ops
 
 from rxspike.approx import Unscented, batched
 from rxspike.gaussian import Gaussian
+from rxspike.models.operators import nonlinear_filter
 from rxspike.mountain_car.physics import transition
-from rxspike.operators import nonlinear_filter
 
 
 def main() -> None:

@@ -5,7 +5,7 @@ The main layers (each a subpackage, importable on its own):
 * :mod:`rxspike.gaussian` and :mod:`rxspike.rules`: Gaussian messages and the pure sum-product
   rules of every node type;
 * :mod:`rxspike.engine`: the reactive factor-graph engine (edges carry reactivex streams);
-  :mod:`rxspike.operators`: the stream-composition API (``kalman_filter``, ...);
+  :mod:`rxspike.models.operators`: the stream-composition API (``kalman_filter``, ...);
 * :mod:`rxspike.approx`: unscented transform and linearisation for nonlinear nodes;
 * :mod:`rxspike.nef` and :mod:`rxspike.sim`: NEF populations of LIF neurons and the
   event-driven simulator; :mod:`rxspike.spiking`: spiking realisations of functions;
@@ -43,9 +43,21 @@ _HOMES = {
         "Prior",
     ),
     "rxspike.engine.nonlinear_node": ("Nonlinear",),
-    "rxspike.errors": ("BuildError", "GraphError", "MessageError", "RuleError", "SimulationError"),
+    "rxspike.errors": (
+        "BuildError",
+        "GraphError",
+        "MessageError",
+        "RuleError",
+        "SimulationError",
+        "WaveError",
+    ),
     "rxspike.gaussian": ("Gaussian",),
-    "rxspike.operators": ("kalman_filter", "kalman_smoother", "nonlinear_filter", "rts_smoother"),
+    "rxspike.models.operators": (
+        "kalman_filter",
+        "kalman_smoother",
+        "nonlinear_filter",
+        "rts_smoother",
+    ),
 }
 _HOME_OF = {name: module for module, names in _HOMES.items() for name in names}
 

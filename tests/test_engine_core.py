@@ -17,7 +17,7 @@ from rxspike.engine.nonlinear_node import Nonlinear
 from rxspike.engine.propagation import PropagationWarning, Propagator
 from rxspike.errors import GraphError, MessageError
 from rxspike.gaussian import Gaussian
-from rxspike.inference import build_chain
+from rxspike.models.state_space import build_chain
 from rxspike.rules import energy, gaussian_node, linear, linear_gaussian
 
 
@@ -346,7 +346,7 @@ def test_the_engine_loads_neither_numba_nor_scipy():
     code = (
         "import sys\n"
         "from rxspike import FactorGraph\n"
-        "import rxspike.engine, rxspike.gaussian, rxspike.operators\n"
+        "import rxspike.engine, rxspike.gaussian, rxspike.models.operators\n"
         "print(sorted(m for m in ('numba', 'scipy') if m in sys.modules))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

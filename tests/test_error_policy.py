@@ -16,9 +16,9 @@ from rxspike import Data, FactorGraph, Gaussian, LinearGaussian, Prior
 from rxspike.approx.base import batched
 from rxspike.engine import HEAD, TAIL, Node
 from rxspike.errors import GraphError, RuleError, WaveError
+from rxspike.models.operators import kalman_filter, nonlinear_filter
 from rxspike.mountain_car import build_mountain_car, mountain_car_agent
 from rxspike.mountain_car.experiment import run_mountain_car
-from rxspike.operators import kalman_filter, nonlinear_filter
 
 
 class _Flaky(Node):

@@ -14,7 +14,7 @@ from rxspike import Data, Equality, FactorGraph, Gaussian, LinearGaussian, Prior
 from rxspike.approx import Linearization, Unscented, batched
 from rxspike.engine import Node
 from rxspike.errors import MessageError, RuleError
-from rxspike.inference import FilterSlice, NonlinearFilterSlice, build_chain
+from rxspike.models.state_space import FilterSlice, NonlinearFilterSlice, build_chain
 
 
 def _system(rng: np.random.Generator, d: int, k: int):

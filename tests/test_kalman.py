@@ -10,8 +10,8 @@ from reactivex import operators as ops
 from rxspike.engine import Data, Equality, FactorGraph, LinearGaussian, Prior
 from rxspike.errors import MessageError, RuleError
 from rxspike.gaussian import Gaussian
-from rxspike.inference import FilterSlice, build_chain, smooth
-from rxspike.operators import kalman_filter, kalman_smoother, rts_smoother
+from rxspike.models.operators import kalman_filter, kalman_smoother, rts_smoother
+from rxspike.models.state_space import FilterSlice, build_chain, smooth
 
 RTOL = 1e-8
 

@@ -18,8 +18,8 @@ from rxspike.engine import Addition, Data, FactorGraph, GaussianNode, Linear, Pr
 from rxspike.engine.nonlinear_node import Nonlinear
 from rxspike.errors import GraphError, MessageError, RuleError
 from rxspike.gaussian import Gaussian
+from rxspike.models.operators import kalman_filter, nonlinear_filter
 from rxspike.mountain_car.physics import transition
-from rxspike.operators import kalman_filter, nonlinear_filter
 
 METHODS = {
     "unscented": lambda jac: Unscented(),

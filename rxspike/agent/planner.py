@@ -22,7 +22,7 @@ from rxspike.engine.nonlinear_node import Nonlinear
 from rxspike.engine.stream import Stream
 from rxspike.errors import GraphError, WaveError
 from rxspike.gaussian import Gaussian
-from rxspike.slices import add_observation, add_transition
+from rxspike.models.slices import add_observation, add_transition
 
 __all__ = ["PlanningGraph"]
 

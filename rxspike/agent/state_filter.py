@@ -1,10 +1,10 @@
 """The state update of the paper's Algorithm 1: ``p(s_t | y_1:t)`` by message passing.
 
 One reactive time slice (its Fig. "FFG of one time step"), built once by
-:class:`~rxspike.slices.OneSlice`: the previous belief and the executed control enter as priors
-(the control as a point mass), the observation as data; the posterior is the marginal of the new
-state edge. Every step is one wave, which also gives the step's free energy (the surprise of the
-observation under the model).
+:class:`~rxspike.models.slices.OneSlice`: the previous belief and the executed control enter as
+priors (the control as a point mass), the observation as data; the posterior is the marginal of
+the new state edge. Every step is one wave, which also gives the step's free energy (the
+surprise of the observation under the model).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from rxspike.agent.model import StateSpaceModel
 from rxspike.approx.base import Approximation
 from rxspike.errors import GraphError
 from rxspike.gaussian import Gaussian
-from rxspike.slices import OneSlice
+from rxspike.models.slices import OneSlice
 
 __all__ = ["StateFilter"]
 

@@ -1,8 +1,8 @@
 """Compiled (numba) kernels of the unscented transform and the conditioning for small nodes.
 
 For the few-dimensional nodes of an agent (e.g. ``d = 3`` stacked inputs, ``p = 2`` outputs for a
-2-D state and a scalar control) numpy's per-call overhead (1 to 5 us per small array operation, tens
-of calls per pass) costs far more than the arithmetic. Nodes whose stacked input and output
+2-D state and a scalar control) numpy's per-call overhead (tens of small array operations per
+pass) costs far more than the arithmetic. Nodes whose stacked input and output
 dimensions are at most :data:`rxspike.approx.sqrt.SMALL` therefore run these kernels, one call per
 step, when numba is importable and :data:`ENABLED` is true (set it to False to force the numpy path;
 the tests compare both). They are the *same algorithms with the same operations* as the numpy code
@@ -15,8 +15,8 @@ agree to rounding, also at variances from 1e-12 to 1e12.
 A kernel reports through its first result whether its fast case applies (a numerically PD
 covariance / backward message); if not, the caller takes the numpy path, which also produces the
 error messages. Compiled lazily on first use and cached on disk (:mod:`rxspike._jit`): the first
-run after an install compiles (2 to 6 s on the shared development machine, mostly the backward
-kernel; reported by ``benchmarks/unscented.py``), later processes load the cached code.
+run after an install compiles (mostly the backward kernel; the compile time is reported by
+``benchmarks/unscented.py``), later processes load the cached code.
 """
 
 from __future__ import annotations

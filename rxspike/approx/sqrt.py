@@ -11,8 +11,8 @@ from rxspike.errors import MessageError
 __all__ = ["PSD_TOL", "SINGULAR_TOL", "SMALL", "cholesky_small", "scaled_sqrt", "sqrt_lists"]
 
 SMALL = 4
-"""Matrices up to this size are factorised in plain Python (numpy's per-call overhead of
-~10 us per ``linalg`` call dominates at these sizes), and nodes whose stacked input and output
+"""Matrices up to this size are factorised in plain Python (numpy's per-call overhead of a
+``linalg`` call dominates at these sizes), and nodes whose stacked input and output
 dimensions are at most this run the compiled kernels of :mod:`rxspike.approx.small` (read at
 call time)."""
 

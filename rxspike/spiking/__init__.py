@@ -8,6 +8,7 @@ unscented transform (:mod:`rxspike.approx`). See docs/spiking-node.md.
 
 from __future__ import annotations
 
+from rxspike.spiking.forward import spiking_forward
 from rxspike.spiking.function import (
     FORMS,
     OUTPUT_NAME,
@@ -24,7 +25,6 @@ from rxspike.spiking.function import (
 )
 from rxspike.spiking.io import load_spiking_function, save_spiking_function
 from rxspike.spiking.node import Spikes, SpikingNode, spiking_node
-from rxspike.spiking.operators import spiking_forward
 
 __all__ = [
     "FORMS",

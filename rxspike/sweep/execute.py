@@ -60,10 +60,8 @@ loop takes the GIL from it: the statistical profiler samples the task's stack ev
 the tick (which only measures how late the event loop runs) fires every 20 ms, the memory
 monitor reads the process's memory every 100 ms and the system monitor (CPU, memory, network
 and disk counters for the dashboard) every 500 ms, and each of them hands the GIL back and
-forth several times (once per system call). Measured with ``strace`` on 2 workers running
-episodes: several hundred GIL hand-overs (futex calls) a second per worker with the defaults,
-about 60 with these; an idle 2-worker cluster's processes use about 70 ms of CPU a second with
-the defaults and about 14 ms with these. The scheduler and the nannies (in the process that
+forth several times (once per system call); these settings wake the workers far less often
+(the measured hand-overs and CPU use are on docs/performance.md). The scheduler and the nannies (in the process that
 starts the cluster) run the same callbacks and compete with the workers for the cores.
 Costs: the memory limits (pause, spill, restart) are checked once a second instead of ten
 times, and the dashboard's system graphs update every 5 s. See docs/sweeps.md."""

@@ -1,10 +1,10 @@
 """Time slices of state-space factor graphs: one transition factor, one observation factor, and
 the one-slice streaming filter built from them.
 
-The filter operators (:mod:`rxspike.operators`, :mod:`rxspike.inference`) and the agent (its state
-filter and its planning graph, :mod:`rxspike.agent`) build their graphs from these two factors,
-so every filter of the library uses the same wiring. Shapes: state ``d``, control ``c``,
-observation ``k``.
+The filter operators (:mod:`rxspike.models.operators`, :mod:`rxspike.models.state_space`) and
+the agent (its state filter and its planning graph, :mod:`rxspike.agent`) build their graphs from
+these two factors, so every filter of the library uses the same wiring. Shapes: state ``d``,
+control ``c``, observation ``k``.
 """
 
 from __future__ import annotations

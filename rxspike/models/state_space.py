@@ -36,7 +36,7 @@ from rxspike.engine.template import SliceTemplate
 from rxspike.errors import GraphError, MessageError
 from rxspike.gaussian import Gaussian
 from rxspike.linalg import as_covariance, as_matrix
-from rxspike.slices import OneSlice
+from rxspike.models.slices import OneSlice
 
 __all__ = ["Chain", "FilterSlice", "NonlinearFilterSlice", "build_chain", "smooth"]
 
@@ -77,7 +77,7 @@ class FilterSlice(OneSlice):
         posterior: The latest filtered posterior (``prior`` before the first step).
 
     Graph: ``x_prev.prior -> x_prev -> x.transition -> x -> y.obs -> y -> y.data`` (see
-    :class:`~rxspike.slices.OneSlice`).
+    :class:`~rxspike.models.slices.OneSlice`).
     """
 
     def __init__(
@@ -112,7 +112,7 @@ class NonlinearFilterSlice(OneSlice):
         x_t ~ N(f(x_{t-1}, u_t), Q)     (``f(x_{t-1})`` without controls)
         y_t ~ N(h(x_t), R)   or   y_t ~ N(C x_t, R)
 
-    Graph (:class:`~rxspike.slices.OneSlice`): ``x_prev.prior -> x_prev -> x.g(f) [<- u <-
+    Graph (:class:`~rxspike.models.slices.OneSlice`): ``x_prev.prior -> x_prev -> x.g(f) [<- u <-
     u.control] -> x.f -> x.noise(Q) -> x``, then ``x -> y.h(h) -> y.h -> y.noise(R) -> y ->
     y.data`` for a callable ``h``, or ``x -> y.obs(C, R) -> y -> y.data`` for a matrix ``C``.
     Each :meth:`step` is one batch wave: the transition node evaluates ``f`` once (forward message

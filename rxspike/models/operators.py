@@ -32,7 +32,7 @@ from reactivex.disposable import CompositeDisposable, Disposable
 from rxspike.approx.base import Approximation
 from rxspike.errors import GraphError, MessageError, RuleError
 from rxspike.gaussian import Gaussian
-from rxspike.inference import FilterSlice, NonlinearFilterSlice, _model, smooth
+from rxspike.models.state_space import FilterSlice, NonlinearFilterSlice, _model, smooth
 
 __all__ = ["FaultHandler", "kalman_filter", "kalman_smoother", "nonlinear_filter", "rts_smoother"]
 
@@ -165,7 +165,7 @@ def nonlinear_filter(
         errors, on_fault: What a failed step does (see the module docstring); with ``"skip"``
             a step whose ``f`` or ``h`` raises is skipped, and its control ``u_t`` with it.
 
-    One reactive time slice (:class:`~rxspike.inference.NonlinearFilterSlice`) is built per
+    One reactive time slice (:class:`~rxspike.models.state_space.NonlinearFilterSlice`) is built per
     subscription, not per step; each observation is one batch wave in which ``f`` and ``h`` are
     evaluated once each. A failing ``f`` or ``h`` is a RuleError naming the node (``'x.g'`` for
     ``f``, ``'y.h'`` for ``h``).
