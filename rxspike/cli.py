@@ -101,7 +101,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     quietly with 141 (128 + SIGPIPE). Errors during the episode itself propagate with their
     traceback.
     """
-    name = "rxspike"
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # the command's name before the parser (whose subcommands import numpy and the rest) exists,
+    # so that Ctrl-C while loading names it too
+    name = f"rxspike {argv[0]}" if argv and not argv[0].startswith("-") else "rxspike"
     restore = _insist_on_interrupts()
     try:
         parser = build_parser()
