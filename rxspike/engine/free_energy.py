@@ -337,13 +337,13 @@ class _Chain:
         if message is None or not is_density(message):
             raise _Fallback
         last = self.nodes[-1]
-        point = last._latest("out")  # the data's message
+        point = last.latest("out")  # the data's message
         if point.is_flat:
             return 0.0
         if not point.is_point:
             raise _Fallback
         try:
-            return last.energy_at(last._latest("in"), point)
+            return last.energy_at(last.latest("in"), point)
         except MessageError:
             raise _Fallback from None
 

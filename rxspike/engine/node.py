@@ -387,14 +387,17 @@ class Node:
         ``None`` when the factor is constant (a flat source) and drops out of the free energy.
 
         Used by ``graph.free_energy``. A node type without free-energy rules raises GraphError;
-        a subclass implements this to take part in the free energy."""
+        a subclass implements this to take part in the free energy, reading its inbound
+        messages with :meth:`latest`."""
         raise GraphError(
             f"node {self.name!r}: {type(self).__name__} defines no free-energy rule "
             "(implement energy_terms)"
         )
 
-    def _latest(self, name: str) -> Gaussian:
-        """The latest message on the inbound stream of interface ``name`` (free energy)."""
+    def latest(self, name: str) -> Gaussian:
+        """The latest message on the inbound stream of interface ``name``, for
+        :meth:`energy_terms`: when there is none yet it raises ``Pending``, and the free energy
+        waits for the message instead of failing."""
         message = self._interfaces[name].inbound.value
         if message is None:
             raise Pending(f"node {self.name!r}: no inbound message on {name!r} yet")

@@ -177,7 +177,7 @@ class _Settable(Node):
             return None
         if message.is_point:
             return 0.0, 0.0
-        other = self._latest(self._iface)
+        other = self.latest(self._iface)
         if self._dim == 2 and not other.is_point:
             small = energy.density_factor2(message, other)  # Python floats; None: numpy decides
             if small is not None:
@@ -347,7 +347,7 @@ class Equality(Node):
 
     def energy_terms(self) -> tuple[float, float]:
         """``(0, H)``: minus the entropy of the shared variable's belief."""
-        return energy.equality([self._latest(name) for name in self._interfaces])
+        return energy.equality([self.latest(name) for name in self._interfaces])
 
 
 class _NoiseFactor(Node):
@@ -460,7 +460,7 @@ class Linear(Node):
     def energy_terms(self) -> tuple[float, float]:
         """``(0, H)``: minus the entropy of the belief on ``in`` (deterministic node)."""
         return energy.deterministic_linear(
-            [(self._latest("in"), self.A)], self.b, self._latest("out")
+            [(self.latest("in"), self.A)], self.b, self.latest("out")
         )
 
 
@@ -507,7 +507,7 @@ class Addition(Node):
     def energy_terms(self) -> tuple[float, float]:
         """``(0, H)``: minus the entropy of the joint belief on ``(in1, in2)``."""
         return energy.deterministic_linear(
-            [(self._latest("in1"), None), (self._latest("in2"), None)], None, self._latest("out")
+            [(self.latest("in1"), None), (self.latest("in2"), None)], None, self.latest("out")
         )
 
 
@@ -536,7 +536,7 @@ def _noise_terms(
     """Free-energy terms of ``N(out; A in + b, Q)`` (``A`` None: the identity) at ``node``, and
     the joint belief's marginals on ``(in, out)`` (None: clamped, or a deterministic node)."""
     noise = _noise_of(node, Q)
-    m_in, m_out = node._latest("in"), node._latest("out")
+    m_in, m_out = node.latest("in"), node.latest("out")
     if noise.precision is None:
         U, H = energy.deterministic_linear([(m_in, A)], b, m_out)
         return U, H, [None, None]

@@ -192,5 +192,5 @@ class Nonlinear(Node):
         """``(0, H)``: minus the entropy of the belief on the free inputs, from the same joint
         statistics as the messages (an approximation; see
         :func:`rxspike.rules.nonlinear.energy`). Reuses the cached evaluation of ``f``."""
-        inputs = tuple(self._latest(f"in{i}") for i in range(len(self._dims)))
-        return nonlinear.energy(self._statistics(inputs), inputs, self._latest("out"))
+        inputs = tuple(self.latest(f"in{i}") for i in range(len(self._dims)))
+        return nonlinear.energy(self._statistics(inputs), inputs, self.latest("out"))

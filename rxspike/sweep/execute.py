@@ -61,8 +61,9 @@ the tick (which only measures how late the event loop runs) fires every 20 ms, t
 monitor reads the process's memory every 100 ms and the system monitor (CPU, memory, network
 and disk counters for the dashboard) every 500 ms, and each of them hands the GIL back and
 forth several times (once per system call); these settings wake the workers far less often
-(the measured hand-overs and CPU use are on docs/performance.md). The scheduler and the nannies (in the process that
-starts the cluster) run the same callbacks and compete with the workers for the cores.
+(the measured hand-overs and CPU use are on docs/performance.md). The scheduler and the
+nannies (in the process that starts the cluster) run the same callbacks and compete with the
+workers for the cores.
 Costs: the memory limits (pause, spill, restart) are checked once a second instead of ten
 times, and the dashboard's system graphs update every 5 s. See docs/sweeps.md."""
 
