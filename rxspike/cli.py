@@ -66,6 +66,7 @@ def _subcommands() -> dict[str, tuple[Callable, Callable[[argparse.Namespace], i
         cmd_demo,
         cmd_mountain_car,
     )
+    from rxspike.neuromorphic.commands import add_energy, add_nir, cmd_energy, cmd_nir
     from rxspike.sweep.cli import add_sweep, cmd_sweep
 
     return {
@@ -74,6 +75,8 @@ def _subcommands() -> dict[str, tuple[Callable, Callable[[argparse.Namespace], i
         "trace": (_add_trace, _cmd_trace),
         "learn": (add_learn, cmd_learn),
         "sweep": (partial(add_sweep, default_application=SWEEP_APPLICATION), cmd_sweep),
+        "nir": (add_nir, cmd_nir),
+        "energy": (add_energy, cmd_energy),
     }
 
 

@@ -236,6 +236,18 @@ class ActiveInferenceAgent:
                 total[name] = total.get(name, 0) + int(count)
         return total
 
+    @property
+    def operations(self) -> object | None:
+        """Operation counts (:class:`~rxspike.spiking.counts.OperationCounts`) summed over
+        every evaluation of a spiking transition (planning and filtering); None for an
+        analytic g."""
+        counts = [
+            node.operations
+            for node in [*self.planner.transitions, self.filter.transition]
+            if hasattr(node, "operations")
+        ]
+        return sum(counts[1:], counts[0]) if counts else None
+
     def dispose(self) -> None:
         """Release both graphs."""
         self.planner.dispose()

@@ -77,9 +77,10 @@ def add_mountain_car(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
         "paper: reaches and overshoots the goal), or the control whose engine force is the "
         "expected force (parks at the goal) (default: mean)",
     )
-    p.add_argument("--transition", metavar="MODEL.npz", default=None,
+    p.add_argument("--transition", metavar="MODEL.npz|GRAPH.nir", default=None,
                    help="plan with a transition learned by `rxspike learn` (an agent like the "
-                        "spiking one, with the learned g)")
+                        "spiking one, with the learned g), or with a NIR graph (`rxspike nir "
+                        "export`, or made elsewhere in its P -> Q layout)")
     add_json_flags(p, "the episode record")
     p.add_argument("--plot", type=plot_path, metavar="PATH", default=None,
                    help="save a position/engine-force figure here (needs matplotlib)")
@@ -113,7 +114,7 @@ def cmd_mountain_car(args: argparse.Namespace) -> int:
             seed=args.seed,
         )
     settings = {
-        "controller": args.controller if args.transition is None else "learned",
+        "controller": args.controller if args.transition is None else controller.name,
         "action_rule": None if args.controller == "naive" else action_rule,
         "seed": args.seed,
         "obs_noise": args.obs_noise,

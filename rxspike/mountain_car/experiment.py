@@ -183,7 +183,9 @@ def run_mountain_car(
 
     The result's fields also hold ``transition`` (the controller's ``transition_record``:
     ``{"kind", "form", "seed"}``, or None) and ``clipped`` (per spiking population, the inputs
-    clipped to its domain over the episode; empty without a spiking transition).
+    clipped to its domain over the episode; empty without a spiking transition) and, with a
+    spiking transition, ``operations`` (its operation counts per episode, message and step:
+    :func:`rxspike.spiking.counts.operations_summary`).
     """
     import gymnasium as gym
 
@@ -191,6 +193,7 @@ def run_mountain_car(
 
     register_envs()
     env = gym.make(ENV_ID, goal=goal, obs_noise=obs_noise, max_episode_steps=max(int(steps), 1))
+    before = getattr(controller, "operations", None)
     try:
         result = run_episode(
             env,
@@ -206,6 +209,12 @@ def run_mountain_car(
     record = getattr(controller, "transition_record", None)
     result.fields["transition"] = None if record is None else dict(record)
     result.fields["clipped"] = dict(getattr(controller, "clipped", {}))
+    counts = getattr(controller, "operations", None)
+    if counts is not None:  # a spiking transition: what a chip would pay, this episode's share
+        counts = counts if before is None else counts - before
+        from rxspike.spiking.counts import operations_summary
+
+        result.fields["operations"] = operations_summary(counts, result.steps)
     return result
 
 

@@ -68,7 +68,9 @@ def learned_controller(
     goal: float = 0.5,
     action_rule: str = "mean",
 ) -> ActiveInferenceAgent:
-    """The paper's agent planning with the transition saved at ``path`` (``rxspike learn``).
+    """The paper's agent planning with the transition saved at ``path`` (``rxspike learn``),
+    or with the NIR graph in ``path`` if its name ends in ``.nir``
+    (:func:`rxspike.neuromorphic.load_nir_function`).
 
     Only ``g`` is replaced: the model keeps the paper's ``Q = R = 1e-4 I`` so that the agent
     differs from the reference agent by its transition alone (the learned ``Q`` stored in the
@@ -78,8 +80,16 @@ def learned_controller(
         ValueError: the file is missing, not a saved spiking function, or not a function of
             ``(s, u)`` with sizes ``(2, 1)`` and two outputs.
     """
+    nir_file = str(path).endswith(".nir")
     try:
-        g = load_spiking_function(path)
+        if nir_file:
+            from rxspike.neuromorphic.files import load_nir_function
+
+            g = load_nir_function(path)
+        else:
+            g = load_spiking_function(path)
+    except ImportError as exc:
+        raise ValueError(f"--transition {path}: {exc}") from exc
     except (OSError, BuildError, KeyError, ValueError) as exc:
         raise ValueError(f"--transition {path}: cannot load a spiking function: {exc}") from exc
     if g.input_sizes != (2, 1) or g.dim_out != 2:
@@ -91,6 +101,10 @@ def learned_controller(
         "spiking", horizon=horizon, goal=goal, action_rule=action_rule, transition=g
     )
     agent.name = "learned"
+    if nir_file:
+        agent.name = "nir"
+        agent.transition_record = {"kind": "nir", "form": g.form, "seed": None}
+        return agent
     with np.load(path, allow_pickle=False) as f:  # the build seed, if the file is a learned one
         meta = json.loads(str(f["x_meta"])) if "x_meta" in f.files else {}
     agent.transition_record = {"kind": "learned", "form": g.form, "seed": meta.get("seed")}

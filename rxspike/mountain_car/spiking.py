@@ -33,6 +33,7 @@ from rxspike.mountain_car.physics import (
     friction_force,
     gravity_force,
 )
+from rxspike.nef import LIFParams
 from rxspike.spiking.function import (
     OutputPopulation,
     Piece,
@@ -70,12 +71,14 @@ def mountain_car_spec(
     friction: tuple[float, float] = FRICTION_DOMAIN,
     engine: tuple[float, float] = ENGINE_DOMAIN,
     readout: Readout | None = None,
+    tau_ref: float = LIFParams().tau_ref,
 ) -> SpikingFunctionSpec:
     """Spec of the spiking g for inputs ``(s, u)`` with ``s = (x, v)`` (sizes ``(2, 1)``).
 
     Population sizes default to the paper's; domains to the table in the module docstring.
     The gravity piece for ``x >= 0`` is listed first, so ``x = 0`` uses it (F_g is continuous
-    there: both give -0.05).
+    there: both give -0.05). ``tau_ref`` is every population's refractory period (s);
+    ``tau_ref=0`` gives a function NIR can represent exactly (docs/neuromorphic.md).
     """
     terms = (
         Term(
@@ -102,6 +105,7 @@ def mountain_car_spec(
         linear=np.array([[1.0, 1.0, 0.0], [0.0, 1.0, 0.0]]),
         output=OutputPopulation(n_output),
         readout=Readout() if readout is None else readout,
+        lif=LIFParams(tau_ref=tau_ref),
         name="mountain car g",
     )
 

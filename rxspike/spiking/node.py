@@ -19,6 +19,7 @@ population's domain (:attr:`SpikingNode.clipped`, :attr:`SpikingNode.last_clippe
 from __future__ import annotations
 
 import itertools
+import time
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -33,6 +34,7 @@ from rxspike.approx import Unscented
 from rxspike.approx.base import Approximation
 from rxspike.engine.edge import Edge
 from rxspike.engine.nonlinear_node import Nonlinear
+from rxspike.spiking.counts import OperationCounts
 from rxspike.spiking.function import Evaluation, SpikingFunction
 
 __all__ = ["Spikes", "SpikingNode", "spiking_node"]
@@ -78,7 +80,10 @@ class _Evaluator:
 
     def __call__(self, *inputs: np.ndarray) -> np.ndarray:
         points = self.function.stack_inputs(*inputs)
+        start = time.process_time()
         ev = self.function.evaluate(points)
+        cpu = time.process_time() - start
+        self.node.operations += OperationCounts.of(self.function, ev, cpu)
         self.node._record(ev)
         return ev.values
 
@@ -94,6 +99,8 @@ class SpikingNode(Nonlinear):
         spike_count: Spikes of all populations over all evaluations (counted whether or not
             anyone subscribes to :attr:`spikes`; no batch is built for it).
         evaluations: Batched evaluations so far (one simulator run each).
+        operations: :class:`~rxspike.spiking.counts.OperationCounts` summed over all
+            evaluations (what a neuromorphic chip would pay for them).
     """
 
     def __init__(
@@ -115,6 +122,7 @@ class SpikingNode(Nonlinear):
         self.clipped: Counter[str] = Counter(dict.fromkeys(function.population_names(), 0))
         self.last_clipped: dict[str, int] = {}
         self.spike_count = 0
+        self.operations = OperationCounts()
         self._tracer_subscription: Disposable | None = None
         self._clip_tracer: Any = None
 
