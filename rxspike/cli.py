@@ -17,7 +17,7 @@ import threading
 from collections.abc import Callable, Sequence
 from functools import partial
 
-from rxspike._args import non_negative_int, plot_path
+from rxspike._args import non_negative_int, plot_path, positive_float, positive_int
 from rxspike._version import __version__
 from rxspike.errors import CommandError
 
@@ -28,7 +28,7 @@ SWEEP_APPLICATION = "rxspike.mountain_car.sweep:APPLICATION"
 
 
 def _add_trace(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = sub.add_parser("trace", help="summarise or plot a trace file",
+    p = sub.add_parser("trace", help="summarise, plot or replay a trace file",
                        description="Read a trace written by rxspike (JSON lines or Chrome trace).")
     actions = p.add_subparsers(dest="trace_command", metavar="ACTION", required=True)
     s = actions.add_parser("summarize", help="message counts per edge, spikes per population")
@@ -39,7 +39,37 @@ def _add_trace(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     q.add_argument("path", help="trace file (.json or .jsonl)")
     q.add_argument("--out", type=plot_path, required=True, metavar="FILE.png",
                    help="image to write")
+    v = actions.add_parser("view", help="replay the trace in the browser (needs the web extra)",
+                           description="Serve the run's page on http://127.0.0.1:PORT/ with a "
+                           "time slider (prints the address, opens no browser).")
+    v.add_argument("path", help="trace file (.json or .jsonl)")
+    v.add_argument("--port", type=positive_int, default=None,
+                   help="port (default: a free one)")
+    v.add_argument("--edge", default=None, metavar="NAME.DIRECTION",
+                   help="edge whose messages the page shows (default: the run's, or "
+                        "s1.marginal)")
+    v.add_argument("--delay", type=positive_float, default=0.2,
+                   help="seconds per step while playing (default: 0.2)")
+    v.add_argument("--exit-after", type=positive_float, default=None, metavar="SECONDS",
+                   help="stop serving after SECONDS (default: serve until Ctrl-C)")
     return p
+
+
+TRACE_SCENES = {"mountain-car": "rxspike.mountain_car.web:HillScene"}
+"""Scenes ``rxspike trace view`` draws, by the name a trace's run record gives (only these are
+imported; a trace names no code)."""
+
+
+def _scene_for(meta: dict) -> object:
+    from importlib import import_module
+
+    from rxspike.web.replay import BlankScene
+
+    target = TRACE_SCENES.get(str(meta.get("scene")))
+    if target is None:
+        return BlankScene()
+    module, _, name = target.partition(":")
+    return getattr(import_module(module), name)(meta.get("goal"))
 
 
 def _cmd_trace(args: argparse.Namespace) -> int:
@@ -48,6 +78,14 @@ def _cmd_trace(args: argparse.Namespace) -> int:
     try:
         if args.trace_command == "summarize":
             print(summarize(args.path).to_text(top=args.top))
+        elif args.trace_command == "view":
+            from rxspike.web import require_bokeh
+
+            require_bokeh()
+            from rxspike.web.replay import serve_trace
+
+            serve_trace(args.path, _scene_for, port=args.port, edge=args.edge,
+                        delay=args.delay, exit_after=args.exit_after)
         else:
             plot_trace(args.path, args.out)
             print(f"figure written to {args.out}")

@@ -14,6 +14,7 @@ from rxspike.engine import Data, FactorGraph, Linear, Prior
 from rxspike.gaussian import Gaussian
 from rxspike.sim.spikes import SpikeTrains
 from rxspike.tracing import (
+    SCHEMA_VERSION,
     ChromeTraceSink,
     JsonlSink,
     MemorySink,
@@ -183,7 +184,7 @@ def test_jsonl_has_header_and_one_record_per_call(tmp_path: Path) -> None:
     with Tracer(JsonlSink(path)) as tracer:
         record_small(tracer)
     records = [json.loads(line) for line in path.read_text().splitlines()]
-    assert records[0]["type"] == "header" and records[0]["schema"] == 1
+    assert records[0]["type"] == "header" and records[0]["schema"] == SCHEMA_VERSION
     assert [r["type"] for r in records[1:]] == ["message"] * 4 + ["spikes"] * 3
 
 

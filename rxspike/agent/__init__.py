@@ -9,6 +9,7 @@ from rxspike.agent.model import GoalSchedule, StateSpaceModel
 from rxspike.agent.planner import PlanningGraph
 from rxspike.agent.runner import Controller, EpisodeHook, EpisodeResult, run_episode
 from rxspike.agent.state_filter import StateFilter
+from rxspike.agent.steps import StepEvent, StepStream
 
 __all__ = [
     "Action",
@@ -23,6 +24,8 @@ __all__ = [
     "PosteriorMean",
     "StateFilter",
     "StateSpaceModel",
+    "StepEvent",
+    "StepStream",
     "posterior_mean",
     "run_episode",
 ]

@@ -14,6 +14,7 @@ from rxspike._args import (
     emit_json,
     non_negative_float,
     non_negative_int,
+    output_path,
     plot_path,
     positive_int,
     trace_path,
@@ -144,14 +145,30 @@ def add_demo(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         "Drive the car with a controller and show the hill, the car, the plan, "
                         "the force, message counts per edge and a spike raster, redrawn after "
                         "every step. When stdout is not a terminal, print one progress line per "
-                        "step instead.")
+                        "step instead. With --web, serve the same run as a page in the browser.")
     p.add_argument("--trace", type=trace_path, metavar="PATH", default=None,
                    help="write a trace: .json (Chrome trace, opens in Perfetto) or .jsonl")
     p.add_argument("--trace-spikes", choices=SPIKE_POLICIES, default="center",
                    help="spikes kept in the trace file (default: center, the centre sigma "
                         "point of the first evaluation of each step)")
     p.add_argument("--delay", type=non_negative_float, default=0.05,
-                   help="seconds between live frames (default: 0.05)")
+                   help="seconds between live frames (default: 0.05; with --web: after each "
+                        "step while a page is open)")
+    p.add_argument("--json-out", type=output_path, metavar="FILE", default=None,
+                   help="write the episode record (JSON) to FILE when the run is done")
+    web = p.add_argument_group("browser view (needs the web extra: pip install 'rxspike[web]')")
+    web.add_argument("--web", action="store_true",
+                     help="serve the live view on http://127.0.0.1:PORT/ instead of drawing in "
+                          "the terminal (prints the address, opens no browser)")
+    web.add_argument("--port", type=positive_int, default=None,
+                     help="port of the web view (default: a free one)")
+    web.add_argument("--edge", default=None, metavar="NAME.DIRECTION",
+                     help="planning-graph edge whose messages the page shows (default: "
+                          "s1.marginal, the planned next state)")
+    web.add_argument("--start-paused", action="store_true",
+                     help="wait for Resume or Step on the page before the first step")
+    web.add_argument("--exit-when-done", action="store_true",
+                     help="stop serving when the run is done (default: serve until Ctrl-C)")
     return p
 
 
@@ -160,8 +177,46 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from rxspike.mountain_car.demo import run_demo
 
     horizon = _horizon(args)
-    run_demo(args.steps, args.controller, args.trace, sys.stdout, goal=args.goal,
-             horizon=horizon, seed=args.seed, delay=args.delay, trace_spikes=args.trace_spikes)
+    if args.web:
+        return _web_demo(args, horizon)
+    for flag in ("--port", "--edge"):
+        if getattr(args, flag.lstrip("-")) is not None:
+            raise CommandError(f"{flag} applies to the web view only (add --web)")
+    for flag in ("--start-paused", "--exit-when-done"):
+        if getattr(args, flag.lstrip("-").replace("-", "_")):
+            raise CommandError(f"{flag} applies to the web view only (add --web)")
+    result = run_demo(args.steps, args.controller, args.trace, sys.stdout, goal=args.goal,
+                      horizon=horizon, seed=args.seed, delay=args.delay,
+                      trace_spikes=args.trace_spikes)
+    if args.json_out is not None:
+        from rxspike.mountain_car.web import write_json_atomic
+
+        write_json_atomic(args.json_out, result.to_dict())
+    if args.trace is not None:
+        print(f"trace written to {args.trace}")
+    return 0
+
+
+def _web_demo(args: argparse.Namespace, horizon: int) -> int:
+    """``rxspike demo --web``."""
+    try:
+        from rxspike.web import require_bokeh
+
+        require_bokeh()
+        from rxspike.mountain_car.web import run_web_demo
+        from rxspike.web.replay import DEFAULT_EDGE, parse_edge
+
+        edge = DEFAULT_EDGE if args.edge is None else args.edge
+        parse_edge(edge)
+        run_web_demo(args.steps, args.controller, port=args.port, goal=args.goal,
+                     horizon=horizon, seed=args.seed, delay=args.delay, edge=edge,
+                     trace_path=args.trace, trace_spikes=args.trace_spikes,
+                     json_out=args.json_out, start_paused=args.start_paused,
+                     exit_when_done=args.exit_when_done)
+    except (ImportError, OSError) as exc:
+        raise CommandError(str(exc)) from exc
+    except ValueError as exc:
+        raise CommandError(f"--edge: {exc}" if "edge" in str(exc) else str(exc)) from exc
     if args.trace is not None:
         print(f"trace written to {args.trace}")
     return 0

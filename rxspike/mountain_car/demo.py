@@ -35,6 +35,8 @@ from typing import IO, TYPE_CHECKING, Any
 import numpy as np
 
 from rxspike.agent.runner import EpisodeHook
+from rxspike.agent.steps import StepEvent, StepStream
+from rxspike.mountain_car.steps import RasterEvaluation, end_fields, run_fields, step_fields
 from rxspike.tracing import Tracer, open_sink
 from rxspike.tracing.live import LiveSink, message_count_lines, raster_lines
 
@@ -251,6 +253,38 @@ class _Report(EpisodeHook):
         self._report(result.steps, np.asarray(action, dtype=float), np.asarray(observation))
 
 
+def record_steps(
+    stream: StepStream,
+    tracer: Tracer,
+    controller: Any,
+    *,
+    steps: int,
+    goal: float,
+    extra: Mapping[str, Any] | None = None,
+) -> None:
+    """Subscribe a recorder of the car's steps to ``stream``: the tracer gets a ``run`` record
+    (``begin``, :func:`~rxspike.mountain_car.steps.run_fields` and ``extra``; the scene name
+    ``mountain-car`` by default) with the first step, a ``step``
+    record per step (:func:`~rxspike.mountain_car.steps.step_fields`) and a ``run`` record
+    (``end``, the end state) when the episode ends."""
+    raster = RasterEvaluation(controller)
+    last: list[StepEvent] = []
+
+    def on_step(event: StepEvent) -> None:
+        if event.step == 0:
+            fields = {**run_fields(controller, steps=steps, goal=goal), "scene": "mountain-car"}
+            tracer.run_record("begin", {**fields, **(extra or {})})
+        tracer.step_record(event.step, step_fields(event, controller, raster.evaluation))
+        last[:] = [event]
+
+    def on_end() -> None:
+        raster.close()
+        if last and not tracer.closed:
+            tracer.run_record("end", end_fields(last[0].result))
+
+    stream.steps.subscribe(on_step, on_completed=on_end)
+
+
 def _terminal_size(stream: IO[str]) -> tuple[int, int]:
     """(columns, lines) of the stream's terminal; 80 x 40 if it has none."""
     try:
@@ -354,8 +388,11 @@ def run_demo(
 
         if callable(getattr(inner, "set_tracer", None)):
             tracer.attach(inner)
+        steps_stream = StepStream()
+        if trace_path is not None:
+            record_steps(steps_stream, tracer, inner, steps=int(steps), goal=goal)
         return run_mountain_car(inner, int(steps), goal=goal, seed=seed, progress=False,
-                                hooks=(_Report(tracer, report),))
+                                hooks=(steps_stream, _Report(tracer, report)))
 
 
 # ---------------------------------------------------------------------- subcommands

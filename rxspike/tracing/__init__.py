@@ -7,7 +7,9 @@ Attach a tracer to a graph, a node or an agent, run, then read the file back::
         prior.push(Gaussian(0.0, 1.0))
     print(summarize("run.json").to_text())
 
-The schema and the hook points are documented in ``docs/tracing.md``.
+:func:`load_trace` reads every record kind of a file (also the step and run records of schema 2,
+which ``rxspike trace view`` replays). The schema and the hook points are documented in
+``docs/tracing.md``.
 """
 
 from __future__ import annotations
@@ -18,11 +20,14 @@ from rxspike.tracing.events import (
     SCHEMA_VERSION,
     ClipRecord,
     MessageEvent,
+    RunRecord,
     SpikeBatch,
     SpikeEvent,
+    StepRecord,
     summarize_message,
 )
 from rxspike.tracing.summary import TraceSummary, plot_trace, read_clips, read_trace, summarize
+from rxspike.tracing.trace_file import TraceFile, load_trace
 from rxspike.tracing.tracer import (
     ChromeTraceSink,
     JsonlSink,
@@ -41,11 +46,15 @@ __all__ = [
     "JsonlSink",
     "MemorySink",
     "MessageEvent",
+    "RunRecord",
     "Sink",
     "SpikeBatch",
     "SpikeEvent",
+    "StepRecord",
+    "TraceFile",
     "TraceSummary",
     "Tracer",
+    "load_trace",
     "open_sink",
     "plot_trace",
     "read_clips",

@@ -15,9 +15,14 @@ Two kinds of events are recorded:
 Times: ``wall`` is wall-clock seconds since the tracer started (``time.perf_counter``); ``t`` is
 simulated time in seconds, counted from the start of the evaluation.
 
-JSON lines records (one object per line) are exactly :meth:`MessageEvent.to_json` and
-:meth:`SpikeBatch.to_json`, distinguished by their ``"type"`` key (``"message"`` / ``"spikes"``);
-the first line is a ``"header"`` record (:func:`header_record`).
+Schema 2 adds what a replay of a run needs (:mod:`rxspike.web`): a :class:`StepRecord` per
+step of an episode (the application's per-step values: for the Mountain Car the position, the
+engine force and the plan) and :class:`RunRecord` (the run's description and, at its end, its
+outcome). Schema-1 files have neither and are still read.
+
+JSON lines records (one object per line) are exactly the records' ``to_json``, distinguished by
+their ``"type"`` key (``"message"``, ``"spikes"``, ``"clips"``, ``"step"``, ``"run"``); the first
+line is a ``"header"`` record (:func:`header_record`).
 """
 
 from __future__ import annotations
@@ -34,14 +39,18 @@ __all__ = [
     "FORMS",
     "SCHEMA_VERSION",
     "MessageEvent",
+    "RunRecord",
     "SpikeBatch",
     "SpikeEvent",
+    "StepRecord",
     "header_record",
     "summarize_message",
 ]
 
-SCHEMA_VERSION = 1
-"""Version of the JSON schema written by the sinks (bumped on incompatible changes)."""
+SCHEMA_VERSION = 2
+"""Version of the JSON schema written by the sinks (bumped when records are added or changed;
+readers accept every version up to this one). 1: messages, spikes, clips; 2: also step and run
+records."""
 
 DIRECTIONS = ("forward", "backward", "marginal")
 """Allowed values of :attr:`MessageEvent.direction`."""
@@ -279,6 +288,94 @@ class ClipRecord:
         )
 
 
+def _json_fields(fields: Any, what: str) -> dict[str, Any]:
+    """``fields`` as a dict with string keys whose values survive a JSON round trip (numbers,
+    strings, booleans, None, lists and dicts of them); numpy scalars and arrays become floats and
+    lists. Raises ValueError naming the key otherwise."""
+    if not isinstance(fields, dict):
+        raise ValueError(f"{what}: fields must be a dict, got {type(fields).__name__}")
+
+    def plain(value: Any, key: str) -> Any:
+        if value is None or isinstance(value, (bool, str, int, float)):
+            return value
+        if isinstance(value, np.ndarray):
+            return [plain(v, key) for v in value.tolist()]
+        if isinstance(value, np.generic):
+            return value.item()
+        if isinstance(value, (list, tuple)):
+            return [plain(v, key) for v in value]
+        if isinstance(value, dict):
+            return {str(k): plain(v, key) for k, v in value.items()}
+        raise ValueError(f"{what}: field {key!r} holds a {type(value).__name__}, not JSON data")
+
+    return {str(k): plain(v, str(k)) for k, v in fields.items()}
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """One step of an episode, as an application describes it (schema 2).
+
+    Attributes:
+        seq, wall: as for the other records (a message with a smaller ``seq`` came before).
+        step: The episode's step (0: the initial observation, before any action).
+        fields: The application's values at this step, JSON data (the Mountain Car's:
+            ``position``, ``velocity``, ``action``, ``force``, ``free_energy``, ``plan`` (list of
+            planned positions or None) and ``evaluation`` (the id of the spiking evaluation its
+            raster shows, or None)).
+    """
+
+    seq: int
+    wall: float
+    step: int
+    fields: dict[str, Any]
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON-lines record: ``"type": "step"``, ``seq``, ``wall``, ``step``, ``fields``."""
+        return {"type": "step", "seq": self.seq, "wall": self.wall, "step": self.step,
+                "fields": self.fields}
+
+    @classmethod
+    def from_json(cls, record: dict[str, Any]) -> StepRecord:
+        """Inverse of :meth:`to_json`."""
+        return cls(int(record["seq"]), float(record["wall"]), int(record["step"]),
+                   _json_fields(record["fields"], "step record"))
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """A description of the run (schema 2): written at its start (``phase`` ``"begin"``:
+    controller, transition, goal, steps, ...) and at its end (``"end"``: the outcome).
+
+    Attributes:
+        seq, wall: as for the other records.
+        phase: ``"begin"`` or ``"end"``.
+        fields: JSON data.
+    """
+
+    seq: int
+    wall: float
+    phase: str
+    fields: dict[str, Any]
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON-lines record: ``"type": "run"``, ``seq``, ``wall``, ``phase``, ``fields``."""
+        return {"type": "run", "seq": self.seq, "wall": self.wall, "phase": self.phase,
+                "fields": self.fields}
+
+    @classmethod
+    def from_json(cls, record: dict[str, Any]) -> RunRecord:
+        """Inverse of :meth:`to_json`."""
+        phase = str(record["phase"])
+        if phase not in RUN_PHASES:
+            raise ValueError(f"run record: phase must be one of {RUN_PHASES}, got {phase!r}")
+        return cls(int(record["seq"]), float(record["wall"]), phase,
+                   _json_fields(record["fields"], "run record"))
+
+
+RUN_PHASES = ("begin", "end")
+"""Allowed values of :attr:`RunRecord.phase`."""
+
+
 def header_record(start_unix: float) -> dict[str, Any]:
-    """First JSON-lines record: ``{"type": "header", "schema": 1, "start_unix": ...}``."""
+    """First JSON-lines record: ``{"type": "header", "schema": 2, "start_unix": ...}``."""
     return {"type": "header", "schema": SCHEMA_VERSION, "start_unix": start_unix}

@@ -68,7 +68,7 @@ def read_trace(path: str | Path) -> tuple[list[MessageEvent], list[SpikeEvent]]:
                     spikes.extend(SpikeBatch.from_json(record).events())
                 elif kind == "clips":
                     ClipRecord.from_json(record)  # validated; counted by :func:`read_clips`
-                elif kind != "header":
+                elif kind not in ("header", "step", "run"):  # step, run: see load_trace
                     raise ValueError(f"unknown record type {kind!r}")
             except (ValueError, KeyError, TypeError) as exc:
                 raise ValueError(f"{path}, line {number}: bad trace record: {exc}") from exc

@@ -7,6 +7,9 @@ A tracer is off by default: producers hold ``tracer = None`` and their hot path 
 * ``tracer.spikes(population, neurons, times, batch=..., evaluation=...)`` once per population
   and evaluation, with the spikes as arrays (never one call per spike);
 
+* ``tracer.step_record(step, fields)`` and ``tracer.run_record(phase, fields)`` with what a
+  replay shows of an episode (schema 2; see :class:`~rxspike.tracing.events.StepRecord`);
+
 and the tracer stamps each record with a sequence number, the wall time and the current
 :attr:`Tracer.step`, then hands it to every sink. :meth:`Tracer.attach` hooks a tracer onto a
 graph, a node or any object with a ``set_tracer`` method (the engine, a spiking node, the agent).
@@ -24,10 +27,14 @@ import numpy as np
 
 from rxspike.tracing.events import (
     DIRECTIONS,
+    RUN_PHASES,
     ClipRecord,
     MessageEvent,
+    RunRecord,
     SpikeBatch,
     SpikeEvent,
+    StepRecord,
+    _json_fields,
     header_record,
     summarize_message,
 )
@@ -36,6 +43,7 @@ __all__ = [
     "MESSAGE_PID",
     "SPIKE_PID",
     "SPIKE_POLICIES",
+    "STEP_PID",
     "ChromeTraceSink",
     "JsonlSink",
     "MemorySink",
@@ -44,6 +52,8 @@ __all__ = [
     "open_sink",
 ]
 
+STEP_PID = 3
+"""Chrome-trace process holding the step and run records (schema 2, wall-clock time)."""
 MESSAGE_PID = 1
 """Chrome-trace process holding the messages (one thread per edge, wall-clock time)."""
 SPIKE_PID = 2
@@ -70,7 +80,7 @@ class MemorySink:
     """Keeps every record in a list, in recording order."""
 
     def __init__(self) -> None:
-        self.records: list[MessageEvent | SpikeBatch] = []
+        self.records: list[MessageEvent | SpikeBatch | ClipRecord | StepRecord | RunRecord] = []
         self.start_unix: float | None = None
 
     def start(self, start_unix: float) -> None:
@@ -83,6 +93,12 @@ class MemorySink:
         self.records.append(batch)
 
     def clips(self, record: ClipRecord) -> None:
+        self.records.append(record)
+
+    def step_record(self, record: StepRecord) -> None:
+        self.records.append(record)
+
+    def run_record(self, record: RunRecord) -> None:
         self.records.append(record)
 
     def close(self) -> None:
@@ -183,6 +199,12 @@ class JsonlSink(_FileSink):
     def clips(self, record: ClipRecord) -> None:
         self._write(json.dumps(record.to_json()) + "\n")
 
+    def step_record(self, record: StepRecord) -> None:
+        self._write(json.dumps(record.to_json()) + "\n")
+
+    def run_record(self, record: RunRecord) -> None:
+        self._write(json.dumps(record.to_json()) + "\n")
+
 
 class ChromeTraceSink(_FileSink):
     """Chrome Trace Event format (JSON object with ``traceEvents``), opens in Perfetto.
@@ -214,6 +236,7 @@ class ChromeTraceSink(_FileSink):
         for pid, name in (
             (MESSAGE_PID, "messages (wall clock)"),
             (SPIKE_PID, "spikes (simulated time)"),
+            (STEP_PID, "steps (wall clock)"),
         ):
             self._event(
                 json.dumps(
@@ -269,6 +292,19 @@ class ChromeTraceSink(_FileSink):
         self._event(json.dumps({
             "name": "clipped", "cat": "clips", "ph": "i", "s": "t", "ts": record.wall * 1e6,
             "pid": MESSAGE_PID, "tid": tid, "args": record.to_json(),
+        }))
+
+    def step_record(self, record: StepRecord) -> None:
+        self._instant(f"step {record.step}", "step", "steps", record.wall, record.to_json())
+
+    def run_record(self, record: RunRecord) -> None:
+        self._instant(f"run {record.phase}", "run", "run", record.wall, record.to_json())
+
+    def _instant(self, name: str, cat: str, thread: str, wall: float, args: dict) -> None:
+        tid = self._tid(STEP_PID, thread)
+        self._event(json.dumps({
+            "name": name, "cat": cat, "ph": "i", "s": "t", "ts": wall * 1e6, "pid": STEP_PID,
+            "tid": tid, "args": args,
         }))
 
     def spikes(self, batch: SpikeBatch) -> None:
@@ -486,6 +522,42 @@ class Tracer:
             if callable(take):
                 take(record)
         return record
+
+    def step_record(self, step: int, fields: dict[str, Any]) -> StepRecord:
+        """Record what a replay shows of step ``step`` of an episode (``fields``: JSON data,
+        e.g. position, force, plan) and return the record. Sinks without a ``step_record``
+        method skip it.
+
+        Raises:
+            ValueError: ``step`` is not an integer >= 0, or a field is not JSON data.
+        """
+        if isinstance(step, bool) or int(step) != step or step < 0:
+            raise ValueError(f"tracer.step_record: step must be an integer >= 0, got {step!r}")
+        fields = _json_fields(fields, f"tracer.step_record (step {step})")
+        seq, wall = self._stamp()
+        record = StepRecord(seq, wall, int(step), fields)
+        self._offer("step_record", record)
+        return record
+
+    def run_record(self, phase: str, fields: dict[str, Any]) -> RunRecord:
+        """Record the run's description (``phase`` ``"begin"``) or its outcome (``"end"``).
+
+        Raises:
+            ValueError: unknown ``phase``, or a field is not JSON data.
+        """
+        if phase not in RUN_PHASES:
+            raise ValueError(f"tracer.run_record: phase must be one of {RUN_PHASES}, got {phase!r}")
+        fields = _json_fields(fields, f"tracer.run_record ({phase})")
+        seq, wall = self._stamp()
+        record = RunRecord(seq, wall, phase, fields)
+        self._offer("run_record", record)
+        return record
+
+    def _offer(self, method: str, record: Any) -> None:
+        for sink in self.sinks:
+            take = getattr(sink, method, None)
+            if callable(take):
+                take(record)
 
     def spike_trains(
         self,
