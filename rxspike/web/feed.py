@@ -102,6 +102,7 @@ class LiveFeed:
         self._lock = threading.Condition()
         self._paused = bool(paused)
         self._credit = 0  # steps allowed while paused (the Step button)
+        self._waiting = False  # the run is halted in between_steps (a pause has taken effect)
         self._done: str | None = None
         self._evaluation: int | None = None
         self._raster: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
@@ -148,7 +149,10 @@ class LiveFeed:
         if self._done is not None:
             return self._done
         step = self.frames[-1].step if self.frames else 0
-        return f"paused at step {step}" if self._paused else f"running (step {step})"
+        if not self._paused:
+            return f"running (step {step})"
+        # paused only once the run has stopped: a step in flight when Pause came still ends
+        return f"paused at step {step}" if self._waiting else f"pausing (step {step})"
 
     def pause(self) -> None:
         """Stop before the next step."""
@@ -177,14 +181,22 @@ class LiveFeed:
         """Called by the run before every step: (un)subscribes the costly streams as pages
         opened or closed, then waits while paused (without a Step credit)."""
         with self._lock:
-            while True:
-                self._sync_locked()
-                if not self._paused:
-                    return
-                if self._credit > 0:
-                    self._credit -= 1
-                    return
-                self._lock.wait(0.1)
+            try:
+                while True:
+                    self._sync_locked()
+                    if not self._paused:
+                        return
+                    if self._credit > 0:
+                        self._credit -= 1
+                        return
+                    if not self._waiting:  # the pause takes effect now: tell the pages
+                        self._waiting = True
+                        text = self._status_locked()
+                        for view in list(self._views):
+                            view.status(text)
+                    self._lock.wait(0.1)
+            finally:
+                self._waiting = False
 
     def _sync_locked(self) -> None:
         want = bool(self._views)
