@@ -43,7 +43,15 @@ _HOMES = {
         "Prior",
     ),
     "rxspike.engine.nonlinear_node": ("Nonlinear",),
-    "rxspike.errors": ("BuildError", "GraphError", "MessageError", "RuleError", "SimulationError"),
+    "rxspike.errors": (
+        "BuildError",
+        "DamagedFileWarning",
+        "FileFormatError",
+        "GraphError",
+        "MessageError",
+        "RuleError",
+        "SimulationError",
+    ),
     "rxspike.gaussian": ("Gaussian",),
     "rxspike.operators": ("kalman_filter", "kalman_smoother", "nonlinear_filter", "rts_smoother"),
 }

@@ -14,6 +14,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from rxspike._atomic import atomic_write_text
+
 __all__ = [
     "add_json_flags",
     "emit_json",
@@ -115,7 +117,7 @@ def emit_json(args: argparse.Namespace, record: dict[str, Any], text: str | None
     if text is None:
         text = "\n".join(f"{key}: {value}" for key, value in record.items())
     if args.json_out is not None:
-        Path(args.json_out).write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
+        atomic_write_text(args.json_out, json.dumps(record, indent=1) + "\n")
     if args.json:
         print(text, file=sys.stderr)
         print(json.dumps(record))

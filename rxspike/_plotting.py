@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+from os import PathLike
+from pathlib import Path
 from typing import Any
 
-__all__ = ["figure"]
+from rxspike._atomic import atomic_open
+
+__all__ = ["figure", "save_figure"]
 
 
 def figure(**kwargs: Any) -> Any:
@@ -20,3 +24,11 @@ def figure(**kwargs: Any) -> Any:
             "plotting needs matplotlib: install it with `pip install rxspike[plot]`"
         ) from exc
     return Figure(**kwargs)
+
+
+def save_figure(fig: Any, path: str | PathLike) -> None:
+    """``fig.savefig`` into ``path`` atomically; the format is the path's suffix (``.png``,
+    ``.svg``, ``.pdf``...; matplotlib's default without one)."""
+    suffix = Path(path).suffix.lstrip(".").lower()
+    with atomic_open(path, "wb") as fh:
+        fig.savefig(fh, format=suffix or None)

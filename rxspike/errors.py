@@ -9,6 +9,8 @@ from __future__ import annotations
 __all__ = [
     "BuildError",
     "CommandError",
+    "DamagedFileWarning",
+    "FileFormatError",
     "GraphError",
     "MessageError",
     "RuleError",
@@ -46,3 +48,21 @@ class SimulationError(RuntimeError):
 
 class CommandError(Exception):
     """An expected failure of a command-line subcommand: printed as one line, exit status 2."""
+
+
+class DamagedFileWarning(UserWarning):
+    """A file was read without its damaged part: a torn last line of an append-only file (a
+    run killed while writing it) or lines that are not records. Names the file and lines."""
+
+
+class FileFormatError(ValueError):
+    """A file rxspike reads is damaged, truncated, of another kind or of an unknown format
+    version. The message starts with the file's path and says what is wrong with it."""
+
+    def __init__(self, path: object, problem: str) -> None:
+        super().__init__(f"{path}: {problem}")
+        self.path = path
+        self.problem = problem
+
+    def __reduce__(self) -> tuple[type, tuple[object, str]]:
+        return type(self), (self.path, self.problem)

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from rxspike.approx import Unscented, batched, is_batched
-from rxspike.errors import BuildError, SimulationError
+from rxspike.errors import BuildError, FileFormatError, SimulationError
 from rxspike.mountain_car import build_mountain_car, mountain_car_spec
 from rxspike.mountain_car import physics as mc
 from rxspike.sim import simulate_constant
@@ -257,7 +257,7 @@ def test_save_load_roundtrip(g, tmp_path):
             h.with_form(form).evaluate(pts).values, g.with_form(form).evaluate(pts).values
         )
     np.savez(tmp_path / "bad.npz", x=np.zeros(2))
-    with pytest.raises(BuildError, match="not a saved spiking function"):
+    with pytest.raises(FileFormatError, match=r"bad\.npz: no 'meta' \(not a spiking function"):
         load_spiking_function(tmp_path / "bad.npz")
 
 

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from rxspike.cli import main
+from rxspike.errors import DamagedFileWarning
 from rxspike.mountain_car import mountain_car_agent
 from rxspike.mountain_car.experiment import run_mountain_car
 from rxspike.mountain_car.sweep import APPLICATION
@@ -272,7 +273,8 @@ def test_serial_sweep_resumes_and_repairs_a_torn_file(tmp_path):
     # drop the last row, add a torn line (a writer killed mid-line): only that row runs again
     lines = (tmp_path / ROWS_FILE).read_text().splitlines(keepends=True)
     (tmp_path / ROWS_FILE).write_text("".join(lines[:2]) + '{"key": "torn", "par')
-    third = run_sweep(grid, tmp_path, serial=True, progress=False)
+    with pytest.warns(DamagedFileWarning, match=r"rows\.jsonl: dropped 1 line.*line 3 is torn"):
+        third = run_sweep(grid, tmp_path, serial=True, progress=False)
     assert (third.skipped, third.done) == (2, 1)
     raw = _raw_lines(tmp_path)
     assert sorted(r["key"] for r in raw) == sorted(r["key"] for r in first.rows)

@@ -26,6 +26,8 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from rxspike._atomic import atomic_write_text
+
 if TYPE_CHECKING:
     import gymnasium as gym
 
@@ -137,7 +139,7 @@ class EpisodeResult:
         """Serialise :meth:`to_dict` to a JSON string; also write it to ``path`` if given."""
         text = json.dumps(self.to_dict(), indent=1)
         if path is not None:
-            Path(path).write_text(text + "\n", encoding="utf-8")
+            atomic_write_text(path, text + "\n")
         return text
 
     def summary(self) -> str:

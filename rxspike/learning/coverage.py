@@ -15,7 +15,7 @@ from os import PathLike
 
 import numpy as np
 
-from rxspike._plotting import figure
+from rxspike._plotting import figure, save_figure
 from rxspike.spiking import SpikingFunction
 
 __all__ = ["CoverageReport", "PieceCoverage", "coverage_report", "plot_coverage"]
@@ -159,4 +159,4 @@ def plot_coverage(sf: SpikingFunction, inputs: np.ndarray, path: str | PathLike)
             ax.set_xlabel(f"input {cols[0]}")
             ax.set_ylabel(f"input {cols[1]}")
         ax.set_title(f"{sf.term_names[t]}[{i}]")
-    fig.savefig(path)
+    save_figure(fig, path)

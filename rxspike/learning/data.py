@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from rxspike._npz import save_npz
+from rxspike._npz import NpzContent, save_npz
 
 __all__ = [
     "Policy",
@@ -233,15 +233,28 @@ def save_transitions(data: Transitions, path: str | PathLike) -> None:
 
 
 def load_transitions(path: str | PathLike) -> Transitions:
-    """Read transitions written by :func:`save_transitions` (``allow_pickle=False``)."""
-    with np.load(path, allow_pickle=False) as f:
-        a = {k: f[k] for k in f.files}
-    try:
-        meta = json.loads(str(a.pop("meta")))
-        if meta.pop("format") != FORMAT_VERSION:
-            raise ValueError("format")
-        return Transitions(a["states"], a["controls"], a["next_states"], a["episodes"], meta)
-    except (KeyError, ValueError) as exc:
-        raise ValueError(
-            f"{path}: not a saved transitions file of format {FORMAT_VERSION}"
-        ) from exc
+    """Read transitions written by :func:`save_transitions` (checked, no pickle).
+
+    Raises:
+        FileNotFoundError: no such file.
+        FileFormatError: a damaged file, another kind of file, another format version
+            (named), or arrays of inconsistent shapes or with NaN/inf; the message names the
+            file and the problem.
+    """
+    c = NpzContent(path, "transitions")
+    meta = c.json("meta")
+    version = meta.pop("format", None)
+    if version != FORMAT_VERSION:
+        raise c.error(
+            f"transitions format version {version!r:.40}, this rxspike reads version "
+            f"{FORMAT_VERSION}"
+        )
+    states = c.array("states", (None, None))
+    n, ds = states.shape
+    return Transitions(
+        states,
+        c.array("controls", (n, None)),
+        c.array("next_states", (n, ds)),
+        c.array("episodes", (n,), kind="int"),
+        meta,
+    )

@@ -34,6 +34,7 @@ from os import PathLike
 
 import numpy as np
 
+from rxspike._npz import NpzContent
 from rxspike.errors import BuildError
 from rxspike.learning.data import Transitions
 from rxspike.nef import Decoders, LstsqL2
@@ -44,9 +45,9 @@ from rxspike.spiking import (
     SpikingFunctionSpec,
     Term,
     build_spiking_function,
-    load_spiking_function,
     save_spiking_function,
 )
+from rxspike.spiking.io import function_from_content
 
 __all__ = [
     "LearnedTransition",
@@ -285,13 +286,21 @@ def learn_transition(
     return LearnedTransition(sf, noise, rmse, meta)
 
 
+LEARNED_FORMAT_VERSION = 1
+"""Format version of the learned part of a model file (``x_noise``, ``x_held_out_rmse``,
+``x_meta``, stored as ``x_format``; the function part has its own version). Files written
+before it was stored have the same layout and load as version 1."""
+
+
 def save_learned(learned: LearnedTransition, path: str | PathLike) -> None:
     """Write the function (as :func:`~rxspike.spiking.save_spiking_function`) plus ``Q``, the
-    held-out RMSE and the meta; :func:`~rxspike.spiking.load_spiking_function` also reads it."""
+    held-out RMSE, the meta and :data:`LEARNED_FORMAT_VERSION`, atomically;
+    :func:`~rxspike.spiking.load_spiking_function` also reads it."""
     save_spiking_function(
         learned.function,
         path,
         extra={
+            "format": np.array(LEARNED_FORMAT_VERSION),
             "noise": learned.noise,
             "held_out_rmse": learned.held_out_rmse,
             "meta": np.array(json.dumps(learned.meta)),
@@ -300,13 +309,29 @@ def save_learned(learned: LearnedTransition, path: str | PathLike) -> None:
 
 
 def load_learned(path: str | PathLike) -> LearnedTransition:
-    """Read a file written by :func:`save_learned` (bit-identical arrays; no pickle)."""
-    sf = load_spiking_function(path)
-    with np.load(path, allow_pickle=False) as f:
-        if "x_noise" not in f.files:
-            raise BuildError(f"{path}: a spiking function but not a learned transition (no Q)")
-        noise, rmse, meta = f["x_noise"], f["x_held_out_rmse"], json.loads(str(f["x_meta"]))
-    return LearnedTransition(sf, noise, rmse, meta)
+    """Read a file written by :func:`save_learned` (bit-identical arrays, checked; no pickle).
+
+    Raises:
+        FileNotFoundError: no such file.
+        FileFormatError: a damaged file, a spiking function without the learned part, an
+            unknown format version (named), a noise covariance that is not a finite symmetric
+            ``(m, m)`` matrix; the message names the file and the problem.
+    """
+    c = NpzContent(path, "learned transition")
+    sf = function_from_content(c)
+    if not c.has("x_noise"):
+        raise c.error("a spiking function but not a learned transition (no Q, 'x_noise')")
+    c.format_version(LEARNED_FORMAT_VERSION, "x_format")
+    m = sf.dim_out
+    noise = c.array("x_noise", (m, m))
+    eig = np.linalg.eigvalsh(noise) if np.array_equal(noise, noise.T) else None
+    # a residual covariance of exactly dependent components is singular: its least
+    # eigenvalue is 0 up to rounding
+    if eig is None or eig.min() < -1e-9 * max(float(eig.max()), 0.0):
+        raise c.error(
+            "array 'x_noise' (the noise covariance Q) is not symmetric positive semi-definite"
+        )
+    return LearnedTransition(sf, noise, c.array("x_held_out_rmse", (m,)), c.json("x_meta"))
 
 
 def with_term_decoders(sf: SpikingFunction, matrices: Sequence[np.ndarray]) -> SpikingFunction:

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from rxspike._plotting import figure
+from rxspike._plotting import figure, save_figure
 from rxspike.agent.agent import ActiveInferenceAgent
 from rxspike.agent.runner import Controller, EpisodeHook, EpisodeResult, run_episode
 from rxspike.mountain_car.agent import mountain_car_agent
@@ -277,4 +277,4 @@ def plot_episode(result: EpisodeResult, path: str | Path) -> None:
         axes[2].plot(steps, energies, color="tab:purple")
         axes[2].set_ylabel("free energy (nats)")
     axes[-1].set_xlabel("step")
-    fig.savefig(path)
+    save_figure(fig, path)

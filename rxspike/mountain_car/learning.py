@@ -11,20 +11,18 @@ registers the profile.
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 from os import PathLike
 
-import numpy as np
-
+from rxspike._npz import NpzContent
 from rxspike.agent.agent import ActiveInferenceAgent
-from rxspike.errors import BuildError
 from rxspike.learning.data import RandomHold, initial_state_options
 from rxspike.learning.profile import LearningProfile, register_profile
 from rxspike.mountain_car.agent import mountain_car_agent
 from rxspike.mountain_car.env import ENV_ID
 from rxspike.mountain_car.spiking import mountain_car_spec
-from rxspike.spiking import SpikingFunctionSpec, load_spiking_function
+from rxspike.spiking import SpikingFunctionSpec
+from rxspike.spiking.io import function_from_content
 
 __all__ = [
     "CONTROL_RANGE",
@@ -79,8 +77,11 @@ def learned_controller(
             ``(s, u)`` with sizes ``(2, 1)`` and two outputs.
     """
     try:
-        g = load_spiking_function(path)
-    except (OSError, BuildError, KeyError, ValueError) as exc:
+        content = NpzContent(path, "spiking function")
+        g = function_from_content(content)
+        # the build seed, if the file is a learned one
+        meta = content.json("x_meta") if content.has("x_meta") else {}
+    except (OSError, ValueError) as exc:
         raise ValueError(f"--transition {path}: cannot load a spiking function: {exc}") from exc
     if g.input_sizes != (2, 1) or g.dim_out != 2:
         raise ValueError(
@@ -91,7 +92,5 @@ def learned_controller(
         "spiking", horizon=horizon, goal=goal, action_rule=action_rule, transition=g
     )
     agent.name = "learned"
-    with np.load(path, allow_pickle=False) as f:  # the build seed, if the file is a learned one
-        meta = json.loads(str(f["x_meta"])) if "x_meta" in f.files else {}
     agent.transition_record = {"kind": "learned", "form": g.form, "seed": meta.get("seed")}
     return agent

@@ -18,7 +18,7 @@ from os import PathLike
 
 import numpy as np
 
-from rxspike._npz import save_npz
+from rxspike._npz import NpzContent, save_npz
 from rxspike.errors import BuildError
 from rxspike.nef.connection import Decoders, function_decoders
 from rxspike.nef.dists import (
@@ -168,10 +168,12 @@ class BuiltEnsemble:
         return x
 
     def to_npz(self, path: str | PathLike) -> None:
-        """Save all arrays (and the LIF constants) to an ``.npz`` file (no pickle)."""
+        """Save all arrays, the LIF constants and :data:`FORMAT_VERSION` to an ``.npz`` file
+        (atomically, no pickle)."""
         lif = self.lif
         save_npz(
             path,
+            format=np.array(FORMAT_VERSION),
             encoders=self.encoders,
             gain=self.gain,
             bias=self.bias,
@@ -188,22 +190,58 @@ class BuiltEnsemble:
 
     @classmethod
     def from_npz(cls, path: str | PathLike) -> BuiltEnsemble:
-        """Load a population saved by :meth:`to_npz`."""
-        with np.load(path, allow_pickle=False) as f:
-            a = {k: f[k] for k in f.files}
-        tau_rc, tau_ref, threshold, reset = (float(v) for v in a["lif"])
-        return cls(
-            encoders=a["encoders"],
-            gain=a["gain"],
-            bias=a["bias"],
-            max_rates=a["max_rates"],
-            intercepts=a["intercepts"],
-            eval_points=a["eval_points"],
-            center=a["center"],
-            scale=a["scale"],
-            decoders=Decoders(a["decoders"], a["decoder_offset"], a["decoder_rmse"]),
-            lif=LIFParams(tau_rc, tau_ref, threshold, reset),
-        )
+        """Load a population saved by :meth:`to_npz` (checked; files written before the format
+        version was stored load too).
+
+        Raises:
+            FileNotFoundError: no such file.
+            FileFormatError: a damaged or inconsistent file, or an unknown format version.
+        """
+        c = NpzContent(path, "population")
+        c.format_version(FORMAT_VERSION)
+        dims = c.array("encoders", (None, None)).shape[1]
+        outputs = c.array("decoders", (None, None)).shape[1]
+        return ensemble_from_content(c, "", dims, outputs)
+
+
+FORMAT_VERSION = 1
+"""Format version of a saved population (:meth:`BuiltEnsemble.to_npz`)."""
+
+
+def ensemble_from_content(c: NpzContent, prefix: str, dims: int, outputs: int) -> BuiltEnsemble:
+    """The population of the arrays ``{prefix}encoders``, ... of ``c``, checked: ``dims``
+    input coordinates, ``outputs`` decoded ones, finite arrays of consistent shapes, nonzero
+    scales and valid LIF constants.
+
+    Raises:
+        FileFormatError: naming the file and the array.
+    """
+    enc = c.array(f"{prefix}encoders", (None, dims))
+    n = enc.shape[0]
+    if n == 0:
+        raise c.error(f"population {prefix + 'encoders'!r} has no neurons")
+    per = {k: c.array(f"{prefix}{k}", (n,)) for k in ("gain", "bias", "max_rates", "intercepts")}
+    scale = c.array(f"{prefix}scale", (dims,))
+    if np.any(scale == 0):
+        raise c.error(f"array '{prefix}scale' has a zero entry")
+    lif = c.array(f"{prefix}lif", (4,))
+    try:
+        params = LIFParams(*(float(v) for v in lif))
+    except BuildError as exc:
+        raise c.error(f"array '{prefix}lif': {exc}") from None
+    return BuiltEnsemble(
+        encoders=enc,
+        **per,
+        eval_points=c.array(f"{prefix}eval_points", (None, dims)),
+        center=c.array(f"{prefix}center", (dims,)),
+        scale=scale,
+        decoders=Decoders(
+            c.array(f"{prefix}decoders", (n, outputs)),
+            c.array(f"{prefix}decoder_offset", (outputs,)),
+            c.array(f"{prefix}decoder_rmse", (outputs,)),
+        ),
+        lif=params,
+    )
 
 
 def _domain(spec: Ensemble) -> tuple[np.ndarray, np.ndarray]:

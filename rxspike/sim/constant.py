@@ -14,12 +14,12 @@ from os import PathLike
 
 import numpy as np
 
-from rxspike._npz import save_npz
+from rxspike._npz import NpzContent, save_npz
 from rxspike.errors import SimulationError
 from rxspike.nef.dists import as_generator
 from rxspike.nef.ensemble import BuiltEnsemble
 from rxspike.sim.backend import kernels
-from rxspike.sim.spikes import SpikeTrains
+from rxspike.sim.spikes import SpikeTrains, trains_from_content
 
 __all__ = ["ConstantResult", "check_times", "simulate_constant"]
 
@@ -60,9 +60,10 @@ class ConstantResult:
         return self.spikes.n_spikes
 
     def to_npz(self, path: str | PathLike) -> None:
-        """Save all arrays to ``.npz`` (no pickle)."""
+        """Save all arrays with :data:`FORMAT_VERSION` to ``.npz`` (atomically, no pickle)."""
         save_npz(
             path,
+            format=np.array(FORMAT_VERSION),
             times=self.spikes.times,
             offsets=self.spikes.offsets,
             activity=self.activity,
@@ -73,11 +74,35 @@ class ConstantResult:
 
     @classmethod
     def from_npz(cls, path: str | PathLike) -> ConstantResult:
-        with np.load(path, allow_pickle=False) as f:
-            act = f["activity"]
-            settle, window, tau_s = (float(v) for v in f["settings"])
-            spikes = SpikeTrains(f["times"], f["offsets"], act.shape[0], act.shape[1])
-            return cls(spikes, act, f["decoded"], f["initial_voltage"], settle, window, tau_s)
+        """Load a result saved by :meth:`to_npz` (checked; files written before the format
+        version was stored load too).
+
+        Raises:
+            FileNotFoundError: no such file.
+            FileFormatError: a damaged or inconsistent file, or an unknown format version.
+        """
+        c = NpzContent(path, "simulation result")
+        c.format_version(FORMAT_VERSION)
+        act = c.array("activity", (None, None))
+        b, n = act.shape
+        settle, window, tau_s = (float(v) for v in c.array("settings", (3,)))
+        try:
+            check_times(window, settle, tau_s)
+        except SimulationError as exc:
+            raise c.error(f"array 'settings': {exc}") from None
+        return cls(
+            trains_from_content(c, np.array([b, n])),
+            act,
+            c.array("decoded", (b, None)),
+            c.array("initial_voltage", (b, n)),
+            settle,
+            window,
+            tau_s,
+        )
+
+
+FORMAT_VERSION = 1
+"""Format version of a saved result (:meth:`ConstantResult.to_npz`)."""
 
 
 def check_times(window: float, settle: float, tau_s: float) -> None:

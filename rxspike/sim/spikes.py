@@ -7,7 +7,7 @@ from os import PathLike
 
 import numpy as np
 
-from rxspike._npz import save_npz
+from rxspike._npz import NpzContent, save_npz
 
 __all__ = ["SpikeTrains", "filtered_mean"]
 
@@ -70,14 +70,51 @@ class SpikeTrains:
         return times[order], neurons[order]
 
     def to_npz(self, path: str | PathLike) -> None:
-        """Save to ``.npz`` (no pickle)."""
-        save_npz(path, times=self.times, offsets=self.offsets, shape=[self.batch, self.n_neurons])
+        """Save to ``.npz`` with :data:`FORMAT_VERSION` (atomically, no pickle)."""
+        save_npz(
+            path,
+            format=np.array(FORMAT_VERSION),
+            times=self.times,
+            offsets=self.offsets,
+            shape=[self.batch, self.n_neurons],
+        )
 
     @classmethod
     def from_npz(cls, path: str | PathLike) -> SpikeTrains:
-        with np.load(path, allow_pickle=False) as f:
-            b, n = (int(v) for v in f["shape"])
-            return cls(f["times"], f["offsets"], b, n)
+        """Load trains saved by :meth:`to_npz` (checked; files written before the format
+        version was stored load too).
+
+        Raises:
+            FileNotFoundError: no such file.
+            FileFormatError: a damaged or inconsistent file, or an unknown format version.
+        """
+        c = NpzContent(path, "spike trains")
+        c.format_version(FORMAT_VERSION)
+        return trains_from_content(c, c.array("shape", (2,), kind="int"))
+
+
+FORMAT_VERSION = 1
+"""Format version of saved spike trains (:meth:`SpikeTrains.to_npz`)."""
+
+
+def trains_from_content(c: NpzContent, shape: np.ndarray) -> SpikeTrains:
+    """The trains in the arrays ``times`` and ``offsets`` of ``c``, of ``shape`` (batch,
+    neurons), checked: offsets from 0 to ``len(times)``, non-decreasing, finite times.
+
+    Raises:
+        FileFormatError: naming the file and the array.
+    """
+    b, n = (int(v) for v in shape)
+    if b < 0 or n < 0:
+        raise c.error(f"array 'shape' has a negative size ({b}, {n})")
+    times = c.array("times", (None,))
+    offsets = c.array("offsets", (b * n + 1,), kind="int")
+    if offsets[0] != 0 or offsets[-1] != times.size or np.any(np.diff(offsets) < 0):
+        raise c.error(
+            f"array 'offsets' must rise from 0 to the {times.size} spike times without "
+            "decreasing"
+        )
+    return SpikeTrains(times, offsets, b, n)
 
 
 def filtered_mean(trains: SpikeTrains, t0: float, t1: float, tau: float) -> np.ndarray:

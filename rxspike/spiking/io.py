@@ -6,21 +6,24 @@ arrays named ``t{term}p{piece}_{field}`` / ``out_{field}`` for every population 
 bias, max_rates, intercepts, eval_points, center, scale, decoders, decoder_offset, decoder_rmse,
 lif = (tau_rc, tau_ref, threshold, reset), box low/high, initial voltages v0) plus ``combine``,
 ``linear`` and ``offset``. The term functions are not stored: a built function needs only its
-decoders. Loading with ``allow_pickle=False`` restores every array bit for bit.
+decoders. Loading (no pickle) checks every array and restores it bit for bit.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+import math
+from collections.abc import Callable, Mapping
 from os import PathLike
+from typing import Any
 
 import numpy as np
 
-from rxspike._npz import save_npz
-from rxspike.errors import BuildError
-from rxspike.nef import BuiltEnsemble, Decoders, LIFParams
-from rxspike.spiking.function import BuiltPiece, Readout, SpikingFunction
+from rxspike._npz import NpzContent, save_npz
+from rxspike.nef import BuiltEnsemble
+from rxspike.nef.ensemble import ensemble_from_content
+from rxspike.sim.backend import BACKENDS
+from rxspike.spiking.function import FORMS, BuiltPiece, Readout, SpikingFunction
 
 __all__ = ["FORMAT_VERSION", "load_spiking_function", "save_spiking_function"]
 
@@ -48,15 +51,58 @@ def _ensemble_arrays(prefix: str, ens: BuiltEnsemble) -> dict[str, np.ndarray]:
     return out
 
 
-def _ensemble(prefix: str, a: dict[str, np.ndarray]) -> BuiltEnsemble:
-    tau_rc, tau_ref, threshold, reset = (float(v) for v in a[f"{prefix}_lif"])
-    return BuiltEnsemble(
-        **{k: a[f"{prefix}_{k}"] for k in _ENSEMBLE_FIELDS},
-        decoders=Decoders(
-            a[f"{prefix}_decoders"], a[f"{prefix}_decoder_offset"], a[f"{prefix}_decoder_rmse"]
-        ),
-        lif=LIFParams(tau_rc, tau_ref, threshold, reset),
+def _is_int(value: object, low: int = 0) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= low
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _field(c: NpzContent, meta: dict, key: str, ok: Callable[[object], bool], want: str) -> Any:
+    if key not in meta:
+        raise c.error(f"meta has no {key!r}")
+    if not ok(meta[key]):
+        raise c.error(f"meta {key!r} must be {want}, got {meta[key]!r:.80}")
+    return meta[key]
+
+
+def _int_list(low: int) -> Callable[[object], bool]:
+    return lambda v: isinstance(v, list) and all(_is_int(x, low) for x in v)
+
+
+def _distinct_names(value: object) -> bool:
+    return (
+        isinstance(value, list)
+        and all(isinstance(x, str) for x in value)
+        and len(set(value)) == len(value)
     )
+
+
+def _columns(value: object, terms: int, d: int) -> bool:
+    return (
+        isinstance(value, list)
+        and len(value) == terms
+        and all(isinstance(c, list) and c and _int_list(0)(c) and max(c) < d for c in value)
+    )
+
+
+def _readout(value: object) -> bool:
+    return (
+        isinstance(value, list)
+        and len(value) == 3
+        and all(_is_number(x) for x in value)
+        and value[0] >= 0
+        and value[1] > 0
+        and value[2] >= 0
+    )
+
+
+def _voltages(c: NpzContent, key: str, n: int) -> np.ndarray:
+    v0 = c.array(key, (n,))
+    if np.any((v0 < 0) | (v0 > 1)):
+        raise c.error(f"array {key!r} has initial voltages outside [0, 1]")
+    return v0
 
 
 def save_spiking_function(
@@ -103,49 +149,87 @@ def save_spiking_function(
 
 
 def load_spiking_function(path: str | PathLike) -> SpikingFunction:
-    """Read a function written by :func:`save_spiking_function`.
+    """Read a function written by :func:`save_spiking_function`. Every array and meta field
+    is checked (dtype, shape against the meta, finite values, LIF constants, read-out times)
+    before anything is built; no pickle is loaded.
 
     Raises:
-        BuildError: the file is not a saved spiking function or has another format version.
+        FileNotFoundError: no such file.
+        FileFormatError: the file is damaged, not a saved spiking function, of another
+            format version (named), or inconsistent; the message names the file and the
+            problem.
     """
-    with np.load(path, allow_pickle=False) as f:
-        a = {k: f[k] for k in f.files}
-    try:
-        meta = json.loads(str(a["meta"]))
-    except (KeyError, ValueError) as exc:
-        raise BuildError(f"{path}: not a saved spiking function (no valid 'meta')") from exc
-    if meta.get("format") != FORMAT_VERSION:
-        raise BuildError(
-            f"{path}: spiking function format {meta.get('format')!r}, expected {FORMAT_VERSION}"
+    return function_from_content(NpzContent(path, "spiking function"))
+
+
+def function_from_content(c: NpzContent) -> SpikingFunction:
+    """The spiking function in the loaded arrays ``c`` (checked; used by the loaders of the
+    files that extend this layout, e.g. :func:`rxspike.learning.load_learned`)."""
+    meta = c.json("meta")
+    version = meta.get("format")
+    if version != FORMAT_VERSION:
+        raise c.error(
+            f"spiking function format version {version!r:.40}, this rxspike reads version "
+            f"{FORMAT_VERSION}"
         )
-    pieces = tuple(
-        tuple(
-            BuiltPiece(
-                _ensemble(f"t{t}p{k}", a),
-                a[f"t{t}p{k}_low"],
-                a[f"t{t}p{k}_high"],
-                a[f"t{t}p{k}_v0"],
-            )
-            for k in range(n)
-        )
-        for t, n in enumerate(meta["n_pieces"])
+    sizes = _field(
+        c, meta, "input_sizes", lambda v: _int_list(1)(v) and v, "a non-empty list of sizes >= 1"
     )
-    has_out = bool(meta["has_output"])
-    for key in ("combine", "linear", "offset"):
-        a[key].flags.writeable = False
-    settle, window, tau_s = (float(v) for v in meta["readout"])
+    d = sum(sizes)
+    names = _field(
+        c, meta, "term_names", lambda v: _distinct_names(v) and v, "a non-empty list of names"
+    )
+    inputs = _field(
+        c, meta, "term_inputs", lambda v: _columns(v, len(names), d),
+        f"one non-empty list of input columns below {d} per term",
+    )
+    n_pieces = _field(
+        c, meta, "n_pieces", lambda v: _int_list(1)(v) and len(v) == len(names),
+        "one count >= 1 per term",
+    )
+    readout = _field(
+        c, meta, "readout", _readout, "[settle >= 0, window > 0, tau_s >= 0] (seconds)"
+    )
+    form = _field(c, meta, "form", lambda v: v in FORMS, f"one of {FORMS}")
+    backend = _field(c, meta, "backend", lambda v: v in BACKENDS, f"one of {BACKENDS}")
+    name = _field(c, meta, "name", lambda v: isinstance(v, str), "a string")
+    has_out = _field(c, meta, "has_output", lambda v: isinstance(v, bool), "true or false")
+    if form == "network" and not has_out:
+        raise c.error("form 'network' needs the output population, which the file lacks")
+    combine = c.array("combine", (None, None))
+    m, q = combine.shape
+    linear = c.array("linear", (m, d))
+    offset = c.array("offset", (m,))
+    pieces = []
+    for t, (cols, n) in enumerate(zip(inputs, n_pieces, strict=True)):
+        term = []
+        for k in range(n):
+            prefix = f"t{t}p{k}"
+            ens = ensemble_from_content(c, f"{prefix}_", len(cols), q)
+            low = c.array(f"{prefix}_low", (len(cols),))
+            high = c.array(f"{prefix}_high", (len(cols),))
+            if np.any(low > high):
+                raise c.error(f"piece {prefix!r} has a box with low > high")
+            term.append(BuiltPiece(ens, low, high, _voltages(c, f"{prefix}_v0", ens.n_neurons)))
+        pieces.append(tuple(term))
+    output = output_v0 = None
+    if has_out:
+        output = ensemble_from_content(c, "out_", q, q)
+        output_v0 = _voltages(c, "out_v0", output.n_neurons)
+    for array in (combine, linear, offset):
+        array.flags.writeable = False
     return SpikingFunction(
-        input_sizes=tuple(int(s) for s in meta["input_sizes"]),
-        term_names=tuple(meta["term_names"]),
-        term_inputs=tuple(tuple(int(c) for c in cols) for cols in meta["term_inputs"]),
-        pieces=pieces,
-        combine=a["combine"],
-        linear=a["linear"],
-        offset=a["offset"],
-        output=_ensemble("out", a) if has_out else None,
-        output_v0=a["out_v0"] if has_out else None,
-        readout=Readout(settle, window, tau_s),
-        form=meta["form"],
-        backend=meta["backend"],
-        name=meta["name"],
+        input_sizes=tuple(sizes),
+        term_names=tuple(names),
+        term_inputs=tuple(tuple(cols) for cols in inputs),
+        pieces=tuple(pieces),
+        combine=combine,
+        linear=linear,
+        offset=offset,
+        output=output,
+        output_v0=output_v0,
+        readout=Readout(*(float(v) for v in readout)),
+        form=form,
+        backend=backend,
+        name=name,
     )

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rxspike.errors import FileFormatError
 from rxspike.sweep.application import Application
 
 if sys.version_info >= (3, 11):
@@ -35,7 +36,11 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-__all__ = ["Grid", "parse_values", "row_key"]
+__all__ = ["MAX_EPISODES", "Grid", "parse_values", "row_key"]
+
+MAX_EPISODES = 1_000_000
+"""Most episodes a grid may have (a typo such as ``stop = 1e9`` is refused before anything is
+allocated)."""
 
 
 def row_key(parameters: Mapping[str, Any]) -> str:
@@ -57,6 +62,13 @@ def _axis(name: str, value: Any) -> list[Any]:
         bounds = [value.get("start", 0), value["stop"], value.get("step", 1)]
         if not all(isinstance(b, int) and not isinstance(b, bool) for b in bounds):
             raise ValueError(f"grid: range of axis {name!r} needs integers, got {dict(value)}")
+        if bounds[2] == 0:
+            raise ValueError(f"grid: range of axis {name!r} has step 0")
+        if len(range(*bounds)) > MAX_EPISODES:
+            raise ValueError(
+                f"grid: range of axis {name!r} has {len(range(*bounds))} values, more than "
+                f"{MAX_EPISODES}"
+            )
         values = list(range(*bounds))
     elif isinstance(value, range):
         values = list(value)
@@ -92,6 +104,8 @@ class Grid:
         axes = {str(k): _axis(str(k), v) for k, v in self.axes.items()}
         object.__setattr__(self, "axes", axes)
         object.__setattr__(self, "fixed", {str(k): v for k, v in self.fixed.items()})
+        if len(self) > MAX_EPISODES:
+            raise ValueError(f"grid: {len(self)} episodes, more than {MAX_EPISODES}")
         both = set(axes) & set(self.fixed)
         if both:
             raise ValueError(f"grid: parameter(s) {sorted(both)} are both swept and fixed")
@@ -111,18 +125,32 @@ class Grid:
         unknown = set(data) - {"grid", "fixed"}
         if unknown:
             raise ValueError(f"grid: unknown table(s) {sorted(unknown)}; use [grid] and [fixed]")
-        return cls(dict(data.get("grid", {})), dict(data.get("fixed", {})))
+        tables = {name: data.get(name, {}) for name in ("grid", "fixed")}
+        for name, table in tables.items():
+            if not isinstance(table, Mapping):
+                raise ValueError(f"grid: [{name}] must be a table, got {type(table).__name__}")
+        return cls(dict(tables["grid"]), dict(tables["fixed"]))
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Grid:
-        """Read a grid file (see the module docstring)."""
+        """Read a grid file (see the module docstring).
+
+        Raises:
+            FileNotFoundError: no such file.
+            FileFormatError: not UTF-8 TOML, or a grid :meth:`from_mapping` rejects; the
+                message names the file and the problem.
+        """
         path = Path(path)
+        with path.open("rb") as fh:
+            raw = fh.read()
         try:
-            with path.open("rb") as fh:
-                data = tomllib.load(fh)
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"grid file {path}: {exc}") from exc
-        return cls.from_mapping(data)
+            data = tomllib.loads(raw.decode("utf-8"))
+        except (UnicodeDecodeError, tomllib.TOMLDecodeError, RecursionError) as exc:
+            raise FileFormatError(path, f"not a TOML grid file ({exc})") from None
+        try:
+            return cls.from_mapping(data)
+        except ValueError as exc:
+            raise FileFormatError(path, str(exc)) from None
 
     def with_values(self, settings: Iterable[tuple[str, list[Any]]]) -> Grid:
         """A copy with parameters set from ``(name, values)`` pairs: one value fixes the

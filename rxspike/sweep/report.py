@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from rxspike._plotting import save_figure
+
 __all__ = [
     "SEED_PARAMETERS",
     "SettingStats",
@@ -174,7 +176,7 @@ def plot_report(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
             for ax in (ax_rate, ax_time):
                 ax.set_xscale("symlog", linthresh=_min_positive(values))
     path = Path(path)
-    fig.savefig(path)
+    save_figure(fig, path)
     return path
 
 

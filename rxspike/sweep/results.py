@@ -2,17 +2,21 @@
 
 Rows are appended one line each as episodes finish and flushed at once, so a sweep that is
 stopped keeps every finished row. A torn last line (the process killed mid-write) is dropped
-when the folder is opened again.
+with a warning when the folder is opened again (and removed from the file, atomically, when
+it is opened to write); the CSV summary is written atomically.
 """
 
 from __future__ import annotations
 
 import csv
 import json
-import os
+import warnings
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
+
+from rxspike._atomic import atomic_open
+from rxspike.errors import DamagedFileWarning
 
 __all__ = ["ROWS_FILE", "SUMMARY_FILE", "RowStore", "read_rows", "write_summary"]
 
@@ -42,31 +46,56 @@ _METRICS = (
 )
 
 
-def _parse(path: Path) -> tuple[list[dict[str, Any]], bool]:
-    """(rows, clean): rows of the complete lines; clean is False if a line had to be dropped."""
+def _row_problem(row: object) -> str | None:
+    """Why ``row`` (a decoded line) is not a sweep row, or None."""
+    if not isinstance(row, dict):
+        return "is not a JSON object"
+    if not isinstance(row.get("key"), str):
+        return "has no string 'key'"
+    if not isinstance(row.get("parameters", {}), dict):
+        return "has 'parameters' that are not a table"
+    if not isinstance(row.get("status", ""), str):
+        return "has a 'status' that is not a string"
+    return None
+
+
+def _parse(path: Path) -> tuple[list[dict[str, Any]], list[str]]:
+    """(rows, problems): the rows of the complete, valid lines, and one sentence per line
+    that had to be dropped (a torn last line, a line that is not a row)."""
     rows: list[dict[str, Any]] = []
-    clean = True
+    problems: list[str] = []
     if not path.exists():
-        return rows, clean
-    with path.open(encoding="utf-8") as fh:
-        for line in fh:
-            if not line.endswith("\n"):
-                clean = False  # torn last line
+        return rows, problems
+    with path.open("rb") as fh:
+        for number, line in enumerate(fh, start=1):
+            if not line.endswith(b"\n"):
+                problems.append(f"line {number} is torn (a run stopped while writing it)")
                 break
             try:
-                row = json.loads(line)
-            except json.JSONDecodeError:
-                clean = False
+                row = json.loads(line.decode("utf-8"))
+            except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+                problems.append(f"line {number} is not JSON ({type(exc).__name__})")
                 continue
-            if isinstance(row, dict) and "key" in row:
+            problem = _row_problem(row)
+            if problem is None:
                 rows.append(row)
             else:
-                clean = False
-    return rows, clean
+                problems.append(f"line {number} {problem}")
+    return rows, problems
+
+
+def _warn(path: Path, problems: list[str], what: str) -> None:
+    if problems:
+        shown = "; ".join(problems[:3]) + ("; ..." if len(problems) > 3 else "")
+        warnings.warn(
+            f"{path}: {what} {len(problems)} line(s): {shown}", DamagedFileWarning, stacklevel=3
+        )
 
 
 def read_rows(folder: str | Path) -> list[dict[str, Any]]:
-    """The rows of a results folder, one per key (the last written wins), in file order.
+    """The rows of a results folder, one per key (the last written wins), in file order. A
+    torn last line and lines that are not rows are skipped with a
+    :class:`~rxspike.errors.DamagedFileWarning` naming the file and the lines.
 
     Raises:
         FileNotFoundError: the folder has no ``rows.jsonl``.
@@ -74,7 +103,8 @@ def read_rows(folder: str | Path) -> list[dict[str, Any]]:
     path = Path(folder) / ROWS_FILE
     if not path.exists():
         raise FileNotFoundError(f"{folder}: no {ROWS_FILE} (not a sweep results folder?)")
-    rows, _ = _parse(path)
+    rows, problems = _parse(path)
+    _warn(path, problems, "skipped")
     return list({row["key"]: row for row in rows}.values())
 
 
@@ -89,15 +119,14 @@ class RowStore:
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.path = self.folder / ROWS_FILE
-        rows, clean = _parse(self.path)
+        rows, problems = _parse(self.path)
+        _warn(self.path, problems, "dropped")
         kept = list({row["key"]: row for row in rows}.values())
         if drop_failed:
             kept = [row for row in kept if row.get("status") == "ok"]
-        if not clean or len(kept) != len(rows):
-            tmp = self.path.with_suffix(".jsonl.tmp")
-            with tmp.open("w", encoding="utf-8") as fh:
+        if problems or len(kept) != len(rows):
+            with atomic_open(self.path, "w", encoding="utf-8") as fh:
                 fh.writelines(json.dumps(row) + "\n" for row in kept)
-            os.replace(tmp, self.path)
         self.rows = {row["key"]: row for row in kept}
         self._fh = self.path.open("a", encoding="utf-8")
 
@@ -153,7 +182,7 @@ def write_summary(rows: Iterable[dict[str, Any]], path: str | Path) -> Path:
     names = sorted({name for row in rows for name in row.get("parameters", {})})
     extras = sorted({k for row in rows for k in row} - _NOT_COLUMNS - set(_METRICS))
     path = Path(path)
-    with path.open("w", encoding="utf-8", newline="") as fh:
+    with atomic_open(path, "w", encoding="utf-8", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=["key", *names, *_METRICS, *extras])
         writer.writeheader()
         for row in rows:

@@ -219,9 +219,18 @@ class SpikeBatch:
 
     @classmethod
     def from_json(cls, record: dict[str, Any]) -> SpikeBatch:
-        """Inverse of :meth:`to_json`."""
+        """Inverse of :meth:`to_json`.
+
+        Raises:
+            ValueError: ``neuron`` and ``t`` are not 1-D lists of one length.
+        """
         neurons = np.asarray(record["neuron"], dtype=np.int64)
         times = np.asarray(record["t"], dtype=float)
+        if neurons.ndim != 1 or times.shape != neurons.shape:
+            raise ValueError(
+                f"spikes: 'neuron' and 't' must be lists of one length, got shapes "
+                f"{neurons.shape} and {times.shape}"
+            )
         neurons.flags.writeable = False
         times.flags.writeable = False
         return cls(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import warnings
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -10,24 +11,122 @@ from typing import Any
 
 import numpy as np
 
-from rxspike._plotting import figure
-from rxspike.tracing.events import ClipRecord, MessageEvent, SpikeBatch, SpikeEvent
+from rxspike._plotting import figure, save_figure
+from rxspike.errors import DamagedFileWarning, FileFormatError
+from rxspike.tracing.events import (
+    SCHEMA_VERSION,
+    ClipRecord,
+    MessageEvent,
+    SpikeBatch,
+    SpikeEvent,
+)
 
 __all__ = ["TraceSummary", "plot_trace", "read_trace", "summarize"]
 
 
-def _load_chrome(text: str, path: Path) -> list[dict[str, Any]]:
+_RECORD_ERRORS = (ValueError, KeyError, TypeError, OverflowError, AttributeError)
+"""What decoding a hostile record can raise (a missing field, a list where a number goes)."""
+
+
+def _text(path: Path) -> str:
     try:
-        data = json.loads(text)
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise FileFormatError(path, f"not a trace file (not UTF-8 text: {exc})") from None
+    if not text.strip():
+        raise FileFormatError(
+            path,
+            "the trace file is empty (a run writes its trace as it goes; was it stopped "
+            "before its first event?)",
+        )
+    return text
+
+
+def _json(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except RecursionError:
+        raise json.JSONDecodeError("nested too deeply", text[:40], 0) from None
+
+
+def _check_schema(path: Path, head: Any) -> None:
+    schema = head.get("schema") if isinstance(head, dict) else None
+    if schema != SCHEMA_VERSION:
+        raise FileFormatError(
+            path, f"trace schema version {schema!r:.40}, this rxspike reads {SCHEMA_VERSION}"
+        )
+
+
+def _jsonl_records(path: Path, text: str) -> list[tuple[str, Any]]:
+    """(where, record) of every line; a torn last line (no end of line, not JSON: a run
+    killed while writing it) is dropped with a :class:`DamagedFileWarning`."""
+    lines = text.split("\n")
+    out = []
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            record = _json(line)
+        except json.JSONDecodeError as exc:
+            if number == len(lines):  # the last line has no end of line
+                warnings.warn(
+                    f"{path}: dropped the torn last line {number} (a run stopped while "
+                    "writing it)",
+                    DamagedFileWarning,
+                    stacklevel=4,
+                )
+                break
+            raise FileFormatError(path, f"line {number}: not JSON ({exc})") from None
+        if not isinstance(record, dict) or "type" not in record:
+            raise FileFormatError(path, f"line {number}: bad trace record: not a typed object")
+        out.append((f"line {number}", record))
+    if out and out[0][1]["type"] == "header":
+        _check_schema(path, out[0][1])
+    return out
+
+
+def _chrome_records(path: Path, text: str) -> list[tuple[str, Any]]:
+    try:
+        data = _json(text)
     except json.JSONDecodeError:
         # A run that died before closing its tracer leaves the event array unterminated.
         try:
-            data = json.loads(text.rstrip().rstrip(",") + "\n]}")
+            data = _json(text.rstrip().rstrip(",") + "\n]}")
         except json.JSONDecodeError as exc:
-            raise ValueError(f"{path}: neither JSON lines nor a Chrome trace: {exc}") from exc
+            raise FileFormatError(path, f"neither JSON lines nor a Chrome trace: {exc}") from None
     if not isinstance(data, dict) or not isinstance(data.get("traceEvents"), list):
-        raise ValueError(f"{path}: a Chrome trace must be a JSON object with a traceEvents list")
-    return data["traceEvents"]
+        raise FileFormatError(
+            path, "a Chrome trace must be a JSON object with a traceEvents list"
+        )
+    if "otherData" in data:
+        _check_schema(path, data["otherData"])
+    return [(f"event {i}", event) for i, event in enumerate(data["traceEvents"])]
+
+
+def _records(path: Path) -> tuple[bool, list[tuple[str, Any]]]:
+    """(is JSON lines, [(where, record)]) of a trace file."""
+    text = _text(path)
+    first = text.lstrip().split("\n", 1)[0]
+    try:
+        head = _json(first)
+    except json.JSONDecodeError:
+        head = None
+    if isinstance(head, dict) and "type" in head:
+        return True, _jsonl_records(path, text)
+    return False, _chrome_records(path, text)
+
+
+def _spike(args: dict[str, Any]) -> SpikeEvent:
+    return SpikeEvent(
+        int(args["seq"]),
+        float(args["wall"]),
+        str(args["population"]),
+        int(args["neuron"]),
+        float(args["t"]),
+        int(args["batch"]),
+        int(args["evaluation"]),
+        args.get("step"),
+    )
 
 
 def read_trace(path: str | Path) -> tuple[list[MessageEvent], list[SpikeEvent]]:
@@ -35,32 +134,21 @@ def read_trace(path: str | Path) -> tuple[list[MessageEvent], list[SpikeEvent]]:
 
     Returns the message events and the spike events, each in recording order (spikes of one
     recording call in the order they were given). Chrome events not written by rxspike (other
-    categories) are ignored.
+    categories) are ignored. A torn last line of a JSON-lines trace, or an unterminated Chrome
+    trace (a run killed while tracing) is read up to the damage, with a
+    :class:`~rxspike.errors.DamagedFileWarning` for the torn line.
 
     Raises:
-        ValueError: the file is empty or neither format (the message names the file and the
-            line).
+        FileFormatError: the file is empty, not UTF-8, neither format, of another schema
+            version, or has a bad record (the message names the file and the line or event).
     """
     path = Path(path)
-    text = path.read_text(encoding="utf-8")
-    if not text.strip():
-        raise ValueError(
-            f"{path}: the trace file is empty (a run writes its trace as it goes; was it "
-            "stopped before its first event?)"
-        )
-    first = text.lstrip().split("\n", 1)[0]
-    try:
-        head = json.loads(first)
-    except json.JSONDecodeError:
-        head = None
+    jsonl, records = _records(path)
     messages: list[MessageEvent] = []
     spikes: list[SpikeEvent] = []
-    if isinstance(head, dict) and "type" in head:
-        for number, line in enumerate(text.splitlines(), start=1):
-            if not line.strip():
-                continue
-            try:
-                record = json.loads(line)
+    for where, record in records:
+        try:
+            if jsonl:
                 kind = record["type"]
                 if kind == "message":
                     messages.append(MessageEvent.from_json(record))
@@ -69,53 +157,42 @@ def read_trace(path: str | Path) -> tuple[list[MessageEvent], list[SpikeEvent]]:
                 elif kind == "clips":
                     ClipRecord.from_json(record)  # validated; counted by :func:`read_clips`
                 elif kind != "header":
-                    raise ValueError(f"unknown record type {kind!r}")
-            except (ValueError, KeyError, TypeError) as exc:
-                raise ValueError(f"{path}, line {number}: bad trace record: {exc}") from exc
-        return messages, spikes
-    for event in _load_chrome(text, path):
-        cat = event.get("cat") if isinstance(event, dict) else None
-        if cat == "message":
-            messages.append(MessageEvent.from_json(event["args"]))
-        elif cat == "spike":
-            a = event["args"]
-            spikes.append(
-                SpikeEvent(
-                    int(a["seq"]),
-                    float(a["wall"]),
-                    str(a["population"]),
-                    int(a["neuron"]),
-                    float(a["t"]),
-                    int(a["batch"]),
-                    int(a["evaluation"]),
-                    a.get("step"),
-                )
-            )
+                    raise ValueError(f"unknown record type {kind!r:.40}")
+            else:
+                cat = record.get("cat") if isinstance(record, dict) else None
+                if cat == "message":
+                    messages.append(MessageEvent.from_json(record["args"]))
+                elif cat == "spike":
+                    spikes.append(_spike(record["args"]))
+        except _RECORD_ERRORS as exc:
+            raise FileFormatError(
+                path, f"{where}: bad trace record: {type(exc).__name__}: {exc}"
+            ) from None
     return messages, spikes
 
 
 def read_clips(path: str | Path) -> list[ClipRecord]:
-    """The clip-count records of a trace file (JSON lines or Chrome trace), in order."""
+    """The clip-count records of a trace file (JSON lines or Chrome trace), in order; an
+    empty file has none.
+
+    Raises:
+        FileFormatError: as :func:`read_trace`.
+    """
     path = Path(path)
-    text = path.read_text(encoding="utf-8")
+    if not path.read_bytes().strip():
+        return []
+    jsonl, records = _records(path)
     out: list[ClipRecord] = []
-    first = text.lstrip().split("\n", 1)[0] if text.strip() else ""
-    try:
-        head = json.loads(first) if first else None
-    except json.JSONDecodeError:
-        head = None
-    if isinstance(head, dict) and "type" in head:
-        for line in text.splitlines():
-            if '"clips"' in line:
-                record = json.loads(line)
-                if record.get("type") == "clips":
-                    out.append(ClipRecord.from_json(record))
-        return out
-    if not text.strip():
-        return out
-    for event in _load_chrome(text, path):
-        if isinstance(event, dict) and event.get("cat") == "clips":
-            out.append(ClipRecord.from_json(event["args"]))
+    for where, record in records:
+        try:
+            if jsonl and record.get("type") == "clips":
+                out.append(ClipRecord.from_json(record))
+            elif not jsonl and isinstance(record, dict) and record.get("cat") == "clips":
+                out.append(ClipRecord.from_json(record["args"]))
+        except _RECORD_ERRORS as exc:
+            raise FileFormatError(
+                path, f"{where}: bad clips record: {type(exc).__name__}: {exc}"
+            ) from None
     return out
 
 
@@ -254,4 +331,4 @@ def plot_trace(path: str | Path, out_png: str | Path) -> None:
         ax_m.legend(loc="best", fontsize="small")
     ax_m.set_xlabel("wall time (s)")
     ax_m.set_title(f"messages ({len(messages)} on {len(edges)} edges)")
-    fig.savefig(out_png)
+    save_figure(fig, out_png)

@@ -117,6 +117,11 @@ per step, so ``all`` writes hundreds of MB for a short run."""
 class _FileSink:
     """Common part of the file sinks: a text file opened at :meth:`start`, closed once.
 
+    A trace is written as the run goes (so that a killed run leaves its events), not through
+    a temporary file: the file only ever grows by whole records appended at its end, so a run
+    killed mid-write leaves at most a torn last record, which :func:`rxspike.tracing.read_trace`
+    drops with a warning (an unterminated Chrome trace is read as if closed).
+
     Args:
         path: The file.
         spikes: One of :data:`SPIKE_POLICIES`.
