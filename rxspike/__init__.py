@@ -45,6 +45,8 @@ _HOMES = {
     "rxspike.engine.nonlinear_node": ("Nonlinear",),
     "rxspike.errors": (
         "BuildError",
+        "DamagedFileWarning",
+        "FileFormatError",
         "GraphError",
         "MessageError",
         "RuleError",

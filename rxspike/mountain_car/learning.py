@@ -11,12 +11,10 @@ registers the profile.
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 from os import PathLike
 
-import numpy as np
-
+from rxspike._npz import NpzContent
 from rxspike.agent.agent import ActiveInferenceAgent
 from rxspike.errors import BuildError
 from rxspike.learning.data import RandomHold, initial_state_options
@@ -24,7 +22,8 @@ from rxspike.learning.profile import LearningProfile, register_profile
 from rxspike.mountain_car.agent import mountain_car_agent
 from rxspike.mountain_car.env import ENV_ID
 from rxspike.mountain_car.spiking import mountain_car_spec
-from rxspike.spiking import SpikingFunctionSpec, load_spiking_function
+from rxspike.spiking import SpikingFunctionSpec
+from rxspike.spiking.io import function_from_content
 
 __all__ = [
     "CONTROL_RANGE",
@@ -86,8 +85,12 @@ def learned_controller(
             from rxspike.neuromorphic.files import load_nir_function
 
             g = load_nir_function(path)
+            meta: dict = {}
         else:
-            g = load_spiking_function(path)
+            content = NpzContent(path, "spiking function")
+            g = function_from_content(content)
+            # the build seed, if the file is a learned one
+            meta = content.json("x_meta") if content.has("x_meta") else {}
     except ImportError as exc:
         raise ValueError(f"--transition {path}: {exc}") from exc
     except (OSError, BuildError, KeyError, ValueError) as exc:
@@ -105,7 +108,5 @@ def learned_controller(
         agent.name = "nir"
         agent.transition_record = {"kind": "nir", "form": g.form, "seed": None}
         return agent
-    with np.load(path, allow_pickle=False) as f:  # the build seed, if the file is a learned one
-        meta = json.loads(str(f["x_meta"])) if "x_meta" in f.files else {}
     agent.transition_record = {"kind": "learned", "form": g.form, "seed": meta.get("seed")}
     return agent
