@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rxspike.errors import FileFormatError
 from rxspike.mountain_car.demo import run_demo
 from rxspike.tracing import SCHEMA_VERSION, Tracer, load_trace, read_trace
 from rxspike.web.replay import parse_edge, trace_frames
@@ -117,7 +118,8 @@ def test_bad_step_and_run_records_are_refused(tmp_path: Path) -> None:
         assert record.fields == {"plan": [0.5, 0.25], "x": 1.5}
     newer = tmp_path / "new.jsonl"
     newer.write_text(json.dumps({"type": "header", "schema": SCHEMA_VERSION + 1}) + "\n")
-    with pytest.raises(ValueError, match="newer than this rxspike reads"):
+    newest = f"new.jsonl: trace schema version {SCHEMA_VERSION + 1}"
+    with pytest.raises(FileFormatError, match=newest):
         load_trace(newer)
     with pytest.raises(ValueError, match=r"NAME\.DIRECTION"):
         parse_edge("s1")

@@ -82,6 +82,12 @@ def add_mountain_car(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
                    help="plan with a transition learned by `rxspike learn` (an agent like the "
                         "spiking one, with the learned g), or with a NIR graph (`rxspike nir "
                         "export`, or made elsewhere in its P -> Q layout)")
+    p.add_argument(
+        "--errors", choices=("terminate", "fallback"), default="terminate",
+        help="what a failed planning or filtering step does: end the run with its error, or "
+        "roll its wave back and act on the last plan (recorded in the summary and in --json's "
+        "faults) (default: terminate)",
+    )
     add_json_flags(p, "the episode record")
     p.add_argument("--plot", type=plot_path, metavar="PATH", default=None,
                    help="save a position/engine-force figure here (needs matplotlib)")
@@ -105,14 +111,15 @@ def cmd_mountain_car(args: argparse.Namespace) -> int:
 
         try:
             controller = learned_controller(
-                args.transition, horizon=horizon, goal=args.goal, action_rule=action_rule
+                args.transition, horizon=horizon, goal=args.goal, action_rule=action_rule,
+                errors=args.errors,
             )
         except ValueError as exc:
             raise CommandError(str(exc)) from exc
     else:
         controller = make_controller(
             args.controller, horizon=horizon, goal=args.goal, action_rule=action_rule,
-            seed=args.seed,
+            seed=args.seed, errors=args.errors,
         )
     settings = {
         "controller": args.controller if args.transition is None else controller.name,

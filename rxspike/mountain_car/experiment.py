@@ -74,12 +74,14 @@ def make_controller(
     goal: float = 0.5,
     action_rule: str = "mean",
     seed: int | None = None,
+    errors: str = "terminate",
 ) -> NaiveController | ActiveInferenceAgent:
     """Build a controller by name (one of :data:`CONTROLLERS`).
 
     ``"naive"`` ignores the other arguments; ``"spiking"`` and ``"reference"`` are the
     active-inference agents of :func:`rxspike.mountain_car.mountain_car_agent` (the spiking
-    network is built from ``seed``, default 0).
+    network is built from ``seed``, default 0; ``errors``: ``"terminate"`` or ``"fallback"``,
+    see :class:`~rxspike.agent.ActiveInferenceAgent`).
 
     Raises:
         ValueError: unknown ``name`` or ``action_rule``, or a non-positive ``horizon``.
@@ -100,6 +102,7 @@ def make_controller(
         goal=float(goal),
         action_rule=action_rule,
         seed=0 if seed is None else seed,
+        errors=errors,
     )
 
 
@@ -247,9 +250,16 @@ def summary(result: EpisodeResult) -> str:
     if any(f.get("clipped", {}).values()):
         items = ", ".join(f"{k}: {v}" for k, v in f["clipped"].items() if v)
         clipped = f"  clipped inputs {items}\n"
+    faults = ""
+    if result.faults:
+        first = result.faults[0]
+        faults = (
+            f"  failed steps survived: {len(result.faults)} (first: step {first['step']}, "
+            f"{first['phase']}, {first['fallback']}: {first['error'][:80]})\n"
+        )
     return (
         f"controller {result.controller}{horizon}, goal {f['goal']}, {result.steps} steps\n"
-        f"{transition}{clipped}"
+        f"{transition}{clipped}{faults}"
         f"  first {first}\n"
         f"  x range {span}, final x {final}\n"
         f"  {near}\n"

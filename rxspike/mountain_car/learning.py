@@ -66,6 +66,7 @@ def learned_controller(
     horizon: int = 20,
     goal: float = 0.5,
     action_rule: str = "mean",
+    errors: str = "terminate",
 ) -> ActiveInferenceAgent:
     """The paper's agent planning with the transition saved at ``path`` (``rxspike learn``),
     or with the NIR graph in ``path`` if its name ends in ``.nir``
@@ -101,7 +102,8 @@ def learned_controller(
             f"outputs, the file holds input sizes {g.input_sizes} and {g.dim_out} outputs"
         )
     agent = mountain_car_agent(
-        "spiking", horizon=horizon, goal=goal, action_rule=action_rule, transition=g
+        "spiking", horizon=horizon, goal=goal, action_rule=action_rule, transition=g,
+        errors=errors,
     )
     agent.name = "learned"
     if nir_file:

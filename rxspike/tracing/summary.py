@@ -49,16 +49,18 @@ def _json(text: str) -> Any:
         raise json.JSONDecodeError("nested too deeply", text[:40], 0) from None
 
 
-def _check_schema(path: Path, head: Any) -> None:
-    """Every schema from 1 (whose Chrome traces may state none) up to ``SCHEMA_VERSION``."""
+def _check_schema(path: Path, head: Any) -> int:
+    """The schema ``head`` states: every one from 1 (whose Chrome traces may state none) up to
+    ``SCHEMA_VERSION``; FileFormatError otherwise."""
     schema = head.get("schema", 1) if isinstance(head, dict) else None
     if type(schema) is not int or not 1 <= schema <= SCHEMA_VERSION:
         raise FileFormatError(
             path, f"trace schema version {schema!r:.40}, this rxspike reads 1 to {SCHEMA_VERSION}"
         )
+    return schema
 
 
-def _jsonl_records(path: Path, text: str) -> list[tuple[str, Any]]:
+def _jsonl_records(path: Path, text: str) -> tuple[int, list[tuple[str, Any]]]:
     """(where, record) of every line; a torn last line (no end of line, not JSON: a run
     killed while writing it) is dropped with a :class:`DamagedFileWarning`."""
     lines = text.split("\n")
@@ -81,12 +83,13 @@ def _jsonl_records(path: Path, text: str) -> list[tuple[str, Any]]:
         if not isinstance(record, dict) or "type" not in record:
             raise FileFormatError(path, f"line {number}: bad trace record: not a typed object")
         out.append((f"line {number}", record))
+    schema = 1
     if out and out[0][1]["type"] == "header":
-        _check_schema(path, out[0][1])
-    return out
+        schema = _check_schema(path, out[0][1])
+    return schema, out
 
 
-def _chrome_records(path: Path, text: str) -> list[tuple[str, Any]]:
+def _chrome_records(path: Path, text: str) -> tuple[int, list[tuple[str, Any]]]:
     try:
         data = _json(text)
     except json.JSONDecodeError:
@@ -99,13 +102,13 @@ def _chrome_records(path: Path, text: str) -> list[tuple[str, Any]]:
         raise FileFormatError(
             path, "a Chrome trace must be a JSON object with a traceEvents list"
         )
-    if "otherData" in data:
-        _check_schema(path, data["otherData"])
-    return [(f"event {i}", event) for i, event in enumerate(data["traceEvents"])]
+    schema = _check_schema(path, data["otherData"]) if "otherData" in data else 1
+    return schema, [(f"event {i}", event) for i, event in enumerate(data["traceEvents"])]
 
 
-def _records(path: Path) -> tuple[bool, list[tuple[str, Any]]]:
-    """(is JSON lines, [(where, record)]) of a trace file."""
+def _records(path: Path) -> tuple[bool, int, list[tuple[str, Any]]]:
+    """(is JSON lines, schema, [(where, record)]) of a trace file (FileFormatError naming the
+    file for anything that is not a trace of a schema this rxspike reads)."""
     text = _text(path)
     first = text.lstrip().split("\n", 1)[0]
     try:
@@ -113,8 +116,8 @@ def _records(path: Path) -> tuple[bool, list[tuple[str, Any]]]:
     except json.JSONDecodeError:
         head = None
     if isinstance(head, dict) and "type" in head:
-        return True, _jsonl_records(path, text)
-    return False, _chrome_records(path, text)
+        return True, *_jsonl_records(path, text)
+    return False, *_chrome_records(path, text)
 
 
 def _spike(args: dict[str, Any]) -> SpikeEvent:
@@ -144,7 +147,7 @@ def read_trace(path: str | Path) -> tuple[list[MessageEvent], list[SpikeEvent]]:
             version, or has a bad record (the message names the file and the line or event).
     """
     path = Path(path)
-    jsonl, records = _records(path)
+    jsonl, _, records = _records(path)
     messages: list[MessageEvent] = []
     spikes: list[SpikeEvent] = []
     for where, record in records:
@@ -182,7 +185,7 @@ def read_clips(path: str | Path) -> list[ClipRecord]:
     path = Path(path)
     if not path.read_bytes().strip():
         return []
-    jsonl, records = _records(path)
+    jsonl, _, records = _records(path)
     out: list[ClipRecord] = []
     for where, record in records:
         try:

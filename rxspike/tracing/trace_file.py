@@ -9,7 +9,6 @@ back by their ``seq``).
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,15 +16,15 @@ from typing import Any
 
 import numpy as np
 
+from rxspike.errors import FileFormatError
 from rxspike.tracing.events import (
-    SCHEMA_VERSION,
     ClipRecord,
     MessageEvent,
     RunRecord,
     SpikeBatch,
     StepRecord,
 )
-from rxspike.tracing.summary import _load_chrome
+from rxspike.tracing.summary import _RECORD_ERRORS, _records
 
 __all__ = ["TraceFile", "load_trace"]
 
@@ -53,45 +52,6 @@ class TraceFile:
         return next((dict(r.fields) for r in self.runs if r.phase == phase), {})
 
 
-def _schema(header: Any, path: Path) -> int:
-    if not isinstance(header, dict):
-        return 1
-    schema = header.get("schema", 1)
-    if not isinstance(schema, int) or schema < 1:
-        raise ValueError(f"{path}: bad schema version {schema!r} in the trace header")
-    if schema > SCHEMA_VERSION:
-        raise ValueError(
-            f"{path}: trace schema {schema} is newer than this rxspike reads (up to "
-            f"{SCHEMA_VERSION}); upgrade rxspike"
-        )
-    return schema
-
-
-def _jsonl(text: str, path: Path, out: TraceFile) -> None:
-    for number, line in enumerate(text.splitlines(), start=1):
-        if not line.strip():
-            continue
-        try:
-            record = json.loads(line)
-            kind = record["type"]
-            if kind == "message":
-                out.messages.append(MessageEvent.from_json(record))
-            elif kind == "spikes":
-                out.spikes.append(SpikeBatch.from_json(record))
-            elif kind == "clips":
-                out.clips.append(ClipRecord.from_json(record))
-            elif kind == "step":
-                out.steps.append(StepRecord.from_json(record))
-            elif kind == "run":
-                out.runs.append(RunRecord.from_json(record))
-            elif kind == "header":
-                out.schema = _schema(record, path)
-            else:
-                raise ValueError(f"unknown record type {kind!r}")
-        except (ValueError, KeyError, TypeError) as exc:
-            raise ValueError(f"{path}, line {number}: bad trace record: {exc}") from exc
-
-
 def _chrome_spike_batches(events: list[dict[str, Any]]) -> Iterator[SpikeBatch]:
     """The spike events regrouped into their recording calls (same ``seq``), in order."""
     groups: dict[int, list[dict[str, Any]]] = {}
@@ -107,49 +67,54 @@ def _chrome_spike_batches(events: list[dict[str, Any]]) -> Iterator[SpikeBatch]:
                          int(first["batch"]), int(first["evaluation"]), first.get("step"))
 
 
-def _chrome(text: str, path: Path, out: TraceFile) -> None:
-    data = json.loads(text) if text.rstrip().endswith("}") else None
-    if isinstance(data, dict):
-        out.schema = _schema(data.get("otherData"), path)
-    spikes: list[dict[str, Any]] = []
-    for event in _load_chrome(text, path):
-        cat = event.get("cat") if isinstance(event, dict) else None
-        try:
-            if cat == "message":
-                out.messages.append(MessageEvent.from_json(event["args"]))
-            elif cat == "spike":
-                spikes.append(event["args"])
-            elif cat == "clips":
-                out.clips.append(ClipRecord.from_json(event["args"]))
-            elif cat == "step":
-                out.steps.append(StepRecord.from_json(event["args"]))
-            elif cat == "run":
-                out.runs.append(RunRecord.from_json(event["args"]))
-        except (ValueError, KeyError, TypeError) as exc:
-            raise ValueError(f"{path}: bad {cat} event {event.get('name')!r}: {exc}") from exc
-    out.spikes = list(_chrome_spike_batches(spikes))
+_JSONL_KINDS = {
+    "message": ("messages", MessageEvent),
+    "spikes": ("spikes", SpikeBatch),
+    "clips": ("clips", ClipRecord),
+    "step": ("steps", StepRecord),
+    "run": ("runs", RunRecord),
+}
+_CHROME_KINDS = {"message": "message", "clips": "clips", "step": "step", "run": "run"}
 
 
 def load_trace(path: str | Path) -> TraceFile:
     """Read every record of a trace file (JSON lines or Chrome trace, schema 1 or 2).
 
+    The file is read by the same checked reader as :func:`~rxspike.tracing.summarize` (a torn
+    last line of a killed run is dropped with a warning).
+
     Raises:
-        ValueError: the file is empty, neither format, has a bad record (the message names the
-            file and the line), or states a schema newer than this rxspike reads.
+        FileFormatError: the file is empty, not UTF-8, neither format, has a bad record (the
+            message names the file and the line or event), or states a schema this rxspike
+            does not read.
         OSError: the file cannot be read.
     """
     path = Path(path)
-    text = path.read_text(encoding="utf-8")
-    if not text.strip():
-        raise ValueError(f"{path}: the trace file is empty")
-    out = TraceFile(path, 1)
-    first = text.lstrip().split("\n", 1)[0]
+    jsonl, schema, records = _records(path)
+    out = TraceFile(path, schema)
+    spikes: list[dict[str, Any]] = []
+    for where, record in records:
+        try:
+            if jsonl:
+                kind = record["type"]
+                if kind in _JSONL_KINDS:
+                    name, parse = _JSONL_KINDS[kind]
+                    getattr(out, name).append(parse.from_json(record))
+                elif kind != "header":
+                    raise ValueError(f"unknown record type {kind!r:.40}")
+                continue
+            cat = record.get("cat") if isinstance(record, dict) else None
+            if cat == "spike":
+                spikes.append(dict(record["args"]))
+            elif cat in _CHROME_KINDS:
+                name, parse = _JSONL_KINDS[_CHROME_KINDS[cat]]
+                getattr(out, name).append(parse.from_json(record["args"]))
+        except _RECORD_ERRORS as exc:
+            raise FileFormatError(
+                path, f"{where}: bad trace record: {type(exc).__name__}: {exc}"
+            ) from None
     try:
-        head = json.loads(first)
-    except json.JSONDecodeError:
-        head = None
-    if isinstance(head, dict) and "type" in head:
-        _jsonl(text, path, out)
-    else:
-        _chrome(text, path, out)
+        out.spikes.extend(_chrome_spike_batches(spikes))
+    except _RECORD_ERRORS as exc:
+        raise FileFormatError(path, f"bad spike event: {type(exc).__name__}: {exc}") from None
     return out
