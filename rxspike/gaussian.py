@@ -61,6 +61,7 @@ from typing import Any
 import numpy as np
 from scipy.linalg import solve_triangular
 
+from rxspike._derived import SHARED_DIM
 from rxspike.errors import MessageError
 from rxspike.linalg import (
     check_symmetric_psd,
@@ -88,7 +89,8 @@ POINT_RTOL = 1e-9
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
-# read-only zero covariances of point masses, shared by dimension (arrays are immutable)
+# read-only zero covariances of point masses, shared by dimension (arrays are immutable) up to
+# SHARED_DIM (at most ~0.7 MB in all; a larger point mass gets its own)
 _ZEROS: dict[int, np.ndarray] = {}
 
 # _flag values
@@ -608,7 +610,9 @@ class Gaussian:
         d = m.shape[0]
         zeros = _ZEROS.get(d)
         if zeros is None:
-            zeros = _ZEROS[d] = _readonly(np.zeros((d, d)))
+            zeros = _readonly(np.zeros((d, d)))
+            if d <= SHARED_DIM:
+                _ZEROS[d] = zeros
         m.setflags(write=False)
         g = object.__new__(cls)  # the slots of ``_set``, assigned here (one push per wave)
         g._d, g._ma, g._Va, g._xia, g._Wa, g._L = d, m, zeros, None, None, None

@@ -8,12 +8,12 @@ observation -> data).
 from __future__ import annotations
 
 import math
-import weakref
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
+from rxspike._derived import SHARED_DIM, Derived
 from rxspike.engine.edge import Edge
 from rxspike.engine.node import HEAD, TAIL, Node
 from rxspike.errors import GraphError, MessageError
@@ -33,22 +33,21 @@ __all__ = [
 ]
 
 
-# Parameter arrays validated by a node are frozen (read-only) and remembered, so that passing a
-# node's validated parameter (``node.A``, ``node.Q``...) to another node skips re-validation.
-_VALIDATED: dict[int, tuple[weakref.ref[np.ndarray], str]] = {}
+# Parameter arrays validated by a node are frozen (read-only) and remembered (as long as they
+# live), so that passing a node's validated parameter (``node.A``, ``node.Q``...) to another node
+# skips re-validation.
+_VALIDATED = Derived()
 
 
 def _known(value: Any, kind: str) -> bool:
     if type(value) is not np.ndarray or value.flags.writeable:
         return False
-    entry = _VALIDATED.get(id(value))
-    return entry is not None and entry[0]() is value and entry[1] == kind
+    return _VALIDATED.get(value) == kind
 
 
 def _frozen(arr: np.ndarray, kind: str) -> np.ndarray:
     arr.flags.writeable = False
-    key = id(arr)
-    _VALIDATED[key] = (weakref.ref(arr, lambda _ref: _VALIDATED.pop(key, None)), kind)
+    _VALIDATED.put(kind, arr)
     return arr
 
 
@@ -122,10 +121,13 @@ class _NoiseEnergy:
 
 
 def _flat(dim: int) -> Gaussian:
-    """The flat message of dimension ``dim``, shared (Gaussians are immutable)."""
+    """The flat message of dimension ``dim``, shared up to ``SHARED_DIM`` (Gaussians are
+    immutable; the table stays below a megabyte)."""
     flat = _FLATS.get(dim)
     if flat is None:
-        flat = _FLATS[dim] = Gaussian.flat(dim)
+        flat = Gaussian.flat(dim)
+        if dim <= SHARED_DIM:
+            _FLATS[dim] = flat
     return flat
 
 
@@ -505,22 +507,21 @@ class Addition(Node):
         )
 
 
-# id(Q) -> (Q, its free-energy constants): frozen parameter arrays are shared by many nodes
-_NOISE: dict[int, tuple[np.ndarray, _NoiseEnergy]] = {}
+# frozen Q -> its free-energy constants, shared by the nodes (and template copies) with that Q
+_NOISE = Derived()
 
 
 def _noise_of(node: Any, Q: np.ndarray) -> _NoiseEnergy:
     """The node's ``(Q^-1, log det Q)``, shared by the nodes with the same frozen ``Q``."""
     noise = node._noise
     if noise is None:
-        entry = _NOISE.get(id(Q))
-        if entry is None or entry[0] is not Q:
-            entry = (Q, _NoiseEnergy(node.name, Q))
-            if not Q.flags.writeable:  # frozen (validated) parameters cannot change
-                if len(_NOISE) >= 256:
-                    _NOISE.clear()
-                _NOISE[id(Q)] = entry
-        noise = node._noise = entry[1]
+        frozen = not Q.flags.writeable  # validated parameters cannot change
+        noise = _NOISE.get(Q) if frozen else None
+        if noise is None:
+            noise = _NoiseEnergy(node.name, Q)
+            if frozen:
+                _NOISE.put(noise, Q)
+        node._noise = noise
     return noise
 
 

@@ -26,6 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from rxspike._derived import Derived
 from rxspike.errors import MessageError
 from rxspike.gaussian import PSD_TOL, Gaussian, canonical_floats2, moments_floats2
 from rxspike.linalg import inverse2, pd_inverse_or_none, psd_factor, sandwich2, symmetrize
@@ -33,14 +34,10 @@ from rxspike.rules import gaussian_node, linear
 
 __all__ = ["Plan2", "backward", "forward", "plan2"]
 
-# (A, Q) -> (A^T Q^-1, A^T Q^-1 A) for frozen (read-only) parameter arrays, which cannot change:
-# the backward message of a point-mass observation has a constant precision.
-_POINT_CACHE: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
-_POINT_CACHE_SIZE = 256
-# (A, Q, b) -> the factors of the 2-D backward rule (``_noise_factors2``), for frozen parameters
-_FACTOR_CACHE: dict[
-    tuple[int, int, int], tuple[np.ndarray, np.ndarray, np.ndarray | None, tuple[float, ...] | None]
-] = {}
+# frozen (read-only) (A, Q) -> (A^T Q^-1, A^T Q^-1 A) or None, kept while A and Q live: the
+# backward message of a point-mass observation has a constant precision
+_POINT = Derived()
+_UNKNOWN = object()
 
 
 def _range_inverse(P: np.ndarray, xi: np.ndarray) -> np.ndarray:
@@ -98,8 +95,8 @@ def plan2(A: np.ndarray, b: np.ndarray | None, Q: np.ndarray) -> Plan2 | None:
     if frozen:
         entry = _point_factors(A, Q)
         if entry is not None:
-            (h00, h01), (h10, h11) = entry[2].tolist()
-            (w00, w01), (_, w11) = entry[3].tolist()
+            (h00, h01), (h10, h11) = entry[0].tolist()
+            (w00, w01), (_, w11) = entry[1].tolist()
             H, W = ((h00, h01), (h10, h11)), (w00, w01, w11)
     (a00, a01), (a10, a11) = A.tolist()
     (q00, q01), (q10, q11) = Q.tolist()
@@ -205,7 +202,7 @@ def backward(
         if A.ndim == 2 and A.shape[0] == k and Q.shape == (k, k):
             entry = _point_factors(A, Q)
             if entry is not None:
-                H, W = entry[2], entry[3]  # (the 2x2 case is the plan's, above)
+                H, W = entry  # (the 2x2 case is the plan's, above)
                 y = m_out.mean if b is None else m_out.mean - b
                 return Gaussian.from_canonical(H @ y, W, validate=False)
     return linear.backward(gaussian_node.backward(m_out, Q), A, b)
@@ -257,14 +254,10 @@ def _backward2(m_out: Gaussian, plan: Plan2) -> Gaussian | None:
 def _noise_factors2(
     A: np.ndarray, Q: np.ndarray, b: np.ndarray | None
 ) -> tuple[float, ...] | None:
-    """Cached ``(l00, l10, l11, f00, f01, f10, f11, g0, g1)`` of frozen 2x2 ``A``, PD ``Q`` and
+    """``(l00, l10, l11, f00, f01, f10, f11, g0, g1)`` of frozen 2x2 ``A``, PD ``Q`` and
     ``b``: ``Q = L L^T`` (Cholesky), ``F = L^-1 A``, ``g = L^-1 b`` (zero without ``b``), on
     Python floats (no LAPACK call, whose thread pool would wake up); None if ``Q`` is not safely
     PD (:func:`~rxspike.linalg.inverse2`'s test; the square-root convolution is used then)."""
-    key = (id(A), id(Q), id(b))
-    entry = _FACTOR_CACHE.get(key)
-    if entry is not None and entry[0] is A and entry[1] is Q and entry[2] is b:
-        return entry[3]
     factors: tuple[float, ...] | None = None
     (q00, q01), (q10, q11) = Q.tolist()
     q01 = 0.5 * (q01 + q10)
@@ -280,9 +273,6 @@ def _noise_factors2(
         values = (l00, l10, l11, f00, f01, f10, f11, g0, g1)
         if math.isfinite(sum(values)):
             factors = values
-    if len(_FACTOR_CACHE) >= _POINT_CACHE_SIZE:
-        _FACTOR_CACHE.clear()
-    _FACTOR_CACHE[key] = (A, Q, b, factors)
     return factors
 
 
@@ -317,26 +307,20 @@ def _backward_factored2(m_out: Gaussian, factors: tuple[float, ...]) -> Gaussian
     )
 
 
-def _point_factors(
-    A: np.ndarray, Q: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
-    """Cached ``(A, Q, A^T Q^-1, A^T Q^-1 A)``, or None if ``Q`` is not safely PD."""
-    key = (id(A), id(Q))
-    entry = _POINT_CACHE.get(key)
-    if entry is not None and entry[0] is A and entry[1] is Q:
-        return entry
+def _point_factors(A: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(A^T Q^-1, A^T Q^-1 A)`` of frozen ``A`` and ``Q``, made once while they live; None if
+    ``Q`` is not safely PD."""
+    entry = _POINT.get(A, Q, _UNKNOWN)
+    if entry is not _UNKNOWN:
+        return entry  # type: ignore[no-any-return]
+    entry = None
     Q_inv = pd_inverse_or_none(symmetrize(Q))
-    if Q_inv is None:
-        return None
-    H = A.T @ Q_inv
-    B = psd_factor(Q_inv).T @ A
-    W = symmetrize(B.T @ B)  # A^T Q^-1 A, PSD by construction
-    if not (np.isfinite(H).all() and np.isfinite(W).all()):
-        return None
-    H.setflags(write=False)
-    W.setflags(write=False)
-    if len(_POINT_CACHE) >= _POINT_CACHE_SIZE:
-        _POINT_CACHE.clear()
-    entry = (A, Q, H, W)
-    _POINT_CACHE[key] = entry
-    return entry
+    if Q_inv is not None:
+        H = A.T @ Q_inv
+        B = psd_factor(Q_inv).T @ A
+        W = symmetrize(B.T @ B)  # A^T Q^-1 A, PSD by construction
+        if np.isfinite(H).all() and np.isfinite(W).all():
+            H.setflags(write=False)
+            W.setflags(write=False)
+            entry = (H, W)
+    return _POINT.put(entry, A, Q)  # type: ignore[no-any-return]
