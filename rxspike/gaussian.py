@@ -3,9 +3,10 @@
 A :class:`Gaussian` is an immutable multivariate Gaussian function of ``x`` (shape ``(d,)``; a
 scalar variable has ``d = 1``). It stores the *moment form* (mean ``m`` ``(d,)``, covariance ``V``
 ``(d, d)``), the *canonical form* (weighted mean ``xi = W m`` ``(d,)``, precision ``W``
-``(d, d)``), or both; the missing form is computed on first use (through the eigen-decomposition
-of the diagonally scaled matrix, or a 2x2 closed form, symmetrised) and cached. ``native_form``
-tells which form the message was built in.
+``(d, d)``), or both; the missing form is computed on first use (through the Cholesky factor of
+the diagonally scaled matrix, its eigen-decomposition where that cannot decide the rank, or a
+2x2 closed form, symmetrised) and cached. ``native_form`` tells which form the message was built
+in.
 
 Which forms exist
     * ``Gaussian.point(v)``: a point mass (zero covariance). No canonical form.
@@ -34,12 +35,16 @@ Improper-message policy
       ``sample``, ``logpdf``...): then :class:`MessageError` if it is not normalisable.
 
 Product rules (``a * b`` = equality-node rule), chosen by the forms available:
-    flat * x = x; point * x = the point (two different points: MessageError); if both messages
-    have a canonical form, natural parameters add; a degenerate (singular-covariance) moment form
-    ``(m1, V1)`` times a canonical ``(xi2, W2)`` uses the square-root Kalman form
-    ``V = F (I + F^T W2 F)^-1 F^T`` (``V1 = F F^T``); two degenerate moment forms use a joint
-    diagonalisation of ``V1`` and ``V2`` whitened by ``V1 + V2``. Every result is PSD by
-    construction; a result that overflows float64 raises MessageError.
+    flat * x = x; point * x = the point (two different points: MessageError); a message built in
+    moment form ``(m1, V1)`` (its canonical form not made yet) times one built in canonical form
+    ``(xi2, W2)``, PSD, uses the square-root update of :func:`_product_moments_canonical`, in
+    moment form, when converting ``V1`` would lose more (a nearly singular ``V1``: the Kalman
+    filter's update with almost no process noise) and for every singular ``V1``; otherwise, if
+    both messages have a canonical form, natural parameters add; a degenerate moment form times
+    an improper canonical one uses the square-root Kalman form ``V = F (I + F^T W2 F)^-1 F^T``
+    (``V1 = F F^T``); two degenerate moment forms use a joint diagonalisation of ``V1`` and
+    ``V2`` whitened by ``V1 + V2``. Every result is PSD by construction; a result that overflows
+    float64 raises MessageError.
 
 Input contract (every constructor): complex, ragged or non-numeric input and wrong shapes (a 1-D
 covariance included; a scalar is accepted for ``d = 1``) raise MessageError. Validation
@@ -60,6 +65,9 @@ from typing import Any
 
 import numpy as np
 from scipy.linalg import solve_triangular
+from scipy.linalg.lapack import dgesdd as _gesdd
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpstrf as _pstrf
 
 from rxspike._derived import SHARED_DIM
 from rxspike.errors import MessageError
@@ -703,11 +711,11 @@ class Gaussian:
     @property
     def native_form(self) -> str:
         """``"moments"`` if the message was built in moment form (mean and covariance given,
-        including point masses), else ``"canonical"`` (flat, partly flat, improper messages and
-        results of products and divisions in natural parameters). The other form, when asked
-        for, is derived by inversion and carries a relative error of about ``d kappa eps``;
-        rules that can work in either form use the native one, so that a chain of rules does
-        not convert back and forth."""
+        including point masses, and products by the square-root update), else ``"canonical"``
+        (flat, partly flat, improper messages and results of products and divisions in natural
+        parameters). The other form, when asked for, is derived by inversion and carries a
+        relative error of about ``d kappa eps``; rules that can work in either form use the
+        native one, so that a chain of rules does not convert back and forth."""
         return "moments" if self._native_moments else "canonical"
 
     @property
@@ -782,6 +790,15 @@ class Gaussian:
             product = _product2(a, b)
             if product is not None:
                 return product
+        if a._native_moments != b._native_moments:
+            # a moment form times a canonical form: the square-root update where it loses less
+            # (not once the moment form's canonical form was made: then natural parameters add)
+            # (d = 1: the correlation's kappa is 1, the update never loses less)
+            mom, can = (a, b) if a._native_moments else (b, a)
+            if mom._Wa is None and a._d > 1 and mom._kind() != _POINT and can._kind() != _FLAT:
+                product = _product_moments_canonical(mom, can)
+                if product is not None:
+                    return product
         if a._W is not None and b._W is not None:
             return _checked_canonical(a._xi + b._xi, a._W + b._W, "product")  # type: ignore[operator]
         ka, kb = a._kind(), b._kind()
@@ -1014,13 +1031,30 @@ def _product2(a: Gaussian, b: Gaussian) -> Gaussian | None:
     """``a * b`` of two 2-D messages with canonical forms (stored, or of a PD covariance) on
     Python floats (:func:`canonical_floats2`): natural parameters add, as in the numpy path (the
     same operations, without building a moment-form factor's canonical arrays). None when a
-    factor has no such form (the general rules decide)."""
-    fa = canonical_floats2(a)
+    factor has no such form (the general rules decide). A moment form times a canonical form
+    is the square-root update of :func:`_update2`, as in the numpy path."""
+    fa = fb = None
+    if a._native_moments != b._native_moments:  # a moment form times a canonical form
+        mom, can = (a, b) if a._native_moments else (b, a)
+        if mom._Wa is None and mom._c2 is None:
+            fc = canonical_floats2(can)
+            if fc is not None:
+                fm = mom._m2
+                product = _update2(moments_floats2(mom) if fm is None else fm, fc)
+                if product is not None:
+                    return product
+                if can is a:
+                    fa = fc
+                else:
+                    fb = fc
     if fa is None:
-        return None
-    fb = canonical_floats2(b)
+        fa = canonical_floats2(a)
+        if fa is None:
+            return None
     if fb is None:
-        return None
+        fb = canonical_floats2(b)
+        if fb is None:
+            return None
     x0, x1 = fa[0] + fb[0], fa[1] + fb[1]
     w00, w01, w11 = fa[2] + fb[2], fa[3] + fb[3], fa[4] + fb[4]
     if not math.isfinite(x0 + x1 + w00 + w01 + w11):
@@ -1035,6 +1069,61 @@ def _product2(a: Gaussian, b: Gaussian) -> Gaussian | None:
     g._xia = g._Wa = _PENDING  # built from the floats on first use
     g._mom, g._can, g._native_moments, g._flag, g._proper = None, True, False, None, None
     return g
+
+
+def _update2(
+    fm: tuple[float, float, float, float, float] | None,
+    fc: tuple[float, float, float, float, float],
+) -> Gaussian | None:
+    """:func:`_product_moments_canonical` of two 2-D messages, from the floats ``fm`` of the
+    moment form (:func:`moments_floats2`) and ``fc`` of the canonical form, with the same choice
+    of form (``kappa = 1 / (1 - rho^2)`` is ``v11 / F_11^2``; None: natural parameters add), in
+    closed form:
+    ``V = F F^T`` (Cholesky, any rank), ``B = F^T W F`` and ``(I + B)^-1 = adj(I + B) / det``
+    with ``det = 1 + tr B + det(F)^2 det(W)`` (``det W`` in correlation form): no inversion of
+    ``V``, no cancellation in ``det``, and ``V' = F adj(I + B) F^T / det`` is a congruence of a
+    positive definite matrix. ``m' = m + V' (xi - W m)``. None when ``V`` has no float Cholesky
+    factor (``v00 <= 0``) or ``I + B`` is not positive definite (an improper ``W``)."""
+    if fm is None:
+        return None
+    m0, m1, v00, v01, v11 = fm
+    x0, x1, w00, w01, w11 = fc
+    if not v00 > 0.0:
+        return None
+    # kappa <= 1 + tr(W V): natural parameters add (kappa (1 - rho^2) = 1)
+    one_rho2 = 1.0 - (v01 / v00) * (v01 / v11) if v11 > 0.0 else 0.0
+    if one_rho2 * (1.0 + (w00 * v00 + 2.0 * w01 * v01 + w11 * v11)) >= 1.0:
+        return None
+    f00 = math.sqrt(v00)
+    f10 = v01 / f00
+    if v11 > 0.0:
+        rho = f10 / math.sqrt(v11)
+        f11 = math.sqrt(v11) * math.sqrt(max((1.0 - rho) * (1.0 + rho), 0.0))
+    elif v11 == 0.0 and v01 == 0.0:
+        f11 = 0.0
+    else:
+        return None
+    p00, p01 = w00 * f00 + w01 * f10, w01 * f11  # W F
+    p10, p11 = w01 * f00 + w11 * f10, w11 * f11
+    b00, b01, b11 = f00 * p00 + f10 * p10, f00 * p01 + f10 * p11, f11 * p11  # F^T W F
+    if w00 > 0.0 and w11 > 0.0:
+        rho = (w01 / math.sqrt(w00)) / math.sqrt(w11)
+        det_w = (w00 * w11) * ((1.0 - rho) * (1.0 + rho))
+    else:
+        det_w = w00 * w11 - w01 * w01
+    a00, a11 = 1.0 + b11, 1.0 + b00  # adj(I + B) = [[a00, -b01], [-b01, a11]]
+    det = a00 + b00 + (f00 * f11) ** 2 * det_w
+    if not (a00 > 0.0 and a11 > 0.0 and det > 0.0):
+        return None
+    u = a00 * f10 - b01 * f11
+    s00 = f00 * f00 * a00 / det
+    s01 = f00 * u / det
+    s11 = (f10 * u + f11 * (a11 * f11 - b01 * f10)) / det
+    r0, r1 = x0 - (w00 * m0 + w01 * m1), x1 - (w01 * m0 + w11 * m1)  # xi - W m
+    y0, y1 = m0 + (s00 * r0 + s01 * r1), m1 + (s01 * r0 + s11 * r1)
+    if not math.isfinite(y0 + y1 + s00 + s01 + s11):
+        raise MessageError("product overflows: the mean or covariance is not finite in float64")
+    return Gaussian.from_floats2((y0, y1), (s00, s01, s11), canonical=False)
 
 
 def _checked_canonical(xi: np.ndarray, W: np.ndarray, what: str) -> Gaussian:
@@ -1054,6 +1143,71 @@ def _checked_moments(m: np.ndarray, V: np.ndarray, what: str) -> Gaussian:
     if not (_finite(V) and _finite(m)):
         raise MessageError(f"{what} overflows: the mean or covariance is not finite in float64")
     return Gaussian._raw_moments(m, V)
+
+
+def _product_moments_canonical(mom: Gaussian, can: Gaussian) -> Gaussian | None:
+    """``mom * can`` for a moment form ``(m, V)`` and a canonical form ``(xi, W)`` by the
+    square-root update, when that loses less than the conversion of ``V`` to canonical form;
+    None otherwise, or for a ``W`` that is not PSD (the caller adds natural parameters then).
+
+    The update: ``V = F F^T`` (Cholesky; the eigen-factor of :func:`psd_factor` for a singular
+    ``V``), ``W = L L^T`` (Cholesky, or pivoted Cholesky, :func:`_psd_factor_or_none`), the
+    singular value decomposition ``F^T L = U diag(s) Z^T``; then ``V' = (V^-1 + W)^-1 =
+    F (I + F^T W F)^-1 F^T = X X^T`` with ``X = F U diag(1 / sqrt(1 + s^2))`` (padded with ones
+    where ``L`` has fewer columns), PSD by construction, and ``m' = m + V' (xi - W m)``. ``V``
+    is never inverted.
+
+    Which form loses less: converting ``V`` costs about ``kappa eps`` (``kappa``: the
+    condition of its correlation matrix, estimated by the largest ``V_ii / F_ii^2``, the
+    variance of a component over its variance given the preceding ones); the update's rounding
+    grows with the information the canonical factor adds, ``tr(W V) = tr(F^T W F)``. The update
+    is used when ``kappa > 1 + tr(W V)``: a nearly singular ``V`` (a filter with almost no
+    process noise) updated by a comparatively weak observation, and every singular ``V``.
+    """
+    V, m = mom._V, mom._m
+    W = can._W
+    F, info = _potrf(V, lower=1, clean=1)
+    if info == 0:
+        pivots = np.diagonal(F)
+        kappa = float((np.diagonal(V) / (pivots * pivots)).max())  # type: ignore[arg-type]
+        if not kappa > 1.0 + float(np.vdot(W, V)):  # type: ignore[arg-type]
+            return None
+    else:  # singular (or numerically indefinite by rounding)
+        F = psd_factor(V)  # type: ignore[arg-type]
+    L = _psd_factor_or_none(W)  # type: ignore[arg-type]
+    if L is None:
+        return None
+    U, sv, _, info = _gesdd(F.T @ L)
+    if info != 0:
+        return None
+    X = F @ U
+    X[:, : sv.shape[0]] /= np.sqrt(1.0 + sv * sv)
+    V_new = symmetrize(X @ X.T)
+    m_new = m + V_new @ (can._xi - W @ m)  # type: ignore[operator]
+    return _checked_moments(m_new, V_new, "product")
+
+
+def _psd_factor_or_none(W: np.ndarray) -> np.ndarray | None:
+    """``L`` with ``W = L L^T`` for a PSD ``W``: its Cholesky factor, or for a singular ``W`` the
+    pivoted Cholesky factor of its diagonally scaled form (``rank`` columns); None when ``W``
+    is not PSD (that factor misses it by more than ``d PSD_TOL`` in scaled units)."""
+    L, info = _potrf(W, lower=1, clean=1)
+    if info == 0:
+        return L  # type: ignore[no-any-return]
+    diag = np.diagonal(W)
+    if not (diag >= 0.0).all() or not np.isfinite(W).all():
+        return None
+    s = np.sqrt(diag)
+    s[s == 0.0] = 1.0
+    C = (W / s[:, None]) / s[None, :]
+    c, piv, rank, info = _pstrf(C, lower=1)
+    if info < 0 or rank == 0:
+        return None
+    factor = np.empty((W.shape[0], rank))
+    factor[piv - 1] = np.tril(c)[:, :rank]  # C = P L L^T P^T
+    if np.abs(C - factor @ factor.T).max(initial=0.0) > W.shape[0] * PSD_TOL:
+        return None
+    return factor * s[:, None]
 
 
 def _product_degenerate_canonical(deg: Gaussian, can: Gaussian) -> Gaussian:

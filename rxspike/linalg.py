@@ -12,9 +12,10 @@ Rank decision (rank-revealing, from the information actually present): a symmetr
 ``rank_tol(n) = RANK_RTOL * n`` times its largest eigenvalue, with ``RANK_RTOL = 4 eps``
 (``eps = 2.2e-16``). Below that level the eigenvalue is indistinguishable from the rounding of
 the entries of ``A`` itself, so no inverse exists in floating point. Above it the matrix is
-inverted (through the eigen-decomposition of ``C``, or a closed form for ``n <= 2``) and the
-inverse carries a relative error of about ``n kappa eps``, ``kappa = cond(C)``. A matrix with a
-zero or negative diagonal entry is singular.
+inverted (through the Cholesky factor of ``C``, with the eigen-decomposition deciding where
+that cannot, or a closed form for ``n <= 2``) and the inverse carries a relative error of about
+``n kappa eps``, ``kappa = cond(C)``. A matrix with a zero or negative diagonal entry is
+singular.
 
 Shapes: square matrices are ``(n, n)`` float arrays; vectors are ``(n,)``.
 """
@@ -25,6 +26,8 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dtrtri as _trtri
 
 from rxspike.errors import MessageError
 
@@ -147,7 +150,9 @@ def pd_inverse_or_none(a: np.ndarray) -> np.ndarray | None:
     ``None`` means the matrix is numerically singular or indefinite (smallest scaled eigenvalue
     at most ``rank_tol(n)`` times the largest, see the module docstring), or the inverse
     overflows. The result is exactly symmetric. ``n = 1`` and ``n = 2`` use closed forms (same
-    decision), larger sizes the eigen-decomposition of the scaled matrix.
+    decision); larger sizes the Cholesky factor ``L`` of the scaled matrix ``C``, ``C^-1 = L^-T
+    L^-1``, when ``||C^-1||_F`` bounds the decision clear of the threshold, else (Cholesky
+    failed, or near the threshold) the eigen-decomposition of ``C``.
     """
     n = a.shape[0]
     if n == 1:
@@ -168,6 +173,18 @@ def pd_inverse_or_none(a: np.ndarray) -> np.ndarray | None:
     d = np.diagonal(a)
     if not (d > 0.0).all():
         return None
+    s = np.sqrt(d)
+    c = (a / s[:, None]) / s[None, :]
+    factor, info = _potrf(c, lower=1, clean=1)
+    if info == 0:
+        factor_inv, info = _trtri(factor, lower=1)
+    if info == 0:
+        inv = factor_inv.T @ factor_inv  # C^-1 = L^-T L^-1, PSD by construction
+        # 1 / lambda_min(C) <= ||C^-1||_F and lambda_max(C) <= n: not singular for sure
+        if n * rank_tol(n) * float(np.linalg.norm(inv)) < 1.0:
+            out = symmetrize((inv / s[:, None]) / s[None, :])
+            return out if np.isfinite(out).all() else None
+    # Cholesky failed or the bound cannot tell: the eigenvalues decide
     s, lam, u = scaled_eigh(a)
     if not lam[0] > rank_tol(n) * lam[-1]:
         return None

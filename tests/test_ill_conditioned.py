@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from functools import cache
 
+import mpmath
 import numpy as np
 import pytest
 import reactivex
@@ -29,6 +30,7 @@ from filterpy.kalman import KalmanFilter
 from lgssm_reference import kalman_rts_mpmath
 
 from rxspike import Gaussian, kalman_filter, rts_smoother
+from rxspike.gaussian import _product_moments_canonical
 
 DPS = 60
 STEPS = 120
@@ -122,3 +124,58 @@ def test_accuracy_within_ten_times_filterpy(d: int, which: str, record_property)
     print(f"\n{which} d={d}: {summary}")
     assert rx[0] <= max(10 * fp[0], FLOOR), f"{which} d={d} means: {summary}"
     assert rx[1] <= max(10 * fp[1], FLOOR), f"{which} d={d} covariances: {summary}"
+
+
+# ---------------------------------------------------------------- the product behind the update
+def _mp_product(m, V, xi, W) -> tuple[np.ndarray, np.ndarray]:
+    """``N(m, V) * exp(-x^T W x / 2 + xi^T x)`` in 60 digits: ``V' = (V^-1 + W)^-1``,
+    ``m' = V' (V^-1 m + xi)``, rounded to float64."""
+    with mpmath.workdps(DPS):
+        Vi = mpmath.matrix(V.tolist()) ** -1
+        Vn = (Vi + mpmath.matrix(W.tolist())) ** -1
+        mn = Vn * (Vi * mpmath.matrix(m.tolist()) + mpmath.matrix(xi.tolist()))
+        return np.array(mn.tolist(), dtype=float).ravel(), np.array(Vn.tolist(), dtype=float)
+
+
+def _update_cases(d: int) -> list[tuple[str, Gaussian, Gaussian]]:
+    """Moment-form ``(m, V)`` and canonical ``(xi, W)`` pairs of the filter's update: a nearly
+    singular ``V`` (correlation condition 1e7, a filter with almost no process noise) with a
+    full-rank and with a rank-one observation, and the vague prior ``1e12 I`` with a full-rank
+    one (where the update adds a lot of information)."""
+    rng = np.random.default_rng([20, 3, d])
+    U, _ = np.linalg.qr(rng.standard_normal((d, d)))
+    V_thin = 1e-3 * (U * np.geomspace(1.0, 1e-7, d)) @ U.T
+    C = rng.standard_normal((d, d))
+    W_full = C.T @ C
+    c = rng.standard_normal(d)
+    W_one = np.outer(c, c)
+    m = 10.0 * rng.standard_normal(d)
+    y = rng.standard_normal(d)
+    cases = [("thin V, full W", V_thin, W_full), ("vague V, full W", PRIOR_VAR * np.eye(d), W_full)]
+    if d > 1:
+        cases.append(("thin V, rank-one W", V_thin, W_one))
+    return [
+        (name, Gaussian(m, (V + V.T) / 2), Gaussian.from_canonical(W @ y, W, validate=False))
+        for name, V, W in cases
+    ]
+
+
+@pytest.mark.parametrize("d", [1, 2, 3, 4])
+@pytest.mark.parametrize("path", ["product", "array rule"])
+def test_moment_times_canonical_product_against_mpmath(d: int, path: str) -> None:
+    """The product of a moment form and a canonical form (the filter's update, the smoother's
+    marginal) within 1e-13 of the 60-digit product (the error of this file), through
+    ``Gaussian.__mul__`` (the 2-D messages on its float path) and through the array rule
+    itself (which ``__mul__`` uses for every other dimension)."""
+    for name, mom, can in _update_cases(d):
+        if path == "product":
+            got = mom * can
+        else:
+            got = _product_moments_canonical(mom, can)
+            if got is None:  # the rule leaves this one to the natural parameters' sum
+                got = Gaussian.from_canonical(mom.xi + can.xi, mom.precision + can.precision)
+        ref = _mp_product(mom.mean, mom.cov, can.xi, can.precision)
+        mean_err, cov_err = _errors([(got.mean, got.cov)], [ref])
+        assert mean_err <= 1e-13 and cov_err <= 1e-13, f"{name}: {mean_err:.2e}, {cov_err:.2e}"
+        np.testing.assert_array_equal(got.cov, got.cov.T)
+        assert np.linalg.eigvalsh(got.cov).min() >= -1e-15 * np.abs(got.cov).max()
