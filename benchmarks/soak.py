@@ -42,11 +42,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from reactivex.subject import Subject
-from rxspike.operators import kalman_filter, nonlinear_filter
 
 import rxspike.mountain_car  # noqa: F401  (registers the environment)
 from rxspike._args import add_json_flags, emit_json
 from rxspike.gaussian import Gaussian
+from rxspike.models.operators import kalman_filter, nonlinear_filter
 from rxspike.mountain_car import ENV_ID, mountain_car_agent
 
 FULL = {"kalman_filter": 1_000_000, "nonlinear_filter": 200_000, "agent": 10_000}

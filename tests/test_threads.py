@@ -20,9 +20,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from reactivex.subject import Subject
-from rxspike.operators import kalman_filter
 
 from rxspike.gaussian import Gaussian
+from rxspike.models.operators import kalman_filter
 from rxspike.mountain_car import ENV_ID, build_mountain_car, mountain_car_agent
 from rxspike.tracing import Tracer
 from rxspike.tracing.events import MessageEvent, SpikeBatch
