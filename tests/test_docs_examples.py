@@ -12,6 +12,10 @@ Each fenced block carries a language:
   ``python -m pytest ...`` (the suite itself);
 * ``text``: output, formulas, diagrams and usage synopses, not run.
 
+A block right after ``<!-- needs: MODULE -->`` needs an optional package that the test extra
+does not install (torch, for Norse): it runs where ``MODULE`` imports, and elsewhere the page's
+test ends as skipped, naming the module, after every other block has run.
+
 A block without a language fails the test, so that no example escapes it.
 """
 
@@ -27,13 +31,27 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
-FENCE = re.compile(r"^(<!-- continues -->\n)?```([A-Za-z]*)\n(.*?)^```\s*$", re.S | re.M)
+FENCE = re.compile(
+    r"^(?:<!-- needs: ([\w.]+) -->\n)?(<!-- continues -->\n)?```([A-Za-z]*)\n(.*?)^```\s*$",
+    re.S | re.M,
+)
 EXEMPT = ("pip install", "python -m pytest")
 
 
 def _blocks(path: Path) -> list[tuple[str, str, bool]]:
     """(language, code, continues) of every fenced block of the page, in order."""
-    return [(m.group(2), m.group(3), bool(m.group(1))) for m in FENCE.finditer(path.read_text())]
+    return [(m.group(3), m.group(4), bool(m.group(2))) for m in FENCE.finditer(path.read_text())]
+
+
+def _needs(path: Path) -> list[str | None]:
+    """The optional module each fenced block of the page needs (None: none), in order."""
+    return [m.group(1) for m in FENCE.finditer(path.read_text())]
+
+
+def _importable(module: str) -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec(module) is not None
 
 
 def _commands(code: str) -> list[str]:
@@ -59,12 +77,18 @@ def test_every_fence_is_found_and_has_a_language() -> None:
 def test_python_blocks_run(path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)  # examples that write files write them here
     namespace: dict = {}
-    for lang, code, continues in _blocks(path):
+    missing = []
+    for (lang, code, continues), needs in zip(_blocks(path), _needs(path), strict=True):
         if lang != "python":
+            continue
+        if needs is not None and not _importable(needs):
+            missing.append(needs)
             continue
         if not continues:
             namespace = {}
         exec(compile(code, str(path), "exec"), namespace)
+    if missing:
+        pytest.skip(f"every block ran but those that need {sorted(set(missing))} (not installed)")
 
 
 def _run(command: str, tmp_path: Path) -> None:

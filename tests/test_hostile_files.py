@@ -47,7 +47,7 @@ from rxspike.spiking import (
 )
 from rxspike.sweep import Grid, read_rows
 from rxspike.sweep.results import ROWS_FILE, RowStore
-from rxspike.tracing import Tracer, read_trace
+from rxspike.tracing import SCHEMA_VERSION, Tracer, read_trace
 
 EXAMPLES = 1000 if os.environ.get("CI") else 60
 FUZZ = settings(
@@ -602,6 +602,39 @@ def test_torn_last_trace_line_is_dropped_with_a_warning(originals, tmp_path):
     with pytest.warns(DamagedFileWarning, match=r"t\.jsonl: dropped the torn last line 3"):
         _, spikes = read_trace(path)
     assert [s.neuron for s in spikes] == [1, 0]
-    write(tmp_path, "v.jsonl", text.replace(b'"schema": 1', b'"schema": 9'))
+    stated = f'"schema": {SCHEMA_VERSION}'.encode()
+    assert stated in text
+    write(tmp_path, "v.jsonl", text.replace(stated, b'"schema": 9'))
     with pytest.raises(FileFormatError, match=r"v\.jsonl: trace schema version 9, this rxspike"):
         read_trace(tmp_path / "v.jsonl")
+
+
+# -- the NIR loader (rxspike.neuromorphic) ----------------------------------------------------
+
+
+def test_nir_loader_survives_damaged_files(originals, scratch):
+    """Damaged HDF5 bytes of an exported function: a BuildError naming the file, or a spiking
+    function that evaluates to finite values (a flip inside a padding or a metadata string)."""
+    pytest.importorskip("nir", reason="the NIR loader needs the nir extra")
+    from rxspike.errors import BuildError
+    from rxspike.learning import load_learned
+    from rxspike.neuromorphic import without_refractory
+    from rxspike.neuromorphic.files import load_nir_function, save_nir_function
+
+    function = load_learned(write(scratch, "learned.npz", originals["learned.npz"])).function
+    save_nir_function(without_refractory(function), scratch / "g.nir")
+    original = (scratch / "g.nir").read_bytes()
+    probe = np.array([[0.25, -0.5], [-0.75, 0.5]])
+
+    @FUZZ
+    @given(data=byte_damage(original))
+    def check(data):
+        path = write(scratch, "damaged.nir", data)
+        try:
+            g = load_nir_function(path)
+        except BuildError as exc:
+            assert str(exc).startswith(f"{path}"), str(exc)
+            return
+        assert np.isfinite(g(probe[:, :1], probe[:, 1:])).all()
+
+    check()

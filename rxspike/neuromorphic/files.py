@@ -43,7 +43,9 @@ def read_nir(path: str | PathLike) -> Any:
 
     try:
         return nir.read(path)
-    except (OSError, ValueError, KeyError, TypeError, AttributeError, AssertionError) as exc:
+    except (
+        OSError, ValueError, KeyError, TypeError, AttributeError, AssertionError, RuntimeError
+    ) as exc:  # h5py reports a damaged file's structure as a RuntimeError
         raise BuildError(f"{path}: not a readable NIR graph ({type(exc).__name__}: {exc})") from exc
 
 
