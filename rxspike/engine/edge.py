@@ -17,7 +17,6 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from rxspike.engine.stream import DirectObserver, Stream
-from rxspike.errors import RuleError, WaveError
 
 if TYPE_CHECKING:
     from rxspike.engine.node import Interface
@@ -165,18 +164,7 @@ class _Marginal(DirectObserver):
                 f"marginal of edge {self.edge.name!r}: product of the forward and backward "
                 f"messages failed: {type(exc).__name__}: {exc}"
             )
-            propagator = self.edge._propagator
-            if propagator.journal is not None:
-                error: RuleError = WaveError(
-                    f"wave {propagator.wave}: {text}", node=None, edge=self.edge.name,
-                    wave=propagator.wave,
-                )
-                error.__cause__ = exc
-                propagator.abort(error)
-                return
-            error = RuleError(text)
-            error.__cause__ = exc
-            stream.on_error(error)
+            self.edge._propagator.fail(stream, text, exc, node=None, edge=self.edge.name)
             return
         previous = stream.value
         if previous is not None and self.edge._same(marginal, previous):

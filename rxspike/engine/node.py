@@ -43,7 +43,7 @@ from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 from rxspike.engine.stream import DirectObserver
-from rxspike.errors import GraphError, RuleError, WaveError
+from rxspike.errors import GraphError
 
 if TYPE_CHECKING:
     from rxspike.engine.edge import Edge
@@ -235,18 +235,8 @@ class Interface(DirectObserver):
                 f"{self.edge.name!r}, {stream.name.rsplit('.', 1)[1]} message) failed: "
                 f"{type(exc).__name__}: {exc}"
             )
-            propagator = self.propagator
-            if propagator is not None and propagator.journal is not None:
-                error: RuleError = WaveError(
-                    f"wave {propagator.wave}: {text}", node=name, edge=self.edge.name,
-                    wave=propagator.wave,
-                )
-                error.__cause__ = exc
-                propagator.abort(error)
-                return
-            error = RuleError(text)
-            error.__cause__ = exc
-            stream.on_error(error)
+            assert self.propagator is not None
+            self.propagator.fail(stream, text, exc, node=name, edge=self.edge.name)
             return
         if message is None:
             return

@@ -31,6 +31,7 @@ from typing import Any, Protocol
 
 from rxspike.engine.node import TAIL
 from rxspike.engine.stream import Stream, TransactionStream
+from rxspike.errors import RuleError, WaveError
 
 __all__ = [
     "ERROR_POLICIES",
@@ -195,6 +196,23 @@ class Propagator:
         self._last.clear()
         assert self.journal is not None
         self.journal.undo()
+
+    def fail(
+        self, stream: Any, text: str, cause: Exception, *, node: str | None, edge: str
+    ) -> None:
+        """A rule (or a marginal's product) computing ``stream`` raised ``cause``; ``text``
+        says which. Under the rollback policy the wave is aborted with a
+        :class:`~rxspike.errors.WaveError` naming ``node``, ``edge`` and the wave; otherwise the
+        stream terminates with a :class:`~rxspike.errors.RuleError`."""
+        error: RuleError
+        if self.journal is not None:
+            error = WaveError(f"wave {self.wave}: {text}", node=node, edge=edge, wave=self.wave)
+            error.__cause__ = cause
+            self.abort(error)
+            return
+        error = RuleError(text)
+        error.__cause__ = cause
+        stream.on_error(error)
 
     def report(self, error: Exception) -> None:
         """Report ``error`` after the drain without aborting the wave (rollback policy: a free
