@@ -83,6 +83,7 @@ class Edge:
         """Record this edge's marginals into ``tracer`` (None: stop); the messages on the
         edge are recorded by the nodes that send them (:meth:`Node.set_tracer`)."""
         self._tracer = tracer
+        self._propagator.observed += 1
         if self._marginal is not None:
             self._marginal.tracer = tracer
 

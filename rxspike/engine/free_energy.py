@@ -46,7 +46,7 @@ from rxspike.rules.energy import (
     edge_entropy,
     is_density,
     moments_entropy,
-    predictive_floats2,
+    predictive,
     product_entropy,
 )
 
@@ -269,11 +269,10 @@ class _Chain:
         self.name = " -> ".join([source.name, *[node.name for node in nodes]])
         self.normalised = False
         last = nodes[-1]._interfaces
-        # the source's message as sent, the last node's inbound messages, and (ending in data,
-        # every end 2-D) the last node's constants for predictive_floats2
+        # the source's message as sent, the last node's inbound messages, and (ending in data)
+        # the last node's constants for predictive
         self.sent, self.into, self.point = edges[0].forward, last["in"].inbound, last["out"].inbound
-        floats = data is not None and edges[0].dim == 2
-        self.constants = nodes[-1].constants2() if floats else None
+        self.constants = nodes[-1].constants() if data is not None else None
 
     @classmethod
     def find(cls, source: Any, edge: Any) -> _Chain | None:
@@ -535,7 +534,7 @@ class FreeEnergy:
                 if density is None or into is None or point is None or not chain.normalised:
                     total = None
                     break
-                value = predictive_floats2(into, point, chain.constants, density)
+                value = predictive(into, point, chain.constants, density)
                 if value is None:
                     total = None
                     break

@@ -5,6 +5,7 @@ from __future__ import annotations
 from contextlib import AbstractContextManager
 from typing import Any, TypeVar
 
+from rxspike.engine._plan import Planner
 from rxspike.engine.edge import Edge
 from rxspike.engine.free_energy import FreeEnergy, FreeEnergyTerms
 from rxspike.engine.node import TAIL, Interface, Node
@@ -78,6 +79,8 @@ class FactorGraph:
             int(max_iterations), self._prepare, rollback=errors == "rollback",
             report=self._errors.on_next,
         )
+        if errors != "rollback":
+            self._propagator.planner = Planner(self)
         self._disposed = False
         self._tracer: Any = None
         self._free_energy: FreeEnergy | None = None
@@ -235,6 +238,7 @@ class FactorGraph:
         :class:`rxspike.tracing.Tracer`; None: stop), including nodes and edges added later.
         Tracing off costs one attribute test per emission."""
         self._tracer = tracer
+        self._propagator.observed += 1  # (a traced wave is interpreted)
         for node in self.nodes.values():
             node.set_tracer(tracer)
         for edge in self.edges.values():
@@ -256,6 +260,7 @@ class FactorGraph:
             return
         self._disposed = True
         self._propagator.clear()
+        self._propagator.planner = None
         self._errors._close()
         if self._free_energy is not None:
             self._free_energy.dispose()

@@ -147,17 +147,10 @@ class Interface(DirectObserver):
         self.message = message
         for task in self.dependents:
             if task.ready or task.check_ready():
-                stream = task.stream
-                observers = stream.observers
-                if (
-                    # usually a marginal or a user, attached after the nodes: no loop
-                    (observers and type(observers[-1]) is not Interface)
-                    or stream.is_stopped
-                    or task.failure is not None
-                    or _listened(stream)
-                ):
+                if _wanted(task):
                     self.schedule(task)
                 else:  # what ``task.run`` would do, without a trip through the propagator
+                    stream = task.stream
                     stream.stale = True
                     stream.value = None
                     task.propagator.skipped = True  # type: ignore[union-attr]
@@ -252,6 +245,22 @@ class Interface(DirectObserver):
                 wave=self.wave,
             )
         stream.on_next(message)
+
+
+def _wanted(task: Interface) -> bool:
+    """Whether a ready outbound ``task`` must run now (else its stream is left stale): its
+    stream has an observer that is not a node interface (usually a marginal or a user,
+    attached after the nodes, so the last one is tested first), has terminated, the task
+    must report a failure, or the stream is :func:`_listened` to. The compiled waves'
+    scheduler (:mod:`rxspike.engine._plan`) asks the same question."""
+    stream = task.stream
+    observers = stream.observers
+    return bool(
+        (observers and type(observers[-1]) is not Interface)
+        or stream.is_stopped
+        or task.failure is not None
+        or _listened(stream)
+    )
 
 
 def _listened(stream: Stream[Gaussian]) -> bool:
@@ -366,6 +375,8 @@ class Node:
         emission."""
         for task in self._outbounds.values():
             task.tracer = tracer
+        if self.graph is not None:
+            self.graph._propagator.observed += 1
 
     def inbound(self, name: str) -> Gaussian | None:
         """Latest inbound message at interface ``name`` (``None`` before the first)."""

@@ -284,11 +284,6 @@ class Data(Node):
     def _as_message(self, value: Any) -> Gaussian:
         if value is None:
             return self._flat
-        if self._dim == 2 and type(value) is np.ndarray and value.shape == (2,):
-            if value.dtype.kind == "f":  # the d = 2 fast path: a point mass from its floats
-                y0, y1 = value.tolist()
-                if math.isfinite(y0 + y1):
-                    return Gaussian.from_floats2((y0, y1), (0.0, 0.0, 0.0), canonical=False)
         try:
             arr = np.array(value, dtype=float)
         except (TypeError, ValueError) as exc:
@@ -362,7 +357,7 @@ class _NoiseFactor(Node):
         self._plans: dict[tuple[bool, bool], energy.FactorPlan] = {}
         self._offset: np.ndarray | None = None
         self._floats2: tuple[Any, ...] | None = None
-        self._predict2: tuple[float, ...] | None = None
+        self._predict: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def _factor(self) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         """``(Q, A, b)`` of the factor (``A``, ``b`` None: the identity, no offset)."""
@@ -393,29 +388,27 @@ class _NoiseFactor(Node):
     def energy_at(self, message: Gaussian, point: Gaussian) -> float:
         """``-log N(y; A m + b, A V A^T + Q)``: minus the log density of this node's forward
         message, from the density ``message = N(m, V)`` on ``in``, at the point ``y`` of
-        ``point`` on ``out`` (:func:`~rxspike.rules.energy.predictive_energy`; 2-D on Python
-        floats). MessageError if ``message`` has no moment form."""
-        constants = self.constants2()
-        if constants is not None and message._d == 2:
-            value = energy.predictive_floats2(message, point, constants)
-            if value is not None:
-                return value
+        ``point`` on ``out`` (:func:`~rxspike.rules.energy.predictive`, one compiled call;
+        :func:`~rxspike.rules.energy.predictive_energy` where it declines). MessageError if
+        ``message`` has no moment form."""
+        value = energy.predictive(message, point, self.constants())
+        if value is not None:
+            return value
         Q, A, b = self._factor()
         return energy.predictive_energy(message, point.mean, A, b, Q)
 
-    def constants2(self) -> tuple[float, ...] | None:
-        """``(a00, a01, a10, a11, b0, b1, q00, q01, q11)`` of a factor with a 2-D input and a
-        2-D output as Python floats, made once (:func:`~rxspike.rules.energy.predictive_floats2`);
-        None for other shapes."""
-        constants = self._predict2
+    def constants(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(A, b, Q)`` of the factor as arrays (``A = I``, ``b = 0`` where the node has none),
+        made once, for :func:`~rxspike.rules.energy.predictive`."""
+        constants = self._predict
         if constants is None:
             Q, A, b = self._factor()
-            if Q.shape != (2, 2) or (A is not None and A.shape != (2, 2)):
-                return None
-            a = [1.0, 0.0, 0.0, 1.0] if A is None else A.ravel().tolist()
-            c = [0.0, 0.0] if b is None else b.tolist()
-            (q00, q01), (_, q11) = Q.tolist()
-            constants = self._predict2 = (*a, *c, q00, q01, q11)
+            k = Q.shape[0]
+            constants = self._predict = (
+                np.eye(k) if A is None else np.ascontiguousarray(A),
+                np.zeros(k) if b is None else np.ascontiguousarray(b),
+                np.ascontiguousarray(Q),
+            )
         return constants
 
 

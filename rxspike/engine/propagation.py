@@ -163,12 +163,17 @@ class Propagator:
         self._draining = False
         self._batch = _Batch(self, True)
         self._hold = _Batch(self, False)
+        # compiled waves (rxspike.engine._plan): the counts of structure changes and of changes
+        # of the streams' observers, which keep a compiled wave valid
+        self.shape = 0
+        self.observed = 0
+        self.planner: Any = None  # set by the graph (FactorGraph), None: every wave interpreted
 
     def stream(self, name: str) -> Stream[Any]:
         """A new message stream of this graph (journaled under the rollback policy)."""
-        if self.journal is None:
-            return Stream(name)
-        return TransactionStream(name, self.journal)
+        stream = Stream(name) if self.journal is None else TransactionStream(name, self.journal)
+        stream.owner = self
+        return stream
 
     def remember(self, owner: Any, attribute: str) -> None:
         """Under the rollback policy, record ``owner.attribute`` before it changes for the next
@@ -285,13 +290,16 @@ class Propagator:
         try:
             if self.structure_changed:  # (outside the journal: never undone)
                 self.structure_changed = False
+                self.shape += 1
                 self._prepare()
                 self._requeue()
             self.wave += 1
             if self.exhausted:
                 self.exhausted = []
             if journal is None:
-                self._run_wave()
+                planner = self.planner
+                if planner is None or not planner.wave(self):
+                    self._run_wave()
             else:
                 self._run_journaled(journal)
         finally:

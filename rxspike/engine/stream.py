@@ -96,6 +96,7 @@ class TaskObserver(DirectObserver):
         observers = self.stream.observers
         if self in observers:
             observers.remove(self)
+            self.stream._observers_changed()
 
 
 class _CallbackObserver(abc.ObserverBase[Any]):
@@ -147,6 +148,7 @@ class _Subscription(abc.DisposableBase):
         observers = stream.observers
         if self._observer in observers:
             observers.remove(self._observer)
+            stream._observers_changed()
 
 
 class Stream(abc.SubjectBase[_T], Generic[_T]):
@@ -172,6 +174,7 @@ class Stream(abc.SubjectBase[_T], Generic[_T]):
         "is_stopped",
         "name",
         "observers",
+        "owner",
         "producer",
         "stale",
         "value",
@@ -187,6 +190,14 @@ class Stream(abc.SubjectBase[_T], Generic[_T]):
         self.stale = False
         self.activate: Callable[[], None] | None = None
         self.producer: Any = None  # the engine task computing this stream, if any
+        # the propagator of the stream's graph, which counts the changes of its observers (a
+        # compiled wave is valid while they stay; rxspike.engine._plan)
+        self.owner: Any = None
+
+    def _observers_changed(self) -> None:
+        owner = self.owner
+        if owner is not None:
+            owner.observed += 1
 
     def begin_update(self, failure: Exception | None) -> bool:
         """Called by the task that produces this stream: whether to compute a new value now.
@@ -232,6 +243,7 @@ class Stream(abc.SubjectBase[_T], Generic[_T]):
             return
         self.is_stopped = True
         self.exception = error
+        self._observers_changed()
         observers, self.observers = self.observers, []
         for observer in observers:
             observer.on_error(error)
@@ -241,6 +253,7 @@ class Stream(abc.SubjectBase[_T], Generic[_T]):
         if self.is_stopped or self.is_disposed:
             return
         self.is_stopped = True
+        self._observers_changed()
         observers, self.observers = self.observers, []
         for observer in observers:
             observer.on_completed()
@@ -299,6 +312,7 @@ class Stream(abc.SubjectBase[_T], Generic[_T]):
             self._attach(observer, False)
             return
         self.observers.append(observer)
+        self._observers_changed()
         if self.value is not None:
             observer.on_next(self.value)
 
@@ -318,6 +332,7 @@ class Stream(abc.SubjectBase[_T], Generic[_T]):
                 observer.on_completed()
             return Disposable() if disposable else None
         self.observers.append(observer)
+        self._observers_changed()
         subscription = _Subscription(self, observer) if disposable else self
         if self.value is None or self.stale:
             if self.activate is not None:

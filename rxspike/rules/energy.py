@@ -54,8 +54,8 @@ __all__ = [
     "logdet_pd",
     "moment_entropy",
     "moments_entropy",
+    "predictive",
     "predictive_energy",
-    "predictive_floats2",
     "product_entropy",
 ]
 
@@ -661,90 +661,80 @@ def equality(messages: Sequence[Gaussian]) -> tuple[float, float]:
     return 0.0, gaussian_entropy_precision(W, "equality node's belief")
 
 
-def predictive_floats2(
+def predictive(
     message: Gaussian,
     point: Gaussian,
-    constants: tuple[float, ...],
+    constants: tuple[np.ndarray, np.ndarray, np.ndarray],
     density: Gaussian | None = None,
 ) -> float | None:
-    """:func:`predictive_energy` of a 2-D input ``message`` at a 2-D ``point`` from the messages'
-    floats, in one call of a compiled kernel (the benchmarked Kalman-update path; the numpy
-    path is the reference):
-    ``constants`` the factor's ``(a00, a01, a10, a11, b0, b1, q00, q01, q11)``.
+    """:func:`predictive_energy` of ``message`` at the point mass ``point`` in one call of a
+    compiled kernel, for every dimension: ``constants`` the factor's ``(A, b, Q)`` as arrays
+    (``A`` ``(k, d)``, ``b`` ``(k,)``, zeros without an offset, ``Q`` ``(k, k)``).
 
-    None, for the caller to decide, when ``message`` has no moment form, ``point`` is not a
-    point mass, ``A V A^T + Q`` fails the pivot test of :func:`_factorise2`, or ``density``
-    (when given: the 2-D source that starts a chain, :mod:`rxspike.engine.free_energy`) fails
-    :func:`is_density`."""
-    if density is None:
-        form = _NO_SOURCE  # nothing to test
-    else:
-        form = density._c2 or canonical_floats2(density)  # the stored floats: no call
-        if form is None:
-            return None
-    moments = message._m2 or moments_floats2(message)
-    if moments is None or not point.is_point:
+    None, for the caller to decide, when ``message`` has no stored moment form, ``point`` is
+    not a point mass, ``A V A^T + Q`` fails the pivot test of :func:`_factorise`, or
+    ``density`` (when given: the source that starts a chain, :mod:`rxspike.engine.free_energy`)
+    is not a density with a positive definite covariance and precision by that test."""
+    if message._mom is not True or not point.is_point:
         return None
-    at = point._m2 or point.mean.tolist()  # observed data built from floats keeps them
-    value = _predictive2(*form, *moments, at[0], at[1], *constants)
+    if density is None:
+        source, inverted = _NO_DENSITY, False
+    elif density._can is True:
+        source, inverted = density._W, False
+    elif density._mom is True and not density.is_point:
+        source, inverted = density._V, True
+    else:
+        return None
+    A, b, Q = constants
+    value = _predictive(source, inverted, message._m, message._V, point._m, A, b, Q)
     return None if value != value else value  # NaN: a test failed
 
 
-_NO_SOURCE = (0.0, 0.0, 1.0, 0.0, 1.0)  # canonical floats of a PD precision (no test)
+_NO_DENSITY = np.ones((1, 1))  # a PD precision: nothing to test
 
 
 @jit(nogil=False)
-def _predictive2(
-    x0: float,
-    x1: float,
-    p: float,
-    q: float,
-    r: float,
-    m0: float,
-    m1: float,
-    v00: float,
-    v01: float,
-    v11: float,
-    y0: float,
-    y1: float,
-    a00: float,
-    a01: float,
-    a10: float,
-    a11: float,
-    b0: float,
-    b1: float,
-    q00: float,
-    q01: float,
-    q11: float,
-) -> float:
-    """``-log N(y; A m + b, S)``, ``S = A V A^T + Q``, for 2-D floats (the kernel of
-    :func:`predictive_floats2`: compiled, one call per filter step; as Python it is the same
-    arithmetic; the arguments are the floats of the source's canonical form, of the input's
-    moments, ``y`` and the factor's constants, as the messages keep them): NaN when ``S``, or
-    the source's precision ``[[p, q], [q, r]]``, fails :func:`_factorise2`'s pivot test
-    (``_pd2``). ``x0``, ``x1`` (the source's weighted mean) are not used."""
-    if not (p > 0.0 and r > 0.0 and 1.0 - (q / p) * (q / r) > _PIVOT):
+def _predictive(source, inverted, m, V, y, A, b, Q):  # type: ignore[no-untyped-def]
+    """``-log N(y; A m + b, S)``, ``S = A V A^T + Q`` (the kernel of :func:`predictive`): NaN
+    when ``S`` or the source fails :func:`_factorise`'s pivot test (``source`` the source's
+    precision, or with ``inverted`` its covariance, whose inverse must pass it too)."""
+    ok, _, inv = _factorise(source)
+    if not ok:
         return math.nan
-    r0 = y0 - (a00 * m0 + a01 * m1 + b0)
-    r1 = y1 - (a10 * m0 + a11 * m1 + b1)
-    t00, t01 = a00 * v00 + a01 * v01, a00 * v01 + a01 * v11  # rows of A V
-    t10, t11 = a10 * v00 + a11 * v01, a10 * v01 + a11 * v11
-    s00 = t00 * a00 + t01 * a01 + q00
-    s01 = t00 * a10 + t01 * a11 + q01
-    s11 = t10 * a10 + t11 * a11 + q11
-    # _factorise2's test and log-determinant, inlined (no inverse: one division for the quad)
-    if not (s00 > 0.0 and s11 > 0.0):
+    if inverted and not _factorise(inv)[0]:
         return math.nan
-    acc = 1.0 - (s01 / s00) * (s01 / s11)
-    if not acc > _PIVOT:
+    k, d = A.shape
+    r = y - b
+    S = Q.copy()
+    for i in range(k):
+        acc = 0.0
+        for j in range(d):
+            acc += A[i, j] * m[j]
+        r[i] -= acc
+    AV = np.zeros((k, d))
+    for i in range(k):
+        for j in range(d):
+            acc = 0.0
+            for t in range(d):
+                acc += A[i, t] * V[t, j]
+            AV[i, j] = acc
+    for i in range(k):
+        for j in range(k):
+            acc = 0.0
+            for t in range(d):
+                acc += AV[i, t] * A[j, t]
+            S[i, j] += acc
+    for i in range(k):
+        for j in range(i):
+            S[i, j] = S[j, i] = 0.5 * (S[i, j] + S[j, i])
+    ok, logdet, inv = _factorise(S)
+    if not ok:
         return math.nan
-    det = (s00 * s11) * acc
-    if 1e-300 < det < 1e300:
-        logdet = math.log(det)
-    else:
-        logdet = math.log(s00) + math.log(s11) + math.log(acc)
-    quad = (s11 * r0 * r0 - 2.0 * s01 * r0 * r1 + s00 * r1 * r1) / det
-    return 0.5 * (2.0 * _LOG_2PI + logdet + quad)
+    quad = 0.0
+    for i in range(k):
+        for j in range(k):
+            quad += r[i] * inv[i, j] * r[j]
+    return 0.5 * (k * _LOG_2PI + logdet + quad)
 
 
 def predictive_energy(

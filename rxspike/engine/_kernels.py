@@ -1,0 +1,545 @@
+"""The message rules of the built-in linear nodes as numba kernels over one float64 arena.
+
+A compiled wave (:mod:`rxspike.engine._plan`) runs a flat program of these rules in one call.
+Every message lives in a *slot* of the arena: a header of four floats and the two forms,
+``[kind, mom, can, native, m (d), V (d*d), xi (d), W (d*d)]``:
+
+- ``kind``: 0 regular, 1 point mass, 2 flat (the :class:`~rxspike.gaussian.Gaussian` flags);
+- ``mom`` / ``can``: 1 when the moment / canonical form is stored, 0 when it is not made yet,
+  -1 when it is known not to exist;
+- ``native``: 1 when the message was built in moment form.
+
+Each rule is the regular case of the interpreted rule of the same node (the same formulas and
+the same choices of form, so that a compiled wave and an interpreted one agree to rounding):
+a rule that meets a case it does not handle (a degenerate form, an improper message, a
+conversion that is not safely positive definite, an overflow) returns ``DEFER`` without raising,
+and the wave is run by the interpreted propagator instead, from the unchanged state (the arena
+is scratch until the whole program has succeeded). Conversions between forms write the new form
+into the input's slot, as the interpreted path caches it on the message.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rxspike._jit import jit
+
+OK, DEFER = 0, 1
+
+# header fields
+KIND, MOM, CAN, NAT = 0, 1, 2, 3
+REGULAR, POINT, FLAT = 0, 1, 2
+
+# opcodes: (op, out, a, b, d_a, d_out, params, flags)
+OP_LINEAR_FWD = 1  # LinearGaussian / Linear forward: A m + b, A V A^T (+ Q)
+OP_CONVOLVE = 2  # GaussianNode (either direction): native moments + Sigma
+OP_LG_BWD = 3  # LinearGaussian backward
+OP_LINEAR_BWD = 4  # Linear backward: A^T W A, A^T (xi - W b)
+OP_PRODUCT = 5  # Equality node, marginal: a * b
+OP_ADD = 6  # Addition: p + q (flags & NEGATE: p - q)
+
+HAS_B, HAS_Q, HAS_POINT, NEGATE = 1, 2, 4, 8
+
+_RANK_RTOL = 4.0 * np.finfo(np.float64).eps
+_TOL2X4 = 4.0 * _RANK_RTOL * 2
+_PSD_TOL = 1e-9  # rxspike.gaussian.PSD_TOL
+
+
+def slot_size(d: int) -> int:
+    """Floats of one message slot of dimension ``d``."""
+    return 4 + 2 * d + 2 * d * d
+
+
+@jit(nogil=False)
+def _m(arena, base, d):  # type: ignore[no-untyped-def]
+    return arena[base + 4 : base + 4 + d]
+
+
+@jit(nogil=False)
+def _V(arena, base, d):  # type: ignore[no-untyped-def]
+    start = base + 4 + d
+    return arena[start : start + d * d].reshape((d, d))
+
+
+@jit(nogil=False)
+def _xi(arena, base, d):  # type: ignore[no-untyped-def]
+    start = base + 4 + d + d * d
+    return arena[start : start + d]
+
+
+@jit(nogil=False)
+def _W(arena, base, d):  # type: ignore[no-untyped-def]
+    start = base + 4 + 2 * d + d * d
+    return arena[start : start + d * d].reshape((d, d))
+
+
+@jit(nogil=False)
+def _finite(a):  # type: ignore[no-untyped-def]
+    return np.isfinite(np.sum(a)) or np.all(np.isfinite(a))
+
+
+@jit(nogil=False)
+def _symmetrize(a, out):  # type: ignore[no-untyped-def]
+    """``out = A / 2 + A^T / 2`` (``(1, 1)``: a copy), as :func:`rxspike.linalg.symmetrize`."""
+    n = a.shape[0]
+    if n == 1:
+        out[0, 0] = a[0, 0]
+        return
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = a[i, j] * 0.5 + a[j, i] * 0.5
+
+
+@jit(nogil=False)
+def _cholesky(a, out):  # type: ignore[no-untyped-def]
+    """Lower Cholesky factor of a symmetric ``a`` into ``out``; False if not positive definite."""
+    n = a.shape[0]
+    out[:, :] = 0.0
+    for j in range(n):
+        s = a[j, j]
+        for k in range(j):
+            s -= out[j, k] * out[j, k]
+        if not s > 0.0:
+            return False
+        out[j, j] = np.sqrt(s)
+        for i in range(j + 1, n):
+            t = a[i, j]
+            for k in range(j):
+                t -= out[i, k] * out[j, k]
+            out[i, j] = t / out[j, j]
+    return True
+
+
+@jit(nogil=False)
+def _pd_inverse(a, out):  # type: ignore[no-untyped-def]
+    """:func:`rxspike.linalg.pd_inverse_or_none` into ``out``: 1 done, 0 where it returns None
+    (the same decisions: closed forms for ``n <= 2``, else the Cholesky factor of the scaled
+    matrix when its bound decides, else the eigen-decomposition); -1 where the result overflows
+    (the interpreted path reports it)."""
+    n = a.shape[0]
+    if n == 1:
+        v = a[0, 0]
+        if not v > 0.0:
+            return 0
+        out[0, 0] = 1.0 / v
+        return 1 if np.isfinite(out[0, 0]) else 0
+    if n == 2:  # the closed form of rxspike.linalg.inverse2
+        p, q, r = a[0, 0], a[0, 1], a[1, 1]
+        if not (p > 0.0 and r > 0.0):
+            return 0
+        spr = np.sqrt(p) * np.sqrt(r)
+        rho = q / spr
+        den = (1.0 - rho) * (1.0 + rho)
+        if not den > _TOL2X4:
+            return 0
+        off = -(rho / spr) / den
+        w00, w11 = 1.0 / (p * den), 1.0 / (r * den)
+        if not np.isfinite(w00 + w11 + off):
+            return 0
+        out[0, 0], out[0, 1], out[1, 0], out[1, 1] = w00, off, off, w11
+        return 1
+    s = np.empty(n)
+    for i in range(n):
+        if not a[i, i] > 0.0:
+            return 0
+        s[i] = np.sqrt(a[i, i])
+    c = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            c[i, j] = (a[i, j] / s[i]) / s[j]
+    L = np.empty((n, n))
+    inv = np.empty((n, n))
+    decided = False
+    if _cholesky(c, L):
+        Li = np.zeros((n, n))  # L^-1 by forward substitution
+        for j in range(n):
+            Li[j, j] = 1.0 / L[j, j]
+            for i in range(j + 1, n):
+                t = 0.0
+                for k in range(j, i):
+                    t -= L[i, k] * Li[k, j]
+                Li[i, j] = t / L[i, i]
+        inv = Li.T @ Li
+        # 1 / lambda_min(C) <= ||C^-1||_F and lambda_max(C) <= n: not singular for sure
+        decided = n * (_RANK_RTOL * n) * np.sqrt(np.sum(inv * inv)) < 1.0
+    if not decided:  # the eigenvalues decide
+        lam, u = np.linalg.eigh(c)
+        if not lam[0] > (_RANK_RTOL * n) * lam[-1]:
+            return 0
+        for j in range(n):
+            L[:, j] = u[:, j] / lam[j]
+        inv = L @ u.T
+    for i in range(n):
+        for j in range(n):
+            c[i, j] = (inv[i, j] / s[i]) / s[j]
+    _symmetrize(c, out)
+    return 1 if _finite(out) else 0
+
+
+@jit(nogil=False)
+def _ensure(arena, base, d, want):  # type: ignore[no-untyped-def]
+    """The form ``want`` (``MOM`` or ``CAN``) of a slot (``Gaussian._moments_ok``,
+    ``_canonical_ok``), made from the other form if not stored (each is the other's inverse:
+    ``W = V^-1, xi = W m`` and ``V = W^-1, m = V xi``): 1 it exists, 0 it does not, -1 it
+    cannot be decided here."""
+    flag = arena[base + want]
+    if flag == 1.0:
+        return 1
+    if flag == -1.0:
+        return 0
+    have = CAN if want == MOM else MOM
+    if arena[base + have] != 1.0:
+        return -1
+    if want == CAN:
+        vec, mat = _m(arena, base, d), _V(arena, base, d)
+        out_vec, out_mat = _xi(arena, base, d), _W(arena, base, d)
+    else:
+        vec, mat = _xi(arena, base, d), _W(arena, base, d)
+        out_vec, out_mat = _m(arena, base, d), _V(arena, base, d)
+    done = _pd_inverse(mat, out_mat)
+    if done == 1:
+        out_vec[:] = out_mat @ vec
+        arena[base + want] = 1.0
+    elif done == 0:
+        arena[base + want] = -1.0
+    return done
+
+
+@jit(nogil=False)
+def _set_moments(arena, base, d, m, V):  # type: ignore[no-untyped-def]
+    """Store a new moment-form message (``Gaussian.from_moments(..., validate=False)``: the
+    covariance symmetrised); False if it is not finite."""
+    if not (_finite(m) and _finite(V)):
+        return False
+    _m(arena, base, d)[:] = m
+    out = _V(arena, base, d)
+    _symmetrize(V, out)
+    arena[base + KIND] = POINT if not np.any(out != 0.0) else REGULAR
+    arena[base + MOM], arena[base + CAN], arena[base + NAT] = 1.0, 0.0, 1.0
+    if arena[base + KIND] == POINT:
+        arena[base + CAN] = -1.0
+    return True
+
+
+@jit(nogil=False)
+def _set_canonical(arena, base, d, xi, W):  # type: ignore[no-untyped-def]
+    """Store a new canonical-form message (``Gaussian.from_canonical(..., validate=False)``)."""
+    if not (_finite(xi) and _finite(W)):
+        return False
+    _xi(arena, base, d)[:] = xi
+    out = _W(arena, base, d)
+    _symmetrize(W, out)
+    flat = not (np.any(out != 0.0) or np.any(xi != 0.0))
+    arena[base + KIND] = FLAT if flat else REGULAR
+    arena[base + MOM], arena[base + CAN], arena[base + NAT] = 0.0, 1.0, 0.0
+    if flat:
+        arena[base + MOM] = -1.0
+    return True
+
+
+@jit(nogil=False)
+def _set_flat(arena, base, d):  # type: ignore[no-untyped-def]
+    _xi(arena, base, d)[:] = 0.0
+    _W(arena, base, d)[:, :] = 0.0
+    arena[base + KIND], arena[base + MOM] = FLAT, -1.0
+    arena[base + CAN], arena[base + NAT] = 1.0, 0.0
+
+
+@jit(nogil=False)
+def _copy(arena, src, dst, d):  # type: ignore[no-untyped-def]
+    n = 4 + 2 * d + 2 * d * d
+    arena[dst : dst + n] = arena[src : src + n]
+
+
+@jit(nogil=False)
+def _linear_forward(arena, out, a, d, k, params, p, flags):  # type: ignore[no-untyped-def]
+    """``N(A m + b, A V A^T + Q)`` of an ``in`` message with moments (LinearGaussian, Linear)."""
+    if _ensure(arena, a, d, MOM) != 1:
+        return False
+    A = params[p : p + k * d].reshape((k, d))
+    p += k * d
+    m = A @ _m(arena, a, d)
+    if flags & HAS_B:
+        m = m + params[p : p + k]
+        p += k
+    V = A @ _V(arena, a, d) @ A.T
+    if flags & HAS_Q:
+        V = V + params[p : p + k * k].reshape((k, k))
+    return _set_moments(arena, out, k, m, V)
+
+
+@jit(nogil=False)
+def _convolve_canonical(arena, out, xi, W, cov, shift, has_shift):  # type: ignore[no-untyped-def]
+    """The square-root canonical convolution of ``rules.gaussian_node.convolve`` for a proper
+    ``(xi, W)``: ``W = F F^T`` from the scaled eigen-decomposition, ``I + F^T cov F = Z diag(mu)
+    Z^T``, ``W' = G diag(1 / mu) G^T`` with ``G = F Z``, ``xi' = xi - W' cov xi`` (``+ W'
+    shift``); False for an improper ``W``."""
+    d = W.shape[0]
+    s = np.empty(d)
+    top = 0.0
+    for i in range(d):
+        s[i] = np.sqrt(abs(W[i, i]))
+        top = max(top, s[i])
+    for i in range(d):
+        if s[i] == 0.0:
+            s[i] = top if top > 0.0 else 1.0
+    c = np.empty((d, d))
+    for i in range(d):
+        for j in range(d):
+            c[i, j] = (W[i, j] / s[i]) / s[j]
+    lam, U = np.linalg.eigh(c)
+    if not lam[0] >= -_PSD_TOL:
+        return False
+    F = np.empty((d, d))
+    for i in range(d):
+        for j in range(d):
+            F[i, j] = U[i, j] * np.sqrt(max(lam[j], 0.0)) * s[i]
+    mu, Z = np.linalg.eigh(F.T @ cov @ F + np.eye(d))
+    G = F @ Z
+    for j in range(d):
+        G[:, j] /= np.sqrt(mu[j])
+    Wn = np.empty((d, d))
+    _symmetrize(G @ G.T, Wn)
+    xn = xi - Wn @ (cov @ xi)
+    if has_shift:
+        xn = xn + Wn @ shift
+    return _set_canonical(arena, out, d, xn, Wn)
+
+
+@jit(nogil=False)
+def _convolve(arena, out, a, d, cov):  # type: ignore[no-untyped-def]
+    """``rules.gaussian_node.convolve``: ``N(m, V + cov)`` of a native moment form, the flat
+    message itself, or the square-root canonical convolution of a proper canonical form."""
+    if arena[a + NAT] != 1.0:
+        if arena[a + KIND] == FLAT:
+            _copy(arena, a, out, d)
+            return True
+        xi = _xi(arena, a, d)
+        return _convolve_canonical(arena, out, xi, _W(arena, a, d), cov, xi, False)
+    return _set_moments(arena, out, d, _m(arena, a, d).copy(), _V(arena, a, d) + cov)
+
+
+@jit(nogil=False)
+def _map_back(arena, out, a, k, d, A, b, has_b):  # type: ignore[no-untyped-def]
+    """``rules.linear.backward`` of a canonical slot: ``A^T W A``, ``A^T (xi - W b)``."""
+    if _ensure(arena, a, k, CAN) != 1:
+        return False
+    W = _W(arena, a, k)
+    xi = _xi(arena, a, k).copy()
+    if has_b:
+        xi = xi - W @ b
+    return _set_canonical(arena, out, d, A.T @ xi, A.T @ (W @ A))
+
+
+@jit(nogil=False)
+def _lg_backward(arena, out, a, k, d, params, p, flags, tmp):  # type: ignore[no-untyped-def]
+    """``rules.linear_gaussian.backward``: a point mass through the node's ``(A^T Q^-1,
+    A^T Q^-1 A)`` when it has them, else the noise added (``tmp``: scratch slot) and the
+    message mapped back."""
+    A = params[p : p + k * d].reshape((k, d))
+    p += k * d
+    b = params[p : p + k]
+    if flags & HAS_B:
+        p += k
+    Q = params[p : p + k * k].reshape((k, k))
+    p += k * k
+    kind = arena[a + KIND]
+    if flags & HAS_POINT and kind == POINT:
+        H = params[p : p + d * k].reshape((d, k))
+        Wc = params[p + d * k : p + d * k + d * d].reshape((d, d))
+        y = _m(arena, a, k).copy()
+        if flags & HAS_B:
+            y = y - b
+        return _set_canonical(arena, out, d, H @ y, Wc)
+    if arena[a + NAT] != 1.0 and kind == FLAT:
+        _set_flat(arena, out, d)
+        return True
+    if not _convolve(arena, tmp, a, k, Q):
+        return False
+    return _map_back(arena, out, tmp, k, d, A, b, flags & HAS_B)
+
+
+@jit(nogil=False)
+def _psd_factor(W):  # type: ignore[no-untyped-def]
+    """``gaussian._psd_factor_or_none``: ``L`` with ``W = L L^T``, its Cholesky factor, or for a
+    singular ``W`` the pivoted Cholesky factor of its diagonally scaled form (``rank``
+    columns, LAPACK's ``dpstrf`` with its default tolerance); ``(False, ...)`` for a ``W`` that
+    is not PSD (that factor misses it by more than ``n PSD_TOL`` in scaled units)."""
+    n = W.shape[0]
+    L = np.empty((n, n))
+    if _cholesky(W, L):
+        return True, L
+    s = np.empty(n)
+    top = 0.0
+    for i in range(n):
+        if not (W[i, i] >= 0.0 and np.isfinite(W[i, i])):
+            return False, L
+        s[i] = np.sqrt(W[i, i]) if W[i, i] > 0.0 else 1.0
+    C = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            C[i, j] = (W[i, j] / s[i]) / s[j]
+        top = max(top, C[i, i])
+    tol = n * np.finfo(np.float64).eps * top
+    perm = np.arange(n)
+    F = np.zeros((n, n))
+    rank = n
+    for j in range(n):
+        best, pick = -1.0, j
+        for i in range(j, n):
+            acc = C[perm[i], perm[i]]
+            for k in range(j):
+                acc -= F[i, k] * F[i, k]
+            if acc > best:
+                best, pick = acc, i
+        if not best > tol:
+            rank = j
+            break
+        perm[j], perm[pick] = perm[pick], perm[j]
+        for k in range(j):
+            F[j, k], F[pick, k] = F[pick, k], F[j, k]
+        F[j, j] = np.sqrt(best)
+        for i in range(j + 1, n):
+            acc = C[perm[i], perm[j]]
+            for k in range(j):
+                acc -= F[i, k] * F[j, k]
+            F[i, j] = acc / F[j, j]
+    if rank == 0:
+        return False, L
+    out = np.zeros((n, rank))
+    for i in range(n):
+        for k in range(rank):
+            out[perm[i], k] = F[i, k]
+    err = 0.0
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(rank):
+                acc += out[i, k] * out[j, k]
+            err = max(err, abs(C[i, j] - acc))
+    if err > n * _PSD_TOL:
+        return False, L
+    for i in range(n):
+        for k in range(rank):
+            out[i, k] *= s[i]
+    return True, out
+
+
+@jit(nogil=False)
+def _product_sqrt(arena, out, mom, can, d):  # type: ignore[no-untyped-def]
+    """The square-root update of ``gaussian._product_moments_canonical``: 1 done, 0 natural
+    parameters add instead, -1 defer."""
+    V = _V(arena, mom, d)
+    W = _W(arena, can, d)
+    F = np.empty((d, d))
+    if not _cholesky(V, F):
+        return -1  # a singular V: the eigen-factor (interpreted)
+    kappa = 0.0
+    for i in range(d):
+        kappa = max(kappa, V[i, i] / (F[i, i] * F[i, i]))
+    if not kappa > 1.0 + np.sum(W * V):
+        return 0
+    ok, L = _psd_factor(W)
+    if not ok:
+        return 0
+    U, sv, _ = np.linalg.svd(F.T @ L)
+    X = F @ U
+    for j in range(sv.shape[0]):
+        X[:, j] /= np.sqrt(1.0 + sv[j] * sv[j])
+    Vn = np.empty((d, d))
+    _symmetrize(X @ X.T, Vn)
+    m = _m(arena, mom, d)
+    mn = m + Vn @ (_xi(arena, can, d) - W @ m)
+    return 1 if _set_moments(arena, out, d, mn, Vn) else -1
+
+
+@jit(nogil=False)
+def _product(arena, out, a, b, d):  # type: ignore[no-untyped-def]
+    """``Gaussian.__mul__`` for flat factors, point masses against a canonical form, a moment
+    form against a canonical form and two canonical forms."""
+    ka, kb = arena[a + KIND], arena[b + KIND]
+    if kb == FLAT:
+        _copy(arena, a, out, d)
+        return True
+    if ka == FLAT:
+        _copy(arena, b, out, d)
+        return True
+    if arena[a + NAT] != arena[b + NAT]:
+        mom, can = (a, b) if arena[a + NAT] == 1.0 else (b, a)
+        usable = arena[mom + KIND] != POINT and arena[can + KIND] != FLAT
+        if arena[mom + CAN] == 0.0 and d > 1 and usable:
+            done = _product_sqrt(arena, out, mom, can, d)
+            if done == 1:
+                return True
+            if done == -1:
+                return False
+    if ka == POINT or kb == POINT:
+        if ka == POINT and kb == POINT:
+            return False
+        point, other = (a, b) if ka == POINT else (b, a)
+        if arena[other + MOM] == 1.0 and _ensure(arena, other, d, CAN) != 1:
+            return False  # the support check of a degenerate message (interpreted)
+        _copy(arena, point, out, d)
+        return True
+    if _ensure(arena, a, d, CAN) != 1 or _ensure(arena, b, d, CAN) != 1:
+        return False
+    return _set_canonical(
+        arena, out, d, _xi(arena, a, d) + _xi(arena, b, d), _W(arena, a, d) + _W(arena, b, d)
+    )
+
+
+@jit(nogil=False)
+def _add(arena, out, p, q, d, negate):  # type: ignore[no-untyped-def]
+    """``rules.addition``: the message of ``p + q`` (``negate``: ``p - q``): ``N(m_p + m_q,
+    V_p + V_q)``, or a canonical operand shifted and convolved by the other's moments."""
+    if arena[p + KIND] == FLAT or arena[q + KIND] == FLAT:
+        _set_flat(arena, out, d)
+        return True
+    if negate:  # _negate(q) first: its moments (its canonical negation is left interpreted)
+        if _ensure(arena, q, d, MOM) != 1:
+            return False
+        mq = -_m(arena, q, d)
+    else:
+        mq = _m(arena, q, d).copy()
+    has_p = _ensure(arena, p, d, MOM)
+    if has_p == -1:
+        return False
+    if has_p == 1:
+        if negate or arena[q + NAT] == 1.0:
+            V = _V(arena, q, d) + _V(arena, p, d)
+            return _set_moments(arena, out, d, mq + _m(arena, p, d), V)
+        return _convolve_canonical(
+            arena, out, _xi(arena, q, d), _W(arena, q, d), _V(arena, p, d), _m(arena, p, d), True
+        )
+    if not negate and _ensure(arena, q, d, MOM) != 1:
+        return False
+    return _convolve_canonical(
+        arena, out, _xi(arena, p, d), _W(arena, p, d), _V(arena, q, d), mq, True
+    )
+
+
+@jit(nogil=False)
+def run(program, arena, params):  # type: ignore[no-untyped-def]
+    """Run the ``(n, 8)`` int64 ``program`` on ``arena``; the index + 1 of the first
+    instruction that defers, or 0 when every one succeeded."""
+    for i in range(program.shape[0]):
+        op, out, a, b, da, dout, p, flags = program[i]
+        if op == OP_LINEAR_FWD:
+            ok = _linear_forward(arena, out, a, da, dout, params, p, flags)
+        elif op == OP_CONVOLVE:
+            ok = _convolve(arena, out, a, da, params[p : p + da * da].reshape((da, da)))
+        elif op == OP_LG_BWD:
+            ok = _lg_backward(arena, out, a, da, dout, params, p, flags, b)
+        elif op == OP_LINEAR_BWD:
+            A = params[p : p + da * dout].reshape((da, dout))
+            b_out = params[p + da * dout : p + da * dout + da]
+            ok = _map_back(arena, out, a, da, dout, A, b_out, flags & HAS_B)
+        elif op == OP_PRODUCT:
+            ok = _product(arena, out, a, b, da)
+        elif op == OP_ADD:
+            ok = _add(arena, out, a, b, da, flags & NEGATE)
+        else:
+            ok = False
+        if not ok:
+            return i + 1
+    return 0

@@ -1,0 +1,525 @@
+"""Compiled waves: the wave of a graph of built-in linear nodes as one numba call.
+
+When a drain starts, the planner computes, without running it, which tasks the wave would run
+and in which order (:func:`schedule`: the propagator's own rules on the presence of messages,
+not their values). If every one of them is a rule of a built-in linear node (``Prior``,
+``Evidence``, ``Data``, ``LinearGaussian``, ``GaussianNode``, ``Linear``, ``Equality``,
+``Addition``) or an edge marginal, the schedule becomes a :class:`Program`: a flat list of
+kernel instructions (:mod:`rxspike.engine._kernels`) over one arena of message slots, with the
+node parameters in a parameter array. The program is kept for the later waves that the same
+sources start, while it stays their wave:
+
+- the graph's structure and the observers of its streams are unchanged (the propagator counts
+  both: ``shape`` and ``observed``), and no task waited for a message that had not arrived;
+- the graph has no tracer and no loop, its error policy is ``"terminate"`` (a ``"rollback"``
+  graph has no planner), and it suppresses no emission (a graph that does is compiled only for
+  a wave whose every stream is new, such as the smoother's single wave).
+
+A compiled wave loads the messages it reads (the sources' messages, and the inbound messages
+of tasks computed outside the wave) into a new arena, runs the program, and only when every
+instruction succeeded emits: the arena becomes read-only and the messages are views of it; each
+stream gets its value, each node interface its inbound message, and then the streams' other
+observers (users, the free energy's watches) are notified in the wave's order; the streams the
+interpreted wave would skip are marked stale. The free energy, scheduled by those
+notifications, runs interpreted after it. An instruction that meets a case its kernel does not
+handle defers: nothing outside the arena has changed, and the wave runs interpreted, so rule
+errors (naming node and edge) stay the interpreted path's.
+
+:data:`ENABLED` turns compiled waves off; ``graph._propagator.planner = None`` does it for one
+graph (the tests compare both paths so).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from rxspike._jit import AVAILABLE
+from rxspike.engine import _kernels as K
+from rxspike.gaussian import Gaussian
+
+__all__ = ["ENABLED", "Planner", "Program"]
+
+ENABLED = [AVAILABLE]
+"""``ENABLED[0]``: whether graphs compile their waves (numba is needed)."""
+
+_REJECTED = object()
+_SOURCE, _IFACE, _STREAM = 0, 1, 2
+
+
+class _Reject(Exception):
+    """The trace holds a task that no kernel runs."""
+
+
+class Program:
+    """One compiled wave: instructions, parameters, the arena's size, what to load and emit."""
+
+    def __init__(self, trace: list[Any]) -> None:
+        from rxspike.engine.edge import _Marginal
+        from rxspike.engine.free_energy import FreeEnergy
+        from rxspike.engine.node import Interface
+
+        self._size = 0
+        self._slots: dict[int, int] = {}
+        self._params: list[np.ndarray] = []
+        self._nparams = 0
+        self._shared: dict[tuple[int, ...], int] = {}  # the parameters of template copies
+        self._keep: list[Any] = []
+        ops: list[tuple[int, ...]] = []
+        self.failure: Exception | None = None
+        self.skipped: list[Any] = []
+        # (owner, base, d, _SOURCE | _IFACE | _STREAM, stream)
+        self.loads: list[tuple[Any, int, int, int, Any]] = []
+        self.emits: list[tuple[Any, int, int, Any]] = []  # (stream, base, d, source node)
+        done_last = False
+        for task in trace:
+            kind = type(task)
+            if kind is FreeEnergy:  # left to the interpreted loop, after the emission
+                done_last = True
+                continue
+            if done_last:
+                raise _Reject
+            if kind is Interface:
+                self._task(task, ops)
+            elif kind is _Marginal:
+                edge = task.edge
+                stream = task.stream
+                if task.tracer is not None or task.failure is not None or not stream.observers:
+                    raise _Reject
+                a = self._input(edge.forward, edge.dim)
+                b = self._input(edge.backward, edge.dim)
+                out = self._output(stream, edge.dim)
+                ops.append((K.OP_PRODUCT, out, a, b, edge.dim, edge.dim, 0, 0))
+            else:
+                raise _Reject
+        self.program = np.array(ops, dtype=np.int64).reshape(-1, 8)
+        self.size = self._size
+        self._observers()
+        self.params = (
+            np.concatenate([p.ravel() for p in self._params]) if self._params else np.zeros(1)
+        )
+        del self._size, self._slots, self._params, self._nparams, self._shared, self._keep
+
+    # ------------------------------------------------------------------ compilation
+    def _alloc(self, d: int) -> int:
+        base = self._size
+        self._size += K.slot_size(d)
+        return base
+
+    def _output(self, stream: Any, d: int) -> int:
+        if id(stream) in self._slots:
+            raise _Reject  # computed twice in one wave (a loop)
+        base = self._slots[id(stream)] = self._alloc(d)
+        self.emits.append((stream, base, d, None))
+        return base
+
+    def _input(self, stream: Any, d: int, iface: Any = None) -> int:
+        base = self._slots.get(id(stream))
+        if base is None:  # computed outside this wave: its current message is loaded
+            base = self._slots[id(stream)] = self._alloc(d)
+            if iface is None:
+                self.loads.append((stream, base, d, _STREAM, stream))
+            else:
+                self.loads.append((iface, base, d, _IFACE, stream))
+        return base
+
+    def _param(self, *arrays: np.ndarray | None) -> int:
+        """The offset of ``arrays`` (None: absent) in the parameter array; frozen arrays shared
+        by several nodes (a slice template's) are stored once."""
+        key = tuple([id(arr) for arr in arrays])
+        frozen = all(arr is None or not arr.flags.writeable for arr in arrays)
+        if frozen and key in self._shared:
+            return self._shared[key]
+        offset = self._nparams
+        if frozen:
+            self._shared[key] = offset
+            self._keep.append(arrays)  # (the ids stay theirs while the program is built)
+        for arr in arrays:
+            if arr is not None:
+                flat = np.ascontiguousarray(arr, dtype=np.float64).ravel()
+                self._params.append(flat)
+                self._nparams += flat.size
+        return offset
+
+    def _task(self, task: Any, ops: list[tuple[int, ...]]) -> None:
+        N, addition, equality, linear_gaussian = _modules()
+        node = task.node
+        stream = task.stream
+        if node is None or task.tracer is not None or task.failure is not None:
+            raise _Reject
+        if stream.is_stopped:
+            raise _Reject
+        kind = type(node)
+        d_out = task.dim
+        if not task.deps:
+            if kind not in (N.Prior, N.Evidence, N.Data):
+                raise _Reject
+            if id(stream) in self._slots:
+                raise _Reject
+            base = self._slots[id(stream)] = self._alloc(d_out)
+            self.loads.append((node, base, d_out, _SOURCE, stream))
+            self.emits.append((stream, base, d_out, node))
+            return
+        ins = [self._input(dep.source, dep.dim, dep) for dep in task.deps]
+        d_in = task.deps[0].dim
+        name = task.name
+        if kind is N.LinearGaussian:
+            out = self._output(stream, d_out)
+            b = node.b
+            flags = K.HAS_Q | (K.HAS_B if b is not None else 0)
+            if name == "out":
+                p = self._param(node.A, b, node.Q)
+                ops.append((K.OP_LINEAR_FWD, out, ins[0], 0, d_in, d_out, p, flags))
+                return
+            factors = None
+            A, Q = node.A, node.Q
+            if not (A.flags.writeable or Q.flags.writeable):
+                factors = linear_gaussian._point_factors(A, Q)
+            if factors is not None:
+                flags |= K.HAS_POINT
+            p = self._param(A, b, Q, *(factors or ()))
+            tmp = self._alloc(d_in)
+            ops.append((K.OP_LG_BWD, out, ins[0], tmp, d_in, d_out, p, flags))
+            return
+        if kind is N.Linear:
+            out = self._output(stream, d_out)
+            b = node.b
+            flags = K.HAS_B if b is not None else 0
+            p = self._param(node.A, b)
+            op = K.OP_LINEAR_FWD if name == "out" else K.OP_LINEAR_BWD
+            ops.append((op, out, ins[0], 0, d_in, d_out, p, flags))
+            return
+        if kind is N.GaussianNode:
+            out = self._output(stream, d_out)
+            ops.append((K.OP_CONVOLVE, out, ins[0], 0, d_in, d_out, self._param(node.cov), 0))
+            return
+        if kind is N.Equality and task.compute is equality.outbound:
+            if len(ins) == 1:  # the other message itself
+                if id(stream) in self._slots:
+                    raise _Reject
+                self._slots[id(stream)] = ins[0]
+                self.emits.append((stream, ins[0], d_out, None))
+                return
+            acc = ins[0]
+            for i, other in enumerate(ins[1:]):
+                last = i == len(ins) - 2
+                target = self._output(stream, d_out) if last else self._alloc(d_out)
+                ops.append((K.OP_PRODUCT, target, acc, other, d_out, d_out, 0, 0))
+                acc = target
+            return
+        if kind is N.Addition:
+            compute = task.compute
+            if compute is addition.out:
+                flags = 0
+            elif compute in (addition.in1, addition.in2):
+                flags = K.NEGATE
+            else:
+                raise _Reject
+            out = self._output(stream, d_out)
+            ops.append((K.OP_ADD, out, ins[0], ins[1], d_out, d_out, 0, flags))
+            return
+        raise _Reject
+
+    # ------------------------------------------------------------------ running
+    def _observers(self) -> None:
+        """Split each emitted stream's observers (fixed while the program is valid): node
+        interfaces get the message as their inbound one, marginals are in the program, the
+        others are notified."""
+        from rxspike.engine.edge import _Marginal
+        from rxspike.engine.node import Interface
+
+        emits = []
+        for stream, base, d, _ in self.emits:
+            ifaces, others = [], []
+            for observer in stream.observers:
+                kind = type(observer)
+                if kind is Interface:
+                    ifaces.append(observer)
+                elif kind is not _Marginal:
+                    others.append(observer)
+            emits.append((stream, base, d, tuple(ifaces), tuple(others)))
+        self.emits = emits
+
+    def run(self) -> bool:
+        """Load, run and (on success) emit; False, with nothing changed, if a kernel deferred
+        or an input is missing."""
+        arena = np.empty(self.size)  # a new one per wave: the messages are views of it
+        loaded = []
+        for owner, base, d, where, stream in self.loads:
+            if where == _SOURCE:
+                g = owner._message
+                if g is stream.value:  # sent again: the interpreted wave sends nothing on
+                    return False
+            elif where == _IFACE:
+                g = owner.message
+            else:
+                g = owner.value
+            if g is None or g._d != d:
+                return False
+            _load(arena, base, g)
+            loaded.append((g, base, d))
+        if self.program.shape[0] and K.run(self.program, arena, self.params):
+            return False
+        arena.setflags(write=False)
+        built: dict[int, Gaussian] = {}
+        for g, base, d in loaded:
+            built[base] = g
+            if g._can is True and g._mom is True:
+                continue
+            # the forms the kernels made for a loaded message, cached on it as the rules do
+            if g._can is not True and arena[base + 2] == 1.0:
+                start = base + 4 + d + d * d
+                g._xia = arena[start : start + d]
+                g._Wa = arena[start + d : start + d + d * d].reshape(d, d)
+                g._can = True
+            if g._mom is not True and arena[base + 1] == 1.0:
+                g._ma = arena[base + 4 : base + 4 + d]
+                g._Va = arena[base + 4 + d : base + 4 + d + d * d].reshape(d, d)
+                g._mom = True
+        notify: list[tuple[Any, Any]] = []
+        for stream, base, d, ifaces, others in self.emits:
+            g = built.get(base)
+            if g is None:
+                g = built[base] = _message(arena, base, d)
+            stream.value = g
+            for iface in ifaces:
+                if not iface.is_stopped:
+                    iface.message = g
+            for observer in others:
+                notify.append((observer, g))
+        failure: Exception | None = None
+        for observer, g in notify:
+            try:
+                observer.on_next(g)
+            except Exception as exc:  # a subscriber's callback: the wave completes first
+                failure = failure or exc
+        self.failure = failure
+        return True
+
+
+_MODULES: list[Any] = []
+
+
+def _modules() -> list[Any]:
+    """The node and rule modules (imported on first use: they import the engine)."""
+    if not _MODULES:
+        from rxspike.engine import nodes
+        from rxspike.rules import addition, equality, linear_gaussian
+
+        _MODULES.extend([nodes, addition, equality, linear_gaussian])
+    return _MODULES
+
+
+def _load(arena: np.ndarray, base: int, g: Gaussian) -> None:
+    """Write ``g``'s stored forms and flags into the slot at ``base``."""
+    d = g._d
+    flag = g._flag
+    arena[base] = g._kind() if flag is None else flag
+    start = base + 4
+    if g._Va is not None:
+        arena[start : start + d] = g._m
+        arena[start + d : start + d + d * d] = g._V.ravel()  # type: ignore[union-attr]
+        arena[base + 1] = 1.0
+    elif g._m2 is not None:
+        m0, m1, v00, v01, v11 = g._m2
+        arena[start : start + 6] = (m0, m1, v00, v01, v01, v11)
+        arena[base + 1] = 1.0
+    else:
+        arena[base + 1] = -1.0 if g._mom is False else 0.0
+    start += d + d * d
+    if g._Wa is not None:
+        arena[start : start + d] = g._xi
+        arena[start + d : start + d + d * d] = g._W.ravel()  # type: ignore[union-attr]
+        arena[base + 2] = 1.0
+    elif g._c2 is not None:
+        x0, x1, w00, w01, w11 = g._c2
+        arena[start : start + 6] = (x0, x1, w00, w01, w01, w11)
+        arena[base + 2] = 1.0
+    else:
+        arena[base + 2] = -1.0 if g._can is False else 0.0
+    arena[base + 3] = 1.0 if g._native_moments else 0.0
+
+
+def _message(arena: np.ndarray, base: int, d: int) -> Gaussian:
+    """The Gaussian stored in the slot at ``base`` of a read-only arena (views of it)."""
+    kind, mom, can, native = arena[base : base + 4].tolist()
+    g = object.__new__(Gaussian)
+    g._d, g._L, g._c2, g._m2 = d, None, None, None
+    start = base + 4
+    if mom == 1.0:
+        g._ma = arena[start : start + d]
+        g._Va = arena[start + d : start + d + d * d].reshape(d, d)
+    else:
+        g._ma = g._Va = None
+    start += d + d * d
+    if can == 1.0:
+        g._xia = arena[start : start + d]
+        g._Wa = arena[start + d : start + d + d * d].reshape(d, d)
+    else:
+        g._xia = g._Wa = None
+    g._mom = True if mom == 1.0 else (False if mom == -1.0 else None)
+    g._can = True if can == 1.0 else (False if can == -1.0 else None)
+    g._native_moments = native == 1.0
+    g._flag = int(kind)
+    g._proper = True if (mom == 1.0 or kind != K.REGULAR) else None
+    return g
+
+
+class Planner:
+    """The compiled waves of one propagator, keyed by the tasks pending when a wave starts."""
+
+    __slots__ = ("graph", "key", "programs")
+
+    def __init__(self, graph: Any) -> None:
+        self.graph = graph  # (the graph drops its planner on disposal: no cycle is left)
+        self.key: tuple[int, int] | None = None
+        self.programs: dict[tuple[Any, ...], Any] = {}
+
+    def wave(self, propagator: Any) -> bool:
+        """Run the pending wave compiled (True) or leave it to the interpreted loop (False)."""
+        graph = self.graph
+        if not ENABLED[0] or propagator._final or propagator._last:
+            return False
+        if graph._tracer is not None or graph.is_loopy:
+            return False
+        bucket = propagator._buckets[0]
+        if len(bucket) != propagator._pending:
+            return False
+        key = (propagator.shape, propagator.observed)
+        if key != self.key:
+            self.key = key
+            self.programs.clear()
+        pending = tuple(bucket)
+        program = self.programs.get(pending)
+        if program is None:
+            program = self._compile(propagator, pending)
+        if program is _REJECTED:
+            return False
+        return self._run(propagator, program, bucket)
+
+    def _compile(self, propagator: Any, pending: tuple[Any, ...]) -> Any:
+        """The program of the pending wave, kept for the next waves from the same sources when
+        it is their wave too; _REJECTED (kept) where the wave is left interpreted."""
+        suppress = self.graph.suppress
+        if suppress and any(task.stream.value is not None for task in pending):
+            self.programs[pending] = _REJECTED  # (see below; known before scheduling)
+            return _REJECTED
+        planned = schedule(propagator)
+        if planned is None:
+            self.programs[pending] = _REJECTED
+            return _REJECTED
+        tasks, skipped, complete = planned
+        if suppress and any(task.stream.value is not None for task in tasks):
+            # a graph that suppresses unchanged emissions: only a wave whose every stream is
+            # new (nothing to compare with) is the same as the interpreted one
+            self.programs[pending] = _REJECTED
+            return _REJECTED
+        try:
+            program = Program(tasks)
+        except _Reject:
+            self.programs[pending] = _REJECTED
+            return _REJECTED
+        program.skipped = [task.stream for task in skipped]
+        if complete and not suppress:
+            self.programs[pending] = program
+        return program
+
+    @staticmethod
+    def _run(propagator: Any, program: Program, bucket: list[Any]) -> bool:
+        pending = tuple(bucket)
+        for task in pending:
+            task.scheduled = False
+        if not program.run():
+            for task in pending:
+                task.scheduled = True
+            return False
+        for stream in program.skipped:  # what the interpreted wave marks stale
+            stream.stale = True
+            stream.value = None
+            propagator.skipped = True
+        bucket.clear()
+        propagator._pending = 0
+        failure = program.failure
+        program.failure = None
+        if propagator._last or propagator._final or propagator._pending:
+            propagator._run_wave()  # the free energy
+        if failure is not None:
+            raise failure
+        return True
+
+
+def schedule(propagator: Any) -> tuple[list[Any], list[Any], bool] | None:
+    """The tasks the pending wave would run, in the interpreted order, computed without running
+    it: ``(tasks, skipped, complete)`` (``skipped``: the tasks the wave marks stale for lack of
+    listeners; ``complete``: no task waited for a message that has not arrived, so the same
+    sources start the same wave next time), or None where only running the wave tells (an
+    error to report, a loop).
+
+    The propagator's rules, with the messages replaced by their presence: a task runs when
+    pending; it emits unless nobody listens; an emission gives every interface observing it a
+    message, schedules each of their dependent tasks that has all its messages and is listened
+    to (:class:`~rxspike.engine.node.Interface`'s ``on_next``), marks the others stale, and
+    schedules the marginals that watch it."""
+    import heapq
+
+    from rxspike.engine.edge import _Marginal
+    from rxspike.engine.node import Interface, _wanted
+
+    has: set[int] = set()
+    queue: list[tuple[int, int, Any]] = []
+    seen: set[int] = set()
+    count = 0
+    for task in propagator._buckets[0]:
+        queue.append((task.height, count, task))
+        seen.add(id(task))
+        count += 1
+    heapq.heapify(queue)
+    tasks: list[Any] = []
+    marginals: list[Any] = []
+    skipped: list[Any] = []
+    complete = True
+    height = 0
+    while queue:
+        height, _, task = heapq.heappop(queue)
+        stream = task.stream
+        if stream.is_stopped or task.failure is not None:
+            return None
+        tasks.append(task)
+        if not stream.observers:
+            skipped.append(task)
+            continue
+        for observer in stream.observers:
+            kind = type(observer)
+            if kind is Interface:
+                if observer.is_stopped:
+                    continue
+                has.add(id(observer))
+                for other in observer.dependents:
+                    if not all(
+                        dep.message is not None or id(dep) in has for dep in other.deps
+                    ):
+                        complete = False
+                        continue
+                    if _wanted(other):
+                        if id(other) in seen:
+                            if other in tasks:
+                                return None  # computed again in this wave: a loop
+                            continue
+                        if other.height <= height:
+                            return None
+                        seen.add(id(other))
+                        heapq.heappush(queue, (other.height, count, other))
+                        count += 1
+                    else:
+                        skipped.append(other)
+            elif kind is _Marginal:
+                if not observer.is_stopped and id(observer) not in seen:
+                    seen.add(id(observer))
+                    marginals.append(observer)
+    for marginal in marginals:
+        if marginal.failure is not None or marginal.stream.is_stopped:
+            return None
+        if not marginal.stream.observers:
+            return None
+    return tasks + marginals, skipped, complete

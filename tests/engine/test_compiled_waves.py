@@ -1,0 +1,261 @@
+"""Compiled waves (rxspike.engine._plan) against the interpreted propagator and against a
+rule-by-rule propagation, and the numba kernels against extended-precision oracles.
+
+A graph's wave is compiled once it has been traced, so every test here runs several waves from
+the same sources; the interpreted side is the same graph built again with its planner removed
+(``graph._propagator.planner = None``: every wave interpreted). Agreement: norm-wise relative
+1e-12 with an absolute floor of 1e-12, compared in the form the message was built in.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import mpmath
+import numpy as np
+import pytest
+
+from rxspike import Data, FactorGraph, Gaussian, LinearGaussian, Prior
+from rxspike.engine import _kernels as K
+from rxspike.engine import _plan as plan
+from rxspike.errors import RuleError
+from rxspike.models.state_space import FilterSlice
+from tests.engine.test_random_graphs import _close, _gaussian, _observe, _reference, _spd, _Tree
+
+pytestmark = pytest.mark.skipif(not plan.ENABLED[0], reason="compiled waves need numba")
+
+
+def _push_all(tree: _Tree) -> None:
+    """New messages for every source (the same pushed set each wave: the wave compiles)."""
+    with tree.graph.batch():
+        for node in tree.sources:
+            if isinstance(node, Data):
+                node.push(tree._observation(node.interfaces["in"].edge.dim))
+            elif node.message is not None and node.message.is_point:
+                node.push(Gaussian.point(tree.rng.standard_normal(node.message.dim)))
+            else:
+                node.push(_gaussian(tree.rng, node.message.dim))
+
+
+def _replays(graph: FactorGraph) -> list[Any]:
+    planner = graph._propagator.planner
+    return [p for p in planner.programs.values() if isinstance(p, plan.Program)]
+
+
+@pytest.mark.parametrize("seed", range(24))
+def test_compiled_waves_equal_interpreted_ones_and_the_rules_on_random_trees(seed):
+    trees = []
+    for compiled in (True, False):
+        tree = _Tree(seed, size=6 + seed % 10)
+        tree.graph.suppress = False
+        if not compiled:
+            tree.graph._propagator.planner = None
+        trees.append((tree, _observe(tree.graph)))
+        tree.observe()
+    (fast, fast_seen), (_, slow_seen) = trees
+    for _ in range(4):
+        for tree, _seen in trees:
+            _push_all(tree)
+        messages = _reference(fast.graph)
+        for key, values in slow_seen.items():
+            got = fast_seen[key]
+            assert len(got) == len(values), key  # the same emissions, once per wave
+            _close(got[-1], values[-1], f"{key} vs interpreted")
+            if key[1] != "marginal":
+                _close(got[-1], messages[key], f"{key} vs rule by rule")
+    assert _replays(fast.graph), "no wave of the tree was compiled"
+
+
+def _random_system(d: int, seed: int) -> tuple[np.ndarray, ...]:
+    rng = np.random.default_rng([seed, d])
+    A = np.linalg.qr(rng.standard_normal((d, d)))[0] * 0.97
+    k = max(1, d // 2)
+    C = rng.standard_normal((k, d))
+    return A, _spd(rng, d, 0.1), C, _spd(rng, k, 0.5)
+
+
+@pytest.mark.parametrize("d", range(1, 9))
+def test_a_compiled_filter_equals_the_interpreted_one_with_missing_data_and_point_masses(d):
+    A, Q, C, R = _random_system(d, 3)
+    rng = np.random.default_rng(d)
+    prior = Gaussian(np.zeros(d), 10 * np.eye(d))
+    fast, slow = FilterSlice(A, Q, C, R, prior), FilterSlice(A, Q, C, R, prior)
+    slow.graph._propagator.planner = None
+    for t in range(40):
+        y = None if t % 7 == 3 else rng.standard_normal(C.shape[0])
+        if t == 20:  # a known state (a point mass) pushed into the prior
+            point = Gaussian.point(rng.standard_normal(d))
+            fast.posterior = slow.posterior = point
+        _close(fast.step(y), slow.step(y), f"step {t}")
+    assert _replays(fast.graph)
+
+
+def test_a_wave_the_kernels_cannot_run_is_interpreted_from_the_unchanged_state():
+    """A degenerate prior (singular covariance) makes the marginal's kernel defer; the wave
+    runs interpreted and the next regular wave runs compiled again."""
+    d = 3
+    A, Q, C, R = _random_system(d, 5)
+    fast, slow = FilterSlice(A, 0 * Q, C, R, Gaussian(np.zeros(d), np.eye(d))), None
+    slow = FilterSlice(A, 0 * Q, C, R, Gaussian(np.zeros(d), np.eye(d)))
+    slow.graph._propagator.planner = None
+    rng = np.random.default_rng(0)
+    for t in range(12):
+        y = rng.standard_normal(C.shape[0])
+        if t == 6:
+            degenerate = Gaussian(np.ones(d), np.diag([1.0, 1.0, 0.0]))  # singular: no kernel
+            fast.posterior = slow.posterior = degenerate
+        _close(fast.step(y), slow.step(y), f"step {t}")
+    assert _replays(fast.graph)
+
+
+def test_a_failing_rule_in_a_compiled_graph_names_its_node():
+    """Q = 0 and a point-mass prior: the observation's backward message is fine, but the
+    transition then sends a point mass, and a second data node behind a Linear-free path is not
+    needed: the failure is the interpreted one (a product of two different point masses)."""
+    g = FactorGraph(suppress=False)
+    x, y = g.edge("x", 2), g.edge("y", 2)
+    prior = g.add(Prior("prior", x, Gaussian(np.zeros(2), np.eye(2))))
+    g.add(LinearGaussian("obs", x, y, np.eye(2), np.zeros((2, 2))))
+    data = g.add(Data("data", y))
+    got: list[Any] = []
+    errors: list[Exception] = []
+    g.edges["x"].marginal.subscribe(got.append, errors.append)
+    for t in range(4):
+        with g.batch():
+            prior.push(Gaussian(np.full(2, float(t)), np.eye(2)))
+            data.push(np.full(2, float(t)))
+    assert not errors and len(got) == 4
+    with g.batch():
+        prior.push(Gaussian.point(np.zeros(2)))
+        data.push(np.ones(2))
+    assert len(errors) == 1 and isinstance(errors[0], RuleError)
+    assert "marginal of edge 'x'" in str(errors[0])
+
+
+def test_a_new_observer_invalidates_the_compiled_wave_and_gets_every_later_message():
+    d = 3
+    A, Q, C, R = _random_system(d, 7)
+    prior = Gaussian(np.zeros(d), np.eye(d))
+    fast, slow = FilterSlice(A, Q, C, R, prior), FilterSlice(A, Q, C, R, prior)
+    slow.graph._propagator.planner = None
+    rng = np.random.default_rng(1)
+    late: dict[str, list[Gaussian]] = {"fast": [], "slow": []}
+    for t in range(10):
+        y = rng.standard_normal(C.shape[0])
+        if t == 5:  # the backward message into x_prev was skipped (nobody read it) until now
+            for name, filt in (("fast", fast), ("slow", slow)):
+                filt.graph.edges["x_prev"].backward.subscribe(late[name].append)
+        _close(fast.step(y), slow.step(y), f"step {t}")
+    assert len(late["fast"]) == len(late["slow"]) == 6  # its value at the subscription, then 5
+    for a, b in zip(late["fast"], late["slow"], strict=True):
+        _close(a, b, "x_prev.backward")
+
+
+def test_an_observer_that_raises_during_a_compiled_wave_gets_the_wave_completed_first():
+    d = 2
+    A, Q, C, R = _random_system(d, 9)
+    filt = FilterSlice(A, Q, C, R, Gaussian(np.zeros(d), np.eye(d)))
+    seen: list[Gaussian] = []
+
+    def fragile(message: Gaussian) -> None:
+        seen.append(message)
+        if len(seen) == 6:
+            raise RuntimeError("observer failed")
+
+    filt.graph.edges["y"].backward.subscribe(fragile)
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        filt.step(rng.standard_normal(C.shape[0]))
+    assert _replays(filt.graph)
+    y = rng.standard_normal(C.shape[0])
+    with pytest.raises(RuntimeError, match="observer failed"):
+        filt.step(y)
+    marginal = filt.graph.edges["x"].marginal.value  # the wave completed: the marginal settled
+    expected = filt.graph.edges["x"].forward.value * filt.graph.edges["x"].backward.value
+    _close(marginal, expected, "marginal after a failing observer")
+
+
+# ---------------------------------------------------------------------- kernels vs mpmath
+mpmath.mp.dps = 50
+
+
+def _mp(a: np.ndarray) -> Any:
+    return mpmath.matrix(a.tolist())
+
+
+def _np(a: Any) -> np.ndarray:
+    return np.array(a.tolist(), dtype=float)
+
+
+def _slot(arena: np.ndarray, base: int, g: Gaussian) -> None:
+    plan._load(arena, base, g)
+
+
+def _rel(x: np.ndarray, y: np.ndarray) -> float:
+    return float(np.linalg.norm(x - y) / max(np.linalg.norm(y), 1.0))
+
+
+@pytest.mark.parametrize("d", range(1, 9))
+def test_the_pd_inverse_kernel_equals_the_extended_precision_inverse(d):
+    rng = np.random.default_rng(d)
+    S = _spd(rng, d, 2.0)
+    D = np.diag(10.0 ** rng.uniform(-3, 3, d))  # variances spanning 12 orders of magnitude
+    V = D @ S @ D
+    out = np.empty((d, d))
+    assert K._pd_inverse(V, out) == 1
+    inv = _mp(V) ** -1
+    # scaled (entry-wise) error: the kernel inverts the diagonally scaled matrix
+    scale = np.sqrt(np.outer(np.diag(_np(inv)), np.diag(_np(inv))))
+    assert np.abs((out - _np(inv)) / scale).max() < 1e-13 * np.linalg.cond(S)
+    singular = np.outer(np.ones(d), np.ones(d))
+    assert d == 1 or K._pd_inverse(singular, out) == 0
+
+
+@pytest.mark.parametrize("d", range(1, 9))
+def test_the_product_kernel_equals_the_extended_precision_product(d):
+    """A moment form times a canonical form (the square-root update where it is chosen, else
+    natural parameters): ``V' = (V^-1 + W)^-1``, ``m' = V' (V^-1 m + xi)``."""
+    rng = np.random.default_rng(10 + d)
+    for weak in (True, False):
+        V = _spd(rng, d, 1.0)
+        scale = 1e-3 if weak else 3.0
+        W = _spd(rng, d, scale)
+        m, xi = rng.standard_normal(d), rng.standard_normal(d)
+        a = Gaussian(m, V)
+        b = Gaussian.from_canonical(xi, W)
+        size = K.slot_size(d)
+        arena = np.zeros(3 * size)
+        _slot(arena, 0, a)
+        _slot(arena, size, b)
+        assert K._product(arena, 2 * size, 0, size, d)
+        got = plan._message(arena, 2 * size, d)
+        Vi = _mp(V) ** -1
+        Vn = (Vi + _mp(W)) ** -1
+        mn = Vn * (Vi * _mp(m.reshape(d, 1)) + _mp(xi.reshape(d, 1)))
+        assert _rel(got.cov, _np(Vn)) < 1e-12
+        assert _rel(got.mean, _np(mn).ravel()) < 1e-12
+
+
+@pytest.mark.parametrize("d", range(1, 9))
+def test_the_convolution_kernels_equal_the_extended_precision_convolution(d):
+    """Moment form ``N(m, V + S)``; canonical form ``W' = (W^-1 + S)^-1``,
+    ``xi' = W' W^-1 xi``; the linear forward ``N(A m + b, A V A^T + Q)``."""
+    rng = np.random.default_rng(20 + d)
+    S, W, V = _spd(rng, d, 0.5), _spd(rng, d, 2.0), _spd(rng, d, 1.0)
+    xi, m, b = rng.standard_normal(d), rng.standard_normal(d), rng.standard_normal(d)
+    size = K.slot_size(d)
+    arena = np.zeros(2 * size)
+    _slot(arena, 0, Gaussian.from_canonical(xi, W))
+    assert K._convolve(arena, size, 0, d, S)
+    got = plan._message(arena, size, d)
+    Wn = ((_mp(W) ** -1) + _mp(S)) ** -1
+    assert _rel(got.precision, _np(Wn)) < 1e-12
+    assert _rel(got.xi, _np(Wn * (_mp(W) ** -1) * _mp(xi.reshape(d, 1))).ravel()) < 1e-12
+    A = rng.standard_normal((d, d))
+    params = np.concatenate([A.ravel(), b, S.ravel()])
+    _slot(arena, 0, Gaussian(m, V))
+    assert K._linear_forward(arena, size, 0, d, d, params, 0, K.HAS_B | K.HAS_Q)
+    got = plan._message(arena, size, d)
+    mA = _mp(A)
+    assert _rel(got.cov, _np(mA * _mp(V) * mA.T + _mp(S))) < 1e-12
+    assert _rel(got.mean, _np(mA * _mp(m.reshape(d, 1)) + _mp(b.reshape(d, 1))).ravel()) < 1e-12
