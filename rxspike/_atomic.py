@@ -20,14 +20,16 @@ __all__ = ["atomic_open", "atomic_write_text"]
 
 
 @contextlib.contextmanager
-def atomic_open(path: str | PathLike, mode: str = "w", **options: Any) -> Iterator[IO[Any]]:
+def atomic_open(path: str | PathLike[str], mode: str = "w", **options: Any) -> Iterator[IO[Any]]:
     """Open a temporary file next to ``path`` for writing (``mode`` ``"w"`` or ``"wb"``, the
     ``options`` of :func:`open`); on a clean exit it is flushed, synced and renamed to
     ``path``, on an exception it is removed and ``path`` is left as it was."""
     if mode not in ("w", "wb"):
         raise ValueError(f"atomic_open: mode must be 'w' or 'wb', got {mode!r}")
     target = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    # the name shortened, so that a target name near the file system's limit still has a
+    # temporary name within it
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name[:64]}.", suffix=".tmp")
     try:
         with os.fdopen(fd, mode, **options) as fh:
             yield fh
@@ -41,7 +43,7 @@ def atomic_open(path: str | PathLike, mode: str = "w", **options: Any) -> Iterat
         raise
 
 
-def atomic_write_text(path: str | PathLike, text: str) -> None:
+def atomic_write_text(path: str | PathLike[str], text: str) -> None:
     """Write ``text`` (UTF-8) to ``path`` atomically (see :func:`atomic_open`)."""
     with atomic_open(path, "w", encoding="utf-8") as fh:
         fh.write(text)

@@ -21,11 +21,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from rxspike._atomic import atomic_open
 from rxspike.errors import FileFormatError
 
-__all__ = ["MAX_NPZ_BYTES", "NpzContent", "load_npz", "save_npz"]
+__all__ = ["MAX_NPZ_BYTES", "NpzContent", "describe_file", "load_npz", "save_npz"]
 
 MAX_NPZ_BYTES = 2**28
 """Most bytes the compressed members of an ``.npz`` may declare in all (256 MiB; stored
@@ -74,7 +75,7 @@ def _header(blob: bytes, key: str, path: Path) -> tuple[tuple[int, ...], bool, n
     return shape, match.group(2) == "True", dtype, end
 
 
-def save_npz(path: str | PathLike, **arrays: object) -> None:
+def save_npz(path: str | PathLike[str], **arrays: npt.ArrayLike) -> None:
     """``np.savez`` into ``path`` itself, atomically (a temporary file, then a rename):
     numpy appends ``.npz`` to a bare file name, which would make ``np.load(path)`` of the
     same name fail; writing through a file handle does not. Object arrays are refused (they
@@ -83,7 +84,45 @@ def save_npz(path: str | PathLike, **arrays: object) -> None:
         if np.asarray(value).dtype.hasobject:
             raise ValueError(f"save_npz: array {name!r} has dtype object (would need pickle)")
     with atomic_open(path, "wb") as handle:
-        np.savez(handle, **arrays)
+        np.savez(handle, **arrays)  # type: ignore[arg-type]  # numpy's stub: may fill allow_pickle
+
+
+ZIP_MAGIC = b"PK\x03\x04"
+"""First bytes of a zip archive (an ``.npz``)."""
+HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
+"""First bytes of an HDF5 file (a NIR graph)."""
+
+
+def describe_file(path: str | PathLike) -> str:
+    """What the file ``path`` is, from its first bytes, as the end of a sentence: ``"a zip
+    archive"``, ``"an HDF5 file"``, ``"a text file"``, ``"empty"``, ... (for messages about
+    a file of the wrong kind).
+
+    Raises:
+        OSError: the file cannot be read.
+    """
+    with open(path, "rb") as fh:
+        head = fh.read(4096)
+    if not head:
+        return "empty"
+    if head.startswith(ZIP_MAGIC) or head.startswith(b"PK\x05\x06"):
+        return "a zip archive"
+    if head.startswith(HDF5_MAGIC):
+        return "an HDF5 file"
+    if head.startswith(b"\x93NUMPY"):
+        return "a single .npy array, not an .npz archive"
+    if head[:1] == b"\x80" and head[1:2] in (b"\x02", b"\x03", b"\x04", b"\x05"):
+        return "a Python pickle (rxspike never loads pickles)"
+    try:
+        text = head.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        if exc.start < len(head) - 4:  # not only a character cut at the end of the sample
+            return "binary data of another kind"
+        text = head[: exc.start].decode("utf-8")
+    stripped = text.lstrip()
+    if stripped[:1] in ("{", "["):
+        return "a JSON (text) file"
+    return "a text file"
 
 
 _LOCAL_HEADER = struct.Struct("<4s22xHH")
@@ -135,7 +174,7 @@ def _read_member(raw: bytes, info: zipfile.ZipInfo, path: Path) -> np.ndarray:
     return flat.reshape(shape, order="F" if fortran else "C")
 
 
-def load_npz(path: str | PathLike, what: str) -> dict[str, np.ndarray]:
+def load_npz(path: str | PathLike[str], what: str) -> dict[str, np.ndarray]:
     """Every array of the ``.npz`` file ``path`` (a ``what``: "spiking function", ...).
 
     Raises:
@@ -179,7 +218,11 @@ def load_npz(path: str | PathLike, what: str) -> dict[str, np.ndarray]:
     except FileFormatError:
         raise
     except zipfile.BadZipFile as exc:
-        raise FileFormatError(path, f"not a {what} file (damaged or not an .npz: {exc})") from None
+        kind = describe_file(path)
+        problem = f"not an rxspike {what} file (.npz): it is {kind}"
+        if kind == "a zip archive":
+            problem = f"a damaged {what} file ({exc})"
+        raise FileFormatError(path, problem) from None
     except (*_DECODE_ERRORS, OSError) as exc:
         raise FileFormatError(
             path, f"damaged {what} file ({type(exc).__name__}: {exc})"
@@ -190,7 +233,7 @@ class NpzContent:
     """The arrays of one loaded file with checked accessors: each raises
     :class:`~rxspike.errors.FileFormatError` naming the file and the array."""
 
-    def __init__(self, path: str | PathLike, what: str) -> None:
+    def __init__(self, path: str | PathLike[str], what: str) -> None:
         self.path = Path(path)
         self.what = what
         self.arrays = load_npz(path, what)
@@ -223,8 +266,8 @@ class NpzContent:
             a.ndim != len(shape)
             or any(w is not None and s != w for s, w in zip(a.shape, shape, strict=True))
         ):
-            want = tuple("*" if w is None else w for w in shape)
-            raise self.error(f"array {key!r} has shape {a.shape}, expected {want}")
+            expected = tuple("*" if w is None else w for w in shape)
+            raise self.error(f"array {key!r} has shape {a.shape}, expected {expected}")
         if kind == "int":
             if a.size and (a.min() < -(2**63) or a.max() >= 2**63):
                 raise self.error(f"array {key!r} has integers out of the int64 range")

@@ -26,7 +26,7 @@ def figure(**kwargs: Any) -> Any:
     return Figure(**kwargs)
 
 
-def save_figure(fig: Any, path: str | PathLike) -> None:
+def save_figure(fig: Any, path: str | PathLike[str]) -> None:
     """``fig.savefig`` into ``path`` atomically; the format is the path's suffix (``.png``,
     ``.svg``, ``.pdf``...; matplotlib's default without one)."""
     suffix = Path(path).suffix.lstrip(".").lower()

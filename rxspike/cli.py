@@ -16,18 +16,27 @@ import sys
 import threading
 from collections.abc import Callable, Sequence
 from functools import partial
+from typing import Any, cast
 
-from rxspike._args import non_negative_int, plot_path, positive_float, positive_int
+from rxspike._args import (
+    ArgumentParser,
+    non_negative_int,
+    plot_path,
+    positive_float,
+    positive_int,
+)
+from rxspike._interrupts import caused_by_interrupt
+from rxspike._jit import announce_compilation
 from rxspike._version import __version__
 from rxspike.errors import CommandError
 
-__all__ = ["SWEEP_APPLICATION", "build_parser", "main"]
+__all__ = ["COMPILING_NOTICE", "SWEEP_APPLICATION", "build_parser", "main"]
 
 SWEEP_APPLICATION = "rxspike.mountain_car.sweep:APPLICATION"
 """What ``rxspike sweep`` sweeps unless ``--app`` says otherwise: the paper's Mountain Car."""
 
 
-def _add_trace(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+def _add_trace(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     p = sub.add_parser("trace", help="summarise, plot or replay a trace file",
                        description="Read a trace written by rxspike (JSON lines or Chrome trace).")
     actions = p.add_subparsers(dest="trace_command", metavar="ACTION", required=True)
@@ -60,7 +69,7 @@ TRACE_SCENES = {"mountain-car": "rxspike.mountain_car.web:HillScene"}
 imported; a trace names no code)."""
 
 
-def _scene_for(meta: dict) -> object:
+def _scene_for(meta: dict[str, Any]) -> object:
     from importlib import import_module
 
     from rxspike.web.replay import BlankScene
@@ -94,7 +103,13 @@ def _cmd_trace(args: argparse.Namespace) -> int:
     return 0
 
 
-def _subcommands() -> dict[str, tuple[Callable, Callable[[argparse.Namespace], int]]]:
+_Declare = Callable[
+    ["argparse._SubParsersAction[argparse.ArgumentParser]"], argparse.ArgumentParser
+]
+"""Adds a subcommand's parser to the command line's subparsers."""
+
+
+def _subcommands() -> dict[str, tuple[_Declare, Callable[[argparse.Namespace], int]]]:
     """name -> (declare, run) of every subcommand (the application's loaded here, on demand; it
     registers its environment and its learning profile for ``learn`` and ``sweep``)."""
     from rxspike.learning.command import add_learn, cmd_learn
@@ -120,13 +135,17 @@ def _subcommands() -> dict[str, tuple[Callable, Callable[[argparse.Namespace], i
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with all subcommands."""
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="rxspike",
         description="Reactive Gaussian message passing with spiking nonlinear factors: "
         "experiments of the spike-based belief propagation paper.",
     )
     parser.add_argument("--version", action="version", version=f"rxspike {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    # (the subparsers are of rxspike's ArgumentParser class, a subclass)
+    sub = cast(
+        "argparse._SubParsersAction[argparse.ArgumentParser]",
+        parser.add_subparsers(dest="command", metavar="COMMAND"),
+    )
     for name, (add, run) in _subcommands().items():
         sub_parser = add(sub)
         sub_parser.set_defaults(_run=run, _name=name)
@@ -147,6 +166,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     # so that Ctrl-C while loading names it too
     name = f"rxspike {argv[0]}" if argv and not argv[0].startswith("-") else "rxspike"
     restore = _insist_on_interrupts()
+    announce_compilation(_compiling_notice)
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
@@ -154,7 +174,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.print_help(sys.stderr)
             return 2
         name = f"rxspike {args._name}"
-        status = args._run(args)
+        status: int = args._run(args)
         sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
         return status
     except CommandError as exc:
@@ -166,26 +186,43 @@ def main(argv: Sequence[str] | None = None) -> int:
         _silence_stdout()
         return 128 + 13
     except Exception as exc:
-        if _caused_by_interrupt(exc):  # e.g. numba turns Ctrl-C into a SystemError
+        if caused_by_interrupt(exc):  # e.g. numba turns Ctrl-C into a SystemError
             return _interrupted(name)
         if isinstance(exc, OSError) and exc.errno == errno.EPIPE:
             _silence_stdout()
             return 128 + 13
         raise
     finally:
+        announce_compilation(None)
         restore()
+
+
+COMPILING_NOTICE = "rxspike: compiling numba kernels (first run only; later runs load them)..."
+"""The line on stderr before numba first compiles a kernel (a cold cache)."""
+
+
+def _compiling_notice() -> None:
+    print(COMPILING_NOTICE, file=sys.stderr, flush=True)
+
+
+_CAUGHT = threading.Event()
+"""Set once :func:`main` has caught the interrupt: the handlers then raise no more."""
 
 
 def _insist_on_interrupts() -> Callable[[], None]:
     """Make Ctrl-C stick: Python raises KeyboardInterrupt wherever the main thread happens to
     be, and one raised inside a finaliser or a garbage-collector callback is printed and
     dropped ("Exception ignored in ..."), so the command would go on. After a Ctrl-C this
-    raises it again every 0.5 s (SIGALRM) until :func:`main` has caught one. Returns the
-    function that restores the previous handlers (a no-op where signals cannot be set)."""
+    raises it again every 0.5 s (SIGALRM) until :func:`main` has caught one (then a late
+    alarm, already on its way, raises nothing). Returns the function that restores the
+    previous handlers (a no-op where signals cannot be set)."""
     if not hasattr(signal, "setitimer") or threading.current_thread() != threading.main_thread():
         return lambda: None
+    _CAUGHT.clear()
 
     def interrupt(signum: int, frame: object) -> None:
+        if _CAUGHT.is_set():
+            return
         signal.setitimer(signal.ITIMER_REAL, 0.5)
         raise KeyboardInterrupt
 
@@ -200,25 +237,16 @@ def _insist_on_interrupts() -> Callable[[], None]:
 
 
 def _interrupted(name: str) -> int:
+    _CAUGHT.set()  # first: an alarm due now must not interrupt the message
     if hasattr(signal, "setitimer"):
         signal.setitimer(signal.ITIMER_REAL, 0)  # caught: no need to insist
     print(f"\n{name}: interrupted", file=sys.stderr)
+    # CPython (3.11, 3.12) flags a KeyboardInterrupt that ends code run from a string
+    # (exec/eval: numba and dataclasses generate code so) as unhandled even when it is caught,
+    # and `python -m rxspike` then dies by SIGINT instead of returning 130; every evaluation
+    # of a string clears that flag first
+    eval("None")
     return 130
-
-
-def _caused_by_interrupt(exc: BaseException) -> bool:
-    """Whether a KeyboardInterrupt is in the chain of causes and contexts of ``exc``."""
-    seen: set[int] = set()
-    stack: list[BaseException | None] = [exc]
-    while stack:
-        current = stack.pop()
-        if current is None or id(current) in seen:
-            continue
-        if isinstance(current, KeyboardInterrupt):
-            return True
-        seen.add(id(current))
-        stack += [current.__cause__, current.__context__]
-    return False
 
 
 def _silence_stdout() -> None:

@@ -47,8 +47,8 @@ class PosteriorMean:
         self.effect = effect
 
     def __call__(self, q_u: Gaussian) -> Action:
-        u = np.array(q_u.mean, dtype=float)
-        env = u if self.effect is None else np.asarray(self.effect(u), dtype=float)
+        u = np.array(q_u.mean, dtype=np.float64)
+        env = u if self.effect is None else np.asarray(self.effect(u), dtype=np.float64)
         return Action(env=env, control=u)
 
 
@@ -100,5 +100,5 @@ class ExpectedEffect:
 
     def __call__(self, q_u: Gaussian) -> Action:
         expected = self.expected_effect(q_u)
-        u = np.asarray(self.inverse(expected), dtype=float).reshape(1)
+        u = np.asarray(self.inverse(expected), dtype=np.float64).reshape(1)
         return Action(env=expected if self.env_units else u, control=u)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -28,12 +28,17 @@ from rxspike.agent.planner import PlanningGraph
 from rxspike.agent.state_filter import StateFilter
 from rxspike.approx import Unscented
 from rxspike.approx.base import Approximation
+from rxspike.engine.nonlinear_node import Nonlinear
 from rxspike.errors import GraphError, MessageError, RuleError
 from rxspike.gaussian import Gaussian
+
+if TYPE_CHECKING:
+    from rxspike.tracing.tracer import Tracer
 
 __all__ = ["ERROR_POLICIES", "ActiveInferenceAgent", "StepFault"]
 
 ERROR_POLICIES = ("terminate", "fallback")
+"""The values of :class:`ActiveInferenceAgent`'s ``errors`` (what a failed step does)."""
 
 
 @dataclass(frozen=True)
@@ -132,6 +137,7 @@ class ActiveInferenceAgent:
         self.horizon = int(horizon)
         self.initial_belief = initial_belief
         self.action_rule: ActionRule = action_rule
+        self.control_prior = control_prior
         self.method = method
         policy = "rollback" if errors == "fallback" else "terminate"
         self.planner = PlanningGraph(model, goal, self.horizon, control_prior, method, policy)
@@ -140,7 +146,10 @@ class ActiveInferenceAgent:
         self.belief = initial_belief if isinstance(initial_belief, Gaussian) else None
         self.controls: list[Gaussian] = []
         self.control: np.ndarray | None = None
-        self.tracer: object | None = None
+        self.tracer: Tracer | None = None
+        self.transition_record: dict[str, Any] | None = None
+        """What the transition is (an application's ``{"kind", "form", "seed"}``), for
+        episode records; None: not said."""
 
     @property
     def goal(self) -> GoalSchedule:
@@ -176,23 +185,25 @@ class ActiveInferenceAgent:
         if belief is None and callable(self.initial_belief):
             if observation is None:
                 raise GraphError("ActiveInferenceAgent.reset: initial_belief needs an observation")
-            belief = self.initial_belief(np.asarray(observation, dtype=float))
+            belief = self.initial_belief(np.asarray(observation, dtype=np.float64))
         if belief is not None:
             self._check_belief(belief, "belief")
             self.belief = belief
             return
-        if self.initial_belief is not None:
+        if isinstance(self.initial_belief, Gaussian):  # (a callable one returned above)
             self.belief = self.initial_belief
             return
         if observation is None:
             raise GraphError("ActiveInferenceAgent.reset: no initial belief and no observation")
         C = self.model.observation
-        if callable(C) or not np.array_equal(C, np.eye(self.model.state_dim)):
+        if C is None or callable(C) or not np.array_equal(C, np.eye(self.model.state_dim)):
             raise GraphError(
                 "ActiveInferenceAgent.reset: without initial_belief the observation model must "
                 "be the identity"
             )
-        self.belief = Gaussian(np.asarray(observation, dtype=float), self.model.observation_noise)
+        self.belief = Gaussian(
+            np.asarray(observation, dtype=np.float64), self.model.observation_noise
+        )
 
     def _check_belief(self, belief: object, what: str) -> None:
         if not isinstance(belief, Gaussian) or belief.dim != self.model.state_dim:
@@ -232,8 +243,8 @@ class ActiveInferenceAgent:
             decided = self._fallback(exc)
         if not isinstance(decided, Action):
             decided = Action(env=decided, control=decided)
-        control = np.atleast_1d(np.asarray(decided.control, dtype=float))
-        action = np.asarray(decided.env, dtype=float)
+        control = np.atleast_1d(np.asarray(decided.control, dtype=np.float64))
+        action = np.asarray(decided.env, dtype=np.float64)
         if (
             control.shape != (self.model.control_dim,)
             or not np.isfinite(control).all()
@@ -281,7 +292,7 @@ class ActiveInferenceAgent:
         self.control = None
         self.t += 1
 
-    def set_tracer(self, tracer: object | None) -> None:
+    def set_tracer(self, tracer: Tracer | None) -> None:
         """Record every message of both graphs and every spike of a spiking transition into
         ``tracer`` (a :class:`rxspike.tracing.Tracer`; None: stop). Events are stamped with
         the agent's step ``t``."""
@@ -308,7 +319,9 @@ class ActiveInferenceAgent:
     @property
     def evaluations(self) -> int:
         """Batched evaluations of the transition function (planning and filtering)."""
-        return self.planner.evaluations + self.filter.transition.evaluations
+        transition = self.filter.transition
+        assert isinstance(transition, Nonlinear)  # StateSpaceModel.transition is a callable
+        return self.planner.evaluations + transition.evaluations
 
     @property
     def clipped(self) -> dict[str, int]:

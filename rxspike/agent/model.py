@@ -18,7 +18,7 @@ __all__ = ["GoalSchedule", "StateSpaceModel"]
 
 
 def _matrix(value: object, shape: tuple[int, int], what: str) -> np.ndarray:
-    arr = np.array(value, dtype=float)
+    arr = np.array(value, dtype=np.float64)
     if arr.ndim == 0:
         arr = arr * np.eye(shape[0])
     if arr.shape != shape:
@@ -69,7 +69,7 @@ class StateSpaceModel:
                 raise GraphError("StateSpaceModel: a callable observation needs observation_dim")
             dy = int(self.observation_dim)
         else:
-            obs = np.array(self.observation, dtype=float)
+            obs = np.array(self.observation, dtype=np.float64)
             if obs.ndim != 2 or obs.shape[1] != ds:
                 raise GraphError(
                     f"StateSpaceModel.observation: shape {obs.shape}, expected (dy, {ds})"
@@ -111,10 +111,12 @@ class GoalSchedule:
     near_variance: float = 1e-8
     deadline: int | None = None
     margin: int | None = None
-    _messages: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+    _messages: dict[float, Gaussian] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
 
     def __post_init__(self) -> None:
-        mean = np.atleast_1d(np.array(self.mean, dtype=float))
+        mean = np.atleast_1d(np.array(self.mean, dtype=np.float64))
         if mean.ndim != 1 or not np.isfinite(mean).all():
             raise GraphError(f"GoalSchedule.mean must be a finite vector, got {self.mean!r}")
         for what in ("far_variance", "near_variance"):

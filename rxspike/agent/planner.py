@@ -76,6 +76,7 @@ class PlanningGraph:
             s_k, node = add_transition(
                 g, f"s{k}", state, control, model.transition, model.transition_noise, method
             )
+            assert isinstance(node, Nonlinear)  # StateSpaceModel.transition is a callable
             self.transitions.append(node)
             following = g.edge(f"s{k}.next", model.state_dim)
             to_obs = g.edge(f"s{k}.obs", model.state_dim)
@@ -87,8 +88,12 @@ class PlanningGraph:
             controls.append(control.marginal)
             states.append(s_k.marginal)
             state = following
-        self._controls = [Latest(q, f"q(u{k + 1})") for k, q in enumerate(controls)]
-        self._states = [Latest(q, f"q(s{k + 1})") for k, q in enumerate(states)]
+        self._controls: list[Latest[Gaussian]] = [
+            Latest(q, f"q(u{k + 1})") for k, q in enumerate(controls)
+        ]
+        self._states: list[Latest[Gaussian]] = [
+            Latest(q, f"q(s{k + 1})") for k, q in enumerate(states)
+        ]
 
     @property
     def error(self) -> Exception | None:

@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import numpy as np
 
 from rxspike._atomic import atomic_write_text
+from rxspike._progress import Lines, ProgressOption, wants_bar, wants_lines
 
 if TYPE_CHECKING:
     import gymnasium as gym
@@ -164,7 +165,7 @@ class EpisodeHook:
     (``result.fields[name] = value``) to the record, or shows the episode as it runs.
     """
 
-    def begin(self, result: EpisodeResult, observation: np.ndarray, info: dict) -> None:
+    def begin(self, result: EpisodeResult, observation: np.ndarray, info: dict[str, Any]) -> None:
         """After ``env.reset`` and ``controller.reset``."""
 
     def step(
@@ -173,7 +174,7 @@ class EpisodeHook:
         action: np.ndarray,
         observation: np.ndarray,
         reward: float,
-        info: dict,
+        info: dict[str, Any],
     ) -> None:
         """After step ``result.steps`` (the generic lists already hold it)."""
 
@@ -197,14 +198,32 @@ class _Progress(EpisodeHook):
         )
         self._task = self._bar.add_task(name, total=total)
 
-    def begin(self, result: EpisodeResult, observation: np.ndarray, info: dict) -> None:
+    def begin(self, result: EpisodeResult, observation: np.ndarray, info: dict[str, Any]) -> None:
         self._bar.start()
 
-    def step(self, result, action, observation, reward, info) -> None:
+    def step(
+        self,
+        result: EpisodeResult,
+        action: np.ndarray,
+        observation: np.ndarray,
+        reward: float,
+        info: dict[str, Any],
+    ) -> None:
         self._bar.update(self._task, completed=result.steps)
 
     def end(self, result: EpisodeResult) -> None:
         self._bar.stop()
+
+
+class _Lines(EpisodeHook):
+    """A plain progress line on stderr every few seconds (:class:`rxspike._progress.Lines`)."""
+
+    def __init__(self, total: int, name: str) -> None:
+        self._lines = Lines(name)
+        self._total = total
+
+    def step(self, result: Any, action: Any, observation: Any, reward: Any, info: Any) -> None:
+        self._lines.update(f"step {result.steps}/{self._total}")
 
 
 def _free_energy(controller: Controller) -> float | None:
@@ -213,13 +232,9 @@ def _free_energy(controller: Controller) -> float | None:
     return None if value is None else float(value)
 
 
-def _stderr_is_terminal() -> bool:
-    isatty = getattr(sys.stderr, "isatty", None)
-    return bool(isatty and isatty())
-
-
 def _floats(value: Any) -> list[float]:
-    return np.asarray(value, dtype=float).reshape(-1).tolist()
+    values: list[float] = np.asarray(value, dtype=np.float64).reshape(-1).tolist()
+    return values
 
 
 def _env_action(action: Any, env: gym.Env, name: str, k: int) -> np.ndarray:
@@ -247,7 +262,7 @@ def run_episode(
     steps: int,
     *,
     hooks: Sequence[EpisodeHook] = (),
-    progress: bool | None = None,
+    progress: ProgressOption = None,
     seed: int | None = None,
     options: dict[str, Any] | None = None,
 ) -> EpisodeResult:
@@ -259,8 +274,10 @@ def run_episode(
         steps: Number of actions to execute (>= 0).
         hooks: The application's :class:`EpisodeHook` objects, called in order.
         progress: Draw a progress bar (``rich``) on stderr; None: only when stderr is a
-            terminal.
-        seed, options: Passed to ``env.reset(seed=..., options=...)``.
+            terminal; ``"auto"``: the bar on a terminal, else a plain line every few seconds
+            (:mod:`rxspike._progress`).
+        seed: Passed to ``env.reset(seed=...)``.
+        options: Passed to ``env.reset(options=...)``.
 
     Raises:
         ValueError: ``steps`` is not a non-negative integer, or the controller returned a
@@ -272,8 +289,10 @@ def run_episode(
     horizon = getattr(controller, "horizon", None)
     result = EpisodeResult(controller=name, horizon=None if horizon is None else int(horizon))
     watchers = list(hooks)
-    if _stderr_is_terminal() if progress is None else progress:
+    if wants_bar(progress):
         watchers.append(_Progress(int(steps), name))
+    elif wants_lines(progress):
+        watchers.append(_Lines(int(steps), name))
     start = time.perf_counter()
     try:
         observation, info = env.reset(seed=seed, options=options)

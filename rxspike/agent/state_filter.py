@@ -63,7 +63,7 @@ class StateFilter(OneSlice):
         only). Returns the posterior ``p(s_t | y_1:t)``.
 
         A rule that failed in the graph is raised here (a RuleError naming the node)."""
-        action = np.atleast_1d(np.asarray(action, dtype=float))
+        action = np.atleast_1d(np.asarray(action, dtype=np.float64))
         if action.shape != (self.model.control_dim,) or not np.isfinite(action).all():
             raise GraphError(
                 f"StateFilter: action must be finite with shape ({self.model.control_dim},), "

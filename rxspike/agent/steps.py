@@ -66,18 +66,25 @@ class StepStream(EpisodeHook):
         """The step events (hot: a late subscriber gets the steps from then on)."""
         return self._subject
 
-    def begin(self, result: EpisodeResult, observation: np.ndarray, info: dict) -> None:
+    def begin(self, result: EpisodeResult, observation: np.ndarray, info: dict[str, Any]) -> None:
         if self._subject.observers:
             self._subject.on_next(StepEvent(
-                0, np.asarray(observation, dtype=float).reshape(-1), None, None, None, info,
+                0, np.asarray(observation, dtype=np.float64).reshape(-1), None, None, None, info,
                 result,
             ))
 
-    def step(self, result, action, observation, reward, info) -> None:
+    def step(
+        self,
+        result: EpisodeResult,
+        action: np.ndarray,
+        observation: np.ndarray,
+        reward: float,
+        info: dict[str, Any],
+    ) -> None:
         if self._subject.observers:
             self._subject.on_next(StepEvent(
-                result.steps, np.asarray(observation, dtype=float).reshape(-1),
-                np.asarray(action, dtype=float).reshape(-1), float(reward),
+                result.steps, np.asarray(observation, dtype=np.float64).reshape(-1),
+                np.asarray(action, dtype=np.float64).reshape(-1), float(reward),
                 result.free_energy[-1], info, result,
             ))
 

@@ -66,7 +66,7 @@ def batched(f: Callable[..., np.ndarray]) -> Callable[..., np.ndarray]:
     def wrapper(*args: np.ndarray) -> np.ndarray:
         return f(*args)
 
-    wrapper.batched = True  # type: ignore[attr-defined]
+    wrapper.batched = True  # type: ignore[attr-defined]  # a function attribute, is_batched reads it
     return wrapper
 
 
@@ -103,14 +103,14 @@ def stack_inputs(
             f"need one mean and one covariance per input, got {len(means)} means and "
             f"{len(covs)} covariances"
         )
-    ms = [np.asarray(mu, dtype=float).reshape(-1) for mu in means]
+    ms = [np.asarray(mu, dtype=np.float64).reshape(-1) for mu in means]
     sizes = tuple(mu.shape[0] for mu in ms)
     d = sum(sizes)
     m = np.concatenate(ms) if len(ms) > 1 else ms[0]
     joint = np.zeros((d, d))
     start = 0
     for k, (size, cov) in enumerate(zip(sizes, covs, strict=True)):
-        block = np.asarray(cov, dtype=float)
+        block = np.asarray(cov, dtype=np.float64)
         if block.size != size * size:
             raise MessageError(
                 f"input {k}: covariance shape {block.shape} does not match mean shape ({size},)"
@@ -146,7 +146,7 @@ def call_function(
     try:
         if is_batched(f):
             raw = f(*args)
-            values = np.asarray(raw, dtype=float)
+            values = np.asarray(raw, dtype=np.float64)
             if values.ndim == 1 and values.shape[0] == n:
                 values = values[:, None]
             if values.ndim != 2 or values.shape[0] != n:
@@ -156,7 +156,10 @@ def call_function(
                     f"({n}, d_out)"
                 )
         else:
-            rows = [np.asarray(f(*(a[i] for a in args)), dtype=float).reshape(-1) for i in range(n)]
+            rows = [
+                np.asarray(f(*(a[i] for a in args)), dtype=np.float64).reshape(-1)
+                for i in range(n)
+            ]
             if len({r.shape for r in rows}) != 1 or rows[0].size == 0:
                 raise MessageError(
                     f"function {function_name(f)!r} returned outputs of inconsistent or empty "
@@ -214,13 +217,17 @@ class JointStatistics:
         """``(N, p, p)`` output covariance explained linearly by each input, ``E_k``."""
         member = self.owner[None, :] == np.arange(self.n_inputs)[:, None]
         weighted = self.factors * self.signs[:, None]
-        return np.einsum("kr,ra,rb->kab", member.astype(float), weighted, self.factors)
+        explained: np.ndarray = np.einsum(
+            "kr,ra,rb->kab", member.astype(float), weighted, self.factors
+        )
+        return explained
 
     @property
     def residual(self) -> np.ndarray:
         """``(p, p)`` output covariance not explained linearly by any input, ``R``."""
         rows = self.owner < 0
-        return (self.factors[rows] * self.signs[rows, None]).T @ self.factors[rows]
+        residual: np.ndarray = (self.factors[rows] * self.signs[rows, None]).T @ self.factors[rows]
+        return residual
 
     @property
     def n_inputs(self) -> int:
@@ -230,7 +237,7 @@ class JointStatistics:
     @property
     def dim_out(self) -> int:
         """Output dimension p."""
-        return self.mean_out.shape[0]
+        return int(self.mean_out.shape[0])
 
     @property
     def slices(self) -> tuple[slice, ...]:

@@ -118,8 +118,8 @@ def _incoming(
             "give the output's backward message either as (xi, precision) or as (mean, cov)"
         )
     vec, mat = (xi, precision) if canonical else (mean, cov)
-    vec = np.asarray(vec, dtype=float).reshape(-1)
-    mat = np.asarray(mat, dtype=float)
+    vec = np.asarray(vec, dtype=np.float64).reshape(-1)
+    mat = np.asarray(mat, dtype=np.float64)
     if vec.shape != (p,) or mat.size != p * p:
         raise MessageError(
             f"output backward message has shapes {vec.shape}, {mat.shape}; the node's output "
@@ -233,7 +233,8 @@ def _inv_t(r: np.ndarray) -> np.ndarray:
     """``R^-T`` for a stack of invertible upper-triangular ``(n, p, p)`` matrices."""
     p = r.shape[1]
     if p == 1:
-        return 1.0 / r
+        inverse: np.ndarray = 1.0 / r
+        return inverse
     if p == 2:
         a, b, c = r[:, 0, 0], r[:, 0, 1], r[:, 1, 1]
         out = np.zeros_like(r)
@@ -388,8 +389,10 @@ def backward_messages(
 
     Args:
         stats: the node's joint statistics (from the same evaluation as the forward message).
-        xi, precision: canonical backward message on the output, ``(p,)``, ``(p, p)``.
-        mean, cov: moment-form backward message on the output (e.g. a point mass).
+        xi: canonical backward message on the output: its ``(p,)`` information vector.
+        precision: canonical backward message on the output: its ``(p, p)`` precision.
+        mean: moment-form backward message on the output (e.g. a point mass): ``(p,)``.
+        cov: moment-form backward message on the output: ``(p, p)``.
         project: clip negative precision eigenvalues of improper results (default: return the
             exact, possibly improper, result; ``improper`` flags it either way).
 

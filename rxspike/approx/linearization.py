@@ -27,11 +27,11 @@ import numpy as np
 from rxspike.approx.base import (
     Approximation,
     JointStatistics,
-    block_layout,
     call_function,
     function_name,
     stack_inputs,
 )
+from rxspike.approx.layout import block_layout
 from rxspike.approx.sqrt import scaled_sqrt
 from rxspike.errors import MessageError
 
@@ -82,12 +82,12 @@ class Linearization(Approximation):
             if isinstance(raw, (list, tuple)) and len(raw) == len(sizes) and len(sizes) > 1:
                 jac = np.hstack(
                     [
-                        np.asarray(b, dtype=float).reshape(p, size)
+                        np.asarray(b, dtype=np.float64).reshape(p, size)
                         for b, size in zip(raw, sizes, strict=True)
                     ]
                 )
             else:
-                jac = np.asarray(raw, dtype=float).reshape(p, m.shape[0])
+                jac = np.asarray(raw, dtype=np.float64).reshape(p, m.shape[0])
         except Exception as exc:
             raise MessageError(
                 f"jacobian {name!r} failed or returned a wrong shape ({type(exc).__name__}: "

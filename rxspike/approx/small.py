@@ -81,17 +81,19 @@ def small_inputs(
     otherwise (then :func:`rxspike.approx.base.stack_inputs` handles it and reports errors)."""
     if len(means) != len(covs) or not means:
         return None
-    sizes = []
+    sizes: list[int] = []
+    arrays: list[tuple[np.ndarray, np.ndarray]] = []
     for mu, cov in zip(means, covs, strict=True):
         if not (isinstance(mu, np.ndarray) and isinstance(cov, np.ndarray)):
             return None
-        k = mu.shape[0] if mu.ndim == 1 else 0
+        k = int(mu.shape[0]) if mu.ndim == 1 else 0
         if k == 0 or cov.shape != (k, k) or mu.dtype != np.float64 or cov.dtype != np.float64:
             return None
         sizes.append(k)
+        arrays.append((mu, cov))
     if sum(sizes) > max_dim:
         return None
-    return tuple(sizes), [frozen(mu) for mu in means], [frozen(cov) for cov in covs]
+    return tuple(sizes), [frozen(mu) for mu, _ in arrays], [frozen(cov) for _, cov in arrays]
 
 
 def stack_sigma_points(
@@ -176,9 +178,9 @@ def sigma_points(  # pragma: no cover - jitted
 
 
 @_jit
-def _stack2_points(  # type: ignore[no-untyped-def]  # pragma: no cover - jitted
-    m0, v0, m1, v1, sqrt_c
-):
+def _stack2_points(  # pragma: no cover - jitted
+    m0: np.ndarray, v0: np.ndarray, m1: np.ndarray, v1: np.ndarray, sqrt_c: float
+) -> tuple[bool, bool, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`stack_sigma_points` for two inputs in one compiled call."""
     d0 = m0.shape[0]
     d = d0 + m1.shape[0]

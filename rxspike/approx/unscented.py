@@ -35,10 +35,10 @@ from rxspike.approx import sqrt as _sqrt
 from rxspike.approx.base import (
     Approximation,
     JointStatistics,
-    block_layout,
     call_function,
     stack_inputs,
 )
+from rxspike.approx.layout import block_layout
 from rxspike.approx.sqrt import scaled_sqrt
 from rxspike.errors import MessageError
 

@@ -33,8 +33,11 @@ def learned_agent(
     Args:
         learned: the fitted transition; its ``Q`` (plus ``noise_floor I``) is the model's.
         goal: preferred observation ``(ds,)``.
-        horizon, goal_variance, far_variance, deadline: the goal schedule (see
-            :class:`~rxspike.agent.GoalSchedule`; ``goal_variance`` is its near variance).
+        horizon: planning horizon (steps) of the goal schedule
+            (:class:`~rxspike.agent.GoalSchedule`).
+        goal_variance: the schedule's near variance (from the deadline on).
+        far_variance: the schedule's variance before the deadline.
+        deadline: the schedule's deadline (steps).
         control_variance: ``p(u_k) = N(0, control_variance I)``. Controls beyond the data's
             range saturate (the populations clip their inputs to their boxes).
         learning_rate: None plans with the fixed function; a number wraps the transition in
@@ -55,7 +58,7 @@ def learned_agent(
         observation_noise=observation_noise,
     )
     schedule = GoalSchedule(
-        mean=np.asarray(goal, dtype=float),
+        mean=np.asarray(goal, dtype=np.float64),
         far_variance=far_variance,
         near_variance=goal_variance,
         deadline=deadline,
@@ -67,6 +70,6 @@ def learned_agent(
         control_prior=Gaussian(np.zeros(du), control_variance * np.eye(du)),
         name=name,
     )
-    if learning_rate is None:
+    if not isinstance(transition, OnlineTransition):  # learning_rate is None
         return agent
     return OnlineLearningAgent(agent, transition)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from os import PathLike
+from typing import Any
 
 import numpy as np
 
@@ -43,7 +44,7 @@ class PieceCoverage:
     fill: float
     bins: int
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         """JSON-ready fields."""
         return {
             "term": self.term,
@@ -64,7 +65,7 @@ class CoverageReport:
 
     pieces: tuple[PieceCoverage, ...]
 
-    def to_dict(self) -> list[dict]:
+    def to_dict(self) -> list[dict[str, Any]]:
         """JSON-ready list."""
         return [p.to_dict() for p in self.pieces]
 
@@ -90,7 +91,7 @@ def coverage_report(
 
     ``bins`` cells per input dimension (None: 10 for boxes of up to two inputs, 5 beyond).
     """
-    x = np.asarray(inputs, dtype=float)
+    x = np.asarray(inputs, dtype=np.float64)
     sel, sat, _ = sf.route(x)
     out = []
     for t, (name, cols, pieces) in enumerate(
@@ -127,10 +128,15 @@ def coverage_report(
     return CoverageReport(tuple(out))
 
 
-def plot_coverage(sf: SpikingFunction, inputs: np.ndarray, path: str | PathLike) -> None:
+def plot_coverage(sf: SpikingFunction, inputs: np.ndarray, path: str | PathLike[str]) -> None:
     """Save one panel per population: a histogram of its input (one input) or a scatter of
     its first two inputs, with the box drawn. Needs matplotlib (the ``plot`` extra)."""
-    x = np.asarray(inputs, dtype=float)
+    save_figure(_coverage_figure(sf, inputs), path)
+
+
+def _coverage_figure(sf: SpikingFunction, inputs: np.ndarray) -> Any:
+    """The figure of :func:`plot_coverage` (a matplotlib Figure)."""
+    x = np.asarray(inputs, dtype=np.float64)
     sel, _, _ = sf.route(x)
     panels = [(t, i) for t, ps in enumerate(sf.pieces) for i in range(len(ps))]
     fig = figure(figsize=(3.2 * len(panels), 3.0), constrained_layout=True)
@@ -144,6 +150,7 @@ def plot_coverage(sf: SpikingFunction, inputs: np.ndarray, path: str | PathLike)
             for edge in (p.low[0], p.high[0]):
                 ax.axvline(edge, color="tab:red", linestyle="--")
             ax.set_xlabel(f"input {cols[0]}")
+            ax.set_ylabel("points per bin")
         else:
             ax.plot(seen[:, 0], seen[:, 1], ".", markersize=1, color="tab:blue")
             ax.add_patch(
@@ -159,4 +166,4 @@ def plot_coverage(sf: SpikingFunction, inputs: np.ndarray, path: str | PathLike)
             ax.set_xlabel(f"input {cols[0]}")
             ax.set_ylabel(f"input {cols[1]}")
         ax.set_title(f"{sf.term_names[t]}[{i}]")
-    save_figure(fig, path)
+    return fig

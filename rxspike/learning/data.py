@@ -50,7 +50,7 @@ class Transitions:
     controls: np.ndarray
     next_states: np.ndarray
     episodes: np.ndarray
-    meta: dict
+    meta: dict[str, Any]
 
     def __post_init__(self) -> None:
         n = self.states.shape[0]
@@ -98,8 +98,8 @@ class RandomHold:
     system travel further than with a fresh control each step)."""
 
     def __init__(self, low: Any, high: Any, hold: tuple[int, int] = (1, 10)) -> None:
-        self.low = np.atleast_1d(np.asarray(low, dtype=float))
-        self.high = np.atleast_1d(np.asarray(high, dtype=float))
+        self.low = np.atleast_1d(np.asarray(low, dtype=np.float64))
+        self.high = np.atleast_1d(np.asarray(high, dtype=np.float64))
         if self.low.shape != self.high.shape or not np.all(self.high >= self.low):
             raise ValueError(f"RandomHold: need low <= high, got {low!r}, {high!r}")
         if not np.all(np.isfinite(self.low)) or not np.all(np.isfinite(self.high)):
@@ -119,22 +119,23 @@ class RandomHold:
             self._u = rng.uniform(self.low, self.high)
             self._left = int(rng.integers(self.hold[0], self.hold[1] + 1))
         self._left -= 1
-        return self._u.copy()
+        u: np.ndarray = self._u.copy()
+        return u
 
-    def describe(self) -> dict:
+    def describe(self) -> dict[str, Any]:
         """JSON description for the dataset's meta."""
         return {"random_hold": [self.low.tolist(), self.high.tolist(), list(self.hold)]}
 
 
 def initial_state_options(
     low: Any, high: Any, key: str = "initial_state"
-) -> Callable[[np.random.Generator], dict]:
+) -> Callable[[np.random.Generator], dict[str, Any]]:
     """``reset_options`` drawing the initial state uniformly in the box ``[low, high]``, passed
     as ``reset(options={key: s0})`` (default key ``"initial_state"``)."""
-    lo = np.asarray(low, dtype=float)
-    hi = np.asarray(high, dtype=float)
+    lo = np.asarray(low, dtype=np.float64)
+    hi = np.asarray(high, dtype=np.float64)
 
-    def draw(rng: np.random.Generator) -> dict:
+    def draw(rng: np.random.Generator) -> dict[str, Any]:
         return {key: rng.uniform(lo, hi)}
 
     return draw
@@ -162,7 +163,7 @@ def record_transitions(
     policy: Policy | None = None,
     *,
     episode_steps: int | None = None,
-    reset_options: Callable[[np.random.Generator], dict] | None = None,
+    reset_options: Callable[[np.random.Generator], dict[str, Any]] | None = None,
 ) -> Transitions:
     """Run ``env`` for ``n`` steps and record every transition.
 
@@ -197,9 +198,11 @@ def record_transitions(
             options = None if reset_options is None else reset_options(rng)
             obs, _ = env.reset(seed=int(seed) + episode, options=options)
             steps = 0
-            if callable(getattr(policy, "reset", None)):
-                policy.reset()
-        action = np.asarray(policy(np.asarray(obs, dtype=float), rng), dtype=float).reshape(-1)
+            reset = getattr(policy, "reset", None)
+            if callable(reset):
+                reset()
+        chosen = policy(np.asarray(obs, dtype=np.float64), rng)
+        action = np.asarray(chosen, dtype=np.float64).reshape(-1)
         if action.shape != (du,) or not np.all(np.isfinite(action)):
             raise ValueError(f"record_transitions: policy returned {action!r} at step {i}")
         nxt, _, terminated, truncated, _ = env.step(action.reshape(env.action_space.shape))
@@ -219,7 +222,7 @@ def record_transitions(
     return Transitions(states, controls, nexts, episodes, meta)
 
 
-def save_transitions(data: Transitions, path: str | PathLike) -> None:
+def save_transitions(data: Transitions, path: str | PathLike[str]) -> None:
     """Write ``data`` to ``path`` (``.npz``; arrays plus a JSON ``meta``; no pickle)."""
     meta = {"format": FORMAT_VERSION, **data.meta}
     save_npz(
@@ -232,7 +235,7 @@ def save_transitions(data: Transitions, path: str | PathLike) -> None:
     )
 
 
-def load_transitions(path: str | PathLike) -> Transitions:
+def load_transitions(path: str | PathLike[str]) -> Transitions:
     """Read transitions written by :func:`save_transitions` (checked, no pickle).
 
     Raises:

@@ -31,6 +31,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from os import PathLike
+from typing import Any
 
 import numpy as np
 
@@ -68,7 +69,8 @@ def sum_space_targets(sf: SpikingFunction, inputs: np.ndarray, targets: np.ndarr
     """``Z = pinv(combine) (targets - linear @ inputs - offset)``: shape ``(M, q)``, the part
     of the targets ``(M, m)`` the terms must explain (least squares if ``combine`` is tall)."""
     residual = targets - inputs @ sf.linear.T - sf.offset
-    return residual @ np.linalg.pinv(sf.combine).T
+    z: np.ndarray = residual @ np.linalg.pinv(sf.combine).T
+    return z
 
 
 def activity_matrix(sf: SpikingFunction, inputs: np.ndarray) -> tuple[np.ndarray, list[slice]]:
@@ -78,7 +80,9 @@ def activity_matrix(sf: SpikingFunction, inputs: np.ndarray) -> tuple[np.ndarray
     point), and ``columns[i]`` the slice of piece ``i`` (terms then pieces, in order).
     """
     _, _, jobs = sf.route(inputs)
-    columns, start, index = [], 0, {}
+    columns: list[slice] = []
+    start = 0
+    index: dict[tuple[int, int], int] = {}
     for t, pieces in enumerate(sf.pieces):
         for k, p in enumerate(pieces):
             index[t, k] = len(columns)
@@ -93,7 +97,7 @@ def activity_matrix(sf: SpikingFunction, inputs: np.ndarray) -> tuple[np.ndarray
 def rate_values(sf: SpikingFunction, inputs: np.ndarray) -> np.ndarray:
     """The function's NEF rate model (decoded steady-state rates, no spikes) at ``(M, d)``:
     ``linear @ x + combine @ z_rates + offset``, shape ``(M, m)``."""
-    x = np.asarray(inputs, dtype=float)
+    x = np.asarray(inputs, dtype=np.float64)
     a, _ = activity_matrix(sf, x)
     decoders = [p.ensemble.decoders for ps in sf.pieces for p in ps]
     z = a @ np.concatenate([d.matrix for d in decoders])
@@ -101,7 +105,8 @@ def rate_values(sf: SpikingFunction, inputs: np.ndarray) -> np.ndarray:
     for t, ps in enumerate(sf.pieces):
         for k, p in enumerate(ps):
             z[sel[:, t] == k] += p.ensemble.decoders.offset
-    return x @ sf.linear.T + z @ sf.combine.T + sf.offset
+    values: np.ndarray = x @ sf.linear.T + z @ sf.combine.T + sf.offset
+    return values
 
 
 def _term_columns(
@@ -136,7 +141,9 @@ def fit_spiking_function(
         spec: the structure; its terms' functions are ignored (give None).
         inputs: ``(M, d)`` observed stacked inputs (for a transition ``(s_t, u_t)``).
         targets: ``(M, m)`` observed outputs (``s_{t+1}``).
-        seed, form, backend: as :func:`~rxspike.spiking.build_spiking_function`.
+        seed: as :func:`~rxspike.spiking.build_spiking_function`.
+        form: as :func:`~rxspike.spiking.build_spiking_function`.
+        backend: as :func:`~rxspike.spiking.build_spiking_function`.
         reg: ridge of :class:`~rxspike.nef.LstsqL2` (nengo's 0.1).
         term_outputs: per term, the sum-space columns it may decode (None: all); the others are
             held at zero (the unstructured form gives each output its own population).
@@ -144,8 +151,8 @@ def fit_spiking_function(
     Raises:
         BuildError: shapes that do not match the spec, non-finite data, a failed solve.
     """
-    x = np.asarray(inputs, dtype=float)
-    y = np.asarray(targets, dtype=float)
+    x = np.asarray(inputs, dtype=np.float64)
+    y = np.asarray(targets, dtype=np.float64)
     m = np.asarray(spec.combine).shape[0]
     if x.ndim != 2 or y.ndim != 2 or x.shape[0] != y.shape[0] or y.shape[1] != m:
         raise BuildError(
@@ -194,7 +201,7 @@ def unstructured_spec(
     """One population of ``n_neurons`` over all inputs ``(s, u)`` per state component, learning
     ``s_{t+1} - s_t`` (``linear = [I 0]``, ``combine = I``); the box ``[low, high]`` ``(d,)`` is
     its input domain (e.g. the data's range, :func:`data_box`)."""
-    low, high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+    low, high = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
     d = low.size
     ds = int(state_dim)
     terms = tuple(
@@ -234,11 +241,12 @@ class LearnedTransition:
     function: SpikingFunction
     noise: np.ndarray
     held_out_rmse: np.ndarray
-    meta: dict = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
 
     def model_noise(self, floor: float = 1e-12) -> np.ndarray:
         """``Q + floor I``: the noise estimate made positive definite for a generative model."""
-        return self.noise + floor * np.eye(self.noise.shape[0])
+        noise: np.ndarray = self.noise + floor * np.eye(self.noise.shape[0])
+        return noise
 
 
 def learn_transition(
@@ -292,7 +300,7 @@ LEARNED_FORMAT_VERSION = 1
 before it was stored have the same layout and load as version 1."""
 
 
-def save_learned(learned: LearnedTransition, path: str | PathLike) -> None:
+def save_learned(learned: LearnedTransition, path: str | PathLike[str]) -> None:
     """Write the function (as :func:`~rxspike.spiking.save_spiking_function`) plus ``Q``, the
     held-out RMSE, the meta and :data:`LEARNED_FORMAT_VERSION`, atomically;
     :func:`~rxspike.spiking.load_spiking_function` also reads it."""
@@ -308,7 +316,7 @@ def save_learned(learned: LearnedTransition, path: str | PathLike) -> None:
     )
 
 
-def load_learned(path: str | PathLike) -> LearnedTransition:
+def load_learned(path: str | PathLike[str]) -> LearnedTransition:
     """Read a file written by :func:`save_learned` (bit-identical arrays, checked; no pickle).
 
     Raises:
@@ -343,7 +351,7 @@ def with_term_decoders(sf: SpikingFunction, matrices: Sequence[np.ndarray]) -> S
             replace(
                 p,
                 ensemble=p.ensemble.with_decoders(
-                    replace(p.ensemble.decoders, matrix=np.asarray(next(it), dtype=float))
+                    replace(p.ensemble.decoders, matrix=np.asarray(next(it), dtype=np.float64))
                 ),
             )
             for p in ps

@@ -22,12 +22,15 @@ clipped inputs), and after each update every such node evaluates the new functio
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from rxspike.learning.fit import activity_matrix, with_term_decoders
 from rxspike.spiking import Evaluation, SpikingFunction, SpikingNode
+
+if TYPE_CHECKING:
+    from rxspike.agent import ActiveInferenceAgent
 
 __all__ = ["DEFAULT_LEARNING_RATE", "OnlineLearningAgent", "OnlineTransition"]
 
@@ -81,7 +84,9 @@ class OnlineTransition:
         """The current function's realisation (``direct`` or ``network``)."""
         return self.function.form
 
-    def make_node(self, name: str, inputs: Sequence, out: Any, method: Any = None) -> SpikingNode:
+    def make_node(
+        self, name: str, inputs: Sequence[Any], out: Any, method: Any = None
+    ) -> SpikingNode:
         """A spiking node evaluating this transition (kept in step with every update)."""
         node = SpikingNode(name, inputs, out, self.function, method)
         self._nodes.append(node)
@@ -91,7 +96,8 @@ class OnlineTransition:
         """RMSE ``(m,)`` of the recorded one-step prediction errors."""
         if not self.errors:
             return np.full(self.function.dim_out, np.nan)
-        return np.sqrt(np.mean(np.square(self.errors), axis=0))
+        rmse: np.ndarray = np.sqrt(np.mean(np.square(self.errors), axis=0))
+        return rmse
 
     def update(self, state: np.ndarray, control: np.ndarray, next_state: np.ndarray) -> np.ndarray:
         """Predict ``s_{t+1}`` from ``(s_t, u_t)``, record the error, apply the PES step.
@@ -104,7 +110,7 @@ class OnlineTransition:
         x = np.concatenate(
             [np.atleast_1d(np.asarray(state, float)), np.atleast_1d(np.asarray(control, float))]
         )[None, :]
-        target = np.atleast_1d(np.asarray(next_state, dtype=float))
+        target = np.atleast_1d(np.asarray(next_state, dtype=np.float64))
         if x.shape[1] != self.function.dim_in or target.shape != (self.function.dim_out,):
             raise ValueError(
                 f"OnlineTransition.update: state and control must stack to "
@@ -115,7 +121,7 @@ class OnlineTransition:
             raise ValueError(
                 "OnlineTransition.update: state, control and next_state must be finite"
             )
-        error = self.function.evaluate(x).values[0] - target
+        error: np.ndarray = self.function.evaluate(x).values[0] - target
         self.errors.append(error)
         if self.learning_rate > 0:
             big_e = self._to_sum @ error
@@ -140,7 +146,7 @@ class OnlineLearningAgent:
     attributes are the agent's.
     """
 
-    def __init__(self, agent: Any, transition: OnlineTransition) -> None:
+    def __init__(self, agent: ActiveInferenceAgent, transition: OnlineTransition) -> None:
         self.agent = agent
         self.transition = transition
         self._last: np.ndarray | None = None
@@ -150,7 +156,7 @@ class OnlineLearningAgent:
 
     def reset(self, observation: np.ndarray | None = None, belief: Any = None) -> None:
         """Start an episode at ``observation`` (see the agent's ``reset``)."""
-        self._last = None if observation is None else np.asarray(observation, dtype=float)
+        self._last = None if observation is None else np.asarray(observation, dtype=np.float64)
         self.agent.reset(observation, belief)
 
     def act(self) -> np.ndarray:
@@ -163,5 +169,5 @@ class OnlineLearningAgent:
         executed = self.agent.control if control is None else control
         if self._last is not None and observation is not None and executed is not None:
             self.transition.update(self._last, executed, observation)
-        self._last = None if observation is None else np.asarray(observation, dtype=float)
+        self._last = None if observation is None else np.asarray(observation, dtype=np.float64)
         self.agent.observe(observation, control)

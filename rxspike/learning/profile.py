@@ -36,10 +36,10 @@ class LearningProfile:
     """
 
     policy: Callable[[], Policy] | None = None
-    reset_options: Callable[[np.random.Generator], dict] | None = None
+    reset_options: Callable[[np.random.Generator], dict[str, Any]] | None = None
     episode_steps: int | None = None
     structure: Callable[[], SpikingFunctionSpec] | None = None
-    make_kwargs: dict | None = None
+    make_kwargs: dict[str, Any] | None = None
 
 
 _PROFILES: dict[str, LearningProfile] = {}
@@ -65,6 +65,7 @@ def record_and_learn(
     n_neurons: int = 500,
     held_out: float = 0.2,
     reg: float = 0.1,
+    report: Callable[[str], None] | None = None,
     **make_kwargs: Any,
 ) -> tuple[LearnedTransition, Transitions]:
     """Record ``transitions`` steps of ``env_id`` with its profile's exploration and fit them.
@@ -72,7 +73,11 @@ def record_and_learn(
     Args:
         structured: the profile's structure (True), one population per state component over
             all inputs (False), or the structure when the profile has one (None).
-        form, n_neurons, held_out, reg: see :func:`~rxspike.learning.learn_transition`.
+        form: see :func:`~rxspike.learning.learn_transition`.
+        n_neurons: see :func:`~rxspike.learning.learn_transition`.
+        held_out: see :func:`~rxspike.learning.learn_transition`.
+        reg: see :func:`~rxspike.learning.learn_transition`.
+        report: called with one sentence as each phase (recording, fitting) starts.
         make_kwargs: passed to ``gymnasium.make`` (over the profile's).
 
     Raises:
@@ -88,6 +93,8 @@ def record_and_learn(
         )
     use_structure = profile.structure is not None if structured is None else structured
     env = gym.make(env_id, **{**(profile.make_kwargs or {}), **make_kwargs})
+    if report is not None:
+        report(f"recording {transitions} transitions of {env_id}")
     try:
         data = record_transitions(
             env,
@@ -99,7 +106,10 @@ def record_and_learn(
         )
     finally:
         env.close()
-    spec = profile.structure() if use_structure else None
+    spec = profile.structure() if use_structure and profile.structure is not None else None
+    if report is not None:
+        kind = "structured" if use_structure else "unstructured"
+        report(f"fitting the {kind} {form}-form transition")
     learned = learn_transition(
         data, spec, seed, held_out=held_out, form=form, n_neurons=n_neurons, reg=reg
     )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -31,7 +32,8 @@ def engine_force_rule(limit: float = ENGINE_FORCE_LIMIT) -> ExpectedEffect:
     edge = 1.0 - 1e-12
 
     def inverse(force: np.ndarray) -> np.ndarray:
-        return np.arctanh(np.clip(np.asarray(force) / limit, -edge, edge))
+        controls: np.ndarray = np.arctanh(np.clip(np.asarray(force) / limit, -edge, edge))
+        return controls
 
     return ExpectedEffect(lambda u: engine_force(u, limit), inverse)
 
@@ -70,7 +72,7 @@ def mountain_car_agent(
     transition_noise: float | np.ndarray = 1e-4,
     observation_noise: float | np.ndarray = 1e-4,
     method: Unscented | None = None,
-    spiking_options: dict | None = None,
+    spiking_options: dict[str, Any] | None = None,
     transition: Callable[..., np.ndarray] | None = None,
     errors: str = "terminate",
 ) -> ActiveInferenceAgent:
@@ -86,11 +88,14 @@ def mountain_car_agent(
         seed: Seed of the spiking network's build (its encoders, gains, voltages); the same
             seed gives the same spikes and the same actions.
         deadline: Absolute step from which the goal prior is tight (default ``horizon``).
-        far_variance, near_variance: Goal variances before and from the deadline.
-        initial_state, initial_variance: ``p(s_0) = N(initial_state, initial_variance I)``.
+        far_variance: Goal variance before the deadline.
+        near_variance: Goal variance from the deadline on.
+        initial_state: The mean ``(x, v)`` of ``p(s_0) = N(initial_state, initial_variance I)``.
+        initial_variance: The variance of ``p(s_0)`` (a scalar).
         control_variance: ``p(u_k) = N(0, control_variance)``.
-        transition_noise, observation_noise: The model's ``Q`` and ``R`` (scalars mean
-            multiples of the identity; the paper: 1e-4 I both).
+        transition_noise: The model's ``Q``, ``(2, 2)`` (a scalar means a multiple of the
+            identity; the paper: 1e-4 I).
+        observation_noise: The model's ``R``, ``(2, 2)`` (likewise; the paper: 1e-4 I).
         method: The UT (default ``Unscented(alpha=1, beta=2, kappa=0)``).
         spiking_options: Keyword arguments of :func:`rxspike.mountain_car.build_mountain_car`
             (default: the paper's P -> Q network form; ``{"form": "direct"}`` for the faster
@@ -123,7 +128,9 @@ def mountain_car_agent(
     agent = ActiveInferenceAgent(
         model,
         schedule,
-        initial_belief=Gaussian(np.array(initial_state, dtype=float), initial_variance * np.eye(2)),
+        initial_belief=Gaussian(
+            np.array(initial_state, dtype=np.float64), initial_variance * np.eye(2)
+        ),
         horizon=horizon,
         control_prior=Gaussian([0.0], [[control_variance]]),
         method=method,

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from typing import TYPE_CHECKING
 
 from rxspike._args import (
     add_json_flags,
@@ -19,9 +20,13 @@ from rxspike._args import (
     positive_int,
     trace_path,
 )
+from rxspike._progress import AUTO
 from rxspike.errors import CommandError
 from rxspike.mountain_car.experiment import ACTION_RULES, CONTROLLERS, NEAR_GOAL
 from rxspike.tracing.tracer import SPIKE_POLICIES
+
+if TYPE_CHECKING:
+    from rxspike.agent.runner import Controller
 
 __all__ = ["add_demo", "add_mountain_car", "cmd_demo", "cmd_mountain_car"]
 
@@ -29,12 +34,15 @@ _AGENTS_ONLY = "applies to the spiking and reference controllers only"
 
 
 def _episode_parser(
-    sub: argparse._SubParsersAction, name: str, summary: str, description: str
+    sub: argparse._SubParsersAction[argparse.ArgumentParser],
+    name: str,
+    summary: str,
+    description: str,
 ) -> argparse.ArgumentParser:
     """The subcommand's parser with the flags both share: controller, horizon, goal, steps,
     seed."""
     p = sub.add_parser(name, help=summary, description=description)
-    p.add_argument("--controller", choices=CONTROLLERS, default="spiking",
+    p.add_argument("--controller", choices=CONTROLLERS, default=None,
                    help="controller (default: spiking)")
     p.add_argument("--horizon", type=positive_int, default=None,
                    help="planning horizon T in steps, for the spiking and reference controllers "
@@ -49,7 +57,9 @@ def _episode_parser(
 
 def _horizon(args: argparse.Namespace, *agent_flags: str) -> int:
     """The horizon to build with; rejects agent-only flags given with the naive controller
-    and a non-finite goal."""
+    and a non-finite goal (and sets the default controller)."""
+    if args.controller is None:
+        args.controller = "spiking"
     if args.controller == "naive":
         for flag in ("--horizon", *agent_flags):
             if getattr(args, flag.lstrip("-").replace("-", "_")) is not None:
@@ -59,7 +69,9 @@ def _horizon(args: argparse.Namespace, *agent_flags: str) -> int:
     return 20 if args.horizon is None else args.horizon
 
 
-def add_mountain_car(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+def add_mountain_car(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser],
+) -> argparse.ArgumentParser:
     """Declare ``rxspike mountain-car``."""
     p = _episode_parser(sub, "mountain-car", "run one Mountain Car parking episode",
                         "Run one episode of the paper's Mountain Car parking problem and print a "
@@ -83,7 +95,7 @@ def add_mountain_car(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
                         "spiking one, with the learned g), or with a NIR graph (`rxspike nir "
                         "export`, or made elsewhere in its P -> Q layout)")
     p.add_argument(
-        "--errors", choices=("terminate", "fallback"), default="terminate",
+        "--errors", choices=("terminate", "fallback"), default=None,
         help="what a failed planning or filtering step does: end the run with its error, or "
         "roll its wave back and act on the last plan (recorded in the summary and in --json's "
         "faults) (default: terminate)",
@@ -91,7 +103,8 @@ def add_mountain_car(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
     add_json_flags(p, "the episode record")
     p.add_argument("--plot", type=plot_path, metavar="PATH", default=None,
                    help="save a position/engine-force figure here (needs matplotlib)")
-    p.add_argument("--no-progress", action="store_true", help="never draw the progress bar")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar (on a terminal) or progress lines (elsewhere)")
     return p
 
 
@@ -104,22 +117,29 @@ def cmd_mountain_car(args: argparse.Namespace) -> int:
         summary,
     )
 
-    horizon = _horizon(args, "--action-rule", "--transition")
+    if args.transition is not None and args.controller not in (None, "spiking"):
+        raise CommandError(
+            f"--transition plans with the given g in place of the spiking agent's; it does not "
+            f"combine with --controller {args.controller}"
+        )
+    horizon = _horizon(args, "--action-rule", "--transition", "--errors")
     action_rule = "mean" if args.action_rule is None else args.action_rule
+    controller: Controller
+    errors = "terminate" if args.errors is None else args.errors
     if args.transition is not None:
         from rxspike.mountain_car.learning import learned_controller
 
         try:
             controller = learned_controller(
                 args.transition, horizon=horizon, goal=args.goal, action_rule=action_rule,
-                errors=args.errors,
+                errors=errors,
             )
         except ValueError as exc:
             raise CommandError(str(exc)) from exc
     else:
         controller = make_controller(
             args.controller, horizon=horizon, goal=args.goal, action_rule=action_rule,
-            seed=args.seed, errors=args.errors,
+            seed=args.seed, errors=errors,
         )
     settings = {
         "controller": args.controller if args.transition is None else controller.name,
@@ -135,7 +155,7 @@ def cmd_mountain_car(args: argparse.Namespace) -> int:
         goal=args.goal,
         obs_noise=args.obs_noise,
         seed=args.seed,
-        progress=False if args.no_progress else None,
+        progress=False if args.no_progress else AUTO,
         settings=settings,
     )
     try:
@@ -147,7 +167,7 @@ def cmd_mountain_car(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_demo(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+def add_demo(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     """Declare ``rxspike demo``."""
     p = _episode_parser(sub, "demo", "live terminal view of a Mountain Car run",
                         "Drive the car with a controller and show the hill, the car, the plan, "
@@ -156,9 +176,9 @@ def add_demo(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         "step instead. With --web, serve the same run as a page in the browser.")
     p.add_argument("--trace", type=trace_path, metavar="PATH", default=None,
                    help="write a trace: .json (Chrome trace, opens in Perfetto) or .jsonl")
-    p.add_argument("--trace-spikes", choices=SPIKE_POLICIES, default="center",
-                   help="spikes kept in the trace file (default: center, the centre sigma "
-                        "point of the first evaluation of each step)")
+    p.add_argument("--trace-spikes", choices=SPIKE_POLICIES, default=None,
+                   help="with --trace: spikes kept in the trace file (default: center, the "
+                        "centre sigma point of the first evaluation of each step)")
     p.add_argument("--delay", type=non_negative_float, default=0.05,
                    help="seconds between live frames (default: 0.05; with --web: after each "
                         "step while a page is open)")
@@ -185,6 +205,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from rxspike.mountain_car.demo import run_demo
 
     horizon = _horizon(args)
+    if args.trace_spikes is not None and args.trace is None:
+        raise CommandError("--trace-spikes applies to a --trace file only")
+    if args.trace_spikes is None:
+        args.trace_spikes = "center"
     if args.web:
         return _web_demo(args, horizon)
     for flag in ("--port", "--edge"):

@@ -4,8 +4,9 @@
 :func:`live_layout` places the same pieces in a ``rich`` layout; :func:`run_demo` drives a
 controller through :func:`rxspike.agent.run_episode`, records messages and spikes with a
 :class:`~rxspike.tracing.Tracer` (optionally to a trace file) and redraws the layout in place
-after every step with ``rich.live.Live`` when the stream is a terminal, or prints one progress
-line per step when it is not. The message counts and the raster are the generic
+after every step with ``rich.live.Live`` when the stream is a terminal, or prints a header
+(what the control numbers are: :func:`control_note`) and one progress line per step when it is
+not. The message counts and the raster are the generic
 :mod:`rxspike.tracing.live`; the hill and the car are this application's scene.
 
 Text layout (``width`` columns): the hill uses the picture layout of
@@ -24,6 +25,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+import textwrap
 import time
 from collections.abc import Callable, Mapping, Sequence
 from contextlib import nullcontext
@@ -50,6 +52,7 @@ __all__ = [
     "FLAG",
     "PLAN",
     "DemoFrame",
+    "control_note",
     "live_layout",
     "progress_line",
     "render_text",
@@ -78,6 +81,7 @@ class DemoFrame:
         message_counts: Messages recorded so far per edge name.
         spikes: Spikes of the latest evaluation per population: ``(neurons, times)`` arrays of
             equal length, times in simulated seconds.
+        note: What ``action`` is (:func:`control_note`), shown under the status line.
     """
 
     step: int
@@ -91,6 +95,7 @@ class DemoFrame:
     plan: Sequence[float] | np.ndarray | None = None
     message_counts: Mapping[str, int] = field(default_factory=dict)
     spikes: Mapping[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    note: str | None = None
 
 
 @lru_cache(maxsize=1)
@@ -133,7 +138,7 @@ def _hill(frame: DemoFrame, width: int, rows: int) -> list[str]:
         grid[r][c] = glyph
 
     if frame.plan is not None:
-        for x in np.asarray(frame.plan, dtype=float).reshape(-1):
+        for x in np.asarray(frame.plan, dtype=np.float64).reshape(-1):
             put(float(x), PLAN)
     if frame.goal is not None:
         put(float(frame.goal), FLAG)
@@ -155,13 +160,37 @@ def _scene_lines(frame: DemoFrame, width: int, hill_rows: int) -> list[str]:
     filled = round(min(abs(frame.force) / ENGINE_FORCE_LIMIT, 1.0) * half)
     left = " " * (half - filled) + "<" * filled if frame.force < 0 else " " * half
     right = ">" * filled + " " * (half - filled) if frame.force > 0 else " " * half
+    note = [] if frame.note is None else textwrap.wrap(frame.note, int(width))
     return [
         f"rxspike demo | {frame.controller} | step {frame.step}/{frame.steps} | "
         f"x {frame.position:+.4f} v {frame.velocity:+.4f}",
+        *note,
         *_hill(frame, int(width), int(hill_rows)),
-        f"action u {frame.action:+.3f}  force F_a {frame.force:+.4f} [{left}|{right}]",
+        f"action u {frame.action:+.3e}  force F_a {frame.force:+.4f} [{left}|{right}]",
         f"legend: {CAR} car  {PLAN} plan  {FLAG} goal",
     ]
+
+
+def control_note(controller: Any) -> str:
+    """What the control ``u`` the demo prints is, for ``controller``: for the agents (action
+    rule "mean") the posterior mean of the next control under a nearly flat prior, whose
+    size means nothing beyond its sign, since the engine saturates."""
+    from rxspike.agent.actions import PosteriorMean
+    from rxspike.mountain_car.physics import ENGINE_FORCE_LIMIT
+
+    engine = f"F = {ENGINE_FORCE_LIMIT:g} tanh(u), the engine force"
+    control = getattr(controller, "control", None)
+    if getattr(controller, "name", None) == "naive" and isinstance(control, float):
+        return f"u = {control:g}, full throttle; {engine}"
+    prior = getattr(controller, "control_prior", None)
+    if isinstance(getattr(controller, "action_rule", None), PosteriorMean) and prior is not None:
+        variance = float(np.asarray(prior.cov).reshape(-1)[0])
+        return (
+            f"u = posterior mean of the next control, prior N(0, {variance:.0e}): nearly flat, "
+            f"so |u| grows large and only its sign matters ({engine}, +-{ENGINE_FORCE_LIMIT:g} "
+            "for |u| > 3)"
+        )
+    return f"u = the controller's control; {engine}"
 
 
 def _raster_rows_that_fit(frame: DemoFrame, lines: int, wanted: int) -> int:
@@ -233,7 +262,7 @@ def progress_line(frame: DemoFrame) -> str:
     n_spikes = sum(len(neurons) for neurons, _ in frame.spikes.values())
     return (
         f"step {frame.step}/{frame.steps} x={frame.position:+.4f} v={frame.velocity:+.4f} "
-        f"u={frame.action:+.3f} F={frame.force:+.4f} "
+        f"u={frame.action:+.3e} F={frame.force:+.4f} "
         f"messages={sum(frame.message_counts.values())} spikes={n_spikes}"
     )
 
@@ -245,12 +274,19 @@ class _Report(EpisodeHook):
         self._tracer = tracer
         self._report = report
 
-    def begin(self, result, observation, info) -> None:
+    def begin(self, result: EpisodeResult, observation: np.ndarray, info: dict[str, Any]) -> None:
         self._tracer.step = 0
 
-    def step(self, result, action, observation, reward, info) -> None:
+    def step(
+        self,
+        result: EpisodeResult,
+        action: np.ndarray,
+        observation: np.ndarray,
+        reward: float,
+        info: dict[str, Any],
+    ) -> None:
         self._tracer.step = result.steps
-        self._report(result.steps, np.asarray(action, dtype=float), np.asarray(observation))
+        self._report(result.steps, np.asarray(action, dtype=np.float64), np.asarray(observation))
 
 
 def record_steps(
@@ -331,7 +367,8 @@ def run_demo(
         live: Redraw the frame in place with ``rich`` (True) or print one
             :func:`progress_line` per step (False); None means True exactly when ``stream`` is
             a terminal.
-        width, height: Frame size (default: the terminal's, width clamped to 40..120).
+        width: Frame width in characters (default: the terminal's, clamped to 40..120).
+        height: Frame height in lines (default: the terminal's).
         delay: Seconds to sleep after each live frame (to watch a fast controller).
         top: Number of edges in the message-count table.
 
@@ -362,6 +399,10 @@ def run_demo(
     if trace_path is not None:
         sinks.append(open_sink(trace_path, trace_spikes))
     planned = getattr(inner, "planned_positions", None)
+    note = control_note(inner)
+    if not live:  # the header of the progress lines
+        out.write(f"rxspike demo: {inner.name}, {int(steps)} steps; {note}\n")
+        out.flush()
 
     with Tracer(*sinks) as tracer, Live(
         console=console, auto_refresh=False, vertical_overflow="crop"
@@ -375,7 +416,7 @@ def run_demo(
                 position=float(observation[0]), velocity=float(observation[1]),
                 action=float(action[0]), force=float(engine_force(action[0])), goal=goal,
                 plan=planned() if callable(planned) else None,
-                message_counts=dict(view.counts), spikes=view.latest(),
+                message_counts=dict(view.counts), spikes=view.latest(), note=note,
             )
             if screen is not None:
                 screen.update(live_layout(frame, width=cols, height=rows, top=top),

@@ -101,7 +101,7 @@ class MountainCarParkingEnv(gym.Env):
                     f"got {obs_noise!r}"
                 )
         self.obs_noise = obs_noise
-        init = np.asarray(initial_state, dtype=float)
+        init = np.asarray(initial_state, dtype=np.float64)
         if init.shape != (2,) or not np.all(np.isfinite(init)):
             raise ValueError(
                 f"MountainCarParkingEnv: initial_state must be two finite numbers (x, v), "
@@ -128,10 +128,11 @@ class MountainCarParkingEnv(gym.Env):
     @property
     def state(self) -> np.ndarray:
         """A copy of the true state (x, v)."""
-        return self._state.copy()
+        state: np.ndarray = self._state.copy()
+        return state
 
     def _observe(self) -> np.ndarray:
-        obs = self._state.copy()
+        obs: np.ndarray = self._state.copy()
         if self.obs_noise:
             obs += np.sqrt(self.obs_noise) * self.np_random.standard_normal(2)
         return obs
@@ -150,7 +151,7 @@ class MountainCarParkingEnv(gym.Env):
         super().reset(seed=seed)
         init = self.initial_state
         if options and "initial_state" in options:
-            init = np.asarray(options["initial_state"], dtype=float)
+            init = np.asarray(options["initial_state"], dtype=np.float64)
             if init.shape != (2,) or not np.all(np.isfinite(init)):
                 raise ValueError(
                     "MountainCarParkingEnv.reset: options['initial_state'] must be two finite "
@@ -162,7 +163,7 @@ class MountainCarParkingEnv(gym.Env):
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Apply control ``u`` (shape ``(1,)`` or a scalar) for one step."""
-        u = np.asarray(action, dtype=float).reshape(-1)
+        u = np.asarray(action, dtype=np.float64).reshape(-1)
         if u.size != 1:
             raise ValueError(
                 f"MountainCarParkingEnv.step: action must hold one control u (shape (1,)), "
@@ -185,7 +186,7 @@ class MountainCarParkingEnv(gym.Env):
         if positions is None:
             self._plan = None
             return
-        plan = np.asarray(positions, dtype=float).reshape(-1)
+        plan = np.asarray(positions, dtype=np.float64).reshape(-1)
         if not np.all(np.isfinite(plan)):
             raise ValueError("MountainCarParkingEnv.set_plan: positions must be finite")
         self._plan = plan

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from rxspike._plotting import figure, save_figure
+from rxspike._progress import ProgressOption
 from rxspike.agent.agent import ActiveInferenceAgent
 from rxspike.agent.runner import Controller, EpisodeHook, EpisodeResult, run_episode
 from rxspike.mountain_car.agent import mountain_car_agent
@@ -132,18 +133,25 @@ class MountainCarRecord(EpisodeHook):
         self.goal = float(goal)
         self.settings = dict(settings or {})
 
-    def begin(self, result: EpisodeResult, observation: np.ndarray, info: dict) -> None:
+    def begin(self, result: EpisodeResult, observation: np.ndarray, info: dict[str, Any]) -> None:
         for name in ("positions", "velocities", "forces"):
             result.series[name] = []
 
-    def step(self, result, action, observation, reward, info) -> None:
-        state = np.asarray(info["state"], dtype=float)
+    def step(
+        self,
+        result: EpisodeResult,
+        action: np.ndarray,
+        observation: np.ndarray,
+        reward: float,
+        info: dict[str, Any],
+    ) -> None:
+        state = np.asarray(info["state"], dtype=np.float64)
         result.record("positions", float(state[0]))
         result.record("velocities", float(state[1]))
         result.record("forces", float(info["engine_force"]))
 
     def end(self, result: EpisodeResult) -> None:
-        x = np.asarray(result.series.get("positions", []), dtype=float)
+        x = np.asarray(result.series.get("positions", []), dtype=np.float64)
         fields = result.fields
         fields["goal"] = self.goal
         fields["settings"] = dict(self.settings)
@@ -171,7 +179,7 @@ def run_mountain_car(
     goal: float = 0.5,
     obs_noise: float | None = None,
     seed: int | None = None,
-    progress: bool | None = None,
+    progress: ProgressOption = None,
     hooks: tuple[EpisodeHook, ...] = (),
     settings: dict[str, Any] | None = None,
 ) -> EpisodeResult:
@@ -180,7 +188,8 @@ def run_mountain_car(
     Args:
         controller: See :class:`rxspike.agent.Controller`.
         steps: Episode length (>= 0); goal, obs_noise: of the env; seed: of ``env.reset``.
-        progress: Progress bar on stderr (None: when stderr is a terminal).
+        progress: Progress bar on stderr (None: when stderr is a terminal; ``"auto"``: else
+            a plain line every few seconds).
         hooks: More runner hooks, called after the record's.
         settings: Recorded in the field ``settings`` (see :class:`MountainCarRecord`).
 
@@ -252,10 +261,10 @@ def summary(result: EpisodeResult) -> str:
         clipped = f"  clipped inputs {items}\n"
     faults = ""
     if result.faults:
-        first = result.faults[0]
+        fault = result.faults[0]
         faults = (
-            f"  failed steps survived: {len(result.faults)} (first: step {first['step']}, "
-            f"{first['phase']}, {first['fallback']}: {first['error'][:80]})\n"
+            f"  failed steps survived: {len(result.faults)} (first: step {fault['step']}, "
+            f"{fault['phase']}, {fault['fallback']}: {fault['error'][:80]})\n"
         )
     return (
         f"controller {result.controller}{horizon}, goal {f['goal']}, {result.steps} steps\n"

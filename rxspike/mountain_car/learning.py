@@ -13,8 +13,9 @@ from __future__ import annotations
 
 from dataclasses import replace
 from os import PathLike
+from typing import Any
 
-from rxspike._npz import NpzContent
+from rxspike._npz import NpzContent, describe_file
 from rxspike.agent.agent import ActiveInferenceAgent
 from rxspike.errors import BuildError
 from rxspike.learning.data import RandomHold, initial_state_options
@@ -40,7 +41,7 @@ INITIAL_STATE_BOX = ((-1.2, -0.07), (0.6, 0.07))
 """``(low, high)`` of the random initial states ``(x, v)``."""
 
 
-def mountain_car_structure(**spec_options: object) -> SpikingFunctionSpec:
+def mountain_car_structure(**spec_options: Any) -> SpikingFunctionSpec:
     """The paper's spec without functions (``spec_options`` as :func:`mountain_car_spec`)."""
     spec = mountain_car_spec(**spec_options)
     return replace(
@@ -56,12 +57,15 @@ PROFILE = LearningProfile(
     episode_steps=50,
     structure=mountain_car_structure,
 )
+"""The Mountain Car's exploration profile (registered for its env id): random controls held
+for 1-10 steps, random initial states in ``INITIAL_STATE_BOX``, 50-step episodes, and the
+paper's structure (:func:`mountain_car_structure`) for structured learning."""
 
 register_profile(ENV_ID, PROFILE)
 
 
 def learned_controller(
-    path: str | PathLike,
+    path: str | PathLike[str],
     *,
     horizon: int = 20,
     goal: float = 0.5,
@@ -69,24 +73,34 @@ def learned_controller(
     errors: str = "terminate",
 ) -> ActiveInferenceAgent:
     """The paper's agent planning with the transition saved at ``path`` (``rxspike learn``),
-    or with the NIR graph in ``path`` if its name ends in ``.nir``
-    (:func:`rxspike.neuromorphic.load_nir_function`).
+    or with the NIR graph in ``path`` (:func:`rxspike.neuromorphic.load_nir_function`): an
+    HDF5 file is read as a NIR graph, a zip archive as a saved function, whatever its name.
 
     Only ``g`` is replaced: the model keeps the paper's ``Q = R = 1e-4 I`` so that the agent
     differs from the reference agent by its transition alone (the learned ``Q`` stored in the
     file is reported by ``rxspike learn``).
 
     Raises:
-        ValueError: the file is missing, not a saved spiking function, or not a function of
-            ``(s, u)`` with sizes ``(2, 1)`` and two outputs.
+        ValueError: the file is missing, neither a saved spiking function nor a NIR graph
+            (saying what it is), or not a function of ``(s, u)`` with sizes ``(2, 1)`` and two
+            outputs.
     """
-    nir_file = str(path).endswith(".nir")
+    try:
+        kind = describe_file(path)
+    except OSError as exc:
+        raise ValueError(f"--transition: cannot load a spiking function: {exc}") from exc
+    if kind not in ("a zip archive", "an HDF5 file"):
+        raise ValueError(
+            f"--transition: {path}: not an rxspike spiking-function file (.npz) or NIR graph "
+            f"(.nir): it is {kind}"
+        )
+    nir_file = kind == "an HDF5 file"
     try:
         if nir_file:
             from rxspike.neuromorphic.files import load_nir_function
 
             g = load_nir_function(path)
-            meta: dict = {}
+            meta: dict[str, Any] = {}
         else:
             content = NpzContent(path, "spiking function")
             g = function_from_content(content)
@@ -95,7 +109,7 @@ def learned_controller(
     except ImportError as exc:
         raise ValueError(f"--transition {path}: {exc}") from exc
     except (OSError, BuildError, KeyError, ValueError) as exc:
-        raise ValueError(f"--transition {path}: cannot load a spiking function: {exc}") from exc
+        raise ValueError(f"--transition: cannot load a spiking function: {exc}") from exc
     if g.input_sizes != (2, 1) or g.dim_out != 2:
         raise ValueError(
             f"--transition {path}: the Mountain Car needs g(s, u) with input sizes (2, 1) and 2 "

@@ -72,8 +72,8 @@ def world_to_pixel(
     Row 0 is the top of the image; see the module docstring for the layout.
     """
     _check_size(width, height)
-    x = np.asarray(x, dtype=float)
-    y = np.asarray(y, dtype=float)
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
     col = MARGIN + (x - X_MIN) / (X_MAX - X_MIN) * (width - 1 - 2 * MARGIN)
     top = TOP_FRACTION * height
     bottom = height - 1 - MARGIN
@@ -81,7 +81,9 @@ def world_to_pixel(
     return col, row
 
 
-def _fill_disc(img: np.ndarray, col: float, row: float, radius: float, color: tuple) -> None:
+def _fill_disc(
+    img: np.ndarray, col: float, row: float, radius: float, color: tuple[int, int, int]
+) -> None:
     """Paint the pixels whose centres lie within ``radius`` of (col, row); clipped to the image."""
     h, w = img.shape[:2]
     r0, r1 = max(int(np.floor(row - radius)), 0), min(int(np.ceil(row + radius)) + 1, h)
@@ -110,8 +112,8 @@ def _background(width: int, height: int) -> np.ndarray:
 
 def _draw_flag(img: np.ndarray, goal: float) -> None:
     h, w = img.shape[:2]
-    col, row = world_to_pixel(goal, landscape_height(goal), w, h)
-    col, base = round(float(col)), round(float(row))
+    x, y = world_to_pixel(goal, landscape_height(goal), w, h)
+    col, base = round(float(x)), round(float(y))
     pole_top = max(base - 50, 0)
     if 0 <= col < w:
         img[pole_top : max(base, 0), max(col - 1, 0) : col + 1] = POLE_COLOR
@@ -137,7 +139,8 @@ def render_frame(
         position: the car's position x (position units).
         goal: position of the goal flag, or None for no flag.
         plan: planned future positions (any length), drawn as small dots on the landscape.
-        width, height: image size in pixels.
+        width: image width in pixels.
+        height: image height in pixels.
 
     Returns:
         RGB image, shape ``(height, width, 3)``, dtype uint8.
@@ -145,13 +148,13 @@ def render_frame(
     _check_size(width, height)
     if not np.isfinite(position):
         raise ValueError(f"render_frame: position must be finite, got {position!r}")
-    img = _background(int(width), int(height)).copy()
+    img: np.ndarray = _background(int(width), int(height)).copy()
     if goal is not None:
         if not np.isfinite(goal):
             raise ValueError(f"render_frame: goal must be finite, got {goal!r}")
         _draw_flag(img, float(goal))
     if plan is not None:
-        xs = np.asarray(plan, dtype=float).reshape(-1)
+        xs = np.asarray(plan, dtype=np.float64).reshape(-1)
         if not np.all(np.isfinite(xs)):
             raise ValueError("render_frame: plan must contain only finite positions")
         cols, rows = world_to_pixel(xs, landscape_height(xs), width, height)

@@ -25,6 +25,8 @@ output population (``N_out``, default 100) represents dv on the range of the sum
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from rxspike.mountain_car.physics import (
@@ -54,9 +56,13 @@ __all__ = [
 ]
 
 GRAVITY_POSITIVE_DOMAIN = (0.0, 1.2)
+"""``(low, high)`` of the position ``x`` the ``x >= 0`` gravity population represents."""
 GRAVITY_NEGATIVE_DOMAIN = (-2.0, 0.0)
+"""``(low, high)`` of the position ``x`` the ``x < 0`` gravity population represents."""
 FRICTION_DOMAIN = (-0.4, 0.4)
+"""``(low, high)`` of the velocity ``v`` (position per step) the friction population represents."""
 ENGINE_DOMAIN = (-3.0, 3.0)
+"""``(low, high)`` of the control ``u`` the engine population represents."""
 
 
 def mountain_car_spec(
@@ -111,7 +117,7 @@ def mountain_car_spec(
 
 
 def build_mountain_car(
-    seed: int | None = 0, *, form: str = "network", backend: str = "auto", **spec_options
+    seed: int | None = 0, *, form: str = "network", backend: str = "auto", **spec_options: Any
 ) -> SpikingFunction:
     """Build the spiking g (``spec_options`` go to :func:`mountain_car_spec`).
 

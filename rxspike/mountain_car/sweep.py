@@ -20,12 +20,15 @@ Parameters are routed by name (see :func:`accepted_parameters`):
 from __future__ import annotations
 
 import inspect
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from rxspike.sweep.application import Application
 from rxspike.sweep.episode import actions_hash
+
+if TYPE_CHECKING:
+    from rxspike.agent.runner import Controller
 
 __all__ = ["APPLICATION", "RESERVED", "accepted_parameters", "check_values", "run"]
 
@@ -94,6 +97,7 @@ def _build(parameters: dict[str, Any]) -> tuple[Any, Any, int, int | None]:
     steps = params.pop("steps", 100)
     env_kwargs = {k: v for k, v in params.items() if k in env_keys}
     agent_kwargs = {k: v for k, v in params.items() if k in agent_keys}
+    agent: Controller
     if controller == "naive":
         agent = NaiveController()
     else:
@@ -139,7 +143,7 @@ def run(parameters: dict[str, Any]) -> dict[str, Any]:
         result = run_episode(env, agent, steps, hooks=(record,), progress=False, seed=seed)
     finally:
         env.close()
-    x = np.asarray(result.series["positions"], dtype=float)
+    x = np.asarray(result.series["positions"], dtype=np.float64)
     goal = float(result.fields["goal"])
     hits = np.flatnonzero(x >= goal)
     return {

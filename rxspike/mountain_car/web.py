@@ -65,7 +65,7 @@ class HillScene:
         )
 
     def figure(self) -> Any:
-        from bokeh.models import ColumnDataSource
+        from bokeh.models import ColumnDataSource, Range1d
         from bokeh.plotting import figure
 
         from rxspike.mountain_car.physics import height
@@ -73,7 +73,8 @@ class HillScene:
 
         xs = np.linspace(X_MIN, X_MAX, 400)
         fig = figure(height=260, width=640, title="hill, car (orange), plan (blue), goal (green)",
-                     x_range=(X_MIN, X_MAX), x_axis_label="position x", name="scene")
+                     x_range=Range1d(start=X_MIN, end=X_MAX), x_axis_label="position x",
+                     name="scene")
         fig.line(xs, height(xs), color="#555555", line_width=2)
         self._height = height
         self.car = ColumnDataSource({"x": [], "y": []}, name="car_source")
@@ -90,7 +91,7 @@ class HillScene:
         x = fields.get("position")
         self.car.data = {"x": [] if x is None else [float(x)],
                          "y": [] if x is None else [float(self._height(float(x)))]}
-        plan = np.asarray(fields.get("plan") or [], dtype=float)
+        plan = np.asarray(fields.get("plan") or [], dtype=np.float64)
         self.plan.data = {"x": plan, "y": self._height(plan) if plan.size else plan}
 
     def describe(self, frame: Frame) -> str:
@@ -201,12 +202,17 @@ def run_web_demo(
     """Serve the live page of one Mountain Car episode and run it.
 
     Args:
-        steps, controller, goal, horizon, seed: As for :func:`rxspike.mountain_car.demo.run_demo`.
+        steps: As for :func:`rxspike.mountain_car.demo.run_demo`.
+        controller: As for :func:`rxspike.mountain_car.demo.run_demo`.
+        goal: As for :func:`rxspike.mountain_car.demo.run_demo`.
+        horizon: As for :func:`rxspike.mountain_car.demo.run_demo`.
+        seed: As for :func:`rxspike.mountain_car.demo.run_demo`.
         port: TCP port on 127.0.0.1; None picks a free one. The address is printed; no browser
             is opened.
         delay: Seconds to wait after each step while a page is open (none without a page).
         edge: The planning graph's edge shown, ``NAME.DIRECTION`` (default ``s1.marginal``).
-        trace_path, trace_spikes: Also write a trace (with the step records a replay needs).
+        trace_path: Also write a trace here (with the step records a replay needs).
+        trace_spikes: Whether that trace also records the spikes.
         json_out: Write the episode's JSON record here when the run is done (atomically).
         start_paused: Wait for Resume or Step on the page before the first step.
         exit_when_done: Stop the server when the run is done (after a last update of the

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import NDArray
 
 from rxspike.errors import BuildError
 from rxspike.nef.solvers import LstsqL2
@@ -34,19 +35,19 @@ class Decoders:
     shape ``(k,)``, the static fit error on the evaluation points.
     """
 
-    matrix: np.ndarray
-    offset: np.ndarray
-    rmse: np.ndarray
+    matrix: NDArray[np.float64]
+    offset: NDArray[np.float64]
+    rmse: NDArray[np.float64]
 
 
 def function_targets(
-    built: BuiltEnsemble, function: Callable[[np.ndarray], np.ndarray] | None
-) -> np.ndarray:
+    built: BuiltEnsemble, function: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None
+) -> NDArray[np.float64]:
     """``f`` at the evaluation points (in the user's domain), shape ``(m, k)``; identity if None."""
     x = built.from_unit(built.eval_points)
     if function is None:
         return x
-    y = np.asarray(function(x), dtype=float)
+    y = np.asarray(function(x), dtype=np.float64)
     if y.ndim == 1:
         y = y[:, None]
     if y.ndim != 2 or y.shape[0] != x.shape[0]:
@@ -61,7 +62,7 @@ def function_targets(
 
 def function_decoders(
     built: BuiltEnsemble,
-    function: Callable[[np.ndarray], np.ndarray] | None = None,
+    function: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None,
     *,
     solver: LstsqL2 | None = None,
     remove_mean: bool = False,
@@ -92,25 +93,26 @@ class BuiltConnection:
     decoders: Decoders
 
     @property
-    def drive_encoders(self) -> np.ndarray:
+    def drive_encoders(self) -> NDArray[np.float64]:
         """``K = gain e / scale``, shape ``(n_post, k)``: post current per decoded unit."""
         return self.post.scaled_encoders
 
     @property
-    def post_bias(self) -> np.ndarray:
+    def post_bias(self) -> NDArray[np.float64]:
         """``bias'``, shape ``(n_post,)``: post bias including the domain centre and offset."""
         return self.post.effective_bias + self.post.scaled_encoders @ self.decoders.offset
 
-    def weights(self) -> np.ndarray:
+    def weights(self) -> NDArray[np.float64]:
         """Dense weights ``W = K D^T``, shape ``(n_post, n_pre)``: ``w_ji = alpha_j e_j . d_i``
         (per unit of pre activity in Hz). Rank ``k``; the simulator never forms it."""
-        return self.drive_encoders @ self.decoders.matrix.T
+        w: NDArray[np.float64] = self.drive_encoders @ self.decoders.matrix.T
+        return w
 
 
 def build_connection(
     pre: BuiltEnsemble,
     post: BuiltEnsemble,
-    function: Callable[[np.ndarray], np.ndarray] | None = None,
+    function: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None,
     *,
     solver: LstsqL2 | None = None,
     remove_mean: bool = False,

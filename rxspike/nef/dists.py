@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import NDArray
 
 from rxspike.errors import BuildError
 
@@ -22,7 +23,7 @@ def _check(n: int, d: int) -> None:
         raise BuildError(f"need n >= 0 samples of dimension d >= 1, got n={n}, d={d}")
 
 
-def sample_sphere(n: int, d: int, rng: np.random.Generator) -> np.ndarray:
+def sample_sphere(n: int, d: int, rng: np.random.Generator) -> NDArray[np.float64]:
     """``n`` points uniform on the unit sphere surface in R^d, shape ``(n, d)``.
 
     Normalised Gaussian vectors (isotropic, hence uniform on the sphere); for ``d = 1`` this is a
@@ -30,12 +31,12 @@ def sample_sphere(n: int, d: int, rng: np.random.Generator) -> np.ndarray:
     """
     _check(n, d)
     x = rng.standard_normal((n, d))
-    norm = np.linalg.norm(x, axis=1, keepdims=True)
+    norm: NDArray[np.float64] = np.linalg.norm(x, axis=1, keepdims=True)
     norm[norm == 0] = 1.0  # probability zero; keeps the result finite
     return x / norm
 
 
-def sample_ball(n: int, d: int, rng: np.random.Generator) -> np.ndarray:
+def sample_ball(n: int, d: int, rng: np.random.Generator) -> NDArray[np.float64]:
     """``n`` points uniform in the unit ball of R^d, shape ``(n, d)``: a direction uniform on the
     sphere times a radius ``U(0, 1)^(1/d)``."""
     directions = sample_sphere(n, d, rng)
@@ -43,7 +44,7 @@ def sample_ball(n: int, d: int, rng: np.random.Generator) -> np.ndarray:
     return directions * radius
 
 
-def uniform(low: float, high: float, n: int, rng: np.random.Generator) -> np.ndarray:
+def uniform(low: float, high: float, n: int, rng: np.random.Generator) -> NDArray[np.float64]:
     """``n`` draws of ``U(low, high)``, shape ``(n,)``."""
     if not high >= low:
         raise BuildError(f"uniform range needs high >= low, got ({low}, {high})")

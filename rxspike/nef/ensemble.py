@@ -17,6 +17,7 @@ from dataclasses import dataclass, field, replace
 from os import PathLike
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from rxspike._npz import NpzContent, save_npz
 from rxspike.errors import BuildError
@@ -47,26 +48,30 @@ class Ensemble:
         remove_mean: decode ``f - mean(f)`` and add the mean back (see
             :func:`~rxspike.nef.connection.function_decoders`).
         lif: neuron constants.
-        max_rates, intercepts: ``(low, high)`` of the uniform draws (Hz; unit-ball coordinates).
+        max_rates: ``(low, high)`` of the uniform draws of the maximum rates (Hz).
+        intercepts: ``(low, high)`` of the uniform draws of the intercepts (unit-ball
+            coordinates).
         n_eval_points: number of evaluation points (None: nengo's default rule).
         solver: decoder solver.
-        encoders, gain, bias: fixed arrays (``(n, d)``, ``(n,)``, ``(n,)``) used instead of
-            draws; encoders are normalised to unit length; give gain and bias together.
+        encoders: fixed ``(n, d)`` encoders used instead of draws (normalised to unit
+            length).
+        gain: fixed ``(n,)`` gains used instead of draws (give gain and bias together).
+        bias: fixed ``(n,)`` biases used instead of draws (give gain and bias together).
     """
 
     n_neurons: int
     dimensions: int = 1
-    domain: tuple = (-1.0, 1.0)
-    function: Callable[[np.ndarray], np.ndarray] | None = None
+    domain: tuple[ArrayLike, ArrayLike] = (-1.0, 1.0)
+    function: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None
     remove_mean: bool = False
     lif: LIFParams = field(default_factory=LIFParams)
     max_rates: tuple[float, float] = (200.0, 400.0)
     intercepts: tuple[float, float] = (-1.0, 0.9)
     n_eval_points: int | None = None
     solver: LstsqL2 = field(default_factory=LstsqL2)
-    encoders: np.ndarray | None = None
-    gain: np.ndarray | None = None
-    bias: np.ndarray | None = None
+    encoders: ArrayLike | None = None
+    gain: ArrayLike | None = None
+    bias: ArrayLike | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -83,69 +88,71 @@ class BuiltEnsemble:
         lif: neuron constants.
     """
 
-    encoders: np.ndarray
-    gain: np.ndarray
-    bias: np.ndarray
-    max_rates: np.ndarray
-    intercepts: np.ndarray
-    eval_points: np.ndarray
-    center: np.ndarray
-    scale: np.ndarray
+    encoders: NDArray[np.float64]
+    gain: NDArray[np.float64]
+    bias: NDArray[np.float64]
+    max_rates: NDArray[np.float64]
+    intercepts: NDArray[np.float64]
+    eval_points: NDArray[np.float64]
+    center: NDArray[np.float64]
+    scale: NDArray[np.float64]
     decoders: Decoders
     lif: LIFParams
 
     @property
     def n_neurons(self) -> int:
-        return self.encoders.shape[0]
+        return int(self.encoders.shape[0])
 
     @property
     def dimensions(self) -> int:
-        return self.encoders.shape[1]
+        return int(self.encoders.shape[1])
 
     @property
     def size_out(self) -> int:
         """Number of decoded outputs ``k``."""
-        return self.decoders.matrix.shape[1]
+        return int(self.decoders.matrix.shape[1])
 
-    def to_unit(self, x: np.ndarray) -> np.ndarray:
+    def to_unit(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """User-domain points ``(b, d)`` to unit-ball coordinates."""
         return (self._points(x) - self.center) / self.scale
 
-    def from_unit(self, z: np.ndarray) -> np.ndarray:
+    def from_unit(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
         """Unit-ball coordinates ``(b, d)`` to user-domain points."""
-        return self.center + self.scale * np.asarray(z, dtype=float)
+        return self.center + self.scale * np.asarray(z, dtype=np.float64)
 
     @property
-    def scaled_encoders(self) -> np.ndarray:
+    def scaled_encoders(self) -> NDArray[np.float64]:
         """``gain_i e_i / scale``, shape ``(n, d)``: current per unit of the user's ``x``."""
         return self.encoders * self.gain[:, None] / self.scale[None, :]
 
     @property
-    def effective_bias(self) -> np.ndarray:
+    def effective_bias(self) -> NDArray[np.float64]:
         """Bias in user coordinates: ``J = scaled_encoders @ x + effective_bias``."""
         return self.bias - self.scaled_encoders @ self.center
 
-    def currents_unit(self, z: np.ndarray) -> np.ndarray:
+    def currents_unit(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
         """Input currents for unit-ball points ``z`` ``(b, d)``, shape ``(b, n)``."""
-        return np.asarray(z, dtype=float) @ self.encoders.T * self.gain + self.bias
+        drive: NDArray[np.float64] = np.asarray(z, dtype=np.float64) @ self.encoders.T
+        return drive * self.gain + self.bias
 
-    def currents(self, x: np.ndarray) -> np.ndarray:
+    def currents(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """Input currents for user-domain points ``x`` ``(b, d)``, shape ``(b, n)``."""
         return self.currents_unit(self.to_unit(x))
 
-    def rates_unit(self, z: np.ndarray) -> np.ndarray:
+    def rates_unit(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
         """Steady-state rates (Hz) at unit-ball points, shape ``(b, n)``."""
         return rates(self.currents_unit(z), self.lif)
 
-    def rates(self, x: np.ndarray) -> np.ndarray:
+    def rates(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """Steady-state rates (Hz) at user-domain points, shape ``(b, n)``."""
         return rates(self.currents(x), self.lif)
 
-    def decode(self, activities: np.ndarray) -> np.ndarray:
+    def decode(self, activities: NDArray[np.float64]) -> NDArray[np.float64]:
         """Decoded values ``activities @ D + offset``; activities ``(b, n)`` in Hz -> ``(b, k)``."""
-        return np.asarray(activities, dtype=float) @ self.decoders.matrix + self.decoders.offset
+        a = np.asarray(activities, dtype=np.float64)
+        return a @ self.decoders.matrix + self.decoders.offset
 
-    def decode_rates(self, x: np.ndarray) -> np.ndarray:
+    def decode_rates(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """Static (rate-based, spike-free) decoded estimate at user-domain points, ``(b, k)``."""
         return self.decode(self.rates(x))
 
@@ -157,8 +164,8 @@ class BuiltEnsemble:
             )
         return replace(self, decoders=decoders)
 
-    def _points(self, x: np.ndarray) -> np.ndarray:
-        x = np.asarray(x, dtype=float)
+    def _points(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        x = np.asarray(x, dtype=np.float64)
         if x.ndim == 1 and self.dimensions == 1:
             x = x[:, None]
         if x.ndim != 2 or x.shape[1] != self.dimensions:
@@ -167,7 +174,7 @@ class BuiltEnsemble:
             )
         return x
 
-    def to_npz(self, path: str | PathLike) -> None:
+    def to_npz(self, path: str | PathLike[str]) -> None:
         """Save all arrays, the LIF constants and :data:`FORMAT_VERSION` to an ``.npz`` file
         (atomically, no pickle)."""
         lif = self.lif
@@ -189,7 +196,7 @@ class BuiltEnsemble:
         )
 
     @classmethod
-    def from_npz(cls, path: str | PathLike) -> BuiltEnsemble:
+    def from_npz(cls, path: str | PathLike[str]) -> BuiltEnsemble:
         """Load a population saved by :meth:`to_npz` (checked; files written before the format
         version was stored load too).
 
@@ -244,15 +251,15 @@ def ensemble_from_content(c: NpzContent, prefix: str, dims: int, outputs: int) -
     )
 
 
-def _domain(spec: Ensemble) -> tuple[np.ndarray, np.ndarray]:
+def _domain(spec: Ensemble) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     d = spec.dimensions
     try:
         low, high = spec.domain
     except (TypeError, ValueError) as exc:
         raise BuildError("Ensemble.domain must be a pair (low, high)") from exc
     try:
-        low = np.broadcast_to(np.asarray(low, dtype=float), (d,)).copy()
-        high = np.broadcast_to(np.asarray(high, dtype=float), (d,)).copy()
+        low = np.broadcast_to(np.asarray(low, dtype=np.float64), (d,)).copy()
+        high = np.broadcast_to(np.asarray(high, dtype=np.float64), (d,)).copy()
     except ValueError as exc:
         raise BuildError(
             f"Ensemble.domain bounds must be scalars or have {d} entries (the dimensions), "
@@ -260,14 +267,16 @@ def _domain(spec: Ensemble) -> tuple[np.ndarray, np.ndarray]:
         ) from exc
     if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(high > low)):
         raise BuildError(f"Ensemble.domain needs finite low < high, got ({low}, {high})")
-    return (low + high) / 2.0, (high - low) / 2.0 * np.sqrt(d)
+    scale: NDArray[np.float64] = (high - low) / 2.0 * np.sqrt(d)
+    return (low + high) / 2.0, scale
 
 
-def _fixed(name: str, value: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
+def _fixed(name: str, value: ArrayLike, shape: tuple[int, ...]) -> NDArray[np.float64]:
+    arr = np.asarray(value, dtype=np.float64)
     if arr.shape != shape or not np.all(np.isfinite(arr)):
         raise BuildError(f"Ensemble.{name} must be finite with shape {shape}, got {arr.shape}")
-    return arr.copy()
+    copy: NDArray[np.float64] = arr.copy()
+    return copy
 
 
 def build_ensemble(spec: Ensemble, seed: int | np.random.Generator | None = None) -> BuiltEnsemble:
@@ -298,7 +307,7 @@ def build_ensemble(spec: Ensemble, seed: int | np.random.Generator | None = None
         encoders = encoders / norms
     if (spec.gain is None) != (spec.bias is None):
         raise BuildError("Ensemble.gain and Ensemble.bias must be given together")
-    if spec.gain is not None:
+    if spec.gain is not None and spec.bias is not None:
         gain = _fixed("gain", spec.gain, (n,))
         bias = _fixed("bias", spec.bias, (n,))
         if np.any(gain <= 0):

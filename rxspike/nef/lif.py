@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from rxspike.errors import BuildError
 
@@ -47,9 +48,9 @@ class LIFParams:
         """``threshold - reset``: the current that holds the membrane exactly at threshold."""
         return self.threshold - self.reset
 
-    def normalize_current(self, current: np.ndarray) -> np.ndarray:
+    def normalize_current(self, current: NDArray[np.float64]) -> NDArray[np.float64]:
         """Current in normalised units (threshold 1, reset 0)."""
-        return np.asarray(current, dtype=float) / self.span
+        return np.asarray(current, dtype=np.float64) / self.span
 
     @property
     def max_rate(self) -> float:
@@ -57,7 +58,7 @@ class LIFParams:
         return np.inf if self.tau_ref == 0 else 1.0 / self.tau_ref
 
 
-def isi(current: np.ndarray, params: LIFParams = LIFParams()) -> np.ndarray:
+def isi(current: NDArray[np.float64], params: LIFParams = LIFParams()) -> NDArray[np.float64]:
     """Interspike interval (s) under a constant ``current``; ``inf`` where ``j <= 1``.
 
     ``T = tau_ref + tau_rc * log1p(1 / (j - 1))`` with ``j`` the normalised current.
@@ -69,7 +70,7 @@ def isi(current: np.ndarray, params: LIFParams = LIFParams()) -> np.ndarray:
     return out
 
 
-def rates(current: np.ndarray, params: LIFParams = LIFParams()) -> np.ndarray:
+def rates(current: NDArray[np.float64], params: LIFParams = LIFParams()) -> NDArray[np.float64]:
     """Steady-state firing rate (Hz) for a constant input ``current`` (any shape): ``1 / isi``."""
     j = params.normalize_current(current)
     out = np.zeros(j.shape)
@@ -79,15 +80,15 @@ def rates(current: np.ndarray, params: LIFParams = LIFParams()) -> np.ndarray:
 
 
 def gain_bias(
-    max_rates: np.ndarray, intercepts: np.ndarray, params: LIFParams = LIFParams()
-) -> tuple[np.ndarray, np.ndarray]:
+    max_rates: NDArray[np.float64], intercepts: NDArray[np.float64], params: LIFParams = LIFParams()
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Gain and bias such that ``J(x) = gain * x + bias`` reaches threshold at ``x = intercept``
     and fires at ``max_rate`` for ``x = 1`` (the relation used by nengo's LIF).
 
     Raises BuildError if a max rate is not in ``(0, 1/tau_ref)`` or an intercept is not < 1.
     """
-    max_rates = np.asarray(max_rates, dtype=float)
-    intercepts = np.asarray(intercepts, dtype=float)
+    max_rates = np.asarray(max_rates, dtype=np.float64)
+    intercepts = np.asarray(intercepts, dtype=np.float64)
     if max_rates.shape != intercepts.shape:
         raise BuildError(
             f"max_rates shape {max_rates.shape} differs from intercepts shape {intercepts.shape}"
@@ -109,11 +110,11 @@ def gain_bias(
 
 
 def max_rates_intercepts(
-    gain: np.ndarray, bias: np.ndarray, params: LIFParams = LIFParams()
-) -> tuple[np.ndarray, np.ndarray]:
+    gain: NDArray[np.float64], bias: NDArray[np.float64], params: LIFParams = LIFParams()
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Inverse of :func:`gain_bias`: the max rate (at ``x = 1``) and intercept of each neuron."""
-    gain = np.asarray(gain, dtype=float)
-    bias = np.asarray(bias, dtype=float)
+    gain = np.asarray(gain, dtype=np.float64)
+    bias = np.asarray(bias, dtype=np.float64)
     if np.any(gain <= 0):
         raise BuildError("gain must be positive to define intercepts")
     intercepts = (params.span - bias) / gain

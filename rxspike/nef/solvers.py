@@ -3,13 +3,24 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TypedDict
 
 import numpy as np
 import scipy.linalg
+from numpy.typing import NDArray
 
 from rxspike.errors import BuildError
 
-__all__ = ["LstsqL2"]
+__all__ = ["LstsqL2", "SolverInfo"]
+
+
+class SolverInfo(TypedDict):
+    """What a solver reports besides the decoders."""
+
+    rmses: NDArray[np.float64]
+    """Fit error on the evaluation points, shape ``(k,)`` (output units)."""
+    sigma: float
+    """The regularisation's standard deviation (Hz)."""
 
 
 @dataclass(frozen=True)
@@ -28,7 +39,9 @@ class LstsqL2:
         if not (np.isfinite(self.reg) and self.reg >= 0):
             raise BuildError(f"LstsqL2.reg must be >= 0 and finite, got {self.reg}")
 
-    def __call__(self, activities: np.ndarray, targets: np.ndarray) -> tuple[np.ndarray, dict]:
+    def __call__(
+        self, activities: NDArray[np.float64], targets: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], SolverInfo]:
         """Solve for decoders.
 
         Args:
@@ -39,8 +52,8 @@ class LstsqL2:
             ``(D, info)``: decoders of shape ``(n, k)`` and ``info`` with ``rmses`` (shape
             ``(k,)``, the fit error on the evaluation points) and ``sigma``.
         """
-        a = np.asarray(activities, dtype=float)
-        y = np.asarray(targets, dtype=float)
+        a = np.asarray(activities, dtype=np.float64)
+        y = np.asarray(targets, dtype=np.float64)
         if y.ndim == 1:
             y = y[:, None]
         if a.ndim != 2 or y.ndim != 2 or a.shape[0] != y.shape[0]:

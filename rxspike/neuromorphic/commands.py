@@ -10,7 +10,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from rxspike._args import add_json_flags, emit_json, non_negative_int, positive_int
+from rxspike._args import add_json_flags, emit_json, non_negative_int, output_path, positive_int
 from rxspike.errors import BuildError, CommandError
 
 __all__ = ["add_energy", "add_nir", "cmd_energy", "cmd_nir"]
@@ -26,7 +26,7 @@ def _positive_float(text: str) -> float:
     return value
 
 
-def add_nir(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+def add_nir(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     """Declare ``rxspike nir``."""
     p = sub.add_parser("nir", help="export a spiking function to NIR, or describe a NIR file",
                        description="NIR (Neuromorphic Intermediate Representation) files of "
@@ -36,11 +36,11 @@ def add_nir(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                            description="Export the Mountain Car's spiking transition (built "
                            "here with tau_ref = 0, or read from a saved or learned .npz) to a "
                            "NIR file.")
-    e.add_argument("out", metavar="OUT.nir", help="NIR file to write")
+    e.add_argument("out", metavar="OUT.nir", type=output_path, help="NIR file to write")
     e.add_argument("--model", metavar="FILE.npz", default=None,
                    help="a saved spiking function (save_spiking_function, `--save`) or a "
                         "learned MODEL.npz (`rxspike learn`); default: build the paper's g")
-    e.add_argument("--seed", type=non_negative_int, default=0,
+    e.add_argument("--seed", type=non_negative_int, default=None,
                    help="build seed when no --model is given (default: 0)")
     e.add_argument("--form", choices=("network", "direct"), default=None,
                    help="realisation to export (default: the function's own; the built g: "
@@ -48,7 +48,7 @@ def add_nir(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     e.add_argument("--zero-tau-ref", action="store_true",
                    help="re-solve a --model with tau_ref > 0 for tau_ref = 0 first (NIR has "
                         "no refractory period; without this flag such a model is refused)")
-    e.add_argument("--save", metavar="FUNC.npz", default=None,
+    e.add_argument("--save", metavar="FUNC.npz", type=output_path, default=None,
                    help="also save the exported function as .npz (reload with --model)")
     i = actions.add_parser("info", help="import a NIR file and describe it",
                            description="Import a NIR file as rxspike does (checks its P -> Q "
@@ -64,7 +64,12 @@ def _exported_function(args: argparse.Namespace) -> Any:
     if args.model is None:
         from rxspike.mountain_car import build_mountain_car
 
-        return build_mountain_car(seed=args.seed, tau_ref=0.0, form=args.form or "network")
+        if args.zero_tau_ref:
+            raise CommandError("--zero-tau-ref applies to a --model (the built g has tau_ref 0)")
+        seed = 0 if args.seed is None else args.seed
+        return build_mountain_car(seed=seed, tau_ref=0.0, form=args.form or "network")
+    if args.seed is not None:
+        raise CommandError("--seed applies to the built g, not to a --model (built already)")
     from rxspike.spiking import load_spiking_function
 
     try:
@@ -105,11 +110,11 @@ def cmd_nir(args: argparse.Namespace) -> int:
     try:
         if args.nir_command == "export":
             sf = _exported_function(args)
+            save_nir_function(sf, args.out)  # first: it needs the nir extra
             if args.save is not None:
                 from rxspike.spiking import save_spiking_function
 
                 save_spiking_function(sf, args.save)
-            save_nir_function(sf, args.out)
             d = _describe(sf, args.out)
             pops = ", ".join(f"{k} {v}" for k, v in d["populations"].items())
             q = "" if sf.form != "network" else f", output {d['output_neurons']}"
@@ -123,7 +128,7 @@ def cmd_nir(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_energy(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+def add_energy(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     """Declare ``rxspike energy``."""
     p = sub.add_parser("energy", help="estimate the energy per message of a spiking episode",
                        description="Turn the operation counts of a spiking Mountain Car "
@@ -134,7 +139,7 @@ def add_energy(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                        "estimate: memory traffic, static power and the host are left out.")
     p.add_argument("episode", nargs="?", metavar="EPISODE.json", default=None,
                    help="an episode record with operation counts (default: run one)")
-    p.add_argument("--steps", type=positive_int, default=30,
+    p.add_argument("--steps", type=positive_int, default=None,
                    help="steps of the episode run when no record is given (default: 30)")
     p.add_argument("--chip", choices=("loihi", "truenorth", "loihi2-system"), default="loihi",
                    help="per-operation energies (default: loihi)")
@@ -145,6 +150,8 @@ def add_energy(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def _operations(args: argparse.Namespace) -> dict[str, Any]:
+    if args.episode is not None and args.steps is not None:
+        raise CommandError("--steps applies to the episode run here, not to a given record")
     if args.episode is not None:
         try:
             record = json.loads(Path(args.episode).read_text(encoding="utf-8"))
@@ -160,9 +167,10 @@ def _operations(args: argparse.Namespace) -> dict[str, Any]:
                 "source": args.episode}
     from rxspike.mountain_car.experiment import make_controller, run_mountain_car
 
-    result = run_mountain_car(make_controller("spiking"), args.steps, progress=False)
+    steps = 30 if args.steps is None else args.steps
+    result = run_mountain_car(make_controller("spiking"), steps, progress=False)
     return {"operations": result.fields["operations"], "steps": result.steps,
-            "source": f"spiking episode, {args.steps} steps, seed 0"}
+            "source": f"spiking episode, {steps} steps, seed 0"}
 
 
 def energy_report(

@@ -68,6 +68,7 @@ ENERGY_MODELS = {
     "loihi2-system": EnergyModel("loihi2-system", 6.8, None, None, None,
                                  "Intel Hala Point release, 17 Apr 2024 (system level)"),
 }
+"""The published chips' :class:`EnergyModel` by name (the CLI's ``--chip``)."""
 
 
 def energy_estimate(

@@ -40,7 +40,7 @@ import numpy as np
 
 from rxspike.errors import BuildError
 from rxspike.neuromorphic.layout import FORMAT, node_name, require_nir
-from rxspike.spiking.function import SpikingFunction
+from rxspike.spiking.function import BuiltPiece, SpikingFunction
 
 __all__ = ["graph_metadata", "to_nir"]
 
@@ -59,7 +59,7 @@ def _check_refractory(sf: SpikingFunction) -> None:
         )
 
 
-def _flat(sf: SpikingFunction) -> list:
+def _flat(sf: SpikingFunction) -> list[BuiltPiece]:
     return [p for ps in sf.pieces for p in ps]
 
 
@@ -117,13 +117,16 @@ def to_nir(sf: SpikingFunction) -> Any:
     m, d = sf.dim_out, sf.dim_in
     nodes: dict[str, Any] = {
         "x": nir.Input(np.array([d])),
-        "linear": nir.Affine(np.array(sf.linear, dtype=float), np.array(sf.offset, dtype=float)),
+        "linear": nir.Affine(
+            np.array(sf.linear, dtype=np.float64), np.array(sf.offset, dtype=np.float64)
+        ),
         "y": nir.Output(np.array([m])),
     }
     edges = [("x", "linear"), ("linear", "y")]
     network = sf.form == "network"
     if network:
         post = sf.output
+        assert post is not None  # the network form has one
         k_post = post.scaled_encoders  # (N_Q, q), current per unit of z
         lif = post.lif
         n_q = post.n_neurons
@@ -134,7 +137,9 @@ def to_nir(sf: SpikingFunction) -> Any:
             v_leak=lif.reset + post.effective_bias,
             v_threshold=np.full(n_q, lif.threshold),
             v_reset=np.full(n_q, lif.reset),
-            metadata={"initial_v": lif.reset + lif.span * np.asarray(sf.output_v0, dtype=float)},
+            metadata={
+                "initial_v": lif.reset + lif.span * np.asarray(sf.output_v0, dtype=np.float64)
+            },
         )
         nodes["output.filter"] = nir.LI(
             tau=np.full(n_q, sf.readout.tau_s), r=np.ones(n_q), v_leak=np.zeros(n_q)
@@ -157,7 +162,7 @@ def to_nir(sf: SpikingFunction) -> Any:
             v_leak=np.full(n, lif.reset),
             v_threshold=np.full(n, lif.threshold),
             v_reset=np.full(n, lif.reset),
-            metadata={"initial_v": lif.reset + lif.span * np.asarray(p.v0, dtype=float)},
+            metadata={"initial_v": lif.reset + lif.span * np.asarray(p.v0, dtype=np.float64)},
         )
         edges += [(f"{base}.in", f"{base}.encode"), (f"{base}.encode", base)]
         dec = ens.decoders

@@ -110,7 +110,7 @@ class _Graph:
 
     def input_size(self, name: str, size: int) -> None:
         """Check that the Input node ``name`` carries ``size`` values."""
-        shape = np.asarray(self.nodes[name].input_type.get("input", []), dtype=float)
+        shape = np.asarray(self.nodes[name].input_type.get("input", []), dtype=np.float64)
         if shape.size != 1 or int(shape[0]) != size:
             raise BuildError(f"{self.where}: Input node {name!r} must have shape ({size},), got "
                              f"{shape.astype(int).tolist()}")
@@ -128,7 +128,7 @@ class _Graph:
 
     def values(self, name: str, field: str, raw: Any, shape: tuple[int, ...]) -> np.ndarray:
         try:
-            value = np.asarray(raw, dtype=float)
+            value = np.asarray(raw, dtype=np.float64)
         except (TypeError, ValueError) as exc:
             raise BuildError(f"{self.where}: node {name!r} field {field!r} is not numeric") from exc
         if value.shape != shape:
@@ -140,7 +140,7 @@ class _Graph:
             )
         if not np.all(np.isfinite(value)):
             raise BuildError(f"{self.where}: node {name!r} field {field!r} is not finite")
-        return np.array(value, dtype=float)
+        return np.array(value, dtype=np.float64)
 
     def uniform(self, name: str, node: Any, field: str, n: int) -> float:
         value = self.array(name, node, field, (n,))
@@ -161,7 +161,7 @@ class _Graph:
 
 
 def _metadata(graph: Any, where: str) -> dict[str, Any]:
-    raw = (graph.metadata or {}).get(METADATA_KEY)
+    raw: Any = (graph.metadata or {}).get(METADATA_KEY)  # a nir graph's, read from a file
     if isinstance(raw, bytes):
         raw = raw.decode("utf8")
     try:
@@ -239,7 +239,7 @@ def from_nir(graph: Any, *, where: str = "NIR graph") -> SpikingFunction:
         terms = meta["terms"]
         names = [str(t["name"]) for t in terms]
         term_inputs = [tuple(int(c) for c in t["inputs"]) for t in terms]
-        boxes = [[(np.asarray(p["low"], dtype=float), np.asarray(p["high"], dtype=float),
+        boxes = [[(np.asarray(p["low"], dtype=np.float64), np.asarray(p["high"], dtype=np.float64),
                    str(p["node"])) for p in t["pieces"]] for t in terms]
     except (KeyError, TypeError, ValueError) as exc:
         raise BuildError(f"{where}: metadata {METADATA_KEY!r} is malformed ({exc!r})") from exc
@@ -262,7 +262,7 @@ def from_nir(graph: Any, *, where: str = "NIR graph") -> SpikingFunction:
     lin = g.node("linear", nir.Affine)
     g.edge("x", "linear")
     g.edge("linear", "y")
-    linear = np.asarray(lin.weight, dtype=float)
+    linear = np.asarray(lin.weight, dtype=np.float64)
     m = linear.shape[0] if linear.ndim == 2 else -1
     linear = g.array("linear", lin, "weight", (m, d))
     offset = g.array("linear", lin, "bias", (m,))
@@ -270,7 +270,7 @@ def from_nir(graph: Any, *, where: str = "NIR graph") -> SpikingFunction:
         raise BuildError(f"{where}: node 'y' must have {m} outputs (the linear node's)")
     network = meta["form"] == "network"
     pops = []  # (term, piece, base, ensemble parts)
-    tau_s = None
+    tau_s: float | None = None
     n_q = 0
     if network:
         q_node = g.node("output", nir.CubaLIF)
@@ -347,6 +347,7 @@ def from_nir(graph: Any, *, where: str = "NIR graph") -> SpikingFunction:
         raise BuildError(f"{where}: metadata readout needs settle >= 0 and window > 0, got "
                          f"{readout!r}")
     lifs = [p["lif"] for p in pops] + ([q_lif] if network else [])
+    assert tau_s is not None  # set by the output population or the first piece
     if not (np.isfinite(tau_s) and tau_s > 0) or any(
         abs(tau_s - lif.tau_rc) <= 1e-9 * lif.tau_rc for lif in lifs
     ):
@@ -376,24 +377,34 @@ def _check_filter(g: _Graph, name: str, node: Any, n: int, tau_s: float) -> None
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=float)
+    a = np.array(a, dtype=np.float64)
     a.flags.writeable = False
     return a
 
 
-def _pieces(pops: list[dict], n_terms: int, decoders: list[tuple[np.ndarray, np.ndarray]]
+def _pieces(pops: list[dict[str, Any]], n_terms: int, decoders: list[tuple[np.ndarray, np.ndarray]]
             ) -> tuple[tuple[BuiltPiece, ...], ...]:
     out: list[list[BuiltPiece]] = [[] for _ in range(n_terms)]
     for p, (matrix, off) in zip(pops, decoders, strict=True):
         dim = p["dim"]
-        dec = Decoders(np.ascontiguousarray(matrix), np.asarray(off, dtype=float),
+        dec = Decoders(np.ascontiguousarray(matrix), np.asarray(off, dtype=np.float64),
                        np.zeros(matrix.shape[1]))
         ens = _ensemble(p["enc"][:, :dim], p["enc"][:, dim], dec, p["lif"])
         out[p["t"]].append(BuiltPiece(ens, p["low"], p["high"], p["v0"]))
     return tuple(tuple(ps) for ps in out)
 
 
-def _network(meta, sizes, names, term_inputs, pops, linear, offset, readout, q) -> SpikingFunction:
+def _network(
+    meta: dict[str, Any],
+    sizes: tuple[int, ...],
+    names: list[str],
+    term_inputs: list[tuple[int, ...]],
+    pops: list[dict[str, Any]],
+    linear: np.ndarray,
+    offset: np.ndarray,
+    readout: Readout,
+    q: tuple[LIFParams, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int],
+) -> SpikingFunction:
     q_lif, q_scale, q_leak, q_v0, q_decode, q_decode_bias, n_q = q
     m = linear.shape[0]
     # factor the stacked P -> Q weights and gated offsets: W = K D^T, K (N_Q, r)
@@ -403,7 +414,8 @@ def _network(meta, sizes, names, term_inputs, pops, linear, offset, readout, q) 
     rank = int(np.count_nonzero(s > _RANK_TOL * s[0])) if s.size and s[0] > 0 else 1
     k_post, v = u[:, :rank] * s[:rank], vt[:rank].T
     width = rank + m  # sum space: factor space, then output space
-    decoders, at = [], 0
+    decoders: list[tuple[np.ndarray, np.ndarray]] = []
+    at = 0
     for p in pops:
         block = v[at : at + p["n"] + 1]
         at += p["n"] + 1

@@ -32,7 +32,8 @@ from typing import Any
 import numpy as np
 
 from rxspike.errors import BuildError
-from rxspike.spiking.function import SpikingFunction
+from rxspike.nef import BuiltEnsemble
+from rxspike.spiking.function import BuiltPiece, SpikingFunction
 
 __all__ = ["NorseFunction", "norse_available"]
 
@@ -65,7 +66,10 @@ class NorseFunction:
 
         if sf.form != "network":
             raise BuildError(f"{sf.name}: Norse runs the network form (P -> Q), got {sf.form!r}")
-        lifs = [p.ensemble.lif for ps in sf.pieces for p in ps] + [sf.output.lif]
+        assert sf.output is not None and sf.output_v0 is not None  # the network form has both
+        self._output: BuiltEnsemble = sf.output
+        self._output_v0: np.ndarray = sf.output_v0
+        lifs = [p.ensemble.lif for ps in sf.pieces for p in ps] + [self._output.lif]
         if any(lif.tau_ref != 0 for lif in lifs):
             raise BuildError(f"{sf.name}: Norse's LIF has no refractory period; build with "
                              f"tau_ref=0 or use rxspike.neuromorphic.without_refractory")
@@ -85,13 +89,13 @@ class NorseFunction:
             raise BuildError(f"NorseFunction: dt={dt} must divide the run time {t_end} s")
         self._sizes = [p.ensemble.n_neurons for ps in sf.pieces for p in ps]
         self._n_p = int(sum(self._sizes))
-        self._n_q = sf.output.n_neurons
+        self._n_q = self._output.n_neurons
         self.graph = self._graph()
         self._module = self._load()
 
     # -- the NIR graph Norse reads --------------------------------------------------------
 
-    def _populations(self) -> list:
+    def _populations(self) -> list[BuiltPiece]:
         return [p for ps in self.function.pieces for p in ps]
 
     def _graph(self) -> Any:
@@ -100,7 +104,7 @@ class NorseFunction:
         import nir
 
         sf, n_p, n_q = self.function, self._n_p, self._n_q
-        post = sf.output
+        post = self._output
         span = post.lif.span
         k_post = post.scaled_encoders / span
         tau_rc = post.lif.tau_rc
@@ -145,7 +149,8 @@ class NorseFunction:
     # -- evaluation -----------------------------------------------------------------------
 
     def __call__(self, *inputs: np.ndarray) -> np.ndarray:
-        return self.evaluate(self.function.stack_inputs(*inputs))["values"]
+        values: np.ndarray = self.evaluate(self.function.stack_inputs(*inputs))["values"]
+        return values
 
     def drive(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """rxspike's routing of each point: per piece its clipped inputs and its gate (1, or
@@ -155,7 +160,8 @@ class NorseFunction:
         x = sf._check_points(points)
         n = x.shape[0]
         _, _, jobs = sf.route(x)
-        cols, at = {}, 0
+        cols: dict[tuple[int, int], int] = {}
+        at = 0
         for t, ps in enumerate(sf.pieces):
             for k, p in enumerate(ps):
                 cols[(t, k)] = at
@@ -166,7 +172,7 @@ class NorseFunction:
             drive[rows, c : c + inputs.shape[1]] = inputs
             drive[rows, c + inputs.shape[1]] = 1.0
         v_p = np.tile(np.concatenate([p.v0 for p in self._populations()]), (n, 1))
-        v_q = np.tile(sf.output_v0, (n, 1))
+        v_q = np.tile(self._output_v0, (n, 1))
         return drive, v_p, v_q
 
     def currents(self, points: np.ndarray) -> np.ndarray:
@@ -176,7 +182,10 @@ class NorseFunction:
 
         drive, _, _ = self.drive(points)
         with torch.no_grad():
-            return self._module.P_encode(torch.as_tensor(drive, dtype=torch.float32)).numpy()
+            currents: np.ndarray = self._module.P_encode(
+                torch.as_tensor(drive, dtype=torch.float32)
+            ).numpy()
+            return currents
 
     def evaluate(self, points: np.ndarray, *, executor: bool = False) -> dict[str, Any]:
         """Values ``(n, m)`` and the spike counts of P and Q (``input_spikes``,
@@ -230,7 +239,7 @@ class NorseFunction:
         activity = np.zeros((n, self._n_q))
         np.add.at(activity, (row, neuron), w)
         activity /= r.window
-        z = sf.output.decode(activity)
+        z = self._output.decode(activity)
         values = x @ sf.linear.T + z @ sf.combine.T + sf.offset
         return {"values": values, "input_spikes": p_total, "output_spikes": int(step.size),
                 "output_times": times, "output_rows": row, "output_neurons": neuron}

@@ -10,7 +10,9 @@ from rxspike.sim import _numpy_kernels
 __all__ = ["BACKENDS", "available_backends", "kernels"]
 
 BACKENDS = ("auto", "numpy", "numba")
+"""The values of a simulator's ``backend`` (``auto``: numba where it imports, else numpy)."""
 
+_numba_kernels: ModuleType | None
 try:  # numba is a core dependency; the numpy kernels serve installs without it
     from rxspike.sim import _numba_kernels
 except ImportError:  # pragma: no cover - depends on the install

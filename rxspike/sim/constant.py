@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from os import PathLike
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from rxspike._npz import NpzContent, save_npz
 from rxspike.errors import SimulationError
@@ -59,7 +60,7 @@ class ConstantResult:
         """Number of spike events simulated."""
         return self.spikes.n_spikes
 
-    def to_npz(self, path: str | PathLike) -> None:
+    def to_npz(self, path: str | PathLike[str]) -> None:
         """Save all arrays with :data:`FORMAT_VERSION` to ``.npz`` (atomically, no pickle)."""
         save_npz(
             path,
@@ -73,7 +74,7 @@ class ConstantResult:
         )
 
     @classmethod
-    def from_npz(cls, path: str | PathLike) -> ConstantResult:
+    def from_npz(cls, path: str | PathLike[str]) -> ConstantResult:
         """Load a result saved by :meth:`to_npz` (checked; files written before the format
         version was stored load too).
 
@@ -116,8 +117,8 @@ def check_times(window: float, settle: float, tau_s: float) -> None:
             raise SimulationError(f"{name} must be finite and {rule}, got {val}")
 
 
-def _inputs(ens: BuiltEnsemble, x: np.ndarray, which: int) -> np.ndarray:
-    x = np.asarray(x, dtype=float)
+def _inputs(ens: BuiltEnsemble, inputs: ArrayLike, which: int) -> np.ndarray:
+    x = np.asarray(inputs, dtype=np.float64)
     if x.ndim == 1:
         x = x[:, None] if ens.dimensions == 1 else x[None, :]
     if x.ndim != 2 or x.shape[1] != ens.dimensions:
@@ -159,8 +160,8 @@ def simulate_constant(
     """
     check_times(window, settle, tau_s)
     single = isinstance(ensembles, BuiltEnsemble)
-    ens_list = [ensembles] if single else list(ensembles)
-    in_list = [inputs] if single else list(inputs)
+    ens_list = [ensembles] if isinstance(ensembles, BuiltEnsemble) else list(ensembles)
+    in_list: list[ArrayLike] = [inputs] if single else list(inputs)
     if len(in_list) != len(ens_list):
         raise SimulationError(f"got {len(in_list)} input arrays for {len(ens_list)} populations")
     if initial_voltage is not None:
@@ -175,7 +176,7 @@ def simulate_constant(
         if rng is not None:
             v0 = rng.uniform(0.0, 1.0, size=shape)
         else:
-            v0 = np.asarray(v_list[p], dtype=float)
+            v0 = np.asarray(v_list[p], dtype=np.float64)
             if v0.shape != shape or not np.all((v0 >= 0) & (v0 < 1)):
                 raise SimulationError(
                     f"initial_voltage for population {p} must have shape {shape} in [0, 1)"

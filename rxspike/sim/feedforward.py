@@ -14,6 +14,8 @@ docs/event-simulator.md, section 2).
 
 from __future__ import annotations
 
+from types import ModuleType
+
 import numpy as np
 
 from rxspike.errors import SimulationError
@@ -32,7 +34,7 @@ def decoded_state(times: np.ndarray, vectors: np.ndarray, tau_s: float) -> np.nd
     ``times`` sorted, shape ``(K,)``; ``vectors`` ``(K, k)``. Computed with cumulative sums in
     blocks of ``20 tau_s`` (exponents shifted per block, so nothing overflows).
     """
-    out = np.empty_like(vectors, dtype=float)
+    out = np.empty_like(vectors, dtype=np.float64)
     if times.size == 0:
         return out
     block = np.floor((times - times[0]) / (_BLOCK_TAUS * tau_s)).astype(np.int64)
@@ -71,10 +73,13 @@ def feedforward_layer(
             synaptic state ``s``) and the transmission delay (s).
         k_enc: ``(n, k)`` normalised drive encoders: post neuron ``j`` receives
             ``beta_j + k_enc_j . s(t)``.
-        beta: ``(b, n)`` constant normalised post currents; v0: ``(b, n)`` start voltages.
-        tau_rc, tau_ref: post membrane time constant and refractory period (s).
+        beta: ``(b, n)`` constant normalised post currents.
+        v0: ``(b, n)`` start voltages.
+        tau_rc: post membrane time constant (s).
+        tau_ref: post refractory period (s).
         tau_s: synaptic time constant (s), != ``tau_rc``.
-        t_end: end of the run (s), at most 600 ``tau_rc``; tol: tolerance (s) on spike times.
+        t_end: end of the run (s), at most 600 ``tau_rc``.
+        tol: tolerance (s) on spike times.
         backend: ``numba`` (one merge of the pre spikes by a counting sort, then the post
             kernel skipping by bounds, see :func:`rxspike.sim._numba_kernels.network_post`) or
             ``numpy`` (the reference: every interval of every neuron checked).
@@ -122,7 +127,7 @@ def feedforward_layer(
         )
     delay = np.array([float(dl) for *_, dl in incoming])
     ev_t, ev_idx, ev_off, h = kern.merge_sources(
-        np.ascontiguousarray(times, dtype=float),
+        np.ascontiguousarray(times, dtype=np.float64),
         np.ascontiguousarray(offsets, dtype=np.int64),
         row0,
         n_pre,
@@ -135,9 +140,9 @@ def feedforward_layer(
     args = (
         np.exp(-h / tau_s),
         np.exp(-h / tau_rc),
-        np.ascontiguousarray(k_enc, dtype=float),
-        np.ascontiguousarray(beta, dtype=float),
-        np.ascontiguousarray(v0, dtype=float),
+        np.ascontiguousarray(k_enc, dtype=np.float64),
+        np.ascontiguousarray(beta, dtype=np.float64),
+        np.ascontiguousarray(v0, dtype=np.float64),
         float(tau_rc),
         float(tau_ref),
         float(tau_s),
@@ -155,10 +160,23 @@ def feedforward_layer(
     return trains, int(checks), int(ev_t.size), None if readout is None else act
 
 
-def _numpy_layer(incoming, k_enc, beta, v0, tau_rc, tau_ref, tau_s, t_end, tol, kern):
+def _numpy_layer(
+    incoming: list[tuple[SpikeTrains, np.ndarray, int, float]],
+    k_enc: np.ndarray,
+    beta: np.ndarray,
+    v0: np.ndarray,
+    tau_rc: float,
+    tau_ref: float,
+    tau_s: float,
+    t_end: float,
+    tol: float,
+    kern: ModuleType,
+) -> tuple[SpikeTrains, int, int]:
     """The numpy reference of :func:`feedforward_layer` (without the read-out)."""
     nb = v0.shape[0]
-    parts_t, parts_g, parts_w = [], [], []
+    parts_t: list[np.ndarray] = []
+    parts_g: list[np.ndarray] = []
+    parts_w: list[np.ndarray] = []
     for trains, dec, col0, delay in incoming:
         row = np.repeat(np.arange(trains.batch * trains.n_neurons), np.diff(trains.offsets))
         t = trains.times + delay

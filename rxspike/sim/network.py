@@ -67,7 +67,7 @@ class Population:
     tau_ref: float = 0.002
 
     def __post_init__(self) -> None:
-        bias = np.asarray(self.bias, dtype=float)
+        bias = np.asarray(self.bias, dtype=np.float64)
         if bias.ndim not in (1, 2) or bias.size == 0:
             raise SimulationError(
                 f"population {self.name!r}: bias must have shape (n,) or (b, n) with n >= 1, "
@@ -88,7 +88,7 @@ class Population:
     @property
     def n(self) -> int:
         """Number of neurons."""
-        return self.bias.shape[-1]
+        return int(self.bias.shape[-1])
 
     @property
     def batch(self) -> int | None:
@@ -103,7 +103,7 @@ class Population:
         (one current for every run; default 0, i.e. the bare bias) or ``(b, d)`` (a batch).
         For a population fed by an NEF connection whose decoders have an offset, pass
         ``x = offset`` (that is ``BuiltConnection.post_bias``)."""
-        x = np.zeros(ens.dimensions) if x is None else np.asarray(x, dtype=float)
+        x = np.zeros(ens.dimensions) if x is None else np.asarray(x, dtype=np.float64)
         batch = x.ndim == 2
         rows = x if batch else x.reshape(1, -1)
         if rows.shape[1] != ens.dimensions or rows.ndim != 2 or not np.all(np.isfinite(rows)):
@@ -154,13 +154,17 @@ class Connection:
             val = getattr(self, attr)
             if val is None:
                 continue
-            arr = np.asarray(val, dtype=float)
+            arr = np.asarray(val, dtype=np.float64)
             if arr.ndim != 2:
                 raise SimulationError(f"{label}: {attr} must be 2-D, got shape {arr.shape}")
             if not np.all(np.isfinite(arr)):
                 raise SimulationError(f"{label}: {attr} contain non-finite values")
             object.__setattr__(self, attr, arr)
-        if low and self.encoders.shape[1] != self.decoders.shape[1]:
+        if (
+            self.encoders is not None
+            and self.decoders is not None
+            and self.encoders.shape[1] != self.decoders.shape[1]
+        ):
             raise SimulationError(
                 f"{label}: encoders {self.encoders.shape} and decoders {self.decoders.shape} "
                 "must have the same number k of columns"
@@ -170,8 +174,11 @@ class Connection:
     def shape(self) -> tuple[int, int]:
         """``(n_post, n_pre)``."""
         if self.weights is not None:
-            return self.weights.shape
-        return self.encoders.shape[0], self.decoders.shape[0]
+            n_post, n_pre = self.weights.shape
+        else:
+            assert self.encoders is not None and self.decoders is not None  # __post_init__
+            n_post, n_pre = self.encoders.shape[0], self.decoders.shape[0]
+        return int(n_post), int(n_pre)
 
     @classmethod
     def from_nef(
@@ -218,7 +225,7 @@ class Network:
             if pop.name in names:
                 raise SimulationError(f"duplicate population name {pop.name!r}")
             names[pop.name] = p
-        batches = {pop.batch for pop in pops} - {None}
+        batches = {pop.batch for pop in pops if pop.batch is not None}
         if len(batches) > 1:
             raise SimulationError(
                 "batched populations disagree on the batch size: "
@@ -288,7 +295,7 @@ class Network:
         """A built NEF connection as a network: ``pre`` under the user-domain ``inputs``
         (``(b, d)``, one run per row) feeding ``post`` through the low-rank weights; the
         decoders' offset is constant drive of ``post``."""
-        x = np.asarray(inputs, dtype=float)
+        x = np.asarray(inputs, dtype=np.float64)
         if x.ndim == 1:
             x = x[:, None] if connection.pre.dimensions == 1 else x[None, :]
         offset = np.broadcast_to(
@@ -376,7 +383,7 @@ def _initial_voltages(
     out = []
     for pop in net.populations:
         if pop.name in given:
-            v = np.asarray(given[pop.name], dtype=float)
+            v = np.asarray(given[pop.name], dtype=np.float64)
             if v.shape == (pop.n,):
                 v = np.broadcast_to(v, (b, pop.n))
             if v.shape != (b, pop.n) or not np.all((v >= 0) & (v < 1)):
@@ -495,9 +502,12 @@ def _run_feedforward(
         for c, con in enumerate(net.connections):
             if net.post_of[c] != q:
                 continue
+            enc: np.ndarray
+            dec: np.ndarray
             if con.weights is not None:
                 enc, dec = con.weights, np.eye(con.shape[1])
             else:
+                assert con.encoders is not None and con.decoders is not None  # __post_init__
                 enc, dec = con.encoders, con.decoders
             k = next((i for i, e in enumerate(blocks) if e is enc or np.array_equal(e, enc)), None)
             if k is None:
@@ -505,7 +515,7 @@ def _run_feedforward(
                 k = len(blocks) - 1
             incoming.append((k, dec, con.delay, spikes[net.populations[net.pre_of[c]].name]))
         starts = np.concatenate(([0], np.cumsum([e.shape[1] for e in blocks])))
-        k_enc = np.ascontiguousarray(np.concatenate(blocks, axis=1), dtype=float)
+        k_enc = np.ascontiguousarray(np.concatenate(blocks, axis=1), dtype=np.float64)
         trains, checks, delivered, act = feedforward_layer(
             [(tr, dec, int(starts[k]), delay) for k, dec, delay, tr in incoming],
             k_enc,
@@ -521,7 +531,7 @@ def _run_feedforward(
         )
         n_del += delivered
         spikes[pop.name] = trains
-        if readout is not None:
+        if act is not None:  # there is a read-out
             activity[pop.name] = act
         n_spikes += trains.n_spikes
         n_upd += checks

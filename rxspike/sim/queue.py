@@ -22,6 +22,7 @@ docs/event-simulator.md, section 3.
 from __future__ import annotations
 
 import heapq
+from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -32,6 +33,7 @@ from rxspike.sim import _queue_numpy as qnp
 if TYPE_CHECKING:
     from rxspike.sim.network import Connection, Population
 
+_queue_numba: ModuleType | None
 try:
     from rxspike.sim import _queue_numba
 except ImportError:  # pragma: no cover - numba missing
@@ -47,7 +49,10 @@ def run(
     start voltages ``v0`` (one ``(n,)`` array per population): the emitted spikes as global
     neuron ids and times (emission order) and the counters (spikes, deliveries, updates)."""
     if backend == "numba" and _queue_numba is not None:
-        return _queue_numba.run(net, v0, t_end, float(tol), int(max_events))
+        out: tuple[np.ndarray, np.ndarray, np.ndarray] = _queue_numba.run(
+            net, v0, t_end, float(tol), int(max_events)
+        )
+        return out
     return _run_numpy(net, v0, t_end, float(tol), int(max_events))
 
 
@@ -56,6 +61,7 @@ def kick_matrix(con: Connection) -> tuple[np.ndarray, np.ndarray | None]:
     low rank ``D / tau_s`` ``(n_pre, k)`` and ``K`` ``(n_post, k)``."""
     if con.weights is not None:
         return np.ascontiguousarray(con.weights.T / con.tau_s), None
+    assert con.encoders is not None and con.decoders is not None  # Connection.__post_init__
     return np.ascontiguousarray(con.decoders / con.tau_s), np.ascontiguousarray(con.encoders)
 
 
@@ -82,7 +88,7 @@ def _run_numpy(
     """
     states = [_PopState(pop, v, ts) for pop, v, ts in zip(net.pops, v0, net.tau_s, strict=True)]
     kicks = [kick_matrix(con) for con in net.conns]
-    heap: list[tuple] = []
+    heap: list[tuple[float, int, int, int, int]] = []  # (time, kind, key, ..., ...)
     out_g: list[int] = []
     out_t: list[float] = []
     n_del = n_upd = seq = 0
@@ -160,4 +166,4 @@ def _run_numpy(
                 "(runaway recurrent excitation?)"
             )
     counters = np.array([len(out_g), n_del, n_upd], dtype=np.int64)
-    return np.array(out_g, dtype=np.int64), np.array(out_t, dtype=float), counters
+    return np.array(out_g, dtype=np.int64), np.array(out_t, dtype=np.float64), counters

@@ -31,7 +31,7 @@ class SpikeTrains:
         counts = np.asarray(counts)
         offsets = np.zeros(counts.size + 1, dtype=np.int64)
         np.cumsum(counts.ravel(), out=offsets[1:])
-        return cls(np.asarray(times, dtype=float), offsets, counts.shape[0], counts.shape[1])
+        return cls(np.asarray(times, dtype=np.float64), offsets, counts.shape[0], counts.shape[1])
 
     @property
     def counts(self) -> np.ndarray:
@@ -69,7 +69,7 @@ class SpikeTrains:
         order = np.argsort(times, kind="stable")
         return times[order], neurons[order]
 
-    def to_npz(self, path: str | PathLike) -> None:
+    def to_npz(self, path: str | PathLike[str]) -> None:
         """Save to ``.npz`` with :data:`FORMAT_VERSION` (atomically, no pickle)."""
         save_npz(
             path,
@@ -80,7 +80,7 @@ class SpikeTrains:
         )
 
     @classmethod
-    def from_npz(cls, path: str | PathLike) -> SpikeTrains:
+    def from_npz(cls, path: str | PathLike[str]) -> SpikeTrains:
         """Load trains saved by :meth:`to_npz` (checked; files written before the format
         version was stored load too).
 

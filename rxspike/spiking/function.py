@@ -59,6 +59,7 @@ from functools import cached_property
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from rxspike.errors import BuildError, SimulationError
 from rxspike.nef import BuiltEnsemble, Decoders, Ensemble, LIFParams, LstsqL2, build_ensemble
@@ -86,6 +87,11 @@ __all__ = [
 ]
 
 FORMS = ("direct", "network")
+"""The forms of a spiking function: ``"direct"`` (each population's decoded term, summed) and
+``"network"`` (the paper's P -> Q form: the populations project onto an output population,
+which is decoded)."""
+_Job = tuple[int, int, np.ndarray, np.ndarray]
+"""One population's share of an evaluation: (term, piece, rows of the points, clipped inputs)."""
 _OUTPUT_MARGIN = 0.05  # default output domain: range of z widened by 5% of its span per side
 
 
@@ -98,7 +104,7 @@ class Piece:
     constant (cuts the error of a term with a large constant part, e.g. gravity for x >= 0).
     """
 
-    domain: tuple
+    domain: tuple[ArrayLike, ArrayLike]
     n_neurons: int
     remove_mean: bool = False
 
@@ -130,7 +136,7 @@ class OutputPopulation:
     with maximum rates drawn from ``max_rates`` (Hz; None: the spec's ``max_rates``)."""
 
     n_neurons: int = 100
-    domain: tuple | None = None
+    domain: tuple[ArrayLike, ArrayLike] | None = None
     max_rates: tuple[float, float] | None = None
 
 
@@ -159,9 +165,13 @@ class SpikingFunctionSpec:
         offset: ``(m,)`` constant (None: zero).
         output: output population of the network form (needed for ``form="network"``).
         readout: spike read-out times.
-        lif, max_rates, intercepts, n_eval_points, solver: population parameters (see
-            :class:`rxspike.nef.Ensemble`); the ridge ``LstsqL2(reg=0.02)`` is the default
-            (nengo's 0.1 leaves up to 1.7% error on some seeds of a 100-neuron ``tanh``).
+        lif: population parameter (see :class:`rxspike.nef.Ensemble`).
+        max_rates: population parameter (see :class:`rxspike.nef.Ensemble`), Hz.
+        intercepts: population parameter (see :class:`rxspike.nef.Ensemble`).
+        n_eval_points: population parameter (see :class:`rxspike.nef.Ensemble`).
+        solver: population parameter (see :class:`rxspike.nef.Ensemble`); the ridge
+            ``LstsqL2(reg=0.02)`` is the default (nengo's 0.1 leaves up to 1.7% error on some
+            seeds of a 100-neuron ``tanh``).
         name: label used in errors.
     """
 
@@ -303,12 +313,12 @@ class SpikingFunction:
     @property
     def dim_out(self) -> int:
         """``m``: output dimension."""
-        return self.combine.shape[0]
+        return int(self.combine.shape[0])
 
     @property
     def dim_sum(self) -> int:
         """``q``: sum-space dimension."""
-        return self.combine.shape[1]
+        return int(self.combine.shape[1])
 
     @property
     def n_neurons(self) -> int:
@@ -346,7 +356,7 @@ class SpikingFunction:
             )
         cols = []
         for k, (arr, size) in enumerate(zip(inputs, self.input_sizes, strict=True)):
-            a = np.asarray(arr, dtype=float)
+            a = np.asarray(arr, dtype=np.float64)
             if a.ndim == 1 and size == 1:
                 a = a[:, None]
             if a.ndim != 2 or a.shape[1] != size:
@@ -360,7 +370,7 @@ class SpikingFunction:
             )
         return np.concatenate(cols, axis=1)
 
-    def make_node(self, name: str, inputs: Sequence, out: Any, method: Any = None) -> Any:
+    def make_node(self, name: str, inputs: Sequence[Any], out: Any, method: Any = None) -> Any:
         """The graph node evaluating this function: a :class:`rxspike.spiking.SpikingNode`
         (streams its spikes, counts clipped inputs). Used by the agent's graph builders."""
         from rxspike.spiking.node import SpikingNode
@@ -383,21 +393,25 @@ class SpikingFunction:
         for (t, _, rows, _), name in zip(jobs, job_names, strict=True):
             clipped[name] = int(np.count_nonzero(sat[rows, t]))
         run = self._simulate(jobs, job_names, n)
+        activity = run.activity
+        assert activity is not None  # _simulate asks for the read-out
         spikes = [PopulationSpikes(name, run.spikes[name]) for name in job_names]
         input_spikes = sum(p.trains.n_spikes for p in spikes)
         if self.form == "direct":
             terms = np.zeros((n, len(self.pieces), self.dim_sum))
             for (t, k, rows, _), name in zip(jobs, job_names, strict=True):
-                act = run.activity[name][rows]
+                act = activity[name][rows]
                 terms[rows, t] = self.pieces[t][k].ensemble.decode(act)
             z, out_spikes, updates, deliveries = terms.sum(axis=1), 0, 0, 0
         else:
             terms = None
             out_trains = run.spikes[OUTPUT_NAME]
-            z = self.output.decode(run.activity[OUTPUT_NAME])
+            output = self.output
+            assert output is not None  # the network form has one (__post_init__)
+            z = output.decode(activity[OUTPUT_NAME])
             spikes.append(PopulationSpikes(OUTPUT_NAME, out_trains))
             out_spikes, updates = out_trains.n_spikes, run.n_updates
-            deliveries = input_spikes * self.output.n_neurons
+            deliveries = input_spikes * output.n_neurons
         values = x @ self.linear.T + z @ self.combine.T + self.offset
         return Evaluation(
             values,
@@ -464,7 +478,7 @@ class SpikingFunction:
         )
 
     def _check_points(self, points: np.ndarray) -> np.ndarray:
-        x = np.asarray(points, dtype=float)
+        x = np.asarray(points, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != self.dim_in:
             raise SimulationError(
                 f"{self.name}: points must have shape (n, {self.dim_in}), got {np.shape(points)}"
@@ -479,7 +493,7 @@ class SpikingFunction:
 
     def route(
         self, points: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int, np.ndarray, np.ndarray]]]:
+    ) -> tuple[np.ndarray, np.ndarray, list[_Job]]:
         """Which population sees which point, and with which (clipped) input.
 
         Args:
@@ -500,7 +514,7 @@ class SpikingFunction:
         plan = self._plan
         sel = np.zeros((n, len(self.pieces)), dtype=np.int64)
         sat = np.zeros((n, len(self.pieces)), dtype=bool)
-        jobs = []
+        jobs: list[_Job] = []
         for t, (cols, pieces) in enumerate(zip(plan.columns, self.pieces, strict=True)):
             sub = x[:, cols]
             if len(pieces) > 1:  # distance to each piece's box, (n, pieces)
@@ -524,7 +538,7 @@ class SpikingFunction:
             return np.repeat(v0[None, :], n_rows, axis=0)
         return self.voltage_rng.uniform(0.0, 1.0, size=(n_rows, v0.shape[0]))
 
-    def network(self, jobs: list, names: list[str], n: int) -> Network:
+    def network(self, jobs: list[_Job], names: list[str], n: int) -> Network:
         """The simulator's description of one evaluation of ``n`` points (see :meth:`route`
         for ``jobs``): one source population per job, whose rows are the points (a point the
         job does not see gets no current: the piece is gated off for it), and in the network
@@ -539,20 +553,23 @@ class SpikingFunction:
         if self.form == "direct":
             return Network(pops)
         plan = self._plan
+        assert self.output is not None  # the network form has one (__post_init__)
         lif = self.output.lif
         const = np.zeros((n, self.dim_sum))
         for t, k, rows, _ in jobs:
             const[rows] += self.pieces[t][k].ensemble.decoders.offset
+        assert plan.post_bias is not None and plan.post_encoders_t is not None  # network form
         beta = (plan.post_bias + const @ plan.post_encoders_t) / lif.span
         pops.append(Population(OUTPUT_NAME, beta, lif.tau_rc, lif.tau_ref))
         return Network(pops, [plan.connections[t, k] for t, k, _, _ in jobs])
 
-    def _simulate(self, jobs: list, names: list[str], n: int) -> SimulationResult:
+    def _simulate(self, jobs: list[_Job], names: list[str], n: int) -> SimulationResult:
         v0 = {
             name: self._voltages(n, self.pieces[t][k].v0)
             for (t, k, _, _), name in zip(jobs, names, strict=True)
         }
         if self.form == "network":
+            assert self.output_v0 is not None  # the network form has one (__post_init__)
             v0[OUTPUT_NAME] = self._voltages(n, self.output_v0)
         r = self.readout
         return simulate(
@@ -591,8 +608,8 @@ def _box(term: Term, piece: Piece, k: int) -> tuple[np.ndarray, np.ndarray]:
         low, high = piece.domain
     except (TypeError, ValueError) as exc:
         raise BuildError(f"term {term.name!r} piece {k}: domain must be (low, high)") from exc
-    low = np.broadcast_to(np.asarray(low, dtype=float), (dim,)).copy()
-    high = np.broadcast_to(np.asarray(high, dtype=float), (dim,)).copy()
+    low = np.broadcast_to(np.asarray(low, dtype=np.float64), (dim,)).copy()
+    high = np.broadcast_to(np.asarray(high, dtype=np.float64), (dim,)).copy()
     if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(high > low)):
         raise BuildError(
             f"term {term.name!r} piece {k}: domain needs finite low < high, got ({low}, {high})"
@@ -601,8 +618,11 @@ def _box(term: Term, piece: Piece, k: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _term_function(term: Term, q: int) -> Callable[[np.ndarray], np.ndarray]:
+    function = term.function
+    assert function is not None  # build_spiking_function checked
+
     def f(x: np.ndarray) -> np.ndarray:
-        y = np.asarray(term.function(x), dtype=float)
+        y = np.asarray(function(x), dtype=np.float64)
         if y.ndim == 1:
             y = y[:, None]
         if y.shape != (x.shape[0], q):
@@ -615,8 +635,10 @@ def _term_function(term: Term, q: int) -> Callable[[np.ndarray], np.ndarray]:
     return f
 
 
-def _matrix(spec: SpikingFunctionSpec, what: str, value: object, shape: tuple) -> np.ndarray:
-    arr = np.zeros(shape) if value is None else np.array(value, dtype=float)
+def _matrix(
+    spec: SpikingFunctionSpec, what: str, value: object, shape: tuple[int, ...]
+) -> np.ndarray:
+    arr = np.zeros(shape) if value is None else np.array(value, dtype=np.float64)
     if arr.shape != shape or not np.all(np.isfinite(arr)):
         raise BuildError(f"{spec.name}: {what} must be finite with shape {shape}, got {arr.shape}")
     arr.flags.writeable = False
@@ -628,7 +650,7 @@ def _check_spec(spec: SpikingFunctionSpec) -> tuple[int, int, int]:
     if not sizes or min(sizes) < 1:
         raise BuildError(f"{spec.name}: input_sizes must be positive, got {spec.input_sizes}")
     d = sum(sizes)
-    combine = np.asarray(spec.combine, dtype=float)
+    combine = np.asarray(spec.combine, dtype=np.float64)
     if combine.ndim != 2:
         raise BuildError(f"{spec.name}: combine must be an (m, q) matrix, got {combine.shape}")
     if not spec.terms:
@@ -706,7 +728,7 @@ def build_spiking_function(
                 f"decoders from data (rxspike.learning.fit_spiking_function)"
             )
         f = None if decoders is not None else _term_function(term, q)
-        pieces = []
+        pieces: list[BuiltPiece] = []
         for k, piece in enumerate(term.pieces):
             low, high = _box(term, piece, k)
             mean = piece.remove_mean and f is not None
@@ -721,16 +743,17 @@ def build_spiking_function(
     if decoders is not None:
         built = _hook_decoders(spec, decoders, built, combine, linear, offset, q)
     z_low, z_high = np.zeros(q), np.zeros(q)
-    for term, pieces in zip(spec.terms, built, strict=True):
+    for term, term_pieces in zip(spec.terms, built, strict=True):
         f = None if decoders is not None else _term_function(term, q)
         t_low, t_high = np.full(q, np.inf), np.full(q, -np.inf)
-        for p in pieces:
+        for p in term_pieces:
             points = p.ensemble.from_unit(p.ensemble.eval_points).clip(p.low, p.high)
             values = p.ensemble.decode_rates(points) if f is None else f(points)
             t_low, t_high = np.minimum(t_low, values.min(0)), np.maximum(t_high, values.max(0))
         z_low, z_high = z_low + t_low, z_high + t_high
     output = output_v0 = None
     if spec.output is not None:
+        domain: tuple[ArrayLike, ArrayLike]
         if spec.output.domain is None:
             pad = _OUTPUT_MARGIN * np.maximum(z_high - z_low, 1e-12)
             domain = (z_low - pad, z_high + pad)
@@ -814,7 +837,7 @@ def _hook_decoders(
 def _ensemble(
     spec: SpikingFunctionSpec,
     n: int,
-    domain: tuple,
+    domain: tuple[ArrayLike, ArrayLike],
     function: Callable[[np.ndarray], np.ndarray] | None,
     remove_mean: bool,
     dimensions: int | None = None,

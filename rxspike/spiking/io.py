@@ -28,6 +28,7 @@ from rxspike.spiking.function import FORMS, BuiltPiece, Readout, SpikingFunction
 __all__ = ["FORMAT_VERSION", "load_spiking_function", "save_spiking_function"]
 
 FORMAT_VERSION = 1
+"""The format version written into a saved spiking function (npz); another is refused."""
 
 _ENSEMBLE_FIELDS = (
     "encoders",
@@ -59,7 +60,9 @@ def _is_number(value: object) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
-def _field(c: NpzContent, meta: dict, key: str, ok: Callable[[object], bool], want: str) -> Any:
+def _field(
+    c: NpzContent, meta: dict[str, Any], key: str, ok: Callable[[object], bool], want: str
+) -> Any:
     if key not in meta:
         raise c.error(f"meta has no {key!r}")
     if not ok(meta[key]):
@@ -106,7 +109,7 @@ def _voltages(c: NpzContent, key: str, n: int) -> np.ndarray:
 
 
 def save_spiking_function(
-    sf: SpikingFunction, path: str | PathLike, *, extra: Mapping[str, np.ndarray] | None = None
+    sf: SpikingFunction, path: str | PathLike[str], *, extra: Mapping[str, np.ndarray] | None = None
 ) -> None:
     """Write ``sf`` to ``path`` (``.npz``; see the module docstring for the layout). The
     per-evaluation voltage Generator, if any, is not saved (a loaded function is deterministic).
@@ -141,6 +144,7 @@ def save_spiking_function(
             arrays[f"{prefix}_high"] = p.high
             arrays[f"{prefix}_v0"] = p.v0
     if sf.output is not None:
+        assert sf.output_v0 is not None  # built with the output population
         arrays.update(_ensemble_arrays("out", sf.output))
         arrays["out_v0"] = sf.output_v0
     for key, value in (extra or {}).items():
@@ -148,7 +152,7 @@ def save_spiking_function(
     save_npz(path, **arrays)
 
 
-def load_spiking_function(path: str | PathLike) -> SpikingFunction:
+def load_spiking_function(path: str | PathLike[str]) -> SpikingFunction:
     """Read a function written by :func:`save_spiking_function`. Every array and meta field
     is checked (dtype, shape against the meta, finite values, LIF constants, read-out times)
     before anything is built; no pickle is loaded.
@@ -173,18 +177,20 @@ def function_from_content(c: NpzContent) -> SpikingFunction:
             f"{FORMAT_VERSION}"
         )
     sizes = _field(
-        c, meta, "input_sizes", lambda v: _int_list(1)(v) and v, "a non-empty list of sizes >= 1"
+        c, meta, "input_sizes", lambda v: _int_list(1)(v) and bool(v),
+        "a non-empty list of sizes >= 1",
     )
     d = sum(sizes)
     names = _field(
-        c, meta, "term_names", lambda v: _distinct_names(v) and v, "a non-empty list of names"
+        c, meta, "term_names", lambda v: _distinct_names(v) and bool(v), "a non-empty list of names"
     )
     inputs = _field(
         c, meta, "term_inputs", lambda v: _columns(v, len(names), d),
         f"one non-empty list of input columns below {d} per term",
     )
     n_pieces = _field(
-        c, meta, "n_pieces", lambda v: _int_list(1)(v) and len(v) == len(names),
+        c, meta, "n_pieces",
+        lambda v: isinstance(v, list) and _int_list(1)(v) and len(v) == len(names),
         "one count >= 1 per term",
     )
     readout = _field(

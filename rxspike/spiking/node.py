@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 from reactivex import Observable
-from reactivex.disposable import Disposable
+from reactivex.abc import DisposableBase
 from reactivex.subject import Subject
 
 from rxspike.approx import Unscented
@@ -123,7 +123,7 @@ class SpikingNode(Nonlinear):
         self.last_clipped: dict[str, int] = {}
         self.spike_count = 0
         self.operations = OperationCounts()
-        self._tracer_subscription: Disposable | None = None
+        self._tracer_subscription: DisposableBase | None = None
         self._clip_tracer: Any = None
 
     @property
@@ -176,7 +176,9 @@ class SpikingNode(Nonlinear):
                 f"populations {self.function.population_names()}"
             )
         self.function = function
-        self.f.function = function
+        evaluator = self.f
+        assert isinstance(evaluator, _Evaluator)  # set by __init__
+        evaluator.function = function
 
     def set_tracer(self, tracer: Any) -> None:
         """Record this node's messages, its spikes (by subscribing to :attr:`spikes`) and its

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
-from rxspike._args import plot_path
+from rxspike._args import output_dir, output_path, plot_path
+from rxspike._progress import AUTO
 from rxspike.errors import CommandError
 
 __all__ = ["add_sweep", "cmd_sweep"]
@@ -22,7 +24,7 @@ def _positive_int(text: str) -> int:
 
 
 def add_sweep(
-    sub: argparse._SubParsersAction, default_application: str
+    sub: argparse._SubParsersAction[argparse.ArgumentParser], default_application: str
 ) -> argparse.ArgumentParser:
     """Declare ``rxspike sweep``; ``--app`` defaults to ``default_application`` (a
     ``MODULE:NAME`` spec, loaded only when a sweep runs)."""
@@ -34,6 +36,7 @@ def add_sweep(
         "OUT/summary.csv at the end; rows already in OUT are skipped (resume). With --report "
         "DIR, print success rates per setting and plot them. See docs/sweeps.md.",
     )
+    p.set_defaults(_default_application=default_application)
     p.add_argument("grid", nargs="?", default=None, metavar="GRID.toml", help="grid file")
     p.add_argument(
         "--set",
@@ -44,7 +47,7 @@ def add_sweep(
         help="set a parameter: one value fixes it, V1,V2,... or START:STOP sweeps it "
         "(repeatable; overrides the grid file)",
     )
-    p.add_argument("--out", metavar="DIR", default=None, help="results folder")
+    p.add_argument("--out", metavar="DIR", type=output_dir, default=None, help="results folder")
     p.add_argument(
         "--app",
         metavar="MODULE:NAME",
@@ -62,7 +65,8 @@ def add_sweep(
     )
     p.add_argument("--serial", action="store_true", help="run in this process, no Dask")
     p.add_argument("--retry-failed", action="store_true", help="run earlier error rows again")
-    p.add_argument("--no-progress", action="store_true", help="never draw the progress bar")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar (on a terminal) or progress lines (elsewhere)")
     p.add_argument("--report", metavar="DIR", default=None, help="report on a results folder")
     p.add_argument(
         "--plot",
@@ -84,11 +88,17 @@ def _report(args: argparse.Namespace) -> int:
         raise CommandError(str(exc)) from exc
     if not rows:
         raise CommandError(f"{args.report}: no rows yet")
+    plot = bool([n for n in swept_parameters(rows) if n not in SEED_PARAMETERS])
+    path = Path(args.plot) if args.plot else Path(args.report) / "report.png"
+    if plot and args.plot is None:  # the default path, checked as --plot is, before the table
+        try:
+            output_path(str(path))
+        except argparse.ArgumentTypeError as exc:
+            raise CommandError(f"{exc} (give --plot PATH elsewhere)") from exc
     print_report(rows)
-    if not [n for n in swept_parameters(rows) if n not in SEED_PARAMETERS]:
+    if not plot:
         print("no plot: only the seeds vary")
         return 0
-    path = Path(args.plot) if args.plot else Path(args.report) / "report.png"
     try:
         plot_report(rows, path)
     except (ImportError, OSError) as exc:
@@ -97,22 +107,41 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_sweep(args: argparse.Namespace) -> int:
-    """Run ``rxspike sweep``; returns the exit status (0 also when some episodes failed: their
-    rows hold the error text)."""
-    from rxspike.sweep.application import load_application
-    from rxspike.sweep.grid import Grid, parse_values
+_RUN_ONLY = ("settings", "--set"), ("serial", "--serial"), ("scheduler", "--scheduler"), (
+    "workers", "--workers"), ("retry_failed", "--retry-failed"), ("no_progress", "--no-progress")
 
+
+def _check_flags(args: argparse.Namespace, default_application: str | None) -> None:
+    """Reject flags that contradict each other (one would be ignored)."""
     if args.report is not None:
         if args.grid is not None or args.out is not None:
             raise CommandError("--report DIR takes no grid and no --out")
-        return _report(args)
+        for name, flag in _RUN_ONLY:
+            if getattr(args, name):
+                raise CommandError(f"{flag} applies to running a sweep, not to --report")
+        if default_application is not None and args.app != default_application:
+            raise CommandError("--app applies to running a sweep, not to --report")
+        return
+    if args.plot is not None:
+        raise CommandError("--plot applies to --report DIR only")
     if args.out is None:
         raise CommandError("give --out DIR (or --report DIR)")
     if args.grid is None and not args.settings:
         raise CommandError("give a grid file or --set NAME=VALUES")
     if args.serial and (args.scheduler or args.workers):
         raise CommandError("--serial takes no --scheduler or --workers")
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """Run ``rxspike sweep``; returns the exit status: 0 when every episode of the grid has an
+    ok row, 1 when some have error rows (the first errors are printed on stderr, one line
+    each, with the episode's parameters; all are in OUT/rows.jsonl and ``--report``)."""
+    from rxspike.sweep.application import load_application
+    from rxspike.sweep.grid import Grid, parse_values
+
+    _check_flags(args, getattr(args, "_default_application", None))
+    if args.report is not None:
+        return _report(args)
     try:
         grid = Grid.from_toml(args.grid) if args.grid is not None else Grid()
         grid = grid.with_values(parse_values(text) for text in args.settings)
@@ -121,6 +150,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as exc:
         raise CommandError(str(exc)) from exc
     from rxspike.sweep.execute import require_distributed, run_sweep
+    from rxspike.sweep.report import error_lines
 
     if not args.serial:
         try:
@@ -136,7 +166,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             workers=args.workers,
             serial=args.serial,
             retry_failed=args.retry_failed,
-            progress=False if args.no_progress else None,
+            progress=False if args.no_progress else AUTO,
         )
     except OSError as exc:  # an unreachable scheduler, an unwritable folder
         where = f"scheduler {args.scheduler}: " if args.scheduler else ""
@@ -145,4 +175,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         f"{outcome.total} episodes: {outcome.skipped} already in {args.out}, "
         f"{outcome.done} run ({outcome.failed} failed); summary in {outcome.summary}"
     )
-    return 0
+    failed = [row for row in outcome.rows if row.get("status") != "ok"]
+    if not failed:
+        return 0
+    print(
+        f"rxspike sweep: {len(failed)} of {outcome.total} episodes failed (rerun them with "
+        f"--retry-failed; all errors: rxspike sweep --report {args.out}):",
+        file=sys.stderr,
+    )
+    for line in error_lines(failed):
+        print(f"  {line}", file=sys.stderr)
+    return 1

@@ -13,10 +13,12 @@ import hashlib
 import sys
 import time
 import traceback
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
+from rxspike._interrupts import caused_by_interrupt
 from rxspike._version import __version__
 from rxspike.sweep.application import Application
 
@@ -57,7 +59,7 @@ def _numba_delta(before: dict[int, tuple[int, int]]) -> tuple[int, int]:
     return compiled, loaded
 
 
-def _one_blas_thread() -> contextlib.AbstractContextManager:
+def _one_blas_thread() -> contextlib.AbstractContextManager[object]:
     """Single-threaded BLAS for the episode (threadpoolctl), as on a Dask worker (whose nanny
     sets ``OPENBLAS_NUM_THREADS=1``): a least-squares decoder solve gives other last bits with
     another BLAS thread count, so the same episode gives bitwise-equal actions everywhere only
@@ -66,10 +68,13 @@ def _one_blas_thread() -> contextlib.AbstractContextManager:
         from threadpoolctl import threadpool_limits
     except ImportError:
         return contextlib.nullcontext()
-    return threadpool_limits(limits=1, user_api="blas")
+    limits: contextlib.AbstractContextManager[object] = threadpool_limits(
+        limits=1, user_api="blas"
+    )
+    return limits
 
 
-def actions_hash(actions: list | np.ndarray) -> str:
+def actions_hash(actions: Sequence[Any] | np.ndarray) -> str:
     """SHA-256 of the actions (any shape, flattened) as little-endian float64 bytes: equal iff
     bitwise-equal."""
     return hashlib.sha256(np.asarray(actions, dtype="<f8").tobytes()).hexdigest()
@@ -97,6 +102,8 @@ def episode_row(application: Application, parameters: dict[str, Any]) -> dict[st
             application.check_episode(parameters, application.parameters())
             fields = application.run(dict(parameters))
     except Exception as exc:  # an episode that raises is a row, and the sweep goes on
+        if caused_by_interrupt(exc):  # Ctrl-C inside numba code: stop, as Ctrl-C elsewhere
+            raise
         row.update(error_row(parameters, exc))
     else:
         row.update(status="ok", error=None, traceback=None)

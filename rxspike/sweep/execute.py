@@ -12,14 +12,19 @@ is written. An episode that raises is a row with the error text (see
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import logging
 import os
+import signal
 import socket
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rxspike._progress import Lines, ProgressOption, wants_bar, wants_lines
 from rxspike.sweep.application import Application
 from rxspike.sweep.episode import episode_row, error_row
 from rxspike.sweep.grid import Grid, row_key
@@ -37,6 +42,7 @@ __all__ = [
 ]
 
 INSTALL_HINT = "rxspike sweep needs Dask distributed: pip install 'rxspike[sweep]'"
+"""The error message when the ``sweep`` extra is not installed."""
 
 
 def require_distributed() -> Any:
@@ -68,15 +74,40 @@ Costs: the memory limits (pause, spill, restart) are checked once a second inste
 times, and the dashboard's system graphs update every 5 s. See docs/sweeps.md."""
 
 
+@contextlib.contextmanager
+def _children_ignore_interrupts() -> Iterator[None]:
+    """Ignore SIGINT in this process meanwhile, so that the worker processes started
+    meanwhile inherit that: a Ctrl-C in the terminal goes to every process of its foreground
+    group, and each worker would print its own traceback; this process alone stops the
+    sweep (and its workers with it). A no-op outside the main thread."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def local_cluster(workers: int) -> Any:
     """A ``distributed.LocalCluster`` of ``workers`` worker processes with one thread each, no
-    dashboard, and :data:`QUIET_CONFIG` for the workers, their nannies and the scheduler."""
+    dashboard, and :data:`QUIET_CONFIG` for the workers, their nannies and the scheduler.
+    The worker processes ignore SIGINT (also when a nanny restarts one: the preload
+    :mod:`rxspike.sweep._quiet_worker`), and Dask logs only errors: the process that started
+    the cluster handles Ctrl-C and closes the workers, and a worker cancelled that way or a
+    busy event loop is no news to the user (lost episodes are error rows)."""
     import dask
     import distributed
 
-    with dask.config.set(QUIET_CONFIG):
+    with dask.config.set(QUIET_CONFIG), _children_ignore_interrupts():
         return distributed.LocalCluster(
-            n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=logging.ERROR,
+            preload=["rxspike.sweep._quiet_worker"],
         )
 
 
@@ -127,9 +158,10 @@ def _task(application: Application, parameters: dict[str, Any], key: str) -> dic
 
 
 class _Progress:
-    """A rich progress bar on stderr: done / failed / running (silent when disabled)."""
+    """A rich progress bar on stderr: done / failed / running (silent when disabled), or
+    a plain line every few seconds (``"auto"`` without a terminal, :mod:`rxspike._progress`)."""
 
-    def __init__(self, total: int, enabled: bool | None) -> None:
+    def __init__(self, total: int, enabled: ProgressOption) -> None:
         from rich.console import Console
         from rich.progress import (
             BarColumn,
@@ -149,14 +181,20 @@ class _Progress:
             TimeElapsedColumn(),
             TimeRemainingColumn(),
             console=console,
-            disable=not console.is_terminal if enabled is None else not enabled,
+            disable=not wants_bar(enabled, console.file),
         )
-        self.enabled = not self.bar.disable
+        self.lines = Lines("sweep") if wants_lines(enabled, console.file) else None
+        self.total = total
+        self.enabled = not self.bar.disable or self.lines is not None
         self.task = self.bar.add_task("sweep", total=total, failed=0, running=0)
         self.bar.start()
 
     def update(self, done: int, failed: int, running: int) -> None:
         self.bar.update(self.task, completed=done, failed=failed, running=running)
+        if self.lines is not None:
+            self.lines.update(
+                f"{done}/{self.total} episodes done, {failed} failed, {running} running"
+            )
 
     def close(self) -> None:
         self.bar.stop()
@@ -236,7 +274,7 @@ def run_sweep(
     workers: int | None = None,
     serial: bool = False,
     retry_failed: bool = False,
-    progress: bool | None = None,
+    progress: ProgressOption = None,
 ) -> SweepOutcome:
     """Run every episode of ``grid`` not yet in the folder ``out``; write rows and the summary.
 
@@ -253,7 +291,8 @@ def run_sweep(
             (default :func:`default_workers`), one thread per worker process.
         serial: Run the episodes one after the other in this process (no Dask needed).
         retry_failed: Run the error rows of an earlier run again (default: keep them).
-        progress: Draw the progress bar on stderr; None means only when stderr is a terminal.
+        progress: Draw the progress bar on stderr; None means only when stderr is a terminal,
+            ``"auto"`` the bar on a terminal and else a plain line every few seconds.
 
     Raises:
         ImportError: Dask distributed is needed and missing (with the install hint).

@@ -21,6 +21,7 @@ from rxspike._plotting import save_figure
 __all__ = [
     "SEED_PARAMETERS",
     "SettingStats",
+    "error_lines",
     "plot_report",
     "print_report",
     "setting_stats",
@@ -96,7 +97,9 @@ def _text(value: Any) -> str:
 
 
 def print_report(rows: Sequence[dict[str, Any]], console: Any = None) -> list[SettingStats]:
-    """Print the success table (one line per setting) with rich; returns the statistics."""
+    """Print the success table (one line per setting) with rich and, when some episodes
+    failed, a table of their errors (each distinct first line of an error, how many episodes
+    gave it and the parameters of the first); returns the statistics."""
     from rich.console import Console
     from rich.table import Table
 
@@ -117,8 +120,42 @@ def print_report(rows: Sequence[dict[str, Any]], console: Any = None) -> list[Se
             f"{s.success_rate:.0%}",
             time_to_goal,
         )
-    (console or Console()).print(table)
+    console = console or Console()
+    console.print(table)
+    messages: dict[str, list[dict[str, Any]]] = {}
+    for row in rows:
+        if row.get("status") != "ok":
+            messages.setdefault(_one_line(row.get("error")), []).append(row)
+    if messages:
+        errors = Table(title=f"errors: {sum(map(len, messages.values()))} episode(s)")
+        for header in ("episodes", "error", "first episode"):
+            errors.add_column(header, justify="right" if header == "episodes" else "left")
+        for text, members in messages.items():
+            errors.add_row(str(len(members)), text, _parameter_text(members[0]["parameters"]))
+        console.print(errors)
     return stats
+
+
+def _one_line(text: Any) -> str:
+    lines = [line.strip() for line in str(text).splitlines() if line.strip()]
+    return lines[0] if lines else "(no message)"
+
+
+def _parameter_text(parameters: dict[str, Any]) -> str:
+    return " ".join(f"{k}={_text(v)}" for k, v in parameters.items()) or "(no parameters)"
+
+
+def error_lines(rows: Sequence[dict[str, Any]], limit: int = 3) -> list[str]:
+    """One line for each of the first ``limit`` error rows: the episode's parameters and the
+    first line of its error; then, if there are more, how many more."""
+    failed = [r for r in rows if r.get("status") != "ok"]
+    out = [
+        f"{_parameter_text(r.get('parameters', {}))}: {_one_line(r.get('error'))}"
+        for r in failed[:limit]
+    ]
+    if len(failed) > limit:
+        out.append(f"... and {len(failed) - limit} more error row(s)")
+    return out
 
 
 def _numeric(values: list[Any]) -> bool:
@@ -151,9 +188,10 @@ def plot_report(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
         for stats_by in _series(rows, name, series):
             label, points = stats_by
             xs = [p.values[name] for p in points]
+            x: np.ndarray
             if _numeric(xs):
                 order = np.argsort(xs)
-                x = np.asarray(xs, dtype=float)[order]
+                x = np.asarray(xs, dtype=np.float64)[order]
                 points = [points[i] for i in order]
             else:
                 x = np.arange(len(xs))
@@ -190,7 +228,7 @@ def _series(
 ) -> list[tuple[str | None, list[SettingStats]]]:
     if series is None:
         return [(None, setting_stats(rows, [name]))]
-    out = []
+    out: list[tuple[str | None, list[SettingStats]]] = []
     for value in dict.fromkeys(_canon(r["parameters"].get(series)) for r in rows):
         members = [r for r in rows if _canon(r["parameters"].get(series)) == value]
         out.append((f"{series}={json.loads(value)}", setting_stats(members, [name])))

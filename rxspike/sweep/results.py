@@ -21,7 +21,9 @@ from rxspike.errors import DamagedFileWarning
 __all__ = ["ROWS_FILE", "SUMMARY_FILE", "RowStore", "read_rows", "write_summary"]
 
 ROWS_FILE = "rows.jsonl"
+"""The name of a sweep's append-only rows file (one JSON row per episode) in its directory."""
 SUMMARY_FILE = "summary.csv"
+"""The name of a sweep's summary (one CSV row per setting) in its directory."""
 
 _METRICS = (
     "status",
@@ -159,7 +161,24 @@ def _cell(value: Any) -> Any:
     return json.dumps(value) if isinstance(value, (dict, list)) else value
 
 
-def _flat(row: dict[str, Any], names: list[str], extras: list[str]) -> dict[str, Any]:
+def _columns(names: list[str], extras: list[str]) -> tuple[list[str], dict[str, str]]:
+    """(header, column of each metric and extra field): a field whose name is taken by a
+    parameter (e.g. ``goal``, ``horizon``: set as parameters and reported by the run) is the
+    column ``run_<name>``."""
+    header = ["key", *names]
+    column = {}
+    for name in [*_METRICS, *extras]:
+        label = name
+        while label in header:
+            label = f"run_{label}"
+        header.append(label)
+        column[name] = label
+    return header, column
+
+
+def _flat(
+    row: dict[str, Any], names: list[str], extras: list[str], column: dict[str, str]
+) -> dict[str, Any]:
     params = row.get("parameters", {})
     out: dict[str, Any] = {"key": row.get("key")}
     for name in names:
@@ -167,24 +186,27 @@ def _flat(row: dict[str, Any], names: list[str], extras: list[str]) -> dict[str,
     first = row.get("first_step_at") or {}
     for metric in _METRICS:
         if metric.startswith("first_step_at_") and metric != "first_step_at_goal":
-            out[metric] = first.get(metric.removeprefix("first_step_at_"))
+            out[column[metric]] = first.get(metric.removeprefix("first_step_at_"))
         else:
-            out[metric] = row.get(metric)
+            out[column[metric]] = row.get(metric)
     for name in extras:
-        out[name] = _cell(row.get(name))
+        out[column[name]] = _cell(row.get(name))
     return out
 
 
 def write_summary(rows: Iterable[dict[str, Any]], path: str | Path) -> Path:
     """Write one CSV line per row: the key, every parameter, the main metrics, then every other
-    field of the rows (sorted by name; dicts and lists as JSON). Returns the path."""
+    field of the rows (sorted by name; dicts and lists as JSON). Column names are unique: a
+    field named like a parameter is the column ``run_<name>`` (the run's value; the parameter
+    is the value asked for). Returns the path."""
     rows = list(rows)
     names = sorted({name for row in rows for name in row.get("parameters", {})})
     extras = sorted({k for row in rows for k in row} - _NOT_COLUMNS - set(_METRICS))
+    header, column = _columns(names, extras)
     path = Path(path)
     with atomic_open(path, "w", encoding="utf-8", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=["key", *names, *_METRICS, *extras])
+        writer = csv.DictWriter(fh, fieldnames=header)
         writer.writeheader()
         for row in rows:
-            writer.writerow(_flat(row, names, extras))
+            writer.writerow(_flat(row, names, extras, column))
     return path

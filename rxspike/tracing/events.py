@@ -234,7 +234,7 @@ class SpikeBatch:
             ValueError: ``neuron`` and ``t`` are not 1-D lists of one length.
         """
         neurons = np.asarray(record["neuron"], dtype=np.int64)
-        times = np.asarray(record["t"], dtype=float)
+        times = np.asarray(record["t"], dtype=np.float64)
         if neurons.ndim != 1 or times.shape != neurons.shape:
             raise ValueError(
                 f"spikes: 'neuron' and 't' must be lists of one length, got shapes "

@@ -283,12 +283,17 @@ def plot_trace(path: str | Path, out_png: str | Path) -> None:
     """Save a two-panel figure of a trace: spike raster and message timeline.
 
     Top: one dot per spike, x = simulated time with evaluations laid end to end (as in the
-    Chrome trace), y = neuron index, populations stacked and labelled. Bottom: one tick per
+    Chrome trace), y = neuron index, populations stacked, each labelled at the middle of its
+    band in its colour. Bottom: one tick per
     message, x = wall time (s), y = edge, coloured by direction.
 
     Needs matplotlib (the ``plot`` extra); raises ImportError saying so if it is missing.
     """
-    messages, spikes = read_trace(path)
+    save_figure(_trace_figure(*read_trace(path)), out_png)
+
+
+def _trace_figure(messages: list[Any], spikes: list[Any]) -> Any:
+    """The figure of :func:`plot_trace` (a matplotlib Figure) from the trace's events."""
     fig = figure(figsize=(9, 6), constrained_layout=True)
     ax_s, ax_m = fig.subplots(2, 1)
 
@@ -304,11 +309,15 @@ def plot_trace(path: str | Path, out_png: str | Path) -> None:
         sel = [e for e in spikes if e.population == pop]
         x = np.array([origins[e.evaluation] + e.t for e in sel])
         y = np.array([e.neuron for e in sel]) + base
-        ax_s.scatter(x, y, s=2, marker="|", label=pop)
-        ticks.append((base, pop))
-        base += int(max(e.neuron for e in sel)) + 2
+        dots = ax_s.scatter(x, y, s=2, marker="|", label=pop)
+        top = base + int(max(e.neuron for e in sel))
+        ticks.append((0.5 * (base + top), pop, dots.get_facecolor()[0]))  # the band's middle
+        base = top + 2
     if ticks:
-        ax_s.set_yticks([b for b, _ in ticks], [p for _, p in ticks])
+        ax_s.set_yticks([b for b, _, _ in ticks], [p for _, p, _ in ticks])
+        for label, (_, _, color) in zip(ax_s.get_yticklabels(), ticks, strict=True):
+            label.set_color(color)
+        ax_s.set_ylabel("population (neurons stacked)")
     for origin in list(origins.values())[1:]:
         ax_s.axvline(origin, color="grey", linewidth=0.5, linestyle=":")
     ax_s.set_xlabel("simulated time, evaluations end to end (s)")
@@ -318,11 +327,11 @@ def plot_trace(path: str | Path, out_png: str | Path) -> None:
     row = {name: i for i, name in enumerate(edges)}
     colors = {"forward": "tab:blue", "backward": "tab:orange", "marginal": "tab:green"}
     for direction, color in colors.items():
-        sel = [e for e in messages if e.direction == direction]
-        if sel:
+        sent = [e for e in messages if e.direction == direction]
+        if sent:
             ax_m.scatter(
-                [e.wall for e in sel],
-                [row[e.edge] for e in sel],
+                [e.wall for e in sent],
+                [row[e.edge] for e in sent],
                 s=12,
                 marker="|",
                 color=color,
@@ -335,4 +344,4 @@ def plot_trace(path: str | Path, out_png: str | Path) -> None:
         ax_m.legend(loc="best", fontsize="small")
     ax_m.set_xlabel("wall time (s)")
     ax_m.set_title(f"messages ({len(messages)} on {len(edges)} edges)")
-    save_figure(fig, out_png)
+    return fig

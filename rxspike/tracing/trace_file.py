@@ -9,7 +9,7 @@ back by their ``seq``).
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -67,12 +67,12 @@ def _chrome_spike_batches(events: list[dict[str, Any]]) -> Iterator[SpikeBatch]:
                          int(first["batch"]), int(first["evaluation"]), first.get("step"))
 
 
-_JSONL_KINDS = {
-    "message": ("messages", MessageEvent),
-    "spikes": ("spikes", SpikeBatch),
-    "clips": ("clips", ClipRecord),
-    "step": ("steps", StepRecord),
-    "run": ("runs", RunRecord),
+_JSONL_KINDS: dict[str, tuple[str, Callable[[dict[str, Any]], object]]] = {
+    "message": ("messages", MessageEvent.from_json),
+    "spikes": ("spikes", SpikeBatch.from_json),
+    "clips": ("clips", ClipRecord.from_json),
+    "step": ("steps", StepRecord.from_json),
+    "run": ("runs", RunRecord.from_json),
 }
 _CHROME_KINDS = {"message": "message", "clips": "clips", "step": "step", "run": "run"}
 
@@ -99,7 +99,7 @@ def load_trace(path: str | Path) -> TraceFile:
                 kind = record["type"]
                 if kind in _JSONL_KINDS:
                     name, parse = _JSONL_KINDS[kind]
-                    getattr(out, name).append(parse.from_json(record))
+                    getattr(out, name).append(parse(record))
                 elif kind != "header":
                     raise ValueError(f"unknown record type {kind!r:.40}")
                 continue
@@ -108,7 +108,7 @@ def load_trace(path: str | Path) -> TraceFile:
                 spikes.append(dict(record["args"]))
             elif cat in _CHROME_KINDS:
                 name, parse = _JSONL_KINDS[_CHROME_KINDS[cat]]
-                getattr(out, name).append(parse.from_json(record["args"]))
+                getattr(out, name).append(parse(record["args"]))
         except _RECORD_ERRORS as exc:
             raise FileFormatError(
                 path, f"{where}: bad trace record: {type(exc).__name__}: {exc}"

@@ -114,8 +114,10 @@ class MemorySink:
         """All spike records (one per ``tracer.spikes`` call), in recording order."""
         return [r for r in self.records if isinstance(r, SpikeBatch)]
 
-    def events(self) -> Iterator[MessageEvent | SpikeEvent]:
-        """Every event in recording order, spike batches expanded into :class:`SpikeEvent`."""
+    def events(
+        self,
+    ) -> Iterator[MessageEvent | SpikeEvent | ClipRecord | StepRecord | RunRecord]:
+        """Every record in recording order, spike batches expanded into :class:`SpikeEvent`."""
         for record in self.records:
             if isinstance(record, SpikeBatch):
                 yield from record.events()
@@ -305,7 +307,7 @@ class ChromeTraceSink(_FileSink):
     def run_record(self, record: RunRecord) -> None:
         self._instant(f"run {record.phase}", "run", "run", record.wall, record.to_json())
 
-    def _instant(self, name: str, cat: str, thread: str, wall: float, args: dict) -> None:
+    def _instant(self, name: str, cat: str, thread: str, wall: float, args: dict[str, Any]) -> None:
         tid = self._tid(STEP_PID, thread)
         self._event(json.dumps({
             "name": name, "cat": cat, "ph": "i", "s": "t", "ts": wall * 1e6, "pid": STEP_PID,
@@ -356,7 +358,7 @@ def _as_1d(values: Any, dtype: type, what: str, population: str) -> np.ndarray:
         )
     if arr.size and not np.issubdtype(arr.dtype, np.number):
         raise ValueError(f"tracer.spikes: {what} of population {population!r} must be numeric")
-    out = np.array(arr, dtype=dtype)
+    out: np.ndarray = np.array(arr, dtype=dtype)
     out.flags.writeable = False
     return out
 

@@ -23,7 +23,7 @@ from typing import Any, Protocol
 
 import numpy as np
 from reactivex import Observable
-from reactivex.disposable import Disposable
+from reactivex.abc import DisposableBase
 
 __all__ = ["RASTER_POINT", "Frame", "LiveFeed", "View", "raster_caption"]
 
@@ -97,7 +97,7 @@ class LiveFeed:
         self.node = node
         self.frames: list[Frame] = []
         self._spike_stream, self._edge_stream = spikes, edge
-        self._subscriptions: list[Disposable] = []
+        self._subscriptions: list[DisposableBase] = []
         self._views: list[View] = []
         self._lock = threading.Condition()
         self._paused = bool(paused)

@@ -30,14 +30,12 @@ require_bokeh()
 
 from bokeh.layouts import column, row  # noqa: E402
 from bokeh.models import (  # noqa: E402
-    Button,
     ColumnDataSource,
     CustomJS,
-    Div,
     FixedTicker,
-    Slider,
-    Span,
 )
+from bokeh.models.annotations import Span, Title  # noqa: E402
+from bokeh.models.widgets import Button, Div, Slider  # noqa: E402
 from bokeh.plotting import figure  # noqa: E402
 
 __all__ = ["Page", "Scene"]
@@ -160,8 +158,9 @@ class Page:
     def _series_figure(
         self, key: str, label: str, guide: float | None, y_range: tuple[float, float] | None
     ) -> Any:
+        y_options: dict[str, Any] = {} if y_range is None else {"y_range": y_range}
         fig = figure(height=170, width=_WIDTH, title=f"{label} per step", x_axis_label="step",
-                     name=f"{key}_series", **({} if y_range is None else {"y_range": y_range}))
+                     name=f"{key}_series", **y_options)
         fig.line("step", "value", source=self._series[key], color=_COLORS[0])
         fig.scatter("step", "value", source=self._series[key], color=_COLORS[0], size=3)
         if guide is not None:
@@ -179,10 +178,10 @@ class Page:
         out["free"] = {"step": list(steps), "value": [_number(f.fields.get("free_energy"))
                                                 for f in frames]}
         for k in range(len(self.edges)):
-            kept = [f for f in frames if f.edge is not None and len(f.edge[0]) > k]
-            mean = [f.edge[0][k] for f in kept]  # type: ignore[index]
-            sd = [2.0 * math.sqrt(max(f.edge[1][k], 0.0)) for f in kept]  # type: ignore[index]
-            out[f"edge{k}"] = {"step": [f.step for f in kept], "mean": mean,
+            kept = [(f.step, f.edge) for f in frames if f.edge is not None and len(f.edge[0]) > k]
+            mean = [edge[0][k] for _, edge in kept]
+            sd = [2.0 * math.sqrt(max(edge[1][k], 0.0)) for _, edge in kept]
+            out[f"edge{k}"] = {"step": [step for step, _ in kept], "mean": mean,
                                "lo": [m - s for m, s in zip(mean, sd, strict=True)],
                                "hi": [m + s for m, s in zip(mean, sd, strict=True)]}
         return out
@@ -231,8 +230,8 @@ class Page:
         t, y, names, colors = [], [], [], []
         for i, pop in enumerate(sorted(spikes)):
             neurons, times = spikes[pop]
-            t.append(np.asarray(times, dtype=float))
-            y.append(np.asarray(neurons, dtype=float) + offsets[pop])
+            t.append(np.asarray(times, dtype=np.float64))
+            y.append(np.asarray(neurons, dtype=np.float64) + offsets[pop])
             names += [pop] * len(neurons)
             colors += [_COLORS[i % len(_COLORS)]] * len(neurons)
         self.raster.data = {
@@ -243,13 +242,15 @@ class Page:
         }
         centres = {offsets[p] + self._sizes[p] / 2: p for p in offsets}
         self._ticker.ticks = sorted(centres)
-        self.raster_fig.yaxis.major_label_overrides = dict(centres)
-        self.raster_fig.title.text = title
+        self.raster_fig.yaxis.major_label_overrides = {at: p for at, p in centres.items()}
+        heading = self.raster_fig.title
+        assert isinstance(heading, Title)  # bokeh makes one of the str it is given
+        heading.text = title
 
     @property
     def caught_up(self) -> bool:
         """Whether the browser has drawn the latest step counter sent to it."""
-        return self.drawn.text == self.counter.text
+        return bool(self.drawn.text == self.counter.text)
 
     def set_status(self, text: str) -> None:
         """Show the run's state (running, paused at step k, done: ...)."""

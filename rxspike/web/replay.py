@@ -19,7 +19,7 @@ import sys
 import time
 from bisect import bisect_left
 from collections import defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -101,7 +101,7 @@ def trace_frames(trace: TraceFile, edge: str = DEFAULT_EDGE) -> tuple[list[Frame
                     | {b.step for b in trace.spikes if b.step is not None})
     for step in stamps:
         batches = [b for b in trace.spikes if b.step == step]
-        spikes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        spikes = {}
         evaluation = None
         if batches:
             evaluation = min(b.evaluation for b in batches)
@@ -229,7 +229,7 @@ def serve_trace(
 class BlankScene:
     """The scene of a trace without an application's scene: an empty figure with a note."""
 
-    series: tuple = ()
+    series: Sequence[tuple[str, str, float | None, tuple[float, float] | None]] = ()
 
     def figure(self) -> Any:
         from bokeh.plotting import figure
