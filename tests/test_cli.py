@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import io
 import json
+import os
+import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import gymnasium as gym
@@ -14,7 +17,7 @@ import pytest
 
 from rxspike import __version__
 from rxspike.agent import EpisodeHook, EpisodeResult, run_episode
-from rxspike.cli import main
+from rxspike.cli import COMPILING_NOTICE, main
 from rxspike.mountain_car import ENV_ID, register_envs
 from rxspike.mountain_car.experiment import (
     MountainCarRecord,
@@ -22,6 +25,8 @@ from rxspike.mountain_car.experiment import (
     make_controller,
     summary,
 )
+
+ROOT = Path(__file__).resolve().parents[1]
 
 # the record's keys, as the runner's and the Mountain Car hook's docstrings state them
 GENERIC_KEYS = set(
@@ -136,6 +141,7 @@ def test_summary_counts_steps_near_the_goal_after_arrival() -> None:
     assert "3 of the 5 steps from arrival (step 3)" in summary(result)
 
 
+@pytest.mark.slow
 def test_mountain_car_spiking_uses_the_network_form(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -152,6 +158,7 @@ def test_mountain_car_spiking_uses_the_network_form(
     assert "clipped inputs" in text and "engine[0]" in text
 
 
+@pytest.mark.slow
 def test_mountain_car_subprocess(tmp_path: Path) -> None:
     out = tmp_path / "sub.json"
     proc = subprocess.run(
@@ -185,6 +192,7 @@ def test_mountain_car_subprocess(tmp_path: Path) -> None:
     assert "controller naive" in proc.stdout
 
 
+@pytest.mark.slow
 def test_mountain_car_plot(tmp_path: Path) -> None:
     pytest.importorskip("matplotlib")
     png = tmp_path / "run.png"
@@ -363,6 +371,7 @@ def test_progress_bar_draws_with_rich(monkeypatch: pytest.MonkeyPatch) -> None:
     assert stream.getvalue() == ""
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "args",
     [
@@ -384,13 +393,28 @@ def test_module_entry_point_reports_errors_in_one_line(args, tmp_path: Path) -> 
         assert "error:" in proc.stderr.splitlines()[-1]
 
 
-def _start(*args: str) -> subprocess.Popen:
+def _start(*args: str, **options) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "rxspike", *args],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **options,
     )
 
 
+def _read_until(proc: subprocess.Popen, prefix: str) -> str:
+    """The first line of the process's stdout that starts with ``prefix`` (the lines before it,
+    such as the demo's header, are skipped); fails if stdout ends first."""
+    for line in proc.stdout:
+        if line.startswith(prefix):
+            return line
+    raise AssertionError(f"no line starting with {prefix!r}: {proc.communicate(timeout=60)}")
+
+
+def _stderr_lines(err: str) -> list[str]:
+    """The non-blank lines of stderr, without the one-time numba notice (a cold cache)."""
+    return [line for line in err.splitlines() if line.strip() and line != COMPILING_NOTICE]
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "args",
     [
@@ -404,19 +428,19 @@ def test_ctrl_c_ends_a_command_with_one_line_and_130(args) -> None:
 
     proc = _start(*args)
     if args[0] == "demo":
-        assert proc.stdout.readline().startswith("step 1/100")  # the episode is running
+        _read_until(proc, "step 1/100")  # the episode is running
     else:
         time.sleep(2.5)  # loading or running (100000 steps take minutes): either way one line
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
-    lines = [line for line in err.splitlines() if line.strip()]
-    assert lines == [f"rxspike {args[0]}: interrupted"]
+    assert _stderr_lines(err) == [f"rxspike {args[0]}: interrupted"]
 
 
+@pytest.mark.slow
 def test_a_closed_pipe_ends_quietly() -> None:
     proc = _start("demo", "--controller", "naive", "--steps", "100000")
-    assert proc.stdout.readline().startswith("step 1/")
+    _read_until(proc, "step 1/")
     proc.stdout.close()  # as `| head -1` does
     err = proc.stderr.read()
     proc.wait(timeout=60)
@@ -457,3 +481,238 @@ def test_a_swallowed_ctrl_c_is_raised_again() -> None:
     finally:
         restore()
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+# -- rough edges: parser errors, output paths, wrong files, conflicting options, progress --
+
+
+@pytest.mark.parametrize(
+    ("argv", "prog"),
+    [
+        (["--bogus"], "rxspike"),
+        (["mountain-car", "--steps", "x"], "rxspike mountain-car"),
+        (["mountain-car", "--controller", "magic"], "rxspike mountain-car"),
+        (["sweep", "--out"], "rxspike sweep"),
+        (["learn"], "rxspike learn"),
+        (["trace", "plot", "run.json"], "rxspike trace plot"),
+        (["nir", "export"], "rxspike nir export"),
+    ],
+)
+def test_parser_errors_are_one_line_with_where_to_read_more(
+    argv, prog, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith(f"{prog}: error: ") and line.endswith(f"(see `{prog} --help`)")
+    assert "usage:" not in line
+
+
+@pytest.mark.parametrize(
+    ("argv", "flag"),
+    [
+        (["mountain-car", "--json-out", "/sys/run.json"], "--json-out"),
+        (["mountain-car", "--json-out", "/proc/run.json"], "--json-out"),
+        (["mountain-car", "--json-out", "{long}.json"], "--json-out"),
+        (["mountain-car", "--json-out", "{long}/run.json"], "--json-out"),
+        (["mountain-car", "--json-out", "missing/run.json"], "--json-out"),
+        (["mountain-car", "--json-out", "{tmp}"], "--json-out"),  # a directory
+        (["mountain-car", "--plot", "/sys/p.png"], "--plot"),
+        (["demo", "--trace", "/proc/t.jsonl"], "--trace"),
+        (["demo", "--json-out", "{long}.json"], "--json-out"),
+        (["trace", "plot", "run.json", "--out", "/sys/p.png"], "--out"),
+        (["learn", "--env", "E", "--out", "m.npz", "--json-out", "/proc/x"], "--json-out"),
+        (["learn", "--env", "E", "--out", "{long}.npz"], "--out"),
+        (["learn", "--env", "E", "--out", "m.npz", "--coverage-plot", "/sys/c.png"],
+         "--coverage-plot"),
+        (["sweep", "--set", "steps=1", "--out", "/proc/sweep"], "--out"),
+        (["sweep", "--set", "steps=1", "--out", "{tmp}/new/{long}"], "--out"),
+        (["sweep", "--set", "steps=1", "--out", "{tmp}/file.txt/sub"], "--out"),
+        (["sweep", "--report", "{tmp}", "--plot", "/sys/r.png"], "--plot"),
+        (["nir", "export", "/sys/g.nir"], "OUT.nir"),
+        (["nir", "export", "g.nir", "--save", "{long}.npz"], "--save"),
+    ],
+)
+def test_every_output_path_is_checked_before_the_work(
+    argv, flag, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """Kernel file systems, names longer than the file system allows, directories and
+    folders under a file are refused by the parser: nothing runs, nothing is written."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "file.txt").write_text("a file")
+    long = "n" * (os.pathconf(tmp_path, "PC_NAME_MAX") + 1)  # one byte too many
+    argv = [a.replace("{long}", long).replace("{tmp}", str(tmp_path)) for a in argv]
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    (line,) = capsys.readouterr().err.splitlines()
+    assert f"argument {flag}: cannot write" in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file.txt"]  # nothing written
+
+
+def test_a_name_near_the_length_limit_is_written(tmp_path: Path) -> None:
+    """The temporary file of an atomic write has a name within the limit too."""
+    limit = os.pathconf(tmp_path, "PC_NAME_MAX")
+    path = str(tmp_path / ("n" * (limit - 5) + ".json"))  # exactly the limit
+    assert main(["mountain-car", "--controller", "naive", "--steps", "2", "--json-out", path]) == 0
+    assert json.loads(Path(path).read_text())["steps"] == 2
+    assert [p.name for p in tmp_path.iterdir()] == [Path(path).name]
+
+
+@pytest.mark.parametrize(
+    ("content", "kind"),
+    [
+        (b"hello\n", "a text file"),
+        (b"", "empty"),
+        (b'{"steps": 3}\n', "a JSON (text) file"),
+        (bytes(range(256)), "binary data of another kind"),
+        (b"\x80\x04\x95\x05\x00\x00\x00", "a Python pickle (rxspike never loads pickles)"),
+        (b"\x93NUMPY\x01\x00v\x00", "a single .npy array, not an .npz archive"),
+    ],
+)
+def test_a_wrong_file_is_named_with_what_it_is_and_what_was_expected(
+    content: bytes, kind: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    for name in ("model.npz", "graph.nir", "model.txt"):
+        path = tmp_path / name
+        path.write_bytes(content)
+        assert main(["mountain-car", "--transition", str(path), "--steps", "1"]) == 2
+        (line,) = capsys.readouterr().err.splitlines()
+        assert line == (
+            f"rxspike mountain-car: error: --transition: {path}: not an rxspike spiking-function "
+            f"file (.npz) or NIR graph (.nir): it is {kind}"
+        )
+    assert main(["nir", "export", str(tmp_path / "g.nir"), "--model", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert f"{path}: not an rxspike spiking function file (.npz): it is {kind}" in err
+    assert "pickle" not in err or "never loads pickles" in err  # never numpy's advice
+    assert "allow_pickle" not in err
+    pytest.importorskip("nir")
+    assert main(["nir", "info", str(path)]) == 2
+    assert f"{path}: not a NIR graph (.nir, an HDF5 file): it is {kind}" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("argv", "words"),
+    [
+        (["mountain-car", "--transition", "m.npz", "--controller", "reference"],
+         ["--transition", "--controller reference"]),
+        (["mountain-car", "--transition", "m.npz", "--controller", "naive"],
+         ["--transition", "--controller naive"]),
+        (["mountain-car", "--controller", "naive", "--errors", "fallback"], ["--errors"]),
+        (["demo", "--trace-spikes", "all", "--steps", "1"], ["--trace-spikes", "--trace"]),
+        (["demo", "--port", "8000", "--steps", "1"], ["--port", "--web"]),
+        (["learn", "--env", ENV_ID, "--out", "m.npz", "--neurons", "200"],
+         ["--neurons", "--unstructured"]),
+        (["learn", "--env", ENV_ID, "--out", "m.npz", "--data-out", "m.npz"],
+         ["--data-out", "--out"]),
+        (["sweep", "--report", "r", "--set", "seed=0:2"], ["--set", "--report"]),
+        (["sweep", "--report", "r", "--serial"], ["--serial", "--report"]),
+        (["sweep", "--set", "steps=1", "--out", "o", "--plot", "p.png"], ["--plot", "--report"]),
+        (["energy", "episode.json", "--steps", "3"], ["--steps"]),
+        (["nir", "export", "g.nir", "--zero-tau-ref"], ["--zero-tau-ref", "--model"]),
+        (["nir", "export", "g.nir", "--model", "m.npz", "--seed", "3"], ["--seed", "--model"]),
+    ],
+)
+def test_conflicting_options_are_an_error(
+    argv, words, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """Checked before any file is read or any work is done (the files named do not exist)."""
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith(f"rxspike {argv[0]}: error: ")
+    assert all(word in line for word in words), line
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_episodes_print_progress_lines_without_a_terminal(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from rxspike import _progress
+
+    monkeypatch.setattr(_progress, "INTERVAL", 0.0)  # a line at every step
+    assert main(["mountain-car", "--controller", "naive", "--steps", "4"]) == 0
+    lines = capsys.readouterr().err.splitlines()
+    assert [line.split(" (")[0] for line in lines] == [f"naive: step {k}/4" for k in range(1, 5)]
+    assert all(re.fullmatch(r"naive: step \d/4 \(\d+ s\)", line) for line in lines)
+    assert main(["mountain-car", "--controller", "naive", "--steps", "4", "--no-progress"]) == 0
+    assert capsys.readouterr().err == ""
+
+
+def test_progress_lines_come_every_interval(capsys: pytest.CaptureFixture[str]) -> None:
+    from rxspike._progress import Lines
+
+    lines = Lines("work", interval=0.2)
+    lines.update("1/3")  # too soon after the start
+    time.sleep(0.25)
+    lines.update("2/3")
+    lines.update("3/3")  # too soon after the last line
+    assert capsys.readouterr().err == "work: 2/3 (0 s)\n"
+
+
+@pytest.mark.slow
+def test_learn_neurons_are_per_population_and_the_summary_says_so(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from rxspike.spiking import load_spiking_function
+
+    model, summary = tmp_path / "m.npz", tmp_path / "s.json"
+    argv = ["learn", "--env", ENV_ID, "--transitions", "200", "--unstructured", "--neurons", "30"]
+    assert main([*argv, "--out", str(model), "--json-out", str(summary)]) == 0
+    captured = capsys.readouterr()
+    sf = load_spiking_function(model)
+    sizes = [p.ensemble.n_neurons for pieces in sf.pieces for p in pieces]
+    assert sizes == [30, 30]  # one population per state component (x, v)
+    record = json.loads(summary.read_text())
+    assert record["populations"] == {"d0[0]": 30, "d1[0]": 30, "output": sf.output.n_neurons}
+    assert record["neurons"] == 60 + sf.output.n_neurons
+    assert f"2 populations of 30 neurons + output {sf.output.n_neurons}" in captured.out
+    phases = [line.split(" (")[0] for line in captured.err.splitlines()]
+    assert phases == [f"learn: recording 200 transitions of {ENV_ID}",
+                      "learn: fitting the unstructured network-form transition"]
+
+
+@pytest.mark.slow
+def test_learn_leaves_no_output_behind_when_one_fails(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import rxspike.learning
+
+    def broken(*args, **kwargs):
+        raise ImportError("plotting needs matplotlib")
+
+    monkeypatch.setattr(rxspike.learning, "plot_coverage", broken)
+    argv = ["learn", "--env", ENV_ID, "--transitions", "200", "--unstructured", "--neurons", "20"]
+    argv += ["--out", str(tmp_path / "m.npz"), "--data-out", str(tmp_path / "d.npz")]
+    assert main([*argv, "--coverage-plot", str(tmp_path / "c.png")]) == 2
+    assert "matplotlib" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []  # the model and the data written first are gone
+
+
+@pytest.mark.slow
+def test_a_cold_numba_cache_is_announced_once(tmp_path: Path) -> None:
+    """numba's compile event comes before a kernel is compiled from source, not when it is
+    loaded from the disk cache (here next to the module, in a fresh folder)."""
+    (tmp_path / "kernels.py").write_text(
+        "from rxspike._jit import jit\n\n@jit\ndef twice(x):\n    return 2.0 * x\n\n"
+        "@jit\ndef thrice(x):\n    return 3.0 * x\n"
+    )
+    script = (
+        "import sys\nfrom rxspike._jit import announce_compilation\n"
+        "announce_compilation(lambda: print('compiling', file=sys.stderr))\n"
+        "import kernels\nprint(kernels.twice(2.0), kernels.thrice(2.0))\n"
+    )
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(ROOT)])}
+    env.pop("NUMBA_CACHE_DIR", None)
+    runs = [
+        subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                       env=env, cwd=tmp_path, timeout=300, check=True)
+        for _ in range(2)
+    ]
+    assert [r.stdout for r in runs] == ["4.0 6.0\n"] * 2
+    assert runs[0].stderr == "compiling\n"  # two kernels compiled, one notice
+    assert runs[1].stderr == ""  # both loaded from the cache

@@ -2,8 +2,9 @@
 
 Each fenced block carries a language:
 
-* ``python``: executed in a fresh namespace, in a temporary working directory; a block right
-  after the HTML comment ``<!-- continues -->`` shares the namespace of the block before it (a
+* ``python``: executed in a fresh namespace, in a temporary working directory; a block whose
+  fence carries the title ``continued from the block above`` (``python title="..."`` after the
+  backticks, shown over the block on the site) shares the namespace of the block before it (a
   walk-through in steps);
 * ``bash``: every command runs, a block's commands in order in one temporary directory:
   ``rxspike ...`` through the command line's ``main`` (exit status 0), ``python examples/...``
@@ -32,15 +33,23 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 FENCE = re.compile(
-    r"^(?:<!-- needs: ([\w.]+) -->\n)?(<!-- continues -->\n)?```([A-Za-z]*)\n(.*?)^```\s*$",
+    r'^(?:<!-- needs: ([\w.]+) -->\n)?```([A-Za-z]*)(?: title="([^"\n]*)")?\n(.*?)^```\s*$',
     re.S | re.M,
 )
+CONTINUED = "continued from the block above"
 EXEMPT = ("pip install", "python -m pytest")
 
 
 def _blocks(path: Path) -> list[tuple[str, str, bool]]:
     """(language, code, continues) of every fenced block of the page, in order."""
-    return [(m.group(3), m.group(4), bool(m.group(2))) for m in FENCE.finditer(path.read_text())]
+    return [
+        (m.group(2), m.group(4), m.group(3) == CONTINUED) for m in FENCE.finditer(path.read_text())
+    ]
+
+
+def _titles(path: Path) -> list[str | None]:
+    """The title of each fenced block of the page (None: none), in order."""
+    return [m.group(3) for m in FENCE.finditer(path.read_text())]
 
 
 def _needs(path: Path) -> list[str | None]:
@@ -73,6 +82,24 @@ def test_every_fence_is_found_and_has_a_language() -> None:
         assert not unlabelled, f"{path.name}: blocks without a language: {unlabelled}"
 
 
+def test_continued_blocks_are_marked_visibly() -> None:
+    """The old, invisible marker is gone; a title that looks like the marker is the marker; a
+    continued block continues a Python block of the same page."""
+    for path in PAGES:
+        assert "<!-- continues -->" not in path.read_text(), (
+            f'{path.name}: mark a continued block with title="{CONTINUED}"'
+        )
+        near = [t for t in _titles(path) if t and t.startswith("continued") and t != CONTINUED]
+        assert not near, f'{path.name}: titles {near}; the marker is title="{CONTINUED}"'
+        languages = [lang for lang, _, _ in _blocks(path)]
+        for i, (lang, _, continues) in enumerate(_blocks(path)):
+            if continues:
+                assert lang == "python" and "python" in languages[:i], (
+                    f"{path.name}: block {i} is continued but follows no Python block"
+                )
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("path", PAGES, ids=lambda p: p.name)
 def test_python_blocks_run(path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)  # examples that write files write them here
@@ -117,6 +144,7 @@ BASH = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("path", "commands"), BASH, ids=[f"{p.name}: {c[0]}" for p, c in BASH]
 )

@@ -7,9 +7,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 def test_pendulum_example_balances_gymnasium_pendulum() -> None:
     """examples/pendulum.py: the agent holds Pendulum-v1 upright (a task that is not rxspike's)."""
     proc = subprocess.run(
@@ -30,6 +33,7 @@ def test_pendulum_example_balances_gymnasium_pendulum() -> None:
     assert max(starts) > 0.05  # seed 0 starts visibly off upright (the env's own draw)
 
 
+@pytest.mark.slow
 def test_every_benchmark_takes_json_and_json_out() -> None:
     """`--json` prints to stdout and `--json-out FILE` writes a file, in every benchmark (as in
     the command line)."""

@@ -104,6 +104,7 @@ def _product(a: Gaussian, b: Gaussian) -> Gaussian | None:
         return None
 
 
+@pytest.mark.slow
 @EXAMPLES
 @given(DIMS, MSG, MSG)
 def test_products_are_psd(d, sa, sb):
@@ -115,6 +116,7 @@ def test_products_are_psd(d, sa, sb):
             _assert_psd(Gaussian(out.mean, out.cov))
 
 
+@pytest.mark.slow
 @EXAMPLES
 @given(DIMS, MSG, MSG)
 def test_product_commutes(d, sa, sb):
@@ -130,6 +132,7 @@ def test_product_commutes(d, sa, sb):
     assert (np.abs(la - lb) <= 1e-10 * (np.maximum(np.abs(la), np.abs(lb)) + s)).all()
 
 
+@pytest.mark.slow
 @EXAMPLES
 @given(DIMS, MSG, MSG, MSG)
 def test_product_associative_in_natural_parameters(d, sa, sb, sc):
@@ -145,6 +148,7 @@ def test_product_associative_in_natural_parameters(d, sa, sb, sc):
     assert (np.abs(left.xi - right.xi) <= 4 * EPS * tot_x).all()
 
 
+@pytest.mark.slow
 @EXAMPLES
 @given(DIMS, SEEDS, SEEDS)
 def test_division_undoes_product(d, sa, sb):
@@ -164,6 +168,7 @@ def _kappa(mat: np.ndarray) -> float:
     return float(np.linalg.cond(mat / np.outer(s, s))) if (s > 0).all() else np.inf
 
 
+@pytest.mark.slow
 @EXAMPLES
 @given(DIMS, SEEDS, st.booleans())
 def test_moment_canonical_round_trip(d, seed, canonical):
@@ -200,6 +205,7 @@ def _mp_product(a: Gaussian, b: Gaussian) -> tuple[np.ndarray, np.ndarray]:
         return np.array(m.tolist(), dtype=float).ravel(), np.array(V.tolist(), dtype=float)
 
 
+@pytest.mark.slow
 @EXAMPLES
 @given(st.integers(1, 3), SEEDS, SEEDS)
 def test_product_matches_mpmath(d, sa, sb):
@@ -337,6 +343,7 @@ def test_documented_symmetry_tolerance_is_the_applied_one():
     Gaussian(np.zeros(3), V)
 
 
+@pytest.mark.slow
 @EXAMPLES
 @given(SEEDS, SEEDS, st.booleans())
 def test_two_dimensional_convolution_matches_numpy_reference(sw, sc, singular):
@@ -365,6 +372,7 @@ def test_two_dimensional_convolution_matches_numpy_reference(sw, sc, singular):
     assert (np.abs(out2.xi - ref_x) <= tol * (np.abs(xi).max() + np.abs(ref_x))).all()
 
 
+@pytest.mark.slow
 @EXAMPLES
 @given(DIMS, st.integers(1, 6), MSG, SEEDS, st.booleans())
 def test_node_rules_return_psd_messages(d, k, spec, seed, rank_deficient):

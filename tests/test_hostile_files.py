@@ -319,6 +319,7 @@ def write(tmp_path: Path, name: str, data: bytes) -> Path:
 # -- the npz loaders -------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("what", sorted(LOADERS))
 def test_npz_loader_survives_damaged_files(what, originals, scratch):
     name, load, valid = LOADERS[what]
@@ -448,6 +449,7 @@ toml_documents = st.lists(st.sampled_from(TOML_LINES), max_size=6).map(
 """TOML documents made of tables and parameters of every type, in any order."""
 
 
+@pytest.mark.slow
 def test_toml_grid_loader_survives_hostile_documents(originals, scratch):
     folder = scratch
     assert (
@@ -550,6 +552,7 @@ def valid_rows(rows: list) -> None:
     assert all(isinstance(r.get("parameters", {}), dict) for r in rows)
 
 
+@pytest.mark.slow
 def test_sweep_rows_loaders_survive_hostile_lines(originals, scratch):
     folder = scratch
 
@@ -584,6 +587,7 @@ def valid_trace(result) -> None:
     assert isinstance(messages, list)
 
 
+@pytest.mark.slow
 def test_trace_reader_survives_hostile_lines(originals, scratch):
     folder = scratch
     assert read_trace(write(folder, "t.jsonl", originals["trace.jsonl"]))[1]
@@ -612,6 +616,7 @@ def test_torn_last_trace_line_is_dropped_with_a_warning(originals, tmp_path):
 # -- the NIR loader (rxspike.neuromorphic) ----------------------------------------------------
 
 
+@pytest.mark.slow
 def test_nir_loader_survives_damaged_files(originals, scratch):
     """Damaged HDF5 bytes of an exported function: a BuildError naming the file, or a spiking
     function that evaluates to finite values (a flip inside a padding or a metadata string)."""

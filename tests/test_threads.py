@@ -106,6 +106,7 @@ def job(k: int, transitions: list) -> dict:
     return {"kalman": kalman_job(k), "actions": actions, "events": events}
 
 
+@pytest.mark.slow
 def test_eight_threads_step_graphs_bitwise_as_serially():
     with threadpoolctl.threadpool_limits(limits=1, user_api="blas"):
         transitions = [build_mountain_car(seed=s) for s in (0, 1)]
