@@ -29,7 +29,7 @@ SETTINGS: dict[str, tuple[str, bool, bool]] = {
     "pendulum": ("--episodes 1 --steps 8", False, True),
     "mountain_car": ("--steps 6 --horizon 5", True, True),
     "learned_transition": ("--transitions 400 --steps 4", True, True),
-    "web_screenshot": ("", True, True),  # 30 steps (with 2-8 the page can stall at step 1)
+    "web_screenshot": ("--steps 3", True, True),
 }
 # lines of the script's output that name the files it wrote (a notebook writes none)
 _FILE_LINES = ("wrote ", "figures written to ")

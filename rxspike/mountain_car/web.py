@@ -163,6 +163,15 @@ class _DocView:
         with self._lock:
             self._status = text
 
+    @property
+    def settled(self) -> bool:
+        """Whether everything shown here has been sent and the browser drew the last steps
+        (or stopped answering for :data:`_ACK_WAIT_S`)."""
+        with self._lock:
+            pending = bool(self._frames) or self._status is not None
+        return not pending and (self._sent is None or self.page.caught_up
+                                or time.monotonic() - self._sent >= _ACK_WAIT_S)
+
     def _flush(self) -> None:
         now = time.monotonic()
         if self._sent is not None and not self.page.caught_up and now - self._sent < _ACK_WAIT_S:
@@ -180,6 +189,16 @@ class _DocView:
                 self.page.set_status(status)
         finally:
             self.doc.unhold()
+
+
+def _settle(views: dict[int, _DocView]) -> None:
+    """Wait until every open page got its last update (each is sent once the browser drew the
+    one before), at most :data:`_ACK_WAIT_S` plus two refreshes, then a refresh more for the
+    server to write it out."""
+    deadline = time.monotonic() + _ACK_WAIT_S + 2 * REFRESH_MS / 1000
+    while time.monotonic() < deadline and not all(v.settled for v in list(views.values())):
+        time.sleep(0.05)
+    time.sleep(REFRESH_MS / 1000)
 
 
 def run_web_demo(
@@ -285,7 +304,7 @@ def run_web_demo(
         out.write(f"rxspike demo: {done}\n")
         out.flush()
         if exit_when_done:
-            time.sleep(1.0)  # the pages' last update (sent once the browser drew the one before)
+            _settle(views)
         else:
             try:
                 while True:

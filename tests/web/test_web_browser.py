@@ -217,3 +217,24 @@ def test_trace_view_replays_a_recorded_run(browser: object, tmp_path: Path) -> N
         proc.kill()
         proc.wait()
     assert (tmp_path / "replay.png").stat().st_size > 10_000
+
+
+def test_a_short_run_ends_with_the_page_showing_done(browser: object, tmp_path: Path) -> None:
+    # the run ends two steps after Resume; with --exit-when-done the server waits until the
+    # page got the end state (the update is sent only once the browser drew the one before)
+    out = tmp_path / "run.json"
+    proc, url = _serve(["demo", "--web", "--controller", "reference", "--steps", "2",
+                        "--horizon", "3", "--delay", "0", "--start-paused", "--exit-when-done",
+                        "--json-out", str(out)], tmp_path)
+    try:
+        view = _Page(browser, url)
+        assert view.wait_status("paused at step 0")
+        view.click("Resume")
+        assert proc.wait(timeout=120) == 0, proc.stderr.read()
+    finally:
+        proc.kill()
+    # the server is gone: what the page shows is what it was sent before the end
+    record = json.loads(out.read_text())
+    assert view.text("status").startswith(f"done after {record['steps']} steps")
+    assert view.step() == 2
+    view.page.close()
