@@ -17,6 +17,8 @@ import logging
 import os
 import signal
 import socket
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -75,19 +77,27 @@ times, and the dashboard's system graphs update every 5 s. See docs/sweeps.md.""
 
 
 @contextlib.contextmanager
-def _children_ignore_interrupts() -> Iterator[None]:
+def _children_ignore_interrupts() -> Iterator[Callable[[], bool]]:
     """Ignore SIGINT in this process meanwhile, so that the worker processes started
     meanwhile inherit that: a Ctrl-C in the terminal goes to every process of its foreground
     group, and each worker would print its own traceback; this process alone stops the
-    sweep (and its workers with it). A no-op outside the main thread."""
+    sweep (and its workers with it). Yields a function that says whether a Ctrl-C came
+    meanwhile: a sentinel process, started before, keeps SIGINT's default action and dies of
+    the Ctrl-C that this process ignores. A no-op outside the main thread."""
     if threading.current_thread() is not threading.main_thread():
-        yield
+        yield lambda: False
         return
+    sentinel = subprocess.Popen(
+        [sys.executable, "-I", "-S", "-c", "import signal; signal.pause()"],
+        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        yield
+        yield lambda: sentinel.poll() == -signal.SIGINT
     finally:
         signal.signal(signal.SIGINT, previous)
+        sentinel.kill()
+        sentinel.wait()
 
 
 def local_cluster(workers: int) -> Any:
@@ -96,12 +106,14 @@ def local_cluster(workers: int) -> Any:
     The worker processes ignore SIGINT (also when a nanny restarts one: the preload
     :mod:`rxspike.sweep._quiet_worker`), and Dask logs only errors: the process that started
     the cluster handles Ctrl-C and closes the workers, and a worker cancelled that way or a
-    busy event loop is no news to the user (lost episodes are error rows)."""
+    busy event loop is no news to the user (lost episodes are error rows). A Ctrl-C in the
+    terminal while the cluster starts closes it once started and raises
+    :class:`KeyboardInterrupt`."""
     import dask
     import distributed
 
-    with dask.config.set(QUIET_CONFIG), _children_ignore_interrupts():
-        return distributed.LocalCluster(
+    with dask.config.set(QUIET_CONFIG), _children_ignore_interrupts() as interrupted:
+        cluster = distributed.LocalCluster(
             n_workers=workers,
             threads_per_worker=1,
             processes=True,
@@ -109,6 +121,10 @@ def local_cluster(workers: int) -> Any:
             silence_logs=logging.ERROR,
             preload=["rxspike.sweep._quiet_worker"],
         )
+        if interrupted():
+            cluster.close()
+            raise KeyboardInterrupt
+    return cluster
 
 
 def restore_environ(environ: dict[str, str]) -> None:

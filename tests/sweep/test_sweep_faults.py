@@ -183,3 +183,37 @@ def test_ctrl_c_ends_a_cluster_sweep_quietly_with_130_and_resumable_rows(tmp_pat
     resumed = run_sweep(grid, folder, application=APPLICATION, serial=True, progress=False)
     assert resumed.skipped == len(kept) and resumed.done == SEEDS - len(kept)
     assert sorted(r["key"] for r in resumed.rows) == sorted(row_key(p) for p in grid.episodes())
+
+
+_CTRL_C_AT_START = """
+import os, signal, sys
+import distributed, psutil
+from rxspike.sweep.execute import local_cluster
+
+started = distributed.LocalCluster
+
+def start(*args, **kwargs):  # the terminal's Ctrl-C lands while the cluster starts
+    os.killpg(0, signal.SIGINT)
+    return started(*args, **kwargs)
+
+distributed.LocalCluster = start
+try:
+    local_cluster(1)
+except KeyboardInterrupt:
+    # multiprocessing's resource tracker lives as long as this process; no other may
+    left = [p for p in psutil.Process().children(recursive=True)
+            if "resource_tracker" not in " ".join(p.cmdline())]
+    print("interrupted", len(left))
+"""
+
+
+def test_ctrl_c_while_the_cluster_starts_is_not_lost(tmp_path):
+    """The workers must start with SIGINT ignored, so this process ignores it while they
+    start; a Ctrl-C meanwhile still stops the sweep: the cluster is closed once started (no
+    process of it is left) and KeyboardInterrupt raised."""
+    proc = subprocess.run(
+        [sys.executable, "-c", _CTRL_C_AT_START], capture_output=True, text=True, timeout=180,
+        env={**os.environ, "PYTHONPATH": str(ROOT)}, cwd=tmp_path, start_new_session=True,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["interrupted", "0"], proc.stdout + proc.stderr
