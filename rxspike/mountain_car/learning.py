@@ -72,13 +72,16 @@ def learned_controller(
     action_rule: str = "mean",
     errors: str = "terminate",
 ) -> ActiveInferenceAgent:
-    """The paper's agent planning with the transition saved at ``path`` (``rxspike learn``),
-    or with the NIR graph in ``path`` (:func:`rxspike.neuromorphic.load_nir_function`): an
-    HDF5 file is read as a NIR graph, a zip archive as a saved function, whatever its name.
+    """The paper's agent planning with the transition saved at ``path`` (``rxspike learn``,
+    or any file of :func:`~rxspike.spiking.save_spiking_function`), or with the NIR graph in
+    ``path`` (:func:`rxspike.neuromorphic.load_nir_function`): an HDF5 file is read as a NIR
+    graph, a zip archive as a saved function, whatever its name.
 
     Only ``g`` is replaced: the model keeps the paper's ``Q = R = 1e-4 I`` so that the agent
     differs from the reference agent by its transition alone (the learned ``Q`` stored in the
-    file is reported by ``rxspike learn``).
+    file is reported by ``rxspike learn``). The agent's ``name`` and the ``kind`` of its
+    ``transition_record`` say which: ``"learned"``, ``"saved"`` (a spiking function without
+    the learned part) or ``"nir"``.
 
     Raises:
         ValueError: the file is missing, neither a saved spiking function nor a NIR graph
@@ -119,10 +122,11 @@ def learned_controller(
         "spiking", horizon=horizon, goal=goal, action_rule=action_rule, transition=g,
         errors=errors,
     )
-    agent.name = "learned"
     if nir_file:
         agent.name = "nir"
         agent.transition_record = {"kind": "nir", "form": g.form, "seed": None}
         return agent
-    agent.transition_record = {"kind": "learned", "form": g.form, "seed": meta.get("seed")}
+    # a file of `rxspike learn` carries the learned part (Q); else a saved spiking function
+    agent.name = "learned" if content.has("x_noise") else "saved"
+    agent.transition_record = {"kind": agent.name, "form": g.form, "seed": meta.get("seed")}
     return agent
