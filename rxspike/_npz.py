@@ -75,12 +75,19 @@ def _header(blob: bytes, key: str, path: Path) -> tuple[tuple[int, ...], bool, n
     return shape, match.group(2) == "True", dtype, end
 
 
+_SAVEZ_PARAMETERS = frozenset({"file", "allow_pickle"})
+
+
 def save_npz(path: str | PathLike[str], **arrays: npt.ArrayLike) -> None:
     """``np.savez`` into ``path`` itself, atomically (a temporary file, then a rename):
     numpy appends ``.npz`` to a bare file name, which would make ``np.load(path)`` of the
     same name fail; writing through a file handle does not. Object arrays are refused (they
-    would need pickle to load)."""
+    would need pickle to load), and so are the names of ``np.savez``'s own parameters (an
+    array named ``allow_pickle`` would be taken for that flag, and not saved)."""
     for name, value in arrays.items():
+        if name in _SAVEZ_PARAMETERS:
+            raise ValueError(f"save_npz: an array cannot be named {name!r} (np.savez's own "
+                             f"parameter)")
         if np.asarray(value).dtype.hasobject:
             raise ValueError(f"save_npz: array {name!r} has dtype object (would need pickle)")
     with atomic_open(path, "wb") as handle:

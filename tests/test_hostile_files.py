@@ -357,6 +357,22 @@ def test_object_arrays_are_refused_without_unpickling(tmp_path, originals):
     assert not (tmp_path / "pwned").exists()
 
 
+@pytest.mark.parametrize("name", ["allow_pickle", "file"])
+def test_saved_files_hold_every_array_or_none(tmp_path, name):
+    from rxspike._npz import save_npz
+
+    path = tmp_path / "a.npz"
+    save_npz(path, x=np.arange(3.0), y=np.eye(2))
+    with zipfile.ZipFile(path) as archive:
+        assert sorted(archive.namelist()) == ["x.npy", "y.npy"]
+    with np.load(path, allow_pickle=False) as data:
+        assert np.array_equal(data["y"], np.eye(2))
+    # np.savez would take this array for its own parameter (allow_pickle: silently not saved)
+    with pytest.raises(ValueError, match=f"cannot be named '{name}'"):
+        save_npz(tmp_path / "b.npz", x=np.arange(3.0), **{name: np.ones(2)})
+    assert not (tmp_path / "b.npz").exists()
+
+
 def test_huge_declared_shape_is_refused_before_allocating(tmp_path, originals):
     import tracemalloc
 
