@@ -133,7 +133,8 @@ def _pair(x0: float, x1: float) -> np.ndarray:
 
 def _sym2(a00: float, a01: float, a11: float) -> np.ndarray:
     """A read-only, exactly symmetric ``(2, 2)`` array (a view of immutable bytes)."""
-    return np.ndarray(_SHAPE2, _F64, _PACK4(a00, a01, a01, a11))
+    out: np.ndarray = np.ndarray(_SHAPE2, _F64, _PACK4(a00, a01, a01, a11))
+    return out
 
 
 def _inverse_apply(mat: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
@@ -143,10 +144,10 @@ def _inverse_apply(mat: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, np.nda
     n = mat.shape[0]
     if n == 2:
         (p, q), (_, r) = mat.tolist()
-        inv = inverse2(p, q, r)
-        if inv is None:
+        inv2 = inverse2(p, q, r)
+        if inv2 is None:
             return None
-        w00, off, w11 = inv
+        w00, off, w11 = inv2
         v0, v1 = vec.tolist()
         return _sym2(w00, off, w11), _pair(w00 * v0 + off * v1, off * v0 + w11 * v1)
     inv = pd_inverse_or_none(mat)
@@ -256,13 +257,14 @@ def _check_in_support(point: np.ndarray, msg: Gaussian) -> None:
     """MessageError unless ``point`` lies in the support ``m + range(V)`` of a degenerate
     (singular-covariance) message: outside it the product is zero everywhere."""
     V, m = msg._V, msg._m
-    scale, lam, U = scaled_eigh(V)  # type: ignore[arg-type]
+    assert V is not None and m is not None  # a degenerate message: its moment form is stored
+    scale, lam, U = scaled_eigh(V)
     null = U[:, lam <= rank_tol(msg._d) * max(float(lam[-1]), 0.0)]
     if null.size == 0:
         return
-    r = (point - m) / scale  # type: ignore[operator]
+    r = (point - m) / scale
     reach = np.abs(null.T @ r).max()
-    size = max(float(np.abs(point).max()), float(np.abs(m).max()), 1.0)  # type: ignore[arg-type]
+    size = max(float(np.abs(point).max()), float(np.abs(m).max()), 1.0)
     if reach > 1e-9 * size:
         raise MessageError(
             f"product of the point mass {point.tolist()} with a degenerate message "
@@ -370,7 +372,7 @@ class Gaussian:
 
     @property
     def _m(self) -> np.ndarray | None:
-        m = self._ma
+        m: np.ndarray | None = self._ma
         if m is _PENDING:
             m = self._moment_arrays()
         return m
@@ -381,7 +383,7 @@ class Gaussian:
 
     @property
     def _V(self) -> np.ndarray | None:
-        V = self._Va
+        V: np.ndarray | None = self._Va
         if V is _PENDING:
             self._moment_arrays()
             V = self._Va
@@ -393,7 +395,7 @@ class Gaussian:
 
     @property
     def _xi(self) -> np.ndarray | None:
-        xi = self._xia
+        xi: np.ndarray | None = self._xia
         if xi is _PENDING:
             xi = self._canonical_arrays()
         return xi
@@ -404,7 +406,7 @@ class Gaussian:
 
     @property
     def _W(self) -> np.ndarray | None:
-        W = self._Wa
+        W: np.ndarray | None = self._Wa
         if W is _PENDING:
             self._canonical_arrays()
             W = self._Wa
@@ -416,14 +418,18 @@ class Gaussian:
 
     def _moment_arrays(self) -> np.ndarray:
         """Build the pending moment arrays of a 2-D message from its floats; return the mean."""
-        m0, m1, v00, v01, v11 = self._m2  # type: ignore[misc]
+        floats = self._m2
+        assert floats is not None  # a pending form always has its floats
+        m0, m1, v00, v01, v11 = floats
         m = self._ma = np.frombuffer(_PACK2(m0, m1))
         self._Va = np.ndarray(_SHAPE2, _F64, _PACK4(v00, v01, v01, v11))
         return m
 
     def _canonical_arrays(self) -> np.ndarray:
         """Build the pending canonical arrays of a 2-D message from its floats; return xi."""
-        x0, x1, w00, w01, w11 = self._c2  # type: ignore[misc]
+        floats = self._c2
+        assert floats is not None  # a pending form always has its floats
+        x0, x1, w00, w01, w11 = floats
         xi = self._xia = np.frombuffer(_PACK2(x0, x1))
         self._Wa = np.ndarray(_SHAPE2, _F64, _PACK4(w00, w01, w01, w11))
         return xi
@@ -630,7 +636,9 @@ class Gaussian:
         """Make sure the moment form is cached if it exists; return whether it exists."""
         if self._mom is not None:
             return self._mom
-        res = _inverse_apply(self._W, self._xi)  # type: ignore[arg-type]
+        W, xi = self._W, self._xi
+        assert W is not None and xi is not None  # moments not made yet: the canonical form is
+        res = _inverse_apply(W, xi)
         if res is None:
             self._mom = False
             return False
@@ -642,7 +650,9 @@ class Gaussian:
         """Make sure the canonical form is cached if it exists; return whether it exists."""
         if self._can is not None:
             return self._can
-        res = _inverse_apply(self._V, self._m)  # type: ignore[arg-type]
+        V, m = self._V, self._m
+        assert V is not None and m is not None  # canonical form not made yet: the moments are
+        res = _inverse_apply(V, m)
         if res is None:
             self._can = False
             return False
@@ -677,14 +687,22 @@ class Gaussian:
         """Mean ``(d,)`` (read-only). MessageError if flat, partly flat or improper."""
         if self._mom is not True and not self._moments_ok():
             raise self._no_moments_error("mean")
-        return self._m  # type: ignore[return-value]
+        # ``_m`` inlined (the rules read it per message): the form exists, so it is stored
+        m: np.ndarray = self._ma
+        if m is _PENDING:
+            m = self._moment_arrays()
+        return m
 
     @property
     def cov(self) -> np.ndarray:
         """Covariance ``(d, d)`` (read-only). MessageError if flat, partly flat or improper."""
         if self._mom is not True and not self._moments_ok():
             raise self._no_moments_error("covariance")
-        return self._V  # type: ignore[return-value]
+        V: np.ndarray = self._Va  # ``_V`` inlined, as in ``mean``
+        if V is _PENDING:
+            self._moment_arrays()
+            V = self._Va
+        return V
 
     @property
     def var(self) -> np.ndarray:
@@ -696,14 +714,21 @@ class Gaussian:
         """Weighted mean ``W m`` ``(d,)`` (read-only). MessageError for singular covariance."""
         if self._can is not True and not self._canonical_ok():
             raise self._no_canonical_error("weighted mean xi")
-        return self._xi  # type: ignore[return-value]
+        xi: np.ndarray = self._xia  # ``_xi`` inlined, as in ``mean``
+        if xi is _PENDING:
+            xi = self._canonical_arrays()
+        return xi
 
     @property
     def precision(self) -> np.ndarray:
         """Precision ``W = V^-1`` ``(d, d)`` (read-only). MessageError for singular covariance."""
         if self._can is not True and not self._canonical_ok():
             raise self._no_canonical_error("precision")
-        return self._W  # type: ignore[return-value]
+        W: np.ndarray = self._Wa  # ``_W`` inlined, as in ``mean``
+        if W is _PENDING:
+            self._canonical_arrays()
+            W = self._Wa
+        return W
 
     @property
     def native_form(self) -> str:
@@ -763,7 +788,8 @@ class Gaussian:
         Moment-form, point and flat messages are proper; partly flat messages are proper.
         """
         if self._proper is None:
-            self._proper = self._mom is True or scaled_min_eigenvalue(self._W) >= -PSD_TOL  # type: ignore[arg-type]
+            # no moment form stored: the canonical one is
+            self._proper = self._mom is True or scaled_min_eigenvalue(self.precision) >= -PSD_TOL
         return self._proper
 
     @property
@@ -796,8 +822,11 @@ class Gaussian:
                 product = _product_moments_canonical(mom, can)
                 if product is not None:
                     return product
-        if a._W is not None and b._W is not None:
-            return _checked_canonical(a._xi + b._xi, a._W + b._W, "product")  # type: ignore[operator]
+        Wa, Wb = a._W, b._W
+        if Wa is not None and Wb is not None:
+            xa, xb = a._xi, b._xi
+            assert xa is not None and xb is not None  # a stored precision comes with its xi
+            return _checked_canonical(xa + xb, Wa + Wb, "product")
         ka, kb = a._kind(), b._kind()
         if ka == _FLAT:
             return b
@@ -805,21 +834,21 @@ class Gaussian:
             return a
         if ka == _POINT or kb == _POINT:
             if ka == _POINT and kb == _POINT:
-                pa, pb = a._m, b._m
-                tol = POINT_RTOL * np.maximum(np.abs(pa), np.abs(pb))  # type: ignore[arg-type]
-                if not (np.abs(pa - pb) <= tol).all():  # type: ignore[operator]
+                pa, pb = a.mean, b.mean
+                tol = POINT_RTOL * np.maximum(np.abs(pa), np.abs(pb))
+                if not (np.abs(pa - pb) <= tol).all():
                     raise MessageError(
-                        f"product of two different point masses {pa.tolist()} and "  # type: ignore[union-attr]
-                        f"{pb.tolist()} is zero everywhere"  # type: ignore[union-attr]
+                        f"product of two different point masses {pa.tolist()} and "
+                        f"{pb.tolist()} is zero everywhere"
                     )
                 return a
             point, other = (a, b) if ka == _POINT else (b, a)
             if other._V is not None and not other._canonical_ok():
-                _check_in_support(point._m, other)  # type: ignore[arg-type]
+                _check_in_support(point.mean, other)
             return point
         ca, cb = a._canonical_ok(), b._canonical_ok()
         if ca and cb:
-            return _checked_canonical(a._xi + b._xi, a._W + b._W, "product")  # type: ignore[operator]
+            return _checked_canonical(a.xi + b.xi, a.precision + b.precision, "product")
         if not ca and not cb:
             return _product_degenerate_pair(a, b)
         deg, can = (a, b) if not ca else (b, a)
@@ -849,7 +878,7 @@ class Gaussian:
                     "is singular"
                 )
         # stored matrices are exactly symmetric, so their sum/difference is too
-        return _checked_canonical(a._xi - b._xi, a._W - b._W, "division")  # type: ignore[operator]
+        return _checked_canonical(a.xi - b.xi, a.precision - b.precision, "division")
 
     def project_proper(self) -> Gaussian:
         """Nearest proper message: negative precision eigenvalues are clipped to zero.
@@ -859,11 +888,11 @@ class Gaussian:
         """
         if self.is_proper:
             return self
-        lam, U = np.linalg.eigh(self._W)  # type: ignore[arg-type]
+        lam, U = np.linalg.eigh(self.precision)  # improper: the canonical form is stored
         keep = lam > 0.0
         Uk = U[:, keep]
         W = symmetrize((Uk * lam[keep]) @ Uk.T)
-        xi = Uk @ (Uk.T @ self._xi)
+        xi = Uk @ (Uk.T @ self.xi)
         g = Gaussian._raw_canonical(xi, W)
         g._proper = True
         return g
@@ -883,11 +912,11 @@ class Gaussian:
         if not self.has_moments:
             raise self._no_moments_error("log-determinant of the covariance")
         if self._d == 1:
-            v = float(self._V[0, 0])  # type: ignore[index]
+            v = float(self.cov[0, 0])
             return math.log(v) if v > 0.0 else -math.inf
         if not self.has_canonical:
             return -math.inf
-        s, lam, _ = scaled_eigh(self._V)  # type: ignore[arg-type]
+        s, lam, _ = scaled_eigh(self.cov)
         return 2.0 * float(np.log(s).sum()) + float(np.log(lam).sum())
 
     def entropy(self) -> float:
@@ -909,8 +938,8 @@ class Gaussian:
             raise MessageError(
                 f"logpdf: x has shape {arr.shape}, expected ({self._d},) or (n, {self._d})"
             )
-        r = arr - self._m
-        W = self._W
+        r = arr - self.mean
+        W = self.precision
         quad = np.einsum("...i,ij,...j->...", r, W, r)
         out = -0.5 * (quad + self._d * _LOG_2PI + self.logdet_cov())
         return float(out) if arr.ndim == 1 else out
@@ -927,8 +956,9 @@ class Gaussian:
         if not self.has_moments:
             raise self._no_moments_error("sampling")
         gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-        if self._L is None:
-            self._L = _readonly(psd_factor(self._V))  # type: ignore[arg-type]
+        L = self._L
+        if L is None:
+            L = self._L = _readonly(psd_factor(self.cov))
         shape: tuple[int, ...]
         if size is None:
             shape = ()
@@ -937,7 +967,8 @@ class Gaussian:
         else:
             shape = tuple(size)
         z = gen.standard_normal((*shape, self._d))
-        return self._m + z @ self._L.T
+        samples: np.ndarray = self.mean + z @ L.T
+        return samples
 
     # ------------------------------------------------------------------ comparison / repr
     def allclose(self, other: Gaussian, rtol: float = 1e-9, atol: float = 0.0) -> bool:
@@ -954,13 +985,13 @@ class Gaussian:
             return False
         a, b = self, other
         if a._W is not None and b._W is not None:
-            return _close(a._xi, a._W, b._xi, b._W, rtol, atol)  # type: ignore[arg-type]
+            return _close(a.xi, a.precision, b.xi, b.precision, rtol, atol)
         if a._V is not None and b._V is not None:
-            return _close(a._m, a._V, b._m, b._V, rtol, atol)  # type: ignore[arg-type]
+            return _close(a.mean, a.cov, b.mean, b.cov, rtol, atol)
         if a.has_canonical and b.has_canonical:
-            return _close(a._xi, a._W, b._xi, b._W, rtol, atol)  # type: ignore[arg-type]
+            return _close(a.xi, a.precision, b.xi, b.precision, rtol, atol)
         if a.has_moments and b.has_moments:
-            return _close(a._m, a._V, b._m, b._V, rtol, atol)  # type: ignore[arg-type]
+            return _close(a.mean, a.cov, b.mean, b.cov, rtol, atol)
         return False
 
     def __repr__(self) -> str:
@@ -968,17 +999,20 @@ class Gaussian:
         if kind == _FLAT:
             return f"Gaussian.flat({self._d})"
         if kind == _POINT:
-            return f"Gaussian.point({self._m.tolist()})"  # type: ignore[union-attr]
+            return f"Gaussian.point({self.mean.tolist()})"
         if self._V is not None:
-            return f"Gaussian(mean={self._m.tolist()}, cov={self._V.tolist()})"  # type: ignore[union-attr]
+            return f"Gaussian(mean={self.mean.tolist()}, cov={self.cov.tolist()})"
         return (
-            f"Gaussian.from_canonical(xi={self._xi.tolist()}, "  # type: ignore[union-attr]
-            f"precision={self._W.tolist()})"  # type: ignore[union-attr]
+            f"Gaussian.from_canonical(xi={self.xi.tolist()}, precision={self.precision.tolist()})"
         )
 
 
 def _floats2(
-    M: np.ndarray | None, v: np.ndarray | None, dual: tuple | None, dM: Any, dv: Any
+    M: np.ndarray | None,
+    v: np.ndarray | None,
+    dual: tuple[float, float, float, float, float] | None,
+    dM: Any,
+    dv: Any,
 ) -> tuple[float, float, float, float, float] | None:
     """``(v0, v1, M00, M01, M11)`` of one form of a 2-D message from its arrays ``M``, ``v``
     if stored, else from the dual form (its floats ``dual``, or its arrays ``dM``, ``dv``): the
@@ -986,7 +1020,8 @@ def _floats2(
     matrix is not safely PD. A moment form's dual is the canonical form, and vice versa."""
     if M is not None:
         (a, b), (_, c) = M.tolist()
-        v0, v1 = v.tolist()  # type: ignore[union-attr]
+        assert v is not None  # a stored matrix comes with its vector
+        v0, v1 = v.tolist()
         return v0, v1, a, b, c
     if dual is None:
         (p, q), (_, r) = dM.tolist()
@@ -1162,16 +1197,17 @@ def _product_moments_canonical(mom: Gaussian, can: Gaussian) -> Gaussian | None:
     process noise) updated by a comparatively weak observation, and every singular ``V``.
     """
     V, m = mom._V, mom._m
-    W = can._W
+    W, xi = can._W, can._xi
+    assert V is not None and m is not None and W is not None and xi is not None  # both stored
     F, info = lapack("dpotrf")(V, lower=1, clean=1)
     if info == 0:
         pivots = np.diagonal(F)
-        kappa = float((np.diagonal(V) / (pivots * pivots)).max())  # type: ignore[arg-type]
-        if not kappa > 1.0 + float(np.vdot(W, V)):  # type: ignore[arg-type]
+        kappa = float((np.diagonal(V) / (pivots * pivots)).max())
+        if not kappa > 1.0 + float(np.vdot(W, V)):
             return None
     else:  # singular (or numerically indefinite by rounding)
-        F = psd_factor(V)  # type: ignore[arg-type]
-    L = _psd_factor_or_none(W)  # type: ignore[arg-type]
+        F = psd_factor(V)
+    L = _psd_factor_or_none(W)
     if L is None:
         return None
     U, sv, _, info = lapack("dgesdd")(F.T @ L)
@@ -1180,7 +1216,7 @@ def _product_moments_canonical(mom: Gaussian, can: Gaussian) -> Gaussian | None:
     X = F @ U
     X[:, : sv.shape[0]] /= np.sqrt(1.0 + sv * sv)
     V_new = symmetrize(X @ X.T)
-    m_new = m + V_new @ (can._xi - W @ m)  # type: ignore[operator]
+    m_new = m + V_new @ (xi - W @ m)
     return _checked_moments(m_new, V_new, "product")
 
 
@@ -1190,7 +1226,8 @@ def _psd_factor_or_none(W: np.ndarray) -> np.ndarray | None:
     is not PSD (that factor misses it by more than ``d PSD_TOL`` in scaled units)."""
     L, info = lapack("dpotrf")(W, lower=1, clean=1)
     if info == 0:
-        return L  # type: ignore[no-any-return]
+        chol: np.ndarray = L
+        return chol
     diag = np.diagonal(W)
     if not (diag >= 0.0).all() or not np.isfinite(W).all():
         return None
@@ -1204,7 +1241,8 @@ def _psd_factor_or_none(W: np.ndarray) -> np.ndarray | None:
     factor[piv - 1] = np.tril(c)[:, :rank]  # C = P L L^T P^T
     if np.abs(C - factor @ factor.T).max(initial=0.0) > W.shape[0] * PSD_TOL:
         return None
-    return factor * s[:, None]
+    scaled: np.ndarray = factor * s[:, None]
+    return scaled
 
 
 def _product_degenerate_canonical(deg: Gaussian, can: Gaussian) -> Gaussian:
@@ -1216,9 +1254,9 @@ def _product_degenerate_canonical(deg: Gaussian, can: Gaussian) -> Gaussian:
     eigenvalue of ``M`` is at least 1. MessageError if ``M`` is not positive definite (the
     canonical factor is improper on the support of the degenerate one).
     """
-    m1, V1 = deg._m, deg._V
-    xi2, W2 = can._xi, can._W
-    F = psd_factor(V1)  # type: ignore[arg-type]
+    m1, V1 = deg.mean, deg.cov
+    xi2, W2 = can.xi, can.precision
+    F = psd_factor(V1)
     M = F.T @ W2 @ F
     M = symmetrize(M) + np.eye(deg._d)
     try:
@@ -1230,7 +1268,7 @@ def _product_degenerate_canonical(deg: Gaussian, can: Gaussian) -> Gaussian:
         ) from None
     H = _solve_lower(R, F.T)
     V = H.T @ H
-    m = m1 + H.T @ (H @ (xi2 - W2 @ m1))  # type: ignore[operator]
+    m = m1 + H.T @ (H @ (xi2 - W2 @ m1))
     return _checked_moments(m, symmetrize(V), "product")
 
 
@@ -1238,7 +1276,8 @@ def _solve_lower(R: np.ndarray, B: np.ndarray) -> np.ndarray:
     """``R^-1 B`` for a lower-triangular ``R``."""
     from scipy.linalg import solve_triangular  # (scipy loads on first use)
 
-    return solve_triangular(R, B, lower=True, check_finite=False)
+    solution: np.ndarray = solve_triangular(R, B, lower=True, check_finite=False)
+    return solution
 
 
 def _product_degenerate_pair(a: Gaussian, b: Gaussian) -> Gaussian:
@@ -1252,8 +1291,8 @@ def _product_degenerate_pair(a: Gaussian, b: Gaussian) -> Gaussian:
     covariances. Needs ``S`` numerically PD, else MessageError (both messages are deterministic
     along a common direction).
     """
-    V1, V2 = a._V, b._V
-    S = V1 + V2  # type: ignore[operator]
+    V1, V2 = a.cov, b.cov
+    S = V1 + V2
     s, lam, U = scaled_eigh(S)
     if not lam[0] > rank_tol(a._d) * lam[-1]:
         raise MessageError(
@@ -1270,7 +1309,7 @@ def _product_degenerate_pair(a: Gaussian, b: Gaussian) -> Gaussian:
     tot = wa + wb
     T = (U * root) * s[:, None] @ Q
     Tinv = Q.T @ Linv
-    y1, y2 = Tinv @ a._m, Tinv @ b._m  # type: ignore[operator]
+    y1, y2 = Tinv @ a.mean, Tinv @ b.mean
     V = (T * (wa * wb / tot)) @ T.T
     m = T @ ((wb * y1 + wa * y2) / tot)
     return _checked_moments(m, symmetrize(V), "product")

@@ -28,6 +28,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from rxspike.errors import MessageError
 
@@ -67,16 +68,17 @@ def rank_tol(n: int) -> float:
     return RANK_RTOL * n
 
 
-def symmetrize(a: np.ndarray) -> np.ndarray:
+def symmetrize(a: NDArray[np.float64]) -> NDArray[np.float64]:
     """Return ``(A + A^T) / 2`` as a new float array (a ``(1, 1)`` matrix is returned as is).
 
     Computed as ``A / 2 + A^T / 2``, which cannot overflow for finite ``A``."""
     if a.shape[0] == 1:
         return a
-    return a * 0.5 + a.T * 0.5
+    out: NDArray[np.float64] = a * 0.5 + a.T * 0.5
+    return out
 
 
-def _scales(a: np.ndarray) -> np.ndarray:
+def _scales(a: NDArray[np.float64]) -> NDArray[np.float64]:
     """Square roots of ``|diag(A)|``; zero diagonal entries get the largest scale (or 1)."""
     s = np.sqrt(np.abs(np.diagonal(a)))
     if 0.0 in s:
@@ -282,13 +284,13 @@ def check_symmetric_psd(
             f"{what} is not positive semi-definite: diagonal entry [{i}, {i}] = {arr[i, i]:.3g} < 0"
         )
     zero = np.flatnonzero(np.diagonal(arr) == 0.0)
-    for i in zero:
-        nonzero = np.flatnonzero(arr[i])
+    for row in zero:
+        nonzero = np.flatnonzero(arr[row])
         if nonzero.size:
             j = int(nonzero[0])
             raise MessageError(
-                f"{what} is not positive semi-definite: diagonal entry [{i}, {i}] is 0 but "
-                f"[{i}, {j}] = {arr[i, j]:.3g} (a zero variance needs a zero row)"
+                f"{what} is not positive semi-definite: diagonal entry [{row}, {row}] is 0 but "
+                f"[{row}, {j}] = {arr[row, j]:.3g} (a zero variance needs a zero row)"
             )
     lam = scaled_min_eigenvalue(arr)
     if lam < -psd_tol:

@@ -21,8 +21,12 @@ into the input's slot, as the interpreted path caches it on the message.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import NDArray
 
 from rxspike._jit import jit
+
+_F64 = NDArray[np.float64]
+"""A float64 array: the arena, the parameters and the views of a slot."""
 
 OK, DEFER = 0, 1
 
@@ -51,35 +55,35 @@ def slot_size(d: int) -> int:
 
 
 @jit(nogil=False)
-def _m(arena, base, d):  # type: ignore[no-untyped-def]
+def _m(arena: _F64, base: int, d: int) -> _F64:
     return arena[base + 4 : base + 4 + d]
 
 
 @jit(nogil=False)
-def _V(arena, base, d):  # type: ignore[no-untyped-def]
+def _V(arena: _F64, base: int, d: int) -> _F64:
     start = base + 4 + d
     return arena[start : start + d * d].reshape((d, d))
 
 
 @jit(nogil=False)
-def _xi(arena, base, d):  # type: ignore[no-untyped-def]
+def _xi(arena: _F64, base: int, d: int) -> _F64:
     start = base + 4 + d + d * d
     return arena[start : start + d]
 
 
 @jit(nogil=False)
-def _W(arena, base, d):  # type: ignore[no-untyped-def]
+def _W(arena: _F64, base: int, d: int) -> _F64:
     start = base + 4 + 2 * d + d * d
     return arena[start : start + d * d].reshape((d, d))
 
 
 @jit(nogil=False)
-def _finite(a):  # type: ignore[no-untyped-def]
+def _finite(a: _F64) -> np.bool_:
     return np.isfinite(np.sum(a)) or np.all(np.isfinite(a))
 
 
 @jit(nogil=False)
-def _symmetrize(a, out):  # type: ignore[no-untyped-def]
+def _symmetrize(a: _F64, out: _F64) -> None:
     """``out = A / 2 + A^T / 2`` (``(1, 1)``: a copy), as :func:`rxspike.linalg.symmetrize`."""
     n = a.shape[0]
     if n == 1:
@@ -91,7 +95,7 @@ def _symmetrize(a, out):  # type: ignore[no-untyped-def]
 
 
 @jit(nogil=False)
-def _cholesky(a, out):  # type: ignore[no-untyped-def]
+def _cholesky(a: _F64, out: _F64) -> bool:
     """Lower Cholesky factor of a symmetric ``a`` into ``out``; False if not positive definite."""
     n = a.shape[0]
     out[:, :] = 0.0
@@ -111,7 +115,7 @@ def _cholesky(a, out):  # type: ignore[no-untyped-def]
 
 
 @jit(nogil=False)
-def _pd_inverse(a, out):  # type: ignore[no-untyped-def]
+def _pd_inverse(a: _F64, out: _F64) -> int:
     """:func:`rxspike.linalg.pd_inverse_or_none` into ``out``: 1 done, 0 where it returns None
     (the same decisions: closed forms for ``n <= 2``, else the Cholesky factor of the scaled
     matrix when its bound decides, else the eigen-decomposition); -1 where the result overflows
@@ -177,7 +181,7 @@ def _pd_inverse(a, out):  # type: ignore[no-untyped-def]
 
 
 @jit(nogil=False)
-def _ensure(arena, base, d, want):  # type: ignore[no-untyped-def]
+def _ensure(arena: _F64, base: int, d: int, want: int) -> int:
     """The form ``want`` (``MOM`` or ``CAN``) of a slot (``Gaussian._moments_ok``,
     ``_canonical_ok``), made from the other form if not stored (each is the other's inverse:
     ``W = V^-1, xi = W m`` and ``V = W^-1, m = V xi``): 1 it exists, 0 it does not, -1 it
@@ -206,7 +210,7 @@ def _ensure(arena, base, d, want):  # type: ignore[no-untyped-def]
 
 
 @jit(nogil=False)
-def _set_moments(arena, base, d, m, V):  # type: ignore[no-untyped-def]
+def _set_moments(arena: _F64, base: int, d: int, m: _F64, V: _F64) -> bool:
     """Store a new moment-form message (``Gaussian.from_moments(..., validate=False)``: the
     covariance symmetrised); False if it is not finite."""
     if not (_finite(m) and _finite(V)):
@@ -222,7 +226,7 @@ def _set_moments(arena, base, d, m, V):  # type: ignore[no-untyped-def]
 
 
 @jit(nogil=False)
-def _set_canonical(arena, base, d, xi, W):  # type: ignore[no-untyped-def]
+def _set_canonical(arena: _F64, base: int, d: int, xi: _F64, W: _F64) -> bool:
     """Store a new canonical-form message (``Gaussian.from_canonical(..., validate=False)``)."""
     if not (_finite(xi) and _finite(W)):
         return False
@@ -238,7 +242,7 @@ def _set_canonical(arena, base, d, xi, W):  # type: ignore[no-untyped-def]
 
 
 @jit(nogil=False)
-def _set_flat(arena, base, d):  # type: ignore[no-untyped-def]
+def _set_flat(arena: _F64, base: int, d: int) -> None:
     _xi(arena, base, d)[:] = 0.0
     _W(arena, base, d)[:, :] = 0.0
     arena[base + KIND], arena[base + MOM] = FLAT, -1.0
@@ -246,13 +250,15 @@ def _set_flat(arena, base, d):  # type: ignore[no-untyped-def]
 
 
 @jit(nogil=False)
-def _copy(arena, src, dst, d):  # type: ignore[no-untyped-def]
+def _copy(arena: _F64, src: int, dst: int, d: int) -> None:
     n = 4 + 2 * d + 2 * d * d
     arena[dst : dst + n] = arena[src : src + n]
 
 
 @jit(nogil=False)
-def _linear_forward(arena, out, a, d, k, params, p, flags):  # type: ignore[no-untyped-def]
+def _linear_forward(
+    arena: _F64, out: int, a: int, d: int, k: int, params: _F64, p: int, flags: int
+) -> bool:
     """``N(A m + b, A V A^T + Q)`` of an ``in`` message with moments (LinearGaussian, Linear)."""
     if _ensure(arena, a, d, MOM) != 1:
         return False
@@ -269,7 +275,9 @@ def _linear_forward(arena, out, a, d, k, params, p, flags):  # type: ignore[no-u
 
 
 @jit(nogil=False)
-def _convolve_canonical(arena, out, xi, W, cov, shift, has_shift):  # type: ignore[no-untyped-def]
+def _convolve_canonical(
+    arena: _F64, out: int, xi: _F64, W: _F64, cov: _F64, shift: _F64, has_shift: bool
+) -> bool:
     """The square-root canonical convolution of ``rules.gaussian_node.convolve`` for a proper
     ``(xi, W)``: ``W = F F^T`` from the scaled eigen-decomposition, ``I + F^T cov F = Z diag(mu)
     Z^T``, ``W' = G diag(1 / mu) G^T`` with ``G = F Z``, ``xi' = xi - W' cov xi`` (``+ W'
@@ -307,7 +315,7 @@ def _convolve_canonical(arena, out, xi, W, cov, shift, has_shift):  # type: igno
 
 
 @jit(nogil=False)
-def _convolve(arena, out, a, d, cov):  # type: ignore[no-untyped-def]
+def _convolve(arena: _F64, out: int, a: int, d: int, cov: _F64) -> bool:
     """``rules.gaussian_node.convolve``: ``N(m, V + cov)`` of a native moment form, the flat
     message itself, or the square-root canonical convolution of a proper canonical form."""
     if arena[a + NAT] != 1.0:
@@ -320,7 +328,7 @@ def _convolve(arena, out, a, d, cov):  # type: ignore[no-untyped-def]
 
 
 @jit(nogil=False)
-def _map_back(arena, out, a, k, d, A, b, has_b):  # type: ignore[no-untyped-def]
+def _map_back(arena: _F64, out: int, a: int, k: int, d: int, A: _F64, b: _F64, has_b: int) -> bool:
     """``rules.linear.backward`` of a canonical slot: ``A^T W A``, ``A^T (xi - W b)``."""
     if _ensure(arena, a, k, CAN) != 1:
         return False
@@ -332,7 +340,9 @@ def _map_back(arena, out, a, k, d, A, b, has_b):  # type: ignore[no-untyped-def]
 
 
 @jit(nogil=False)
-def _lg_backward(arena, out, a, k, d, params, p, flags, tmp):  # type: ignore[no-untyped-def]
+def _lg_backward(
+    arena: _F64, out: int, a: int, k: int, d: int, params: _F64, p: int, flags: int, tmp: int
+) -> bool:
     """``rules.linear_gaussian.backward``: a point mass through the node's ``(A^T Q^-1,
     A^T Q^-1 A)`` when it has them, else the noise added (``tmp``: scratch slot) and the
     message mapped back."""
@@ -360,7 +370,7 @@ def _lg_backward(arena, out, a, k, d, params, p, flags, tmp):  # type: ignore[no
 
 
 @jit(nogil=False)
-def _psd_factor(W):  # type: ignore[no-untyped-def]
+def _psd_factor(W: _F64) -> tuple[bool, _F64]:
     """``gaussian._psd_factor_or_none``: ``L`` with ``W = L L^T``, its Cholesky factor, or for a
     singular ``W`` the pivoted Cholesky factor of its diagonally scaled form (``rank``
     columns, LAPACK's ``dpstrf`` with its default tolerance); ``(False, ...)`` for a ``W`` that
@@ -426,7 +436,7 @@ def _psd_factor(W):  # type: ignore[no-untyped-def]
 
 
 @jit(nogil=False)
-def _product_sqrt(arena, out, mom, can, d):  # type: ignore[no-untyped-def]
+def _product_sqrt(arena: _F64, out: int, mom: int, can: int, d: int) -> int:
     """The square-root update of ``gaussian._product_moments_canonical``: 1 done, 0 natural
     parameters add instead, -1 defer."""
     V = _V(arena, mom, d)
@@ -454,7 +464,7 @@ def _product_sqrt(arena, out, mom, can, d):  # type: ignore[no-untyped-def]
 
 
 @jit(nogil=False)
-def _product(arena, out, a, b, d):  # type: ignore[no-untyped-def]
+def _product(arena: _F64, out: int, a: int, b: int, d: int) -> bool:
     """``Gaussian.__mul__`` for flat factors, point masses against a canonical form, a moment
     form against a canonical form and two canonical forms."""
     ka, kb = arena[a + KIND], arena[b + KIND]
@@ -489,7 +499,7 @@ def _product(arena, out, a, b, d):  # type: ignore[no-untyped-def]
 
 
 @jit(nogil=False)
-def _add(arena, out, p, q, d, negate):  # type: ignore[no-untyped-def]
+def _add(arena: _F64, out: int, p: int, q: int, d: int, negate: int) -> bool:
     """``rules.addition``: the message of ``p + q`` (``negate``: ``p - q``): ``N(m_p + m_q,
     V_p + V_q)``, or a canonical operand shifted and convolved by the other's moments."""
     if arena[p + KIND] == FLAT or arena[q + KIND] == FLAT:
@@ -519,7 +529,7 @@ def _add(arena, out, p, q, d, negate):  # type: ignore[no-untyped-def]
 
 
 @jit(nogil=False)
-def run(program, arena, params):  # type: ignore[no-untyped-def]
+def run(program: NDArray[np.int64], arena: _F64, params: _F64) -> int:
     """Run the ``(n, 8)`` int64 ``program`` on ``arena``; the index + 1 of the first
     instruction that defers, or 0 when every one succeeded."""
     for i in range(program.shape[0]):

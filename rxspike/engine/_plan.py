@@ -71,7 +71,8 @@ class Program:
         self.skipped: list[Any] = []
         # (owner, base, d, _SOURCE | _IFACE | _STREAM, stream)
         self.loads: list[tuple[Any, int, int, int, Any]] = []
-        self.emits: list[tuple[Any, int, int, Any]] = []  # (stream, base, d, source node)
+        # (stream, base, d, source node), split by observers into ``emits`` once compiled
+        self._emitted: list[tuple[Any, int, int, Any]] = []
         done_last = False
         for task in trace:
             kind = type(task)
@@ -95,11 +96,12 @@ class Program:
                 raise _Reject
         self.program = np.array(ops, dtype=np.int64).reshape(-1, 8)
         self.size = self._size
-        self._observers()
+        self.emits = self._observers()
         self.params = (
             np.concatenate([p.ravel() for p in self._params]) if self._params else np.zeros(1)
         )
         del self._size, self._slots, self._params, self._nparams, self._shared, self._keep
+        del self._emitted
 
     # ------------------------------------------------------------------ compilation
     def _alloc(self, d: int) -> int:
@@ -111,7 +113,7 @@ class Program:
         if id(stream) in self._slots:
             raise _Reject  # computed twice in one wave (a loop)
         base = self._slots[id(stream)] = self._alloc(d)
-        self.emits.append((stream, base, d, None))
+        self._emitted.append((stream, base, d, None))
         return base
 
     def _input(self, stream: Any, d: int, iface: Any = None) -> int:
@@ -159,7 +161,7 @@ class Program:
                 raise _Reject
             base = self._slots[id(stream)] = self._alloc(d_out)
             self.loads.append((node, base, d_out, _SOURCE, stream))
-            self.emits.append((stream, base, d_out, node))
+            self._emitted.append((stream, base, d_out, node))
             return
         ins = [self._input(dep.source, dep.dim, dep) for dep in task.deps]
         d_in = task.deps[0].dim
@@ -199,7 +201,7 @@ class Program:
                 if id(stream) in self._slots:
                     raise _Reject
                 self._slots[id(stream)] = ins[0]
-                self.emits.append((stream, ins[0], d_out, None))
+                self._emitted.append((stream, ins[0], d_out, None))
                 return
             acc = ins[0]
             for i, other in enumerate(ins[1:]):
@@ -222,15 +224,15 @@ class Program:
         raise _Reject
 
     # ------------------------------------------------------------------ running
-    def _observers(self) -> None:
-        """Split each emitted stream's observers (fixed while the program is valid): node
-        interfaces get the message as their inbound one, marginals are in the program, the
-        others are notified."""
+    def _observers(self) -> list[tuple[Any, int, int, tuple[Any, ...], tuple[Any, ...]]]:
+        """``(stream, base, d, interfaces, others)`` of each emitted stream: its observers split
+        (fixed while the program is valid): node interfaces get the message as their inbound
+        one, marginals are in the program, the others are notified."""
         from rxspike.engine.edge import _Marginal
         from rxspike.engine.node import Interface
 
         emits = []
-        for stream, base, d, _ in self.emits:
+        for stream, base, d, _ in self._emitted:
             ifaces, others = [], []
             for observer in stream.observers:
                 kind = type(observer)
@@ -239,7 +241,7 @@ class Program:
                 elif kind is not _Marginal:
                     others.append(observer)
             emits.append((stream, base, d, tuple(ifaces), tuple(others)))
-        self.emits = emits
+        return emits
 
     def run(self) -> bool:
         """Load, run and (on success) emit; False, with nothing changed, if a kernel deferred
@@ -318,8 +320,9 @@ def _load(arena: np.ndarray, base: int, g: Gaussian) -> None:
     arena[base] = g._kind() if flag is None else flag
     start = base + 4
     if g._Va is not None:
-        arena[start : start + d] = g._m
-        arena[start + d : start + d + d * d] = g._V.ravel()  # type: ignore[union-attr]
+        arena[start : start + d] = g._m  # builds the arrays of a pending form
+        V: np.ndarray = g._Va
+        arena[start + d : start + d + d * d] = V.ravel()
         arena[base + 1] = 1.0
     elif g._m2 is not None:
         m0, m1, v00, v01, v11 = g._m2
@@ -329,8 +332,9 @@ def _load(arena: np.ndarray, base: int, g: Gaussian) -> None:
         arena[base + 1] = -1.0 if g._mom is False else 0.0
     start += d + d * d
     if g._Wa is not None:
-        arena[start : start + d] = g._xi
-        arena[start + d : start + d + d * d] = g._W.ravel()  # type: ignore[union-attr]
+        arena[start : start + d] = g._xi  # builds the arrays of a pending form
+        W: np.ndarray = g._Wa
+        arena[start + d : start + d + d * d] = W.ravel()
         arena[base + 2] = 1.0
     elif g._c2 is not None:
         x0, x1, w00, w01, w11 = g._c2

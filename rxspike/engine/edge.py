@@ -76,7 +76,7 @@ class Edge:
             self._marginal.tracer = self._tracer
             if self.forward.is_disposed:  # the graph was disposed: subscribers complete at once
                 self._marginal.stream._close()
-                self._marginal.edge = None
+                del self._marginal.edge  # marginal <-> edge
         return self._marginal.stream
 
     def set_tracer(self, tracer: Any) -> None:

@@ -144,7 +144,8 @@ class _Layout:
             (iface,) = interfaces.values()
             edge = iface.edge
             other = edge.head if iface is edge.tail else edge.tail
-            if other is not None and len(other.node._interfaces) >= 2:
+            owner = None if other is None else other.node
+            if other is not None and owner is not None and len(owner._interfaces) >= 2:
                 reduced[id(node)] = (node, edge, other)
         found: list[_Chain] = []
         folded: set[int] = set()  # ids of the nodes and edges of the chains
@@ -342,7 +343,8 @@ class _Chain:
         if not point.is_point:
             raise _Fallback
         try:
-            return last.energy_at(last.latest("in"), point)
+            energy: float = last.energy_at(last.latest("in"), point)
+            return energy
         except MessageError:
             raise _Fallback from None
 
@@ -367,9 +369,10 @@ def _relayed(graph: FactorGraph, streams: list[Any]) -> set[int]:
             continue
         edge = iface.edge
         other = edge.head if iface is edge.tail else edge.tail
-        if other is None or not callable(getattr(other.node, "energy_at", None)):
+        owner = None if other is None else other.node
+        if owner is None or not callable(getattr(owner, "energy_at", None)):
             continue
-        relays = [i for i in other.node._interfaces.values() if i is not other]
+        relays = [i for i in owner._interfaces.values() if i is not other]
         if len(relays) == 1 and id(relays[0].outbound) in watched:
             relayed.add(id(iface.outbound))
     return relayed
@@ -518,30 +521,31 @@ class FreeEnergy:
     def run(self) -> None:
         stream, terms = self.stream, self.terms
         layout, graph = self.layout, self.graph
-        observed = None if layout is None else layout.observed
         if (
-            observed is not None
+            layout is not None
+            and (observed := layout.observed) is not None
             and stream.observers
             and not terms.observers
             and self.failure is None
-            and layout.key == (graph._version, graph.suppress)  # type: ignore[union-attr]
+            and layout.key == (graph._version, graph.suppress)
         ):
             # the sum is chains ending in data (a filter slice): 2-D ones in one call each, in
             # this frame; anything else (None) is left to _compute
-            total: float | None = 0.0
+            summed = 0.0
             for chain in observed:
                 density, into, point = chain.sent.value, chain.into.value, chain.point.value
                 if density is None or into is None or point is None or not chain.normalised:
-                    total = None
                     break
-                value = predictive(into, point, chain.constants, density)
+                constants = chain.constants
+                assert constants is not None  # observed chains have their constants
+                value = predictive(into, point, constants, density)
                 if value is None:
-                    total = None
                     break
-                total += value
-            if total is not None and -_INF < total < _INF:  # finite (not NaN, not inf)
-                stream.on_next(total)
-                return
+                summed += value
+            else:  # every chain summed
+                if -_INF < summed < _INF:  # finite (not NaN, not inf)
+                    stream.on_next(summed)
+                    return
         if stream.is_stopped and terms.is_stopped:
             return
         if not stream.observers and not terms.observers:
@@ -660,8 +664,9 @@ class FreeEnergy:
         except _Fallback:
             raise
         except Exception as exc:
+            assert node is not None  # raised in the loop over the nodes
             error = RuleError(
-                f"free energy of node {node.name!r} ({type(node).__name__}) failed: "  # type: ignore[union-attr]
+                f"free energy of node {node.name!r} ({type(node).__name__}) failed: "
                 f"{type(exc).__name__}: {exc}"
             )
             error.__cause__ = exc

@@ -274,7 +274,7 @@ class FactorGraph:
             marginal = edge._marginal
             if marginal is not None:
                 marginal.stream._close()
-                marginal.edge = None  # marginal <-> edge
+                del marginal.edge  # marginal <-> edge
             # every interface is one end of one edge
             for iface in (edge.tail, edge.head):
                 if iface is not None:
@@ -297,9 +297,11 @@ class FactorGraph:
             raise GraphError(f"node {node.name!r}: edge {edge.name!r} belongs to another graph")
         attached = edge.tail if end == TAIL else edge.head
         if attached is not None:
+            owner = attached.node
+            assert owner is not None  # an interface of this live graph
             raise GraphError(
                 f"node {node.name!r}: the {end} of edge {edge.name!r} is already attached to "
-                f"node {attached.node.name!r}"
+                f"node {owner.name!r}"
             )
 
     def _same(self, new: Any, previous: Any) -> bool:

@@ -153,7 +153,9 @@ class Interface(DirectObserver):
                     stream = task.stream
                     stream.stale = True
                     stream.value = None
-                    task.propagator.skipped = True  # type: ignore[union-attr]
+                    propagator = task.propagator
+                    assert propagator is not None  # set when the node was added
+                    propagator.skipped = True
 
     def on_error(self, error: Exception) -> None:
         if self.is_stopped:
@@ -210,14 +212,18 @@ class Interface(DirectObserver):
         if not stream.observers or stream.is_stopped or self.failure is not None:
             if not stream.begin_update(self.failure):
                 if stream.stale:
-                    self.propagator.skipped = True  # type: ignore[union-attr]
+                    propagator = self.propagator
+                    assert propagator is not None  # set when the node was added
+                    propagator.skipped = True
                 return
         deps = self.deps
         try:
+            compute = self.compute
+            assert compute is not None  # only an outbound task (with a rule) is run
             if len(deps) == 1:  # most rules have one input: no argument list to build
-                message = self.compute(deps[0].message)  # type: ignore[misc]
+                message = compute(deps[0].message)
             else:
-                message = self.compute(*[dep.message for dep in deps])  # type: ignore[misc]
+                message = compute(*[dep.message for dep in deps])
             if message is not None and message._d != self.dim:
                 raise ValueError(f"rule returned dimension {message.dim}, edge has {self.dim}")
         except Exception as exc:
@@ -237,10 +243,12 @@ class Interface(DirectObserver):
         if previous is not None and self.same(message, previous):
             return
         if self.tracer is not None:
+            node = self.node
+            assert node is not None  # a live graph's interface
             self.tracer.message(
                 self.edge.name,
                 "backward" if self.end == HEAD else "forward",
-                self.node.name,  # type: ignore[union-attr]
+                node.name,
                 message,
                 wave=self.wave,
             )

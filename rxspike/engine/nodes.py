@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, TypeGuard
 
 import numpy as np
 
@@ -39,10 +39,12 @@ __all__ = [
 _VALIDATED = Derived()
 
 
-def _known(value: Any, kind: str) -> bool:
+def _known(value: Any, kind: str) -> TypeGuard[np.ndarray]:
+    """Whether ``value`` is a frozen array validated as ``kind`` (``"matrix"``, ...)."""
     if type(value) is not np.ndarray or value.flags.writeable:
         return False
-    return _VALIDATED.get(value) == kind
+    known: str | None = _VALIDATED.get(value)
+    return known == kind
 
 
 def _frozen(arr: np.ndarray, kind: str) -> np.ndarray:
@@ -72,9 +74,9 @@ def _covariance(node: str, what: str, value: Any, edge: Edge) -> np.ndarray:
             f"node {node!r}: {what} has shape {arr.shape}, but edge {edge.name!r} has "
             f"dimension {edge.dim}"
         )
-    if arr is value:
-        return arr
-    return _frozen(as_covariance(arr, f"{node}.{what}"), "covariance")
+    if arr is not value:  # not validated yet
+        arr = _frozen(as_covariance(arr, f"{node}.{what}"), "covariance")
+    return arr
 
 
 def _offset(node: str, value: Any, edge: Edge) -> np.ndarray | None:
@@ -512,7 +514,7 @@ _NOISE = Derived()
 
 def _noise_of(node: Any, Q: np.ndarray) -> _NoiseEnergy:
     """The node's ``(Q^-1, log det Q)``, shared by the nodes with the same frozen ``Q``."""
-    noise = node._noise
+    noise: _NoiseEnergy | None = node._noise
     if noise is None:
         frozen = not Q.flags.writeable  # validated parameters cannot change
         noise = _NOISE.get(Q) if frozen else None
@@ -569,7 +571,7 @@ def _noise_terms(
 
 def _energy_offset(node: Any, Q: np.ndarray, b: np.ndarray | None) -> np.ndarray:
     """``c = -b`` (zeros without ``b``) of ``N(out; A in + b, Q)``, made once per node."""
-    offset = node._offset
+    offset: np.ndarray | None = node._offset
     if offset is None:
         offset = node._offset = np.zeros(Q.shape[0]) if b is None else -b
     return offset
@@ -580,12 +582,14 @@ def _floats2(
 ) -> tuple[Any, ...]:
     """A 2-D noise node's free-energy constants as Python floats, made once: ``(c, Q^-1,
     2 log 2 pi + log det Q)`` and ``(G, K)`` of its two plans (observed output; both free)."""
+    precision = noise.precision
+    assert precision is not None  # not a deterministic node (the caller's test)
     coefficients = [-np.eye(2) if A is None else -A, np.eye(2)]
-    obs = energy.FactorPlan(coefficients, (False, True), noise.precision)
-    pair = energy.FactorPlan(coefficients, (False, False), noise.precision)
+    obs = energy.FactorPlan(coefficients, (False, True), precision)
+    pair = energy.FactorPlan(coefficients, (False, False), precision)
     return (
         _energy_offset(node, Q, b).tolist(),
-        noise.precision.tolist(),  # type: ignore[union-attr]
+        precision.tolist(),
         2.0 * _LOG_2PI + noise.logdet,
         obs.G.tolist(),
         obs.K.tolist(),

@@ -27,7 +27,7 @@ import gc
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 from rxspike.engine.node import TAIL
 from rxspike.engine.stream import Stream, TransactionStream
@@ -171,7 +171,9 @@ class Propagator:
 
     def stream(self, name: str) -> Stream[Any]:
         """A new message stream of this graph (journaled under the rollback policy)."""
-        stream = Stream(name) if self.journal is None else TransactionStream(name, self.journal)
+        stream: Stream[Any] = (
+            Stream(name) if self.journal is None else TransactionStream(name, self.journal)
+        )
         stream.owner = self
         return stream
 
@@ -479,7 +481,7 @@ class _Batch:
     def __enter__(self) -> None:
         self._propagator._batch_depth += 1
 
-    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> bool:
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> Literal[False]:
         propagator = self._propagator
         propagator._batch_depth -= 1
         if self._drain:

@@ -23,7 +23,7 @@ Streams are not thread-safe: all pushes into one graph must come from one thread
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, Literal, TypeVar, cast, overload
 
 import reactivex
 from reactivex import abc
@@ -272,7 +272,7 @@ class Stream(abc.SubjectBase[_T], Generic[_T]):
         self.observers = []
         self.value = None
 
-    def subscribe(  # type: ignore[override]
+    def subscribe(
         self,
         on_next: abc.ObserverBase[_T] | Callable[[_T], None] | None = None,
         on_error: Callable[[Exception], None] | None = None,
@@ -287,12 +287,14 @@ class Stream(abc.SubjectBase[_T], Generic[_T]):
         ``on_error`` an error is raised to the emitter, as in reactivex.
         """
         if isinstance(on_next, DirectObserver):
-            return self._attach(on_next)  # type: ignore[arg-type]
+            return self._attach(on_next)
         if on_next is not None and callable(getattr(on_next, "on_next", None)):
             obv: Any = on_next
             observer = _CallbackObserver(obv.on_next, obv.on_error, obv.on_completed)
         else:
-            observer = _CallbackObserver(on_next, on_error, on_completed)  # type: ignore[arg-type]
+            # not an observer (it has no on_next): a callback or None
+            callback = cast("Callable[[_T], None] | None", on_next)
+            observer = _CallbackObserver(callback, on_error, on_completed)
         return self._attach(observer)
 
     def pipe(self, *operators: Callable[[Any], Any]) -> Any:
@@ -316,7 +318,13 @@ class Stream(abc.SubjectBase[_T], Generic[_T]):
         if self.value is not None:
             observer.on_next(self.value)
 
-    def _attach(self, observer: Any, disposable: bool = True) -> Any:
+    @overload
+    def _attach(self, observer: Any, disposable: Literal[True] = True) -> abc.DisposableBase: ...
+    @overload
+    def _attach(self, observer: Any, disposable: Literal[False]) -> Stream[_T] | None: ...
+    def _attach(
+        self, observer: Any, disposable: bool = True
+    ) -> abc.DisposableBase | Stream[_T] | None:
         """Attach ``observer`` (replaying the latest value) and return its subscription.
 
         With ``disposable=False`` no subscription object is made: returns this stream if the
@@ -341,7 +349,6 @@ class Stream(abc.SubjectBase[_T], Generic[_T]):
         else:
             observer.on_next(self.value)
         return subscription
-
 
 
 class TransactionStream(Stream[_T]):

@@ -65,12 +65,13 @@ class SliceTemplate:
         self._edge_names = [edge.name for edge in self.edges]
         self._edge_dims = [edge.dim for edge in self.edges]
         # the ends of the input edges the slice attaches to (each must be free at a stamp)
-        self._input_ends = [
-            (index, iface.end, iface.node.name)
-            for index, edge in enumerate(self.inputs)
-            for iface in (edge.tail, edge.head)
-            if iface is not None
-        ]
+        self._input_ends: list[tuple[int, str, str]] = []
+        for index, edge in enumerate(self.inputs):
+            for iface in (edge.tail, edge.head):
+                if iface is not None:
+                    owner = iface.node
+                    assert owner is not None  # an interface of the live scratch graph
+                    self._input_ends.append((index, iface.end, owner.name))
 
     def __repr__(self) -> str:
         return f"SliceTemplate({len(self.nodes)} nodes, {len(self.edges)} edges)"
@@ -108,9 +109,11 @@ class SliceTemplate:
             edge = inputs[index]
             attached = edge.tail if end == TAIL else edge.head
             if attached is not None:
+                owner = attached.node
+                assert owner is not None  # an interface of the live graph
                 raise GraphError(
                     f"node {name + suffix!r}: the {end} of edge {edge.name!r} is already "
-                    f"attached to node {attached.node.name!r}"
+                    f"attached to node {owner.name!r}"
                 )
         names = [name + suffix for name in self._node_names]
         taken = graph.nodes
@@ -223,9 +226,12 @@ def _picker(positions: list[int]) -> Any:
     return operator.itemgetter(*positions)
 
 
-def _rule(node: Node, name: str, compute: Callable[..., Any]) -> tuple[Callable[..., Any], bool]:
+def _rule(
+    node: Node, name: str, compute: Callable[..., Any] | None
+) -> tuple[Callable[..., Any], bool]:
     """The rule of outbound ``name`` for the copies of ``node``: a method of the node (its
     function, bound to each copy) or a callable shared by all copies."""
+    assert compute is not None  # an outbound task has its rule
     if isinstance(compute, types.MethodType) and compute.__self__ is node:
         return compute.__func__, True
     cells = getattr(compute, "__closure__", None) or ()
@@ -253,4 +259,5 @@ def _shallow(value: Any, _clone: Node) -> Any:
 
 
 def _array(value: np.ndarray, _clone: Node) -> np.ndarray:
-    return value.copy()
+    copy: np.ndarray = value.copy()
+    return copy

@@ -194,7 +194,8 @@ class OneSlice:
         with self.graph.batch():
             self.data_node.push(observation)  # first: bad data raises before anything changed
             if self.control_node is not None:
-                self.control_node.push(control)  # type: ignore[arg-type]
+                assert control is not None  # given iff the slice has a control (tested above)
+                self.control_node.push(control)
             self.prior_node.push(belief)
         self._free_energy_failure = None
         for error in self._wave_errors:

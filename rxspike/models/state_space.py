@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -95,7 +95,7 @@ class FilterSlice(OneSlice):
         super().__init__(A, Q, C, R, A.shape[0], free_energy=free_energy, errors=errors)
         self.posterior = prior
 
-    def step(self, observation: Any) -> Gaussian:  # type: ignore[override]
+    def step(self, observation: Any) -> Gaussian:  # type: ignore[override]  # keeps its belief
         """Condition on ``observation`` (``(k,)``, or None = missing) and return the posterior.
 
         Raises MessageError for bad data, or the RuleError that reached the marginal.
@@ -181,7 +181,9 @@ class NonlinearFilterSlice(OneSlice):
         )
         self.posterior = prior
 
-    def step(self, observation: Any, control: Gaussian | Any = None) -> Gaussian:  # type: ignore[override]
+    def step(  # type: ignore[override]  # keeps its belief: OneSlice.step less the belief
+        self, observation: Any, control: Gaussian | Any = None
+    ) -> Gaussian:
         """Condition on ``observation`` (``(k,)``, or None = missing) and return the posterior.
 
         ``control`` (required with ``control_dim``) is ``u_t``: an array ``(c,)`` (known, a point
@@ -254,7 +256,7 @@ def _chain(
     states: list[Edge] = []
     for t in range(1, n + 1):
         (s, x, _, _), nodes = template.stamp(g, str(t), [x])
-        data.append(nodes[3])  # type: ignore[arg-type]
+        data.append(cast(Data, nodes[3]))  # the template's fourth node
         states.append(s)
     return Chain(g, prior_node, data, states)
 
@@ -279,10 +281,13 @@ def smooth(
                 marginals = [edge.marginal for edge in chain.states]
                 for marginal in marginals:
                     watch(marginal)
+            values: list[Gaussian] = []
             for marginal, edge in zip(marginals, chain.states, strict=True):
-                if marginal.value is None or marginal.exception is not None:  # raised here
-                    latest_value(marginal, f"the marginal of {edge.name!r}")
-            return [marginal.value for marginal in marginals]
+                value = marginal.value
+                if value is None or marginal.exception is not None:  # raised here
+                    value = latest_value(marginal, f"the marginal of {edge.name!r}")
+                values.append(value)
+            return values
         finally:
             chain.graph.dispose()
             del chain

@@ -229,12 +229,14 @@ def logdet_pd(P: np.ndarray, what: str = "matrix") -> float:
 
 def gaussian_entropy_precision(P: np.ndarray, what: str = "belief") -> float:
     """Entropy (nats) of a Gaussian with precision ``P`` ``(n, n)``, PD (MessageError if not)."""
-    return 0.5 * (P.shape[0] * (1.0 + _LOG_2PI) - logdet_pd(P, f"{what} precision"))
+    n: int = P.shape[0]
+    return 0.5 * (n * (1.0 + _LOG_2PI) - logdet_pd(P, f"{what} precision"))
 
 
 def moment_entropy(V: np.ndarray, what: str = "belief") -> float:
     """Entropy (nats) of a Gaussian with covariance ``V`` ``(n, n)``, PD (MessageError if not)."""
-    return 0.5 * (V.shape[0] * (1.0 + _LOG_2PI) + logdet_pd(V, f"{what} covariance"))
+    n: int = V.shape[0]
+    return 0.5 * (n * (1.0 + _LOG_2PI) + logdet_pd(V, f"{what} covariance"))
 
 
 def edge_entropy(marginal: Gaussian) -> float | None:
@@ -510,8 +512,8 @@ def factor_pair_floats2(
     e0 = c0 + g00 * mu0 + g01 * mu1 + g02 * mu2 + g03 * mu3
     e1 = c1 + g10 * mu0 + g11 * mu1 + g12 * mu2 + g13 * mu3
     quad = e0 * (l00 * e0 + l01 * e1) + e1 * (l10 * e0 + l11 * e1)
-    first, second = (mu0, mu1, c00, c01, c11), (mu2, mu3, j00, j01, j11)
-    return logdet_m + logdet_s, trace + quad, first, second
+    q_first, q_second = (mu0, mu1, c00, c01, c11), (mu2, mu3, j00, j01, j11)
+    return logdet_m + logdet_s, trace + quad, q_first, q_second
 
 
 def _density2(message: Gaussian) -> tuple[float, float, float, float, float, float] | None:
@@ -528,7 +530,9 @@ def _density2(message: Gaussian) -> tuple[float, float, float, float, float, flo
         return None
     logdet, v00, v01, v11 = prior
     if message._m2 is not None or message._m is not None:
-        m0, m1 = moments_floats2(message)[:2]  # type: ignore[index]
+        moments = moments_floats2(message)
+        assert moments is not None  # a stored moment form or its floats
+        m0, m1 = moments[:2]
     else:
         m0, m1 = v00 * x0 + v01 * x1, v01 * x0 + v11 * x1
     return m0, m1, w00, w01, w11, logdet
@@ -582,7 +586,7 @@ def density_energy(message: Gaussian, q: Moments) -> float:
     if len(q) == 5 and message._d == 2:  # Python floats, no arrays built
         density = _density2(message)
         if density is not None:
-            return _density_energy2(density, q)  # type: ignore[arg-type]
+            return _density_energy2(density, q)
     if not (message.has_moments and message.has_canonical):
         raise MessageError(
             f"the message {message!r} is not a density with a positive definite covariance; "
@@ -598,15 +602,15 @@ def density_energy(message: Gaussian, q: Moments) -> float:
 
 def _moment_arrays(q: Moments) -> tuple[np.ndarray, np.ndarray]:
     if len(q) == 5:
-        m0, m1, v00, v01, v11 = q  # type: ignore[misc]
+        m0, m1, v00, v01, v11 = q
         return np.array([m0, m1]), np.array([[v00, v01], [v01, v11]])
-    return q  # type: ignore[return-value]
+    return q
 
 
 def moments_entropy(q: Moments, what: str = "belief") -> float:
     """Entropy (nats) of a belief in moment form (:data:`Moments`), PD (MessageError if not)."""
     if len(q) == 5:
-        small = _factorise2(q[2], q[3], q[4])  # type: ignore[misc]
+        small = _factorise2(q[2], q[3], q[4])
         if small is not None:
             return 0.5 * (2.0 * (1.0 + _LOG_2PI) + small[0])
     return moment_entropy(_moment_arrays(q)[1], what)
@@ -677,6 +681,7 @@ def predictive(
     is not a density with a positive definite covariance and precision by that test."""
     if message._mom is not True or not point.is_point:
         return None
+    source: np.ndarray | None
     if density is None:
         source, inverted = _NO_DENSITY, False
     elif density._can is True:
@@ -686,7 +691,10 @@ def predictive(
     else:
         return None
     A, b, Q = constants
-    value = _predictive(source, inverted, message._m, message._V, point._m, A, b, Q)
+    m, V, y = message._m, message._V, point._m
+    # the forms the flags above say are stored
+    assert source is not None and m is not None and V is not None and y is not None
+    value = _predictive(source, inverted, m, V, y, A, b, Q)
     return None if value != value else value  # NaN: a test failed
 
 
@@ -694,7 +702,16 @@ _NO_DENSITY = np.ones((1, 1))  # a PD precision: nothing to test
 
 
 @jit(nogil=False)
-def _predictive(source, inverted, m, V, y, A, b, Q):  # type: ignore[no-untyped-def]
+def _predictive(
+    source: np.ndarray,
+    inverted: bool,
+    m: np.ndarray,
+    V: np.ndarray,
+    y: np.ndarray,
+    A: np.ndarray,
+    b: np.ndarray,
+    Q: np.ndarray,
+) -> float:
     """``-log N(y; A m + b, S)``, ``S = A V A^T + Q`` (the kernel of :func:`predictive`): NaN
     when ``S`` or the source fails :func:`_factorise`'s pivot test (``source`` the source's
     precision, or with ``inverted`` its covariance, whose inverse must pass it too)."""
@@ -734,7 +751,8 @@ def _predictive(source, inverted, m, V, y, A, b, Q):  # type: ignore[no-untyped-
     for i in range(k):
         for j in range(k):
             quad += r[i] * inv[i, j] * r[j]
-    return 0.5 * (k * _LOG_2PI + logdet + quad)
+    energy: float = 0.5 * (k * _LOG_2PI + logdet + quad)
+    return energy
 
 
 def predictive_energy(
@@ -765,4 +783,5 @@ def predictive_energy(
             "the predictive covariance A V A^T + Q is not positive definite (not a normalisable "
             "Gaussian)"
         )
-    return 0.5 * (y.shape[0] * _LOG_2PI + logdet + float(r @ inv @ r))
+    k: int = y.shape[0]
+    return 0.5 * (k * _LOG_2PI + logdet + float(r @ inv @ r))

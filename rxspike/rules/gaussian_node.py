@@ -15,6 +15,7 @@ singular (zero noise).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -92,7 +93,10 @@ def _convolve_proper2(
 
 
 def convolve_floats2(
-    xi: list[float], W: list[list[float]], cov: list[list[float]], shift: np.ndarray | None
+    xi: Sequence[float],
+    W: Sequence[Sequence[float]],
+    cov: Sequence[Sequence[float]],
+    shift: np.ndarray | None,
 ) -> tuple[tuple[float, float], tuple[float, float, float]] | None:
     """The square-root canonical convolution of :func:`convolve` for ``d = 2`` on Python floats
     (the benchmarked fast path, same formula as the numpy reference); None if the message is

@@ -50,7 +50,8 @@ def invertible_inverse(A: np.ndarray) -> np.ndarray | None:
     s = np.linalg.svd(B, compute_uv=False)
     if not s[-1] > _COND_TOL * s[0]:
         return None
-    return (np.linalg.inv(B) / cols[:, None]) / rows[None, :]
+    inv: np.ndarray = (np.linalg.inv(B) / cols[:, None]) / rows[None, :]
+    return inv
 
 
 def check_shape(A: np.ndarray, dim: int, side: int, what: str) -> None:
@@ -106,9 +107,9 @@ def backward(m_out: Gaussian, A: np.ndarray, b: np.ndarray | None = None) -> Gau
                 b0, b1 = b.tolist()
                 x0 -= w[0][0] * b0 + w[0][1] * b1
                 x1 -= w[1][0] * b0 + w[1][1] * b1
-            W = sandwich2(((a00, a10), (a01, a11)), (w[0][0], w[0][1], w[1][1]))
+            W2 = sandwich2(((a00, a10), (a01, a11)), (w[0][0], w[0][1], w[1][1]))
             return Gaussian.from_floats2(
-                (a00 * x0 + a10 * x1, a01 * x0 + a11 * x1), W, canonical=True
+                (a00 * x0 + a10 * x1, a01 * x0 + a11 * x1), W2, canonical=True
             )
         W = m_out.precision
         xi = m_out.xi if b is None else m_out.xi - W @ b

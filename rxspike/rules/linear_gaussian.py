@@ -57,7 +57,8 @@ def _range_inverse(P: np.ndarray, xi: np.ndarray) -> np.ndarray:
             "that the node does not observe; the integral diverges"
         )
     Uk = U[:, keep]
-    return (Uk / lam[keep]) @ Uk.T
+    inverse: np.ndarray = (Uk / lam[keep]) @ Uk.T
+    return inverse
 
 
 class Plan2(NamedTuple):
@@ -116,28 +117,29 @@ def forward(
     if m_in._d == 2:
         if plan is None:
             plan = plan2(A, b, Q)
-        moments = moments_floats2(m_in) if plan is not None else None
-        if moments is not None:  # Python floats: ~5x fewer numpy calls
-            m0, m1, v00, v01, v11 = moments
-            (a00, a01), (a10, a11) = plan.A  # type: ignore[union-attr]
-            # linalg.sandwich2 written out: this is the filter's per-step rule, and the call
-            # with its argument tuple costs about 2% of a 2-D filter step (benchmarks/lgssm.py)
-            p00, p01 = a00 * v00 + a01 * v01, a00 * v01 + a01 * v11
-            p10, p11 = a10 * v00 + a11 * v01, a10 * v01 + a11 * v11
-            (q00, q01), (q10, q11) = plan.Q  # type: ignore[union-attr]
-            y0, y1 = a00 * m0 + a01 * m1, a10 * m0 + a11 * m1
-            offset = plan.b  # type: ignore[union-attr]
-            if offset is not None:
-                y0, y1 = y0 + offset[0], y1 + offset[1]
-            return Gaussian.from_floats2(
-                (y0, y1),
-                (
-                    p00 * a00 + p01 * a01 + q00,
-                    p00 * a10 + p01 * a11 + 0.5 * (q01 + q10),
-                    p10 * a10 + p11 * a11 + q11,
-                ),
-                canonical=False,
-            )
+        if plan is not None:
+            moments = moments_floats2(m_in)
+            if moments is not None:  # Python floats: ~5x fewer numpy calls
+                m0, m1, v00, v01, v11 = moments
+                (a00, a01), (a10, a11) = plan.A
+                # linalg.sandwich2 written out: this is the filter's per-step rule, and the call
+                # with its argument tuple costs about 2% of a 2-D filter step (benchmarks/lgssm.py)
+                p00, p01 = a00 * v00 + a01 * v01, a00 * v01 + a01 * v11
+                p10, p11 = a10 * v00 + a11 * v01, a10 * v01 + a11 * v11
+                (q00, q01), (q10, q11) = plan.Q
+                y0, y1 = a00 * m0 + a01 * m1, a10 * m0 + a11 * m1
+                offset = plan.b
+                if offset is not None:
+                    y0, y1 = y0 + offset[0], y1 + offset[1]
+                return Gaussian.from_floats2(
+                    (y0, y1),
+                    (
+                        p00 * a00 + p01 * a01 + q00,
+                        p00 * a10 + p01 * a11 + 0.5 * (q01 + q10),
+                        p10 * a10 + p11 * a11 + q11,
+                    ),
+                    canonical=False,
+                )
     linear.check_shape(A, m_in.dim, 1, "forward")
     if m_in.has_moments:
         m = A @ m_in.mean
@@ -222,10 +224,10 @@ def _backward2(m_out: Gaussian, plan: Plan2) -> Gaussian | None:
                 return message
         if m_out.is_flat:
             return None
-        x0, x1, w00, w01, w11 = canonical_floats2(m_out)  # type: ignore[misc]
-        small = gaussian_node.convolve_floats2(
-            [x0, x1], [[w00, w01], [w01, w11]], plan.Q, None  # type: ignore[arg-type]
-        )
+        floats = canonical_floats2(m_out)
+        assert floats is not None  # the stored canonical form
+        x0, x1, w00, w01, w11 = floats
+        small = gaussian_node.convolve_floats2([x0, x1], [[w00, w01], [w01, w11]], plan.Q, None)
         if small is None:
             return None
         (x0, x1), (w00, w01, w11) = small
@@ -240,14 +242,14 @@ def _backward2(m_out: Gaussian, plan: Plan2) -> Gaussian | None:
         )
     H = plan.H
     if H is not None and m_out.is_point:
+        W = plan.W
+        assert W is not None  # made with H
         floats = m_out._m2
         y0, y1 = (floats[0], floats[1]) if floats is not None else m_out._ma.tolist()
         if plan.b is not None:
             y0, y1 = y0 - plan.b[0], y1 - plan.b[1]
         (h00, h01), (h10, h11) = H
-        return Gaussian.from_floats2(
-            (h00 * y0 + h01 * y1, h10 * y0 + h11 * y1), plan.W, canonical=True  # type: ignore[arg-type]
-        )
+        return Gaussian.from_floats2((h00 * y0 + h01 * y1, h10 * y0 + h11 * y1), W, canonical=True)
     return None
 
 
@@ -283,7 +285,9 @@ def _backward_factored2(m_out: Gaussian, factors: tuple[float, ...]) -> Gaussian
     (no subtraction of matrices) and ``xi' = F^T (adj(I + B) L^T xi - (B + det(B) I) g) / d``.
     None for an improper ``out`` (``B`` not PSD): the square-root path decides."""
     l00, l10, l11, f00, f01, f10, f11, g0, g1 = factors
-    x0, x1, w00, w01, w11 = canonical_floats2(m_out)  # type: ignore[misc]  # the stored form
+    floats = canonical_floats2(m_out)
+    assert floats is not None  # the stored canonical form
+    x0, x1, w00, w01, w11 = floats
     t00, t01 = w00 * l00 + w01 * l10, w01 * l11  # W L
     t10, t11 = w01 * l00 + w11 * l10, w11 * l11
     b00, b01, b11 = l00 * t00 + l10 * t10, l00 * t01 + l10 * t11, l11 * t11
@@ -310,9 +314,9 @@ def _backward_factored2(m_out: Gaussian, factors: tuple[float, ...]) -> Gaussian
 def _point_factors(A: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """``(A^T Q^-1, A^T Q^-1 A)`` of frozen ``A`` and ``Q``, made once while they live; None if
     ``Q`` is not safely PD."""
-    entry = _POINT.get(A, Q, _UNKNOWN)
+    entry: tuple[np.ndarray, np.ndarray] | None = _POINT.get(A, Q, _UNKNOWN)
     if entry is not _UNKNOWN:
-        return entry  # type: ignore[no-any-return]
+        return entry
     entry = None
     Q_inv = pd_inverse_or_none(symmetrize(Q))
     if Q_inv is not None:
@@ -323,4 +327,5 @@ def _point_factors(A: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray
             H.setflags(write=False)
             W.setflags(write=False)
             entry = (H, W)
-    return _POINT.put(entry, A, Q)  # type: ignore[no-any-return]
+    _POINT.put(entry, A, Q)
+    return entry
