@@ -41,7 +41,8 @@ DV_SPAN = 0.396
 BASE = {"n_gravity": 300, "n_friction": 100, "n_engine": 100, "n_output": 100}
 
 
-def _grid() -> tuple[np.ndarray, np.ndarray]:
+def grid() -> tuple[np.ndarray, np.ndarray]:
+    """The held-out grid over the boxes, 17 x 5 x 9: states `(765, 2)` and controls `(765, 1)`."""
     x, v, u = np.meshgrid(np.linspace(-2, 1.2, 17), np.linspace(-0.4, 0.4, 5),
                           np.linspace(-3, 3, 9), indexing="ij")
     return np.column_stack([x.ravel(), v.ravel()]), u.ravel()[:, None]
@@ -54,7 +55,7 @@ def _build(scale: float, rates: tuple[float, float], seed: int):
 
 
 def point(scale: float, rates: tuple[float, float], seeds: int, steps: int) -> dict:
-    s, u = _grid()
+    s, u = grid()
     rmse, reached, counts = [], 0, OperationCounts()
     for seed in range(seeds):
         g = _build(scale, rates, seed)

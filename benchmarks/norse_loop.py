@@ -4,10 +4,10 @@ Prints one JSON object:
 
 * ``agreement``: for each Norse time step ``dt`` (s), the RMSE and the largest difference of
   each output of the Mountain Car transition (x', v') against rxspike's event-driven result at
-  the same points (240 points drawn over the populations' boxes, seed 0; the function is the
-  paper's P -> Q network built with ``tau_ref = 0``, seed 0), the RMSE over the span of dv
-  (0.396), the relative difference of the input (P) and output (Q) spike counts, and the wall
-  time per 7-point evaluation beside rxspike's (measured in this run).
+  the same points (``--points``, default 238, drawn over the populations' boxes, seed 0; the
+  function is the paper's P -> Q network built with ``tau_ref = 0``, seed 0), the RMSE over the
+  span of dv (0.396), the relative difference of the input (P) and output (Q) spike counts,
+  and the wall time per 7-point evaluation beside rxspike's (measured in this run).
 * ``episode`` (unless ``--no-episode``): a 30-step episode of the agent planning through Norse
   at ``--dt`` (default 1e-4 s), beside the reference agent (analytic g) and rxspike's own
   event-driven run of the same function: the first steps with x >= 0.4 and 0.5 and the wall
@@ -32,7 +32,8 @@ DV_SPAN = 0.396
 DTS = (1e-3, 5e-4, 2e-4, 1e-4, 5e-5)
 
 
-def _points(n: int, seed: int) -> np.ndarray:
+def box_points(n: int, seed: int) -> np.ndarray:
+    """``n`` points (x, v, u) drawn uniformly over the populations' boxes, ``(n, 3)``."""
     rng = np.random.default_rng(seed)
     return np.column_stack(
         [rng.uniform(-2.0, 1.2, n), rng.uniform(-0.4, 0.4, n), rng.uniform(-3.0, 3.0, n)]
@@ -93,7 +94,7 @@ def main() -> None:
 
     torch.set_num_threads(1)
     g = build_mountain_car(seed=0, tau_ref=0.0)
-    record = {"agreement": agreement(g, _points(args.points, 0), DTS)}
+    record = {"agreement": agreement(g, box_points(args.points, 0), DTS)}
     if not args.no_episode:
         record["episode"] = episode(g, args.dt, args.steps)
     emit_json(args, record)

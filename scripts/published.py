@@ -8,7 +8,10 @@ A page marks a published value with an HTML comment right before it, invisible w
 ``step <!-- published: spiking.first_0.5 -->20``. One marker may name several keys that must
 all have that value (``<!-- published: reference_T50.first_0.5 spiking_T50.first_0.5 -->49``).
 A marker on a line of its own publishes the output of a command: the fenced block after it
-(its timing lines, ``wall time``, are stated, not compared). Figure 3
+(its timing lines, ``wall time``, are stated, not compared). A key is ``RUN.FIELD``: RUNS are
+rxspike commands ending in a Mountain Car episode, SCRIPTED are runs made here in Python (Norse
+in the loop, the accuracy on a grid, the demo's output); each run's values are made by one
+call, :func:`fresh_run`, so the tests can rerun the runs in parallel. Figure 3
 (``docs/img/fig3_reference_vs_spiking.png``) is drawn by ``examples/mountain_car.py``, which
 stores the plotted data next to it (``.npz``); ``--write`` redraws both.
 
@@ -31,6 +34,7 @@ import tempfile
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 FIG3 = ROOT / "docs" / "img" / "fig3_reference_vs_spiking.png"
@@ -57,12 +61,52 @@ RUNS: dict[str, tuple[tuple[str, ...], ...]] = {
         ("mountain-car", "--transition", "{tmp}/g.npz"),
     ),
 }
+# the values every run of RUNS publishes about its episode, ``NAME.FIELD``
+EPISODE_FIELDS = ("summary", "first_0.4", "first_0.5", "min_x", "max_x", "final_x", "arrival",
+                  "near_goal", "from_arrival")
+# docs/neuromorphic.md: ``rxspike energy`` on the default episode's record (run ``spiking``), and
+# docs/tracing.md: the first 30 steps of the same episode (the web view's screenshot)
+ENERGY_FIELDS = ("messages", "p_spikes", "q_spikes", "spikes_uj", "synaptic_m", "synaptic_uj",
+                 "active_m", "inactive_m", "active_ns", "inactive_ns", "active_uj", "inactive_uj",
+                 "total_uj", "step_mj", "episode_j", "checks", "trains", "macs", "analytic_nj",
+                 "updates_pct", "analytic_ratio", "event_chip_uj")
+RECORD_FIELDS = {"spiking": (*(f"energy_{f}" for f in ENERGY_FIELDS), "min_step", "x_at_30")}
+# docs/neuromorphic.md, Norse in the loop: the agreement of benchmarks/norse_loop.py over
+# NORSE_POINTS points (its Norse steps, ms), and an episode of NORSE_STEPS steps planned through
+# Norse at NORSE_DT beside rxspike's event-driven run of the same function
+NORSE_POINTS = 35
+NORSE_DTS_MS = ("1", "0.5", "0.2", "0.1", "0.05")
+NORSE_STEPS = 1
+NORSE_DT = 1e-4
+NORSE_FIELDS = (
+    *(f"{f}_{dt}ms" for dt in NORSE_DTS_MS for f in ("rmse", "span_pct", "max", "p_pct", "q_pct")),
+    "analytic_span_pct", "points", "steps", "messages", "rxspike_messages", "final_x",
+    "rxspike_final_x",
+)
+# the accuracy of the Mountain Car's spiking g on the 17 x 5 x 9 grid of
+# benchmarks/spiking_transition.py, RMSE over a span in %: docs/spiking-node.md, each term of
+# the direct form and dv of both forms for seed 0, and their ranges over the seeds 0, 1, 2;
+# docs/neuromorphic.md, dv over 0.396 for the seeds 0, 1, 2 with the paper's tau_ref = 2 ms,
+# built with tau_ref = 0 and re-solved (rxspike.neuromorphic.without_refractory)
+ACCURACY_TERMS = ("gravity", "gravity_right", "friction", "engine", "dv_direct", "dv_network")
+RANGE_TERMS = ("gravity", "friction", "engine", "dv_network")
+GRID_FIELDS = (
+    *ACCURACY_TERMS,
+    *(f"{term}_{end}" for term in RANGE_TERMS for end in ("lo", "hi")),
+    *(f"refractory_{kind}_{seed}" for kind in ("2ms", "0", "resolved") for seed in (0, 1, 2)),
+)
+# docs/spiking-node.md: the default episode (as run ``spiking``) with the direct form
+DIRECT_FIELDS = ("first_0.4", "first_0.5")
+# docs/tracing.md: ``rxspike demo --steps 5`` into a pipe, and the last frame of a 12-step
+# spiking demo on a DEMO_COLUMNS x DEMO_LINES terminal
+DEMO_COLUMNS, DEMO_LINES = 100, 46
+DEMO_FIELDS = ("progress", "frame")
 # lines of a command's output that are timings (stated with machine and date, not compared)
 TIMING_LINES = re.compile(r"^\s*wall time ")
 PAGES = ("README.md", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "docs").glob("*.md")))
 
 _MARKER = re.compile(r"<!-- published: ([\w. ]+?) -->")
-_VALUE = re.compile(r"never|[-+]?\d+(?:,\d{3})*(?:\.\d+)?")
+_VALUE = re.compile(r"never|[-+]?\d+(?:,\d{3})*(?:\.\d+)?(?:e[-+]\d+)?")
 _FENCE = re.compile(r"^(`{3,})[^\n]*\n(.*?)^\1[ \t]*$", re.MULTILINE | re.DOTALL)
 
 
@@ -163,25 +207,13 @@ def run_cli(argv: Sequence[str]) -> str:
     return out.getvalue()
 
 
-def run(name: str) -> tuple[str, dict]:
-    """The run ``name`` of :data:`RUNS`: the episode command's stdout (as the page shows it)
-    and its episode record (``--json-out``)."""
-    *setup, episode = RUNS[name]
-    with tempfile.TemporaryDirectory() as tmp:
-        for command in setup:
-            run_cli([a.format(tmp=tmp) for a in command])
-        record_path = Path(tmp) / "episode.json"
-        argv = [a.format(tmp=tmp) for a in episode]
-        stdout = run_cli([*argv, "--no-progress", "--json-out", str(record_path)])
-        return stdout, json.loads(record_path.read_text())
-
-
 def _step(value: int | None) -> str:
     return "never" if value is None else str(value)
 
 
 def episode_values(name: str, stdout: str, record: dict) -> dict[str, str]:
-    """The published values of one run, as the pages print them (positions to 3 decimals)."""
+    """The published values of one run's episode, as the pages print them (positions to 3
+    decimals): :data:`EPISODE_FIELDS`."""
     f = record  # the episode record is flat: series and summary fields side by side
     values = {
         f"{name}.summary": stdout,
@@ -198,11 +230,287 @@ def episode_values(name: str, stdout: str, record: dict) -> dict[str, str]:
     return values
 
 
+def energy_values(name: str, record_path: Path) -> dict[str, str]:
+    """``rxspike energy`` (Loihi, its default chip step) on the episode record at
+    ``record_path``: per message (7 sigma points) the counts and estimates docs/neuromorphic.md
+    prints (``NAME.energy_FIELD``, :data:`ENERGY_FIELDS`; energies in uJ, mJ, J and nJ as the
+    field names say, counts of millions in ``_m``)."""
+    energy_path = record_path.with_name("energy.json")
+    run_cli(["energy", str(record_path), "--json-out", str(energy_path)])
+    report = json.loads(energy_path.read_text())
+    counts, msg = report["counts"]["per_message"], report["per_message"]
+    spiking, analytic, chip_dt = msg["spiking"], msg["analytic"], report["chip_dt_s"]
+    updates_j = spiking["active_updates_j"] + spiking["inactive_updates_j"]
+    values = {
+        "messages": f"{report['counts']['episode']['evaluations']:,}",
+        "p_spikes": f"{counts['input_spikes']:,.0f}",
+        "q_spikes": f"{counts['output_spikes']:,.0f}",
+        "spikes_uj": f"{spiking['spikes_j'] * 1e6:.3f}",
+        "synaptic_m": f"{counts['synaptic_events'] / 1e6:.2f}",
+        "synaptic_uj": f"{spiking['synaptic_j'] * 1e6:.1f}",
+        "active_m": f"{counts['active_neuron_seconds'] / chip_dt / 1e6:.2f}",
+        "inactive_m": f"{counts['inactive_neuron_seconds'] / chip_dt / 1e6:.2f}",
+        "active_ns": f"{counts['active_neuron_seconds']:.0f}",
+        "inactive_ns": f"{counts['inactive_neuron_seconds']:.0f}",
+        "active_uj": f"{spiking['active_updates_j'] * 1e6:.0f}",
+        "inactive_uj": f"{spiking['inactive_updates_j'] * 1e6:.0f}",
+        "total_uj": f"{spiking['total_j'] * 1e6:.0f}",
+        "step_mj": f"{report['per_step']['spiking']['total_j'] * 1e3:.1f}",
+        "episode_j": f"{report['episode']['spiking']['total_j']:.2f}",
+        "checks": f"{counts['event_checks']:,.0f}",
+        "trains": f"{counts['closed_form_trains']:,.0f}",
+        "macs": f"{analytic['macs']:.0f}",
+        "analytic_nj": f"{analytic['energy_j'] * 1e9:.2f}",
+        "updates_pct": f"{100 * updates_j / spiking['total_j']:.0f}",
+        "analytic_ratio": f"{round(spiking['total_j'] / analytic['energy_j'], -4):,.0f}",
+        "event_chip_uj": f"{(spiking['synaptic_j'] + spiking['spikes_j']) * 1e6:.0f}",
+    }
+    return {f"{name}.energy_{k}": v for k, v in values.items()}
+
+
+def _record_values(name: str, record_path: Path, record: dict) -> dict[str, str]:
+    """The values of :data:`RECORD_FIELDS` of the run ``name`` (none for most runs)."""
+    if name not in RECORD_FIELDS:
+        return {}
+    positions = record["positions"]  # positions[k - 1]: the state after step k
+    low = min(range(len(positions)), key=positions.__getitem__)
+    return {
+        **energy_values(name, record_path),
+        f"{name}.min_step": str(low + 1),
+        f"{name}.x_at_30": f"{positions[29]:+.3f}",
+    }
+
+
+def _run_commands(name: str) -> dict[str, str]:
+    """The run ``name`` of :data:`RUNS`: the values of its episode (the stdout of the episode
+    command as the page shows it, and the fields of its record, ``--json-out``)."""
+    *setup, episode = RUNS[name]
+    with tempfile.TemporaryDirectory() as tmp:
+        for command in setup:
+            run_cli([a.format(tmp=tmp) for a in command])
+        record_path = Path(tmp) / "episode.json"
+        argv = [a.format(tmp=tmp) for a in episode]
+        stdout = run_cli([*argv, "--no-progress", "--json-out", str(record_path)])
+        record = json.loads(record_path.read_text())
+        return {**episode_values(name, stdout, record), **_record_values(name, record_path,
+                                                                          record)}
+
+
+def load_script(folder: str, name: str) -> Any:
+    """``FOLDER/NAME.py`` (``examples`` or ``benchmarks``) as a module (its notebook cells and
+    its command line, guarded by ``__main__``, do not run)."""
+    path = ROOT / folder / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"_{folder}_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def load_example(name: str) -> Any:
+    """``examples/NAME.py`` as a module."""
+    return load_script("examples", name)
+
+
+def norse_values() -> dict[str, str]:
+    """Norse in the loop (``norse.FIELD``, :data:`NORSE_FIELDS`; on one torch thread): the
+    agreement with rxspike's event-driven result of ``benchmarks/norse_loop.py --points
+    NORSE_POINTS`` per Norse step (RMSE of v' and the largest difference to 3 digits; RMSE over
+    dv's span and the P / Q spike counts against rxspike's, in %; the RMSE over dv's span of
+    rxspike's own result against the analytic g at the same points), and an episode of
+    :data:`NORSE_STEPS` steps planned through Norse at :data:`NORSE_DT` beside rxspike's own run
+    of the same function (messages: evaluations of the transition)."""
+    import numpy as np
+    import torch
+
+    from rxspike.approx import batched
+    from rxspike.mountain_car import build_mountain_car, mountain_car_agent, physics
+    from rxspike.mountain_car.experiment import run_mountain_car
+    from rxspike.neuromorphic.norse_sim import NorseFunction
+
+    class Counted(NorseFunction):
+        """A NorseFunction that counts its evaluations."""
+
+        evaluations = 0
+
+        def evaluate(self, points: Any, *, executor: bool = False) -> dict[str, Any]:
+            self.evaluations += 1
+            return super().evaluate(points, executor=executor)
+
+    bench = load_script("benchmarks", "norse_loop")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        g = build_mountain_car(seed=0, tau_ref=0.0)
+        points = bench.box_points(NORSE_POINTS, 0)
+        agreement = bench.agreement(g, points, bench.DTS)
+        own_v = g.evaluate(points).values[:, 1]
+        analytic_v = batched(physics.transition)(points[:, :2], points[:, 2:])[:, 1]
+        norse = Counted(g, NORSE_DT)
+        by_norse = run_mountain_car(mountain_car_agent("spiking", transition=norse),
+                                    NORSE_STEPS, progress=False)
+        by_rxspike = run_mountain_car(mountain_car_agent("spiking", transition=g),
+                                      NORSE_STEPS, progress=False)
+    finally:
+        torch.set_num_threads(threads)
+    span = bench.DV_SPAN
+    values = {
+        "analytic_span_pct": f"{100 * np.sqrt(np.mean((own_v - analytic_v) ** 2)) / span:.2f}",
+        "points": str(agreement["points"]),
+        "steps": str(NORSE_STEPS),
+        "messages": str(norse.evaluations),
+        "rxspike_messages": str(by_rxspike.fields["operations"]["episode"]["evaluations"]),
+        "final_x": f"{by_norse.fields['final_position']:.4f}",
+        "rxspike_final_x": f"{by_rxspike.fields['final_position']:.4f}",
+    }
+    for label, dt in zip(NORSE_DTS_MS, bench.DTS, strict=True):
+        row = agreement["dt"][f"{dt:g}"]
+        values.update({
+            f"rmse_{label}ms": f"{row['rmse'][1]:.2e}",
+            f"span_pct_{label}ms": f"{100 * row['rmse_over_dv_span']:.2f}",
+            f"max_{label}ms": f"{max(row['max_abs']):.2e}",
+            f"p_pct_{label}ms": f"{100 * row['input_spikes_rel']:.2f}",
+            f"q_pct_{label}ms": f"{100 * row['output_spikes_rel']:.2f}",
+        })
+    return {f"norse.{k}": v for k, v in values.items()}
+
+
+def _accuracy(g: Any, points: Any) -> dict[str, Any]:
+    """RMSE over span of the direct form's terms and of dv of both forms of ``g`` at
+    ``points`` (x, v, u), and the network value of v' (``"v"``, for the refractory rows)."""
+    import numpy as np
+
+    from rxspike.mountain_car import physics as mc
+
+    def rel(err: Any, truth: Any) -> float:
+        return float(np.sqrt(np.mean(err**2)) / np.ptp(truth))
+
+    x, v, u = points.T
+    direct = g.with_form("direct").evaluate(points).terms[:, :, 0]
+    network = g.with_form("network").evaluate(points)
+    truth = [mc.gravity_force(x), mc.friction_force(v), mc.engine_force(u)]
+    dv = mc.velocity_increment(x, v, u)
+    right = x >= 0
+    return {
+        "gravity": rel(direct[:, 0] - truth[0], truth[0]),
+        "gravity_right": rel(direct[right, 0] - truth[0][right], truth[0][right]),
+        "friction": rel(direct[:, 1] - truth[1], truth[1]),
+        "engine": rel(direct[:, 2] - truth[2], truth[2]),
+        "dv_direct": rel(direct.sum(axis=1) - dv, dv),
+        "dv_network": rel(network.z[:, 0] - dv, dv),
+        "v": network.values[:, 1],
+    }
+
+
+def grid_values() -> dict[str, str]:
+    """``grid.FIELD`` (:data:`GRID_FIELDS`), in % to 2 decimals: the accuracy of the
+    Mountain Car's spiking g on the grid of ``benchmarks/spiking_transition.py`` (each term's
+    RMSE over its span on the grid, dv's over dv's), and what dropping the refractory period
+    costs (the RMSE of v' against the analytic g over dv's span, 0.396)."""
+    import numpy as np
+
+    from rxspike.mountain_car import build_mountain_car
+    from rxspike.mountain_car.physics import transition
+    from rxspike.neuromorphic import without_refractory
+
+    bench = load_script("benchmarks", "spiking_transition")
+    points = bench.grid()
+    truth_v = transition(points[:, :2], points[:, 2:])[:, 1]
+    span = load_script("benchmarks", "energy").DV_SPAN
+    values: dict[str, str] = {}
+    by_seed = []
+    for seed in (0, 1, 2):
+        paper = build_mountain_car(seed=seed)
+        by_seed.append(_accuracy(paper, points))
+        zero = build_mountain_car(seed=seed, tau_ref=0.0)
+        rows = {"2ms": by_seed[-1]["v"],
+                "0": zero.evaluate(points).values[:, 1],
+                "resolved": without_refractory(paper).evaluate(points).values[:, 1]}
+        for kind, v in rows.items():
+            rmse = np.sqrt(np.mean((v - truth_v) ** 2))
+            values[f"refractory_{kind}_{seed}"] = f"{100 * rmse / span:.2f}"
+    for term in ACCURACY_TERMS:
+        values[term] = f"{100 * by_seed[0][term]:.2f}"
+    for term in RANGE_TERMS:
+        seeds = [100 * r[term] for r in by_seed]
+        values[f"{term}_lo"], values[f"{term}_hi"] = f"{min(seeds):.2f}", f"{max(seeds):.2f}"
+    return {f"grid.{k}": v for k, v in values.items()}
+
+
+def direct_values() -> dict[str, str]:
+    """``direct.FIELD`` (:data:`DIRECT_FIELDS`): the spiking agent of the default episode (seed
+    0, horizon 20, goal 0.5, 100 steps) with its transition in the direct form."""
+    from rxspike.mountain_car import mountain_car_agent
+    from rxspike.mountain_car.experiment import run_mountain_car
+
+    agent = mountain_car_agent("spiking", seed=0, spiking_options={"form": "direct"})
+    first = run_mountain_car(agent, 100, progress=False).fields["first_step_at"]
+    return {"direct.first_0.4": _step(first["0.4"]), "direct.first_0.5": _step(first["0.5"])}
+
+
+_ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
+
+
+def demo_values() -> dict[str, str]:
+    """``demo.progress``: the output of ``rxspike demo --steps 5`` into a pipe; ``demo.frame``:
+    the last frame a 12-step spiking demo draws on a terminal of :data:`DEMO_COLUMNS` x
+    :data:`DEMO_LINES` (the text of the screen, trailing blanks removed)."""
+    from rxspike.mountain_car.demo import run_demo
+
+    progress = run_cli(["demo", "--steps", "5"])
+    screen = io.StringIO()
+    run_demo(12, "spiking", stream=screen, live=True, width=DEMO_COLUMNS, height=DEMO_LINES)
+    # each redraw starts by moving the cursor back over the previous frame ("\x1b[2K" erases a
+    # line): the last frame is the text after the last erase
+    last = _ANSI.sub("", screen.getvalue().rsplit("\x1b[2K", 1)[-1])
+    frame = "\n".join(line.rstrip() for line in last.splitlines()).strip("\n") + "\n"
+    return {"demo.progress": progress, "demo.frame": frame}
+
+
+@dataclass(frozen=True)
+class Scripted:
+    """A run that is no list of commands: its fields, the modules it needs, what makes it."""
+
+    fields: tuple[str, ...]
+    needs: tuple[str, ...]
+    make: Callable[[], dict[str, str]]
+
+
+SCRIPTED: dict[str, Scripted] = {
+    "norse": Scripted(NORSE_FIELDS, ("torch", "norse", "nir"), norse_values),
+    "grid": Scripted(GRID_FIELDS, (), grid_values),
+    "direct": Scripted(DIRECT_FIELDS, (), direct_values),
+    "demo": Scripted(DEMO_FIELDS, ("rich",), demo_values),
+}
+# modules a run of RUNS needs beyond rxspike's own dependencies
+_RUN_NEEDS = {"tau_ref_0": ("nir",)}
+
+
+def run_names() -> tuple[str, ...]:
+    """Every run whose values the pages publish: :data:`RUNS`, then :data:`SCRIPTED`."""
+    return (*RUNS, *SCRIPTED)
+
+
+def run_keys(name: str) -> set[str]:
+    """The keys the run ``name`` gives (without running it)."""
+    fields = SCRIPTED[name].fields if name in SCRIPTED else (
+        *EPISODE_FIELDS, *RECORD_FIELDS.get(name, ()))
+    return {f"{name}.{field}" for field in fields}
+
+
+def needs(name: str) -> tuple[str, ...]:
+    """The modules the run ``name`` imports beyond rxspike's own dependencies (an extra)."""
+    return SCRIPTED[name].needs if name in SCRIPTED else _RUN_NEEDS.get(name, ())
+
+
+def fresh_run(name: str) -> dict[str, str]:
+    """Rerun the run ``name``; its published values by key (exactly :func:`run_keys`)."""
+    return SCRIPTED[name].make() if name in SCRIPTED else _run_commands(name)
+
+
 def published_keys() -> set[str]:
     """Every key :func:`fresh_values` gives (without running anything)."""
-    fields = ("summary", "first_0.4", "first_0.5", "min_x", "max_x", "final_x", "arrival",
-              "near_goal", "from_arrival")
-    return {f"{name}.{field}" for name in RUNS for field in fields} | {"tests.collected"}
+    return set().union(*(run_keys(name) for name in run_names())) | {"tests.collected"}
 
 
 def start_collecting() -> subprocess.Popen:
@@ -231,26 +539,16 @@ def collected(proc: subprocess.Popen) -> str:
     return m.group(1)
 
 
-def fresh_values(names: Iterable[str] = RUNS, *, tests: bool = True) -> dict[str, str]:
-    """Rerun the runs ``names`` (and count the tests); every published value by key."""
+def fresh_values(names: Iterable[str] | None = None, *, tests: bool = True) -> dict[str, str]:
+    """Rerun the runs ``names`` (default: all, :func:`run_names`) and count the tests; every
+    published value by key."""
     proc = start_collecting() if tests else None
     values: dict[str, str] = {}
-    for name in names:
-        values.update(episode_values(name, *run(name)))
+    for name in run_names() if names is None else names:
+        values.update(fresh_run(name))
     if proc is not None:
         values["tests.collected"] = collected(proc)
     return values
-
-
-def load_example(name: str) -> object:
-    """``examples/NAME.py`` as a module (its notebook cells guarded by ``__main__`` do not
-    run)."""
-    path = ROOT / "examples" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(f"_example_{name}", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
 
 
 def page_markers(read: Callable[[str], str] | None = None) -> list[Marker]:

@@ -2,13 +2,15 @@
 
 Every value README.md and docs/*.md publish about a run sits after a
 ``<!-- published: KEY -->`` marker; scripts/published.py makes them. The slow tests here rerun
-the runs themselves (each once per session) and fail naming the page, the key, the printed
-value and the fresh one; figure 3 is redrawn by examples/mountain_car.py and its plotted data
-compared with the data stored next to the committed PNG.
+the runs themselves, one test per run (so the workers of pytest-xdist share them), and fail
+naming the page, the key, the printed value and the fresh one; figure 3 is redrawn by
+examples/mountain_car.py and its plotted data compared with the data stored next to the
+committed PNG.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import sys
 from pathlib import Path
@@ -73,6 +75,13 @@ def test_rewriting_puts_the_fresh_values_in_place() -> None:
     assert "```text\nnew output\n  wall time 4.245 s\n```" in text
 
 
+def test_a_value_in_scientific_notation_is_one_value() -> None:
+    [mk] = published.markers("p.md", "RMSE <!-- published: a.b -->1.04e-02, then e-3")
+    assert mk.text == "1.04e-02"
+    [mk] = published.markers("p.md", "<!-- published: a.b -->-6.42% each")
+    assert mk.text == "-6.42"
+
+
 def test_a_marker_without_a_value_is_an_error_naming_the_page() -> None:
     with pytest.raises(ValueError, match=r"docs/x\.md: <!-- published: a\.b --> is not followed"):
         published.markers("docs/x.md", "step <!-- published: a.b --> twenty")
@@ -91,38 +100,46 @@ def test_every_marker_in_the_pages_names_a_published_value() -> None:
     assert {"reference_force.final_x", "spiking.near_goal", "spiking_T50.min_x"} <= tutorial
 
 
-@pytest.fixture(scope="module")
-def fresh() -> dict[str, str | Exception]:
-    """Every run of scripts/published.py, once, while the suite is collected in a subprocess
-    (a collection that skipped whole modules is kept as its error)."""
-    proc = published.start_collecting()
-    values: dict[str, str | Exception] = dict(published.fresh_values(tests=False))
-    try:
-        values["tests.collected"] = published.collected(proc)
-    except RuntimeError as exc:
-        values["tests.collected"] = exc
-    return values
+def _markers_of(name: str) -> list:
+    """The pages' markers that name a key of the run ``name``, each with only those keys."""
+    keys = published.run_keys(name)
+    found = []
+    for mk in published.page_markers():
+        mine = tuple(k for k in mk.keys if k in keys)
+        if mine:
+            found.append(dataclasses.replace(mk, keys=mine))
+    return found
 
 
-def _pages() -> list[str]:
-    return sorted({m.page for m in published.page_markers()})
+def test_markers_of_a_run_keep_only_its_keys() -> None:
+    found = _markers_of("spiking_T50")
+    assert found and all(k.startswith("spiking_T50.") for m in found for k in m.keys)
+    # the tutorial's T = 50 row publishes one value for both agents: each run checks its key
+    shared = [m for m in published.page_markers() if "spiking_T50.first_0.5" in m.keys
+              and "reference_T50.first_0.5" in m.keys]
+    assert shared and ("reference_T50.first_0.5",) in {m.keys for m in _markers_of("reference_T50")}
 
 
+# one test per run (xdist spreads them over its workers), each rerunning its run once
 @pytest.mark.slow
-@pytest.mark.parametrize("page", _pages())
-def test_published_run_results_equal_a_fresh_run(page: str, fresh) -> None:
-    found = [m for m in published.page_markers() if m.page == page]
-    runs = [m for m in found if "tests.collected" not in m.keys]
-    values = {k: v for k, v in fresh.items() if isinstance(v, str)}
-    diffs = published.differences(runs, values)
+@pytest.mark.parametrize("name", published.run_names())
+def test_published_results_of_a_run_equal_a_fresh_run(name: str) -> None:
+    for module in published.needs(name):
+        pytest.importorskip(module, reason=f"the run {name} needs {module}")
+    found = _markers_of(name)
+    assert found, f"no page publishes a result of the run {name}: drop it from published.py"
+    fresh = published.fresh_run(name)
+    assert set(fresh) == published.run_keys(name)
+    diffs = published.differences(found, fresh)
     assert not diffs, "\n".join(diffs)
 
 
 @pytest.mark.slow
-def test_published_test_count_is_the_collected_count(fresh) -> None:
-    count = fresh["tests.collected"]
-    if isinstance(count, Exception):
-        pytest.skip(f"cannot count the whole suite here: {count}")
+def test_published_test_count_is_the_collected_count() -> None:
+    try:
+        count = published.collected(published.start_collecting())
+    except RuntimeError as exc:  # a collection that skipped whole modules is not the suite's
+        pytest.skip(f"cannot count the whole suite here: {exc}")
     found = [m for m in published.page_markers() if "tests.collected" in m.keys]
     assert found
     diffs = published.differences(found, {"tests.collected": count})
