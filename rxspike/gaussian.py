@@ -84,13 +84,17 @@ __all__ = [
     "PSD_TOL",
     "SYMMETRY_RTOL",
     "Gaussian",
-    "canonical_floats2",
-    "moments_floats2",
 ]
 
 SYMMETRY_RTOL = 1e-9
+"""Validation's symmetry tolerance: ``|A_ij - A_ji| <= SYMMETRY_RTOL sqrt(|A_ii A_jj|)``
+(``SYMMETRY_RTOL max|A|`` where a diagonal entry is zero)."""
 PSD_TOL = 1e-9
+"""Validation's and ``is_proper``'s PSD tolerance: the smallest eigenvalue of the diagonally
+scaled matrix must be at least ``-PSD_TOL``."""
 POINT_RTOL = 1e-9
+"""Two point masses are equal (their product exists) when their locations agree within this
+relative tolerance, per entry."""
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -354,7 +358,7 @@ class Gaussian:
 
     # The stored forms' arrays: ``_m``, ``_V`` (moments) and ``_xi``, ``_W`` (canonical), each
     # None when that form is not stored. A 2-D message built from Python floats
-    # (:meth:`from_floats2`, the 2-D product) keeps only its floats (``_m2`` / ``_c2``) and
+    # (:meth:`_from_floats2`, the 2-D product) keeps only its floats (``_m2`` / ``_c2``) and
     # builds the read-only arrays on first use: the slots hold ``_PENDING`` until then.
     _d: int
     _ma: Any
@@ -535,7 +539,7 @@ class Gaussian:
         return g
 
     @classmethod
-    def from_floats2(
+    def _from_floats2(
         cls,
         loc: tuple[float, float],
         mat: tuple[float, float, float] | np.ndarray,
@@ -564,7 +568,9 @@ class Gaussian:
             floats: tuple[float, float, float, float, float] | None = (x0, x1, a00, a01, a11)
         else:
             if not isinstance(mat, np.ndarray) or mat.shape != _SHAPE2 or mat.flags.writeable:
-                raise MessageError("from_floats2: a shared matrix must be a read-only (2, 2) array")
+                raise MessageError(
+                    "_from_floats2: a shared matrix must be a read-only (2, 2) array"
+                )
             arr = mat
             nonzero = True
             floats = None
@@ -572,7 +578,7 @@ class Gaussian:
             what = "weighted mean xi" if canonical else "mean"
             raise MessageError(f"{what} is not finite (NaN or inf)")
         # the slots of ``_set``, assigned here (several messages per step); the floats are kept
-        # for the 2-D paths (``canonical_floats2``, ``moments_floats2``)
+        # for the 2-D paths (``_canonical_floats2``, ``_moments_floats2``)
         g = object.__new__(cls)
         g._d = 2
         g._L = None
@@ -1035,7 +1041,7 @@ def _floats2(
     return a * y0 + b * y1, b * y0 + c * y1, a, b, c
 
 
-def moments_floats2(g: Gaussian) -> tuple[float, float, float, float, float] | None:
+def _moments_floats2(g: Gaussian) -> tuple[float, float, float, float, float] | None:
     """``(m0, m1, v00, v01, v11)`` of a 2-D message on Python floats (the rules' ``d = 2`` fast
     paths): the floats it was built from, the stored moment form, or the inverse of a PD
     precision (:func:`inverse2`, the same operations as the array conversion); remembered on the
@@ -1048,7 +1054,7 @@ def moments_floats2(g: Gaussian) -> tuple[float, float, float, float, float] | N
     return floats
 
 
-def canonical_floats2(g: Gaussian) -> tuple[float, float, float, float, float] | None:
+def _canonical_floats2(g: Gaussian) -> tuple[float, float, float, float, float] | None:
     """``(xi0, xi1, w00, w01, w11)`` of a 2-D message on Python floats: the floats it was built
     from, the stored canonical form, or the inverse of a PD covariance (:func:`inverse2`),
     remembered on the message (no arrays are built); None when the covariance is not safely PD
@@ -1061,7 +1067,7 @@ def canonical_floats2(g: Gaussian) -> tuple[float, float, float, float, float] |
 
 def _product2(a: Gaussian, b: Gaussian) -> Gaussian | None:
     """``a * b`` of two 2-D messages with canonical forms (stored, or of a PD covariance) on
-    Python floats (:func:`canonical_floats2`): natural parameters add, as in the numpy path (the
+    Python floats (:func:`_canonical_floats2`): natural parameters add, as in the numpy path (the
     same operations, without building a moment-form factor's canonical arrays). None when a
     factor has no such form (the general rules decide). A moment form times a canonical form
     is the square-root update of :func:`_update2`, as in the numpy path."""
@@ -1069,10 +1075,10 @@ def _product2(a: Gaussian, b: Gaussian) -> Gaussian | None:
     if a._native_moments != b._native_moments:  # a moment form times a canonical form
         mom, can = (a, b) if a._native_moments else (b, a)
         if mom._Wa is None and mom._c2 is None:
-            fc = canonical_floats2(can)
+            fc = _canonical_floats2(can)
             if fc is not None:
                 fm = mom._m2
-                product = _update2(moments_floats2(mom) if fm is None else fm, fc)
+                product = _update2(_moments_floats2(mom) if fm is None else fm, fc)
                 if product is not None:
                     return product
                 if can is a:
@@ -1080,11 +1086,11 @@ def _product2(a: Gaussian, b: Gaussian) -> Gaussian | None:
                 else:
                     fb = fc
     if fa is None:
-        fa = canonical_floats2(a)
+        fa = _canonical_floats2(a)
         if fa is None:
             return None
     if fb is None:
-        fb = canonical_floats2(b)
+        fb = _canonical_floats2(b)
         if fb is None:
             return None
     x0, x1 = fa[0] + fb[0], fa[1] + fb[1]
@@ -1108,7 +1114,7 @@ def _update2(
     fc: tuple[float, float, float, float, float],
 ) -> Gaussian | None:
     """:func:`_product_moments_canonical` of two 2-D messages, from the floats ``fm`` of the
-    moment form (:func:`moments_floats2`) and ``fc`` of the canonical form, with the same choice
+    moment form (:func:`_moments_floats2`) and ``fc`` of the canonical form, with the same choice
     of form (``kappa = 1 / (1 - rho^2)`` is ``v11 / F_11^2``; None: natural parameters add), in
     closed form:
     ``V = F F^T`` (Cholesky, any rank), ``B = F^T W F`` and ``(I + B)^-1 = adj(I + B) / det``
@@ -1155,7 +1161,7 @@ def _update2(
     y0, y1 = m0 + (s00 * r0 + s01 * r1), m1 + (s01 * r0 + s11 * r1)
     if not math.isfinite(y0 + y1 + s00 + s01 + s11):
         raise MessageError("product overflows: the mean or covariance is not finite in float64")
-    return Gaussian.from_floats2((y0, y1), (s00, s01, s11), canonical=False)
+    return Gaussian._from_floats2((y0, y1), (s00, s01, s11), canonical=False)
 
 
 def _checked_canonical(xi: np.ndarray, W: np.ndarray, what: str) -> Gaussian:

@@ -59,7 +59,11 @@ def lapack(name: str) -> Any:
     from scipy.linalg import lapack as routines
 
     return getattr(routines, name)
+
+
 RANK_RTOL = 4.0 * EPS
+"""Relative eigenvalue threshold per dimension of the rank decision (the module docstring):
+``4 eps``; :func:`rank_tol` gives it for an ``(n, n)`` matrix."""
 
 
 def rank_tol(n: int) -> float:

@@ -23,25 +23,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT / "docs" / "reference"
 
-# KNOWN GAPS, for the lead to empty: public names of the modules being rewritten right now
-# (rxspike.gaussian, rxspike.linalg, rxspike.rules, rxspike.engine, rxspike.models) whose
-# docstring is missing, or groups parameters in one entry (``A, Q, C, R: ...``, which griffe
-# cannot parse: such a name gets a directive of its own, with griffe's parameter warnings off).
-# A name listed here that has no gap any more fails the test too.
-KNOWN_GAPS = {
-    "rxspike.engine.node.HEAD",  # no docstring
-    "rxspike.engine.node.TAIL",  # no docstring
-    "rxspike.engine.propagation.ERROR_POLICIES",  # no docstring
-    "rxspike.engine.propagation.GC_PAUSE_TASKS",  # no docstring
-    "rxspike.gaussian.POINT_RTOL",  # no docstring
-    "rxspike.gaussian.PSD_TOL",  # no docstring
-    "rxspike.gaussian.SYMMETRY_RTOL",  # no docstring
-    "rxspike.linalg.RANK_RTOL",  # no docstring
-    "rxspike.models.operators.kalman_smoother",  # no docstring (an alias of rts_smoother)
-    "rxspike.models.operators.nonlinear_filter",  # grouped parameters: "errors, on_fault"
-    "rxspike.models.state_space.FilterSlice",  # grouped parameters: "A, Q, C, R"
-}
-
 # an Args entry documenting several parameters at once, which griffe cannot parse
 GROUPED = re.compile(r"^(?:Args|Parameters):\n(?:(?: {4}.*)?\n)*? {4}\w+(?:, \w+)+:", re.M)
 
@@ -211,10 +192,7 @@ def pages() -> dict[str, str]:
             "",
         ]
         for module in modules:
-            # a name whose docstring griffe cannot parse gets a directive of its own, with
-            # griffe's parameter warnings off (a module's options do not reach its members)
-            lax = [name for name in placed[module] if _grouped(module, name)]
-            members = [name for name in placed[module] if name not in lax]
+            members = placed[module]
             lines.append(f"::: {module}")
             lines += ["    options:", "      members:" + ("" if members else " []")]
             lines += [f"        - {name}" for name in members]
@@ -222,24 +200,8 @@ def pages() -> dict[str, str]:
             exported = _exported(module)
             if exported:
                 lines += [f"`{module}` exports " + ", ".join(exported) + ".", ""]
-            for name in lax:
-                lines += [
-                    f"::: {module}.{name}",
-                    "    options:",
-                    "      heading_level: 3",
-                    "      docstring_options:",
-                    "        warn_unknown_params: false",
-                    "        warn_missing_types: false",
-                    "",
-                ]
         out[page] = "\n".join(lines)
     return out
-
-
-def _grouped(module: str, name: str) -> bool:
-    """Whether ``module.name`` is a known gap whose docstring groups parameters."""
-    doc = _definitions(module)[0].get(name)
-    return f"{module}.{name}" in KNOWN_GAPS and bool(doc and GROUPED.search(doc))
 
 
 def _exported(module: str) -> list[str]:
@@ -262,21 +224,14 @@ DIRECTIVE = re.compile(
 
 
 def _rendered() -> dict[str, tuple[str, list[str]]]:
-    """(page, members) of every ``::: module`` directive of the reference, by module (a
-    directive of one object, ``::: module.name``, adds ``name`` to its module's members)."""
+    """(page, members) of every ``::: module`` directive of the reference, by module."""
     out: dict[str, tuple[str, list[str]]] = {}
     for path in sorted(REFERENCE.glob("*.md")):
         for m in DIRECTIVE.finditer(path.read_text()):
-            target = m.group(1)
-            if _is_module(target):
-                assert target not in out, f"{target} has two directives"
-                out[target] = (
-                    path.name,
-                    [*out.get(target, ("", []))[1], *re.findall(r"- (\w+)", m.group(3) or "")],
-                )
-            else:
-                module, name = target.rsplit(".", 1)
-                out.setdefault(module, (path.name, []))[1].append(name)
+            module = m.group(1)
+            assert _is_module(module), f"{path.name}: ::: {module} is not a module"
+            assert module not in out, f"{module} has two directives"
+            out[module] = (path.name, re.findall(r"- (\w+)", m.group(3) or ""))
     return out
 
 
@@ -289,10 +244,7 @@ def test_every_public_name_has_a_docstring() -> None:
             home, name = home.rsplit(".", 1)
         if not (doc and doc.strip()) or GROUPED.search(doc):
             gaps.add(f"{home}.{name}")
-    new = sorted(gaps - KNOWN_GAPS)
-    assert not new, f"public names without a docstring, or grouping parameters: {new}"
-    closed = sorted(KNOWN_GAPS - gaps)
-    assert not closed, f"no gap any more, drop from KNOWN_GAPS: {closed}"
+    assert not gaps, f"public names without a docstring, or grouping parameters: {sorted(gaps)}"
 
 
 def test_every_public_module_has_a_docstring() -> None:

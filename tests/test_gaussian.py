@@ -463,9 +463,9 @@ def test_validation_at_mixed_scales(cov, match):
 
 
 def test_two_dimensional_float_forms_match_the_arrays() -> None:
-    """canonical_floats2 / moments_floats2 (the 2-D rules' reads) equal the array forms, refuse
+    """_canonical_floats2 / _moments_floats2 (the 2-D rules' reads) equal the array forms, refuse
     what has no such form, and the 2-D product on floats adds the natural parameters."""
-    from rxspike.gaussian import canonical_floats2, moments_floats2
+    from rxspike.gaussian import _canonical_floats2, _moments_floats2
 
     rng = np.random.default_rng(21)
     for _ in range(20):
@@ -474,12 +474,12 @@ def test_two_dimensional_float_forms_match_the_arrays() -> None:
         built = [
             Gaussian(rng.normal(size=2), S),
             Gaussian.from_canonical(rng.normal(size=2), S),
-            Gaussian.from_floats2((1.0, -2.0), (S[0, 0], S[0, 1], S[1, 1]), canonical=True),
-            Gaussian.from_floats2((1.0, -2.0), (S[0, 0], S[0, 1], S[1, 1]), canonical=False),
+            Gaussian._from_floats2((1.0, -2.0), (S[0, 0], S[0, 1], S[1, 1]), canonical=True),
+            Gaussian._from_floats2((1.0, -2.0), (S[0, 0], S[0, 1], S[1, 1]), canonical=False),
         ]
         for g in built:
             fresh = Gaussian.from_moments(g.mean, g.cov)  # arrays of the same message
-            c, m = canonical_floats2(g), moments_floats2(g)
+            c, m = _canonical_floats2(g), _moments_floats2(g)
             np.testing.assert_allclose(c[:2], fresh.xi, rtol=1e-9)
             np.testing.assert_allclose(
                 [c[2], c[3], c[4]], fresh.precision.ravel()[[0, 1, 3]], rtol=1e-9
@@ -490,5 +490,5 @@ def test_two_dimensional_float_forms_match_the_arrays() -> None:
         product = a * b
         np.testing.assert_allclose(product.precision, a.precision + b.precision, rtol=1e-12)
         np.testing.assert_allclose(product.xi, a.xi + b.xi, rtol=1e-12)
-    assert canonical_floats2(Gaussian.point([1.0, 2.0])) is None
-    assert moments_floats2(Gaussian.flat(2)) is None
+    assert _canonical_floats2(Gaussian.point([1.0, 2.0])) is None
+    assert _moments_floats2(Gaussian.flat(2)) is None

@@ -55,7 +55,11 @@ if TYPE_CHECKING:
 __all__ = ["HEAD", "TAIL", "Interface", "Node"]
 
 TAIL = "tail"
+"""The end of an edge where its forward message starts: a node's interface there sends the
+edge's ``forward`` stream and receives its ``backward`` one."""
 HEAD = "head"
+"""The end of an edge where its forward message arrives: a node's interface there receives the
+edge's ``forward`` stream and sends its ``backward`` one."""
 
 
 class Interface(DirectObserver):

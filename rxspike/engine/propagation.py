@@ -45,7 +45,13 @@ __all__ = [
 ]
 
 GC_PAUSE_TASKS = 512
+"""A wave with at least this many pending tasks when it starts runs with the cyclic garbage
+collector paused (:func:`paused_gc`): a long chain's wave would otherwise trigger many
+collections of the objects it creates."""
 ERROR_POLICIES = ("terminate", "rollback")
+"""The values of ``FactorGraph(errors=...)``: ``"terminate"`` (a failed rule ends its stream
+with the error) and ``"rollback"`` (a failed wave is undone: none of its messages is
+emitted, and a ``WaveError`` arrives on ``graph.errors``)."""
 
 
 class PropagationWarning(RuntimeWarning):

@@ -162,8 +162,11 @@ def nonlinear_filter(
         controls: Optional sequence of ``u_1, u_2, ...``, one per observation: arrays ``(c,)``
             (known controls, point masses) or Gaussians (uncertain controls). When given, ``f``
             takes ``(x, u)``; a stream longer than ``controls`` ends with a MessageError.
-        errors, on_fault: What a failed step does (see the module docstring); with ``"skip"``
-            a step whose ``f`` or ``h`` raises is skipped, and its control ``u_t`` with it.
+        errors: What a failed step does, ``"terminate"`` or ``"skip"`` (see the module
+            docstring); with ``"skip"`` a step whose ``f`` or ``h`` raises is skipped, and its
+            control ``u_t`` with it.
+        on_fault: With ``"skip"``: called as ``on_fault(t, error)`` for each skipped step ``t``
+            (0-based).
 
     One reactive time slice (:class:`~rxspike.models.state_space.NonlinearFilterSlice`) is built per
     subscription, not per step; each observation is one batch wave in which ``f`` and ``h`` are
@@ -241,3 +244,4 @@ def rts_smoother(
 
 
 kalman_smoother = rts_smoother
+"""An alias of :func:`rts_smoother` (the Kalman smoother of the LGSSM literature)."""

@@ -63,7 +63,10 @@ class FilterSlice(OneSlice):
     """One time slice of the state-space model, reused for every observation (Kalman filter).
 
     Args:
-        A, Q, C, R: Model matrices (see the module docstring).
+        A: Transition matrix ``(d, d)`` (the module docstring's model).
+        Q: Transition noise covariance ``(d, d)``.
+        C: Observation matrix ``(k, d)``.
+        R: Observation noise covariance ``(k, k)``.
         prior: Belief about the state before the first observation (``x_0``).
         free_energy: Also record each step's free energy ``-log p(y_t | y_1:t-1)`` in
             :attr:`free_energy`.
@@ -72,7 +75,9 @@ class FilterSlice(OneSlice):
             :class:`~rxspike.errors.WaveError` and keeps :attr:`posterior`.
 
     Attributes:
-        graph, prior_node, data_node: The slice's graph and its two sources.
+        graph: The slice's graph.
+        prior_node: Its source of the previous posterior (``x_prev.prior``).
+        data_node: Its source of the observation (``y.data``).
         state: Edge ``x`` whose marginal is the filtered posterior.
         posterior: The latest filtered posterior (``prior`` before the first step).
 

@@ -35,7 +35,7 @@ import numpy as np
 
 from rxspike._jit import jit
 from rxspike.errors import MessageError
-from rxspike.gaussian import Gaussian, canonical_floats2, moments_floats2
+from rxspike.gaussian import Gaussian, _canonical_floats2, _moments_floats2
 
 __all__ = [
     "FactorPlan",
@@ -63,7 +63,7 @@ _LOG_2PI = math.log(2.0 * math.pi)
 
 Moments = tuple[float, float, float, float, float] | tuple[np.ndarray, np.ndarray]
 """A Gaussian belief in moment form: ``(m0, m1, v00, v01, v11)`` on Python floats for a 2-D
-variable (the 2-D fast paths, the layout of :func:`~rxspike.gaussian.moments_floats2`), else
+variable (the 2-D fast paths, the layout of :func:`~rxspike.gaussian._moments_floats2`), else
 ``(mean (d,), covariance (d, d))`` arrays."""
 
 # Scaled Cholesky pivots below this (squared: 1e-7 on the diagonal of the factor of the
@@ -204,9 +204,9 @@ def is_density(message: Gaussian) -> bool:
     """Whether ``message`` is a normalisable density ``N(x; m, V)`` with a numerically positive
     definite covariance (the same pivot test as the free-energy rules), so that it is a factor
     with a finite free energy: False for flat, partly flat, improper, degenerate and point-mass
-    messages. 2-D messages are tested on Python floats (:func:`canonical_floats2`)."""
+    messages. 2-D messages are tested on Python floats (:func:`_canonical_floats2`)."""
     if message._d == 2:
-        form = canonical_floats2(message)
+        form = _canonical_floats2(message)
         return form is not None and _pd2(form[2], form[3], form[4])
     if message.is_point or not (message.has_moments and message.has_canonical):
         return False
@@ -246,7 +246,7 @@ def edge_entropy(marginal: Gaussian) -> float | None:
     if marginal.is_point:
         return None
     if marginal._d == 2:  # Python floats, no arrays built
-        form = canonical_floats2(marginal)
+        form = _canonical_floats2(marginal)
         if form is not None:
             small = _factorise2(form[2], form[3], form[4])
             if small is not None:
@@ -264,7 +264,7 @@ def product_entropy(forward: Gaussian, backward: Gaussian) -> float | None:
     if forward.is_point or backward.is_point:
         return None
     if forward._d == 2:  # Python floats, no arrays built
-        fa, fb = canonical_floats2(forward), canonical_floats2(backward)
+        fa, fb = _canonical_floats2(forward), _canonical_floats2(backward)
         if fa is not None and fb is not None:
             small = _factorise2(fa[2] + fb[2], fa[3] + fb[3], fa[4] + fb[4])
             if small is not None:
@@ -418,9 +418,9 @@ def factor_floats2(
     Lam: list[list[float]],
 ) -> tuple[float, float, Moments] | None:
     """:func:`_factor2` with the factor's constants as nested lists (a node keeps them); the
-    message's canonical form is read on Python floats (:func:`canonical_floats2`, no arrays are
+    message's canonical form is read on Python floats (:func:`_canonical_floats2`, no arrays are
     built). None also when the message has no canonical form."""
-    form = canonical_floats2(message)
+    form = _canonical_floats2(message)
     if form is None:
         return None
     x0, x1, w00, w01, w11 = form
@@ -461,10 +461,10 @@ def factor_pair_floats2(
     S``, ``P^-1 = [[M^-1 + U S^-1 U^T, -U S^-1], [., S^-1]]`` with ``U = M^-1 N``. ``G``
     ``(2, 4)``, ``K = G^T Lam G`` ``(4, 4)``, ``c`` ``(2,)``, ``Lam`` ``(2, 2)`` as nested lists.
     """
-    fa = canonical_floats2(first)
+    fa = _canonical_floats2(first)
     if fa is None:
         return None
-    fb = canonical_floats2(second)
+    fb = _canonical_floats2(second)
     if fb is None:
         return None
     xa0, xa1, a00, a01, a11 = fa
@@ -518,10 +518,10 @@ def factor_pair_floats2(
 
 def _density2(message: Gaussian) -> tuple[float, float, float, float, float, float] | None:
     """``(m0, m1, w00, w01, w11, log det W)`` of a 2-D density factor ``N(x; m, V)``
-    (``W = V^-1``) on Python floats (:func:`canonical_floats2`, no arrays are built): ``m`` is
+    (``W = V^-1``) on Python floats (:func:`_canonical_floats2`, no arrays are built): ``m`` is
     the known mean, or ``V xi`` from the factorisation of ``W``. None when the message has no
     canonical form or ``W`` fails the kernel's pivot test."""
-    form = canonical_floats2(message)
+    form = _canonical_floats2(message)
     if form is None:
         return None
     x0, x1, w00, w01, w11 = form
@@ -530,7 +530,7 @@ def _density2(message: Gaussian) -> tuple[float, float, float, float, float, flo
         return None
     logdet, v00, v01, v11 = prior
     if message._m2 is not None or message._m is not None:
-        moments = moments_floats2(message)
+        moments = _moments_floats2(message)
         assert moments is not None  # a stored moment form or its floats
         m0, m1 = moments[:2]
     else:
@@ -558,13 +558,13 @@ def density_factor2(message: Gaussian, other: Gaussian) -> tuple[float, float] |
     ``gaussian_factor`` with ``G = I``, ``c = -m``, ``Q^-1 = V^-1`` is the reference): ``(U, H)``,
     or None when the numpy path must decide (it raises for a non-PD precision or belief).
 
-    Both messages are read on Python floats (:func:`canonical_floats2`, no arrays are built);
+    Both messages are read on Python floats (:func:`_canonical_floats2`, no arrays are built);
     ``m`` is the known mean, or ``V xi`` from the factorisation of ``V^-1``."""
     density = _density2(message)
     if density is None:
         return None
     m0, m1, w00, w01, w11, _ = density
-    form = canonical_floats2(other)
+    form = _canonical_floats2(other)
     if form is None:
         return None
     y0, y1, o00, o01, o11 = form

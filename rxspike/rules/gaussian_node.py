@@ -89,7 +89,7 @@ def _convolve_proper2(
     out = convolve_floats2(xi, W, cov, shift)
     if out is None:
         return None
-    return Gaussian.from_floats2(out[0], out[1], canonical=True)
+    return Gaussian._from_floats2(out[0], out[1], canonical=True)
 
 
 def convolve_floats2(

@@ -75,7 +75,7 @@ def forward(m_in: Gaussian, A: np.ndarray, b: np.ndarray | None = None) -> Gauss
                 b0, b1 = b.tolist()
                 y0, y1 = y0 + b0, y1 + b1
             (v00, v01), (_, v11) = m_in.cov.tolist()
-            return Gaussian.from_floats2((y0, y1), sandwich2(a, (v00, v01, v11)), canonical=False)
+            return Gaussian._from_floats2((y0, y1), sandwich2(a, (v00, v01, v11)), canonical=False)
         m = A @ m_in.mean
         if b is not None:
             m = m + b
@@ -108,7 +108,7 @@ def backward(m_out: Gaussian, A: np.ndarray, b: np.ndarray | None = None) -> Gau
                 x0 -= w[0][0] * b0 + w[0][1] * b1
                 x1 -= w[1][0] * b0 + w[1][1] * b1
             W2 = sandwich2(((a00, a10), (a01, a11)), (w[0][0], w[0][1], w[1][1]))
-            return Gaussian.from_floats2(
+            return Gaussian._from_floats2(
                 (a00 * x0 + a10 * x1, a01 * x0 + a11 * x1), W2, canonical=True
             )
         W = m_out.precision

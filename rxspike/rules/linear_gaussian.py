@@ -28,7 +28,7 @@ import numpy as np
 
 from rxspike._derived import Derived
 from rxspike.errors import MessageError
-from rxspike.gaussian import PSD_TOL, Gaussian, canonical_floats2, moments_floats2
+from rxspike.gaussian import PSD_TOL, Gaussian, _canonical_floats2, _moments_floats2
 from rxspike.linalg import inverse2, pd_inverse_or_none, psd_factor, sandwich2, symmetrize
 from rxspike.rules import gaussian_node, linear
 
@@ -118,7 +118,7 @@ def forward(
         if plan is None:
             plan = plan2(A, b, Q)
         if plan is not None:
-            moments = moments_floats2(m_in)
+            moments = _moments_floats2(m_in)
             if moments is not None:  # Python floats: ~5x fewer numpy calls
                 m0, m1, v00, v01, v11 = moments
                 (a00, a01), (a10, a11) = plan.A
@@ -131,7 +131,7 @@ def forward(
                 offset = plan.b
                 if offset is not None:
                     y0, y1 = y0 + offset[0], y1 + offset[1]
-                return Gaussian.from_floats2(
+                return Gaussian._from_floats2(
                     (y0, y1),
                     (
                         p00 * a00 + p01 * a01 + q00,
@@ -224,7 +224,7 @@ def _backward2(m_out: Gaussian, plan: Plan2) -> Gaussian | None:
                 return message
         if m_out.is_flat:
             return None
-        floats = canonical_floats2(m_out)
+        floats = _canonical_floats2(m_out)
         assert floats is not None  # the stored canonical form
         x0, x1, w00, w01, w11 = floats
         small = gaussian_node.convolve_floats2([x0, x1], [[w00, w01], [w01, w11]], plan.Q, None)
@@ -235,7 +235,7 @@ def _backward2(m_out: Gaussian, plan: Plan2) -> Gaussian | None:
             b0, b1 = plan.b
             x0, x1 = x0 - (w00 * b0 + w01 * b1), x1 - (w01 * b0 + w11 * b1)
         (a00, a01), (a10, a11) = plan.A
-        return Gaussian.from_floats2(
+        return Gaussian._from_floats2(
             (a00 * x0 + a10 * x1, a01 * x0 + a11 * x1),
             sandwich2(((a00, a10), (a01, a11)), (w00, w01, w11)),  # A^T W A
             canonical=True,
@@ -249,7 +249,7 @@ def _backward2(m_out: Gaussian, plan: Plan2) -> Gaussian | None:
         if plan.b is not None:
             y0, y1 = y0 - plan.b[0], y1 - plan.b[1]
         (h00, h01), (h10, h11) = H
-        return Gaussian.from_floats2((h00 * y0 + h01 * y1, h10 * y0 + h11 * y1), W, canonical=True)
+        return Gaussian._from_floats2((h00 * y0 + h01 * y1, h10 * y0 + h11 * y1), W, canonical=True)
     return None
 
 
@@ -285,7 +285,7 @@ def _backward_factored2(m_out: Gaussian, factors: tuple[float, ...]) -> Gaussian
     (no subtraction of matrices) and ``xi' = F^T (adj(I + B) L^T xi - (B + det(B) I) g) / d``.
     None for an improper ``out`` (``B`` not PSD): the square-root path decides."""
     l00, l10, l11, f00, f01, f10, f11, g0, g1 = factors
-    floats = canonical_floats2(m_out)
+    floats = _canonical_floats2(m_out)
     assert floats is not None  # the stored canonical form
     x0, x1, w00, w01, w11 = floats
     t00, t01 = w00 * l00 + w01 * l10, w01 * l11  # W L
@@ -301,7 +301,7 @@ def _backward_factored2(m_out: Gaussian, factors: tuple[float, ...]) -> Gaussian
     s00, s01, s11 = (b00 + det) / d, b01 / d, (b11 + det) / d
     p00, p01 = f00 * s00 + f10 * s01, f00 * s01 + f10 * s11  # F^T X
     p10, p11 = f01 * s00 + f11 * s01, f01 * s01 + f11 * s11
-    return Gaussian.from_floats2(
+    return Gaussian._from_floats2(
         (
             (f00 * y0 + f10 * y1) / d - (p00 * g0 + p01 * g1),
             (f01 * y0 + f11 * y1) / d - (p10 * g0 + p11 * g1),

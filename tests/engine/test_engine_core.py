@@ -200,8 +200,8 @@ def test_messages_from_floats_build_their_arrays_on_demand_and_equal_array_messa
     rng = np.random.default_rng(3)
     for _ in range(20):
         m, V = _random_2d(rng)
-        moments = Gaussian.from_floats2(tuple(m), (V[0, 0], V[0, 1], V[1, 1]), canonical=False)
-        canonical = Gaussian.from_floats2(
+        moments = Gaussian._from_floats2(tuple(m), (V[0, 0], V[0, 1], V[1, 1]), canonical=False)
+        canonical = Gaussian._from_floats2(
             tuple(m), (V[0, 0], V[0, 1], V[1, 1]), canonical=True
         )
         assert moments.allclose(Gaussian(m, V), rtol=1e-13)
@@ -212,8 +212,8 @@ def test_messages_from_floats_build_their_arrays_on_demand_and_equal_array_messa
         np.testing.assert_allclose(product.mean, reference.mean, rtol=1e-10, atol=1e-12)
         with pytest.raises(ValueError):
             product.precision[0, 0] = 1.0  # the built arrays are read-only
-    point = Gaussian.from_floats2((1.0, 2.0), (0.0, 0.0, 0.0), canonical=False)
-    flat = Gaussian.from_floats2((0.0, 0.0), (0.0, 0.0, 0.0), canonical=True)
+    point = Gaussian._from_floats2((1.0, 2.0), (0.0, 0.0, 0.0), canonical=False)
+    flat = Gaussian._from_floats2((0.0, 0.0), (0.0, 0.0, 0.0), canonical=True)
     assert point.is_point and not point.is_flat and flat.is_flat and not flat.is_point
     np.testing.assert_array_equal(point.mean, [1.0, 2.0])
     np.testing.assert_array_equal(point.cov, np.zeros((2, 2)))
@@ -269,15 +269,15 @@ def test_compiled_predictive_density_equals_scipy_for_messages_built_from_floats
         source_xi, source_W = _random_2d(rng)
         A, b, y = rng.normal(size=(2, 2)), rng.normal(size=2), rng.normal(size=2)
         _, Q = _random_2d(rng)
-        message = Gaussian.from_floats2(tuple(m), (V[0, 0], V[0, 1], V[1, 1]), canonical=False)
-        point = Gaussian.from_floats2(tuple(y), (0.0, 0.0, 0.0), canonical=False)
-        source = Gaussian.from_floats2(
+        message = Gaussian._from_floats2(tuple(m), (V[0, 0], V[0, 1], V[1, 1]), canonical=False)
+        point = Gaussian._from_floats2(tuple(y), (0.0, 0.0, 0.0), canonical=False)
+        source = Gaussian._from_floats2(
             tuple(source_xi), (source_W[0, 0], source_W[0, 1], source_W[1, 1]), canonical=True
         )
         fast = energy.predictive(message, point, (A, b, Q), source)
         oracle = -stats.multivariate_normal(A @ m + b, A @ V @ A.T + Q).logpdf(y)
         assert fast == pytest.approx(oracle, rel=1e-9, abs=1e-9)
-    improper = Gaussian.from_floats2((0.0, 0.0), (-1.0, 0.0, 1.0), canonical=True)
+    improper = Gaussian._from_floats2((0.0, 0.0), (-1.0, 0.0, 1.0), canonical=True)
     assert energy.predictive(message, point, (A, b, Q), improper) is None
 
 
@@ -285,8 +285,8 @@ def test_messages_from_floats_survive_copy_and_pickle():
     import copy
     import pickle
 
-    moments = Gaussian.from_floats2((1.0, 2.0), (1.0, 0.1, 2.0), canonical=False)
-    product = moments * Gaussian.from_floats2((0.5, 1.0), (2.0, 0.0, 1.0), canonical=True)
+    moments = Gaussian._from_floats2((1.0, 2.0), (1.0, 0.1, 2.0), canonical=False)
+    product = moments * Gaussian._from_floats2((0.5, 1.0), (2.0, 0.0, 1.0), canonical=True)
     for message in (moments, product):
         clones = (pickle.loads(pickle.dumps(message)), copy.deepcopy(message), copy.copy(message))
         for clone in clones:
