@@ -10,7 +10,8 @@ all have that value (``<!-- published: reference_T50.first_0.5 spiking_T50.first
 A marker on a line of its own publishes the output of a command: the fenced block after it
 (its timing lines, ``wall time``, are stated, not compared). A key is ``RUN.FIELD``: RUNS are
 rxspike commands ending in a Mountain Car episode, SCRIPTED are runs made here in Python (Norse
-in the loop, the accuracy on a grid, the demo's output); each run's values are made by one
+in the loop, the accuracy on a grid and the size of Q, UT messages, NEF rate decoding, the NIR
+round trip, the demo's output); each run's values are made by one
 call, :func:`fresh_run`, so the tests can rerun the runs in parallel. Figure 3
 (``docs/img/fig3_reference_vs_spiking.png``) is drawn by ``examples/mountain_car.py``, which
 stores the plotted data next to it (``.npz``); ``--write`` redraws both.
@@ -87,16 +88,59 @@ NORSE_FIELDS = (
 # benchmarks/spiking_transition.py, RMSE over a span in %: docs/spiking-node.md, each term of
 # the direct form and dv of both forms for seed 0, and their ranges over the seeds 0, 1, 2;
 # docs/neuromorphic.md, dv over 0.396 for the seeds 0, 1, 2 with the paper's tau_ref = 2 ms,
-# built with tau_ref = 0 and re-solved (rxspike.neuromorphic.without_refractory)
+# built with tau_ref = 0 and re-solved (rxspike.neuromorphic.without_refractory); and the
+# N_Q = 100 row of docs/spiking-node.md's size of Q, dv of the network form for each seed and
+# Q's spikes per point (the mean over the seeds, to tens)
 ACCURACY_TERMS = ("gravity", "gravity_right", "friction", "engine", "dv_direct", "dv_network")
 RANGE_TERMS = ("gravity", "friction", "engine", "dv_network")
 GRID_FIELDS = (
     *ACCURACY_TERMS,
     *(f"{term}_{end}" for term in RANGE_TERMS for end in ("lo", "hi")),
     *(f"refractory_{kind}_{seed}" for kind in ("2ms", "0", "resolved") for seed in (0, 1, 2)),
+    *(f"dv_network_{seed}" for seed in (0, 1, 2)), "q_spikes",
+)
+# docs/spiking-node.md, the size of Q: dv's RMSE over its span on the same grid for
+# OUTPUT_SIZES output neurons (seeds 0, 1, 2) and Q's spikes per point (the mean over the seeds,
+# to tens); the default N_Q = 100 is the grid run's (``grid.dv_network_SEED``, ``grid.q_spikes``)
+OUTPUT_SIZES = (30, 50, 200)
+OUTPUT_SIZE_FIELDS = tuple(
+    f for n in OUTPUT_SIZES for f in (*(f"dv_{n}_{seed}" for seed in (0, 1, 2)), f"q_spikes_{n}")
 )
 # docs/spiking-node.md: the default episode (as run ``spiking``) with the direct form
 DIRECT_FIELDS = ("first_0.4", "first_0.5")
+# docs/spiking-node.md: UT messages through the spiking g against the analytic g, seeds 0, 1, 2,
+# the input beliefs of tests/spiking/test_spiking.py (``CASES``: s mean, s covariance, u mean,
+# u variance) and its backward message on s_t (mean: s's plus UT_TARGET_SHIFT, covariance
+# UT_TARGET_COV I)
+UT_CASES = (
+    ((-0.5, 0.0), ((1e-4, 0.0), (0.0, 1e-5)), 0.0, 1e12),
+    ((-0.9, 0.05), ((1e-3, 0.0), (0.0, 1e-4)), 0.5, 1.0),
+    ((0.3, 0.1), ((1e-2, 0.0), (0.0, 1e-3)), -1.0, 0.3),
+)
+UT_TARGET_SHIFT, UT_TARGET_COV = (0.02, 0.01), 1e-4
+UT_FIELDS = ("pointwise_direct_0", "pointwise_network_0", "pointwise_direct", "pointwise_network",
+             "cov_pct_direct", "cov_pct_network", "back_pct_direct", "back_pct_network")
+# docs/nef.md: rate decoding of one population per case (neurons, domain, function, mean
+# removed), its RMSE over the function's span on NEF_POINTS points evenly over the domain, in %,
+# the median over the seeds 0 .. NEF_SEEDS - 1; and the mean and span of F_g on [0, 0.8] there
+NEF_SEEDS, NEF_POINTS = 10, 1001
+NEF_CASES: dict[str, tuple[int, tuple[float, float], str, bool]] = {
+    "gravity_left": (300, (-1.2, 0.0), "gravity_force", False),
+    "gravity_right": (300, (0.0, 0.8), "gravity_force", False),
+    "gravity_right_centred": (300, (0.0, 0.8), "gravity_force", True),
+    "friction": (100, (-0.4, 0.4), "friction_force", False),
+    "engine": (100, (-3.0, 3.0), "engine_force", False),
+}
+NEF_FIELDS = (
+    "seeds", "points", "gravity_right_mean", "gravity_right_span",
+    *(f"{case}{f}" for case in NEF_CASES for f in ("", "_neurons", "_low", "_high")),
+)
+# docs/neuromorphic.md: the NIR round trip (write_nir, load_nir_function) of the function NIR
+# exports (seed 0, tau_ref = 0), both forms, evaluated at NIR_POINTS points (those of
+# tests/neuromorphic/test_nir.py) on one BLAS thread: the largest differences of a spike time
+# (s) and of a value
+NIR_POINTS = 24
+NIR_FIELDS = ("points", "spike_s", "value")
 # docs/tracing.md: ``rxspike demo --steps 5`` into a pipe, and the last frame of a 12-step
 # spiking demo on a DEMO_COLUMNS x DEMO_LINES terminal
 DEMO_COLUMNS, DEMO_LINES = 100, 46
@@ -375,9 +419,27 @@ def norse_values() -> dict[str, str]:
     return {f"norse.{k}": v for k, v in values.items()}
 
 
+def _tens(x: float) -> str:
+    """``x`` rounded to tens, with thousands separators (``1,360``)."""
+    return f"{round(x, -1):,.0f}"
+
+
+def _one_blas_thread() -> contextlib.AbstractContextManager[object]:
+    """One BLAS thread (threadpoolctl, the ``sweep`` extra; without it the BLAS is left as it
+    is): the decoder solves and the currents give the same last bits on every run, and a loaded
+    2-core host does not spin BLAS threads over 300 x 300 solves."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    limits: contextlib.AbstractContextManager[object] = threadpool_limits(1, user_api="blas")
+    return limits
+
+
 def _accuracy(g: Any, points: Any) -> dict[str, Any]:
     """RMSE over span of the direct form's terms and of dv of both forms of ``g`` at
-    ``points`` (x, v, u), and the network value of v' (``"v"``, for the refractory rows)."""
+    ``points`` (x, v, u), the network value of v' (``"v"``, for the refractory rows) and the
+    network's output spikes per point."""
     import numpy as np
 
     from rxspike.mountain_car import physics as mc
@@ -399,6 +461,7 @@ def _accuracy(g: Any, points: Any) -> dict[str, Any]:
         "dv_direct": rel(direct.sum(axis=1) - dv, dv),
         "dv_network": rel(network.z[:, 0] - dv, dv),
         "v": network.values[:, 1],
+        "q_spikes": network.output_spikes / len(points),
     }
 
 
@@ -406,7 +469,8 @@ def grid_values() -> dict[str, str]:
     """``grid.FIELD`` (:data:`GRID_FIELDS`), in % to 2 decimals: the accuracy of the
     Mountain Car's spiking g on the grid of ``benchmarks/spiking_transition.py`` (each term's
     RMSE over its span on the grid, dv's over dv's), and what dropping the refractory period
-    costs (the RMSE of v' against the analytic g over dv's span, 0.396)."""
+    costs (the RMSE of v' against the analytic g over dv's span, 0.396); ``grid.q_spikes``: the
+    output population's spikes per grid point (mean over the seeds, to tens)."""
     import numpy as np
 
     from rxspike.mountain_car import build_mountain_car
@@ -420,21 +484,177 @@ def grid_values() -> dict[str, str]:
     values: dict[str, str] = {}
     by_seed = []
     for seed in (0, 1, 2):
-        paper = build_mountain_car(seed=seed)
-        by_seed.append(_accuracy(paper, points))
-        zero = build_mountain_car(seed=seed, tau_ref=0.0)
-        rows = {"2ms": by_seed[-1]["v"],
-                "0": zero.evaluate(points).values[:, 1],
-                "resolved": without_refractory(paper).evaluate(points).values[:, 1]}
+        with _one_blas_thread():
+            paper = build_mountain_car(seed=seed)
+            by_seed.append(_accuracy(paper, points))
+            zero = build_mountain_car(seed=seed, tau_ref=0.0)
+            rows = {"2ms": by_seed[-1]["v"],
+                    "0": zero.evaluate(points).values[:, 1],
+                    "resolved": without_refractory(paper).evaluate(points).values[:, 1]}
         for kind, v in rows.items():
             rmse = np.sqrt(np.mean((v - truth_v) ** 2))
             values[f"refractory_{kind}_{seed}"] = f"{100 * rmse / span:.2f}"
     for term in ACCURACY_TERMS:
         values[term] = f"{100 * by_seed[0][term]:.2f}"
+    for seed, r in enumerate(by_seed):
+        values[f"dv_network_{seed}"] = f"{100 * r['dv_network']:.2f}"
+    values["q_spikes"] = _tens(float(np.mean([r["q_spikes"] for r in by_seed])))
     for term in RANGE_TERMS:
         seeds = [100 * r[term] for r in by_seed]
         values[f"{term}_lo"], values[f"{term}_hi"] = f"{min(seeds):.2f}", f"{max(seeds):.2f}"
     return {f"grid.{k}": v for k, v in values.items()}
+
+
+def output_size_values() -> dict[str, str]:
+    """``output_size.FIELD`` (:data:`OUTPUT_SIZE_FIELDS`): for each of :data:`OUTPUT_SIZES`
+    output neurons, dv's RMSE over its span (in % to 2 decimals) of the network form on the
+    grid of ``benchmarks/spiking_transition.py`` for the seeds 0, 1, 2, and the output
+    population's spikes per grid point (the mean over the seeds, to tens)."""
+    import numpy as np
+
+    from rxspike.mountain_car import build_mountain_car
+    from rxspike.mountain_car.physics import velocity_increment
+
+    points = load_script("benchmarks", "spiking_transition").grid()
+    dv = velocity_increment(*points.T)
+    values = {}
+    with _one_blas_thread():
+        for n in OUTPUT_SIZES:
+            spikes = []
+            for seed in (0, 1, 2):
+                ev = build_mountain_car(seed=seed, n_output=n).evaluate(points)
+                rmse = np.sqrt(np.mean((ev.z[:, 0] - dv) ** 2)) / np.ptp(dv)
+                values[f"dv_{n}_{seed}"] = f"{100 * rmse:.2f}"
+                spikes.append(ev.output_spikes / len(points))
+            values[f"q_spikes_{n}"] = _tens(float(np.mean(spikes)))
+    return {f"output_size.{k}": v for k, v in values.items()}
+
+
+def ut_values() -> dict[str, str]:
+    """``ut.FIELD`` (:data:`UT_FIELDS`): the UT messages (``rxspike.approx.Unscented``) through
+    the Mountain Car's spiking g, for each form against those through the analytic g, over
+    :data:`UT_CASES` and the seeds 0, 1, 2: the largest pointwise error of g at the sigma points
+    (``pointwise_FORM_0`` for seed 0 alone, ``pointwise_FORM`` over the seeds; 1 decimal in
+    scientific notation), and the largest relative (Frobenius) difference, in % to 1 decimal, of
+    the forward covariance (``cov_pct_FORM``) and of the backward precisions and weighted means
+    on s and u (``back_pct_FORM``; a u flat in both, saturated, is left out as the test does)."""
+    import numpy as np
+
+    from rxspike.approx import Unscented, batched
+    from rxspike.mountain_car import build_mountain_car
+    from rxspike.mountain_car.physics import transition
+
+    def rel(a: Any, b: Any) -> float:
+        return float(np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-300))
+
+    ut = Unscented()
+    target_cov = UT_TARGET_COV * np.eye(2)
+    worst: dict[str, float] = dict.fromkeys(UT_FIELDS, 0.0)
+    with _one_blas_thread():
+        for seed in (0, 1, 2):
+            g = build_mountain_car(seed=seed)
+            for form in ("direct", "network"):
+                f = g.with_form(form)
+                for s_mean, s_cov, u_mean, u_var in UT_CASES:
+                    means = [np.array(s_mean), np.array([u_mean])]
+                    covs = [np.array(s_cov), np.array([[u_var]])]
+                    target = np.array(s_mean) + np.array(UT_TARGET_SHIFT)
+                    ref = ut.statistics(batched(transition), means, covs)
+                    ref_back = ut.backward(ref, mean=target, cov=target_cov)
+                    stats = ut.statistics(f, means, covs)
+                    back = ut.backward(stats, mean=target, cov=target_cov)
+                    pts = stats.points
+                    err = float(np.abs(f.evaluate(pts).values
+                                       - transition(pts[:, :2], pts[:, 2:])).max())
+                    keys = [f"pointwise_{form}", *([f"pointwise_{form}_0"] if seed == 0 else [])]
+                    diffs = {key: err for key in keys}
+                    diffs[f"cov_pct_{form}"] = 100 * rel(stats.cov_out, ref.cov_out)
+                    diffs[f"back_pct_{form}"] = 100 * max(
+                        (max(rel(back.precision[k], ref_back.precision[k]),
+                             rel(back.xi[k], ref_back.xi[k]))
+                         for k in range(2) if np.linalg.norm(ref_back.precision[k]) > 0),
+                        default=0.0,
+                    )
+                    for key, value in diffs.items():
+                        worst[key] = max(worst[key], value)
+    return {f"ut.{k}": f"{v:.1e}" if k.startswith("pointwise") else f"{v:.1f}"
+            for k, v in worst.items()}
+
+
+def nef_values() -> dict[str, str]:
+    """``nef.FIELD`` (:data:`NEF_FIELDS`): for each of :data:`NEF_CASES` the median over the
+    seeds 0 .. :data:`NEF_SEEDS` - 1 of the rate decoding's RMSE over the function's span (in %
+    to 2 decimals) on :data:`NEF_POINTS` points evenly over the domain, with the case's neurons
+    and domain as the page states them; the mean and span of F_g on those points of [0, 0.8]
+    (4 decimals); and the number of seeds and points."""
+    import numpy as np
+
+    from rxspike.mountain_car import physics
+    from rxspike.nef import Ensemble, build_ensemble
+
+    values = {"seeds": str(NEF_SEEDS), "points": str(NEF_POINTS)}
+    with _one_blas_thread():
+        for case, (neurons, (low, high), force, centred) in NEF_CASES.items():
+            term = getattr(physics, force)
+
+            def f(x: Any, term: Callable[[Any], Any] = term) -> Any:
+                return term(x[:, 0])
+
+            x = np.linspace(low, high, NEF_POINTS)[:, None]
+            y = f(x)
+            errors = []
+            for seed in range(NEF_SEEDS):
+                spec = Ensemble(neurons, domain=(low, high), function=f, remove_mean=centred)
+                decoded = build_ensemble(spec, seed=seed).decode_rates(x)[:, 0]
+                errors.append(np.sqrt(np.mean((decoded - y) ** 2)) / np.ptp(y))
+            values.update({case: f"{100 * np.median(errors):.2f}", f"{case}_neurons": str(neurons),
+                           f"{case}_low": f"{low:g}", f"{case}_high": f"{high:g}"})
+            if case == "gravity_right":
+                values["gravity_right_mean"] = f"{y.mean():.4f}"
+                values["gravity_right_span"] = f"{np.ptp(y):.4f}"
+    return {f"nef.{k}": v for k, v in values.items()}
+
+
+def nir_points() -> Any:
+    """The :data:`NIR_POINTS` points (x, v, u), shape ``(NIR_POINTS, 3)``, of the round trip
+    (tests/neuromorphic/test_nir.py's): uniform over a box wider than every population's
+    domain, so that every population and its clipping are exercised."""
+    import numpy as np
+
+    rng = np.random.default_rng(5)
+    n = NIR_POINTS
+    return np.column_stack(
+        [rng.uniform(-2.2, 1.4, n), rng.uniform(-0.45, 0.45, n), rng.uniform(-5, 5, n)]
+    )
+
+
+def nir_values() -> dict[str, str]:
+    """``nir.FIELD`` (:data:`NIR_FIELDS`): the function NIR exports (seed 0, tau_ref = 0),
+    written to a NIR file and read back (``write_nir``, ``load_nir_function``) in both forms,
+    each evaluated at :func:`nir_points` on one BLAS thread: the largest difference of a spike
+    time (s) and of a value (1 decimal in scientific notation)."""
+    import numpy as np
+
+    from rxspike.mountain_car import build_mountain_car
+    from rxspike.neuromorphic import load_nir_function, to_nir, write_nir
+
+    points = nir_points()
+    spike_s = value = 0.0
+    with _one_blas_thread(), tempfile.TemporaryDirectory() as tmp:
+        g = build_mountain_car(seed=0, tau_ref=0.0)
+        for form in ("network", "direct"):
+            f = g.with_form(form)
+            path = Path(tmp) / f"{form}.nir"
+            write_nir(to_nir(f), path)
+            a, b = f.evaluate(points), load_nir_function(path).evaluate(points)
+            for pa, pb in zip(a.spikes, b.spikes, strict=True):
+                if not np.array_equal(pa.trains.counts, pb.trains.counts):
+                    raise RuntimeError(f"the round trip changed {pa.population}'s spike counts")
+                if pa.trains.times.size:
+                    spike_s = max(spike_s, float(np.abs(pa.trains.times - pb.trains.times).max()))
+            value = max(value, float(np.abs(a.values - b.values).max()))
+    return {"nir.points": str(NIR_POINTS), "nir.spike_s": f"{spike_s:.1e}",
+            "nir.value": f"{value:.1e}"}
 
 
 def direct_values() -> dict[str, str]:
@@ -480,6 +700,11 @@ SCRIPTED: dict[str, Scripted] = {
     "norse": Scripted(NORSE_FIELDS, ("torch", "norse", "nir"), norse_values),
     "grid": Scripted(GRID_FIELDS, (), grid_values),
     "direct": Scripted(DIRECT_FIELDS, (), direct_values),
+    "output_size": Scripted(OUTPUT_SIZE_FIELDS, (), output_size_values),
+    "ut": Scripted(UT_FIELDS, (), ut_values),
+    "nef": Scripted(NEF_FIELDS, (), nef_values),
+    # its values are last bits: another BLAS thread count gives others
+    "nir": Scripted(NIR_FIELDS, ("nir", "threadpoolctl"), nir_values),
     "demo": Scripted(DEMO_FIELDS, ("rich",), demo_values),
 }
 # modules a run of RUNS needs beyond rxspike's own dependencies

@@ -120,6 +120,21 @@ def test_markers_of_a_run_keep_only_its_keys() -> None:
     assert shared and ("reference_T50.first_0.5",) in {m.keys for m in _markers_of("reference_T50")}
 
 
+def test_published_ut_and_nir_runs_use_the_inputs_of_the_tests_the_pages_name() -> None:
+    # docs/spiking-node.md and docs/neuromorphic.md publish measurements on the beliefs and
+    # points of these tests
+    from tests.spiking.test_spiking import CASES
+
+    assert len(published.UT_CASES) == len(CASES)
+    for ours, theirs in zip(published.UT_CASES, CASES, strict=True):
+        for a, b in zip(ours, theirs, strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    pytest.importorskip("nir")
+    from tests.neuromorphic.test_nir import round_trip_points
+
+    np.testing.assert_array_equal(published.nir_points(), round_trip_points())
+
+
 # one test per run (xdist spreads them over its workers), each rerunning its run once
 @pytest.mark.slow
 @pytest.mark.parametrize("name", published.run_names())

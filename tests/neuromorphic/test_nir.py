@@ -31,13 +31,19 @@ def g():
     return build_mountain_car(seed=0, tau_ref=0.0)
 
 
-@pytest.fixture(scope="module")
-def points():
+def round_trip_points() -> np.ndarray:
+    """24 points (x, v, u) over a box wider than every population's domain (docs/neuromorphic.md
+    publishes the round trip's differences on them)."""
     rng = np.random.default_rng(5)
     n = 24
     return np.column_stack(
         [rng.uniform(-2.2, 1.4, n), rng.uniform(-0.45, 0.45, n), rng.uniform(-5, 5, n)]
     )
+
+
+@pytest.fixture(scope="module")
+def points():
+    return round_trip_points()
 
 
 def _same_spikes(a, b) -> float:

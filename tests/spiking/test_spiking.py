@@ -202,8 +202,9 @@ def test_ut_messages_match_analytic(g, form, case):
     <= 1.5e-3 (0.4% of the dv span); forward covariances agree within 5% (relative Frobenius
     norm). Backward messages depend on the UT slope, a difference quotient of g over the sigma
     points, whose relative error is about 2 max|g~ - g| / |g(chi+) - g(chi-)|: they agree within
-    5% (direct form) and 15% (network form, whose dv error is ~3x larger); measured over seeds
-    0-2: at most 2.4% and 10.5%.
+    5% (direct form) and 15% (network form, whose dv error is ~3x larger). The measured
+    differences over seeds 0-2 (scripts/published.py, UT_CASES: these CASES) are in
+    docs/spiking-node.md.
     """
     ms, vs, mu, vu = CASES[case]
     f = g.with_form(form)
