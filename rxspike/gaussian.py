@@ -40,7 +40,9 @@ Product rules (``a * b`` = equality-node rule), chosen by the forms available:
     ``(xi2, W2)``, PSD, uses the square-root update of :func:`_product_moments_canonical`, in
     moment form, when converting ``V1`` would lose more (a nearly singular ``V1``: the Kalman
     filter's update with almost no process noise) and for every singular ``V1``; otherwise, if
-    both messages have a canonical form, natural parameters add; a degenerate moment form times
+    both messages have a canonical form, natural parameters add (two regular moment forms also
+    get their moments at once, the mean anchored per component at the more precise factor's
+    mean, :func:`_product_moment_pair`); a degenerate moment form times
     an improper canonical one uses the square-root Kalman form ``V = F (I + F^T W2 F)^-1 F^T``
     (``V1 = F F^T``); two degenerate moment forms use a joint diagonalisation of ``V1`` and
     ``V2`` whitened by ``V1 + V2``. Every result is PSD by construction; a result that overflows
@@ -815,7 +817,12 @@ class Gaussian:
             return a
         if a._flag == _FLAT:
             return b
-        if a._d == 2 and a._can is not False and b._can is not False:
+        if a._native_moments and b._native_moments:
+            if a._kind() == b._kind() == _REGULAR:
+                product = _product_moment_pair(a, b)
+                if product is not None:
+                    return product
+        elif a._d == 2 and a._can is not False and b._can is not False:
             product = _product2(a, b)
             if product is not None:
                 return product
@@ -1181,6 +1188,35 @@ def _checked_moments(m: np.ndarray, V: np.ndarray, what: str) -> Gaussian:
     if not (_finite(V) and _finite(m)):
         raise MessageError(f"{what} overflows: the mean or covariance is not finite in float64")
     return Gaussian._raw_moments(m, V)
+
+
+def _product_moment_pair(a: Gaussian, b: Gaussian) -> Gaussian | None:
+    """``a * b`` of two regular moment forms: the natural parameters add, and the moments are
+    made at once, the mean anchored at ``m_0``, per component the mean of the factor with
+    the smaller variance there: ``m = m_0 + V (W_a (m_a - m_0) + W_b (m_b - m_0))``. Then
+    each factor's weighted mean enters only where it is the less precise one, and the mean
+    keeps its accuracy when the components' scales differ by orders of magnitude;
+    ``V (xi_a + xi_b)`` loses about the ratio of the largest to the smallest standard
+    deviation. None when a factor has no canonical form (the general rules decide)."""
+    if not (a._canonical_ok() and b._canonical_ok()):
+        return None
+    Wa, Wb, xa, xb = a._W, b._W, a._xi, b._xi
+    assert Wa is not None and Wb is not None and xa is not None and xb is not None  # made
+    product = _checked_canonical(xa + xb, Wa + Wb, "product")
+    W = product._W
+    assert W is not None  # stored
+    V = pd_inverse_or_none(W)
+    if V is None:  # the sum is singular: no moment form
+        product._mom = False
+        return product
+    ma, mb, Va, Vb = a._m, b._m, a._V, b._V
+    assert ma is not None and mb is not None and Va is not None and Vb is not None  # moments
+    m0 = np.where(np.diagonal(Va) <= np.diagonal(Vb), ma, mb)
+    m = m0 + V @ (Wa @ (ma - m0) + Wb @ (mb - m0))
+    if not (_finite(V) and _finite(m)):
+        raise MessageError("product overflows: the mean or covariance is not finite in float64")
+    product._V, product._m, product._mom = _readonly(V), _readonly(m), True
+    return product
 
 
 def _product_moments_canonical(mom: Gaussian, can: Gaussian) -> Gaussian | None:

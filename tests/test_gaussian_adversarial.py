@@ -16,7 +16,7 @@ import os
 import mpmath
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from rxspike.errors import MessageError
@@ -208,6 +208,9 @@ def _mp_product(a: Gaussian, b: Gaussian) -> tuple[np.ndarray, np.ndarray]:
 @pytest.mark.slow
 @EXAMPLES
 @given(st.integers(1, 3), SEEDS, SEEDS)
+# two moment forms, one with standard deviations 2.4e-3 and 0.63 (natural parameters alone
+# lost their ratio, 260, in the mean: 2.6e-13 against a bound of 4.9e-14)
+@example(d=2, sa=21421, sb=152495)
 def test_product_matches_mpmath(d, sa, sb):
     """Moment-form products (the second factor PD or exactly singular) against mpmath, within
     ``8 d (kappa_a + kappa_b + kappa_out) eps`` in scaled units (the conversions' bound)."""

@@ -466,7 +466,8 @@ def _product_sqrt(arena: _F64, out: int, mom: int, can: int, d: int) -> int:
 @jit(nogil=False)
 def _product(arena: _F64, out: int, a: int, b: int, d: int) -> bool:
     """``Gaussian.__mul__`` for flat factors, point masses against a canonical form, a moment
-    form against a canonical form and two canonical forms."""
+    form against a canonical form, two canonical forms and two moment forms (whose moments are
+    made at once, :func:`_moment_pair_moments`)."""
     ka, kb = arena[a + KIND], arena[b + KIND]
     if kb == FLAT:
         _copy(arena, a, out, d)
@@ -493,9 +494,36 @@ def _product(arena: _F64, out: int, a: int, b: int, d: int) -> bool:
         return True
     if _ensure(arena, a, d, CAN) != 1 or _ensure(arena, b, d, CAN) != 1:
         return False
-    return _set_canonical(
-        arena, out, d, _xi(arena, a, d) + _xi(arena, b, d), _W(arena, a, d) + _W(arena, b, d)
-    )
+    Wa, Wb = _W(arena, a, d), _W(arena, b, d)
+    if not _set_canonical(arena, out, d, _xi(arena, a, d) + _xi(arena, b, d), Wa + Wb):
+        return False
+    if arena[a + NAT] == 1.0 and arena[b + NAT] == 1.0 and ka == REGULAR and kb == REGULAR:
+        return _moment_pair_moments(arena, out, a, b, d)
+    return True
+
+
+@jit(nogil=False)
+def _moment_pair_moments(arena: _F64, out: int, a: int, b: int, d: int) -> bool:
+    """The moments of the product ``out`` of two regular moment forms, made at once as
+    ``gaussian._product_moment_pair`` makes them (the mean anchored, per component, at the
+    mean of the factor with the smaller variance); False (defer) where they overflow."""
+    V = _V(arena, out, d)
+    done = _pd_inverse(_W(arena, out, d), V)
+    if done == 0:
+        arena[out + MOM] = -1.0
+        return True
+    if done == -1:
+        return False
+    ma, mb, Va, Vb = _m(arena, a, d), _m(arena, b, d), _V(arena, a, d), _V(arena, b, d)
+    m0 = np.empty(d)
+    for i in range(d):
+        m0[i] = ma[i] if Va[i, i] <= Vb[i, i] else mb[i]
+    m = m0 + V @ (_W(arena, a, d) @ (ma - m0) + _W(arena, b, d) @ (mb - m0))
+    if not _finite(m):
+        return False
+    _m(arena, out, d)[:] = m
+    arena[out + MOM] = 1.0
+    return True
 
 
 @jit(nogil=False)

@@ -15,7 +15,7 @@ import mpmath
 import numpy as np
 import pytest
 
-from rxspike import Data, FactorGraph, Gaussian, LinearGaussian, Prior
+from rxspike import Data, Equality, FactorGraph, Gaussian, LinearGaussian, Prior
 from rxspike.engine import _kernels as K
 from rxspike.engine import _plan as plan
 from rxspike.errors import RuleError
@@ -259,3 +259,37 @@ def test_the_convolution_kernels_equal_the_extended_precision_convolution(d):
     mA = _mp(A)
     assert _rel(got.cov, _np(mA * _mp(V) * mA.T + _mp(S))) < 1e-12
     assert _rel(got.mean, _np(mA * _mp(m.reshape(d, 1)) + _mp(b.reshape(d, 1))).ravel()) < 1e-12
+
+
+def test_a_compiled_product_of_two_moment_forms_keeps_a_badly_scaled_mean():
+    # the equality node's output is the product of two moment forms, one with standard
+    # deviations 2.4e-3 and 0.63: natural parameters alone lose their ratio in the mean
+    Va = np.array([[537.37793213, -10.81070345], [-10.81070345, 746.86306328]])
+    Vb = np.array([[5.74931857e-06, -1.09686243e-03], [-1.09686243e-03, 3.96484053e-01]])
+    ma, mb = np.array([3.1, -7.2]), np.array([9.887, -1.6726])
+    with mpmath.workdps(40):
+        M = mpmath.matrix
+        ref = M(ma.tolist()) + M(Va.tolist()) * (M(Va.tolist()) + M(Vb.tolist())) ** -1 * (
+            M(mb.tolist()) - M(ma.tolist()))
+        want = np.array([float(v) for v in ref])
+    means = []
+    for compiled in (True, False):
+        g = FactorGraph()
+        a, b, out = g.edge("a", 2), g.edge("b", 2), g.edge("out", 2)
+        pa, pb = g.add(Prior("pa", a)), g.add(Prior("pb", b))
+        g.add(Equality("eq", [a, b], [out]))
+        g.suppress = False  # (a graph that suppresses unchanged emissions stays interpreted)
+        if not compiled:
+            g._propagator.planner = None
+        seen: list[Gaussian] = []
+        out.forward.subscribe(seen.append)
+        for _ in range(3):  # new messages from the same sources: the later waves compile
+            with g.batch():
+                pa.push(Gaussian(ma, Va))
+                pb.push(Gaussian(mb, Vb))
+        means.append(seen[-1].mean)
+        if compiled:
+            assert _replays(g), "the wave was not compiled"
+    scale = np.abs(want) + np.sqrt(np.diag(seen[-1].cov))
+    for got in means:
+        assert (np.abs(got - want) / scale).max() <= 1e-15
