@@ -97,7 +97,7 @@ GRID_FIELDS = (
     *ACCURACY_TERMS,
     *(f"{term}_{end}" for term in RANGE_TERMS for end in ("lo", "hi")),
     *(f"refractory_{kind}_{seed}" for kind in ("2ms", "0", "resolved") for seed in (0, 1, 2)),
-    *(f"dv_network_{seed}" for seed in (0, 1, 2)), "q_spikes",
+    *(f"dv_network_{seed}" for seed in (0, 1, 2)), "q_spikes", "voltage_redraw",
 )
 # docs/spiking-node.md, the size of Q: dv's RMSE over its span on the same grid for
 # OUTPUT_SIZES output neurons (seeds 0, 1, 2) and Q's spikes per point (the mean over the seeds,
@@ -470,7 +470,10 @@ def grid_values() -> dict[str, str]:
     Mountain Car's spiking g on the grid of ``benchmarks/spiking_transition.py`` (each term's
     RMSE over its span on the grid, dv's over dv's), and what dropping the refractory period
     costs (the RMSE of v' against the analytic g over dv's span, 0.396); ``grid.q_spikes``: the
-    output population's spikes per grid point (mean over the seeds, to tens)."""
+    output population's spikes per grid point (mean over the seeds, to tens);
+    ``grid.voltage_redraw``: how far v' moves on the grid (seed 0, network form; the largest
+    absolute change, 1 decimal in scientific notation) when the initial voltages are redrawn
+    per evaluation (``with_voltage_rng``, a Generator seeded 0)."""
     import numpy as np
 
     from rxspike.mountain_car import build_mountain_car
@@ -487,6 +490,10 @@ def grid_values() -> dict[str, str]:
         with _one_blas_thread():
             paper = build_mountain_car(seed=seed)
             by_seed.append(_accuracy(paper, points))
+            if seed == 0:
+                redrawn = paper.with_voltage_rng(np.random.default_rng(0)).evaluate(points)
+                moved = np.abs(redrawn.values[:, 1] - by_seed[0]["v"]).max()
+                values["voltage_redraw"] = f"{moved:.1e}"
             zero = build_mountain_car(seed=seed, tau_ref=0.0)
             rows = {"2ms": by_seed[-1]["v"],
                     "0": zero.evaluate(points).values[:, 1],
