@@ -1197,7 +1197,9 @@ def _product_moment_pair(a: Gaussian, b: Gaussian) -> Gaussian | None:
     each factor's weighted mean enters only where it is the less precise one, and the mean
     keeps its accuracy when the components' scales differ by orders of magnitude;
     ``V (xi_a + xi_b)`` loses about the ratio of the largest to the smallest standard
-    deviation. None when a factor has no canonical form (the general rules decide)."""
+    deviation. Where a difference of the means overflows, the moments are left to be made
+    from ``xi`` when asked. None when a factor has no canonical form (the general rules
+    decide)."""
     if not (a._canonical_ok() and b._canonical_ok()):
         return None
     Wa, Wb, xa, xb = a._W, b._W, a._xi, b._xi
@@ -1211,12 +1213,21 @@ def _product_moment_pair(a: Gaussian, b: Gaussian) -> Gaussian | None:
         return product
     ma, mb, Va, Vb = a._m, b._m, a._V, b._V
     assert ma is not None and mb is not None and Va is not None and Vb is not None  # moments
-    m0 = np.where(np.diagonal(Va) <= np.diagonal(Vb), ma, mb)
-    m = m0 + V @ (Wa @ (ma - m0) + Wb @ (mb - m0))
-    if not (_finite(V) and _finite(m)):
-        raise MessageError("product overflows: the mean or covariance is not finite in float64")
-    product._V, product._m, product._mom = _readonly(V), _readonly(m), True
+    m0 = _anchor(ma, mb, np.diagonal(Va), np.diagonal(Vb))
+    with np.errstate(over="ignore", invalid="ignore"):
+        m = m0 + V @ (Wa @ (ma - m0) + Wb @ (mb - m0))
+        finite = _finite(m)
+    if finite:  # else (a difference of the means overflows) made from xi when asked
+        product._V, product._m, product._mom = _readonly(V), _readonly(m), True
     return product
+
+
+def _anchor(ma: np.ndarray, mb: np.ndarray, va: np.ndarray, vb: np.ndarray) -> np.ndarray:
+    """Per component, the mean of the factor with the smaller variance (``va``, ``vb``: the
+    variances ``(d,)``); the smaller mean where they tie, so that ``a * b`` and ``b * a``
+    are the same to the last bit."""
+    tied = np.minimum(ma, mb)
+    return np.where(va < vb, ma, np.where(vb < va, mb, tied))
 
 
 def _product_moments_canonical(mom: Gaussian, can: Gaussian) -> Gaussian | None:

@@ -12,6 +12,7 @@ operations in each check.
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -117,6 +118,27 @@ def test_product_commutative_and_matches_closed_form(pair):
     ref = Gaussian.from_canonical(xi, (W + W.T) / 2)
     assert canon_err(ab, ref) <= tol(a.dim, a.cov, b.cov)
     assert moment_err(ab, ref) <= tol(a.dim, a.cov, b.cov, ab.cov) * 10
+
+
+@SETTINGS
+@given(st.integers(1, 3).flatmap(lambda d: st.tuples(gaussians(d), gaussians(d))))
+def test_product_of_moment_forms_is_commutative_to_the_last_bit(pair):
+    a, b = pair
+    tied = Gaussian(b.mean, a.cov)  # every variance ties: the anchor is the smaller mean
+    for other in (b, tied):
+        ab, ba = a * other, other * a
+        np.testing.assert_array_equal(ab.mean, ba.mean)
+        np.testing.assert_array_equal(ab.cov, ba.cov)
+
+
+def test_product_of_moment_forms_whose_means_differ_beyond_float64():
+    # m_a - m_b overflows, the product does not: N(0, I / 2)
+    a, b = Gaussian([1e308, 1.0], np.eye(2)), Gaussian([-1e308, -1.0], np.eye(2))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        p = a * b
+        np.testing.assert_array_equal(p.mean, [0.0, 0.0])
+    np.testing.assert_array_equal(p.cov, np.eye(2) / 2)
 
 
 @SETTINGS

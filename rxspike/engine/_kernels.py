@@ -118,8 +118,8 @@ def _cholesky(a: _F64, out: _F64) -> bool:
 def _pd_inverse(a: _F64, out: _F64) -> int:
     """:func:`rxspike.linalg.pd_inverse_or_none` into ``out``: 1 done, 0 where it returns None
     (the same decisions: closed forms for ``n <= 2``, else the Cholesky factor of the scaled
-    matrix when its bound decides, else the eigen-decomposition); -1 where the result overflows
-    (the interpreted path reports it)."""
+    matrix when its bound decides, else the eigen-decomposition; an inverse that overflows is
+    none)."""
     n = a.shape[0]
     if n == 1:
         v = a[0, 0]
@@ -498,32 +498,32 @@ def _product(arena: _F64, out: int, a: int, b: int, d: int) -> bool:
     if not _set_canonical(arena, out, d, _xi(arena, a, d) + _xi(arena, b, d), Wa + Wb):
         return False
     if arena[a + NAT] == 1.0 and arena[b + NAT] == 1.0 and ka == REGULAR and kb == REGULAR:
-        return _moment_pair_moments(arena, out, a, b, d)
+        _moment_pair_moments(arena, out, a, b, d)
     return True
 
 
 @jit(nogil=False)
-def _moment_pair_moments(arena: _F64, out: int, a: int, b: int, d: int) -> bool:
+def _moment_pair_moments(arena: _F64, out: int, a: int, b: int, d: int) -> None:
     """The moments of the product ``out`` of two regular moment forms, made at once as
     ``gaussian._product_moment_pair`` makes them (the mean anchored, per component, at the
-    mean of the factor with the smaller variance); False (defer) where they overflow."""
+    mean of the factor with the smaller variance: ``gaussian._anchor``)."""
     V = _V(arena, out, d)
-    done = _pd_inverse(_W(arena, out, d), V)
-    if done == 0:
+    if _pd_inverse(_W(arena, out, d), V) == 0:
         arena[out + MOM] = -1.0
-        return True
-    if done == -1:
-        return False
+        return
     ma, mb, Va, Vb = _m(arena, a, d), _m(arena, b, d), _V(arena, a, d), _V(arena, b, d)
     m0 = np.empty(d)
     for i in range(d):
-        m0[i] = ma[i] if Va[i, i] <= Vb[i, i] else mb[i]
+        if Va[i, i] < Vb[i, i]:
+            m0[i] = ma[i]
+        elif Vb[i, i] < Va[i, i]:
+            m0[i] = mb[i]
+        else:
+            m0[i] = min(ma[i], mb[i])
     m = m0 + V @ (_W(arena, a, d) @ (ma - m0) + _W(arena, b, d) @ (mb - m0))
-    if not _finite(m):
-        return False
-    _m(arena, out, d)[:] = m
-    arena[out + MOM] = 1.0
-    return True
+    if _finite(m):  # else (a difference of the means overflows) made from xi when asked
+        _m(arena, out, d)[:] = m
+        arena[out + MOM] = 1.0
 
 
 @jit(nogil=False)
