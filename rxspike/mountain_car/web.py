@@ -152,6 +152,7 @@ class _DocView:
         self._frames: list[Frame] = []
         self._status: str | None = None
         self._sent: float | None = None  # when steps were last sent and not yet drawn
+        self._sending = False  # an update taken from the queue is being handed to Bokeh
         doc.add_periodic_callback(self._flush, REFRESH_MS)
 
     def show(self, frame: Frame, status: str) -> None:
@@ -168,9 +169,10 @@ class _DocView:
         """Whether everything shown here has been sent and the browser drew the last steps
         (or stopped answering for :data:`_ACK_WAIT_S`)."""
         with self._lock:
-            pending = bool(self._frames) or self._status is not None
-        return not pending and (self._sent is None or self.page.caught_up
-                                or time.monotonic() - self._sent >= _ACK_WAIT_S)
+            pending = bool(self._frames) or self._status is not None or self._sending
+            sent = self._sent
+        return not pending and (sent is None or self.page.caught_up
+                                or time.monotonic() - sent >= _ACK_WAIT_S)
 
     def _flush(self) -> None:
         now = time.monotonic()
@@ -178,10 +180,11 @@ class _DocView:
             return  # the browser is still drawing the last steps sent
         with self._lock:
             frames, status = self._frames, self._status
+            if not frames and status is None:
+                return
             self._frames, self._status = [], None
-        if not frames and status is None:
-            return
-        self._sent = now if frames else None
+            self._sent = now if frames else None
+            self._sending = True
         self.doc.hold("combine")  # one message to the browser
         try:
             self.page.extend(frames)
@@ -189,6 +192,8 @@ class _DocView:
                 self.page.set_status(status)
         finally:
             self.doc.unhold()
+            with self._lock:
+                self._sending = False
 
 
 def _settle(views: dict[int, _DocView]) -> None:

@@ -83,21 +83,37 @@ def _children_ignore_interrupts() -> Iterator[Callable[[], bool]]:
     group, and each worker would print its own traceback; this process alone stops the
     sweep (and its workers with it). Yields a function that says whether a Ctrl-C came
     meanwhile: a sentinel process, started before, keeps SIGINT's default action and dies of
-    the Ctrl-C that this process ignores. A no-op outside the main thread."""
+    the Ctrl-C that this process ignores (the answer waits up to 50 ms for a death on its
+    way). Without a sentinel (it could not start) none is noticed. A no-op outside the main
+    thread."""
     if threading.current_thread() is not threading.main_thread():
         yield lambda: False
         return
-    sentinel = subprocess.Popen(
-        [sys.executable, "-I", "-S", "-c", "import signal; signal.pause()"],
-        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )
+    try:
+        sentinel: subprocess.Popen[bytes] | None = subprocess.Popen(
+            [sys.executable, "-I", "-S", "-c",
+             "import signal; signal.signal(signal.SIGINT, signal.SIG_DFL); signal.pause()"],
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )
+    except OSError:
+        sentinel = None
+
+    def interrupted() -> bool:
+        if sentinel is None:
+            return False
+        try:
+            return sentinel.wait(timeout=0.05) == -signal.SIGINT
+        except subprocess.TimeoutExpired:
+            return False
+
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        yield lambda: sentinel.poll() == -signal.SIGINT
+        yield interrupted
     finally:
         signal.signal(signal.SIGINT, previous)
-        sentinel.kill()
-        sentinel.wait()
+        if sentinel is not None:
+            sentinel.kill()
+            sentinel.wait()
 
 
 def local_cluster(workers: int) -> Any:
