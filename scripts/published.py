@@ -776,10 +776,15 @@ def fresh_values(names: Iterable[str] | None = None, *, tests: bool = True) -> d
     published value by key."""
     proc = start_collecting() if tests else None
     values: dict[str, str] = {}
-    for name in run_names() if names is None else names:
-        values.update(fresh_run(name))
-    if proc is not None:
-        values["tests.collected"] = collected(proc)
+    try:
+        for name in run_names() if names is None else names:
+            values.update(fresh_run(name))
+        if proc is not None:
+            values["tests.collected"] = collected(proc)
+    finally:
+        if proc is not None and proc.poll() is None:  # a run failed: no count is wanted
+            proc.kill()
+            proc.wait()
     return values
 
 

@@ -63,8 +63,8 @@ _LOG_2PI = math.log(2.0 * math.pi)
 
 Moments = tuple[float, float, float, float, float] | tuple[np.ndarray, np.ndarray]
 """A Gaussian belief in moment form: ``(m0, m1, v00, v01, v11)`` on Python floats for a 2-D
-variable (the 2-D fast paths, the layout of :func:`~rxspike.gaussian._moments_floats2`), else
-``(mean (d,), covariance (d, d))`` arrays."""
+variable (the mean and the upper triangle of the covariance, as the 2-D fast paths read
+messages), else ``(mean (d,), covariance (d, d))`` arrays."""
 
 # Scaled Cholesky pivots below this (squared: 1e-7 on the diagonal of the factor of the
 # correlation matrix) count as singular: the belief is not a normalisable Gaussian.
