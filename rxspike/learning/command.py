@@ -5,8 +5,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
-import sys
-import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
@@ -21,7 +19,7 @@ from rxspike._args import (
     positive_int,
     write_json,
 )
-from rxspike._progress import AUTO, wants_lines
+from rxspike._progress import AUTO, Lines, wants_lines
 from rxspike.errors import BuildError, CommandError
 
 if TYPE_CHECKING:
@@ -211,14 +209,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
 
 def _phase_lines() -> Callable[[str], None] | None:
     """Without a terminal, a line on stderr as each phase starts (with the time so far)."""
-    if not wants_lines(AUTO):
-        return None
-    start = time.monotonic()
-
-    def report(phase: str) -> None:
-        print(f"learn: {phase} ({time.monotonic() - start:.0f} s)", file=sys.stderr, flush=True)
-
-    return report
+    return Lines("learn", interval=0.0).update if wants_lines(AUTO) else None
 
 
 def _check_distinct(args: argparse.Namespace) -> None:

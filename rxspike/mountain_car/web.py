@@ -11,11 +11,8 @@ hill, the car, the goal flag and the plan.
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import sys
-import tempfile
 import threading
 import time
 from collections.abc import Sequence
@@ -25,6 +22,7 @@ from typing import IO, Any
 
 import numpy as np
 
+from rxspike._args import write_json
 from rxspike.agent.steps import StepEvent, StepStream
 from rxspike.mountain_car.demo import record_steps
 from rxspike.mountain_car.experiment import NEAR_GOAL
@@ -113,16 +111,9 @@ def end_text(result: Any) -> str:
 
 
 def write_json_atomic(path: str | Path, record: dict[str, Any]) -> None:
-    """Write ``record`` as JSON to ``path`` through a temporary file and a rename."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as out:
-            out.write(json.dumps(record, indent=1) + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write ``record`` as JSON to ``path`` through a temporary file and a rename, as every
+    ``--json-out`` of the command line is written."""
+    write_json(str(path), record)
 
 
 def _edge_stream(controller: Any, edge: str) -> tuple[Any, int]:
