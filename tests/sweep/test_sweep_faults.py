@@ -55,6 +55,19 @@ def wait_for_rows(folder: Path, n: int, proc: subprocess.Popen, timeout: float) 
         time.sleep(0.02)
 
 
+def start_cluster_sweep(folder: Path, text: bool = False) -> subprocess.Popen:
+    """``rxspike sweep`` of the grid over :data:`SEEDS` seeds on 2 workers into ``folder``, in
+    a session of its own (its process group is the test's to signal)."""
+    argv = [sys.executable, "-m", "rxspike", "sweep", "--workers", "2", "--no-progress"]
+    for name, value in [*EPISODE.items(), ("seed", f"0:{SEEDS}")]:
+        argv += ["--set", f"{name}={value}"]
+    argv += ["--out", str(folder)]
+    return subprocess.Popen(
+        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=text,
+        env={**os.environ, "PYTHONPATH": str(ROOT)}, start_new_session=True,
+    )
+
+
 def kill_process_tree(proc: subprocess.Popen) -> None:
     """SIGKILL the sweep's process group (it, the scheduler, the nannies, the workers)."""
     family = [proc.pid] + [c.pid for c in psutil.Process(proc.pid).children(recursive=True)]
@@ -87,14 +100,7 @@ def test_killed_sweep_resumes_with_a_killed_worker_to_the_serial_rows(tmp_path):
     serial = run_sweep(grid, tmp_path / "serial", application=APPLICATION, serial=True)
     assert serial.failed == 0
     folder = tmp_path / "faulty"
-    argv = [sys.executable, "-m", "rxspike", "sweep", "--workers", "2", "--no-progress"]
-    for name, value in [*EPISODE.items(), ("seed", f"0:{SEEDS}")]:
-        argv += ["--set", f"{name}={value}"]
-    argv += ["--out", str(folder)]
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(
-        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, start_new_session=True
-    )
+    proc = start_cluster_sweep(folder)
     try:
         wait_for_rows(folder, 2, proc, timeout=180)
     finally:
@@ -152,15 +158,7 @@ def test_ctrl_c_ends_a_cluster_sweep_quietly_with_130_and_resumable_rows(tmp_pat
     130 and at most two lines on stderr (no worker tracebacks, no Dask warnings), no process
     of it is left, and the rows written so far are kept: running the grid again resumes."""
     folder = tmp_path / "out"
-    argv = [sys.executable, "-m", "rxspike", "sweep", "--workers", "2", "--no-progress"]
-    for name, value in [*EPISODE.items(), ("seed", f"0:{SEEDS}")]:
-        argv += ["--set", f"{name}={value}"]
-    argv += ["--out", str(folder)]
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(
-        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-        start_new_session=True,
-    )
+    proc = start_cluster_sweep(folder, text=True)
     try:
         wait_for_rows(folder, 1, proc, timeout=300)  # the cluster runs episodes
         os.killpg(proc.pid, signal.SIGINT)  # what the terminal does on Ctrl-C
