@@ -139,8 +139,8 @@ name length, extra length; the data follows the name and the extra field."""
 
 def _member_bytes(raw: bytes, info: zipfile.ZipInfo, key: str, path: Path) -> bytes:
     """The uncompressed bytes of member ``info`` of the archive ``raw``, CRC-checked. Read by
-    slicing ``raw`` (``ZipFile.read`` costs ~0.1 ms a member in locks, seeks and small
-    reads; a model file has dozens of members)."""
+    slicing ``raw`` (``ZipFile.read`` pays for locks, seeks and small reads on every member,
+    and a model file has dozens of members)."""
     at = info.header_offset
     head = raw[at : at + _LOCAL_HEADER.size]
     if len(head) != _LOCAL_HEADER.size:
