@@ -766,7 +766,9 @@ def collected(proc: subprocess.Popen) -> str:
     out, _ = proc.communicate(timeout=900)
     last = out.strip().splitlines()[-1] if out.strip() else ""
     m = re.fullmatch(r"(\d+) tests? collected in .*", last)
-    if proc.returncode != 0 or m is None or "skipped" in last:
+    # a module skipped at collection is listed ("SKIPPED [1] tests/...") above a plain count
+    skipped = "skipped" in last or re.search(r"^SKIPPED \[\d+\]", out, re.M) is not None
+    if proc.returncode != 0 or m is None or skipped:
         raise RuntimeError(f"pytest --collect-only did not give a plain count: {last!r}")
     return m.group(1)
 

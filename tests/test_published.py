@@ -149,6 +149,24 @@ def test_published_results_of_a_run_equal_a_fresh_run(name: str) -> None:
     assert not diffs, "\n".join(diffs)
 
 
+class _Collection:
+    """What :func:`published.collected` reads of a finished ``pytest --collect-only -q``."""
+
+    def __init__(self, out: str) -> None:
+        self.out, self.returncode = out, 0
+
+    def communicate(self, timeout: float) -> tuple[str, None]:
+        return self.out, None
+
+
+def test_a_collection_that_skipped_a_module_gives_no_count() -> None:
+    assert published.collected(_Collection("a.py::t\n\n2 tests collected in 0.1s\n")) == "2"
+    skipped = ("a.py::t\n\n==== short test summary info ====\n"
+               "SKIPPED [1] tests/b.py:9: torch is not installed\n1 test collected in 0.1s\n")
+    with pytest.raises(RuntimeError, match="not give a plain count"):
+        published.collected(_Collection(skipped))
+
+
 @pytest.mark.slow
 def test_published_test_count_is_the_collected_count() -> None:
     try:
