@@ -62,16 +62,15 @@ arrays passed in (they are made read-only, not copied).
 from __future__ import annotations
 
 import math
-import struct
 from typing import Any
 
 import numpy as np
 
+from rxspike import _kernels as K
 from rxspike._derived import SHARED_DIM
 from rxspike.errors import MessageError
 from rxspike.linalg import (
     check_symmetric_psd,
-    inverse2,
     lapack,
     pd_inverse_or_none,
     psd_factor,
@@ -113,14 +112,9 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
-_PACK2 = struct.Struct("2d").pack
-_PACK4 = struct.Struct("4d").pack
-_SHAPE2 = (2, 2)
-
-
 class _Pending:
-    """The value of a 2-D form's array slot before its arrays are built from the floats; one
-    instance, kept by ``copy`` and ``pickle`` (which look it up by name)."""
+    """The value of a form's array slots before their views of the message's slot are made;
+    one instance, kept by ``copy`` and ``pickle`` (which look it up by name)."""
 
     __slots__ = ()
 
@@ -129,36 +123,20 @@ class _Pending:
 
 
 _PENDING: Any = _Pending()
-_F64 = np.dtype(np.float64)
-
-
-def _pair(x0: float, x1: float) -> np.ndarray:
-    """A read-only ``(2,)`` array: a view of immutable bytes (no copy, no flag to set)."""
-    return np.frombuffer(_PACK2(x0, x1))
-
-
-def _sym2(a00: float, a01: float, a11: float) -> np.ndarray:
-    """A read-only, exactly symmetric ``(2, 2)`` array (a view of immutable bytes)."""
-    out: np.ndarray = np.ndarray(_SHAPE2, _F64, _PACK4(a00, a01, a01, a11))
-    return out
 
 
 def _inverse_apply(mat: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """``(A^-1, A^-1 v)`` for a symmetric PD ``A`` (``pd_inverse_or_none`` semantics), read-only.
 
-    Dimensions 1 and 2 work on Python floats (one array construction per result)."""
-    n = mat.shape[0]
-    if n == 2:
-        (p, q), (_, r) = mat.tolist()
-        inv2 = inverse2(p, q, r)
-        if inv2 is None:
-            return None
-        w00, off, w11 = inv2
-        v0, v1 = vec.tolist()
-        return _sym2(w00, off, w11), _pair(w00 * v0 + off * v1, off * v0 + w11 * v1)
+    ``A^-1 v`` is summed term by term for ``d = 2`` (a BLAS product, which may fuse the
+    multiply-adds, rounds differently, and the terms cancel when ``A`` is nearly singular)."""
     inv = pd_inverse_or_none(mat)
     if inv is None:
         return None
+    if mat.shape[0] == 2:
+        (w00, w01), (_, w11) = inv.tolist()
+        v0, v1 = vec.tolist()
+        return _readonly(inv), _readonly(np.array([w00 * v0 + w01 * v1, w01 * v0 + w11 * v1]))
     return _readonly(inv), _readonly(inv @ vec)
 
 
@@ -346,11 +324,11 @@ class Gaussian:
         "_L",
         "_Va",
         "_Wa",
-        "_c2",
+        "_arena",
+        "_base",
         "_can",
         "_d",
         "_flag",
-        "_m2",
         "_ma",
         "_mom",
         "_native_moments",
@@ -359,9 +337,9 @@ class Gaussian:
     )
 
     # The stored forms' arrays: ``_m``, ``_V`` (moments) and ``_xi``, ``_W`` (canonical), each
-    # None when that form is not stored. A 2-D message built from Python floats
-    # (:meth:`_from_floats2`, the 2-D product) keeps only its floats (``_m2`` / ``_c2``) and
-    # builds the read-only arrays on first use: the slots hold ``_PENDING`` until then.
+    # None when that form is not stored. A message made by a kernel (:func:`_view`) lives in a
+    # slot of a read-only arena (``_arena``, at ``_base``; None otherwise): its stored forms'
+    # slots hold ``_PENDING`` until their views of the arena are made, on first use.
     _d: int
     _ma: Any
     _Va: Any
@@ -372,8 +350,8 @@ class Gaussian:
     _flag: int | None
     _proper: bool | None
     _L: np.ndarray | None
-    _c2: tuple[float, float, float, float, float] | None
-    _m2: tuple[float, float, float, float, float] | None
+    _arena: np.ndarray | None
+    _base: int
     _native_moments: bool
 
     @property
@@ -423,21 +401,20 @@ class Gaussian:
         self._Wa = value
 
     def _moment_arrays(self) -> np.ndarray:
-        """Build the pending moment arrays of a 2-D message from its floats; return the mean."""
-        floats = self._m2
-        assert floats is not None  # a pending form always has its floats
-        m0, m1, v00, v01, v11 = floats
-        m = self._ma = np.frombuffer(_PACK2(m0, m1))
-        self._Va = np.ndarray(_SHAPE2, _F64, _PACK4(v00, v01, v01, v11))
+        """Make the pending moment views of the message's slot; return the mean."""
+        arena, start, d = self._arena, self._base + 4, self._d
+        assert arena is not None  # a pending form is stored in the arena
+        m = self._ma = arena[start : start + d]
+        self._Va = arena[start + d : start + d + d * d].reshape(d, d)
         return m
 
     def _canonical_arrays(self) -> np.ndarray:
-        """Build the pending canonical arrays of a 2-D message from its floats; return xi."""
-        floats = self._c2
-        assert floats is not None  # a pending form always has its floats
-        x0, x1, w00, w01, w11 = floats
-        xi = self._xia = np.frombuffer(_PACK2(x0, x1))
-        self._Wa = np.ndarray(_SHAPE2, _F64, _PACK4(w00, w01, w01, w11))
+        """Make the pending canonical views of the message's slot; return xi."""
+        arena, d = self._arena, self._d
+        assert arena is not None  # a pending form is stored in the arena
+        start = self._base + 4 + d + d * d
+        xi = self._xia = arena[start : start + d]
+        self._Wa = arena[start + d : start + d + d * d].reshape(d, d)
         return xi
 
     def __init__(self, mean: Any, cov: Any, *, validate: bool = True) -> None:
@@ -499,7 +476,7 @@ class Gaussian:
         self._flag = flag
         self._proper = True if V is not None else None
         self._L = None
-        self._c2 = self._m2 = None
+        self._arena = None
 
     @classmethod
     def _raw_moments(cls, m: np.ndarray, V: np.ndarray, flag: int | None = None) -> Gaussian:
@@ -541,72 +518,6 @@ class Gaussian:
         return g
 
     @classmethod
-    def _from_floats2(
-        cls,
-        loc: tuple[float, float],
-        mat: tuple[float, float, float] | np.ndarray,
-        *,
-        canonical: bool,
-    ) -> Gaussian:
-        """Unvalidated 2-D message from Python floats, the ``d = 2`` fast path of the rules.
-
-        ``loc`` is the mean (or ``xi`` if ``canonical``); ``mat`` the upper triangle
-        ``(a00, a01, a11)`` of the covariance (or precision), or a read-only ``(2, 2)`` array
-        that is shared, not copied (the matrix of another message, or a cached product of
-        validated node parameters). Like ``validate=False``: the caller guarantees symmetry and
-        PSD-ness; only finiteness of ``loc`` and of a tuple ``mat`` is checked (MessageError).
-        A zero tuple ``mat`` gives a point mass (covariance) or, with a zero ``loc``, the flat
-        message (canonical).
-        """
-        x0, x1 = loc
-        if type(mat) is tuple:
-            a00, a01, a11 = mat
-            if not math.isfinite(a00 + a01 + a11):
-                if not (math.isfinite(a00) and math.isfinite(a01) and math.isfinite(a11)):
-                    what = "precision" if canonical else "covariance"
-                    raise MessageError(f"{what} is not finite (NaN or inf)")
-            arr = _PENDING
-            nonzero = bool(a00 or a01 or a11)
-            floats: tuple[float, float, float, float, float] | None = (x0, x1, a00, a01, a11)
-        else:
-            if not isinstance(mat, np.ndarray) or mat.shape != _SHAPE2 or mat.flags.writeable:
-                raise MessageError(
-                    "_from_floats2: a shared matrix must be a read-only (2, 2) array"
-                )
-            arr = mat
-            nonzero = True
-            floats = None
-        if not math.isfinite(x0 + x1) and not (math.isfinite(x0) and math.isfinite(x1)):
-            what = "weighted mean xi" if canonical else "mean"
-            raise MessageError(f"{what} is not finite (NaN or inf)")
-        # the slots of ``_set``, assigned here (several messages per step); the floats are kept
-        # for the 2-D paths (``_canonical_floats2``, ``_moments_floats2``)
-        g = object.__new__(cls)
-        g._d = 2
-        g._L = None
-        # floats: the arrays are built on first use; a shared matrix: the vector is built now
-        loc_arr = _PENDING if floats is not None else np.frombuffer(_PACK2(x0, x1))
-        if canonical:
-            g._c2, g._m2 = floats, None
-            g._ma = g._Va = None
-            g._xia, g._Wa = loc_arr, arr
-            g._can, g._native_moments, g._proper = True, False, None
-            if nonzero or x0 or x1:
-                g._mom, g._flag = None, _REGULAR
-            else:
-                g._mom, g._flag = False, _FLAT
-        else:
-            g._c2, g._m2 = None, floats
-            g._xia = g._Wa = None
-            g._ma, g._Va = loc_arr, arr
-            g._mom, g._native_moments, g._proper = True, True, True
-            if nonzero:
-                g._can, g._flag = None, _REGULAR
-            else:
-                g._can, g._flag = False, _POINT
-        return g
-
-    @classmethod
     def flat(cls, dim: int) -> Gaussian:
         """The flat (uninformative) message of dimension ``dim``: zero precision and xi."""
         if not isinstance(dim, (int, np.integer)) or dim < 1:
@@ -635,7 +546,7 @@ class Gaussian:
         m.setflags(write=False)
         g = object.__new__(cls)  # the slots of ``_set``, assigned here (one push per wave)
         g._d, g._ma, g._Va, g._xia, g._Wa, g._L = d, m, zeros, None, None, None
-        g._c2 = g._m2 = None
+        g._arena = None
         g._mom, g._can, g._native_moments, g._flag, g._proper = True, False, True, _POINT, True
         return g
 
@@ -760,19 +671,14 @@ class Gaussian:
 
     def _kind(self) -> int:
         if self._flag is None:
-            # the raw slots: a form whose arrays are pending is stored, and its floats are the
-            # stored values (read instead of building the arrays)
             if self._Wa is not None and self._Va is None:
-                c2 = self._c2
-                if c2 is not None:
-                    flat = not (c2[0] or c2[1] or c2[2] or c2[3] or c2[4])
-                else:
-                    flat = not _nonzero(self._Wa) and not _nonzero(self._xia)
-                self._flag = _FLAT if flat else _REGULAR
+                W, xi = self._W, self._xi
+                assert W is not None and xi is not None  # the stored canonical form
+                self._flag = _FLAT if not (_nonzero(W) or _nonzero(xi)) else _REGULAR
             elif self._Va is not None and self._Wa is None:
-                m2 = self._m2
-                nonzero = (m2[2] or m2[3] or m2[4]) if m2 is not None else _nonzero(self._Va)
-                self._flag = _REGULAR if nonzero else _POINT
+                V = self._V
+                assert V is not None  # the stored moment form
+                self._flag = _REGULAR if _nonzero(V) else _POINT
             else:
                 self._flag = _REGULAR
         return self._flag
@@ -822,8 +728,8 @@ class Gaussian:
                 product = _product_moment_pair(a, b)
                 if product is not None:
                     return product
-        elif a._d == 2 and a._can is not False and b._can is not False:
-            product = _product2(a, b)
+        elif K.ENABLED[0] and a._can is not False and b._can is not False:
+            product = _apply(K.OP_PRODUCT, a, b, a._d)  # the compiled rule: every d
             if product is not None:
                 return product
         if a._native_moments != b._native_moments:
@@ -1020,155 +926,104 @@ class Gaussian:
         )
 
 
-def _floats2(
-    M: np.ndarray | None,
-    v: np.ndarray | None,
-    dual: tuple[float, float, float, float, float] | None,
-    dM: Any,
-    dv: Any,
-) -> tuple[float, float, float, float, float] | None:
-    """``(v0, v1, M00, M01, M11)`` of one form of a 2-D message from its arrays ``M``, ``v``
-    if stored, else from the dual form (its floats ``dual``, or its arrays ``dM``, ``dv``): the
-    inverse of the dual matrix (:func:`inverse2`) times the dual vector. None when the dual
-    matrix is not safely PD. A moment form's dual is the canonical form, and vice versa."""
-    if M is not None:
-        (a, b), (_, c) = M.tolist()
-        assert v is not None  # a stored matrix comes with its vector
-        v0, v1 = v.tolist()
-        return v0, v1, a, b, c
-    if dual is None:
-        (p, q), (_, r) = dM.tolist()
-        y0, y1 = dv.tolist()
+def _load(arena: np.ndarray, base: int, g: Gaussian) -> None:
+    """Write ``g``'s stored forms and flags into the slot at ``base`` of ``arena`` (the layout
+    of :mod:`rxspike._kernels`); a message that lives in a slot is copied as one block."""
+    d = g._d
+    src = g._arena
+    if src is not None:
+        n = 4 + 2 * d + 2 * d * d
+        start = g._base
+        arena[base : base + n] = src[start : start + n]
+        return
+    flag = g._flag
+    arena[base] = g._kind() if flag is None else flag
+    start = base + 4
+    V = g._Va
+    if V is not None:
+        arena[start : start + d] = g._ma
+        arena[start + d : start + d + d * d] = V.ravel()
+        arena[base + 1] = 1.0
     else:
-        y0, y1, p, q, r = dual
-    inv = inverse2(p, q, r)
-    if inv is None:
-        return None
-    a, b, c = inv
-    return a * y0 + b * y1, b * y0 + c * y1, a, b, c
+        arena[base + 1] = -1.0 if g._mom is False else 0.0
+    start += d + d * d
+    W = g._Wa
+    if W is not None:
+        arena[start : start + d] = g._xia
+        arena[start + d : start + d + d * d] = W.ravel()
+        arena[base + 2] = 1.0
+    else:
+        arena[base + 2] = -1.0 if g._can is False else 0.0
+    arena[base + 3] = 1.0 if g._native_moments else 0.0
 
 
-def _moments_floats2(g: Gaussian) -> tuple[float, float, float, float, float] | None:
-    """``(m0, m1, v00, v01, v11)`` of a 2-D message on Python floats (the rules' ``d = 2`` fast
-    paths): the floats it was built from, the stored moment form, or the inverse of a PD
-    precision (:func:`inverse2`, the same operations as the array conversion); remembered on the
-    (immutable) message, no arrays are built. None when the precision is not safely PD (flat,
-    partly flat, improper: the general rules decide)."""
-    floats = g._m2
-    if floats is None:
-        # the stored slots (a pending form always has its floats, so it is not read here)
-        floats = g._m2 = _floats2(g._Va, g._ma, g._c2, g._Wa, g._xia)
-    return floats
-
-
-def _canonical_floats2(g: Gaussian) -> tuple[float, float, float, float, float] | None:
-    """``(xi0, xi1, w00, w01, w11)`` of a 2-D message on Python floats: the floats it was built
-    from, the stored canonical form, or the inverse of a PD covariance (:func:`inverse2`),
-    remembered on the message (no arrays are built); None when the covariance is not safely PD
-    (a point mass or a degenerate message)."""
-    floats = g._c2
-    if floats is None:
-        floats = g._c2 = _floats2(g._Wa, g._xia, g._m2, g._Va, g._ma)
-    return floats
-
-
-def _product2(a: Gaussian, b: Gaussian) -> Gaussian | None:
-    """``a * b`` of two 2-D messages with canonical forms (stored, or of a PD covariance) on
-    Python floats (:func:`_canonical_floats2`): natural parameters add, as in the numpy path (the
-    same operations, without building a moment-form factor's canonical arrays). None when a
-    factor has no such form (the general rules decide). A moment form times a canonical form
-    is the square-root update of :func:`_update2`, as in the numpy path."""
-    fa = fb = None
-    if a._native_moments != b._native_moments:  # a moment form times a canonical form
-        mom, can = (a, b) if a._native_moments else (b, a)
-        if mom._Wa is None and mom._c2 is None:
-            fc = _canonical_floats2(can)
-            if fc is not None:
-                fm = mom._m2
-                product = _update2(_moments_floats2(mom) if fm is None else fm, fc)
-                if product is not None:
-                    return product
-                if can is a:
-                    fa = fc
-                else:
-                    fb = fc
-    if fa is None:
-        fa = _canonical_floats2(a)
-        if fa is None:
-            return None
-    if fb is None:
-        fb = _canonical_floats2(b)
-        if fb is None:
-            return None
-    x0, x1 = fa[0] + fb[0], fa[1] + fb[1]
-    w00, w01, w11 = fa[2] + fb[2], fa[3] + fb[3], fa[4] + fb[4]
-    if not math.isfinite(x0 + x1 + w00 + w01 + w11):
-        if not all(map(math.isfinite, (x0, x1, w00, w01, w11))):
-            raise MessageError(
-                "product overflows: the natural parameters (precision or weighted mean) are "
-                "not finite in float64"
-            )
-    g = object.__new__(Gaussian)  # the slots of ``_set``, assigned here (once per marginal)
-    g._d, g._ma, g._Va, g._L, g._m2 = 2, None, None, None, None
-    g._c2 = (x0, x1, w00, w01, w11)
-    g._xia = g._Wa = _PENDING  # built from the floats on first use
-    g._mom, g._can, g._native_moments, g._flag, g._proper = None, True, False, None, None
+def _view(arena: np.ndarray, base: int, d: int) -> Gaussian:
+    """The message in the slot at ``base`` of the read-only ``arena``; its forms' arrays are
+    views of the slot, made on first use."""
+    kind, mom, can, native = arena[base : base + 4].tolist()
+    g = object.__new__(Gaussian)
+    g._d, g._L, g._arena, g._base = d, None, arena, base
+    if mom == 1.0:
+        g._ma = g._Va = _PENDING
+        g._mom = g._proper = True
+    else:
+        g._ma = g._Va = None
+        g._mom = None if mom == 0.0 else False
+        g._proper = True if kind != _REGULAR else None
+    if can == 1.0:
+        g._xia = g._Wa = _PENDING
+        g._can = True
+    else:
+        g._xia = g._Wa = None
+        g._can = None if can == 0.0 else False
+    g._native_moments = native == 1.0
+    g._flag = int(kind)
     return g
 
 
-def _update2(
-    fm: tuple[float, float, float, float, float] | None,
-    fc: tuple[float, float, float, float, float],
+_NONE = np.zeros(0)
+_NONE.setflags(write=False)
+_NO_PARAMS = np.zeros(1)
+_NO_PARAMS.setflags(write=False)
+
+
+def _slot(g: Gaussian) -> np.ndarray:
+    """The read-only arena that holds ``g`` at ``g._base``: its own slot, made and kept on
+    first use for a message that has none (a kernel reads messages from slots)."""
+    arena = g._arena
+    if arena is None:
+        arena = np.empty(4 + 2 * g._d + 2 * g._d * g._d)
+        _load(arena, 0, g)
+        arena.setflags(write=False)
+        g._arena, g._base = arena, 0
+    return arena
+
+
+def _apply(
+    op: int,
+    a: Gaussian,
+    b: Gaussian | None,
+    d_out: int,
+    params: np.ndarray = _NO_PARAMS,
+    p: int = 0,
+    flags: int = 0,
 ) -> Gaussian | None:
-    """:func:`_product_moments_canonical` of two 2-D messages, from the floats ``fm`` of the
-    moment form (:func:`_moments_floats2`) and ``fc`` of the canonical form, with the same choice
-    of form (``kappa = 1 / (1 - rho^2)`` is ``v11 / F_11^2``; None: natural parameters add), in
-    closed form:
-    ``V = F F^T`` (Cholesky, any rank), ``B = F^T W F`` and ``(I + B)^-1 = adj(I + B) / det``
-    with ``det = 1 + tr B + det(F)^2 det(W)`` (``det W`` in correlation form): no inversion of
-    ``V``, no cancellation in ``det``, and ``V' = F adj(I + B) F^T / det`` is a congruence of a
-    positive definite matrix. ``m' = m + V' (xi - W m)``. None when ``V`` has no float Cholesky
-    factor (``v00 <= 0``) or ``I + B`` is not positive definite (an improper ``W``)."""
-    if fm is None:
-        return None
-    m0, m1, v00, v01, v11 = fm
-    x0, x1, w00, w01, w11 = fc
-    if not v00 > 0.0:
-        return None
-    # kappa <= 1 + tr(W V): natural parameters add (kappa (1 - rho^2) = 1)
-    one_rho2 = 1.0 - (v01 / v00) * (v01 / v11) if v11 > 0.0 else 0.0
-    if one_rho2 * (1.0 + (w00 * v00 + 2.0 * w01 * v01 + w11 * v11)) >= 1.0:
-        return None
-    f00 = math.sqrt(v00)
-    f10 = v01 / f00
-    if v11 > 0.0:
-        rho = f10 / math.sqrt(v11)
-        f11 = math.sqrt(v11) * math.sqrt(max((1.0 - rho) * (1.0 + rho), 0.0))
-    elif v11 == 0.0 and v01 == 0.0:
-        f11 = 0.0
+    """The kernel rule ``op`` of :mod:`rxspike._kernels` on the message ``a`` (and ``b``: the
+    product's or the sum's second message), with a node's read-only parameters ``params[p:]``
+    (:func:`rxspike._kernels.apply`): the message of dimension ``d_out`` it makes, or None
+    where the kernel defers (the numpy rule decides). The result lives in a slot of a new,
+    read-only arena: its arrays are views of it."""
+    d = a._d
+    size = 4 + 2 * d + 2 * d * d
+    arena = np.empty(2 * size + 4 + 2 * d_out + 2 * d_out * d_out)
+    if b is None:
+        done = K.apply(op, arena, _slot(a), a._base, _NONE, 0, d, d_out, p, flags, params)
     else:
+        done = K.apply(op, arena, _slot(a), a._base, _slot(b), b._base, d, d_out, p, flags, params)
+    if not done:
         return None
-    p00, p01 = w00 * f00 + w01 * f10, w01 * f11  # W F
-    p10, p11 = w01 * f00 + w11 * f10, w11 * f11
-    b00, b01, b11 = f00 * p00 + f10 * p10, f00 * p01 + f10 * p11, f11 * p11  # F^T W F
-    if w00 > 0.0 and w11 > 0.0:
-        rho = (w01 / math.sqrt(w00)) / math.sqrt(w11)
-        det_w = (w00 * w11) * ((1.0 - rho) * (1.0 + rho))
-    else:
-        det_w = w00 * w11 - w01 * w01
-    a00, a11 = 1.0 + b11, 1.0 + b00  # adj(I + B) = [[a00, -b01], [-b01, a11]]
-    det = a00 + b00 + (f00 * f11) ** 2 * det_w
-    if not (a00 > 0.0 and a11 > 0.0 and det > 0.0):
-        return None
-    u = a00 * f10 - b01 * f11
-    s00 = f00 * f00 * a00 / det
-    s01 = f00 * u / det
-    s11 = (f10 * u + f11 * (a11 * f11 - b01 * f10)) / det
-    r0, r1 = x0 - (w00 * m0 + w01 * m1), x1 - (w01 * m0 + w11 * m1)  # xi - W m
-    y0, y1 = m0 + (s00 * r0 + s01 * r1), m1 + (s01 * r0 + s11 * r1)
-    if not math.isfinite(y0 + y1 + s00 + s01 + s11):
-        raise MessageError("product overflows: the mean or covariance is not finite in float64")
-    return Gaussian._from_floats2((y0, y1), (s00, s01, s11), canonical=False)
+    arena.setflags(write=False)
+    return _view(arena, 2 * size, d_out)
 
 
 def _checked_canonical(xi: np.ndarray, W: np.ndarray, what: str) -> Gaussian:

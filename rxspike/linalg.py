@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -43,7 +42,6 @@ __all__ = [
     "pd_inverse_or_none",
     "psd_factor",
     "rank_tol",
-    "sandwich2",
     "scaled_eigh",
     "scaled_min_eigenvalue",
     "symmetrize",
@@ -303,16 +301,3 @@ def check_symmetric_psd(
             f"scaled matrix is {lam:.3g} (tolerance {-psd_tol:g})"
         )
     return arr
-
-
-def sandwich2(
-    a: Sequence[Sequence[float]], v: tuple[float, float, float]
-) -> tuple[float, float, float]:
-    """Upper triangle ``(s00, s01, s11)`` of ``A V A^T`` for a ``(2, 2)`` ``A`` (nested
-    sequences) and a symmetric ``V`` given by its upper triangle ``(v00, v01, v11)``, on Python
-    floats: the result is exactly symmetric."""
-    (a00, a01), (a10, a11) = a
-    v00, v01, v11 = v
-    p00, p01 = a00 * v00 + a01 * v01, a00 * v01 + a01 * v11
-    p10, p11 = a10 * v00 + a11 * v01, a10 * v01 + a11 * v11
-    return p00 * a00 + p01 * a01, p00 * a10 + p01 * a11, p10 * a10 + p11 * a11

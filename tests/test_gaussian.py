@@ -484,33 +484,40 @@ def test_validation_at_mixed_scales(cov, match):
         Gaussian([0.0, 0.0], cov)
 
 
-def test_two_dimensional_float_forms_match_the_arrays() -> None:
-    """_canonical_floats2 / _moments_floats2 (the 2-D rules' reads) equal the array forms, refuse
-    what has no such form, and the 2-D product on floats adds the natural parameters."""
-    from rxspike.gaussian import _canonical_floats2, _moments_floats2
+@pytest.mark.parametrize("d", [1, 2, 3, 4])
+def test_a_message_loaded_into_a_slot_and_viewed_is_the_same_message(d: int) -> None:
+    """``_load`` then ``_view`` (how kernels read and make messages) keep the forms, the flags
+    and the native form of every kind of message; a viewed message is copied as one block."""
+    from rxspike._kernels import slot_size
+    from rxspike.gaussian import _load, _view
 
-    rng = np.random.default_rng(21)
-    for _ in range(20):
-        F = rng.normal(size=(2, 2)) * 10.0 ** rng.uniform(-3, 3)
-        S = F @ F.T + 1e-2 * np.eye(2)
-        built = [
-            Gaussian(rng.normal(size=2), S),
-            Gaussian.from_canonical(rng.normal(size=2), S),
-            Gaussian._from_floats2((1.0, -2.0), (S[0, 0], S[0, 1], S[1, 1]), canonical=True),
-            Gaussian._from_floats2((1.0, -2.0), (S[0, 0], S[0, 1], S[1, 1]), canonical=False),
-        ]
-        for g in built:
-            fresh = Gaussian.from_moments(g.mean, g.cov)  # arrays of the same message
-            c, m = _canonical_floats2(g), _moments_floats2(g)
-            np.testing.assert_allclose(c[:2], fresh.xi, rtol=1e-9)
-            np.testing.assert_allclose(
-                [c[2], c[3], c[4]], fresh.precision.ravel()[[0, 1, 3]], rtol=1e-9
-            )
-            np.testing.assert_allclose(m[:2], fresh.mean, rtol=1e-9)
-            np.testing.assert_allclose([m[2], m[3], m[4]], fresh.cov.ravel()[[0, 1, 3]], rtol=1e-9)
-        a, b = built[0], built[1]
-        product = a * b
-        np.testing.assert_allclose(product.precision, a.precision + b.precision, rtol=1e-12)
-        np.testing.assert_allclose(product.xi, a.xi + b.xi, rtol=1e-12)
-    assert _canonical_floats2(Gaussian.point([1.0, 2.0])) is None
-    assert _moments_floats2(Gaussian.flat(2)) is None
+    rng = np.random.default_rng(21 + d)
+    F = rng.normal(size=(d, d))
+    S = F @ F.T + 1e-2 * np.eye(d)
+    messages = [
+        Gaussian(rng.normal(size=d), S),
+        Gaussian.from_canonical(rng.normal(size=d), S),
+        Gaussian.point(rng.normal(size=d)),
+        Gaussian.flat(d),
+    ]
+    size = slot_size(d)
+    for g in messages:
+        arena = np.full(2 * size, np.nan)
+        _load(arena, 0, g)
+        arena.setflags(write=False)
+        view = _view(arena, 0, d)
+        again = np.full(size, np.nan)
+        _load(again, 0, view)  # the block copy
+        np.testing.assert_array_equal(again, arena[:size])
+        assert (view.is_point, view.is_flat, view.native_form) == (
+            g.is_point,
+            g.is_flat,
+            g.native_form,
+        )
+        assert (view.has_moments, view.has_canonical) == (g.has_moments, g.has_canonical)
+        if g.has_moments:
+            np.testing.assert_array_equal(view.mean, g.mean)
+            np.testing.assert_array_equal(view.cov, g.cov)
+        if g.has_canonical:
+            np.testing.assert_array_equal(view.xi, g.xi)
+            np.testing.assert_array_equal(view.precision, g.precision)

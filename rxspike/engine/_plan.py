@@ -5,7 +5,7 @@ and in which order (:func:`schedule`: the propagator's own rules on the presence
 not their values). If every one of them is a rule of a built-in linear node (``Prior``,
 ``Evidence``, ``Data``, ``LinearGaussian``, ``GaussianNode``, ``Linear``, ``Equality``,
 ``Addition``) or an edge marginal, the schedule becomes a :class:`Program`: a flat list of
-kernel instructions (:mod:`rxspike.engine._kernels`) over one arena of message slots, with the
+kernel instructions (:mod:`rxspike._kernels`) over one arena of message slots, with the
 node parameters in a parameter array. The program is kept for the later waves that the same
 sources start, while it stays their wave:
 
@@ -35,14 +35,14 @@ from typing import Any
 
 import numpy as np
 
-from rxspike._jit import AVAILABLE
-from rxspike.engine import _kernels as K
-from rxspike.gaussian import Gaussian
+from rxspike import _kernels as K
+from rxspike.gaussian import Gaussian, _load, _view
 
 __all__ = ["ENABLED", "Planner", "Program"]
 
-ENABLED = [AVAILABLE]
-"""``ENABLED[0]``: whether graphs compile their waves (numba is needed)."""
+ENABLED = K.ENABLED
+"""``ENABLED[0]``: whether graphs compile their waves (numba is needed); the same switch as
+:data:`rxspike._kernels.ENABLED`, which also turns the interpreted rules' kernels off."""
 
 _REJECTED = object()
 _SOURCE, _IFACE, _STREAM = 0, 1, 2
@@ -100,6 +100,7 @@ class Program:
         self.params = (
             np.concatenate([p.ravel() for p in self._params]) if self._params else np.zeros(1)
         )
+        self.params.setflags(write=False)  # (as the nodes' own, one compiled kernel for both)
         del self._size, self._slots, self._params, self._nparams, self._shared, self._keep
         del self._emitted
 
@@ -260,30 +261,16 @@ class Program:
             if g is None or g._d != d:
                 return False
             _load(arena, base, g)
-            loaded.append((g, base, d))
+            loaded.append((g, base))
         if self.program.shape[0] and K.run(self.program, arena, self.params):
             return False
         arena.setflags(write=False)
-        built: dict[int, Gaussian] = {}
-        for g, base, d in loaded:
-            built[base] = g
-            if g._can is True and g._mom is True:
-                continue
-            # the forms the kernels made for a loaded message, cached on it as the rules do
-            if g._can is not True and arena[base + 2] == 1.0:
-                start = base + 4 + d + d * d
-                g._xia = arena[start : start + d]
-                g._Wa = arena[start + d : start + d + d * d].reshape(d, d)
-                g._can = True
-            if g._mom is not True and arena[base + 1] == 1.0:
-                g._ma = arena[base + 4 : base + 4 + d]
-                g._Va = arena[base + 4 + d : base + 4 + d + d * d].reshape(d, d)
-                g._mom = True
+        built: dict[int, Gaussian] = {base: g for g, base in loaded}
         notify: list[tuple[Any, Any]] = []
         for stream, base, d, ifaces, others in self.emits:
             g = built.get(base)
             if g is None:
-                g = built[base] = _message(arena, base, d)
+                g = built[base] = _view(arena, base, d)
             stream.value = g
             for iface in ifaces:
                 if not iface.is_stopped:
@@ -311,63 +298,6 @@ def _modules() -> list[Any]:
 
         _MODULES.extend([nodes, addition, equality, linear_gaussian])
     return _MODULES
-
-
-def _load(arena: np.ndarray, base: int, g: Gaussian) -> None:
-    """Write ``g``'s stored forms and flags into the slot at ``base``."""
-    d = g._d
-    flag = g._flag
-    arena[base] = g._kind() if flag is None else flag
-    start = base + 4
-    if g._Va is not None:
-        arena[start : start + d] = g._m  # builds the arrays of a pending form
-        V: np.ndarray = g._Va
-        arena[start + d : start + d + d * d] = V.ravel()
-        arena[base + 1] = 1.0
-    elif g._m2 is not None:
-        m0, m1, v00, v01, v11 = g._m2
-        arena[start : start + 6] = (m0, m1, v00, v01, v01, v11)
-        arena[base + 1] = 1.0
-    else:
-        arena[base + 1] = -1.0 if g._mom is False else 0.0
-    start += d + d * d
-    if g._Wa is not None:
-        arena[start : start + d] = g._xi  # builds the arrays of a pending form
-        W: np.ndarray = g._Wa
-        arena[start + d : start + d + d * d] = W.ravel()
-        arena[base + 2] = 1.0
-    elif g._c2 is not None:
-        x0, x1, w00, w01, w11 = g._c2
-        arena[start : start + 6] = (x0, x1, w00, w01, w01, w11)
-        arena[base + 2] = 1.0
-    else:
-        arena[base + 2] = -1.0 if g._can is False else 0.0
-    arena[base + 3] = 1.0 if g._native_moments else 0.0
-
-
-def _message(arena: np.ndarray, base: int, d: int) -> Gaussian:
-    """The Gaussian stored in the slot at ``base`` of a read-only arena (views of it)."""
-    kind, mom, can, native = arena[base : base + 4].tolist()
-    g = object.__new__(Gaussian)
-    g._d, g._L, g._c2, g._m2 = d, None, None, None
-    start = base + 4
-    if mom == 1.0:
-        g._ma = arena[start : start + d]
-        g._Va = arena[start + d : start + d + d * d].reshape(d, d)
-    else:
-        g._ma = g._Va = None
-    start += d + d * d
-    if can == 1.0:
-        g._xia = arena[start : start + d]
-        g._Wa = arena[start + d : start + d + d * d].reshape(d, d)
-    else:
-        g._xia = g._Wa = None
-    g._mom = True if mom == 1.0 else (False if mom == -1.0 else None)
-    g._can = True if can == 1.0 else (False if can == -1.0 else None)
-    g._native_moments = native == 1.0
-    g._flag = int(kind)
-    g._proper = True if (mom == 1.0 or kind != K.REGULAR) else None
-    return g
 
 
 class Planner:

@@ -13,6 +13,7 @@ from typing import Any, TypeGuard
 
 import numpy as np
 
+from rxspike import _kernels as K
 from rxspike._derived import SHARED_DIM, Derived
 from rxspike.engine.edge import Edge
 from rxspike.engine.node import HEAD, TAIL, Node
@@ -420,6 +421,7 @@ class GaussianNode(_NoiseFactor):
     def __init__(self, name: str, inp: Edge, out: Edge, cov: Any) -> None:
         super().__init__(name)
         self.cov = _covariance(name, "cov", cov, inp)
+        self._kernel = K.pack(self.cov)  # the compiled rule's parameters
         self._init_energy()
         self.declare_interface("in", inp, HEAD)
         self.declare_interface("out", out, TAIL, inp.dim)
@@ -427,10 +429,10 @@ class GaussianNode(_NoiseFactor):
         self.declare_outbound("in", self._backward)
 
     def _forward(self, m: Gaussian) -> Gaussian:
-        return gaussian_node.forward(m, self.cov)
+        return gaussian_node.forward(m, self.cov, self._kernel)
 
     def _backward(self, m: Gaussian) -> Gaussian:
-        return gaussian_node.backward(m, self.cov)
+        return gaussian_node.backward(m, self.cov, self._kernel)
 
     def _factor(self) -> tuple[np.ndarray, None, None]:
         return self.cov, None, None
@@ -443,16 +445,17 @@ class Linear(Node):
         super().__init__(name)
         self.A = _matrix(name, "A", A, out, inp)
         self.b = _offset(name, b, out)
+        self._kernel = linear._kernel(self.A, self.b)
         self.declare_interface("in", inp, HEAD)
         self.declare_interface("out", out, TAIL)
         self.declare_outbound("out", self._forward)
         self.declare_outbound("in", self._backward)
 
     def _forward(self, m: Gaussian) -> Gaussian:
-        return linear.forward(m, self.A, self.b)
+        return linear.forward(m, self.A, self.b, self._kernel)
 
     def _backward(self, m: Gaussian) -> Gaussian:
-        return linear.backward(m, self.A, self.b)
+        return linear.backward(m, self.A, self.b, self._kernel)
 
     def energy_terms(self) -> tuple[float, float]:
         """``(0, H)``: minus the entropy of the belief on ``in`` (deterministic node)."""
@@ -472,7 +475,7 @@ class LinearGaussian(_NoiseFactor):
         self.A = _matrix(name, "A", A, out, inp)
         self.Q = _covariance(name, "Q", Q, out)
         self.b = _offset(name, b, out)
-        self._plan2 = linear_gaussian.plan2(self.A, self.b, self.Q)  # the 2-D rules' floats
+        self._kernel = linear_gaussian._kernel(self.A, self.b, self.Q)
         self._init_energy()
         self.declare_interface("in", inp, HEAD)
         self.declare_interface("out", out, TAIL)
@@ -480,10 +483,10 @@ class LinearGaussian(_NoiseFactor):
         self.declare_outbound("in", self._backward)
 
     def _forward(self, m: Gaussian) -> Gaussian:
-        return linear_gaussian.forward(m, self.A, self.b, self.Q, self._plan2)
+        return linear_gaussian.forward(m, self.A, self.b, self.Q, self._kernel)
 
     def _backward(self, m: Gaussian) -> Gaussian:
-        return linear_gaussian.backward(m, self.A, self.b, self.Q, self._plan2)
+        return linear_gaussian.backward(m, self.A, self.b, self.Q, self._kernel)
 
     def _factor(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         return self.Q, self.A, self.b
@@ -545,8 +548,7 @@ def _noise_terms(
             floats = node._floats2 = _floats2(node, Q, A, b, noise)
         offset, Lam, base, G1, K1, G2, K2 = floats
         if out_point:
-            at = m_out._m2  # observed data built from floats: no arrays
-            y0, y1 = (at[0], at[1]) if at is not None else m_out.mean.tolist()
+            y0, y1 = m_out.mean.tolist()
             c = [offset[0] + y0, offset[1] + y1]
             one = energy.factor_floats2(m_in, G1, K1, c, Lam)
             if one is not None:

@@ -35,7 +35,26 @@ import numpy as np
 
 from rxspike._jit import jit
 from rxspike.errors import MessageError
-from rxspike.gaussian import Gaussian, _canonical_floats2, _moments_floats2
+from rxspike.gaussian import Gaussian
+
+
+def _floats(g: Gaussian, canonical: bool) -> tuple[float, float, float, float, float] | None:
+    ok = g._canonical_ok() if canonical else g._moments_ok()
+    if not ok:
+        return None
+    v, M = (g._xi, g._W) if canonical else (g._m, g._V)
+    assert v is not None and M is not None
+    (a, b), (_, c) = M.tolist()
+    v0, v1 = v.tolist()
+    return v0, v1, a, b, c
+
+
+def _canonical_floats2(g: Gaussian) -> tuple[float, float, float, float, float] | None:
+    return _floats(g, True)
+
+
+def _moments_floats2(g: Gaussian) -> tuple[float, float, float, float, float] | None:
+    return _floats(g, False)
 
 __all__ = [
     "FactorPlan",
@@ -529,7 +548,7 @@ def _density2(message: Gaussian) -> tuple[float, float, float, float, float, flo
     if prior is None:
         return None
     logdet, v00, v01, v11 = prior
-    if message._m2 is not None or message._m is not None:
+    if message._m is not None:
         moments = _moments_floats2(message)
         assert moments is not None  # a stored moment form or its floats
         m0, m1 = moments[:2]

@@ -20,9 +20,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from rxspike import _kernels as K
 from rxspike.errors import MessageError
-from rxspike.gaussian import Gaussian
-from rxspike.linalg import sandwich2
+from rxspike.gaussian import Gaussian, _apply
 
 __all__ = ["backward", "check_shape", "forward", "invertible_inverse"]
 
@@ -63,19 +63,26 @@ def check_shape(A: np.ndarray, dim: int, side: int, what: str) -> None:
         )
 
 
-def forward(m_in: Gaussian, A: np.ndarray, b: np.ndarray | None = None) -> Gaussian:
-    """Message toward ``out`` for ``out = A in + b`` (see module docstring)."""
+def _kernel(A: np.ndarray, b: np.ndarray | None) -> tuple[np.ndarray, int]:
+    """``(params, flags)`` of a node's validated ``A`` and ``b`` for the kernels of
+    :mod:`rxspike._kernels` (``OP_LINEAR_FWD``, ``OP_LINEAR_BWD``; made once, by the node)."""
+    return K.pack(A, b), K.HAS_B if b is not None else 0
+
+
+def forward(
+    m_in: Gaussian,
+    A: np.ndarray,
+    b: np.ndarray | None = None,
+    packed: tuple[np.ndarray, int] | None = None,
+) -> Gaussian:
+    """Message toward ``out`` for ``out = A in + b`` (see module docstring). ``packed``: the
+    node's :func:`_kernel`, whose compiled rule makes the regular cases."""
     check_shape(A, m_in.dim, 1, "forward")
+    if packed is not None and K.ENABLED[0]:
+        message = _apply(K.OP_LINEAR_FWD, m_in, None, A.shape[0], packed[0], 0, packed[1])
+        if message is not None:
+            return message
     if m_in.has_moments:
-        if A.shape == (2, 2):  # Python floats: ~5x fewer numpy calls
-            a = A.tolist()
-            m0, m1 = m_in.mean.tolist()
-            y0, y1 = a[0][0] * m0 + a[0][1] * m1, a[1][0] * m0 + a[1][1] * m1
-            if b is not None:
-                b0, b1 = b.tolist()
-                y0, y1 = y0 + b0, y1 + b1
-            (v00, v01), (_, v11) = m_in.cov.tolist()
-            return Gaussian._from_floats2((y0, y1), sandwich2(a, (v00, v01, v11)), canonical=False)
         m = A @ m_in.mean
         if b is not None:
             m = m + b
@@ -95,22 +102,20 @@ def forward(m_in: Gaussian, A: np.ndarray, b: np.ndarray | None = None) -> Gauss
     )
 
 
-def backward(m_out: Gaussian, A: np.ndarray, b: np.ndarray | None = None) -> Gaussian:
-    """Message toward ``in`` for ``out = A in + b`` (see module docstring)."""
+def backward(
+    m_out: Gaussian,
+    A: np.ndarray,
+    b: np.ndarray | None = None,
+    packed: tuple[np.ndarray, int] | None = None,
+) -> Gaussian:
+    """Message toward ``in`` for ``out = A in + b`` (see module docstring). ``packed``: as in
+    :func:`forward`."""
     check_shape(A, m_out.dim, 0, "backward")
+    if packed is not None and K.ENABLED[0]:
+        message = _apply(K.OP_LINEAR_BWD, m_out, None, A.shape[1], packed[0], 0, packed[1])
+        if message is not None:
+            return message
     if m_out.has_canonical:
-        if A.shape == (2, 2):  # Python floats: ~5x fewer numpy calls
-            (a00, a01), (a10, a11) = A.tolist()
-            w = m_out.precision.tolist()
-            x0, x1 = m_out.xi.tolist()
-            if b is not None:
-                b0, b1 = b.tolist()
-                x0 -= w[0][0] * b0 + w[0][1] * b1
-                x1 -= w[1][0] * b0 + w[1][1] * b1
-            W2 = sandwich2(((a00, a10), (a01, a11)), (w[0][0], w[0][1], w[1][1]))
-            return Gaussian._from_floats2(
-                (a00 * x0 + a10 * x1, a01 * x0 + a11 * x1), W2, canonical=True
-            )
         W = m_out.precision
         xi = m_out.xi if b is None else m_out.xi - W @ b
         return Gaussian.from_canonical(A.T @ xi, A.T @ (W @ A), validate=False)

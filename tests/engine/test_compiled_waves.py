@@ -16,9 +16,10 @@ import numpy as np
 import pytest
 
 from rxspike import Data, Equality, FactorGraph, Gaussian, LinearGaussian, Prior
-from rxspike.engine import _kernels as K
+from rxspike import _kernels as K
 from rxspike.engine import _plan as plan
 from rxspike.errors import RuleError
+from rxspike.gaussian import _load, _view
 from rxspike.models.state_space import FilterSlice
 from tests.engine.test_random_graphs import _close, _gaussian, _observe, _reference, _spd, _Tree
 
@@ -188,7 +189,7 @@ def _np(a: Any) -> np.ndarray:
 
 
 def _slot(arena: np.ndarray, base: int, g: Gaussian) -> None:
-    plan._load(arena, base, g)
+    _load(arena, base, g)
 
 
 def _rel(x: np.ndarray, y: np.ndarray) -> float:
@@ -228,7 +229,7 @@ def test_the_product_kernel_equals_the_extended_precision_product(d):
         _slot(arena, 0, a)
         _slot(arena, size, b)
         assert K._product(arena, 2 * size, 0, size, d)
-        got = plan._message(arena, 2 * size, d)
+        got = _view(arena, 2 * size, d)
         Vi = _mp(V) ** -1
         Vn = (Vi + _mp(W)) ** -1
         mn = Vn * (Vi * _mp(m.reshape(d, 1)) + _mp(xi.reshape(d, 1)))
@@ -247,7 +248,7 @@ def test_the_convolution_kernels_equal_the_extended_precision_convolution(d):
     arena = np.zeros(2 * size)
     _slot(arena, 0, Gaussian.from_canonical(xi, W))
     assert K._convolve(arena, size, 0, d, S)
-    got = plan._message(arena, size, d)
+    got = _view(arena, size, d)
     Wn = ((_mp(W) ** -1) + _mp(S)) ** -1
     assert _rel(got.precision, _np(Wn)) < 1e-12
     assert _rel(got.xi, _np(Wn * (_mp(W) ** -1) * _mp(xi.reshape(d, 1))).ravel()) < 1e-12
@@ -255,7 +256,7 @@ def test_the_convolution_kernels_equal_the_extended_precision_convolution(d):
     params = np.concatenate([A.ravel(), b, S.ravel()])
     _slot(arena, 0, Gaussian(m, V))
     assert K._linear_forward(arena, size, 0, d, d, params, 0, K.HAS_B | K.HAS_Q)
-    got = plan._message(arena, size, d)
+    got = _view(arena, size, d)
     mA = _mp(A)
     assert _rel(got.cov, _np(mA * _mp(V) * mA.T + _mp(S))) < 1e-12
     assert _rel(got.mean, _np(mA * _mp(m.reshape(d, 1)) + _mp(b.reshape(d, 1))).ravel()) < 1e-12

@@ -11,14 +11,15 @@ import warnings
 import numpy as np
 import pytest
 
+from rxspike import _kernels as K
 from rxspike.engine import Data, Evidence, FactorGraph, GaussianNode, LinearGaussian, Prior, Stream
 from rxspike.engine.latest import latest_value, watch
 from rxspike.engine.nonlinear_node import Nonlinear
 from rxspike.engine.propagation import PropagationWarning, Propagator
 from rxspike.errors import GraphError, MessageError
-from rxspike.gaussian import Gaussian
+from rxspike.gaussian import Gaussian, _load, _view
 from rxspike.models.state_space import build_chain
-from rxspike.rules import energy, gaussian_node, linear, linear_gaussian
+from rxspike.rules import energy, linear_gaussian
 
 
 # ----------------------------------------------------------------------------- propagator
@@ -190,58 +191,66 @@ def test_latest_value_of_a_watched_stream():
         latest_value(stream, "the thing")
 
 
-# ----------------------------------------------------------------------------- 2-D float paths
-def _random_2d(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    L = rng.normal(size=(2, 2))
-    return rng.normal(size=2), L @ L.T + 0.1 * np.eye(2)
+# ----------------------------------------------------------------------------- kernel rules
+def _random_spd(rng: np.random.Generator, d: int) -> tuple[np.ndarray, np.ndarray]:
+    L = rng.normal(size=(d, d))
+    return rng.normal(size=d), L @ L.T + 0.1 * np.eye(d)
 
 
-def test_messages_from_floats_build_their_arrays_on_demand_and_equal_array_messages():
-    rng = np.random.default_rng(3)
-    for _ in range(20):
-        m, V = _random_2d(rng)
-        moments = Gaussian._from_floats2(tuple(m), (V[0, 0], V[0, 1], V[1, 1]), canonical=False)
-        canonical = Gaussian._from_floats2(
-            tuple(m), (V[0, 0], V[0, 1], V[1, 1]), canonical=True
+def _in_slot(g: Gaussian) -> Gaussian:
+    """``g`` as a message in a slot of a read-only arena (as a kernel makes them)."""
+    arena = np.empty(K.slot_size(g.dim))
+    _load(arena, 0, g)
+    arena.setflags(write=False)
+    return _view(arena, 0, g.dim)
+
+
+@pytest.mark.parametrize("d", [1, 2, 3, 5])
+def test_the_kernel_product_equals_the_closed_form_and_its_arrays_are_read_only(d):
+    """A moment form times a canonical form, in the compiled rule: ``V' = (V^-1 + W)^-1``,
+    ``m' = V' (V^-1 m + xi)`` (numpy's inverses as the oracle)."""
+    rng = np.random.default_rng(3 + d)
+    for _ in range(10):
+        m, V = _random_spd(rng, d)
+        xi, W = _random_spd(rng, d)
+        product = Gaussian(m, V) * Gaussian.from_canonical(xi, W)
+        assert product._arena is not None  # made by the kernel
+        V_ref = np.linalg.inv(np.linalg.inv(V) + W)
+        np.testing.assert_allclose(product.cov, V_ref, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(
+            product.mean, V_ref @ (np.linalg.solve(V, m) + xi), rtol=1e-9, atol=1e-12
         )
-        assert moments.allclose(Gaussian(m, V), rtol=1e-13)
-        assert canonical.allclose(Gaussian.from_canonical(m, V), rtol=1e-13)
-        product = moments * canonical  # the 2-D product, on floats
-        reference = Gaussian(m, V) * Gaussian.from_canonical(m, V)
-        np.testing.assert_allclose(product.precision, reference.precision, rtol=1e-12)
-        np.testing.assert_allclose(product.mean, reference.mean, rtol=1e-10, atol=1e-12)
         with pytest.raises(ValueError):
-            product.precision[0, 0] = 1.0  # the built arrays are read-only
-    point = Gaussian._from_floats2((1.0, 2.0), (0.0, 0.0, 0.0), canonical=False)
-    flat = Gaussian._from_floats2((0.0, 0.0), (0.0, 0.0, 0.0), canonical=True)
-    assert point.is_point and not point.is_flat and flat.is_flat and not flat.is_point
-    np.testing.assert_array_equal(point.mean, [1.0, 2.0])
-    np.testing.assert_array_equal(point.cov, np.zeros((2, 2)))
+            product.cov[0, 0] = 1.0  # views of a read-only arena
 
 
 @pytest.mark.parametrize("frozen", [True, False])
-def test_linear_gaussian_plan_gives_the_general_rules_messages(frozen):
-    rng = np.random.default_rng(11)
-    for _ in range(20):
-        A = rng.normal(size=(2, 2))
-        b = rng.normal(size=2)
-        _, Q = _random_2d(rng)
+@pytest.mark.parametrize("d", [1, 2, 3, 4])
+def test_the_linear_gaussian_kernel_gives_the_numpy_rules_messages(frozen, d):
+    rng = np.random.default_rng(11 + d)
+    k = max(1, d - 1)
+    for _ in range(10):
+        A = rng.normal(size=(k, d))
+        b = rng.normal(size=k)
+        _, Q = _random_spd(rng, k)
         if frozen:
             for array in (A, b, Q):
                 array.setflags(write=False)
-        plan = linear_gaussian.plan2(A, b, Q)
-        assert plan is not None and (plan.factors is not None) == frozen
-        m, V = _random_2d(rng)
+        packed = linear_gaussian._kernel(A, b, Q)
+        assert (packed.backward is not packed.forward) == frozen  # point factors: frozen only
+        m, V = _random_spd(rng, d)
         message = Gaussian(m, V)
-        forward = linear_gaussian.forward(message, A, b, Q, plan)
-        reference = gaussian_node.forward(linear.forward(message, A, b), Q)
-        assert forward.allclose(reference, rtol=1e-10, atol=1e-12)
-        for out in (Gaussian.from_canonical(m, V), Gaussian.point(m)):
-            backward = linear_gaussian.backward(out, A, b, Q, plan)
-            expected = linear.backward(gaussian_node.backward(out, Q), A, b)
+        forward = linear_gaussian.forward(message, A, b, Q, packed)
+        assert forward._arena is not None
+        np.testing.assert_allclose(forward.mean, A @ m + b, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(forward.cov, A @ V @ A.T + Q, rtol=1e-12, atol=1e-12)
+        mo, Vo = _random_spd(rng, k)
+        for out in (Gaussian.from_canonical(mo, Vo), Gaussian.point(mo)):
+            backward = linear_gaussian.backward(out, A, b, Q, packed)
+            expected = linear_gaussian.backward(out, A, b, Q)  # the numpy rules
+            assert backward._arena is not None and expected._arena is None
             np.testing.assert_allclose(backward.precision, expected.precision, rtol=1e-9)
             np.testing.assert_allclose(backward.xi, expected.xi, rtol=1e-9, atol=1e-12)
-    assert linear_gaussian.plan2(np.eye(3), None, np.eye(3)) is None
 
 
 def test_data_points_from_floats_equal_the_general_path():
@@ -258,35 +267,34 @@ def test_data_points_from_floats_equal_the_general_path():
             data.push(bad)
 
 
-def test_compiled_predictive_density_equals_scipy_for_messages_built_from_floats():
-    """2-D messages built from Python floats (their arrays made on first use) reach the
+def test_compiled_predictive_density_equals_scipy_for_messages_in_slots():
+    """Messages in the slots of a read-only arena (their arrays made on first use) reach the
     compiled predictive energy as any other message."""
     from scipy import stats
 
     rng = np.random.default_rng(5)
     for _ in range(30):
-        m, V = _random_2d(rng)
-        source_xi, source_W = _random_2d(rng)
+        m, V = _random_spd(rng, 2)
+        source_xi, source_W = _random_spd(rng, 2)
         A, b, y = rng.normal(size=(2, 2)), rng.normal(size=2), rng.normal(size=2)
-        _, Q = _random_2d(rng)
-        message = Gaussian._from_floats2(tuple(m), (V[0, 0], V[0, 1], V[1, 1]), canonical=False)
-        point = Gaussian._from_floats2(tuple(y), (0.0, 0.0, 0.0), canonical=False)
-        source = Gaussian._from_floats2(
-            tuple(source_xi), (source_W[0, 0], source_W[0, 1], source_W[1, 1]), canonical=True
-        )
+        _, Q = _random_spd(rng, 2)
+        message = _in_slot(Gaussian(m, V))
+        point = _in_slot(Gaussian.point(y))
+        source = _in_slot(Gaussian.from_canonical(source_xi, source_W))
         fast = energy.predictive(message, point, (A, b, Q), source)
         oracle = -stats.multivariate_normal(A @ m + b, A @ V @ A.T + Q).logpdf(y)
         assert fast == pytest.approx(oracle, rel=1e-9, abs=1e-9)
-    improper = Gaussian._from_floats2((0.0, 0.0), (-1.0, 0.0, 1.0), canonical=True)
+    improper = _in_slot(Gaussian.from_canonical([0.0, 0.0], [[-1.0, 0.0], [0.0, 1.0]],
+                                                validate=False))
     assert energy.predictive(message, point, (A, b, Q), improper) is None
 
 
-def test_messages_from_floats_survive_copy_and_pickle():
+def test_messages_in_slots_survive_copy_and_pickle():
     import copy
     import pickle
 
-    moments = Gaussian._from_floats2((1.0, 2.0), (1.0, 0.1, 2.0), canonical=False)
-    product = moments * Gaussian._from_floats2((0.5, 1.0), (2.0, 0.0, 1.0), canonical=True)
+    moments = _in_slot(Gaussian([1.0, 2.0], [[1.0, 0.1], [0.1, 2.0]]))
+    product = moments * Gaussian.from_canonical([0.5, 1.0], [[2.0, 0.0], [0.0, 1.0]])
     for message in (moments, product):
         clones = (pickle.loads(pickle.dumps(message)), copy.deepcopy(message), copy.copy(message))
         for clone in clones:

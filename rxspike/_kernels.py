@@ -23,10 +23,15 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from rxspike._jit import jit
+from rxspike._jit import AVAILABLE, jit
 
 _F64 = NDArray[np.float64]
 """A float64 array: the arena, the parameters and the views of a slot."""
+
+ENABLED = [AVAILABLE]
+"""``ENABLED[0]``: whether the rules of the built-in linear nodes and the message product run
+these kernels (numba is needed): in compiled waves and, one rule per call, in interpreted ones.
+Set it to False for the numpy rules everywhere."""
 
 OK, DEFER = 0, 1
 
@@ -47,6 +52,15 @@ HAS_B, HAS_Q, HAS_POINT, NEGATE = 1, 2, 4, 8
 _RANK_RTOL = 4.0 * np.finfo(np.float64).eps
 _TOL2X4 = 4.0 * _RANK_RTOL * 2
 _PSD_TOL = 1e-9  # rxspike.gaussian.PSD_TOL
+
+
+def pack(*arrays: np.ndarray | None) -> _F64:
+    """A node's parameters as one contiguous, read-only float64 array (None: absent), in the
+    order its kernel reads them."""
+    parts = [np.ravel(arr).astype(np.float64) for arr in arrays if arr is not None]
+    packed = np.concatenate(parts) if parts else np.zeros(1)
+    packed.setflags(write=False)
+    return packed
 
 
 def slot_size(d: int) -> int:
@@ -80,6 +94,56 @@ def _W(arena: _F64, base: int, d: int) -> _F64:
 @jit(nogil=False)
 def _finite(a: _F64) -> np.bool_:
     return np.isfinite(np.sum(a)) or np.all(np.isfinite(a))
+
+
+_LOOPS = 24
+"""Inner dimension up to which :func:`_mm` and :func:`_mv` run their own loops (no BLAS call,
+whose overhead dominates small products); larger products call BLAS."""
+
+
+@jit(nogil=False)
+def _mm(a: _F64, b: _F64) -> _F64:
+    """``a @ b`` (any layouts, transposes included)."""
+    n, k = a.shape
+    m = b.shape[1]
+    if k > _LOOPS:
+        return np.ascontiguousarray(a) @ np.ascontiguousarray(b)
+    out = np.zeros((n, m))
+    for i in range(n):
+        for p in range(k):
+            x = a[i, p]
+            for j in range(m):
+                out[i, j] += x * b[p, j]
+    return out
+
+
+@jit(nogil=False)
+def _mv(a: _F64, x: _F64) -> _F64:
+    """``a @ x`` (any layout)."""
+    n, k = a.shape
+    if k > _LOOPS:
+        return np.ascontiguousarray(a) @ np.ascontiguousarray(x)
+    out = np.empty(n)
+    for i in range(n):
+        acc = 0.0
+        for p in range(k):
+            acc += a[i, p] * x[p]
+        out[i] = acc
+    return out
+
+
+@jit(nogil=False)
+def _lower_solve_t(R: _F64, F: _F64) -> _F64:
+    """``F R^-T`` for a lower-triangular ``R`` (rows of ``F`` by forward substitution)."""
+    n, k = F.shape
+    out = np.empty((n, k))
+    for i in range(n):
+        for j in range(k):
+            t = F[i, j]
+            for p in range(j):
+                t -= R[j, p] * out[i, p]
+            out[i, j] = t / R[j, j]
+    return out
 
 
 @jit(nogil=False)
@@ -163,7 +227,7 @@ def _pd_inverse(a: _F64, out: _F64) -> int:
                 for k in range(j, i):
                     t -= L[i, k] * Li[k, j]
                 Li[i, j] = t / L[i, i]
-        inv = Li.T @ Li
+        inv = _mm(Li.T, Li)
         # 1 / lambda_min(C) <= ||C^-1||_F and lambda_max(C) <= n: not singular for sure
         decided = n * (_RANK_RTOL * n) * np.sqrt(np.sum(inv * inv)) < 1.0
     if not decided:  # the eigenvalues decide
@@ -172,7 +236,7 @@ def _pd_inverse(a: _F64, out: _F64) -> int:
             return 0
         for j in range(n):
             L[:, j] = u[:, j] / lam[j]
-        inv = L @ u.T
+        inv = _mm(L, u.T)
     for i in range(n):
         for j in range(n):
             c[i, j] = (inv[i, j] / s[i]) / s[j]
@@ -202,7 +266,7 @@ def _ensure(arena: _F64, base: int, d: int, want: int) -> int:
         out_vec, out_mat = _m(arena, base, d), _V(arena, base, d)
     done = _pd_inverse(mat, out_mat)
     if done == 1:
-        out_vec[:] = out_mat @ vec
+        out_vec[:] = _mv(out_mat, vec)
         arena[base + want] = 1.0
     elif done == 0:
         arena[base + want] = -1.0
@@ -264,11 +328,11 @@ def _linear_forward(
         return False
     A = params[p : p + k * d].reshape((k, d))
     p += k * d
-    m = A @ _m(arena, a, d)
+    m = _mv(A, _m(arena, a, d))
     if flags & HAS_B:
         m = m + params[p : p + k]
         p += k
-    V = A @ _V(arena, a, d) @ A.T
+    V = _mm(_mm(A, _V(arena, a, d)), A.T)
     if flags & HAS_Q:
         V = V + params[p : p + k * k].reshape((k, k))
     return _set_moments(arena, out, k, m, V)
@@ -279,38 +343,43 @@ def _convolve_canonical(
     arena: _F64, out: int, xi: _F64, W: _F64, cov: _F64, shift: _F64, has_shift: bool
 ) -> bool:
     """The square-root canonical convolution of ``rules.gaussian_node.convolve`` for a proper
-    ``(xi, W)``: ``W = F F^T`` from the scaled eigen-decomposition, ``I + F^T cov F = Z diag(mu)
-    Z^T``, ``W' = G diag(1 / mu) G^T`` with ``G = F Z``, ``xi' = xi - W' cov xi`` (``+ W'
-    shift``); False for an improper ``W``."""
+    ``(xi, W)``: ``W = F F^T`` (Cholesky, else the scaled eigen-decomposition of a singular
+    ``W``), ``M = I + F^T cov F = R R^T`` (Cholesky: its eigenvalues are at least 1),
+    ``W' = G G^T`` with ``G = F R^-T`` (PSD by construction), ``xi' = xi - W' cov xi``
+    (``+ W' shift``); False for an improper ``W``."""
     d = W.shape[0]
-    s = np.empty(d)
-    top = 0.0
-    for i in range(d):
-        s[i] = np.sqrt(abs(W[i, i]))
-        top = max(top, s[i])
-    for i in range(d):
-        if s[i] == 0.0:
-            s[i] = top if top > 0.0 else 1.0
-    c = np.empty((d, d))
-    for i in range(d):
-        for j in range(d):
-            c[i, j] = (W[i, j] / s[i]) / s[j]
-    lam, U = np.linalg.eigh(c)
-    if not lam[0] >= -_PSD_TOL:
-        return False
     F = np.empty((d, d))
+    if not _cholesky(W, F):
+        s = np.empty(d)
+        top = 0.0
+        for i in range(d):
+            s[i] = np.sqrt(abs(W[i, i]))
+            top = max(top, s[i])
+        for i in range(d):
+            if s[i] == 0.0:
+                s[i] = top if top > 0.0 else 1.0
+        c = np.empty((d, d))
+        for i in range(d):
+            for j in range(d):
+                c[i, j] = (W[i, j] / s[i]) / s[j]
+        lam, U = np.linalg.eigh(c)
+        if not lam[0] >= -_PSD_TOL:
+            return False
+        for i in range(d):
+            for j in range(d):
+                F[i, j] = U[i, j] * np.sqrt(max(lam[j], 0.0)) * s[i]
+    M = _mm(_mm(F.T, cov), F)
     for i in range(d):
-        for j in range(d):
-            F[i, j] = U[i, j] * np.sqrt(max(lam[j], 0.0)) * s[i]
-    mu, Z = np.linalg.eigh(F.T @ cov @ F + np.eye(d))
-    G = F @ Z
-    for j in range(d):
-        G[:, j] /= np.sqrt(mu[j])
+        M[i, i] += 1.0
+    R = np.empty((d, d))
+    if not _cholesky(M, R):
+        return False
+    G = _lower_solve_t(R, F)
     Wn = np.empty((d, d))
-    _symmetrize(G @ G.T, Wn)
-    xn = xi - Wn @ (cov @ xi)
+    _symmetrize(_mm(G, G.T), Wn)
+    xn = xi - _mv(Wn, _mv(cov, xi))
     if has_shift:
-        xn = xn + Wn @ shift
+        xn = xn + _mv(Wn, shift)
     return _set_canonical(arena, out, d, xn, Wn)
 
 
@@ -335,8 +404,8 @@ def _map_back(arena: _F64, out: int, a: int, k: int, d: int, A: _F64, b: _F64, h
     W = _W(arena, a, k)
     xi = _xi(arena, a, k).copy()
     if has_b:
-        xi = xi - W @ b
-    return _set_canonical(arena, out, d, A.T @ xi, A.T @ (W @ A))
+        xi = xi - _mv(W, b)
+    return _set_canonical(arena, out, d, _mv(A.T, xi), _mm(A.T, _mm(W, A)))
 
 
 @jit(nogil=False)
@@ -360,7 +429,7 @@ def _lg_backward(
         y = _m(arena, a, k).copy()
         if flags & HAS_B:
             y = y - b
-        return _set_canonical(arena, out, d, H @ y, Wc)
+        return _set_canonical(arena, out, d, _mv(H, y), Wc)
     if arena[a + NAT] != 1.0 and kind == FLAT:
         _set_flat(arena, out, d)
         return True
@@ -438,7 +507,9 @@ def _psd_factor(W: _F64) -> tuple[bool, _F64]:
 @jit(nogil=False)
 def _product_sqrt(arena: _F64, out: int, mom: int, can: int, d: int) -> int:
     """The square-root update of ``gaussian._product_moments_canonical``: 1 done, 0 natural
-    parameters add instead, -1 defer."""
+    parameters add instead, -1 defer. ``V = F F^T``, ``W = L L^T``, ``B = F^T L``;
+    ``I + B B^T = R R^T`` (Cholesky) and ``V' = X X^T`` with ``X = F R^-T`` (the numpy rule's
+    singular value decomposition of ``B`` gives the same ``V'``)."""
     V = _V(arena, mom, d)
     W = _W(arena, can, d)
     F = np.empty((d, d))
@@ -452,14 +523,18 @@ def _product_sqrt(arena: _F64, out: int, mom: int, can: int, d: int) -> int:
     ok, L = _psd_factor(W)
     if not ok:
         return 0
-    U, sv, _ = np.linalg.svd(F.T @ L)
-    X = F @ U
-    for j in range(sv.shape[0]):
-        X[:, j] /= np.sqrt(1.0 + sv[j] * sv[j])
+    B = _mm(F.T, L)
+    M = _mm(B, B.T)  # I + F^T W F = R R^T: eigenvalues at least 1
+    for i in range(d):
+        M[i, i] += 1.0
+    R = np.empty((d, d))
+    if not _cholesky(M, R):
+        return -1
+    X = _lower_solve_t(R, F)  # V' = F M^-1 F^T = X X^T
     Vn = np.empty((d, d))
-    _symmetrize(X @ X.T, Vn)
+    _symmetrize(_mm(X, X.T), Vn)
     m = _m(arena, mom, d)
-    mn = m + Vn @ (_xi(arena, can, d) - W @ m)
+    mn = m + _mv(Vn, _xi(arena, can, d) - _mv(W, m))
     return 1 if _set_moments(arena, out, d, mn, Vn) else -1
 
 
@@ -520,7 +595,7 @@ def _moment_pair_moments(arena: _F64, out: int, a: int, b: int, d: int) -> None:
             m0[i] = mb[i]
         else:
             m0[i] = min(ma[i], mb[i])
-    m = m0 + V @ (_W(arena, a, d) @ (ma - m0) + _W(arena, b, d) @ (mb - m0))
+    m = m0 + _mv(V, _mv(_W(arena, a, d), ma - m0) + _mv(_W(arena, b, d), mb - m0))
     if _finite(m):  # else (a difference of the means overflows) made from xi when asked
         _m(arena, out, d)[:] = m
         arena[out + MOM] = 1.0
@@ -557,27 +632,53 @@ def _add(arena: _F64, out: int, p: int, q: int, d: int, negate: int) -> bool:
 
 
 @jit(nogil=False)
+def step(
+    op: int, out: int, a: int, b: int, da: int, dout: int, p: int, flags: int,
+    arena: _F64, params: _F64,
+) -> bool:
+    """Run one instruction ``(op, out, a, b, da, dout, p, flags)`` on ``arena``: the rule
+    ``op`` from the slots at ``a`` (and ``b``: the second factor, or the scratch slot of
+    ``OP_LG_BWD``; its dimension is ``da``) into the slot at ``out`` (dimension ``dout``), with
+    the node's parameters at ``params[p:]``; False where it defers."""
+    if op == OP_LINEAR_FWD:
+        return _linear_forward(arena, out, a, da, dout, params, p, flags)
+    if op == OP_CONVOLVE:
+        return _convolve(arena, out, a, da, params[p : p + da * da].reshape((da, da)))
+    if op == OP_LG_BWD:
+        return _lg_backward(arena, out, a, da, dout, params, p, flags, b)
+    if op == OP_LINEAR_BWD:
+        A = params[p : p + da * dout].reshape((da, dout))
+        b_out = params[p + da * dout : p + da * dout + da]
+        return _map_back(arena, out, a, da, dout, A, b_out, flags & HAS_B)
+    if op == OP_PRODUCT:
+        return _product(arena, out, a, b, da)
+    if op == OP_ADD:
+        return _add(arena, out, a, b, da, flags & NEGATE)
+    return False
+
+
+@jit(nogil=False)
+def apply(
+    op: int, arena: _F64, a_src: _F64, a_base: int, b_src: _F64, b_base: int, da: int,
+    dout: int, p: int, flags: int, params: _F64,
+) -> bool:
+    """One rule outside a compiled wave, into ``arena`` (``2 slot_size(da) + slot_size(dout)``
+    floats): a copy of the slot at ``a_base`` of ``a_src``, one of the slot at ``b_base`` of
+    ``b_src`` (empty ``b_src``: none; the slot is the scratch of ``OP_LG_BWD`` then), and the
+    result of :func:`step` at ``2 slot_size(da)``; False where the rule defers."""
+    size = 4 + 2 * da + 2 * da * da
+    arena[:size] = a_src[a_base : a_base + size]
+    if b_src.shape[0]:
+        arena[size : 2 * size] = b_src[b_base : b_base + size]
+    return step(op, 2 * size, 0, size, da, dout, p, flags, arena, params)
+
+
+@jit(nogil=False)
 def run(program: NDArray[np.int64], arena: _F64, params: _F64) -> int:
-    """Run the ``(n, 8)`` int64 ``program`` on ``arena``; the index + 1 of the first
-    instruction that defers, or 0 when every one succeeded."""
+    """Run the ``(n, 8)`` int64 ``program`` (one :func:`step` per row) on ``arena``; the index
+    + 1 of the first instruction that defers, or 0 when every one succeeded."""
     for i in range(program.shape[0]):
         op, out, a, b, da, dout, p, flags = program[i]
-        if op == OP_LINEAR_FWD:
-            ok = _linear_forward(arena, out, a, da, dout, params, p, flags)
-        elif op == OP_CONVOLVE:
-            ok = _convolve(arena, out, a, da, params[p : p + da * da].reshape((da, da)))
-        elif op == OP_LG_BWD:
-            ok = _lg_backward(arena, out, a, da, dout, params, p, flags, b)
-        elif op == OP_LINEAR_BWD:
-            A = params[p : p + da * dout].reshape((da, dout))
-            b_out = params[p + da * dout : p + da * dout + da]
-            ok = _map_back(arena, out, a, da, dout, A, b_out, flags & HAS_B)
-        elif op == OP_PRODUCT:
-            ok = _product(arena, out, a, b, da)
-        elif op == OP_ADD:
-            ok = _add(arena, out, a, b, da, flags & NEGATE)
-        else:
-            ok = False
-        if not ok:
+        if not step(op, out, a, b, da, dout, p, flags, arena, params):
             return i + 1
     return 0
