@@ -937,8 +937,13 @@ def _load(arena: np.ndarray, base: int, g: Gaussian) -> None:
         arena[base : base + n] = src[start : start + n]
         return
     flag = g._flag
-    arena[base] = g._kind() if flag is None else flag
     start = base + 4
+    if flag == _POINT and g._Va is not None and g._mom is True:  # observed data: zero V
+        arena[base : base + 4] = _POINT_HEADER
+        arena[start : start + d] = g._m
+        arena[start + d : start + d + d * d] = 0.0
+        return
+    arena[base] = g._kind() if flag is None else flag
     V = g._Va
     if V is not None:
         arena[start : start + d] = g._ma
@@ -981,6 +986,7 @@ def _view(arena: np.ndarray, base: int, d: int) -> Gaussian:
     return g
 
 
+_POINT_HEADER = (float(_POINT), 1.0, -1.0, 1.0)  # a point mass's slot header (kind, forms)
 _NONE = np.zeros(0)
 _NONE.setflags(write=False)
 _NO_PARAMS = np.zeros(1)

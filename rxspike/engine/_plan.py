@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from rxspike import _kernels as K
-from rxspike.gaussian import Gaussian, _load, _view
+from rxspike.gaussian import _load, _view
 
 __all__ = ["ENABLED", "Planner", "Program"]
 
@@ -96,6 +96,7 @@ class Program:
                 raise _Reject
         self.program = np.array(ops, dtype=np.int64).reshape(-1, 8)
         self.size = self._size
+        self._count = 0
         self.emits = self._observers()
         self.params = (
             np.concatenate([p.ravel() for p in self._params]) if self._params else np.zeros(1)
@@ -225,13 +226,16 @@ class Program:
         raise _Reject
 
     # ------------------------------------------------------------------ running
-    def _observers(self) -> list[tuple[Any, int, int, tuple[Any, ...], tuple[Any, ...]]]:
-        """``(stream, base, d, interfaces, others)`` of each emitted stream: its observers split
-        (fixed while the program is valid): node interfaces get the message as their inbound
-        one, marginals are in the program, the others are notified."""
+    def _observers(self) -> list[tuple[Any, int, int, int, tuple[Any, ...], tuple[Any, ...]]]:
+        """``(stream, base, d, index, interfaces, others)`` of each emitted stream: ``index``
+        of its message among the wave's messages (the loaded ones first, in load order, then
+        one per other slot it emits), and its observers split (fixed while the program is
+        valid): node interfaces get the message as their inbound one, marginals are in the
+        program, the others are notified."""
         from rxspike.engine.edge import _Marginal
         from rxspike.engine.node import Interface
 
+        index = {base: i for i, (_, base, _, _, _) in enumerate(self.loads)}
         emits = []
         for stream, base, d, _ in self._emitted:
             ifaces, others = [], []
@@ -241,14 +245,17 @@ class Program:
                     ifaces.append(observer)
                 elif kind is not _Marginal:
                     others.append(observer)
-            emits.append((stream, base, d, tuple(ifaces), tuple(others)))
+            i = index.setdefault(base, len(index))
+            emits.append((stream, base, d, i, tuple(ifaces), tuple(others)))
+        self._count = len(index)
         return emits
 
     def run(self) -> bool:
         """Load, run and (on success) emit; False, with nothing changed, if a kernel deferred
         or an input is missing."""
         arena = np.empty(self.size)  # a new one per wave: the messages are views of it
-        loaded = []
+        made: list[Any] = [None] * self._count
+        i = 0
         for owner, base, d, where, stream in self.loads:
             if where == _SOURCE:
                 g = owner._message
@@ -261,16 +268,16 @@ class Program:
             if g is None or g._d != d:
                 return False
             _load(arena, base, g)
-            loaded.append((g, base))
+            made[i] = g
+            i += 1
         if self.program.shape[0] and K.run(self.program, arena, self.params):
             return False
         arena.setflags(write=False)
-        built: dict[int, Gaussian] = {base: g for g, base in loaded}
         notify: list[tuple[Any, Any]] = []
-        for stream, base, d, ifaces, others in self.emits:
-            g = built.get(base)
+        for stream, base, d, i, ifaces, others in self.emits:
+            g = made[i]
             if g is None:
-                g = built[base] = _view(arena, base, d)
+                g = made[i] = _view(arena, base, d)
             stream.value = g
             for iface in ifaces:
                 if not iface.is_stopped:
