@@ -440,10 +440,10 @@ def _lg_backward(
 
 @jit(nogil=False)
 def _psd_factor(W: _F64) -> tuple[bool, _F64]:
-    """``gaussian._psd_factor_or_none``: ``L`` with ``W = L L^T``, its Cholesky factor, or for a
-    singular ``W`` the pivoted Cholesky factor of its diagonally scaled form (``rank``
-    columns, LAPACK's ``dpstrf`` with its default tolerance); ``(False, ...)`` for a ``W`` that
-    is not PSD (that factor misses it by more than ``n PSD_TOL`` in scaled units)."""
+    """``gaussian.products._psd_factor_or_none``: ``L`` with ``W = L L^T``, its Cholesky
+    factor, or for a singular ``W`` the pivoted Cholesky factor of its diagonally scaled form
+    (``rank`` columns, LAPACK's ``dpstrf`` with its default tolerance); ``(False, ...)`` for a
+    ``W`` that is not PSD (that factor misses it by more than ``n PSD_TOL`` in scaled units)."""
     n = W.shape[0]
     L = np.empty((n, n))
     if _cholesky(W, L):
@@ -506,7 +506,7 @@ def _psd_factor(W: _F64) -> tuple[bool, _F64]:
 
 @jit(nogil=False)
 def _product_sqrt(arena: _F64, out: int, mom: int, can: int, d: int) -> int:
-    """The square-root update of ``gaussian._product_moments_canonical``: 1 done, 0 natural
+    """The square-root update of ``gaussian.products._product_moments_canonical``: 1 done, 0 natural
     parameters add instead, -1 defer. ``V = F F^T``, ``W = L L^T``, ``B = F^T L``;
     ``I + B B^T = R R^T`` (Cholesky) and ``V' = X X^T`` with ``X = F R^-T`` (the numpy rule's
     singular value decomposition of ``B`` gives the same ``V'``)."""
@@ -580,8 +580,8 @@ def _product(arena: _F64, out: int, a: int, b: int, d: int) -> bool:
 @jit(nogil=False)
 def _moment_pair_moments(arena: _F64, out: int, a: int, b: int, d: int) -> None:
     """The moments of the product ``out`` of two regular moment forms, made at once as
-    ``gaussian._product_moment_pair`` makes them (the mean anchored, per component, at the
-    mean of the factor with the smaller variance: ``gaussian._anchor``)."""
+    ``gaussian.products._product_moment_pair`` makes them (the mean anchored, per component, at the
+    mean of the factor with the smaller variance: ``gaussian.products._anchor``)."""
     V = _V(arena, out, d)
     if _pd_inverse(_W(arena, out, d), V) == 0:
         arena[out + MOM] = -1.0

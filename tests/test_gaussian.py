@@ -489,7 +489,7 @@ def test_a_message_loaded_into_a_slot_and_viewed_is_the_same_message(d: int) -> 
     """``_load`` then ``_view`` (how kernels read and make messages) keep the forms, the flags
     and the native form of every kind of message; a viewed message is copied as one block."""
     from rxspike._kernels import slot_size
-    from rxspike.gaussian import _load, _view
+    from rxspike.gaussian.slots import _load, _view
 
     rng = np.random.default_rng(21 + d)
     F = rng.normal(size=(d, d))

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from rxspike import _kernels as K
-from rxspike.gaussian import _load, _view
+from rxspike.gaussian.slots import _load, _view
 
 __all__ = ["ENABLED", "Planner", "Program"]
 

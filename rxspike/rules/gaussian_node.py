@@ -18,7 +18,8 @@ import numpy as np
 
 from rxspike import _kernels as K
 from rxspike.errors import MessageError
-from rxspike.gaussian import PSD_TOL, Gaussian, _apply
+from rxspike.gaussian import PSD_TOL, Gaussian
+from rxspike.gaussian.slots import _apply
 from rxspike.linalg import scaled_eigh, symmetrize
 
 __all__ = ["backward", "convolve", "forward"]

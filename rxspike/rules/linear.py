@@ -22,7 +22,8 @@ import numpy as np
 
 from rxspike import _kernels as K
 from rxspike.errors import MessageError
-from rxspike.gaussian import Gaussian, _apply
+from rxspike.gaussian import Gaussian
+from rxspike.gaussian.slots import _apply
 
 __all__ = ["backward", "check_shape", "forward", "invertible_inverse"]
 

@@ -26,7 +26,8 @@ import numpy as np
 from rxspike import _kernels as K
 from rxspike._derived import Derived
 from rxspike.errors import MessageError
-from rxspike.gaussian import Gaussian, _apply
+from rxspike.gaussian import Gaussian
+from rxspike.gaussian.slots import _apply
 from rxspike.linalg import pd_inverse_or_none, psd_factor, symmetrize
 from rxspike.rules import gaussian_node, linear
 

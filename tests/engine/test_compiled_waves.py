@@ -19,7 +19,7 @@ from rxspike import Data, Equality, FactorGraph, Gaussian, LinearGaussian, Prior
 from rxspike import _kernels as K
 from rxspike.engine import _plan as plan
 from rxspike.errors import RuleError
-from rxspike.gaussian import _load, _view
+from rxspike.gaussian.slots import _load, _view
 from rxspike.models.state_space import FilterSlice
 from tests.engine.test_random_graphs import _close, _gaussian, _observe, _reference, _spd, _Tree
 

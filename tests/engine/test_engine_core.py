@@ -17,7 +17,8 @@ from rxspike.engine.latest import latest_value, watch
 from rxspike.engine.nonlinear_node import Nonlinear
 from rxspike.engine.propagation import PropagationWarning, Propagator
 from rxspike.errors import GraphError, MessageError
-from rxspike.gaussian import Gaussian, _load, _view
+from rxspike.gaussian import Gaussian
+from rxspike.gaussian.slots import _load, _view
 from rxspike.models.state_space import build_chain
 from rxspike.rules import energy, linear_gaussian
 

@@ -29,7 +29,7 @@ import reactivex
 from filterpy.kalman import KalmanFilter
 
 from rxspike import Gaussian, kalman_filter, rts_smoother
-from rxspike.gaussian import _product_moments_canonical
+from rxspike.gaussian.products import _product_moments_canonical
 from tests.lgssm_reference import kalman_rts_mpmath
 
 DPS = 60

@@ -1,0 +1,119 @@
+"""Message slots: a :class:`~rxspike.gaussian.Gaussian` in the flat float64 layout of
+:mod:`rxspike._kernels` (``[kind, mom, can, native, m, V, xi, W]``), and one kernel rule run
+on messages (:func:`_apply`). A message a kernel makes lives in a slot of a read-only arena
+(``Gaussian._arena``, ``_base``) and makes its arrays as views of it on first use."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rxspike import _kernels as K
+from rxspike.gaussian.forms import _PENDING, _POINT, _REGULAR, Gaussian
+
+__all__: list[str] = []
+
+
+def _load(arena: np.ndarray, base: int, g: Gaussian) -> None:
+    """Write ``g``'s stored forms and flags into the slot at ``base`` of ``arena`` (the layout
+    of :mod:`rxspike._kernels`); a message that lives in a slot is copied as one block."""
+    d = g._d
+    src = g._arena
+    if src is not None:
+        n = 4 + 2 * d + 2 * d * d
+        start = g._base
+        arena[base : base + n] = src[start : start + n]
+        return
+    flag = g._flag
+    start = base + 4
+    if flag == _POINT and g._Va is not None and g._mom is True:  # observed data: zero V
+        arena[base : base + 4] = _POINT_HEADER
+        arena[start : start + d] = g._m
+        arena[start + d : start + d + d * d] = 0.0
+        return
+    arena[base] = g._kind() if flag is None else flag
+    V = g._Va
+    if V is not None:
+        arena[start : start + d] = g._ma
+        arena[start + d : start + d + d * d] = V.ravel()
+        arena[base + 1] = 1.0
+    else:
+        arena[base + 1] = -1.0 if g._mom is False else 0.0
+    start += d + d * d
+    W = g._Wa
+    if W is not None:
+        arena[start : start + d] = g._xia
+        arena[start + d : start + d + d * d] = W.ravel()
+        arena[base + 2] = 1.0
+    else:
+        arena[base + 2] = -1.0 if g._can is False else 0.0
+    arena[base + 3] = 1.0 if g._native_moments else 0.0
+
+
+def _view(arena: np.ndarray, base: int, d: int) -> Gaussian:
+    """The message in the slot at ``base`` of the read-only ``arena``; its forms' arrays are
+    views of the slot, made on first use."""
+    kind, mom, can, native = arena[base : base + 4].tolist()
+    g = object.__new__(Gaussian)
+    g._d, g._L, g._arena, g._base = d, None, arena, base
+    if mom == 1.0:
+        g._ma = g._Va = _PENDING
+        g._mom = g._proper = True
+    else:
+        g._ma = g._Va = None
+        g._mom = None if mom == 0.0 else False
+        g._proper = True if kind != _REGULAR else None
+    if can == 1.0:
+        g._xia = g._Wa = _PENDING
+        g._can = True
+    else:
+        g._xia = g._Wa = None
+        g._can = None if can == 0.0 else False
+    g._native_moments = native == 1.0
+    g._flag = int(kind)
+    return g
+
+
+_POINT_HEADER = (float(_POINT), 1.0, -1.0, 1.0)  # a point mass's slot header (kind, forms)
+_NONE = np.zeros(0)
+_NONE.setflags(write=False)
+_NO_PARAMS = np.zeros(1)
+_NO_PARAMS.setflags(write=False)
+
+
+def _slot(g: Gaussian) -> np.ndarray:
+    """The read-only arena that holds ``g`` at ``g._base``: its own slot, made and kept on
+    first use for a message that has none (a kernel reads messages from slots)."""
+    arena = g._arena
+    if arena is None:
+        arena = np.empty(4 + 2 * g._d + 2 * g._d * g._d)
+        _load(arena, 0, g)
+        arena.setflags(write=False)
+        g._arena, g._base = arena, 0
+    return arena
+
+
+def _apply(
+    op: int,
+    a: Gaussian,
+    b: Gaussian | None,
+    d_out: int,
+    params: np.ndarray = _NO_PARAMS,
+    p: int = 0,
+    flags: int = 0,
+) -> Gaussian | None:
+    """The kernel rule ``op`` of :mod:`rxspike._kernels` on the message ``a`` (and ``b``: the
+    product's or the sum's second message), with a node's read-only parameters ``params[p:]``
+    (:func:`rxspike._kernels.apply`): the message of dimension ``d_out`` it makes, or None
+    where the kernel defers (the numpy rule decides). The result lives in a slot of a new,
+    read-only arena: its arrays are views of it."""
+    d = a._d
+    size = 4 + 2 * d + 2 * d * d
+    arena = np.empty(2 * size + 4 + 2 * d_out + 2 * d_out * d_out)
+    if b is None:
+        done = K.apply(op, arena, _slot(a), a._base, _NONE, 0, d, d_out, p, flags, params)
+    else:
+        done = K.apply(op, arena, _slot(a), a._base, _slot(b), b._base, d, d_out, p, flags, params)
+    if not done:
+        return None
+    arena.setflags(write=False)
+    return _view(arena, 2 * size, d_out)
