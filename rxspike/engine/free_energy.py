@@ -4,31 +4,30 @@ Per wave, after the messages and the marginals settled (the propagator's last ph
 
     F = sum over nodes a of (U_a - H[q_a]) + sum over edges i of (deg_i - 1) H[q_i]
 
-``U_a - H[q_a]`` comes from each node's :meth:`~rxspike.engine.node.Node.energy_terms` (pure
-rules in :mod:`rxspike.rules.energy`), ``q_i = forward * backward`` is the edge marginal and
-``deg_i`` counts the edge's attached ends whose node takes part. Point-mass edges (observed data,
-known controls) are clamped constants and have no entropy term; a flat source (a ``Data`` node
-with a missing observation, a flat ``Prior``/``Evidence``) is a constant factor and drops out, as
-does the open end of an edge. On a tree with exact messages ``F = -log Z``: for a state-space
-model, ``-log p(y_1:N)``.
+The terms come from the free-energy protocol declared on :class:`~rxspike.engine.node.Node`:
+``energy_terms`` gives ``U_a - H[q_a]`` (pure rules in :mod:`rxspike.rules.energy`), and
+``clamps``, ``sends_factor``/``energy_given``, ``lends_beliefs``/``energy_beliefs`` and
+``energy_conditional`` say what a node lends to the exact cancellations below (the defaults lend
+nothing). ``q_i = forward * backward`` is the edge marginal and ``deg_i`` counts the edge's
+attached ends whose node takes part. Point-mass edges (observed data, known controls) are
+clamped constants and have no entropy term; a flat source (a ``Data`` node with a missing
+observation, a flat ``Prior``/``Evidence``) is a constant factor and drops out, as does the open
+end of an edge. On a tree with exact messages ``F = -log Z``: for a state-space model,
+``-log p(y_1:N)``.
 
-Three exact cancellations keep equal terms of opposite sign from being computed (see
-:class:`FreeEnergy`): a one-interface source's entropy against its edge's; the entropy of a
-linear-Gaussian node's belief on its only free variable (the other one clamped, as in a Kalman
-update) against one unit of that edge's; and a *chain*, a source followed by normalised
-conditional densities (``N(out; A in + b, Q)``, ``Q`` PD), whose terms and inner entropies sum to
-one term read off the chain's last forward message: on a filter slice the whole free energy is
-``-log N(y; C m + b, C V C^T + R)`` from the transition's forward message ``N(m, V)``. A
-source's edge marginal is read from the neighbouring linear-Gaussian node's joint belief, so the
-message to the source is not needed.
+One route assembles the sum (:class:`FreeEnergy`): the layout of a graph structure is a list of
+chains and one :class:`_Sum` of the other nodes and edges; a chain is a term whose value is read
+off one message when its identity holds in the wave, else the :class:`_Sum` of its own members.
+On a filter slice the whole free energy is then ``-log N(y; C m + b, C V C^T + R)`` from the
+transition's forward message ``N(m, V)``.
 
 Cost: subscribing makes every message the terms read computed each wave (otherwise messages
 nobody listens to stay stale): all of them except the observed data's forward messages and the
 messages to sources whose neighbour lends its belief. Each read stream is watched (a message
 schedules the task), except, on a graph without suppression, a source's message that its
-linear-Gaussian neighbour always relays to a watched stream. On top of that, one small dense
+belief-lending neighbour always relays to a watched stream. On top of that, one small dense
 solve per stochastic node outside the chains, one entropy per remaining edge term and one
-density per chain.
+compiled predictive density per chain.
 """
 
 from __future__ import annotations
@@ -39,10 +38,8 @@ from typing import TYPE_CHECKING, Any
 
 from rxspike.engine.node import Pending
 from rxspike.engine.stream import Stream, TaskObserver
-from rxspike.errors import MessageError, RuleError
+from rxspike.errors import RuleError
 from rxspike.rules.energy import (
-    Moments,
-    density_energy,
     edge_entropy,
     is_density,
     moments_entropy,
@@ -51,11 +48,11 @@ from rxspike.rules.energy import (
 )
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from rxspike.engine.graph import FactorGraph
 
 __all__ = ["FreeEnergyTerms"]
-
-_INF = math.inf
 
 
 @dataclass(frozen=True)
@@ -76,10 +73,270 @@ class FreeEnergyTerms:
 
 
 def _clamped(edge: Any) -> bool:
-    """Whether the edge's head is a ``Data`` node: the edge is observed (a point mass, clamped)
-    or missing (the node is a constant factor), and has no entropy term either way."""
+    """Whether the edge's head is a node that ``clamps`` it (``Data``): the edge is observed (a
+    point mass) or missing (the node is a constant factor), and has no entropy term either way."""
     head = edge.head
-    return head is not None and getattr(head.node, "clamps", False)
+    return head is not None and head.node is not None and head.node.clamps
+
+
+def _other_end(iface: Any) -> Any:
+    """The other end (an interface, or None: open) of ``iface``'s edge."""
+    edge = iface.edge
+    return edge.head if iface is edge.tail else edge.tail
+
+
+class _Sum:
+    """The Bethe sum over some nodes and the edges among them, with the two cancellations of
+    :class:`FreeEnergy` worked out once per structure (no edge of the set ends at a node
+    outside it, except at the open ends and in ``Data``).
+
+    Attributes:
+        terms: ``(node, slot, ends)`` of every node but the reduced sources and the data.
+            ``slot >= 0`` for a node that ``lends_beliefs`` (its belief's marginals kept in
+            ``beliefs[slot]``), else -1. ``ends`` (None unless the node lends and has two
+            interfaces): per interface, its edge if that edge has an entropy term, else None.
+            When the node's belief has that variable as its only free one in a wave (the other
+            clamped), the belief is the edge's marginal and its entropy cancels one unit of the
+            edge's.
+        sources: ``(source, edge, slot, index, id(other end node))`` of every node that
+            ``sends_factor`` whose edge's other end is a node with two or more interfaces: its
+            entropy cancels against its edge's. ``slot >= 0``: the edge marginal is
+            ``beliefs[slot][index]``, from the other end's joint belief (the source's inbound
+            message is then not needed); ``-1``: from the source's own ``energy_terms``.
+        data: The nodes that ``clamps``: an observation's term is ``(0, 0)`` and a missing
+            one's is None (a constant factor), so they add nothing and are only listed in the
+            breakdown.
+        edges: ``(edge, id(tail node), id(head node))`` of every other edge that is not clamped
+            (an open end has id 0, never a present node).
+        beliefs: One slot per lending node, rewritten each wave.
+    """
+
+    __slots__ = ("beliefs", "data", "edges", "sources", "terms")
+
+    def __init__(
+        self,
+        nodes: list[Any],
+        edges: list[Any],
+        reduced: dict[int, tuple[Any, Any, Any]],
+        skip: set[int],
+    ) -> None:
+        slots: dict[int, int] = {}
+        for node in nodes:
+            if id(node) not in reduced and node.lends_beliefs:
+                slots[id(node)] = len(slots)
+        self.beliefs: list[Any] = [None] * len(slots)
+        self.sources: list[tuple[Any, Any, int, int, int]] = []
+        self.terms: list[tuple[Any, int, Any]] = []
+        self.data: list[Any] = []
+        self.edges: list[tuple[Any, int, int]] = []
+        entropic: set[int] = set()
+        for edge in edges:
+            if id(edge) not in skip and not _clamped(edge):
+                entropic.add(id(edge))
+                tail, head = edge.tail, edge.head
+                self.edges.append(
+                    (
+                        edge,
+                        0 if tail is None else id(tail.node),
+                        0 if head is None else id(head.node),
+                    )
+                )
+        for node in nodes:
+            if id(node) in reduced:
+                _, edge, other = reduced[id(node)]
+                index = list(other.node._interfaces).index(other.name)
+                slot = slots.get(id(other.node), -1)
+                self.sources.append((node, edge, slot, index, id(other.node)))
+            elif node.clamps:
+                self.data.append(node)
+            else:
+                slot = slots.get(id(node), -1)
+                ends = None
+                if slot >= 0 and len(node._interfaces) == 2:
+                    ends = [
+                        iface.edge if id(iface.edge) in entropic else None
+                        for iface in node._interfaces.values()
+                    ]
+                    if not any(ends):
+                        ends = None
+                self.terms.append((node, slot, ends))
+
+    def total(
+        self,
+        detail: bool,
+        nodes: dict[str, tuple[float, float]],
+        edges: dict[str, tuple[int, float]],
+        wave: int,
+    ) -> float | None:
+        """This wave's sum (nats; None while a message is missing), recording the breakdown in
+        ``nodes`` and ``edges`` with ``detail``. A failing term raises RuleError naming its node
+        or edge."""
+        present: set[int] = set()
+        cut: dict[int, int] = {}  # id(edge) -> units of its entropy cancelled this wave
+        total = 0.0
+        beliefs = self.beliefs
+        node = None
+        try:  # one handler for the loops (free in CPython 3.11 until something raises)
+            for node, slot, ends in self.terms:
+                if slot < 0:
+                    part = node.energy_terms()
+                    if part is None:
+                        continue
+                    U, H = part
+                else:
+                    U, H, lent = node.energy_beliefs()
+                    beliefs[slot] = lent
+                present.add(id(node))
+                if detail:
+                    nodes[node.name] = (U, H)
+                if ends is not None and (lent[0] is None) != (lent[1] is None):
+                    # one free variable: the belief is its edge's marginal, its entropy one
+                    # unit of the edge's (if that edge has an entropy term)
+                    edge = ends[0] if lent[1] is None else ends[1]
+                    if edge is not None:
+                        key = id(edge)
+                        cut[key] = cut.get(key, 0) + 1
+                        total += U
+                        continue
+                total += U - H
+            if detail:
+                for node in self.data:
+                    part = node.energy_terms()
+                    if part is not None:
+                        nodes[node.name] = part
+            for node, edge, slot, index, other in self.sources:
+                if slot >= 0:
+                    q = beliefs[slot][index]
+                    U = node.energy_given(q)
+                    if U is None:
+                        continue
+                    total += U  # - H[q_a] + H[q_i] = 0
+                    if detail:
+                        H = 0.0 if q is None else moments_entropy(q, "edge marginal")
+                        nodes[node.name] = (U, H)
+                        if q is not None:
+                            edges[edge.name] = (1, H)
+                    continue
+                part = node.energy_terms()
+                if part is None:
+                    continue
+                U, H = part
+                cancels = other in present  # deg_i = 2: the edge's entropy is H[q_a]
+                total += U if cancels else U - H
+                if detail:
+                    nodes[node.name] = (U, H)
+                    if cancels and not node.message.is_point:
+                        edges[edge.name] = (1, H)
+        except Pending:
+            return None
+        except Exception as exc:
+            assert node is not None  # raised in the loop over the nodes
+            error = RuleError(
+                f"free energy of node {node.name!r} ({type(node).__name__}) failed: "
+                f"{type(exc).__name__}: {exc}"
+            )
+            error.__cause__ = exc
+            raise error from exc
+        for edge, tail, head in self.edges:
+            # an edge has two ends: deg_i - 1 is 1 when both nodes take part, else 0; less the
+            # units cancelled by nodes whose belief is this edge's marginal
+            degree = 1 if tail in present and head in present else 0
+            coefficient = degree - cut.get(id(edge), 0) if cut else degree
+            if coefficient == 0 and not (detail and degree):
+                continue
+            marginal = edge._marginal
+            if marginal is not None and marginal.stream.observers and marginal.wave == wave:
+                q = marginal.stream.value  # computed in this wave's marginal phase
+            else:
+                forward, backward = edge.forward.value, edge.backward.value
+                if forward is None or backward is None:
+                    return None
+                q = None
+            try:
+                entropy = product_entropy(forward, backward) if q is None else edge_entropy(q)
+            except Exception as exc:
+                error = RuleError(
+                    f"free energy: entropy of edge {edge.name!r} failed: {type(exc).__name__}: "
+                    f"{exc}"
+                )
+                error.__cause__ = exc
+                raise error from exc
+            if entropy is None:
+                continue
+            total += coefficient * entropy
+            if detail and degree:
+                edges[edge.name] = (degree, entropy)
+        return total
+
+
+class _Chain:
+    """A source ``f_s`` sending forward into ``a_1 -> ... -> a_k``, each a normalised density of
+    its ``out`` given its ``in`` (``energy_conditional``), the last output observed by a node
+    that ``clamps`` it, folded into one term (see :class:`FreeEnergy`): ``-log o_k(y)`` (``o_k``
+    the last forward message) at an observation ``y``, ``0`` when it is missing.
+
+    Attributes:
+        sent, into, point: The streams of the source's message, of the last node's inbound
+            message on ``in`` and of the data's message.
+        constants: The last node's ``(A, b, Q)``.
+        members: The :class:`_Sum` of the chain's nodes and edges: its value when the identity
+            does not hold in a wave, or when the breakdown is observed.
+    """
+
+    __slots__ = ("constants", "into", "members", "point", "sent")
+
+    def __init__(
+        self,
+        edges: list[Any],
+        last: Any,
+        constants: tuple[np.ndarray, np.ndarray, np.ndarray],
+        members: _Sum,
+    ) -> None:
+        interfaces = last._interfaces
+        self.sent, self.into, self.point = (
+            edges[0].forward,
+            interfaces["in"].inbound,
+            interfaces["out"].inbound,
+        )
+        self.constants = constants
+        self.members = members
+
+    @staticmethod
+    def find(source: Any, edge: Any) -> tuple[list[Any], list[Any], Any] | None:
+        """``(nodes, edges, constants)`` of the chain from ``source`` on ``edge``: ``a_1 ...
+        a_k`` with the source's edge, every ``a_j``'s output edge and ``a_k``'s constants, or
+        None when the source is not the tail of ``edge`` or no such nodes lead to data."""
+        tail = edge.tail
+        if tail is None or tail.node is not source:
+            return None
+        nodes: list[Any] = []
+        edges = [edge]
+        end = edge.head
+        while end is not None and end.name == "in":
+            node = end.node
+            if list(node._interfaces) != ["in", "out"] or not node.lends_beliefs:
+                return None
+            constants = node.energy_conditional()
+            if constants is None:
+                return None
+            nodes.append(node)
+            edge = node._interfaces["out"].edge
+            edges.append(edge)
+            end = edge.head
+            if end is not None and end.node.clamps:
+                nodes.append(end.node)
+                return nodes, edges, constants
+        return None
+
+    def value(self) -> float | None:
+        """``-log o_k(y)`` when the identity holds in this wave (the source is a normalisable
+        density, :func:`~rxspike.rules.energy.predictive`'s tests pass), else None."""
+        density, into, point = self.sent.value, self.into.value, self.point.value
+        if density is None or into is None or point is None:
+            return None
+        if point.is_flat:  # missing: -log of a normalised density's integral
+            return 0.0 if is_density(density) else None
+        return predictive(into, point, self.constants, density)
 
 
 class _Layout:
@@ -90,273 +347,67 @@ class _Layout:
             (edges and nodes are only ever added, and an end is attached only by adding a
             node), so the count identifies the structure (``suppress`` decides which streams
             need a watch).
-        terms: ``(node, slot, ends)`` of every node but the reduced sources. ``slot >= 0`` for a
-            node that lends its belief marginals (``energy_beliefs``, kept in
-            ``beliefs[slot]``), else -1. ``ends`` (None unless the node lends and has two
-            interfaces): per interface, its edge if that edge has an entropy term, else None.
-            When the node's belief has that variable as its only free one in a wave (the other
-            clamped), the belief is the edge's marginal and its entropy cancels one unit of the
-            edge's.
-        sources: ``(source, edge, slot, index, id(other end node))`` of every single-interface
-            source (``energy_given``) whose edge's other end is a node with two or more
-            interfaces: its entropy cancels against its edge's (see :class:`FreeEnergy`).
-            ``slot >= 0``: the edge marginal is ``beliefs[slot][index]``, from the other end's
-            joint belief (the source's inbound message is then not needed); ``-1``: from the
-            source's own ``energy_terms`` (``forward * backward``).
-        data: The ``Data`` nodes (``clamps``): an observation's term is ``(0, 0)`` and a missing
-            one's is None (a constant factor), so they add nothing and are only listed in the
-            breakdown.
-        edges: ``(edge, id(tail node), id(head node))`` of every other edge that is not clamped
-            (an open end has id 0, never a present node).
+        chains: The chains folded (:class:`_Chain`).
+        rest: The :class:`_Sum` of every node and edge outside the chains (None when there is
+            none: a filter slice is one chain).
         streams: The message streams the terms read, less those of sources whose every message
             is relayed to a watched stream in the same wave (:func:`_relayed`).
-        beliefs: One slot per lending node, rewritten each wave.
-        chains: The chains folded (:class:`_Chain`; empty unless built with ``chains``). A chain
-            ending in data is in ``terms`` (``slot = -1``); one ending at a lending node is in
-            ``sources``, with that node's slot.
-        fast: The same graph's layout with its chains folded (None when it has none): the sum
-            used unless the breakdown is observed or a chain falls back.
-        observed: With ``chains``: the chains when every term is a chain ending in data (a
-            filter slice), else None. On the graph's own layout: the same list when each of
-            them is 2-D (:meth:`FreeEnergy.run` adds them in its own frame), else None.
     """
 
-    __slots__ = (
-        "beliefs",
-        "chains",
-        "data",
-        "edges",
-        "fast",
-        "key",
-        "observed",
-        "sources",
-        "streams",
-        "terms",
-    )
+    __slots__ = ("chains", "key", "rest", "streams")
 
-    def __init__(self, graph: FactorGraph, chains: bool = False) -> None:
+    def __init__(self, graph: FactorGraph) -> None:
         self.key = (graph._version, graph.suppress)
         reduced: dict[int, tuple[Any, Any, Any]] = {}  # id(source) -> (source, edge, other end)
         for node in graph.nodes.values():
             interfaces = node._interfaces
-            if len(interfaces) != 1 or not callable(getattr(node, "energy_given", None)):
+            if len(interfaces) != 1 or not node.sends_factor:
                 continue
             (iface,) = interfaces.values()
-            edge = iface.edge
-            other = edge.head if iface is edge.tail else edge.tail
+            other = _other_end(iface)
             owner = None if other is None else other.node
-            if other is not None and owner is not None and len(owner._interfaces) >= 2:
-                reduced[id(node)] = (node, edge, other)
-        found: list[_Chain] = []
+            if owner is not None and len(owner._interfaces) >= 2:
+                reduced[id(node)] = (node, iface.edge, other)
+        skip = {id(edge) for _, edge, _ in reduced.values()}
+        self.chains: list[_Chain] = []
         folded: set[int] = set()  # ids of the nodes and edges of the chains
-        if chains:
-            for source, edge, _ in list(reduced.values()):
-                chain = _Chain.find(source, edge)
-                if chain is not None:
-                    found.append(chain)
-                    del reduced[id(source)]
-                    folded.update(id(item) for item in (source, *chain.nodes, *chain.edges))
-        slots: dict[int, int] = {}
-        for node in graph.nodes.values():
-            if id(node) not in reduced and id(node) not in folded and _lends(node):
-                slots[id(node)] = len(slots)
-        self.beliefs: list[Any] = [None] * len(slots)
-        self.sources: list[tuple[Any, Any, int, int, int]] = []
-        borrowed: set[int] = set()  # ids of the streams no term reads
-        for node, edge, other in reduced.values():
-            slot = slots.get(id(other.node), -1)
-            index = list(other.node._interfaces).index(other.name)
-            self.sources.append((node, edge, slot, index, id(other.node)))
-            if slot >= 0:
-                borrowed.add(id(other.outbound))  # the source's inbound message
-        self.terms: list[tuple[Any, int, Any]] = []
-        for chain in found:
-            if chain.data is not None:  # ends in an observation: a term of its own
-                self.terms.append((chain, -1, None))
-                continue
-            end = chain.edges[-1].head  # a lending node: its belief gives the edge marginal
-            index = list(end.node._interfaces).index(end.name)
-            self.sources.append((chain, chain.edges[-1], slots[id(end.node)], index, 0))
-        skip = {id(edge) for _, edge, _ in reduced.values()} | folded
-        self.edges: list[tuple[Any, int, int]] = []
+        for source, edge, _ in reduced.values():
+            found = _Chain.find(source, edge)
+            if found is not None:
+                nodes, edges, constants = found
+                members = _Sum([source, *nodes], edges, reduced, skip)
+                self.chains.append(_Chain(edges, nodes[-2], constants, members))
+                folded.update(id(item) for item in (source, *nodes, *edges))
+        rest = _Sum(
+            [node for node in graph.nodes.values() if id(node) not in folded],
+            [edge for edge in graph.edges.values() if id(edge) not in folded],
+            reduced,
+            skip,
+        )
+        self.rest = rest if rest.terms or rest.sources or rest.edges or rest.data else None
+        # the messages to sources whose neighbour lends its belief: no term reads them
+        borrowed = {
+            id(other.outbound) for _, _, other in reduced.values() if other.node.lends_beliefs
+        }
         self.streams: list[Any] = []
-        entropic: set[int] = set()
         for edge in graph.edges.values():
-            clamped = _clamped(edge)
-            if not clamped and id(edge) not in skip:
-                entropic.add(id(edge))
-                tail, head = edge.tail, edge.head
-                self.edges.append(
-                    (
-                        edge,
-                        0 if tail is None else id(tail.node),
-                        0 if head is None else id(head.node),
-                    )
-                )
             # observed data: its forward message is never read
-            for stream in (edge.backward,) if clamped else (edge.backward, edge.forward):
+            for stream in (edge.backward,) if _clamped(edge) else (edge.backward, edge.forward):
                 if id(stream) not in borrowed:
                     self.streams.append(stream)
         if not graph.suppress:
             relayed = _relayed(graph, self.streams)
             self.streams = [stream for stream in self.streams if id(stream) not in relayed]
-        self.data: list[Any] = []
-        for node in graph.nodes.values():
-            if id(node) in reduced or id(node) in folded:
-                continue
-            if getattr(node, "clamps", False):
-                self.data.append(node)
-                continue
-            slot = slots.get(id(node), -1)
-            ends = None
-            if slot >= 0 and len(node._interfaces) == 2:
-                ends = [
-                    iface.edge if id(iface.edge) in entropic else None
-                    for iface in node._interfaces.values()
-                ]
-                if not any(ends):
-                    ends = None
-            self.terms.append((node, slot, ends))
-        self.chains = found
-        # the chains, when each ends in data and nothing else has a term (a filter slice)
-        self.observed: list[_Chain] | None = None
-        if found and not self.sources and not self.edges:
-            if all(isinstance(node, _Chain) for node, _, _ in self.terms):
-                self.observed = [chain for chain, _, _ in self.terms]
-        self.fast: _Layout | None = None
-        if not chains and any(_Chain.find(node, edge) for node, edge, _ in reduced.values()):
-            fast = _Layout(graph, True)  # the same sum with the chains folded (see FreeEnergy)
-            if fast.chains:
-                self.fast = fast
-                if fast.observed is not None and all(c.constants for c in fast.observed):
-                    self.observed = fast.observed  # FreeEnergy.run sums them in its frame
-
-
-class _Fallback(Exception):
-    """A chain's identity does not hold in this wave (a flat, point-mass or improper source, a
-    deterministic node): the free energy is assembled without the chains."""
-
-
-class _Chain:
-    """A source ``f_s`` sending forward into ``a_1 -> ... -> a_k``, each a normalised density of
-    its ``out`` given its ``in`` (``N(out; A in + b, Q)``, ``Q`` PD), folded into one term (see
-    :class:`FreeEnergy`): its ``U - H`` is ``-E_q[log o_k]`` (``o_k`` the last forward message,
-    ``q`` the belief of the lending node at the end), or ``-log o_k(y)`` when the last output is
-    observed at ``y`` (0 when it is missing).
-
-    Attributes:
-        source, nodes: ``f_s`` and ``a_1 ... a_k``.
-        edges: The source's edge and every ``a_j``'s output edge (the last one ends at the data,
-            or at the lending node whose belief gives ``q``).
-        data: The ``Data`` node observing the last output, or None.
-        name: For error messages (a chain never reports one: it falls back).
-    """
-
-    __slots__ = (
-        "constants",
-        "data",
-        "edges",
-        "into",
-        "name",
-        "nodes",
-        "normalised",
-        "point",
-        "sent",
-        "source",
-    )
-
-    def __init__(self, source: Any, nodes: list[Any], edges: list[Any], data: Any) -> None:
-        self.source, self.nodes, self.edges, self.data = source, nodes, edges, data
-        self.name = " -> ".join([source.name, *[node.name for node in nodes]])
-        self.normalised = False
-        last = nodes[-1]._interfaces
-        # the source's message as sent, the last node's inbound messages, and (ending in data)
-        # the last node's constants for predictive
-        self.sent, self.into, self.point = edges[0].forward, last["in"].inbound, last["out"].inbound
-        self.constants = nodes[-1].constants() if data is not None else None
-
-    @classmethod
-    def find(cls, source: Any, edge: Any) -> _Chain | None:
-        """The chain from ``source`` (on ``edge``), or None when the source is not the tail of
-        ``edge`` or no normalised-density node follows it."""
-        tail = edge.tail
-        if tail is None or tail.node is not source:
-            return None
-        nodes: list[Any] = []
-        edges = [edge]
-        end = edge.head
-        while end is not None and end.name == "in" and _conditional(end.node):
-            nodes.append(end.node)
-            edge = end.node._interfaces["out"].edge
-            edges.append(edge)
-            end = edge.head
-            if end is not None and getattr(end.node, "clamps", False):
-                return cls(source, nodes, edges, end.node)
-        if end is None or not _lends(end.node):  # the last node's belief gives q instead
-            if nodes:
-                nodes.pop()
-                edges.pop()
-        return cls(source, nodes, edges, None) if nodes else None
-
-    def _check(self) -> None:
-        """Raise _Fallback unless the identity holds: the source is a normalisable density and
-        every node's ``Q`` is positive definite."""
-        message = self.source.message
-        if message is None or not is_density(message):
-            raise _Fallback
-        if not self.normalised:
-            try:
-                normalised = all([node.normalised() for node in self.nodes])
-            except MessageError:
-                raise _Fallback from None
-            if not normalised:
-                raise _Fallback
-            self.normalised = True  # parameters are fixed once a node is built
-
-    def energy_given(self, q: Moments | None) -> float:
-        """``-E_q[log o_k]``: ``q`` the end node's belief on the last edge."""
-        self._check()
-        forward = self.edges[-1].forward.value
-        if forward is None or q is None:
-            raise _Fallback
-        try:
-            return density_energy(forward, q)
-        except MessageError:
-            raise _Fallback from None
-
-    def energy_terms(self) -> tuple[float, float]:
-        """``(-log o_k(y), 0)`` for an observation ``y``, ``(0, 0)`` when it is missing."""
-        return self.observed(), 0.0
-
-    def observed(self) -> float:
-        """``-log o_k(y)`` (``o_k`` from the last node's inbound message on ``in``), 0 when the
-        observation is missing; Pending before the first one."""
-        if not self.normalised:
-            self._check()
-        message = self.source.message
-        if message is None or not is_density(message):
-            raise _Fallback
-        last = self.nodes[-1]
-        point = last.latest("out")  # the data's message
-        if point.is_flat:
-            return 0.0
-        if not point.is_point:
-            raise _Fallback
-        try:
-            energy: float = last.energy_at(last.latest("in"), point)
-            return energy
-        except MessageError:
-            raise _Fallback from None
 
 
 def _relayed(graph: FactorGraph, streams: list[Any]) -> set[int]:
     """The ids of the source streams (a ``Prior``'s, an ``Evidence``'s or a ``Data`` node's
     message: an outbound with no dependencies) in ``streams`` that need no watch, on a graph
-    that does not suppress unchanged emissions: the source's neighbour is a ``LinearGaussian`` or
-    ``GaussianNode``, whose rule on its other interface depends only on the source's message and
-    always emits (a message or an error), and that outbound is in ``streams``. Every message of
-    the source then makes a watched stream emit in the same wave, which schedules the free
-    energy; the source's own stream keeps a single observer (its neighbour)."""
+    that does not suppress unchanged emissions: the source's neighbour ``lends_beliefs`` (its
+    rules always emit, a message or an error), has one other interface, and that interface's
+    outbound is in ``streams``. Every message of the source then makes a watched stream emit in
+    the same wave, which schedules the free energy; the source's own stream keeps a single
+    observer (its neighbour)."""
     watched = {id(stream) for stream in streams}
     relayed: set[int] = set()
     for node in graph.nodes.values():
@@ -367,33 +418,14 @@ def _relayed(graph: FactorGraph, streams: list[Any]) -> set[int]:
         task = node._outbounds.get(iface.name)
         if task is None or task.deps:  # not a source
             continue
-        edge = iface.edge
-        other = edge.head if iface is edge.tail else edge.tail
+        other = _other_end(iface)
         owner = None if other is None else other.node
-        if owner is None or not callable(getattr(owner, "energy_at", None)):
+        if owner is None or not owner.lends_beliefs:
             continue
         relays = [i for i in owner._interfaces.values() if i is not other]
         if len(relays) == 1 and id(relays[0].outbound) in watched:
             relayed.add(id(iface.outbound))
     return relayed
-
-
-def _conditional(node: Any) -> bool:
-    """Whether ``node`` may be folded into a chain: a lending node with interfaces ``in`` and
-    ``out`` whose factor can be a normalised density of ``out`` given ``in`` (``energy_at``)."""
-    return (
-        callable(getattr(node, "energy_at", None))
-        and _lends(node)
-        and list(node._interfaces) == ["in", "out"]
-    )
-
-
-def _lends(node: Any) -> bool:
-    """Whether ``node`` gives its joint belief's marginals (``energy_beliefs``): exact
-    sum-product messages, so each equals its edge's ``forward * backward``."""
-    return bool(getattr(node, "lends_beliefs", False)) and callable(
-        getattr(node, "energy_beliefs", None)
-    )
 
 
 class _EnergyWatch(TaskObserver):
@@ -412,44 +444,43 @@ class FreeEnergy:
     """The task computing a graph's free energy (created by ``graph.free_energy``).
 
     Assembly: ``F = sum_a (U_a - H[q_a]) + sum_i (deg_i - 1) H[q_i]``, with three exact
-    cancellations. A source with one interface (``Prior``, ``Evidence``: ``energy_given``) has the
-    local belief ``q_a ~ f_a * (inbound message)``, and its outbound message *is* ``f_a``, so
-    ``q_a`` is the edge marginal ``q_i``: when the edge's other end is a node with two or more
-    interfaces (``deg_i = 2``), ``-H[q_a]`` and ``+(deg_i - 1) H[q_i]`` are equal and opposite,
-    and neither is computed. The source adds its ``U_a = -E_{q_i}[log f_a]`` only. If that other
-    node lends its belief marginals (``LinearGaussian``, ``GaussianNode``: exact rules, so its
-    joint belief's marginal on the edge is ``forward * backward``), ``q_i`` is read from its
-    joint belief, which its own term factorises anyway, and the source's inbound message is not
-    watched (nothing computes it unless something else listens).
+    cancellations, each lent by the nodes' free-energy protocol. A source that ``sends_factor``
+    (``Prior``, ``Evidence``: one interface) has the local belief ``q_a ~ f_a * (inbound
+    message)``, and its outbound message *is* ``f_a``, so ``q_a`` is the edge marginal ``q_i``:
+    when the edge's other end is a node with two or more interfaces (``deg_i = 2``), ``-H[q_a]``
+    and ``+(deg_i - 1) H[q_i]`` are equal and opposite, and neither is computed. The source adds
+    its ``U_a = -E_{q_i}[log f_a]`` only (``energy_given``). If that other node
+    ``lends_beliefs`` (``LinearGaussian``, ``GaussianNode``: exact rules, so its joint belief's
+    marginal on the edge is ``forward * backward``), ``q_i`` is read from its joint belief
+    (``energy_beliefs``), which its own term factorises anyway, and the source's inbound message
+    is not watched (nothing computes it unless something else listens).
 
     The second: a lending node whose belief has one free variable in a wave (its other inbound
     message a point mass, e.g. an observed output) has that edge's marginal as its belief (exact
     messages), so its ``-H[q_a]`` cancels one unit of the edge's ``(deg_i - 1) H[q_i]``; it adds
-    ``U_a`` only, and the edge's coefficient is lowered (to 0 on a chain: no entropy computed).
+    ``U_a`` only, and the edge's coefficient is lowered.
 
     The third folds a chain (:class:`_Chain`): a source ``s`` that sends the density ``f_s``
-    forward into a node ``a`` whose factor ``f_a = N(out; A in + b, Q)`` (``Q`` PD) is a
-    normalised density of ``out`` given ``in``. With exact messages, ``q_a = f_a f_s n / Z_a``
-    (``n`` the inbound message on ``out``), and ``a``'s forward message ``o = int f_a f_s d in``
-    is a normalised density with ``Z_a = int o n``. Then ``U_s + U_a - H[q_a] = -log Z_a +
-    E_q[log n]`` and, with the entropy of ``q_out = o n / Z_a``, ``U_s + U_a - H[q_a] +
-    H[q_out] = -E_{q_out}[log o]``: the pair is one source on ``out`` whose factor is ``o``. It
-    folds again into the next such node, and ends (a) at a node that lends its belief, which
-    gives ``q_out`` (the chain adds ``-E_{q_out}[log o_k]``, :func:`density_energy`, and the
-    end's own term is computed as usual) or (b) in ``Data``: an observation ``y`` clamps
-    ``out`` (no entropy), and the chain adds ``-log Z = -log o_k(y)`` (``energy_at``: for a
-    filter slice, ``-log N(y; C m + b, C V C^T + R)``, ``N(m, V)`` the transition's forward
-    message); a missing one adds ``-log int o_k = 0``. Each wave the chain checks that the
-    identity holds: the source is a normalisable density (a flat, point-mass or improper source
-    falls back to the sum without chains) and every ``Q`` is positive definite. The forward
-    messages are read as they stand on their streams, like the marginals: the graph's rules
-    computed them from the current inbound messages (equal to the rule's output up to the
-    suppression tolerance of a graph that suppresses unchanged emissions).
+    forward into a lending node ``a`` whose factor ``f_a = N(out; A in + b, Q)`` (``Q`` PD,
+    ``energy_conditional``) is a normalised density of ``out`` given ``in``. With exact
+    messages, ``q_a = f_a f_s n / Z_a`` (``n`` the inbound message on ``out``), and ``a``'s
+    forward message ``o = int f_a f_s d in`` is a normalised density with ``Z_a = int o n``.
+    Then ``U_s + U_a - H[q_a] + H[q_out] = -E_{q_out}[log o]``: the pair is one source on
+    ``out`` whose factor is ``o``. It folds again into the next such node, and ends in a node
+    that ``clamps`` the last output: an observation ``y`` adds ``-log Z = -log o_k(y)``
+    (:func:`~rxspike.rules.energy.predictive`: for a filter slice, ``-log N(y; C m + b, C V C^T
+    + R)``, ``N(m, V)`` the transition's forward message); a missing one adds ``-log int o_k =
+    0``. Each wave the chain checks that the identity holds (the source is a normalisable
+    density); where it does not (a flat, point-mass or improper source), or when the breakdown
+    is observed, the chain's term is the sum of its members' terms. The forward messages are
+    read as they stand on their streams, like the marginals: the graph's rules computed them
+    from the current inbound messages (equal to the rule's output up to the suppression
+    tolerance of a graph that suppresses unchanged emissions).
 
     All three are identities, not approximations: the value is the same Bethe sum. The breakdown
     (``free_energy_terms``) lists every term as if nothing cancelled: ``(U_a, H[q_a])`` per node
     (``H[q_a] = H[q_i]`` for a source) and ``(deg_i - 1, H[q_i])`` per edge, computed only when
-    it has an observer (then without the chains: every node's own term).
+    it has an observer.
     """
 
     __slots__ = (
@@ -520,32 +551,6 @@ class FreeEnergy:
 
     def run(self) -> None:
         stream, terms = self.stream, self.terms
-        layout, graph = self.layout, self.graph
-        if (
-            layout is not None
-            and (observed := layout.observed) is not None
-            and stream.observers
-            and not terms.observers
-            and self.failure is None
-            and layout.key == (graph._version, graph.suppress)
-        ):
-            # the sum is chains ending in data (a filter slice): 2-D ones in one call each, in
-            # this frame; anything else (None) is left to _compute
-            summed = 0.0
-            for chain in observed:
-                density, into, point = chain.sent.value, chain.into.value, chain.point.value
-                if density is None or into is None or point is None or not chain.normalised:
-                    break
-                constants = chain.constants
-                assert constants is not None  # observed chains have their constants
-                value = predictive(into, point, constants, density)
-                if value is None:
-                    break
-                summed += value
-            else:  # every chain summed
-                if -_INF < summed < _INF:  # finite (not NaN, not inf)
-                    stream.on_next(summed)
-                    return
         if stream.is_stopped and terms.is_stopped:
             return
         if not stream.observers and not terms.observers:
@@ -560,10 +565,13 @@ class FreeEnergy:
             stream.on_error(error)
             terms.on_error(error)
             return
+        detail = bool(terms.observers)
+        nodes: dict[str, tuple[float, float]] = {}
+        edges: dict[str, tuple[int, float]] = {}
         try:
-            total, nodes, edges = self._compute(bool(terms.observers))
+            total = self._total(detail, nodes, edges)
         except Exception as exc:
-            propagator = graph._propagator
+            propagator = self.graph._propagator
             if propagator.journal is not None:  # rollback policy: nothing for this wave
                 propagator.report(exc)
                 return
@@ -573,133 +581,34 @@ class FreeEnergy:
         if total is None:
             return
         stream.on_next(total)
-        if terms.observers:
+        if detail:
             terms.on_next(FreeEnergyTerms(total, nodes, edges))
 
-    def _compute(
-        self, detail: bool
-    ) -> tuple[float | None, dict[str, tuple[float, float]], dict[str, tuple[int, float]]]:
-        layout = self._layout()
-        fast = layout.fast
-        if fast is not None and not detail:
-            try:
-                if fast.observed is None:
-                    return self._assemble(fast, False)
-                total = 0.0  # every term is a chain ending in data
-                for chain in fast.observed:
-                    total += chain.observed()
-                if math.isfinite(total):
-                    return total, {}, {}
-            except _Fallback:
-                pass
-            except Pending:
-                return None, {}, {}
-        return self._assemble(layout, detail)
-
-    def _assemble(
-        self, layout: _Layout, detail: bool
-    ) -> tuple[float | None, dict[str, tuple[float, float]], dict[str, tuple[int, float]]]:
-        graph = self.graph
-        nodes: dict[str, tuple[float, float]] = {}
-        edges: dict[str, tuple[int, float]] = {}
-        present: set[int] = set()
-        cut: dict[int, int] = {}  # id(edge) -> units of its entropy cancelled this wave
+    def _total(
+        self,
+        detail: bool,
+        nodes: dict[str, tuple[float, float]],
+        edges: dict[str, tuple[int, float]],
+    ) -> float | None:
+        """The sum (None while a message is missing): each chain's identity, or its members'
+        sum, and the rest's sum; with ``detail`` every member's term, into ``nodes``/``edges``."""
+        layout, graph = self.layout, self.graph
+        if layout is None or layout.key != (graph._version, graph.suppress):
+            layout = self._layout()
         total = 0.0
-        beliefs = layout.beliefs
-        wave = graph._propagator.wave
-        node = None
-        try:  # one handler for the loops (free in CPython 3.11 until something raises)
-            for node, slot, ends in layout.terms:
-                if slot < 0:
-                    part = node.energy_terms()
-                    if part is None:
-                        continue
-                    U, H = part
-                else:
-                    U, H, lent = node.energy_beliefs()
-                    beliefs[slot] = lent
-                present.add(id(node))
-                if detail:
-                    nodes[node.name] = (U, H)
-                if ends is not None and (lent[0] is None) != (lent[1] is None):
-                    # one free variable: the belief is its edge's marginal, its entropy one
-                    # unit of the edge's (if that edge has an entropy term)
-                    edge = ends[0] if lent[1] is None else ends[1]
-                    if edge is not None:
-                        key = id(edge)
-                        cut[key] = cut.get(key, 0) + 1
-                        total += U
-                        continue
-                total += U - H
-            if detail:
-                for node in layout.data:
-                    part = node.energy_terms()
-                    if part is not None:
-                        nodes[node.name] = part
-            for node, edge, slot, index, other in layout.sources:
-                if slot >= 0:
-                    q = beliefs[slot][index]
-                    U = node.energy_given(q)
-                    if U is None:
-                        continue
-                    total += U  # - H[q_a] + H[q_i] = 0
-                    if detail:
-                        H = 0.0 if q is None else moments_entropy(q, "edge marginal")
-                        nodes[node.name] = (U, H)
-                        if q is not None:
-                            edges[edge.name] = (1, H)
-                    continue
-                part = node.energy_terms()
-                if part is None:
-                    continue
-                U, H = part
-                cancels = other in present  # deg_i = 2: the edge's entropy is H[q_a]
-                total += U if cancels else U - H
-                if detail:
-                    nodes[node.name] = (U, H)
-                    if cancels and not node.message.is_point:
-                        edges[edge.name] = (1, H)
-        except Pending:
-            return None, nodes, edges
-        except _Fallback:
-            raise
-        except Exception as exc:
-            assert node is not None  # raised in the loop over the nodes
-            error = RuleError(
-                f"free energy of node {node.name!r} ({type(node).__name__}) failed: "
-                f"{type(exc).__name__}: {exc}"
-            )
-            error.__cause__ = exc
-            raise error from exc
-        for edge, tail, head in layout.edges:
-            # an edge has two ends: deg_i - 1 is 1 when both nodes take part, else 0; less the
-            # units cancelled by nodes whose belief is this edge's marginal
-            degree = 1 if tail in present and head in present else 0
-            coefficient = degree - cut.get(id(edge), 0) if cut else degree
-            if coefficient == 0 and not (detail and degree):
-                continue
-            marginal = edge._marginal
-            if marginal is not None and marginal.stream.observers and marginal.wave == wave:
-                q = marginal.stream.value  # computed in this wave's marginal phase
-            else:
-                forward, backward = edge.forward.value, edge.backward.value
-                if forward is None or backward is None:
-                    return None, nodes, edges
-                q = None
-            try:
-                entropy = product_entropy(forward, backward) if q is None else edge_entropy(q)
-            except Exception as exc:
-                error = RuleError(
-                    f"free energy: entropy of edge {edge.name!r} failed: {type(exc).__name__}: "
-                    f"{exc}"
-                )
-                error.__cause__ = exc
-                raise error from exc
-            if entropy is None:
-                continue
-            total += coefficient * entropy
-            if detail and degree:
-                edges[edge.name] = (degree, entropy)
+        for chain in layout.chains:
+            value = None if detail else chain.value()
+            if value is None:
+                value = chain.members.total(detail, nodes, edges, graph._propagator.wave)
+                if value is None:
+                    return None
+            total += value
+        rest = layout.rest
+        if rest is not None:
+            value = rest.total(detail, nodes, edges, graph._propagator.wave)
+            if value is None:
+                return None
+            total += value
         if not math.isfinite(total):
             raise RuleError(f"free energy: the total is not finite ({total!r})")
-        return total, nodes, edges
+        return total

@@ -46,6 +46,8 @@ from rxspike.engine.stream import DirectObserver
 from rxspike.errors import GraphError
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from rxspike.engine.edge import Edge
     from rxspike.engine.graph import FactorGraph
     from rxspike.engine.propagation import Propagator
@@ -394,6 +396,28 @@ class Node:
         """Latest inbound message at interface ``name`` (``None`` before the first)."""
         return self._interfaces[name].message
 
+    # ------------------------------------------------------------------ free energy
+    # The protocol ``graph.free_energy`` reads (:mod:`rxspike.engine.free_energy`): every node
+    # taking part implements energy_terms; the other members declare what a node lends to
+    # exact cancellations of the sum, and their defaults lend nothing.
+
+    clamps: bool = False
+    """Whether the node observes its edge (``Data``): the edge is a clamped constant (an
+    observation) or the node a constant factor (a missing one), never an entropy term."""
+
+    sends_factor: bool = False
+    """Whether the node has one interface and sends its factor as its message (``Prior``,
+    ``Evidence``): its local belief is then its edge's marginal, and :meth:`energy_given` gives
+    its average energy under that marginal."""
+
+    @property
+    def lends_beliefs(self) -> bool:
+        """Whether :meth:`energy_beliefs` gives the marginals of the node's local joint belief
+        and they equal its edges' marginals ``forward * backward``: its rules are exact
+        sum-product messages that always emit (``LinearGaussian``, ``GaussianNode`` with
+        ``Q != 0``). Default False."""
+        return False
+
     def energy_terms(self) -> tuple[float, float] | None:
         """``(U_a, H[q_a])``: the node's average energy and the entropy of its local joint belief
         (nats), from the latest inbound messages on its edges (see :mod:`rxspike.rules.energy`);
@@ -406,6 +430,35 @@ class Node:
             f"node {self.name!r}: {type(self).__name__} defines no free-energy rule "
             "(implement energy_terms)"
         )
+
+    def energy_given(self, q: tuple[np.ndarray, np.ndarray] | None) -> float | None:
+        """``U_a`` (nats) of a node that :attr:`sends_factor`, under its edge's marginal ``q``
+        (``(mean (d,), cov (d, d))``; None: the edge is clamped); None for a constant factor.
+        The default raises GraphError naming the node (a node declaring ``sends_factor``
+        implements it)."""
+        raise GraphError(
+            f"node {self.name!r}: {type(self).__name__} declares sends_factor but defines no "
+            "energy_given"
+        )
+
+    def energy_beliefs(
+        self,
+    ) -> tuple[float, float, list[tuple[np.ndarray, np.ndarray] | None]]:
+        """``(U_a, H[q_a], [q_j])`` of a node that :attr:`lends_beliefs`: :meth:`energy_terms`
+        and the marginal of its local joint belief on each interface's variable, in
+        declaration order (``(mean, cov)``; None where a point mass clamps it). The default
+        raises GraphError naming the node."""
+        raise GraphError(
+            f"node {self.name!r}: {type(self).__name__} lends beliefs but defines no "
+            "energy_beliefs"
+        )
+
+    def energy_conditional(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``(A, b, Q)`` (``(k, d)``, ``(k,)``, ``(k, k)`` arrays) when the node lends its
+        beliefs, has the interfaces ``in`` and ``out`` only, and its factor is the normalised
+        density ``N(out; A in + b, Q)`` (``Q`` positive definite) of ``out`` given ``in``: the
+        free energy may then fold it into a chain from a source. Default None (not one)."""
+        return None
 
     def latest(self, name: str) -> Gaussian:
         """The latest message on the inbound stream of interface ``name``, for

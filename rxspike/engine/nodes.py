@@ -93,7 +93,6 @@ def _offset(node: str, value: Any, edge: Edge) -> np.ndarray | None:
 
 
 _FLATS: dict[int, Gaussian] = {}
-_LOG_2PI = math.log(2.0 * math.pi)
 
 
 class _NoiseEnergy:
@@ -136,6 +135,8 @@ def _flat(dim: int) -> Gaussian:
 
 class _Settable(Node):
     """A source that sends a settable Gaussian message on its only interface ``iface``."""
+
+    sends_factor = True
 
     def __init__(self, name: str, edge: Edge, end: str, message: Gaussian | None) -> None:
         super().__init__(name)
@@ -183,10 +184,6 @@ class _Settable(Node):
         if message.is_point:
             return 0.0, 0.0
         other = self.latest(self._iface)
-        if self._dim == 2 and not other.is_point:
-            small = energy.density_factor2(message, other)  # Python floats; None: numpy decides
-            if small is not None:
-                return small
         if not (message.has_moments and message.has_canonical):
             raise MessageError(
                 f"{type(self).__name__} {self.name!r}: the message {message!r} is not a density "
@@ -359,8 +356,6 @@ class _NoiseFactor(Node):
         self._noise: _NoiseEnergy | None = None
         self._plans: dict[tuple[bool, bool], energy.FactorPlan] = {}
         self._offset: np.ndarray | None = None
-        self._floats2: tuple[Any, ...] | None = None
-        self._predict: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def _factor(self) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         """``(Q, A, b)`` of the factor (``A``, ``b`` None: the identity, no offset)."""
@@ -382,37 +377,24 @@ class _NoiseFactor(Node):
         equal the marginals of the edges (``forward * backward``)."""
         return _noise_terms(self, *self._factor())
 
-    def normalised(self) -> bool:
-        """Whether the factor is a normalised density of ``out`` given ``in`` (``Q`` positive
-        definite; False for ``Q = 0``, MessageError for a singular non-zero ``Q``): the free
-        energy then folds it into a chain from a source (:mod:`rxspike.engine.free_energy`)."""
-        return _noise_of(self, self._factor()[0]).precision is not None
-
-    def energy_at(self, message: Gaussian, point: Gaussian) -> float:
-        """``-log N(y; A m + b, A V A^T + Q)``: minus the log density of this node's forward
-        message, from the density ``message = N(m, V)`` on ``in``, at the point ``y`` of
-        ``point`` on ``out`` (:func:`~rxspike.rules.energy.predictive`, one compiled call;
-        :func:`~rxspike.rules.energy.predictive_energy` where it declines). MessageError if
-        ``message`` has no moment form."""
-        value = energy.predictive(message, point, self.constants())
-        if value is not None:
-            return value
+    def energy_conditional(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``(A, b, Q)`` of the factor as arrays (``A = I``, ``b = 0`` where the node has none)
+        when ``Q`` is positive definite: the factor is then a normalised density of ``out`` given
+        ``in``, which the free energy may fold into a chain from a source
+        (:mod:`rxspike.engine.free_energy`). None for ``Q = 0`` (deterministic) and for a
+        singular non-zero ``Q`` (whose :meth:`energy_terms` raises MessageError)."""
         Q, A, b = self._factor()
-        return energy.predictive_energy(message, point.mean, A, b, Q)
-
-    def constants(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(A, b, Q)`` of the factor as arrays (``A = I``, ``b = 0`` where the node has none),
-        made once, for :func:`~rxspike.rules.energy.predictive`."""
-        constants = self._predict
-        if constants is None:
-            Q, A, b = self._factor()
-            k = Q.shape[0]
-            constants = self._predict = (
-                np.eye(k) if A is None else np.ascontiguousarray(A),
-                np.zeros(k) if b is None else np.ascontiguousarray(b),
-                np.ascontiguousarray(Q),
-            )
-        return constants
+        try:
+            if _noise_of(self, Q).precision is None:
+                return None
+        except MessageError:
+            return None
+        k = Q.shape[0]
+        return (
+            np.eye(k) if A is None else np.ascontiguousarray(A),
+            np.zeros(k) if b is None else np.ascontiguousarray(b),
+            np.ascontiguousarray(Q),
+        )
 
 
 class GaussianNode(_NoiseFactor):
@@ -539,27 +521,7 @@ def _noise_terms(
     if noise.precision is None:
         U, H = energy.deterministic_linear([(m_in, A)], b, m_out)
         return U, H, [None, None]
-    in_point, out_point = m_in.is_point, m_out.is_point
-    if not in_point and m_in._d == 2 and Q.shape == (2, 2):
-        # a 2-D transition (both free) or an observed 2-D output (a Kalman update, c = y - b):
-        # Python floats with the node's constants as lists; None: the numpy/numba kernel decides
-        floats = node._floats2
-        if floats is None:
-            floats = node._floats2 = _floats2(node, Q, A, b, noise)
-        offset, Lam, base, G1, K1, G2, K2 = floats
-        if out_point:
-            y0, y1 = m_out.mean.tolist()
-            c = [offset[0] + y0, offset[1] + y1]
-            one = energy.factor_floats2(m_in, G1, K1, c, Lam)
-            if one is not None:
-                U, H = 0.5 * (base + one[1]), 0.5 * (2.0 * (1.0 + _LOG_2PI) - one[0])
-                return U, H, [one[2], None]
-        else:
-            pair = energy.factor_pair_floats2(m_in, m_out, G2, K2, offset, Lam)
-            if pair is not None:
-                U, H = 0.5 * (base + pair[1]), 0.5 * (4.0 * (1.0 + _LOG_2PI) - pair[0])
-                return U, H, [pair[2], pair[3]]
-    pattern = (in_point, out_point)
+    pattern = (m_in.is_point, m_out.is_point)
     plan = node._plans.get(pattern)
     if plan is None:
         k = Q.shape[0]
@@ -577,24 +539,3 @@ def _energy_offset(node: Any, Q: np.ndarray, b: np.ndarray | None) -> np.ndarray
     if offset is None:
         offset = node._offset = np.zeros(Q.shape[0]) if b is None else -b
     return offset
-
-
-def _floats2(
-    node: Any, Q: np.ndarray, A: np.ndarray | None, b: np.ndarray | None, noise: _NoiseEnergy
-) -> tuple[Any, ...]:
-    """A 2-D noise node's free-energy constants as Python floats, made once: ``(c, Q^-1,
-    2 log 2 pi + log det Q)`` and ``(G, K)`` of its two plans (observed output; both free)."""
-    precision = noise.precision
-    assert precision is not None  # not a deterministic node (the caller's test)
-    coefficients = [-np.eye(2) if A is None else -A, np.eye(2)]
-    obs = energy.FactorPlan(coefficients, (False, True), precision)
-    pair = energy.FactorPlan(coefficients, (False, False), precision)
-    return (
-        _energy_offset(node, Q, b).tolist(),
-        precision.tolist(),
-        2.0 * _LOG_2PI + noise.logdet,
-        obs.G.tolist(),
-        obs.K.tolist(),
-        pair.G.tolist(),
-        pair.K.tolist(),
-    )

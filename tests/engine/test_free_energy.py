@@ -219,6 +219,56 @@ def test_node_without_rule_and_improper_prior_reach_on_error() -> None:
     assert errors2 and "'obs'" in str(errors2[0])
 
 
+def test_protocol_defaults_lend_nothing_and_name_a_node_that_declares_more() -> None:
+    """Node's free-energy protocol: the defaults lend nothing to the cancellations, and a node
+    that declares what it does not implement (sends_factor without energy_given, lends_beliefs
+    without energy_beliefs) ends the stream with a RuleError naming it."""
+
+    class Source(Node):
+        sends_factor = True
+
+        def __init__(self, name, out):
+            super().__init__(name)
+            self.declare_interface("out", out, "tail")
+            self.declare_outbound("out", lambda: Gaussian(0.0, 1.0), depends=())
+
+        def energy_terms(self):
+            return 0.0, 0.0
+
+    class Lender(Node):
+        def __init__(self, name, inp, out):
+            super().__init__(name)
+            self.declare_interface("in", inp, "head")
+            self.declare_interface("out", out, "tail")
+            self.declare_outbound("out", lambda m: m)
+            self.declare_outbound("in", lambda m: m)
+
+        @property
+        def lends_beliefs(self):
+            return True
+
+        def energy_terms(self):
+            return 0.0, 0.0
+
+    g = FactorGraph()
+    x = g.edge("x", 1)
+    node = Lender("plain", x, g.edge("unused", 1))
+    assert not (node.clamps or node.sends_factor or Node.lends_beliefs.fget(node))
+    assert node.energy_conditional() is None
+    for name, build in (
+        ("src", lambda g, x, z: (Source("src", x), LinearGaussian("t", x, z, 1.0, 1.0))),
+        ("lender", lambda g, x, z: (Prior("p", x, Gaussian(0.0, 1.0)), Lender("lender", x, z))),
+    ):
+        g = FactorGraph()
+        x, z = g.edge("x", 1), g.edge("z", 1)
+        for item in build(g, x, z):
+            g.add(item)
+        errors: list[Exception] = []
+        g.free_energy.subscribe(lambda _v: None, errors.append)
+        assert errors and isinstance(errors[0], RuleError), name
+        assert f"'{name}'" in str(errors[0]) and "energy_" in str(errors[0])
+
+
 def test_free_energy_follows_nodes_added_later_and_dispose() -> None:
     g = FactorGraph()
     x = g.edge("x", 1)
@@ -338,133 +388,65 @@ def test_deterministic_nodes_and_evidence_give_minus_log_evidence() -> None:
     assert values and math.isclose(values[-1], -log_z, rel_tol=1e-9)
 
 
-def test_two_dimensional_fast_paths_match_the_kernel() -> None:
-    """The Python-float paths for 2x2 (log-determinant, one free 2-D variable) agree with the
-    Cholesky kernel and with numpy, and refuse what the kernel refuses."""
+@pytest.mark.parametrize("d", [1, 2, 3, 4])
+def test_gaussian_factor_kernel_equals_numpy_in_every_dimension(d: int) -> None:
+    """The compiled factor kernel's (U, H) and belief marginals of a Gaussian factor with one or
+    two free variables equal numpy's closed forms (inverse, slogdet) with precisions spanning
+    orders of magnitude, and a non-PD matrix or belief raises MessageError."""
     from rxspike.rules import energy
 
-    rng = np.random.default_rng(3)
-    for _ in range(50):
-        F = rng.normal(size=(2, 2)) * 10.0 ** rng.uniform(-4, 4, size=2)[:, None]
-        P = F @ F.T + 1e-3 * np.eye(2)
-        assert energy.logdet_pd(P) == pytest.approx(np.linalg.slogdet(P)[1], rel=1e-10, abs=1e-9)
-        ok, logdet, _ = energy._factorise(energy._ro(P))
-        assert ok and energy.logdet_pd(P) == pytest.approx(logdet, rel=1e-12, abs=1e-11)
-        W = F.T @ F + np.eye(2)
-        message = Gaussian.from_canonical(rng.normal(size=2), W)
-        G, Lam = rng.normal(size=(2, 2)), np.linalg.inv(P)
-        Lam = 0.5 * (Lam + Lam.T)
-        c = rng.normal(size=2)
-        plan = energy.FactorPlan([G], [False], Lam)
-        U, H = energy.gaussian_factor([(message, G)], c, Lam, 1.5, plan)
-        empty = energy._ro(np.zeros((0, 0)))
-        ok, logdet, expected, mean, cov = energy._factor_kernel(
-            energy._ro(W),
-            energy._ro(message.xi),
-            empty,
-            energy._ro(np.zeros(0)),
-            plan.K,
-            plan.G,
-            energy._ro(c),
-            energy._ro(Lam),
-        )
-        assert ok
-        # the kernel's belief is N(P^-1 h, P^-1) with P = W + G^T Lam G, h = xi - G^T Lam c
-        P = W + G.T @ Lam @ G
-        np.testing.assert_allclose(cov, np.linalg.inv(P), rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(
-            mean, np.linalg.solve(P, message.xi - G.T @ Lam @ c), rtol=1e-9, atol=1e-12
-        )
-        _, _, (q,) = energy.gaussian_factor_beliefs([(message, G)], c, Lam, 1.5, plan)
-        assert q == pytest.approx((*mean, cov[0, 0], cov[0, 1], cov[1, 1]), rel=1e-9, abs=1e-12)
-        assert U == pytest.approx(0.5 * (2 * math.log(2 * math.pi) + 1.5 + expected), rel=1e-9)
-        assert H == pytest.approx(0.5 * (2 * (1 + math.log(2 * math.pi)) - logdet), rel=1e-9)
-    with pytest.raises(MessageError):
-        energy.logdet_pd(np.array([[1.0, 1.0], [1.0, 1.0]]))
-    with pytest.raises(MessageError):
-        energy.logdet_pd(np.array([[-1.0, 0.0], [0.0, 1.0]]))
-
-
-def test_two_dimensional_prior_and_observation_fast_paths_match_numpy_reference() -> None:
-    """The Python-float terms of a 2-D prior and of an observed 2-D output equal the generic
-    gaussian_factor (numpy/numba reference) on the same messages."""
-    from rxspike.rules import energy
-
-    rng = np.random.default_rng(5)
+    rng = np.random.default_rng(3 + d)
+    log2pi = math.log(2 * math.pi)
     for _ in range(20):
-        F = rng.normal(size=(2, 2))
-        prior = Gaussian(rng.normal(size=2), F @ F.T + 0.1 * np.eye(2))
-        F = rng.normal(size=(2, 2))
-        other = Gaussian.from_canonical(rng.normal(size=2), F @ F.T + 0.1 * np.eye(2))
-        fast = energy.density_factor2(prior, other)
-        eye = np.eye(2)
-        W = prior.precision
-        reference = energy.gaussian_factor(
-            [(other, eye)], -prior.mean, W, -np.linalg.slogdet(W)[1], None
-        )
-        assert fast == pytest.approx(reference, rel=1e-9, abs=1e-12)
-        A = rng.normal(size=(2, 2))
-        Q = F @ F.T + 0.5 * np.eye(2)
-        Lam = np.linalg.inv(Q)
-        Lam = 0.5 * (Lam + Lam.T)
-        y = rng.normal(size=2)
-        plan = energy.FactorPlan([-A, np.eye(2)], [False, True], Lam)
-        c = y - 0.3
-        fast = energy.factor_floats2(
-            other, plan.G.tolist(), plan.K.tolist(), c.tolist(), Lam.tolist()
-        )
-        blocks = [(other, -A), (Gaussian.point(y), np.eye(2))]
-        U, H = energy.gaussian_factor(blocks, np.full(2, -0.3), Lam, np.linalg.slogdet(Q)[1])
-        log2pi = math.log(2 * math.pi)
-        assert 0.5 * (2 * log2pi + np.linalg.slogdet(Q)[1] + fast[1]) == pytest.approx(U, rel=1e-9)
-        assert 0.5 * (2 * (1 + log2pi) - fast[0]) == pytest.approx(H, rel=1e-9)
-
-
-def test_two_dimensional_transition_fast_path_matches_the_kernel() -> None:
-    """The block (Schur complement) Python-float path for two free 2-D variables equals the
-    numpy/numba Cholesky kernel on the same messages, including offsets."""
-    from rxspike.rules import energy
-
-    rng = np.random.default_rng(8)
-    for _ in range(30):
-        A = rng.normal(size=(2, 2))
-        F = rng.normal(size=(2, 2))
-        Q = F @ F.T + 0.1 * np.eye(2)
-        Lam = np.linalg.inv(Q)
-        Lam = 0.5 * (Lam + Lam.T)
+        F = rng.normal(size=(d, d)) * 10.0 ** rng.uniform(-3, 3, size=d)[:, None]
+        P = F @ F.T + 1e-3 * np.eye(d)
+        assert energy.logdet_pd(P) == pytest.approx(np.linalg.slogdet(P)[1], rel=1e-10, abs=1e-9)
         messages = []
         for _ in range(2):
-            F = rng.normal(size=(2, 2)) * 10.0 ** rng.uniform(-2, 2)
-            messages.append(Gaussian.from_canonical(rng.normal(size=2), F @ F.T + 1e-3 * np.eye(2)))
-        c = rng.normal(size=2)
-        plan = energy.FactorPlan([-A, np.eye(2)], [False, False], Lam)
-        fast = energy.factor_pair_floats2(
-            messages[0], messages[1], plan.G.tolist(), plan.K.tolist(), c.tolist(), Lam.tolist()
-        )
-        ok, logdet, expected, mean, cov = energy._factor_kernel(
-            energy._ro(messages[0].precision),
-            energy._ro(messages[0].xi),
-            energy._ro(messages[1].precision),
-            energy._ro(messages[1].xi),
-            plan.K,
-            plan.G,
-            energy._ro(c),
-            energy._ro(Lam),
-        )
-        assert ok and fast is not None
-        assert fast[0] == pytest.approx(logdet, rel=1e-9, abs=1e-9)
-        assert fast[1] == pytest.approx(expected, rel=1e-9, abs=1e-12)
-        for q, block in ((fast[2], slice(0, 2)), (fast[3], slice(2, 4))):
-            V = cov[block, block]
-            reference = (*mean[block], V[0, 0], V[0, 1], V[1, 1])
-            assert q == pytest.approx(reference, rel=1e-8, abs=1e-10)
-    flat = Gaussian.flat(2)
-    assert (
-        energy.factor_pair_floats2(
-            flat, flat, plan.G.tolist(), plan.K.tolist(), [0, 0], Lam.tolist()
-        )
-        is None
-    )
+            F = rng.normal(size=(d, d)) * 10.0 ** rng.uniform(-2, 2)
+            messages.append(Gaussian.from_canonical(rng.normal(size=d), F @ F.T + 1e-2 * np.eye(d)))
+        F = rng.normal(size=(d, d))
+        Q = F @ F.T + 0.1 * np.eye(d)
+        Lam = np.linalg.inv(Q)
+        Lam = 0.5 * (Lam + Lam.T)
+        A, c = rng.normal(size=(d, d)), rng.normal(size=d)
+        for free in (1, 2):
+            coefficients = [-A, np.eye(d)]
+            blocks = list(zip(messages[:free], coefficients[:free], strict=True))
+            if free == 1:  # an observed output: y clamps the residual's second block
+                y = rng.normal(size=d)
+                blocks.append((Gaussian.point(y), np.eye(d)))
+            U, H, marginals = energy.gaussian_factor_beliefs(
+                blocks, c, Lam, np.linalg.slogdet(Q)[1]
+            )
+            G = np.hstack(coefficients[:free])
+            offset = c + (y if free == 1 else 0.0)
+            W = np.zeros((free * d, free * d))
+            for j, message in enumerate(messages[:free]):
+                W[j * d : (j + 1) * d, j * d : (j + 1) * d] = message.precision
+            xi = np.concatenate([message.xi for message in messages[:free]])
+            joint = W + G.T @ Lam @ G
+            cov = np.linalg.inv(joint)
+            mean = cov @ (xi - G.T @ Lam @ offset)
+            r = G @ mean + offset
+            expected = np.trace(G.T @ Lam @ G @ cov) + r @ Lam @ r
+            U_ref = 0.5 * (d * log2pi + np.linalg.slogdet(Q)[1] + expected)
+            H_ref = 0.5 * (free * d * (1 + log2pi) + np.linalg.slogdet(cov)[1])
+            assert U == pytest.approx(U_ref, rel=1e-8, abs=1e-9)
+            assert H == pytest.approx(H_ref, rel=1e-8, abs=1e-9)
+            for j in range(free):
+                block = slice(j * d, (j + 1) * d)
+                q_mean, q_cov = marginals[j]
+                np.testing.assert_allclose(q_mean, mean[block], rtol=1e-7, atol=1e-9)
+                np.testing.assert_allclose(q_cov, cov[block, block], rtol=1e-7, atol=1e-12)
+            assert (marginals[1] is None) == (free == 1)
+    singular = np.ones((d, d)) if d > 1 else np.zeros((1, 1))
+    for bad in (singular, -np.eye(d)):
+        with pytest.raises(MessageError):
+            energy.logdet_pd(bad)
+    flat = Gaussian.flat(d)
+    with pytest.raises(MessageError):
+        energy.gaussian_factor_beliefs([(flat, np.eye(d)), (flat, np.eye(d))], c, Lam, 0.0)
 
 
 def test_source_terms_cancel_and_borrow_the_neighbours_belief() -> None:
@@ -522,15 +504,17 @@ def _totals_fast_and_general(build, pushes):
             with graph.batch():
                 for name, value in push.items():
                     sources[name].push(value)
-    assert fast_graph._free_energy.layout.fast is not None  # a chain was folded
+    assert fast_graph._free_energy.layout.chains  # a chain was folded
     return fast, [record.total for record in general]
 
 
 def test_folded_chains_equal_the_general_sum_and_the_closed_form() -> None:
-    """A prior, a LinearGaussian and a GaussianNode folded into one chain that ends at the
-    LinearGaussian before an Equality (q from that node's belief): the free energy equals the
-    general Bethe sum (the breakdown's total) and -log p(y1, y2) in closed form, in 1-4
-    dimensions, with a missing observation, and with a point-mass prior (no chain then)."""
+    """A prior, a LinearGaussian and a GaussianNode folded into one chain that ends in data,
+    next to a tree whose prior, LinearGaussian and GaussianNode lead to an Equality (no chain:
+    the general sum, the prior's marginal from the LinearGaussian's belief): the free energy
+    equals the general Bethe sum (the breakdown's total) and -log p(y1, y2, y3) in closed form,
+    in 1-4 dimensions, with a missing observation, and with point-mass priors (the chain's
+    identity does not hold: its members' sum)."""
     from rxspike.engine import Equality, GaussianNode
 
     rng = np.random.default_rng(21)
@@ -553,18 +537,33 @@ def test_folded_chains_equal_the_general_sum_and_the_closed_form() -> None:
             g.add(LinearGaussian("o2", zb, w, B, R))
             g.add(GaussianNode("n2", w, y2, N))
             d1, d2 = g.add(Data("d1", y1)), g.add(Data("d2", y2))
-            return g, {"p": p, "d1": d1, "d2": d2}
+            x3, v, y3 = g.edge("x3", d), g.edge("v", d), g.edge("y3", d)
+            p3 = g.add(Prior("p3", x3))
+            g.add(LinearGaussian("t3", x3, v, A, Q, b=np.full(d, 0.2)))
+            g.add(GaussianNode("n3", v, y3, N))
+            d3 = g.add(Data("d3", y3))
+            return g, {"p": p, "d1": d1, "d2": d2, "p3": p3, "d3": d3}
 
         ys = [(rng.normal(size=d), rng.normal(size=d)) for _ in range(3)]
-        pushes = [{"p": prior, "d1": y1v, "d2": y2v} for y1v, y2v in ys]
-        pushes.append({"p": prior, "d1": None, "d2": ys[0][1]})  # a missing observation
-        pushes.append({"p": Gaussian.point(prior.mean), "d1": ys[1][0], "d2": ys[1][1]})
+        pushes = [{"p": prior, "d1": y1v, "d2": y2v, "p3": prior, "d3": y2v} for y1v, y2v in ys]
+        pushes.append({"p": prior, "d1": None, "d2": ys[0][1], "d3": None})  # missing
+        point = Gaussian.point(prior.mean)
+        pushes.append({"p": point, "d1": ys[1][0], "d2": ys[1][1], "p3": point, "d3": ys[2][0]})
         fast, general = _totals_fast_and_general(build, pushes)
         assert len(fast) == len(general) == len(pushes)
         for a, b in zip(fast, general, strict=True):
             assert a == pytest.approx(b, rel=1e-9, abs=1e-9)
-        # closed form: z ~ N(m, V) (prior through t and n), y1 = C z + r1, y2 = B z + n2' + r2
+        # closed form: z ~ N(m, V) (prior through t and n), y1 = C z + r1, y2 = B z + n2' + r2;
+        # y3 ~ N(A m3 + b, A V3 A^T + Q + N) from the latest p3
+        p3 = prior
         for push, value in zip(pushes, fast, strict=True):
+            p3 = push.get("p3", p3)
+            log_z3 = 0.0
+            if push["d3"] is not None:
+                V3 = np.zeros((d, d)) if p3.is_point else p3.cov
+                log_z3 = float(
+                    Gaussian(A @ p3.mean + 0.2, A @ V3 @ A.T + Q + N).logpdf(push["d3"])
+                )
             p = push["p"]
             m0, V0 = p.mean, (np.zeros((d, d)) if p.is_point else p.cov)
             m, V = A @ m0 + 0.2, A @ V0 @ A.T + Q + 2 * N
@@ -578,7 +577,7 @@ def test_folded_chains_equal_the_general_sum_and_the_closed_form() -> None:
             for noise in noises:
                 S[k : k + d, k : k + d] += noise
                 k += d
-            log_z = float(Gaussian(H @ m, S).logpdf(np.concatenate(offsets)))
+            log_z = float(Gaussian(H @ m, S).logpdf(np.concatenate(offsets))) + log_z3
             assert value == pytest.approx(-log_z, rel=1e-8)
 
 
@@ -634,7 +633,8 @@ def test_filter_slice_chain_equals_the_breakdown_total() -> None:
         for y in ys:
             fast_slice.step(y)
             general_slice.step(y)
-        assert fast_slice.graph._free_energy.layout.fast.observed  # the chain was folded
+        layout = fast_slice.graph._free_energy.layout
+        assert layout.chains and layout.rest is None  # the chain was folded: all of it
         assert fast == pytest.approx([record.total for record in general], rel=1e-10, abs=1e-10)
         assert fast[2] == 0.0  # missing: -log of a density's integral
 
@@ -662,7 +662,7 @@ def test_chain_from_a_three_dimensional_source_into_two_dimensional_data() -> No
         mf, Vf = A @ m + np.array([0.1, -0.2]), A @ V @ A.T + Q
         ref = -float(Gaussian(C @ mf, C @ Vf @ C.T + R).logpdf(observed))
         assert math.isclose(values[-1], ref, rel_tol=1e-10)
-    assert g._free_energy.layout.fast.observed
+    assert g._free_energy.layout.chains and g._free_energy.layout.rest is None
 
 
 @pytest.mark.parametrize("suppress", [True, False])
