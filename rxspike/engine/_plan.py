@@ -61,12 +61,16 @@ class Program:
         from rxspike.engine.node import Interface
 
         self._size = 0
-        self._slots: dict[int, int] = {}
+        self._sizes: dict[int, int] = {}  # K.slot_size by dimension
+        self._slots: dict[Any, int] = {}  # the slot of each stream (by identity)
         self._params: list[np.ndarray] = []
         self._nparams = 0
         self._shared: dict[tuple[int, ...], int] = {}  # the parameters of template copies
         self._keep: list[Any] = []
-        ops: list[tuple[int, ...]] = []
+        # (node class, rule, parameter ids...) -> (opcode, parameter offset, flags, scratch
+        # dimension): the instruction of every node sharing those parameters (a template's)
+        self._recipes: dict[tuple[Any, ...], tuple[int, int, int, int]] = {}
+        ops: list[int] = []  # the instructions, 8 ints each, flat
         self.failure: Exception | None = None
         self.skipped: list[Any] = []
         # (owner, base, d, _SOURCE | _IFACE | _STREAM, stream)
@@ -74,24 +78,27 @@ class Program:
         # (stream, base, d, source node), split by observers into ``emits`` once compiled
         self._emitted: list[tuple[Any, int, int, Any]] = []
         done_last = False
+        task_ = self._task
         for task in trace:
             kind = type(task)
-            if kind is FreeEnergy:  # left to the interpreted loop, after the emission
-                done_last = True
-                continue
-            if done_last:
-                raise _Reject
             if kind is Interface:
-                self._task(task, ops)
+                if done_last:
+                    raise _Reject
+                task_(task, ops)
             elif kind is _Marginal:
+                if done_last:
+                    raise _Reject
                 edge = task.edge
                 stream = task.stream
                 if task.tracer is not None or task.failure is not None or not stream.observers:
                     raise _Reject
-                a = self._input(edge.forward, edge.dim)
-                b = self._input(edge.backward, edge.dim)
-                out = self._output(stream, edge.dim)
-                ops.append((K.OP_PRODUCT, out, a, b, edge.dim, edge.dim, 0, 0))
+                d = edge.dim
+                a = self._input(edge.forward, d)
+                b = self._input(edge.backward, d)
+                out = self._output(stream, d)
+                ops += (K.OP_PRODUCT, out, a, b, d, d, 0, 0)
+            elif kind is FreeEnergy:  # left to the interpreted loop, after the emission
+                done_last = True
             else:
                 raise _Reject
         self.program = np.array(ops, dtype=np.int64).reshape(-1, 8)
@@ -103,25 +110,28 @@ class Program:
         )
         self.params.setflags(write=False)  # (as the nodes' own, one compiled kernel for both)
         del self._size, self._slots, self._params, self._nparams, self._shared, self._keep
-        del self._emitted
+        del self._emitted, self._recipes, self._sizes
 
     # ------------------------------------------------------------------ compilation
     def _alloc(self, d: int) -> int:
         base = self._size
-        self._size += K.slot_size(d)
+        size = self._sizes.get(d)
+        if size is None:
+            size = self._sizes[d] = K.slot_size(d)
+        self._size = base + size
         return base
 
     def _output(self, stream: Any, d: int) -> int:
-        if id(stream) in self._slots:
+        if stream in self._slots:
             raise _Reject  # computed twice in one wave (a loop)
-        base = self._slots[id(stream)] = self._alloc(d)
+        base = self._slots[stream] = self._alloc(d)
         self._emitted.append((stream, base, d, None))
         return base
 
     def _input(self, stream: Any, d: int, iface: Any = None) -> int:
-        base = self._slots.get(id(stream))
+        base = self._slots.get(stream)
         if base is None:  # computed outside this wave: its current message is loaded
-            base = self._slots[id(stream)] = self._alloc(d)
+            base = self._slots[stream] = self._alloc(d)
             if iface is None:
                 self.loads.append((stream, base, d, _STREAM, stream))
             else:
@@ -129,16 +139,14 @@ class Program:
         return base
 
     def _param(self, *arrays: np.ndarray | None) -> int:
-        """The offset of ``arrays`` (None: absent) in the parameter array; frozen arrays shared
-        by several nodes (a slice template's) are stored once."""
+        """The offset of ``arrays`` (None: absent) in the parameter array; the same arrays
+        (those of several nodes, a slice template's) are stored once."""
         key = tuple([id(arr) for arr in arrays])
-        frozen = all(arr is None or not arr.flags.writeable for arr in arrays)
-        if frozen and key in self._shared:
-            return self._shared[key]
-        offset = self._nparams
-        if frozen:
-            self._shared[key] = offset
-            self._keep.append(arrays)  # (the ids stay theirs while the program is built)
+        offset = self._shared.get(key)
+        if offset is not None:
+            return offset
+        offset = self._shared[key] = self._nparams
+        self._keep.append(arrays)  # (the ids stay theirs while the program is built)
         for arr in arrays:
             if arr is not None:
                 flat = np.ascontiguousarray(arr, dtype=np.float64).ravel()
@@ -146,8 +154,8 @@ class Program:
                 self._nparams += flat.size
         return offset
 
-    def _task(self, task: Any, ops: list[tuple[int, ...]]) -> None:
-        N, addition, equality, linear_gaussian = _modules()
+    def _task(self, task: Any, ops: list[int]) -> None:
+        N, _, equality, _ = _MODULES or _modules()
         node = task.node
         stream = task.stream
         if node is None or task.tracer is not None or task.failure is not None:
@@ -156,73 +164,94 @@ class Program:
             raise _Reject
         kind = type(node)
         d_out = task.dim
-        if not task.deps:
+        deps = task.deps
+        if not deps:
             if kind not in (N.Prior, N.Evidence, N.Data):
                 raise _Reject
-            if id(stream) in self._slots:
+            if stream in self._slots:
                 raise _Reject
-            base = self._slots[id(stream)] = self._alloc(d_out)
+            base = self._slots[stream] = self._alloc(d_out)
             self.loads.append((node, base, d_out, _SOURCE, stream))
             self._emitted.append((stream, base, d_out, node))
             return
-        ins = [self._input(dep.source, dep.dim, dep) for dep in task.deps]
-        d_in = task.deps[0].dim
-        name = task.name
+        slots = self._slots
+        ins = []
+        for dep in deps:
+            source = dep.source
+            slot = slots.get(source)
+            if slot is None:  # computed outside this wave: its current message is loaded
+                slot = slots[source] = self._alloc(dep.dim)
+                self.loads.append((dep, slot, dep.dim, _IFACE, source))
+            ins.append(slot)
+        d_in = deps[0].dim
         if kind is N.LinearGaussian:
-            out = self._output(stream, d_out)
-            b = node.b
-            flags = K.HAS_Q | (K.HAS_B if b is not None else 0)
-            if name == "out":
-                p = self._param(node.A, b, node.Q)
-                ops.append((K.OP_LINEAR_FWD, out, ins[0], 0, d_in, d_out, p, flags))
-                return
-            factors = None
-            A, Q = node.A, node.Q
-            if not (A.flags.writeable or Q.flags.writeable):
-                factors = linear_gaussian._point_factors(A, Q)
-            if factors is not None:
-                flags |= K.HAS_POINT
-            p = self._param(A, b, Q, *(factors or ()))
-            tmp = self._alloc(d_in)
-            ops.append((K.OP_LG_BWD, out, ins[0], tmp, d_in, d_out, p, flags))
-            return
-        if kind is N.Linear:
-            out = self._output(stream, d_out)
-            b = node.b
-            flags = K.HAS_B if b is not None else 0
-            p = self._param(node.A, b)
-            op = K.OP_LINEAR_FWD if name == "out" else K.OP_LINEAR_BWD
-            ops.append((op, out, ins[0], 0, d_in, d_out, p, flags))
-            return
-        if kind is N.GaussianNode:
-            out = self._output(stream, d_out)
-            ops.append((K.OP_CONVOLVE, out, ins[0], 0, d_in, d_out, self._param(node.cov), 0))
-            return
-        if kind is N.Equality and task.compute is equality.outbound:
+            key: tuple[Any, ...] = (kind, task.name == "out", id(node.A), id(node.b), id(node.Q))
+        elif kind is N.Linear:
+            key = (kind, task.name == "out", id(node.A), id(node.b))
+        elif kind is N.GaussianNode:
+            key = (kind, id(node.cov))
+        elif kind is N.Equality and task.compute is equality.outbound:
             if len(ins) == 1:  # the other message itself
-                if id(stream) in self._slots:
+                if stream in slots:
                     raise _Reject
-                self._slots[id(stream)] = ins[0]
+                slots[stream] = ins[0]
                 self._emitted.append((stream, ins[0], d_out, None))
                 return
             acc = ins[0]
             for i, other in enumerate(ins[1:]):
                 last = i == len(ins) - 2
                 target = self._output(stream, d_out) if last else self._alloc(d_out)
-                ops.append((K.OP_PRODUCT, target, acc, other, d_out, d_out, 0, 0))
+                ops += (K.OP_PRODUCT, target, acc, other, d_out, d_out, 0, 0)
                 acc = target
             return
-        if kind is N.Addition:
-            compute = task.compute
-            if compute is addition.out:
-                flags = 0
-            elif compute in (addition.in1, addition.in2):
-                flags = K.NEGATE
-            else:
-                raise _Reject
-            out = self._output(stream, d_out)
-            ops.append((K.OP_ADD, out, ins[0], ins[1], d_out, d_out, 0, flags))
-            return
+        elif kind is N.Addition:
+            key = (kind, task.compute)
+        else:
+            raise _Reject
+        recipe = self._recipes.get(key)
+        if recipe is None:
+            recipe = self._recipes[key] = self._recipe(node, task, key)
+        op, p, flags, scratch = recipe
+        if stream in slots:
+            raise _Reject  # computed twice in one wave (a loop)
+        out = slots[stream] = self._alloc(d_out)
+        self._emitted.append((stream, out, d_out, None))
+        if op == K.OP_ADD:
+            ops += (op, out, ins[0], ins[1], d_out, d_out, 0, flags)
+        else:
+            tmp = self._alloc(scratch) if scratch else 0
+            ops += (op, out, ins[0], tmp, d_in, d_out, p, flags)
+
+    def _recipe(self, node: Any, task: Any, key: tuple[Any, ...]) -> tuple[int, int, int, int]:
+        """``(opcode, parameter offset, flags, scratch slot dimension or 0)`` of ``task``'s
+        instruction (``key``: its node class and what the instruction depends on); _Reject for
+        a rule no kernel runs."""
+        N, addition, _, linear_gaussian = _MODULES
+        kind = key[0]
+        if kind is N.LinearGaussian:
+            b = node.b
+            flags = K.HAS_Q | (K.HAS_B if b is not None else 0)
+            if key[1]:  # "out"
+                return K.OP_LINEAR_FWD, self._param(node.A, b, node.Q), flags, 0
+            factors = None
+            A, Q = node.A, node.Q
+            if not (A.flags.writeable or Q.flags.writeable):
+                factors = linear_gaussian._point_factors(A, Q)
+            if factors is not None:
+                flags |= K.HAS_POINT
+            return K.OP_LG_BWD, self._param(A, b, Q, *(factors or ())), flags, task.deps[0].dim
+        if kind is N.Linear:
+            b = node.b
+            flags = K.HAS_B if b is not None else 0
+            op = K.OP_LINEAR_FWD if key[1] else K.OP_LINEAR_BWD
+            return op, self._param(node.A, b), flags, 0
+        if kind is N.GaussianNode:
+            return K.OP_CONVOLVE, self._param(node.cov), 0, 0
+        compute = task.compute  # Addition
+        if compute is addition.out:
+            return K.OP_ADD, 0, 0, 0
+        if compute in (addition.in1, addition.in2):
+            return K.OP_ADD, 0, K.NEGATE, 0
         raise _Reject
 
     # ------------------------------------------------------------------ running
@@ -238,8 +267,12 @@ class Program:
         index = {base: i for i, (_, base, _, _, _) in enumerate(self.loads)}
         emits = []
         for stream, base, d, _ in self._emitted:
+            observers = stream.observers
+            if len(observers) == 1 and type(observers[0]) is Interface:  # most streams
+                emits.append((stream, base, d, (observers[0],), ()))
+                continue
             ifaces, others = [], []
-            for observer in stream.observers:
+            for observer in observers:
                 kind = type(observer)
                 if kind is Interface:
                     ifaces.append(observer)
@@ -402,62 +435,70 @@ def schedule(propagator: Any) -> tuple[list[Any], list[Any], bool] | None:
     message, schedules each of their dependent tasks that has all its messages and is listened
     to (:class:`~rxspike.engine.node.Interface`'s ``on_next``), marks the others stale, and
     schedules the marginals that watch it."""
-    import heapq
-
     from rxspike.engine.edge import _Marginal
     from rxspike.engine.node import Interface, _wanted
 
-    has: set[int] = set()
-    queue: list[tuple[int, int, Any]] = []
-    seen: set[int] = set()
-    count = 0
+    # the propagator's bucket queue: one FIFO per height, run from the lowest (a task is only
+    # ever queued above the height running, else the wave is a loop), so the order is that of
+    # a heap keyed by (height, arrival)
+    buckets: list[list[Any]] = []
+    seen: set[Any] = set()  # the tasks queued (or run) in this wave
     for task in propagator._buckets[0]:
-        queue.append((task.height, count, task))
-        seen.add(id(task))
-        count += 1
-    heapq.heapify(queue)
+        height = task.height
+        if height >= len(buckets):
+            buckets.extend([[] for _ in range(height + 1 - len(buckets))])
+        buckets[height].append(task)
+        seen.add(task)
+    done: set[Any] = set()  # the tasks run
+    has: set[Any] = set()  # the interfaces given a message by the wave
     tasks: list[Any] = []
     marginals: list[Any] = []
     skipped: list[Any] = []
     complete = True
     height = 0
-    while queue:
-        height, _, task = heapq.heappop(queue)
-        stream = task.stream
-        if stream.is_stopped or task.failure is not None:
-            return None
-        tasks.append(task)
-        if not stream.observers:
-            skipped.append(task)
-            continue
-        for observer in stream.observers:
-            kind = type(observer)
-            if kind is Interface:
-                if observer.is_stopped:
-                    continue
-                has.add(id(observer))
-                for other in observer.dependents:
-                    if not all(
-                        dep.message is not None or id(dep) in has for dep in other.deps
-                    ):
-                        complete = False
+    while height < len(buckets):
+        for task in buckets[height]:
+            stream = task.stream
+            if stream.is_stopped or task.failure is not None:
+                return None
+            tasks.append(task)
+            done.add(task)
+            observers = stream.observers
+            if not observers:
+                skipped.append(task)
+                continue
+            for observer in observers:
+                kind = type(observer)
+                if kind is Interface:
+                    if observer.is_stopped:
                         continue
-                    if _wanted(other):
-                        if id(other) in seen:
-                            if other in tasks:
-                                return None  # computed again in this wave: a loop
-                            continue
-                        if other.height <= height:
-                            return None
-                        seen.add(id(other))
-                        heapq.heappush(queue, (other.height, count, other))
-                        count += 1
-                    else:
-                        skipped.append(other)
-            elif kind is _Marginal:
-                if not observer.is_stopped and id(observer) not in seen:
-                    seen.add(id(observer))
-                    marginals.append(observer)
+                    has.add(observer)
+                    for other in observer.dependents:
+                        ready = True
+                        for dep in other.deps:
+                            if dep.message is None and dep not in has:
+                                ready = False
+                                break
+                        if not ready:
+                            complete = False
+                        elif other in seen:
+                            if other in done:  # computed again in this wave: a loop
+                                return None
+                        elif _wanted(other):
+                            top = other.height
+                            if top <= height:
+                                return None
+                            if top >= len(buckets):
+                                buckets.extend([[] for _ in range(top + 1 - len(buckets))])
+                            buckets[top].append(other)
+                            seen.add(other)
+                        else:
+                            skipped.append(other)
+                elif kind is _Marginal:
+                    if not observer.is_stopped and observer not in seen:
+                        seen.add(observer)
+                        marginals.append(observer)
+        height += 1
     for marginal in marginals:
         if marginal.failure is not None or marginal.stream.is_stopped:
             return None
