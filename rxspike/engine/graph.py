@@ -184,44 +184,47 @@ class FactorGraph:
             ):
                 self._check_end(node, edge, iface.end)
         node._resolve()
-        self._wire(node, ifaces)
+        self._wire([node])
         return node
 
-    def _wire(self, node: Node, ifaces: list[Interface]) -> None:
-        """Attach a node whose edge ends and dependencies are known to be valid: set the edge
-        ends, register its tasks and subscribe its interfaces to their inbound streams
-        (:meth:`add`, after its checks, and :meth:`SliceTemplate.stamp
-        <rxspike.engine.template.SliceTemplate.stamp>`, whose template passed them)."""
-        node.graph = self
-        self.nodes[node.name] = node
-        self._version += 1
-        if self._tracer is not None:
-            node.set_tracer(self._tracer)
+    def _wire(self, nodes: list[Node]) -> None:
+        """Attach nodes whose edge ends and dependencies are known to be valid, one after the
+        other: set the edge ends, register their tasks and subscribe their interfaces to their
+        inbound streams (:meth:`add`, after its checks, and :meth:`SliceTemplate.stamp
+        <rxspike.engine.template.SliceTemplate.stamp>`, whose template passed them, for the
+        nodes of one slice at once)."""
         schedule, same, propagator = self._schedule, self._same_method, self._propagator
-        tasks = [*node._outbounds.values()]
-        for task in tasks:
-            task.same = same
-            task.propagator = propagator
-            stream = task.stream
-            stream.producer = task
-            stream.activate = task  # computes the stale stream on demand (Interface.__call__)
-        self._tasks.extend(tasks)
+        registry, tracer, all_tasks = self.nodes, self._tracer, self._tasks
+        self._version += len(nodes)
         propagator.structure_changed = True
         propagator._batch_depth += 1  # propagator.hold(), without the context manager's calls
         try:
-            for iface in ifaces:
-                iface.schedule = schedule
-                if iface.end == TAIL:
-                    iface.edge.tail = iface
-                else:
-                    iface.edge.head = iface
-                if iface.dependents:  # a DirectObserver, attached as it is (no wrapper)
-                    # checked per interface: attaching one may replay a message whose
-                    # consumer is then skipped, and the next ones must see that
-                    iface.source._attach_engine(iface, propagator.skipped)
-            for task in tasks:
-                if not task.deps:
-                    schedule(task)
+            for node in nodes:
+                node.graph = self
+                registry[node.name] = node
+                if tracer is not None:
+                    node.set_tracer(tracer)
+                tasks = node._outbounds.values()
+                for task in tasks:
+                    task.same = same
+                    task.propagator = propagator
+                    stream = task.stream
+                    stream.producer = task
+                    stream.activate = task  # computes the stale stream on demand
+                all_tasks.extend(tasks)
+                for iface in node._interfaces.values():
+                    iface.schedule = schedule
+                    if iface.end == TAIL:
+                        iface.edge.tail = iface
+                    else:
+                        iface.edge.head = iface
+                    if iface.dependents:  # a DirectObserver, attached as it is (no wrapper)
+                        # checked per interface: attaching one may replay a message whose
+                        # consumer is then skipped, and the next ones must see that
+                        iface.source._attach_engine(iface, propagator.skipped)
+                for task in tasks:
+                    if not task.deps:
+                        schedule(task)
         finally:
             propagator._batch_depth -= 1
 
@@ -280,7 +283,8 @@ class FactorGraph:
                 if iface is not None:
                     iface.node = None  # interface <-> node
                     iface.compute = None  # interface -> a rule bound to the node
-                    iface.dependents, iface.deps = [], ()  # interface <-> interface
+                    iface.dependents.clear()  # interface <-> interface
+                    iface.deps = ()
             edge.tail = edge.head = None  # edge <-> interface
 
     @property

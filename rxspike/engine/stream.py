@@ -260,9 +260,20 @@ class Stream(abc.SubjectBase[_T], Generic[_T]):
 
     def _close(self) -> None:
         """Complete and dispose the stream, and forget its producer and activation hook (a
-        graph's disposal: the stream <-> task reference cycle is cut)."""
-        self.on_completed()
-        self.dispose()
+        graph's disposal: the stream <-> task reference cycle is cut). :meth:`on_completed`
+        then :meth:`dispose`, inline (a graph's disposal closes every stream)."""
+        if not (self.is_stopped or self.is_disposed):
+            self.is_stopped = True
+            owner = self.owner
+            if owner is not None:
+                owner.observed += 1
+            observers, self.observers = self.observers, []
+            for observer in observers:
+                observer.on_completed()
+        self.is_disposed = True
+        if self.observers:  # (one subscribed again while completing: dropped)
+            self.observers = []
+        self.value = None
         self.producer = self.activate = None
 
     def dispose(self) -> None:
@@ -314,7 +325,9 @@ class Stream(abc.SubjectBase[_T], Generic[_T]):
             self._attach(observer, False)
             return
         self.observers.append(observer)
-        self._observers_changed()
+        owner = self.owner  # _observers_changed, inline (a graph's build attaches each end)
+        if owner is not None:
+            owner.observed += 1
         if self.value is not None:
             observer.on_next(self.value)
 

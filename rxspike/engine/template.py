@@ -12,7 +12,8 @@ to and traced like a hand-built one, and it behaves the same.
 
 from __future__ import annotations
 
-import operator
+import functools
+import keyword
 import types
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
@@ -60,7 +61,7 @@ class SliceTemplate:
         self.nodes = list(scratch.nodes.values())
         # position of each edge in a stamp's edge list: the inputs, then the new edges
         position = {id(edge): i for i, edge in enumerate([*self.inputs, *self.edges])}
-        self._plans = [_plan(node, position) for node in self.nodes]
+        self._copiers = [_copier(_plan(node, position)) for node in self.nodes]
         self._node_names = [node.name for node in self.nodes]
         self._edge_names = [edge.name for edge in self.edges]
         self._edge_dims = [edge.dim for edge in self.edges]
@@ -122,9 +123,9 @@ class SliceTemplate:
                 raise GraphError(f"node name {name!r} already used in this graph")
         edges = graph._edges([name + suffix for name in self._edge_names], self._edge_dims)
         slots = [*inputs, *edges]
-        return edges, [
-            _copy(graph, plan, name, slots) for plan, name in zip(self._plans, names, strict=False)
-        ]
+        nodes = [copy(name, slots) for copy, name in zip(self._copiers, names, strict=False)]
+        graph._wire(nodes)
+        return edges, nodes
 
 
 class _Plan(NamedTuple):
@@ -136,9 +137,9 @@ class _Plan(NamedTuple):
     fresh: list[tuple[str, Callable[[Any, Node], Any]]]
     depends: dict[str, tuple[str, ...] | None]
     interfaces: list[tuple[str, int, str]]  # (name, edge position, end)
-    # (name, interface position, rule, whether the rule is a method to bind, the dependencies:
-    # None, the position of the only one, or an itemgetter of their positions; see _picker)
-    outbounds: list[tuple[str, int, Callable[..., Any], bool, Any]]
+    # (name, interface position, rule, whether the rule is a method to bind, the positions of
+    # the interfaces it depends on)
+    outbounds: list[tuple[str, int, Callable[..., Any], bool, tuple[int, ...]]]
 
 
 def _plan(node: Node, position: dict[int, int]) -> _Plan:
@@ -148,7 +149,7 @@ def _plan(node: Node, position: dict[int, int]) -> _Plan:
             name,
             names.index(name),
             *_rule(node, name, task.compute),
-            _picker([names.index(dep.name) for dep in task.deps]),
+            tuple([names.index(dep.name) for dep in task.deps]),
         )
         for name, task in node._outbounds.items()
     ]
@@ -163,32 +164,74 @@ def _plan(node: Node, position: dict[int, int]) -> _Plan:
     )
 
 
-def _copy(graph: FactorGraph, plan: _Plan, name: str, slots: list[Edge]) -> Node:
+def _copier(plan: _Plan) -> Callable[[str, list[Edge]], Node]:
+    """The function ``copy(name, slots)`` that copies the plan's node (named ``name``, on the
+    stamp's edges ``slots``), not attached yet: the code of :func:`_copy_code` for the plan's
+    layout, run on the plan's values."""
     cls, _, shared, fresh, depends, interface_plan, outbound_plan = plan
-    clone = object.__new__(cls)
-    # attribute by attribute, as a constructor sets them (no instance dict is materialised)
-    for key, value in shared.items():  # validated parameters and immutable settings: shared
-        setattr(clone, key, value)
-    for key, copy in fresh:
-        setattr(clone, key, copy(shared[key], clone))
-    clone.name = name
-    clone.graph = None
-    clone._depends = depends  # read only when a node is added: shared by the copies
-    interfaces = [Interface(clone, iface, slots[edge], end) for iface, edge, end in interface_plan]
-    clone._interfaces = {iface.name: iface for iface in interfaces}
-    outbounds: dict[str, Interface] = {}
-    clone._outbounds = outbounds
-    for outbound, index, rule, bound, pick in outbound_plan:
-        task = outbounds[outbound] = interfaces[index]
-        task.compute = types.MethodType(rule, clone) if bound else rule
-        if pick is None:
-            task.depend_on(())
-        elif type(pick) is int:
-            task.depend_on((interfaces[pick],))
+    renew = dict(fresh)
+    env: dict[str, Any] = {
+        "_new": object.__new__,
+        "_cls": cls,
+        "_Interface": Interface,
+        "_method": types.MethodType,
+        "_depends": depends,  # read only when a node is added: shared by the copies
+        "_setattr": setattr,
+    }
+    for i, (key, value) in enumerate(shared.items()):
+        env[f"_s{i}"] = value  # validated parameters and immutable settings: shared
+        if key in renew:  # a mutable attribute: renewed per copy
+            env[f"_f{i}"] = renew[key]
+    for k, (_, _, rule, _, _) in enumerate(outbound_plan):
+        env[f"_r{k}"] = rule
+    layout = (
+        tuple([(key, key in renew) for key in shared]),
+        tuple(interface_plan),
+        tuple([(name, index, bound, deps) for name, index, _, bound, deps in outbound_plan]),
+    )
+    copy: Callable[[str, list[Edge]], Node] = types.FunctionType(_copy_code(layout), env)
+    return copy
+
+
+@functools.lru_cache(maxsize=256)
+def _copy_code(layout: tuple[tuple[Any, ...], ...]) -> types.CodeType:
+    """The code of ``copy(name, slots)`` for a node layout ``(attributes, interfaces,
+    outbounds)``: ``((key, renewed), ...)``, the plan's interfaces and ``((name, interface
+    position, bound, dependency positions), ...)``.
+
+    One statement per attribute, interface and dependency, in the order a constructor and
+    ``graph.add`` set them (so no loop over the plan runs per copy, and no instance dict is
+    materialised): a stamp runs it for every node of every slice. It refers to the values by
+    name (``_s{i}``: the i-th attribute, ``_f{i}``: its renewal, ``_r{k}``: the k-th rule), so
+    the templates of one layout (a model built again) share the compiled code.
+    """
+    attributes, interface_plan, outbound_plan = layout
+    body = ["c = _new(_cls)"]
+    for i, (key, renewed) in enumerate(attributes):
+        rhs = f"_f{i}(_s{i}, c)" if renewed else f"_s{i}"
+        if key.isidentifier() and not keyword.iskeyword(key):
+            body.append(f"c.{key} = {rhs}")
         else:
-            task.depend_on(pick(interfaces))
-    graph._wire(clone, interfaces)
-    return clone
+            body.append(f"_setattr(c, {key!r}, {rhs})")
+    body += ["c.name = name", "c.graph = None", "c._depends = _depends"]
+    for j, (iface, edge, end) in enumerate(interface_plan):
+        body.append(f"i{j} = _Interface(c, {iface!r}, slots[{edge}], {end!r})")
+    entries = [f"{iface!r}: i{j}" for j, (iface, _, _) in enumerate(interface_plan)]
+    body.append(f"c._interfaces = {{{', '.join(entries)}}}")
+    entries = [f"{name!r}: i{index}" for name, index, _, _ in outbound_plan]
+    body.append(f"c._outbounds = {{{', '.join(entries)}}}")
+    for k, (_, index, bound, deps) in enumerate(outbound_plan):
+        rule_text = f"_method(_r{k}, c)" if bound else f"_r{k}"  # a method: bound to the copy
+        body.append(f"i{index}.compute = {rule_text}")
+        if deps:  # Interface.depend_on
+            body.append(f"i{index}.deps = ({''.join(f'i{dep}, ' for dep in deps)})")
+            body += [f"i{dep}.dependents.append(i{index})" for dep in deps]
+    body.append("return c")
+    source = "def copy(name, slots):\n" + "".join(f"    {line}\n" for line in body)
+    namespace: dict[str, Any] = {}
+    exec(compile(source, "<slice template copy>", "exec"), namespace)
+    code: types.CodeType = namespace["copy"].__code__
+    return code
 
 
 def _fresh_state(node: Node) -> list[tuple[str, Callable[[Any, Node], Any]]]:
@@ -214,16 +257,6 @@ def _fresh_state(node: Node) -> list[tuple[str, Callable[[Any, Node], Any]]]:
         elif isinstance(value, np.ndarray) and value.flags.writeable:
             fresh.append((key, _array))
     return fresh
-
-
-def _picker(positions: list[int]) -> Any:
-    """How a copy picks an outbound's dependencies from its interfaces: None (a source), the
-    position of the only one, or an ``itemgetter`` of two or more (which returns a tuple)."""
-    if not positions:
-        return None
-    if len(positions) == 1:
-        return positions[0]
-    return operator.itemgetter(*positions)
 
 
 def _rule(

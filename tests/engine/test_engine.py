@@ -514,6 +514,38 @@ def test_slice_template_stamps_copies_and_rejects_bad_stamps():
     assert "b3" not in g.edges  # a rejected stamp adds nothing
 
 
+def test_slice_template_copies_attributes_of_any_name_and_renews_mutable_ones():
+    class Tagged(Node):
+        def __init__(self, name, inp, out):
+            super().__init__(name)
+            setattr(self, "scale factor", 2.0)  # not an identifier
+            setattr(self, "lambda", 1.0)  # a keyword
+            self.seen = []  # mutable: one list per copy
+            self.declare_interface("in", inp, HEAD)
+            self.declare_interface("out", out, TAIL)
+            self.declare_outbound("out", self._out)
+
+        def _out(self, m):
+            self.seen.append(m)
+            shift = getattr(self, "lambda")
+            return Gaussian(getattr(self, "scale factor") * m.mean + shift, m.cov)
+
+    scratch = FactorGraph()
+    a, b = scratch.edge("a", 1), scratch.edge("b", 1)
+    scratch.add(Tagged("n", a, b))
+    template = SliceTemplate(scratch, [a])
+    g = FactorGraph()
+    x = g.edge("x", 1)
+    g.add(Prior("p", x, Gaussian([1.0], [[1.0]])))
+    (b1,), (n1,) = template.stamp(g, "1", [x])
+    (b2,), (n2,) = template.stamp(g, "2", [b1])
+    got = []
+    b2.marginal.subscribe(got.append)  # x ~ N(1, 1) -> b1 ~ N(2 + 1, 1) -> b2 ~ N(6 + 1, 1)
+    assert (got[0].mean[0], got[0].cov[0, 0]) == (7.0, 1.0)
+    assert n1.seen is not n2.seen and len(n1.seen) == len(n2.seen) == 1
+    assert getattr(n2, "lambda") == 1.0 and template.nodes[0].seen == []
+
+
 def test_slice_template_rejects_nodes_tied_to_their_wiring():
     class Scaled(Node):
         def __init__(self, name, inp, out, closure, keep_edge):
