@@ -265,11 +265,12 @@ class Program:
         from rxspike.engine.node import Interface
 
         index = {base: i for i, (_, base, _, _, _) in enumerate(self.loads)}
-        emits = []
+        emits: list[tuple[Any, int, int, int, tuple[Any, ...], tuple[Any, ...]]] = []
         for stream, base, d, _ in self._emitted:
+            i = index.setdefault(base, len(index))
             observers = stream.observers
             if len(observers) == 1 and type(observers[0]) is Interface:  # most streams
-                emits.append((stream, base, d, (observers[0],), ()))
+                emits.append((stream, base, d, i, (observers[0],), ()))
                 continue
             ifaces, others = [], []
             for observer in observers:
@@ -278,7 +279,6 @@ class Program:
                     ifaces.append(observer)
                 elif kind is not _Marginal:
                     others.append(observer)
-            i = index.setdefault(base, len(index))
             emits.append((stream, base, d, i, tuple(ifaces), tuple(others)))
         self._count = len(index)
         return emits
