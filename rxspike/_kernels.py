@@ -674,6 +674,28 @@ def apply(
 
 
 @jit(nogil=False)
+def close(a: _F64, ia: int, b: _F64, ib: int, d: int, rtol: float, atol: float) -> bool:
+    """``Gaussian.allclose`` of one form stored in two slots (the vector at ``a[ia:]`` and its
+    matrix after it, and the same in ``b``): ``|x - y| <= atol + rtol * scale`` entrywise,
+    with scale ``max(|x_i|, |y_i|) + s_i`` for the vectors and ``s_i s_j`` for the matrices,
+    ``s`` the square roots of the larger diagonal entries."""
+    s = np.empty(d)
+    for i in range(d):
+        k = d + i * d + i
+        s[i] = np.sqrt(max(abs(a[ia + k]), abs(b[ib + k])))
+    for i in range(d):
+        x, y = a[ia + i], b[ib + i]
+        if not abs(x - y) <= atol + rtol * (max(abs(x), abs(y)) + s[i]):
+            return False
+    for i in range(d):
+        for j in range(d):
+            k = d + i * d + j
+            if not abs(a[ia + k] - b[ib + k]) <= atol + rtol * (s[i] * s[j]):
+                return False
+    return True
+
+
+@jit(nogil=False)
 def run(program: NDArray[np.int64], arena: _F64, params: _F64) -> int:
     """Run the ``(n, 8)`` int64 ``program`` (one :func:`step` per row) on ``arena``; the index
     + 1 of the first instruction that defers, or 0 when every one succeeded."""

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from rxspike import _kernels as K
 from rxspike._derived import SHARED_DIM
 from rxspike.errors import MessageError
 from rxspike.gaussian.validation import (
@@ -662,6 +663,19 @@ class Gaussian:
         if not isinstance(other, Gaussian) or self._d != other._d:
             return False
         a, b = self, other
+        slots_a, slots_b = a._arena, b._arena
+        if slots_a is not None and slots_b is not None and K.ENABLED[0]:
+            # both in slots: the form compared below, if both slots hold it, by one kernel call
+            d, ia, ib = a._d, a._base, b._base
+            shift = 0
+            if a._can is True and b._can is True:
+                if slots_a[ia + 2] == 1.0 and slots_b[ib + 2] == 1.0:
+                    shift = 4 + d + d * d
+            elif a._mom is True and b._mom is True:
+                if slots_a[ia + 1] == 1.0 and slots_b[ib + 1] == 1.0:
+                    shift = 4
+            if shift:
+                return bool(K.close(slots_a, ia + shift, slots_b, ib + shift, d, rtol, atol))
         if a._W is not None and b._W is not None:
             return _close(a.xi, a.precision, b.xi, b.precision, rtol, atol)
         if a._V is not None and b._V is not None:

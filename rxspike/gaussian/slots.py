@@ -27,7 +27,7 @@ def _load(arena: np.ndarray, base: int, g: Gaussian) -> None:
     start = base + 4
     if flag == _POINT and g._Va is not None and g._mom is True:  # observed data: zero V
         arena[base : base + 4] = _POINT_HEADER
-        arena[start : start + d] = g._m
+        arena[start : start + d] = g._ma
         arena[start + d : start + d + d * d] = 0.0
         return
     arena[base] = g._kind() if flag is None else flag
@@ -52,9 +52,19 @@ def _load(arena: np.ndarray, base: int, g: Gaussian) -> None:
 def _view(arena: np.ndarray, base: int, d: int) -> Gaussian:
     """The message in the slot at ``base`` of the read-only ``arena``; its forms' arrays are
     views of the slot, made on first use."""
-    kind, mom, can, native = arena[base : base + 4].tolist()
     g = object.__new__(Gaussian)
-    g._d, g._L, g._arena, g._base = d, None, arena, base
+    g._d, g._arena, g._base = d, arena, base
+    _decode(g)
+    return g
+
+
+def _decode(g: Gaussian) -> None:
+    """Set the attributes of a message in a slot from the slot's header."""
+    arena = g._arena
+    assert arena is not None  # a message in a slot
+    base = g._base
+    kind, mom, can, native = arena[base : base + 4].tolist()
+    g._L = None
     if mom == 1.0:
         g._ma = g._Va = _PENDING
         g._mom = g._proper = True
@@ -70,23 +80,41 @@ def _view(arena: np.ndarray, base: int, d: int) -> Gaussian:
         g._can = None if can == 0.0 else False
     g._native_moments = native == 1.0
     g._flag = int(kind)
-    return g
 
 
-_POINT_HEADER = (float(_POINT), 1.0, -1.0, 1.0)  # a point mass's slot header (kind, forms)
+_POINT_HEADER = np.array([_POINT, 1.0, -1.0, 1.0])  # a point mass's slot header
 _NONE = np.zeros(0)
 _NONE.setflags(write=False)
 _NO_PARAMS = np.zeros(1)
 _NO_PARAMS.setflags(write=False)
 
 
+_FILL: dict[int, np.ndarray] = {}  # d -> d + d * d zeros: the place of an absent form
+
+
 def _slot(g: Gaussian) -> np.ndarray:
-    """The read-only arena that holds ``g`` at ``g._base``: its own slot, made and kept on
-    first use for a message that has none (a kernel reads messages from slots)."""
+    """The read-only arena that holds ``g`` at ``g._base``: its own slot, made (one
+    concatenation) and kept on first use for a message that has none (a kernel reads messages
+    from slots)."""
     arena = g._arena
     if arena is None:
-        arena = np.empty(4 + 2 * g._d + 2 * g._d * g._d)
-        _load(arena, 0, g)
+        d = g._d
+        fill = _FILL.get(d)
+        if fill is None:
+            fill = _FILL[d] = np.zeros(d + d * d)
+        V, W = g._Va, g._Wa
+        flag = g._flag
+        head = np.array(
+            (
+                g._kind() if flag is None else flag,
+                1.0 if V is not None else (-1.0 if g._mom is False else 0.0),
+                1.0 if W is not None else (-1.0 if g._can is False else 0.0),
+                1.0 if g._native_moments else 0.0,
+            )
+        )
+        moments = (g._ma, V.ravel()) if V is not None else (fill,)
+        canonical = (g._xia, W.ravel()) if W is not None else (fill,)
+        arena = np.concatenate((head, *moments, *canonical))
         arena.setflags(write=False)
         g._arena, g._base = arena, 0
     return arena
