@@ -92,6 +92,15 @@ def _W(arena: _F64, base: int, d: int) -> _F64:
 
 
 @jit(nogil=False)
+def _nonzero(a: _F64) -> bool:
+    """Whether a vector has a nonzero (or NaN) entry."""
+    for i in range(a.shape[0]):
+        if a[i] != 0.0:
+            return True
+    return False
+
+
+@jit(nogil=False)
 def _finite(a: _F64) -> np.bool_:
     return np.isfinite(np.sum(a)) or np.all(np.isfinite(a))
 
@@ -227,9 +236,16 @@ def _pd_inverse(a: _F64, out: _F64) -> int:
                 for k in range(j, i):
                     t -= L[i, k] * Li[k, j]
                 Li[i, j] = t / L[i, i]
-        inv = _mm(Li.T, Li)
+        norm2 = 0.0
+        for i in range(n):  # C^-1 = L^-T L^-1 (Li is lower triangular)
+            for j in range(i, n):
+                t = 0.0
+                for k in range(j, n):
+                    t += Li[k, i] * Li[k, j]
+                inv[i, j] = inv[j, i] = t
+                norm2 += t * t if i == j else 2.0 * t * t
         # 1 / lambda_min(C) <= ||C^-1||_F and lambda_max(C) <= n: not singular for sure
-        decided = n * (_RANK_RTOL * n) * np.sqrt(np.sum(inv * inv)) < 1.0
+        decided = n * (_RANK_RTOL * n) * np.sqrt(norm2) < 1.0
     if not decided:  # the eigenvalues decide
         lam, u = np.linalg.eigh(c)
         if not lam[0] > (_RANK_RTOL * n) * lam[-1]:
@@ -282,7 +298,7 @@ def _set_moments(arena: _F64, base: int, d: int, m: _F64, V: _F64) -> bool:
     _m(arena, base, d)[:] = m
     out = _V(arena, base, d)
     _symmetrize(V, out)
-    arena[base + KIND] = POINT if not np.any(out != 0.0) else REGULAR
+    arena[base + KIND] = REGULAR if _nonzero(out.ravel()) else POINT
     arena[base + MOM], arena[base + CAN], arena[base + NAT] = 1.0, 0.0, 1.0
     if arena[base + KIND] == POINT:
         arena[base + CAN] = -1.0
@@ -297,7 +313,7 @@ def _set_canonical(arena: _F64, base: int, d: int, xi: _F64, W: _F64) -> bool:
     _xi(arena, base, d)[:] = xi
     out = _W(arena, base, d)
     _symmetrize(W, out)
-    flat = not (np.any(out != 0.0) or np.any(xi != 0.0))
+    flat = not (_nonzero(out.ravel()) or _nonzero(xi))
     arena[base + KIND] = FLAT if flat else REGULAR
     arena[base + MOM], arena[base + CAN], arena[base + NAT] = 0.0, 1.0, 0.0
     if flat:

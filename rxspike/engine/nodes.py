@@ -300,7 +300,7 @@ class Data(Node):
                 f"Data {self.name!r}: observation {arr.tolist()} is not finite (NaN or inf); "
                 "push None for a missing observation"
             )
-        return Gaussian.point(arr, validate=False)
+        return Gaussian._raw_point(arr)
 
     def _current(self) -> Gaussian | None:
         return self._message

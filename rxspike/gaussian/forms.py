@@ -352,6 +352,11 @@ class Gaussian:
             _check_finite(m, "point value")
         else:
             m = _fast_vector(value, "point value")
+        return cls._raw_point(m)
+
+    @classmethod
+    def _raw_point(cls, m: np.ndarray) -> Gaussian:
+        """Point mass at a finite float ``(d,)`` array, taken over (made read-only)."""
         d = m.shape[0]
         zeros = _ZEROS.get(d)
         if zeros is None:
