@@ -119,6 +119,7 @@ def test_products_are_psd(d, sa, sb):
 @pytest.mark.slow
 @EXAMPLES
 @given(DIMS, MSG, MSG)
+@example(d=3, sa=("moments", 12583932), sb=("moments", 90100271))  # two singular covariances
 def test_product_commutes(d, sa, sb):
     a, b = _pairs(d, sa, sb)
     ab, ba = _product(a, b), _product(b, a)

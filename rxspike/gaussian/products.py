@@ -267,8 +267,11 @@ def _product_degenerate_pair(a: Gaussian, b: Gaussian) -> Gaussian:
     product is ``V = T diag(a_i b_i / (a_i + b_i)) T^T``, ``m = T (b_i y1_i + a_i y2_i) /
     (a_i + b_i)``, ``T = L Q``, ``yk = T^-1 mk``: PSD by construction, no subtraction of
     covariances. Needs ``S`` numerically PD, else MessageError (both messages are deterministic
-    along a common direction).
+    along a common direction). The pair is put in one order first (by the bytes of the
+    covariances, then of the means), so ``a * b`` and ``b * a`` are the same to the last bit.
     """
+    if (b.cov.tobytes(), b.mean.tobytes()) < (a.cov.tobytes(), a.mean.tobytes()):
+        a, b = b, a
     V1, V2 = a.cov, b.cov
     S = V1 + V2
     s, lam, U = scaled_eigh(S)
