@@ -50,36 +50,12 @@ def _load(arena: np.ndarray, base: int, g: Gaussian) -> None:
 
 
 def _view(arena: np.ndarray, base: int, d: int) -> Gaussian:
-    """The message in the slot at ``base`` of the read-only ``arena``; its forms' arrays are
-    views of the slot, made on first use."""
+    """The message in the slot at ``base`` of the read-only ``arena`` (its flags from the
+    slot's header); its forms' arrays are views of the slot, made on first use."""
     g = object.__new__(Gaussian)
     g._d, g._arena, g._base = d, arena, base
     _decode(g)
     return g
-
-
-def _decode(g: Gaussian) -> None:
-    """Set the attributes of a message in a slot from the slot's header."""
-    arena = g._arena
-    assert arena is not None  # a message in a slot
-    base = g._base
-    kind, mom, can, native = arena[base : base + 4].tolist()
-    g._L = None
-    if mom == 1.0:
-        g._ma = g._Va = _PENDING
-        g._mom = g._proper = True
-    else:
-        g._ma = g._Va = None
-        g._mom = None if mom == 0.0 else False
-        g._proper = True if kind != _REGULAR else None
-    if can == 1.0:
-        g._xia = g._Wa = _PENDING
-        g._can = True
-    else:
-        g._xia = g._Wa = None
-        g._can = None if can == 0.0 else False
-    g._native_moments = native == 1.0
-    g._flag = int(kind)
 
 
 _POINT_HEADER = np.array([_POINT, 1.0, -1.0, 1.0])  # a point mass's slot header
@@ -137,11 +113,15 @@ def _apply(
     d = a._d
     size = 4 + 2 * d + 2 * d * d
     arena = np.empty(2 * size + 4 + 2 * d_out + 2 * d_out * d_out)
-    if b is None:
-        done = K.apply(op, arena, _slot(a), a._base, _NONE, 0, d, d_out, p, flags, params)
-    else:
-        done = K.apply(op, arena, _slot(a), a._base, _slot(b), b._base, d, d_out, p, flags, params)
-    if not done:
+    slot_a = a._arena
+    if slot_a is None:
+        slot_a = _slot(a)
+    slot_b: np.ndarray = _NONE
+    base_b = 0
+    if b is not None:
+        slot_b = _slot(b) if b._arena is None else b._arena
+        base_b = b._base
+    if not K.apply(op, arena, slot_a, a._base, slot_b, base_b, d, d_out, p, flags, params):
         return None
     arena.setflags(write=False)
     return _view(arena, 2 * size, d_out)
