@@ -44,21 +44,21 @@ def convolve(
     message stays flat. An improper ``msg`` is accepted when the convolution integral converges
     (every eigenvalue of ``I + W cov`` positive; the result, ``(I + W cov)^-1 (W, xi)``, may be
     improper); otherwise MessageError. ``packed``: ``cov`` as the contiguous float64 array of
-    a node (made once), whose compiled rule (:mod:`rxspike._kernels`) makes the regular cases
-    without ``shift``.
+    a node (made once), whose compiled rule (:mod:`rxspike._kernels`) makes the square-root
+    convolution of a proper canonical form without ``shift``.
     """
     d = msg.dim
     if cov.shape != (d, d):
         raise MessageError(f"noise covariance has shape {cov.shape}, expected ({d}, {d})")
-    if packed is not None and shift is None and K.ENABLED[0]:
-        message = _apply(K.OP_CONVOLVE, msg, None, d, packed)
-        if message is not None:
-            return message
-    if msg.native_form == "moments":
+    if msg.native_form == "moments":  # one addition: no kernel call pays for itself
         m = msg.mean if shift is None else msg.mean + shift
         return Gaussian.from_moments(m, msg.cov + cov, validate=False)
     if msg.is_flat:
         return msg
+    if packed is not None and shift is None and K.ENABLED[0]:
+        message = _apply(K.OP_CONVOLVE, msg, None, d, packed)
+        if message is not None:
+            return message
     xi, W = msg.xi, msg.precision
     s, lam, U = scaled_eigh(W)
     if lam[0] >= -PSD_TOL:  # proper (the definition of Gaussian.is_proper)
