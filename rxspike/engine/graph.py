@@ -140,20 +140,6 @@ class FactorGraph:
         self._edges_added([edge])
         return edge
 
-    def _edges(self, names: list[str], dims: list[int]) -> list[Edge]:
-        """New edges ``names[i]`` of dimension ``dims[i]`` (valid positive ints), for a slice
-        template's stamp (GraphError if a name is taken)."""
-        self._check_alive()
-        edges, propagator, same = self.edges, self._propagator, self._same_method
-        for name in names:
-            if name in edges:
-                raise GraphError(f"edge {name!r} already exists")
-        new = [Edge(name, dim, propagator, same) for name, dim in zip(names, dims, strict=True)]
-        for edge in new:
-            edges[edge.name] = edge
-        self._edges_added(new)
-        return new
-
     def _edges_added(self, edges: list[Edge]) -> None:
         self._version += 1
         self._new_edges.extend(edges)
@@ -191,8 +177,9 @@ class FactorGraph:
         """Attach nodes whose edge ends and dependencies are known to be valid, one after the
         other: set the edge ends, register their tasks and subscribe their interfaces to their
         inbound streams (:meth:`add`, after its checks, and :meth:`SliceTemplate.stamp
-        <rxspike.engine.template.SliceTemplate.stamp>`, whose template passed them, for the
-        nodes of one slice at once)."""
+        <rxspike.engine.template.SliceTemplate.stamp>` into a traced graph, whose template
+        passed them, for the nodes of one slice at once; an untraced one runs these steps
+        unrolled)."""
         schedule, same, propagator = self._schedule, self._same_method, self._propagator
         registry, tracer, all_tasks = self.nodes, self._tracer, self._tasks
         self._version += len(nodes)

@@ -16,13 +16,14 @@ import functools
 import keyword
 import types
 from collections.abc import Callable, Sequence
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 
 from rxspike.engine.edge import Edge
 from rxspike.engine.graph import FactorGraph
-from rxspike.engine.node import TAIL, Interface, Node
+from rxspike.engine.node import HEAD, TAIL, Interface, Node
+from rxspike.engine.propagation import Propagator
 from rxspike.engine.stream import Stream
 from rxspike.errors import GraphError
 
@@ -61,10 +62,14 @@ class SliceTemplate:
         self.nodes = list(scratch.nodes.values())
         # position of each edge in a stamp's edge list: the inputs, then the new edges
         position = {id(edge): i for i, edge in enumerate([*self.inputs, *self.edges])}
-        self._copiers = [_copier(_plan(node, position)) for node in self.nodes]
+        self._layout, self._env = _stamp_layout(
+            [_plan(node, position) for node in self.nodes],
+            [edge.dim for edge in [*self.inputs, *self.edges]],
+            len(self.inputs),
+        )
+        self._stampers: dict[bool, Callable[..., tuple[list[Edge], list[Node]]]] = {}
         self._node_names = [node.name for node in self.nodes]
         self._edge_names = [edge.name for edge in self.edges]
-        self._edge_dims = [edge.dim for edge in self.edges]
         # the ends of the input edges the slice attaches to (each must be free at a stamp)
         self._input_ends: list[tuple[int, str, str]] = []
         for index, edge in enumerate(self.inputs):
@@ -121,11 +126,17 @@ class SliceTemplate:
         for name in names:
             if name in taken:
                 raise GraphError(f"node name {name!r} already used in this graph")
-        edges = graph._edges([name + suffix for name in self._edge_names], self._edge_dims)
-        slots = [*inputs, *edges]
-        nodes = [copy(name, slots) for copy, name in zip(self._copiers, names, strict=False)]
-        graph._wire(nodes)
-        return edges, nodes
+        edge_names = [name + suffix for name in self._edge_names]
+        edges_taken = graph.edges
+        for name in edge_names:
+            if name in edges_taken:
+                raise GraphError(f"edge {name!r} already exists")
+        plain = graph._propagator.journal is None  # (a rollback graph journals its streams)
+        stamper = self._stampers.get(plain)
+        if stamper is None:
+            code = _stamp_code(self._layout, plain)
+            stamper = self._stampers[plain] = types.FunctionType(code, {**self._env, **_ENV})
+        return stamper(graph, inputs, edge_names, names)
 
 
 class _Plan(NamedTuple):
@@ -164,74 +175,199 @@ def _plan(node: Node, position: dict[int, int]) -> _Plan:
     )
 
 
-def _copier(plan: _Plan) -> Callable[[str, list[Edge]], Node]:
-    """The function ``copy(name, slots)`` that copies the plan's node (named ``name``, on the
-    stamp's edges ``slots``), not attached yet: the code of :func:`_copy_code` for the plan's
-    layout, run on the plan's values."""
-    cls, _, shared, fresh, depends, interface_plan, outbound_plan = plan
-    renew = dict(fresh)
-    env: dict[str, Any] = {
-        "_new": object.__new__,
-        "_cls": cls,
-        "_Interface": Interface,
-        "_method": types.MethodType,
-        "_depends": depends,  # read only when a node is added: shared by the copies
-        "_setattr": setattr,
-    }
-    for i, (key, value) in enumerate(shared.items()):
-        env[f"_s{i}"] = value  # validated parameters and immutable settings: shared
-        if key in renew:  # a mutable attribute: renewed per copy
-            env[f"_f{i}"] = renew[key]
-    for k, (_, _, rule, _, _) in enumerate(outbound_plan):
-        env[f"_r{k}"] = rule
-    layout = (
-        tuple([(key, key in renew) for key in shared]),
-        tuple(interface_plan),
-        tuple([(name, index, bound, deps) for name, index, _, bound, deps in outbound_plan]),
-    )
-    copy: Callable[[str, list[Edge]], Node] = types.FunctionType(_copy_code(layout), env)
-    return copy
+def _stamp_layout(
+    plans: list[_Plan], dims: list[int], n_inputs: int
+) -> tuple[tuple[Any, ...], dict[str, Any]]:
+    """The layout of a template's stamp code (:func:`_stamp_code`: hashable, so that templates
+    of one layout, a model built again, share the compiled code) and the values it refers to
+    by name (``_c{j}``: the j-th node's class, ``_s{j}_{i}``: its i-th attribute, ``_f{j}_{i}``:
+    that attribute's renewal, ``_r{j}_{k}``: its k-th rule, ``_d{j}``: its dependency names)."""
+    env: dict[str, Any] = {}
+    nodes = []
+    for j, (cls, _, shared, fresh, depends, interface_plan, outbound_plan) in enumerate(plans):
+        renew = dict(fresh)
+        env[f"_c{j}"] = cls
+        env[f"_d{j}"] = depends  # read only when a node is added: shared by the copies
+        for i, (key, value) in enumerate(shared.items()):
+            env[f"_s{j}_{i}"] = value  # validated parameters and immutable settings: shared
+            if key in renew:  # a mutable attribute: renewed per copy
+                env[f"_f{j}_{i}"] = renew[key]
+        for k, (_, _, rule, _, _) in enumerate(outbound_plan):
+            env[f"_r{j}_{k}"] = rule
+        nodes.append(
+            (
+                tuple([(key, key in renew) for key in shared]),
+                tuple(interface_plan),
+                tuple([(name, i, bound, deps) for name, i, _, bound, deps in outbound_plan]),
+            )
+        )
+    return (tuple(dims), n_inputs, tuple(nodes)), env
 
 
-@functools.lru_cache(maxsize=256)
-def _copy_code(layout: tuple[tuple[Any, ...], ...]) -> types.CodeType:
-    """The code of ``copy(name, slots)`` for a node layout ``(attributes, interfaces,
-    outbounds)``: ``((key, renewed), ...)``, the plan's interfaces and ``((name, interface
-    position, bound, dependency positions), ...)``.
+@functools.lru_cache(maxsize=128)
+def _stamp_code(layout: tuple[Any, ...], plain: bool) -> types.CodeType:
+    """The code of ``stamp(graph, inputs, edge_names, node_names)`` for a template ``layout``
+    (:func:`_stamp_layout`): it makes the stamp's edges, their streams (``plain``: of class
+    :class:`Stream`, else by ``propagator.stream``), the nodes and their interfaces, and attaches
+    them as :meth:`FactorGraph._wire <rxspike.engine.graph.FactorGraph._wire>` does (through it
+    when the graph has a tracer); returns ``(new edges, nodes)``.
 
-    One statement per attribute, interface and dependency, in the order a constructor and
-    ``graph.add`` set them (so no loop over the plan runs per copy, and no instance dict is
-    materialised): a stamp runs it for every node of every slice. It refers to the values by
-    name (``_s{i}``: the i-th attribute, ``_f{i}``: its renewal, ``_r{k}``: the k-th rule), so
-    the templates of one layout (a model built again) share the compiled code.
+    One statement per attribute, interface, dependency and wiring step, in the order the
+    constructors and ``graph.add`` run them, so that no loop over the plan and no constructor
+    call runs per copy (a stamp runs this for every slice of a chain). The defaults of the
+    edges, streams and interfaces are those their constructors set (:func:`_prototypes`).
     """
-    attributes, interface_plan, outbound_plan = layout
-    body = ["c = _new(_cls)"]
-    for i, (key, renewed) in enumerate(attributes):
-        rhs = f"_f{i}(_s{i}, c)" if renewed else f"_s{i}"
-        if key.isidentifier() and not keyword.iskeyword(key):
-            body.append(f"c.{key} = {rhs}")
-        else:
-            body.append(f"_setattr(c, {key!r}, {rhs})")
-    body += ["c.name = name", "c.graph = None", "c._depends = _depends"]
-    for j, (iface, edge, end) in enumerate(interface_plan):
-        body.append(f"i{j} = _Interface(c, {iface!r}, slots[{edge}], {end!r})")
-    entries = [f"{iface!r}: i{j}" for j, (iface, _, _) in enumerate(interface_plan)]
-    body.append(f"c._interfaces = {{{', '.join(entries)}}}")
-    entries = [f"{name!r}: i{index}" for name, index, _, _ in outbound_plan]
-    body.append(f"c._outbounds = {{{', '.join(entries)}}}")
-    for k, (_, index, bound, deps) in enumerate(outbound_plan):
-        rule_text = f"_method(_r{k}, c)" if bound else f"_r{k}"  # a method: bound to the copy
-        body.append(f"i{index}.compute = {rule_text}")
-        if deps:  # Interface.depend_on
-            body.append(f"i{index}.deps = ({''.join(f'i{dep}, ' for dep in deps)})")
-            body += [f"i{dep}.dependents.append(i{index})" for dep in deps]
-    body.append("return c")
-    source = "def copy(name, slots):\n" + "".join(f"    {line}\n" for line in body)
+    dims, n_inputs, nodes = layout
+    edge_defaults, stream_defaults, iface_defaults, suffixes = _prototypes()
+    body = ["p = graph._propagator", "same = graph._same_method", "emap = graph.edges"]
+    body += [f"e{k} = inputs[{k}]" for k in range(n_inputs)]
+    for k in range(n_inputs, len(dims)):
+        body += [f"n = edge_names[{k - n_inputs}]", f"e{k} = _new(_Edge)"]
+        body += [f"e{k}.name = n", f"e{k}.dim = {dims[k]}", f"e{k}._propagator = p"]
+        body += [f"e{k}._same = same", *_set(f"e{k}", edge_defaults)]
+        for attr, suffix in zip(("forward", "backward"), suffixes, strict=True):
+            if plain:
+                body += ["s = _new(_Stream)", f"s.name = n + {suffix!r}", "s.owner = p"]
+                body += [*_set("s", stream_defaults), f"e{k}.{attr} = s"]
+            else:
+                body.append(f"e{k}.{attr} = p.stream(n + {suffix!r})")
+        body.append(f"emap[n] = e{k}")
+    new_edges = "".join(f"e{k}, " for k in range(n_inputs, len(dims)))
+    body.append(f"edges = [{new_edges}]")
+    for j, (attributes, interface_plan, outbound_plan) in enumerate(nodes):
+        c = f"c{j}"
+        body.append(f"{c} = _new(_c{j})")
+        for i, (key, renewed) in enumerate(attributes):
+            rhs = f"_f{j}_{i}(_s{j}_{i}, {c})" if renewed else f"_s{j}_{i}"
+            if key.isidentifier() and not keyword.iskeyword(key):
+                body.append(f"{c}.{key} = {rhs}")
+            else:
+                body.append(f"_setattr({c}, {key!r}, {rhs})")
+        body += [f"{c}.name = node_names[{j}]", f"{c}.graph = None", f"{c}._depends = _d{j}"]
+        rules = {index: (k, bound, deps) for k, (_, index, bound, deps) in enumerate(outbound_plan)}
+        dependents: dict[int, list[int]] = {index: [] for index in range(len(interface_plan))}
+        for _, index, _, deps in outbound_plan:
+            for dep in deps:
+                dependents[dep].append(index)
+        for m, (name, edge, end) in enumerate(interface_plan):
+            v = f"i{j}_{m}"
+            source, stream = ("forward", "backward") if end == HEAD else ("backward", "forward")
+            body += [f"{v} = _new(_Interface)", f"{v}.node = {c}", f"{v}.name = {name!r}"]
+            body += [f"{v}.edge = e{edge}", f"{v}.end = {end!r}", f"{v}.dim = {dims[edge]}"]
+            body += [f"{v}.source = e{edge}.{source}", f"{v}.stream = s = e{edge}.{stream}"]
+            body.append(f"{v}.label = s.name")
+            rule = rules.get(m)
+            skip = {"compute", "deps"} if rule is not None else set()
+            body += _set(v, [(key, value) for key, value in iface_defaults if key not in skip])
+        for m in range(len(interface_plan)):
+            readers = "".join(f"i{j}_{n}, " for n in dependents[m])
+            body.append(f"i{j}_{m}.dependents = [{readers}]")
+        for m, (k, bound, deps) in rules.items():
+            rule_text = f"_method(_r{j}_{k}, {c})" if bound else f"_r{j}_{k}"  # bound to the copy
+            body.append(f"i{j}_{m}.compute = {rule_text}")
+            body.append(f"i{j}_{m}.deps = ({''.join(f'i{j}_{dep}, ' for dep in deps)})")
+        entries = [f"{name!r}: i{j}_{m}" for m, (name, _, _) in enumerate(interface_plan)]
+        body.append(f"{c}._interfaces = {{{', '.join(entries)}}}")
+        entries = [f"{name!r}: i{j}_{index}" for name, index, _, _ in outbound_plan]
+        body.append(f"{c}._outbounds = {{{', '.join(entries)}}}")
+    body.append(f"nodes = [{''.join(f'c{j}, ' for j in range(len(nodes)))}]")
+    body += ["graph._edges_added(edges)", "if graph._tracer is not None:"]
+    body += ["    graph._wire(nodes)", "    return edges, nodes"]
+    # FactorGraph._wire, unrolled (the tracer is None)
+    body += [f"graph._version += {len(nodes)}", "p.structure_changed = True"]
+    body += ["schedule = graph._schedule", "registry = graph.nodes", "tasks = graph._tasks"]
+    body += ["p._batch_depth += 1", "try:"]
+    wire = []
+    for j, (_, interface_plan, outbound_plan) in enumerate(nodes):
+        wire += [f"c{j}.graph = graph", f"registry[node_names[{j}]] = c{j}"]
+        for _, index, _, _ in outbound_plan:
+            t = f"i{j}_{index}"
+            wire += [f"{t}.same = same", f"{t}.propagator = p", f"s = {t}.stream"]
+            wire += [f"s.producer = {t}", f"s.activate = {t}"]
+        wire.append(f"tasks += ({''.join(f'i{j}_{index}, ' for _, index, _, _ in outbound_plan)})")
+        read = {dep for _, _, _, deps in outbound_plan for dep in deps}
+        for m, (_, edge, end) in enumerate(interface_plan):
+            v = f"i{j}_{m}"
+            wire += [f"{v}.schedule = schedule", f"e{edge}.{end} = {v}"]
+            if m not in read:
+                continue
+            source = f"e{edge}.{'forward' if end == HEAD else 'backward'}"
+            if edge < n_inputs:  # may replay a message (Stream._attach_engine)
+                wire.append(f"{source}._attach_engine({v}, p.skipped)")
+            else:  # a new stream (no message, not stale unless a replay skipped one)
+                wire += ["if p.skipped:", f"    {source}._attach_engine({v}, True)", "else:"]
+                wire += [f"    {source}.observers.append({v})", "    p.observed += 1"]
+        wire += [f"schedule(i{j}_{index})" for _, index, _, deps in outbound_plan if not deps]
+    body += [f"    {line}" for line in wire or ["pass"]]
+    body += ["finally:", "    p._batch_depth -= 1", "return edges, nodes"]
+    source = "def stamp(graph, inputs, edge_names, node_names):\n"
+    source += "".join(f"    {line}\n" for line in body)
     namespace: dict[str, Any] = {}
-    exec(compile(source, "<slice template copy>", "exec"), namespace)
-    code: types.CodeType = namespace["copy"].__code__
+    exec(compile(source, "<slice template stamp>", "exec"), namespace)
+    code: types.CodeType = namespace["stamp"].__code__
     return code
+
+
+_Defaults = list[tuple[str, str]]  # (attribute, the source text of its value)
+
+
+def _set(target: str, defaults: _Defaults) -> list[str]:
+    return [f"{target}.{key} = {value}" for key, value in defaults]
+
+
+@functools.cache
+def _prototypes() -> tuple[_Defaults, _Defaults, _Defaults, tuple[str, str]]:
+    """The attributes that the constructors of :class:`Edge`, :class:`Stream` and
+    :class:`Interface` set to a constant (as source text, or the name of a shared value in
+    :data:`_ENV`), read off one object of each, and the suffixes of an edge's stream names:
+    the stamp code sets the same."""
+    propagator = Propagator(1, _nothing)
+    edge = Edge("e", 1, propagator, _nothing)
+    iface = Interface(cast(Node, None), "i", edge, HEAD)
+    given = {"name", "dim", "forward", "backward", "_propagator", "_same"}
+    edge_defaults = _constants(edge, given)
+    stream_defaults = _constants(edge.forward, {"name", "owner"})
+    given = {"node", "name", "edge", "end", "source", "stream", "dim", "label", "dependents"}
+    iface_defaults = _constants(iface, given)
+    suffixes = (edge.forward.name[len("e") :], edge.backward.name[len("e") :])
+    return edge_defaults, stream_defaults, iface_defaults, suffixes
+
+
+def _constants(obj: Any, given: set[str]) -> _Defaults:
+    """The slots of ``obj`` not in ``given``, each with the source text that makes its value
+    (a literal, a new empty container, or the name of the value shared through _ENV)."""
+    out = []
+    for cls in type(obj).__mro__:
+        slots = cls.__dict__.get("__slots__", ())
+        for key in (slots,) if isinstance(slots, str) else slots:
+            if key in given:
+                continue
+            value = getattr(obj, key)
+            if value is None or type(value) in (bool, int, str):
+                out.append((key, repr(value)))
+            elif type(value) in (list, tuple, dict, set) and not value:
+                out.append((key, "set()" if type(value) is set else repr(value)))
+            else:  # a shared callable (e.g. Interface's placeholders)
+                if isinstance(value, (list, dict, set, np.ndarray)):  # never shared
+                    raise TypeError(f"{type(obj).__name__}.{key}: a mutable default")
+                name = f"_v{len(_ENV)}"
+                _ENV[name] = value
+                out.append((key, name))
+    return out
+
+
+def _nothing(*_: Any) -> None:
+    pass
+
+
+_ENV: dict[str, Any] = {
+    "_new": object.__new__,
+    "_Edge": Edge,
+    "_Stream": Stream,
+    "_Interface": Interface,
+    "_method": types.MethodType,
+    "_setattr": setattr,
+}
 
 
 def _fresh_state(node: Node) -> list[tuple[str, Callable[[Any, Node], Any]]]:

@@ -514,6 +514,101 @@ def test_slice_template_stamps_copies_and_rejects_bad_stamps():
     assert "b3" not in g.edges  # a rejected stamp adds nothing
 
 
+def _slot_values(obj):
+    """Every slot of an engine object, objects of the graph replaced by their names."""
+
+    def name(value):
+        if isinstance(value, (list, tuple)):
+            return type(value).__name__, [name(item) for item in value]
+        if isinstance(value, Node):
+            return "node", value.name
+        if isinstance(value, Gaussian):
+            return "gaussian", repr(value)
+        if isinstance(value, Stream):
+            return "stream", value.name
+        if hasattr(value, "dependents"):  # an interface
+            return "interface", value.node.name if value.node else None, value.name
+        if hasattr(value, "tail"):  # an edge
+            return "edge", value.name
+        if hasattr(value, "label"):  # a marginal
+            return "task", value.label
+        if hasattr(value, "__self__"):  # a bound method: of which object
+            owner = value.__self__
+            return "method", value.__func__.__qualname__, getattr(owner, "name", type(owner))
+        if type(value).__module__.startswith("rxspike."):  # a user's observer, the propagator
+            return type(value).__name__
+        return value
+
+    slots = [key for cls in type(obj).__mro__ for key in cls.__dict__.get("__slots__", ())]
+    return {key: name(getattr(obj, key)) for key in slots}
+
+
+def test_slice_template_stamps_what_graph_add_builds_under_every_policy():
+    from rxspike.tracing import Tracer
+
+    A, Q, R = [[0.9]], [[0.5]], [[0.3]]
+
+    def slice_by_hand(g, t, x):
+        s, x_next, o, y = (g.edge(f"{name}{t}", 1) for name in ("s", "x", "o", "y"))
+        g.add(LinearGaussian(f"transition{t}", x, s, A, Q))
+        g.add(Equality(f"equality{t}", [s], [x_next, o]))
+        g.add(GaussianNode(f"observation{t}", o, y, R))
+        return x_next, g.add(Data(f"data{t}", y)), s
+
+    scratch = FactorGraph()
+    x = scratch.edge("x_prev", 1)
+    slice_by_hand(scratch, "", x)
+    template = SliceTemplate(scratch, [x])
+
+    def slice_stamped(g, t, x):
+        (s, x_next, _, _), nodes = template.stamp(g, str(t), [x])
+        return x_next, nodes[3], s
+
+    for errors in ("terminate", "rollback"):
+        for traced in (False, True):
+            runs = []
+            for make in (slice_by_hand, slice_stamped):
+                g = FactorGraph(errors=errors)
+                tracer = Tracer()
+                if traced:
+                    g.set_tracer(tracer)
+                x = g.edge("x0", 1)
+                g.add(Prior("prior", x, Gaussian([0.0], [[1.0]])))
+                data, states = [], []
+                for t in (1, 2, 3, 4):
+                    if t == 3:  # stamps into a graph that ran a wave (and skipped messages)
+                        x.forward.subscribe(lambda _: None)  # replayed to the new slice
+                        with g.batch():
+                            for node, y in zip(data, (1.0, -0.5), strict=True):
+                                node.push(y)
+                        assert g._propagator.skipped and x.forward.value is not None
+                    x, node, s = make(g, t, x)
+                    data.append(node)
+                    states.append(s)
+                slots = [
+                    _slot_values(obj)
+                    for edge in g.edges.values()
+                    for obj in (edge, edge.forward, edge.backward)
+                ]
+                slots += [
+                    _slot_values(iface)
+                    for node in g.nodes.values()
+                    for iface in node._interfaces.values()
+                ]
+                p = g._propagator
+                slots.append((p.observed, p._pending, [t.label for b in p._buckets for t in b]))
+                with g.batch():
+                    for node, y in zip(data, (1.0, -0.5, 0.25, 2.0), strict=True):
+                        node.push(y)
+                got = []
+                for edge in states:
+                    edge.marginal.subscribe(got.append)
+                records = len(tracer.sinks[0].records)
+                runs.append((slots, [(m.mean[0], m.cov[0, 0]) for m in got], records))
+            assert runs[0][0] == runs[1][0], (errors, traced)  # the same objects, slot by slot
+            assert runs[0][1:] == runs[1][1:], (errors, traced)  # the same waves
+
+
 def test_slice_template_copies_attributes_of_any_name_and_renews_mutable_ones():
     class Tagged(Node):
         def __init__(self, name, inp, out):
