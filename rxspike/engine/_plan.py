@@ -67,7 +67,7 @@ class Program:
         self._nparams = 0
         self._shared: dict[tuple[int, ...], int] = {}  # the parameters of template copies
         self._keep: list[Any] = []
-        # (node class, rule, parameter ids...) -> (opcode, parameter offset, flags, scratch
+        # (node kind, rule, parameter ids...) -> (opcode, parameter offset, flags, scratch
         # dimension): the instruction of every node sharing those parameters (a template's)
         self._recipes: dict[tuple[Any, ...], tuple[int, int, int, int]] = {}
         ops: list[int] = []  # the instructions, 8 ints each, flat
@@ -79,12 +79,68 @@ class Program:
         self._emitted: list[tuple[Any, int, int, Any]] = []
         done_last = False
         task_ = self._task
+        slots, sizes, recipes, emitted = self._slots, self._sizes, self._recipes, self._emitted
+        kinds = _KINDS or _kinds()
+        product = _MODULES[2].outbound  # the Equality node's rule
         for task in trace:
             kind = type(task)
             if kind is Interface:
                 if done_last:
                     raise _Reject
-                task_(task, ops)
+                # the common instruction inline (one call less per task): a product of two
+                # computed messages (Equality) or a one-input kernel rule whose recipe is
+                # known (a template's copies); everything else (and every check that fails)
+                # is left to _task, before anything is changed
+                deps = task.deps
+                node = task.node
+                stream = task.stream
+                n_in = len(deps)
+                if (
+                    not 0 < n_in < 3
+                    or node is None
+                    or task.tracer is not None
+                    or task.failure is not None
+                    or stream.is_stopped
+                    or stream in slots
+                ):
+                    task_(task, ops)
+                    continue
+                a = slots.get(deps[0].source)
+                nk = kinds.get(type(node))
+                if n_in == 2:
+                    b = slots.get(deps[1].source)
+                    if a is None or b is None or nk != _EQUALITY or task.compute is not product:
+                        task_(task, ops)
+                        continue
+                    d = task.dim
+                    out = self._size
+                    self._size = out + (sizes.get(d) or self._slot_size(d))
+                    slots[stream] = out
+                    emitted.append((stream, out, d, None))
+                    ops += (K.OP_PRODUCT, out, a, b, d, d, 0, 0)
+                    continue
+                recipe = None
+                if nk == _LINEAR_GAUSSIAN:
+                    key = (nk, task.name == "out", id(node.A), id(node.b), id(node.Q))
+                    recipe = recipes.get(key)
+                elif nk == _GAUSSIAN:
+                    recipe = recipes.get((nk, id(node.cov)))
+                elif nk == _LINEAR:
+                    recipe = recipes.get((nk, task.name == "out", id(node.A), id(node.b)))
+                if recipe is None or a is None:
+                    task_(task, ops)
+                    continue
+                op, p, flags, scratch = recipe
+                d = task.dim
+                out = self._size
+                top = self._size = out + (sizes.get(d) or self._slot_size(d))
+                slots[stream] = out
+                emitted.append((stream, out, d, None))
+                if scratch:
+                    self._size = top + (sizes.get(scratch) or self._slot_size(scratch))
+                    ops += (op, out, a, top, deps[0].dim, d, p, flags)
+                else:
+                    ops += (op, out, a, 0, deps[0].dim, d, p, flags)
             elif kind is _Marginal:
                 if done_last:
                     raise _Reject
@@ -115,11 +171,12 @@ class Program:
     # ------------------------------------------------------------------ compilation
     def _alloc(self, d: int) -> int:
         base = self._size
-        size = self._sizes.get(d)
-        if size is None:
-            size = self._sizes[d] = K.slot_size(d)
-        self._size = base + size
+        self._size = base + (self._sizes.get(d) or self._slot_size(d))
         return base
+
+    def _slot_size(self, d: int) -> int:
+        size = self._sizes[d] = K.slot_size(d)
+        return size
 
     def _output(self, stream: Any, d: int) -> int:
         if stream in self._slots:
@@ -155,26 +212,23 @@ class Program:
         return offset
 
     def _task(self, task: Any, ops: list[int]) -> None:
-        N, _, equality, _ = _MODULES or _modules()
         node = task.node
         stream = task.stream
         if node is None or task.tracer is not None or task.failure is not None:
             raise _Reject
         if stream.is_stopped:
             raise _Reject
-        kind = type(node)
+        kind = (_KINDS or _kinds()).get(type(node))
         d_out = task.dim
         deps = task.deps
+        slots = self._slots
         if not deps:
-            if kind not in (N.Prior, N.Evidence, N.Data):
+            if kind != _SOURCE_NODE or stream in slots:
                 raise _Reject
-            if stream in self._slots:
-                raise _Reject
-            base = self._slots[stream] = self._alloc(d_out)
+            base = slots[stream] = self._alloc(d_out)
             self.loads.append((node, base, d_out, _SOURCE, stream))
             self._emitted.append((stream, base, d_out, node))
             return
-        slots = self._slots
         ins = []
         for dep in deps:
             source = dep.source
@@ -183,17 +237,14 @@ class Program:
                 slot = slots[source] = self._alloc(dep.dim)
                 self.loads.append((dep, slot, dep.dim, _IFACE, source))
             ins.append(slot)
-        d_in = deps[0].dim
-        if kind is N.LinearGaussian:
+        if stream in slots:
+            raise _Reject  # computed twice in one wave (a loop)
+        if kind == _LINEAR_GAUSSIAN:
             key: tuple[Any, ...] = (kind, task.name == "out", id(node.A), id(node.b), id(node.Q))
-        elif kind is N.Linear:
-            key = (kind, task.name == "out", id(node.A), id(node.b))
-        elif kind is N.GaussianNode:
-            key = (kind, id(node.cov))
-        elif kind is N.Equality and task.compute is equality.outbound:
+        elif kind == _EQUALITY:
+            if task.compute is not _MODULES[2].outbound:
+                raise _Reject
             if len(ins) == 1:  # the other message itself
-                if stream in slots:
-                    raise _Reject
                 slots[stream] = ins[0]
                 self._emitted.append((stream, ins[0], d_out, None))
                 return
@@ -204,7 +255,11 @@ class Program:
                 ops += (K.OP_PRODUCT, target, acc, other, d_out, d_out, 0, 0)
                 acc = target
             return
-        elif kind is N.Addition:
+        elif kind == _LINEAR:
+            key = (kind, task.name == "out", id(node.A), id(node.b))
+        elif kind == _GAUSSIAN:
+            key = (kind, id(node.cov))
+        elif kind == _ADDITION:
             key = (kind, task.compute)
         else:
             raise _Reject
@@ -212,23 +267,27 @@ class Program:
         if recipe is None:
             recipe = self._recipes[key] = self._recipe(node, task, key)
         op, p, flags, scratch = recipe
-        if stream in slots:
-            raise _Reject  # computed twice in one wave (a loop)
-        out = slots[stream] = self._alloc(d_out)
+        # the output slot, then the scratch one (self._alloc inline: once per task)
+        sizes = self._sizes
+        out = self._size
+        top = self._size = out + (sizes.get(d_out) or self._slot_size(d_out))
+        slots[stream] = out
         self._emitted.append((stream, out, d_out, None))
         if op == K.OP_ADD:
             ops += (op, out, ins[0], ins[1], d_out, d_out, 0, flags)
+        elif scratch:
+            self._size = top + (sizes.get(scratch) or self._slot_size(scratch))
+            ops += (op, out, ins[0], top, deps[0].dim, d_out, p, flags)
         else:
-            tmp = self._alloc(scratch) if scratch else 0
-            ops += (op, out, ins[0], tmp, d_in, d_out, p, flags)
+            ops += (op, out, ins[0], 0, deps[0].dim, d_out, p, flags)
 
     def _recipe(self, node: Any, task: Any, key: tuple[Any, ...]) -> tuple[int, int, int, int]:
         """``(opcode, parameter offset, flags, scratch slot dimension or 0)`` of ``task``'s
-        instruction (``key``: its node class and what the instruction depends on); _Reject for
+        instruction (``key``: its node kind and what the instruction depends on); _Reject for
         a rule no kernel runs."""
-        N, addition, _, linear_gaussian = _MODULES
+        _, addition, _, linear_gaussian = _MODULES
         kind = key[0]
-        if kind is N.LinearGaussian:
+        if kind == _LINEAR_GAUSSIAN:
             b = node.b
             flags = K.HAS_Q | (K.HAS_B if b is not None else 0)
             if key[1]:  # "out"
@@ -240,12 +299,12 @@ class Program:
             if factors is not None:
                 flags |= K.HAS_POINT
             return K.OP_LG_BWD, self._param(A, b, Q, *(factors or ())), flags, task.deps[0].dim
-        if kind is N.Linear:
+        if kind == _LINEAR:
             b = node.b
             flags = K.HAS_B if b is not None else 0
             op = K.OP_LINEAR_FWD if key[1] else K.OP_LINEAR_BWD
             return op, self._param(node.A, b), flags, 0
-        if kind is N.GaussianNode:
+        if kind == _GAUSSIAN:
             return K.OP_CONVOLVE, self._param(node.cov), 0, 0
         compute = task.compute  # Addition
         if compute is addition.out:
@@ -266,11 +325,12 @@ class Program:
 
         index = {base: i for i, (_, base, _, _, _) in enumerate(self.loads)}
         emits: list[tuple[Any, int, int, int, tuple[Any, ...], tuple[Any, ...]]] = []
+        append, setdefault = emits.append, index.setdefault
         for stream, base, d, _ in self._emitted:
-            i = index.setdefault(base, len(index))
+            i = setdefault(base, len(index))
             observers = stream.observers
             if len(observers) == 1 and type(observers[0]) is Interface:  # most streams
-                emits.append((stream, base, d, i, (observers[0],), ()))
+                append((stream, base, d, i, (observers[0],), ()))
                 continue
             ifaces, others = [], []
             for observer in observers:
@@ -328,6 +388,9 @@ class Program:
 
 
 _MODULES: list[Any] = []
+# the node classes whose rules kernels run, by kind (filled on first use, see _kinds)
+_SOURCE_NODE, _LINEAR_GAUSSIAN, _LINEAR, _GAUSSIAN, _EQUALITY, _ADDITION = range(6)
+_KINDS: dict[type, int] = {}
 
 
 def _modules() -> list[Any]:
@@ -338,6 +401,16 @@ def _modules() -> list[Any]:
 
         _MODULES.extend([nodes, addition, equality, linear_gaussian])
     return _MODULES
+
+
+def _kinds() -> dict[type, int]:
+    """The kind of each node class that kernels run (:data:`_KINDS`)."""
+    if not _KINDS:
+        N = _modules()[0]
+        _KINDS.update({N.Prior: _SOURCE_NODE, N.Evidence: _SOURCE_NODE, N.Data: _SOURCE_NODE})
+        _KINDS.update({N.LinearGaussian: _LINEAR_GAUSSIAN, N.Linear: _LINEAR})
+        _KINDS.update({N.GaussianNode: _GAUSSIAN, N.Equality: _EQUALITY, N.Addition: _ADDITION})
+    return _KINDS
 
 
 class Planner:
