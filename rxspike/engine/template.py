@@ -62,12 +62,6 @@ class SliceTemplate:
         self.nodes = list(scratch.nodes.values())
         # position of each edge in a stamp's edge list: the inputs, then the new edges
         position = {id(edge): i for i, edge in enumerate([*self.inputs, *self.edges])}
-        self._layout, self._env = _stamp_layout(
-            [_plan(node, position) for node in self.nodes],
-            [edge.dim for edge in [*self.inputs, *self.edges]],
-            len(self.inputs),
-        )
-        self._stampers: dict[bool, Callable[..., tuple[list[Edge], list[Node]]]] = {}
         self._node_names = [node.name for node in self.nodes]
         self._edge_names = [edge.name for edge in self.edges]
         # the ends of the input edges the slice attaches to (each must be free at a stamp)
@@ -78,6 +72,13 @@ class SliceTemplate:
                     owner = iface.node
                     assert owner is not None  # an interface of the live scratch graph
                     self._input_ends.append((index, iface.end, owner.name))
+        self._layout, self._env = _stamp_layout(
+            [_plan(node, position) for node in self.nodes],
+            [edge.dim for edge in [*self.inputs, *self.edges]],
+            len(self.inputs),
+            (self._node_names, self._edge_names, [end[:2] for end in self._input_ends]),
+        )
+        self._stampers: dict[bool, Callable[..., tuple[list[Edge], list[Node]]]] = {}
 
     def __repr__(self) -> str:
         return f"SliceTemplate({len(self.nodes)} nodes, {len(self.edges)} edges)"
@@ -98,6 +99,16 @@ class SliceTemplate:
             attached as ``graph.add`` attaches them. GraphError for a name already used, an
             input of another graph, of another dimension or with the end already taken.
         """
+        plain = graph._propagator.journal is None  # (a rollback graph journals its streams)
+        stamper = self._stampers.get(plain)
+        if stamper is None:
+            code = _stamp_code(self._layout, plain)
+            stamper = self._stampers[plain] = types.FunctionType(code, {**self._env, **_ENV})
+        return stamper(graph, suffix, inputs, self._check)
+
+    def _check(self, graph: FactorGraph, suffix: str, inputs: Sequence[Edge]) -> None:
+        """Raise the GraphError of a stamp that the stamp code found invalid: its checks, in
+        its order, with their messages."""
         graph._check_alive()
         if len(inputs) != len(self.inputs):
             raise GraphError(
@@ -121,22 +132,12 @@ class SliceTemplate:
                     f"node {name + suffix!r}: the {end} of edge {edge.name!r} is already "
                     f"attached to node {owner.name!r}"
                 )
-        names = [name + suffix for name in self._node_names]
-        taken = graph.nodes
-        for name in names:
-            if name in taken:
-                raise GraphError(f"node name {name!r} already used in this graph")
-        edge_names = [name + suffix for name in self._edge_names]
-        edges_taken = graph.edges
-        for name in edge_names:
-            if name in edges_taken:
-                raise GraphError(f"edge {name!r} already exists")
-        plain = graph._propagator.journal is None  # (a rollback graph journals its streams)
-        stamper = self._stampers.get(plain)
-        if stamper is None:
-            code = _stamp_code(self._layout, plain)
-            stamper = self._stampers[plain] = types.FunctionType(code, {**self._env, **_ENV})
-        return stamper(graph, inputs, edge_names, names)
+        for name in self._node_names:
+            if name + suffix in graph.nodes:
+                raise GraphError(f"node name {name + suffix!r} already used in this graph")
+        for name in self._edge_names:
+            if name + suffix in graph.edges:
+                raise GraphError(f"edge {name + suffix!r} already exists")
 
 
 class _Plan(NamedTuple):
@@ -176,7 +177,10 @@ def _plan(node: Node, position: dict[int, int]) -> _Plan:
 
 
 def _stamp_layout(
-    plans: list[_Plan], dims: list[int], n_inputs: int
+    plans: list[_Plan],
+    dims: list[int],
+    n_inputs: int,
+    names: tuple[list[str], list[str], list[tuple[int, str]]],
 ) -> tuple[tuple[Any, ...], dict[str, Any]]:
     """The layout of a template's stamp code (:func:`_stamp_code`: hashable, so that templates
     of one layout, a model built again, share the compiled code) and the values it refers to
@@ -201,28 +205,44 @@ def _stamp_layout(
                 tuple([(name, i, bound, deps) for name, i, _, bound, deps in outbound_plan]),
             )
         )
-    return (tuple(dims), n_inputs, tuple(nodes)), env
+    node_names, edge_names, input_ends = names
+    checks = (tuple(node_names), tuple(edge_names), tuple(input_ends))
+    return (tuple(dims), n_inputs, tuple(nodes), checks), env
 
 
 @functools.lru_cache(maxsize=128)
 def _stamp_code(layout: tuple[Any, ...], plain: bool) -> types.CodeType:
-    """The code of ``stamp(graph, inputs, edge_names, node_names)`` for a template ``layout``
-    (:func:`_stamp_layout`): it makes the stamp's edges, their streams (``plain``: of class
-    :class:`Stream`, else by ``propagator.stream``), the nodes and their interfaces, and attaches
-    them as :meth:`FactorGraph._wire <rxspike.engine.graph.FactorGraph._wire>` does (through it
-    when the graph has a tracer); returns ``(new edges, nodes)``.
+    """The code of ``stamp(graph, suffix, inputs, check)`` for a template ``layout``
+    (:func:`_stamp_layout`): it tests what :meth:`SliceTemplate.stamp` requires (``check``
+    raises the error when a test fails), makes the stamp's edges, their streams (``plain``: of
+    class :class:`Stream`, else by ``propagator.stream``), the nodes and their interfaces, and
+    attaches them as :meth:`FactorGraph._wire <rxspike.engine.graph.FactorGraph._wire>` does
+    (through it when the graph has a tracer); returns ``(new edges, nodes)``.
 
     One statement per attribute, interface, dependency and wiring step, in the order the
     constructors and ``graph.add`` run them, so that no loop over the plan and no constructor
     call runs per copy (a stamp runs this for every slice of a chain). The defaults of the
     edges, streams and interfaces are those their constructors set (:func:`_prototypes`).
     """
-    dims, n_inputs, nodes = layout
+    dims, n_inputs, nodes, (node_names, edge_names, input_ends) = layout
     edge_defaults, stream_defaults, iface_defaults, suffixes = _prototypes()
-    body = ["p = graph._propagator", "same = graph._same_method", "emap = graph.edges"]
+    # the tests of SliceTemplate._check, as one condition
+    body = ["emap = graph.edges", "registry = graph.nodes"]
+    body += [f"nn{j} = {name!r} + suffix" for j, name in enumerate(node_names)]
+    body += [f"en{k} = {name!r} + suffix" for k, name in enumerate(edge_names)]
+    tests = ["graph._disposed", f"len(inputs) != {n_inputs}"]
+    for k in range(n_inputs):
+        edge = f"inputs[{k}]"
+        tests += [f"emap.get({edge}.name) is not {edge}", f"{edge}.dim != {dims[k]}"]
+    tests += [f"inputs[{k}].{end} is not None" for k, end in input_ends]
+    tests += [f"nn{j} in registry" for j in range(len(node_names))]
+    tests += [f"en{k} in emap" for k in range(len(edge_names))]
+    body += ["if (", *[f"    {test} or" for test in tests[:-1]], f"    {tests[-1]}", "):"]
+    body += ["    check(graph, suffix, inputs)"]
+    body += ["p = graph._propagator", "same = graph._same_method"]
     body += [f"e{k} = inputs[{k}]" for k in range(n_inputs)]
     for k in range(n_inputs, len(dims)):
-        body += [f"n = edge_names[{k - n_inputs}]", f"e{k} = _new(_Edge)"]
+        body += [f"n = en{k - n_inputs}", f"e{k} = _new(_Edge)"]
         body += [f"e{k}.name = n", f"e{k}.dim = {dims[k]}", f"e{k}._propagator = p"]
         body += [f"e{k}._same = same", *_set(f"e{k}", edge_defaults)]
         for attr, suffix in zip(("forward", "backward"), suffixes, strict=True):
@@ -243,7 +263,7 @@ def _stamp_code(layout: tuple[Any, ...], plain: bool) -> types.CodeType:
                 body.append(f"{c}.{key} = {rhs}")
             else:
                 body.append(f"_setattr({c}, {key!r}, {rhs})")
-        body += [f"{c}.name = node_names[{j}]", f"{c}.graph = None", f"{c}._depends = _d{j}"]
+        body += [f"{c}.name = nn{j}", f"{c}.graph = None", f"{c}._depends = _d{j}"]
         rules = {index: (k, bound, deps) for k, (_, index, bound, deps) in enumerate(outbound_plan)}
         dependents: dict[int, list[int]] = {index: [] for index in range(len(interface_plan))}
         for _, index, _, deps in outbound_plan:
@@ -256,8 +276,11 @@ def _stamp_code(layout: tuple[Any, ...], plain: bool) -> types.CodeType:
             body += [f"{v}.edge = e{edge}", f"{v}.end = {end!r}", f"{v}.dim = {dims[edge]}"]
             body += [f"{v}.source = e{edge}.{source}", f"{v}.stream = s = e{edge}.{stream}"]
             body.append(f"{v}.label = s.name")
+            # (what the wiring below, or graph._wire, sets anyway is left to it)
             rule = rules.get(m)
-            skip = {"compute", "deps"} if rule is not None else set()
+            skip = {"schedule"}
+            if rule is not None:
+                skip |= {"compute", "deps", "same", "propagator"}
             body += _set(v, [(key, value) for key, value in iface_defaults if key not in skip])
         for m in range(len(interface_plan)):
             readers = "".join(f"i{j}_{n}, " for n in dependents[m])
@@ -275,11 +298,11 @@ def _stamp_code(layout: tuple[Any, ...], plain: bool) -> types.CodeType:
     body += ["    graph._wire(nodes)", "    return edges, nodes"]
     # FactorGraph._wire, unrolled (the tracer is None)
     body += [f"graph._version += {len(nodes)}", "p.structure_changed = True"]
-    body += ["schedule = graph._schedule", "registry = graph.nodes", "tasks = graph._tasks"]
+    body += ["schedule = graph._schedule", "tasks = graph._tasks"]
     body += ["p._batch_depth += 1", "try:"]
     wire = []
     for j, (_, interface_plan, outbound_plan) in enumerate(nodes):
-        wire += [f"c{j}.graph = graph", f"registry[node_names[{j}]] = c{j}"]
+        wire += [f"c{j}.graph = graph", f"registry[nn{j}] = c{j}"]
         for _, index, _, _ in outbound_plan:
             t = f"i{j}_{index}"
             wire += [f"{t}.same = same", f"{t}.propagator = p", f"s = {t}.stream"]
@@ -300,7 +323,7 @@ def _stamp_code(layout: tuple[Any, ...], plain: bool) -> types.CodeType:
         wire += [f"schedule(i{j}_{index})" for _, index, _, deps in outbound_plan if not deps]
     body += [f"    {line}" for line in wire or ["pass"]]
     body += ["finally:", "    p._batch_depth -= 1", "return edges, nodes"]
-    source = "def stamp(graph, inputs, edge_names, node_names):\n"
+    source = "def stamp(graph, suffix, inputs, check):\n"
     source += "".join(f"    {line}\n" for line in body)
     namespace: dict[str, Any] = {}
     exec(compile(source, "<slice template stamp>", "exec"), namespace)

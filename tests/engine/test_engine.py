@@ -511,7 +511,15 @@ def test_slice_template_stamps_copies_and_rejects_bad_stamps():
         template.stamp(g, "3", [g.edge("w", 2)])
     with pytest.raises(GraphError, match="node name 'f2' already used"):
         template.stamp(g, "2", [b2])
-    assert "b3" not in g.edges  # a rejected stamp adds nothing
+    with pytest.raises(GraphError, match="1 input edges needed, got 0"):
+        template.stamp(g, "3", [])
+    g.edge("b3", 1)
+    with pytest.raises(GraphError, match="edge 'b3' already exists"):
+        template.stamp(g, "3", [b2])
+    assert "f3" not in g.nodes and b2.head is None  # a rejected stamp adds nothing
+    g.dispose()
+    with pytest.raises(GraphError, match="disposed"):
+        template.stamp(g, "4", [b2])
 
 
 def _slot_values(obj):
