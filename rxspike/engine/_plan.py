@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from rxspike import _kernels as K
-from rxspike.gaussian.slots import _load, _view
+from rxspike.gaussian.slots import _load, _unread_view, _view
 
 __all__ = ["ENABLED", "Planner", "Program"]
 
@@ -369,8 +369,8 @@ class Program:
         notify: list[tuple[Any, Any]] = []
         for stream, base, d, i, ifaces, others in self.emits:
             g = made[i]
-            if g is None:
-                g = made[i] = _view(arena, base, d)
+            if g is None:  # (a message only interfaces receive is decoded when read)
+                g = made[i] = _view(arena, base, d) if others else _unread_view(arena, base, d)
             stream.value = g
             for iface in ifaces:
                 if not iface.is_stopped:

@@ -5,6 +5,8 @@ on messages (:func:`_apply`). A message a kernel makes lives in a slot of a read
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from rxspike import _kernels as K
@@ -56,6 +58,66 @@ def _view(arena: np.ndarray, base: int, d: int) -> Gaussian:
     g._d, g._arena, g._base = d, arena, base
     _decode(g)
     return g
+
+
+class _Unread(Gaussian):
+    """A message in a slot whose flags are not read yet (:func:`_unread_view`): the first read
+    of an unset slot decodes the header (:func:`_view`'s work) and makes it a plain
+    :class:`Gaussian`, so only messages of this class pay for the lookup hook."""
+
+    __slots__ = ()
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "_arena" or name not in _DECODED:
+            raise AttributeError(f"'Gaussian' object has no attribute {name!r}")
+        _read(self)
+        return getattr(self, name)
+
+    def __reduce_ex__(self, protocol: Any) -> Any:  # copy and pickle see a plain Gaussian
+        _read(self)
+        return self.__reduce_ex__(protocol)
+
+
+def _read(g: Gaussian) -> None:
+    """Decode an :class:`_Unread` message and make it a plain :class:`Gaussian`."""
+    _decode(g)
+    object.__setattr__(g, "__class__", Gaussian)
+
+
+_DECODED = frozenset(Gaussian.__slots__) - {"_d", "_base", "_arena"}
+
+
+def _unread_view(arena: np.ndarray, base: int, d: int) -> Gaussian:
+    """:func:`_view` of a message that may never be read (one that only node interfaces
+    receive): its dimension and slot only, the rest decoded on first read. Loading it into
+    another arena is a block copy either way."""
+    g = object.__new__(_Unread)
+    g._d, g._arena, g._base = d, arena, base
+    return g
+
+
+def _decode(g: Gaussian) -> None:
+    """Set the flags of a message in a slot from the slot's header."""
+    arena = g._arena
+    assert arena is not None  # a message in a slot
+    base = g._base
+    kind, mom, can, native = arena[base : base + 4].tolist()
+    g._L = None
+    if mom == 1.0:
+        g._ma = g._Va = _PENDING
+        g._mom = g._proper = True
+    else:
+        g._ma = g._Va = None
+        g._mom = None if mom == 0.0 else False
+        g._proper = True if kind != _REGULAR else None
+    if can == 1.0:
+        g._xia = g._Wa = _PENDING
+        g._can = True
+    else:
+        g._xia = g._Wa = None
+        g._can = None if can == 0.0 else False
+    g._native_moments = native == 1.0
+    g._flag = int(kind)
 
 
 _POINT_HEADER = np.array([_POINT, 1.0, -1.0, 1.0])  # a point mass's slot header
