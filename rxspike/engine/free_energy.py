@@ -44,6 +44,7 @@ from rxspike.rules.energy import (
     is_density,
     moments_entropy,
     predictive,
+    predictive_constants,
     product_entropy,
 )
 
@@ -278,7 +279,8 @@ class _Chain:
     Attributes:
         sent, into, point: The streams of the source's message, of the last node's inbound
             message on ``in`` and of the data's message.
-        constants: The last node's ``(A, b, Q)``.
+        constants: The last node's ``(A, b, Q)``, packed
+            (:func:`~rxspike.rules.energy.predictive_constants`).
         members: The :class:`_Sum` of the chain's nodes and edges: its value when the identity
             does not hold in a wave, or when the breakdown is observed.
     """
@@ -298,7 +300,7 @@ class _Chain:
             interfaces["in"].inbound,
             interfaces["out"].inbound,
         )
-        self.constants = constants
+        self.constants = predictive_constants(*constants)
         self.members = members
 
     @staticmethod
@@ -551,11 +553,11 @@ class FreeEnergy:
 
     def run(self) -> None:
         stream, terms = self.stream, self.terms
-        if stream.is_stopped and terms.is_stopped:
-            return
-        if not stream.observers and not terms.observers:
-            stream.stale = terms.stale = True
-            stream.value = terms.value = None
+        detail = bool(terms.observers)  # the breakdown is observed
+        if not (detail or stream.observers):  # (a stopped stream has no observers)
+            if not (stream.is_stopped and terms.is_stopped):
+                stream.stale = terms.stale = True
+                stream.value = terms.value = None
             return
         if self.failure is not None:
             error = self.failure
@@ -565,50 +567,40 @@ class FreeEnergy:
             stream.on_error(error)
             terms.on_error(error)
             return
-        detail = bool(terms.observers)
+        # the sum (nothing while a message is missing): each chain's identity, or its
+        # members' sum, and the rest's sum; with ``detail`` every member's term, into
+        # ``nodes`` and ``edges``
         nodes: dict[str, tuple[float, float]] = {}
         edges: dict[str, tuple[int, float]] = {}
+        graph = self.graph
+        total = 0.0
         try:
-            total = self._total(detail, nodes, edges)
+            layout = self.layout
+            if layout is None or layout.key != (graph._version, graph.suppress):
+                layout = self._layout()
+            for chain in layout.chains:
+                value = None if detail else chain.value()
+                if value is None:
+                    value = chain.members.total(detail, nodes, edges, graph._propagator.wave)
+                    if value is None:
+                        return
+                total += value
+            rest = layout.rest
+            if rest is not None:
+                value = rest.total(detail, nodes, edges, graph._propagator.wave)
+                if value is None:
+                    return
+                total += value
+            if not math.isfinite(total):
+                raise RuleError(f"free energy: the total is not finite ({total!r})")
         except Exception as exc:
-            propagator = self.graph._propagator
+            propagator = graph._propagator
             if propagator.journal is not None:  # rollback policy: nothing for this wave
                 propagator.report(exc)
                 return
             stream.on_error(exc)
             terms.on_error(exc)
             return
-        if total is None:
-            return
         stream.on_next(total)
         if detail:
             terms.on_next(FreeEnergyTerms(total, nodes, edges))
-
-    def _total(
-        self,
-        detail: bool,
-        nodes: dict[str, tuple[float, float]],
-        edges: dict[str, tuple[int, float]],
-    ) -> float | None:
-        """The sum (None while a message is missing): each chain's identity, or its members'
-        sum, and the rest's sum; with ``detail`` every member's term, into ``nodes``/``edges``."""
-        layout, graph = self.layout, self.graph
-        if layout is None or layout.key != (graph._version, graph.suppress):
-            layout = self._layout()
-        total = 0.0
-        for chain in layout.chains:
-            value = None if detail else chain.value()
-            if value is None:
-                value = chain.members.total(detail, nodes, edges, graph._propagator.wave)
-                if value is None:
-                    return None
-            total += value
-        rest = layout.rest
-        if rest is not None:
-            value = rest.total(detail, nodes, edges, graph._propagator.wave)
-            if value is None:
-                return None
-            total += value
-        if not math.isfinite(total):
-            raise RuleError(f"free energy: the total is not finite ({total!r})")
-        return total

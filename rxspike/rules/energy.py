@@ -52,6 +52,7 @@ __all__ = [
     "moment_entropy",
     "moments_entropy",
     "predictive",
+    "predictive_constants",
     "product_entropy",
 ]
 
@@ -434,44 +435,103 @@ def equality(messages: Sequence[Gaussian]) -> tuple[float, float]:
     return 0.0, gaussian_entropy_precision(W, "equality node's belief")
 
 
+def predictive_constants(A: np.ndarray, b: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """The constants of the factor ``N(out; A in + b, Q)`` packed once for :func:`predictive`:
+    ``[k, d, A (k*d), b (k), Q (k*k)]`` as one read-only float64 array, from ``A`` ``(k, d)``,
+    ``b`` ``(k,)`` (zeros without an offset) and ``Q`` ``(k, k)``."""
+    k, d = A.shape
+    packed = np.concatenate(
+        (np.array([k, d], dtype=np.float64), np.ravel(A), np.ravel(b), np.ravel(Q))
+    ).astype(np.float64)
+    packed.setflags(write=False)
+    return packed
+
+
 def predictive(
     message: Gaussian,
     point: Gaussian,
-    constants: tuple[np.ndarray, np.ndarray, np.ndarray],
+    constants: np.ndarray,
     density: Gaussian | None = None,
 ) -> float | None:
     """``-log N(y; A m + b, A V A^T + Q)`` (nats): minus the log density, at the point ``y`` of
     the point mass ``point`` ``(k,)``, of the forward message of the factor ``N(out; A in + b,
     Q)`` whose input message is ``message = N(m, V)``, in one call of a compiled kernel for
-    every dimension: ``constants`` the factor's ``(A, b, Q)`` as arrays (``A`` ``(k, d)``,
-    ``b`` ``(k,)``, zeros without an offset, ``Q`` ``(k, k)``). In the free energy this is
-    ``U - H`` of a chain of normalised factors ending in an observed output
-    (:mod:`rxspike.engine.free_energy`).
+    every dimension: ``constants`` the factor's ``(A, b, Q)`` packed by
+    :func:`predictive_constants`. In the free energy this is ``U - H`` of a chain of normalised
+    factors ending in an observed output (:mod:`rxspike.engine.free_energy`).
 
     None, for the caller to decide, when ``message`` has no moment form, ``point`` is not a
     point mass, ``A V A^T + Q`` fails the pivot test of :func:`_cholesky`, or ``density``
     (when given: the source that starts a chain) is not a density with a positive definite
-    covariance and precision by that test."""
-    if not point.is_point or not message._moments_ok():
+    covariance and precision by that test.
+
+    Messages that live in slots of arenas (:mod:`rxspike.gaussian.slots`: those the kernels
+    make) are read from their slots, without making their arrays: the forms the slots hold
+    (the density's precision, else its covariance; the message's moments)."""
+    if not point.is_point:
         return None
-    source: np.ndarray | None
+    y = point._m
+    assert y is not None  # a point mass has its moments
+    if density is not None:
+        source, arena = density._arena, message._arena
+        if source is not None and arena is not None:
+            value = _predictive_slots(
+                source, density._base, density._d, arena, message._base, y, constants
+            )
+            if value != _NO_MOMENTS:
+                return None if value != value else value  # NaN: a test failed
+    if not message._moments_ok():
+        return None
+    source_array: np.ndarray | None
     if density is None:
-        source, inverted = _NO_DENSITY, False
+        source_array, inverted = _NO_DENSITY, False
     elif density._can is True:
-        source, inverted = density._W, False
+        source_array, inverted = density._W, False
     elif density._mom is True and not density.is_point:
-        source, inverted = density._V, True
+        source_array, inverted = density._V, True
     else:
         return None
-    A, b, Q = constants
-    m, V, y = message._m, message._V, point._m
+    m, V = message._m, message._V
     # the forms the flags above say are stored
-    assert source is not None and m is not None and V is not None and y is not None
-    value = _predictive(source, inverted, m, V, y, A, b, Q)
+    assert source_array is not None and m is not None and V is not None
+    value = _predictive(source_array, inverted, m, V, y, constants)
     return None if value != value else value  # NaN: a test failed
 
 
 _NO_DENSITY = np.ones((1, 1))  # a PD precision: nothing to test
+_NO_MOMENTS = -math.inf  # (from _predictive_slots) the message's slot holds no moments
+
+
+@jit(nogil=False)
+def _predictive_slots(
+    source: np.ndarray,
+    s: int,
+    n: int,
+    arena: np.ndarray,
+    t: int,
+    y: np.ndarray,
+    constants: np.ndarray,
+) -> float:
+    """:func:`_predictive` on the density in the slot at ``s`` of ``source`` (dimension ``n``)
+    and the message in the slot at ``t`` of ``arena`` (the layout of :mod:`rxspike._kernels`:
+    ``[kind, mom, can, native, m, V, xi, W]``): the density's precision if its slot holds it,
+    else its covariance (NaN for a point mass), and the message's moments; ``-inf`` when the
+    message's slot holds no moments (the caller then reads the message's arrays)."""
+    d = int(constants[1])
+    if arena[t + 1] != 1.0:
+        return _NO_MOMENTS
+    if source[s + 2] == 1.0:
+        start = s + 4 + 2 * n + n * n
+        inverted = False
+    elif source[s + 1] == 1.0 and source[s] != 1.0:  # moments, not a point mass
+        start = s + 4 + n
+        inverted = True
+    else:
+        return math.nan
+    density = source[start : start + n * n].reshape((n, n))
+    m = arena[t + 4 : t + 4 + d]
+    V = arena[t + 4 + d : t + 4 + d + d * d].reshape((d, d))
+    return _predictive(density, inverted, m, V, y, constants)
 
 
 @jit(nogil=False)
@@ -481,35 +541,42 @@ def _predictive(
     m: np.ndarray,
     V: np.ndarray,
     y: np.ndarray,
-    A: np.ndarray,
-    b: np.ndarray,
-    Q: np.ndarray,
+    constants: np.ndarray,
 ) -> float:
-    """``-log N(y; A m + b, S)``, ``S = A V A^T + Q`` (the kernel of :func:`predictive`): NaN
-    when ``S`` or the source fails :func:`_cholesky`'s pivot test (``source`` the source's
-    precision, or with ``inverted`` its covariance, whose inverse must pass it too). Two small
-    arrays are allocated: the factor is made in place and no inverse is formed."""
-    k, d = A.shape
+    """``-log N(y; A m + b, S)``, ``S = A V A^T + Q`` (the kernel of :func:`predictive`,
+    ``constants`` packed by :func:`predictive_constants`): NaN when ``S`` or the source fails
+    :func:`_cholesky`'s pivot test (``source`` the source's precision, or with ``inverted`` its
+    covariance, whose inverse must pass it too). One small scratch array is allocated: the
+    factors are made in it and no inverse is formed."""
+    k = int(constants[0])
+    d = int(constants[1])
+    A = constants[2 : 2 + k * d].reshape((k, d))
+    b = constants[2 + k * d : 2 + k * d + k]
+    Q = constants[2 + k * d + k : 2 + k * d + k + k * k].reshape((k, k))
     n = source.shape[0]
-    work = np.empty((n, n))
+    scratch = np.empty(max(n * n, d) + k * k + k)
     if inverted:
         ok, _, inv = _factorise(source)
-        if not ok or not _cholesky(inv, work)[0]:
+        if not ok or not _cholesky(inv, scratch[: n * n].reshape((n, n)))[0]:
             return math.nan
-    elif not _cholesky(source, work)[0]:
+    elif not _cholesky(source, scratch[: n * n].reshape((n, n)))[0]:
         return math.nan
-    # the lower triangle of S = A V A^T + Q (symmetrised), and the residual r = y - A m - b
-    S = np.empty((k, k))
-    for i in range(k):
-        for j in range(i + 1):
+    # the lower triangle of S = A V A^T + Q (symmetrised), column by column from w = V A_j^T,
+    # and the residual r = y - A m - b
+    w = scratch[:d]  # (the source's factor is no longer needed)
+    S = scratch[-k * k - k : -k].reshape((k, k))
+    z = scratch[-k:]
+    for j in range(k):
+        for t in range(d):
+            acc = 0.0
+            for u in range(d):
+                acc += V[t, u] * A[j, u]
+            w[t] = acc
+        for i in range(j, k):
             acc = 0.5 * (Q[i, j] + Q[j, i])
             for t in range(d):
-                row = 0.0
-                for u in range(d):
-                    row += V[t, u] * A[j, u]
-                acc += A[i, t] * row
+                acc += A[i, t] * w[t]
             S[i, j] = acc
-    z = np.empty(k)
     for i in range(k):
         acc = y[i] - b[i]
         for j in range(d):

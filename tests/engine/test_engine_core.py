@@ -282,12 +282,13 @@ def test_compiled_predictive_density_equals_scipy_for_messages_in_slots():
         message = _in_slot(Gaussian(m, V))
         point = _in_slot(Gaussian.point(y))
         source = _in_slot(Gaussian.from_canonical(source_xi, source_W))
-        fast = energy.predictive(message, point, (A, b, Q), source)
+        constants = energy.predictive_constants(A, b, Q)
+        fast = energy.predictive(message, point, constants, source)
         oracle = -stats.multivariate_normal(A @ m + b, A @ V @ A.T + Q).logpdf(y)
         assert fast == pytest.approx(oracle, rel=1e-9, abs=1e-9)
     improper = _in_slot(Gaussian.from_canonical([0.0, 0.0], [[-1.0, 0.0], [0.0, 1.0]],
                                                 validate=False))
-    assert energy.predictive(message, point, (A, b, Q), improper) is None
+    assert energy.predictive(message, point, constants, improper) is None
 
 
 def test_messages_in_slots_survive_copy_and_pickle():

@@ -584,10 +584,11 @@ def test_folded_chains_equal_the_general_sum_and_the_closed_form() -> None:
 @pytest.mark.parametrize("d", [1, 2, 3, 5, 8])
 def test_the_compiled_predictive_energy_equals_scipy_and_refuses_what_it_cannot_do(d) -> None:
     """The compiled -log N(y; A m + b, A V A^T + Q) equals scipy's density for every
-    dimension, with moments spanning 6 orders of magnitude, and returns None for a non-point y
-    or a source that is not a density."""
+    dimension, with moments spanning 6 orders of magnitude, from the messages' arrays and from
+    their slots alike, and returns None for a non-point y or a source that is not a density."""
     from scipy import stats
 
+    from rxspike.gaussian.slots import _slot
     from rxspike.rules import energy
 
     rng = np.random.default_rng(9 + d)
@@ -599,19 +600,31 @@ def test_the_compiled_predictive_energy_equals_scipy_and_refuses_what_it_cannot_
         F = rng.normal(size=(d, d)) * 10.0 ** rng.uniform(-3, 3)
         message = Gaussian(rng.normal(size=d), F @ F.T + 1e-3 * np.eye(d))
         y = Gaussian.point(rng.normal(size=k))
-        fast = energy.predictive(message, y, (A, b, Q), density=message)
+        constants = energy.predictive_constants(A, b, Q)
         S = A @ message.cov @ A.T + Q
         oracle = -stats.multivariate_normal(A @ message.mean + b, S).logpdf(y.mean)
-        assert fast == pytest.approx(oracle, rel=1e-8, abs=1e-8)
-    constants = (A, b, Q)
+        # a source in canonical form (its precision tested) and in moment form (its covariance)
+        moments = Gaussian(message.mean, message.cov)
+        canonical = Gaussian.from_canonical(message.xi, message.precision)
+        for source in (moments, canonical):
+            fast = energy.predictive(message, y, constants, density=source)  # arrays
+            assert fast == pytest.approx(oracle, rel=1e-8, abs=1e-8)
+            _slot(source)  # the message and the source in slots (as the kernels make them)
+            _slot(message)
+            assert energy.predictive(message, y, constants, density=source) == fast
+        # a message whose slot holds no moments (canonical form only): its arrays are read
+        slotted = energy.predictive(canonical, y, constants, density=message)
+        assert slotted == pytest.approx(oracle, rel=1e-8, abs=1e-8)
     assert energy.predictive(message, message, constants) is None  # not a point
-    for bad in (Gaussian.flat(d), Gaussian.point(np.zeros(d))):
-        assert energy.predictive(message, y, constants, density=bad) is None
-        assert not energy.is_density(bad)
     improper = Gaussian.from_canonical(
         np.zeros(d), np.diag([1.0] * (d - 1) + [-1.0]), allow_improper=True
     )
-    assert energy.predictive(message, y, constants, density=improper) is None
+    for bad in (Gaussian.flat(d), Gaussian.point(np.zeros(d)), improper):
+        assert energy.predictive(message, y, constants, density=bad) is None  # arrays
+        _slot(bad)
+        assert energy.predictive(message, y, constants, density=bad) is None  # slots
+    for bad in (Gaussian.flat(d), Gaussian.point(np.zeros(d)), improper):
+        assert not energy.is_density(bad)
     assert not energy.is_density(improper) and energy.is_density(message)
     assert not energy.is_density(Gaussian(np.zeros(3), np.diag([1.0, 1.0, 0.0])))
     assert energy.is_density(Gaussian(np.zeros(3), np.eye(3)))
