@@ -489,8 +489,10 @@ class Planner:
         propagator._pending = 0
         failure = program.failure
         program.failure = None
-        if propagator._last or propagator._final or propagator._pending:
-            propagator._run_wave()  # the free energy
+        if propagator._pending or propagator._final:
+            propagator._run_wave()
+        elif propagator._last:
+            propagator._run_last()  # the free energy
         if failure is not None:
             raise failure
         return True

@@ -424,6 +424,30 @@ class Propagator:
         if failure is not None:
             raise failure
 
+    def _run_last(self) -> None:
+        """Run the last phase (the free energy) of a wave whose other tasks all ran (a compiled
+        wave's), as :meth:`_run_wave` does, without its loop over the empty phases; what it
+        schedules then runs in that loop. A subscriber's exception is re-raised after it."""
+        phase, self._last = self._last, []
+        wave = self.wave
+        failure: BaseException | None = None
+        for task in phase:
+            task.scheduled = False
+            task.wave = wave
+            try:
+                task.run()
+            except Exception as exc:  # a subscriber's callback raised
+                failure = failure or exc
+            if self._aborted is not None:
+                break
+        if self._pending or self._final or self._last:
+            try:
+                self._run_wave()
+            except Exception as exc:
+                failure = failure or exc
+        if failure is not None:
+            raise failure
+
     @staticmethod
     def _commit(journal: Journal) -> Exception | None:
         """Send the settled values of a successful wave to the user observers that waited for

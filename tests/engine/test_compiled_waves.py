@@ -176,6 +176,41 @@ def test_an_observer_that_raises_during_a_compiled_wave_gets_the_wave_completed_
     _close(marginal, expected, "marginal after a failing observer")
 
 
+def test_the_free_energy_after_a_compiled_wave_equals_the_interpreted_one_and_raises_last():
+    """The free energy runs after a compiled wave (its last phase alone): the same values as
+    the interpreted filter's, and a subscriber's exception reaches the step after the wave and
+    the free energy completed; the next steps go on."""
+    d = 3
+    A, Q, C, R = _random_system(d, 4)
+    prior = Gaussian(np.zeros(d), 10 * np.eye(d))
+    fast, slow = FilterSlice(A, Q, C, R, prior), FilterSlice(A, Q, C, R, prior)
+    slow.graph._propagator.planner = None
+    got: list[float] = []
+    want: list[float] = []
+
+    def fragile(value: float) -> None:
+        got.append(value)
+        if len(got) == 6:
+            raise RuntimeError("subscriber failed")
+
+    fast.graph.free_energy.subscribe(fragile)
+    slow.graph.free_energy.subscribe(want.append)
+    rng = np.random.default_rng(8)
+    for t in range(12):
+        y = None if t == 9 else rng.standard_normal(C.shape[0])
+        if t == 5:
+            with pytest.raises(RuntimeError, match="subscriber failed"):
+                fast.step(y)
+            fast.posterior = fast.graph.edges["x"].marginal.value  # the wave completed
+        else:
+            fast.step(y)
+        slow.step(y)
+    assert _replays(fast.graph)
+    assert len(got) == len(want) == 12
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    assert got[9] == 0.0  # missing: -log of a density's integral
+
+
 # ---------------------------------------------------------------------- kernels vs mpmath
 mpmath.mp.dps = 50
 
