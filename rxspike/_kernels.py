@@ -629,7 +629,7 @@ def _add(arena: _F64, out: int, p: int, q: int, d: int, negate: int) -> bool:
             return False
         mq = -_m(arena, q, d)
     else:
-        mq = _m(arena, q, d).copy()
+        mq = _m(arena, q, d).copy()  # (read again below where q's moments are made there)
     has_p = _ensure(arena, p, d, MOM)
     if has_p == -1:
         return False
@@ -640,8 +640,10 @@ def _add(arena: _F64, out: int, p: int, q: int, d: int, negate: int) -> bool:
         return _convolve_canonical(
             arena, out, _xi(arena, q, d), _W(arena, q, d), _V(arena, p, d), _m(arena, p, d), True
         )
-    if not negate and _ensure(arena, q, d, MOM) != 1:
-        return False
+    if not negate:
+        if _ensure(arena, q, d, MOM) != 1:
+            return False
+        mq = _m(arena, q, d).copy()  # (q's moments may have been made just now)
     return _convolve_canonical(
         arena, out, _xi(arena, p, d), _W(arena, p, d), _V(arena, q, d), mq, True
     )

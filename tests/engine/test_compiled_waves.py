@@ -9,6 +9,8 @@ the same sources; the interpreted side is the same graph built again with its pl
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from typing import Any
 
 import mpmath
@@ -38,6 +40,16 @@ def _push_all(tree: _Tree) -> None:
                 node.push(_gaussian(tree.rng, node.message.dim))
 
 
+@contextlib.contextmanager
+def _numpy_rules() -> Iterator[None]:
+    """Run the numpy rules (no kernel, interpreted waves): the independent side of a test."""
+    K.ENABLED[0] = False
+    try:
+        yield
+    finally:
+        K.ENABLED[0] = True
+
+
 def _replays(graph: FactorGraph) -> list[Any]:
     planner = graph._propagator.planner
     return [p for p in planner.programs.values() if isinstance(p, plan.Program)]
@@ -55,9 +67,10 @@ def test_compiled_waves_equal_interpreted_ones_and_the_rules_on_random_trees(see
         tree.observe()
     (fast, fast_seen), (_, slow_seen) = trees
     for _ in range(4):
-        for tree, _seen in trees:
-            _push_all(tree)
-        messages = _reference(fast.graph)
+        _push_all(fast)
+        with _numpy_rules():  # the interpreted tree and the rule-by-rule one: numpy rules
+            _push_all(trees[1][0])
+            messages = _reference(fast.graph)
         for key, values in slow_seen.items():
             got = fast_seen[key]
             assert len(got) == len(values), key  # the same emissions, once per wave
@@ -87,7 +100,9 @@ def test_a_compiled_filter_equals_the_interpreted_one_with_missing_data_and_poin
         if t == 20:  # a known state (a point mass) pushed into the prior
             point = Gaussian.point(rng.standard_normal(d))
             fast.posterior = slow.posterior = point
-        _close(fast.step(y), slow.step(y), f"step {t}")
+        with _numpy_rules():
+            expected = slow.step(y)
+        _close(fast.step(y), expected, f"step {t}")
     assert _replays(fast.graph)
 
 
@@ -105,7 +120,9 @@ def test_a_wave_the_kernels_cannot_run_is_interpreted_from_the_unchanged_state()
         if t == 6:
             degenerate = Gaussian(np.ones(d), np.diag([1.0, 1.0, 0.0]))  # singular: no kernel
             fast.posterior = slow.posterior = degenerate
-        _close(fast.step(y), slow.step(y), f"step {t}")
+        with _numpy_rules():
+            expected = slow.step(y)
+        _close(fast.step(y), expected, f"step {t}")
     assert _replays(fast.graph)
 
 
@@ -329,3 +346,30 @@ def test_a_compiled_product_of_two_moment_forms_keeps_a_badly_scaled_mean():
     scale = np.abs(want) + np.sqrt(np.diag(seen[-1].cov))
     for got in means:
         assert (np.abs(got - want) / scale).max() <= 1e-15
+
+
+def test_a_compiled_sum_of_a_partly_flat_and_a_canonical_message_equals_the_numpy_rule():
+    """``out = in1 + in2`` with a partly flat ``in1`` (no moments) and a canonical ``in2`` whose
+    moments the kernel makes itself: the shift by ``in2``'s mean uses those moments."""
+    from rxspike.engine import Addition
+
+    def build() -> tuple[FactorGraph, Prior, Prior, list[Gaussian]]:
+        g = FactorGraph(suppress=False)
+        a, b, c = g.edge("a", 2), g.edge("b", 2), g.edge("c", 2)
+        pa, pb = g.add(Prior("pa", a)), g.add(Prior("pb", b))
+        g.add(Addition("sum", a, b, c))
+        seen: list[Gaussian] = []
+        c.forward.subscribe(seen.append)
+        return g, pa, pb, seen
+
+    fast, slow = build(), build()
+    for scale in (1.0, 2.0, 3.0, 4.0):
+        for (g, pa, pb, _), numpy_rules in ((fast, False), (slow, True)):
+            partly_flat = Gaussian.from_canonical([scale, 0.0], np.diag([1.0, 0.0]))
+            canonical = Gaussian.from_canonical([2.0, 3.0 * scale], [[2.0, 0.5], [0.5, 1.0]])
+            with _numpy_rules() if numpy_rules else contextlib.nullcontext():
+                with g.batch():
+                    pa.push(partly_flat)
+                    pb.push(canonical)
+        _close(fast[3][-1], slow[3][-1], f"scale {scale}")
+    assert _replays(fast[0])
