@@ -477,9 +477,14 @@ class Planner:
         pending = tuple(bucket)
         for task in pending:
             task.scheduled = False
-        if not program.run():
-            for task in pending:
-                task.scheduled = True
+        done = False
+        try:
+            done = program.run()
+        finally:
+            if not done:  # (deferred, or interrupted: the tasks are still pending)
+                for task in pending:
+                    task.scheduled = True
+        if not done:
             return False
         for stream in program.skipped:  # what the interpreted wave marks stale
             stream.stale = True
@@ -489,10 +494,13 @@ class Planner:
         propagator._pending = 0
         failure = program.failure
         program.failure = None
-        if propagator._pending or propagator._final:
-            propagator._run_wave()
-        elif propagator._last:
-            propagator._run_last()  # the free energy
+        try:
+            if propagator._pending or propagator._final:
+                propagator._run_wave()
+            elif propagator._last:
+                propagator._run_last()  # the free energy
+        except Exception as exc:  # the first error is raised, as in an interpreted wave
+            failure = failure or exc
         if failure is not None:
             raise failure
         return True

@@ -228,8 +228,8 @@ def _stamp_code(layout: tuple[Any, ...], plain: bool) -> types.CodeType:
     edge_defaults, stream_defaults, iface_defaults, suffixes = _prototypes()
     # the tests of SliceTemplate._check, as one condition
     body = ["emap = graph.edges", "registry = graph.nodes"]
-    body += [f"nn{j} = {name!r} + suffix" for j, name in enumerate(node_names)]
-    body += [f"en{k} = {name!r} + suffix" for k, name in enumerate(edge_names)]
+    body += [f"nn{j} = {_literal(name)} + suffix" for j, name in enumerate(node_names)]
+    body += [f"en{k} = {_literal(name)} + suffix" for k, name in enumerate(edge_names)]
     tests = ["graph._disposed", f"len(inputs) != {n_inputs}"]
     for k in range(n_inputs):
         edge = f"inputs[{k}]"
@@ -247,10 +247,10 @@ def _stamp_code(layout: tuple[Any, ...], plain: bool) -> types.CodeType:
         body += [f"e{k}._same = same", *_set(f"e{k}", edge_defaults)]
         for attr, suffix in zip(("forward", "backward"), suffixes, strict=True):
             if plain:
-                body += ["s = _new(_Stream)", f"s.name = n + {suffix!r}", "s.owner = p"]
+                body += ["s = _new(_Stream)", f"s.name = n + {_literal(suffix)}", "s.owner = p"]
                 body += [*_set("s", stream_defaults), f"e{k}.{attr} = s"]
             else:
-                body.append(f"e{k}.{attr} = p.stream(n + {suffix!r})")
+                body.append(f"e{k}.{attr} = p.stream(n + {_literal(suffix)})")
         body.append(f"emap[n] = e{k}")
     new_edges = "".join(f"e{k}, " for k in range(n_inputs, len(dims)))
     body.append(f"edges = [{new_edges}]")
@@ -262,7 +262,7 @@ def _stamp_code(layout: tuple[Any, ...], plain: bool) -> types.CodeType:
             if key.isidentifier() and not keyword.iskeyword(key):
                 body.append(f"{c}.{key} = {rhs}")
             else:
-                body.append(f"_setattr({c}, {key!r}, {rhs})")
+                body.append(f"_setattr({c}, {_literal(key)}, {rhs})")
         body += [f"{c}.name = nn{j}", f"{c}.graph = None", f"{c}._depends = _d{j}"]
         rules = {index: (k, bound, deps) for k, (_, index, bound, deps) in enumerate(outbound_plan)}
         dependents: dict[int, list[int]] = {index: [] for index in range(len(interface_plan))}
@@ -272,8 +272,8 @@ def _stamp_code(layout: tuple[Any, ...], plain: bool) -> types.CodeType:
         for m, (name, edge, end) in enumerate(interface_plan):
             v = f"i{j}_{m}"
             source, stream = ("forward", "backward") if end == HEAD else ("backward", "forward")
-            body += [f"{v} = _new(_Interface)", f"{v}.node = {c}", f"{v}.name = {name!r}"]
-            body += [f"{v}.edge = e{edge}", f"{v}.end = {end!r}", f"{v}.dim = {dims[edge]}"]
+            body += [f"{v} = _new(_Interface)", f"{v}.node = {c}", f"{v}.name = {_literal(name)}"]
+            body += [f"{v}.edge = e{edge}", f"{v}.end = {_literal(end)}", f"{v}.dim = {dims[edge]}"]
             body += [f"{v}.source = e{edge}.{source}", f"{v}.stream = s = e{edge}.{stream}"]
             body.append(f"{v}.label = s.name")
             # (what the wiring below, or graph._wire, sets anyway is left to it)
@@ -289,9 +289,9 @@ def _stamp_code(layout: tuple[Any, ...], plain: bool) -> types.CodeType:
             rule_text = f"_method(_r{j}_{k}, {c})" if bound else f"_r{j}_{k}"  # bound to the copy
             body.append(f"i{j}_{m}.compute = {rule_text}")
             body.append(f"i{j}_{m}.deps = ({''.join(f'i{j}_{dep}, ' for dep in deps)})")
-        entries = [f"{name!r}: i{j}_{m}" for m, (name, _, _) in enumerate(interface_plan)]
+        entries = [f"{_literal(name)}: i{j}_{m}" for m, (name, _, _) in enumerate(interface_plan)]
         body.append(f"{c}._interfaces = {{{', '.join(entries)}}}")
-        entries = [f"{name!r}: i{j}_{index}" for name, index, _, _ in outbound_plan]
+        entries = [f"{_literal(name)}: i{j}_{index}" for name, index, _, _ in outbound_plan]
         body.append(f"{c}._outbounds = {{{', '.join(entries)}}}")
     body.append(f"nodes = [{''.join(f'c{j}, ' for j in range(len(nodes)))}]")
     body += ["graph._edges_added(edges)", "if graph._tracer is not None:"]
@@ -339,6 +339,12 @@ def _set(target: str, defaults: _Defaults) -> list[str]:
 
 
 @functools.cache
+def _literal(text: str) -> str:
+    """``text`` as a Python string literal in generated code (``str``'s own repr: a subclass
+    of ``str`` cannot change what is generated)."""
+    return str.__repr__(text)
+
+
 def _prototypes() -> tuple[_Defaults, _Defaults, _Defaults, tuple[str, str]]:
     """The attributes that the constructors of :class:`Edge`, :class:`Stream` and
     :class:`Interface` set to a constant (as source text, or the name of a shared value in

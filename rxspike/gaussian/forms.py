@@ -383,6 +383,7 @@ class Gaussian:
             return False
         self._V, self._m = res
         self._mom = True
+        self._arena = None  # its slot lacks the new form: a kernel gets a new one (slots._slot)
         return True
 
     def _canonical_ok(self) -> bool:
@@ -397,6 +398,7 @@ class Gaussian:
             return False
         self._W, self._xi = res
         self._can = True
+        self._arena = None  # (as in _moments_ok)
         return True
 
     def _no_moments_error(self, what: str) -> MessageError:

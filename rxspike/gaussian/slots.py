@@ -154,7 +154,8 @@ def _slot(g: Gaussian) -> np.ndarray:
         canonical = (g._xia, W.ravel()) if W is not None else (fill,)
         arena = np.concatenate((head, *moments, *canonical))
         arena.setflags(write=False)
-        g._arena, g._base = arena, 0
+        g._base = 0  # (before the arena: a message with an arena has its base)
+        g._arena = arena
     return arena
 
 

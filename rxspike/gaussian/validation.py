@@ -25,7 +25,7 @@ relative tolerance, per entry."""
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
-    a.setflags(write=False)  # twice as fast as ``a.flags.writeable = False``
+    a.setflags(write=False)
     return a
 
 
@@ -46,8 +46,7 @@ def _finite(a: np.ndarray) -> bool:
 def _fast_matrix(a: np.ndarray, what: str) -> np.ndarray:
     """Symmetrise ``a`` and check it is finite; cheap for the hot path (no copies if symmetric).
 
-    Sizes 1 and 2 are handled with Python floats, which is several times faster than numpy
-    calls on tiny arrays.
+    Sizes 1 and 2 are handled with Python floats.
     """
     n = a.shape[0]
     if n == 1:
