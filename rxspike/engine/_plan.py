@@ -285,27 +285,19 @@ class Program:
         """``(opcode, parameter offset, flags, scratch slot dimension or 0)`` of ``task``'s
         instruction (``key``: its node kind and what the instruction depends on); _Reject for
         a rule no kernel runs."""
-        _, addition, _, linear_gaussian = _MODULES
+        addition = _MODULES[1]
         kind = key[0]
+        # the parameters each node packed for the same kernels' interpreted calls
         if kind == _LINEAR_GAUSSIAN:
-            b = node.b
-            flags = K.HAS_Q | (K.HAS_B if b is not None else 0)
-            if key[1]:  # "out"
-                return K.OP_LINEAR_FWD, self._param(node.A, b, node.Q), flags, 0
-            factors = None
-            A, Q = node.A, node.Q
-            if not (A.flags.writeable or Q.flags.writeable):
-                factors = linear_gaussian._point_factors(A, Q)
-            if factors is not None:
-                flags |= K.HAS_POINT
-            return K.OP_LG_BWD, self._param(A, b, Q, *(factors or ())), flags, task.deps[0].dim
+            params, flags = node._kernel.forward if key[1] else node._kernel.backward  # "out"?
+            scratch = 0 if key[1] else task.deps[0].dim
+            return K.OP_LG_BWD if scratch else K.OP_LINEAR_FWD, self._param(params), flags, scratch
         if kind == _LINEAR:
-            b = node.b
-            flags = K.HAS_B if b is not None else 0
+            params, flags = node._kernel
             op = K.OP_LINEAR_FWD if key[1] else K.OP_LINEAR_BWD
-            return op, self._param(node.A, b), flags, 0
+            return op, self._param(params), flags, 0
         if kind == _GAUSSIAN:
-            return K.OP_CONVOLVE, self._param(node.cov), 0, 0
+            return K.OP_CONVOLVE, self._param(node._kernel), 0, 0
         compute = task.compute  # Addition
         if compute is addition.out:
             return K.OP_ADD, 0, 0, 0
@@ -397,9 +389,9 @@ def _modules() -> list[Any]:
     """The node and rule modules (imported on first use: they import the engine)."""
     if not _MODULES:
         from rxspike.engine import nodes
-        from rxspike.rules import addition, equality, linear_gaussian
+        from rxspike.rules import addition, equality
 
-        _MODULES.extend([nodes, addition, equality, linear_gaussian])
+        _MODULES.extend([nodes, addition, equality])
     return _MODULES
 
 

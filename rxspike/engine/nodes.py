@@ -457,7 +457,7 @@ class LinearGaussian(_NoiseFactor):
         self.A = _matrix(name, "A", A, out, inp)
         self.Q = _covariance(name, "Q", Q, out)
         self.b = _offset(name, b, out)
-        self._kernel = linear_gaussian._kernel(self.A, self.b, self.Q)
+        self._kernel = linear_gaussian._Kernel(self.A, self.b, self.Q)
         self._init_energy()
         self.declare_interface("in", inp, HEAD)
         self.declare_interface("out", out, TAIL)

@@ -61,8 +61,9 @@ def _range_inverse(P: np.ndarray, xi: np.ndarray) -> np.ndarray:
 
 
 class _Kernel:
-    """A node's parameters packed for the kernels of :mod:`rxspike._kernels` (:func:`_kernel`):
-    the rules' regular cases run there, one compiled call per message, for every dimension.
+    """A node's validated parameters packed for the kernels of :mod:`rxspike._kernels` (made
+    once, by the node), for the interpreted rules and the compiled waves alike: the rules'
+    regular cases run there, for every dimension.
 
     Attributes:
         forward, backward: ``(params, flags)`` of ``OP_LINEAR_FWD`` and ``OP_LG_BWD``: ``A``,
@@ -80,11 +81,6 @@ class _Kernel:
             self.backward = self.forward
         else:
             self.backward = (K.pack(A, b, Q, *factors), flags | K.HAS_POINT)
-
-
-def _kernel(A: np.ndarray, b: np.ndarray | None, Q: np.ndarray) -> _Kernel:
-    """The :class:`_Kernel` of a node's validated parameters (made once, by the node)."""
-    return _Kernel(A, b, Q)
 
 
 def forward(

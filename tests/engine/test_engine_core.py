@@ -237,7 +237,7 @@ def test_the_linear_gaussian_kernel_gives_the_numpy_rules_messages(frozen, d):
         if frozen:
             for array in (A, b, Q):
                 array.setflags(write=False)
-        packed = linear_gaussian._kernel(A, b, Q)
+        packed = linear_gaussian._Kernel(A, b, Q)
         assert (packed.backward is not packed.forward) == frozen  # point factors: frozen only
         m, V = _random_spd(rng, d)
         message = Gaussian(m, V)
