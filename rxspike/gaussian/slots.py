@@ -127,32 +127,15 @@ _NO_PARAMS = np.zeros(1)
 _NO_PARAMS.setflags(write=False)
 
 
-_FILL: dict[int, np.ndarray] = {}  # d -> d + d * d zeros: the place of an absent form
-
-
 def _slot(g: Gaussian) -> np.ndarray:
-    """The read-only arena that holds ``g`` at ``g._base``: its own slot, made (one
-    concatenation) and kept on first use for a message that has none (a kernel reads messages
+    """The read-only arena that holds ``g`` at ``g._base``: its own slot, made (by
+    :func:`_load`) and kept on first use for a message that has none (a kernel reads messages
     from slots)."""
     arena = g._arena
     if arena is None:
         d = g._d
-        fill = _FILL.get(d)
-        if fill is None:
-            fill = _FILL[d] = np.zeros(d + d * d)
-        V, W = g._Va, g._Wa
-        flag = g._flag
-        head = np.array(
-            (
-                g._kind() if flag is None else flag,
-                1.0 if V is not None else (-1.0 if g._mom is False else 0.0),
-                1.0 if W is not None else (-1.0 if g._can is False else 0.0),
-                1.0 if g._native_moments else 0.0,
-            )
-        )
-        moments = (g._ma, V.ravel()) if V is not None else (fill,)
-        canonical = (g._xia, W.ravel()) if W is not None else (fill,)
-        arena = np.concatenate((head, *moments, *canonical))
+        arena = np.empty(4 + 2 * d + 2 * d * d)
+        _load(arena, 0, g)
         arena.setflags(write=False)
         g._base = 0  # (before the arena: a message with an arena has its base)
         g._arena = arena
