@@ -20,10 +20,12 @@ of tasks computed outside the wave) into a new arena, runs the program, and only
 instruction succeeded emits: the arena becomes read-only and the messages are views of it; each
 stream gets its value, each node interface its inbound message, and then the streams' other
 observers (users, the free energy's watches) are notified in the wave's order; the streams the
-interpreted wave would skip are marked stale. The free energy, scheduled by those
-notifications, runs interpreted after it. An instruction that meets a case its kernel does not
-handle defers: nothing outside the arena has changed, and the wave runs interpreted, so rule
-errors (naming node and edge) stay the interpreted path's.
+interpreted wave would skip are marked stale. A free energy whose sum is its chains' terms (a
+filter slice's) is computed by the program (one ``OP_PREDICTIVE`` instruction per chain) and
+emitted after those notifications; any other, or one whose chain test fails in a wave, is
+scheduled by them and runs interpreted after it. An instruction that meets a case its kernel
+does not handle defers: nothing outside the arena has changed, and the wave runs interpreted,
+so rule errors (naming node and edge) stay the interpreted path's.
 
 :data:`ENABLED` turns compiled waves off; ``graph._propagator.planner = None`` does it for one
 graph (the tests compare both paths so).
@@ -31,6 +33,7 @@ graph (the tests compare both paths so).
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -53,9 +56,11 @@ class _Reject(Exception):
 
 
 class Program:
-    """One compiled wave: instructions, parameters, the arena's size, what to load and emit."""
+    """One compiled wave: instructions, parameters, the arena's size, what to load and emit
+    (``trace``: the tasks of the wave in order; ``energy``: the graph's free energy, or
+    None)."""
 
-    def __init__(self, trace: list[Any]) -> None:
+    def __init__(self, trace: list[Any], energy: Any = None) -> None:
         from rxspike.engine.edge import _Marginal
         from rxspike.engine.free_energy import FreeEnergy
         from rxspike.engine.node import Interface
@@ -72,6 +77,7 @@ class Program:
         self._recipes: dict[tuple[Any, ...], tuple[int, int, int, int]] = {}
         ops: list[int] = []  # the instructions, 8 ints each, flat
         self.failure: Exception | None = None
+        self.energy_total: float | None = None  # the last run's free energy (energy_value)
         self.skipped: list[Any] = []
         # (owner, base, d, _SOURCE | _IFACE | _STREAM, stream)
         self.loads: list[tuple[Any, int, int, int, Any]] = []
@@ -157,6 +163,7 @@ class Program:
                 done_last = True
             else:
                 raise _Reject
+        self.energy = self._energy(energy, ops)
         self.program = np.array(ops, dtype=np.int64).reshape(-1, 8)
         self.size = self._size
         self._count = 0
@@ -306,23 +313,26 @@ class Program:
         raise _Reject
 
     # ------------------------------------------------------------------ running
-    def _observers(self) -> list[tuple[Any, int, int, int, tuple[Any, ...], tuple[Any, ...]]]:
-        """``(stream, base, d, index, interfaces, others)`` of each emitted stream: ``index``
-        of its message among the wave's messages (the loaded ones first, in load order, then
-        one per other slot it emits), and its observers split (fixed while the program is
-        valid): node interfaces get the message as their inbound one, marginals are in the
-        program, the others are notified."""
+    def _observers(self) -> list[tuple[Any, int, int, int, tuple[Any, ...], tuple[Any, ...], bool]]:
+        """``(stream, base, d, index, interfaces, others, reads)`` of each emitted stream:
+        ``index`` of its message among the wave's messages (the loaded ones first, in load
+        order, then one per other slot it emits), and its observers split (fixed while the
+        program is valid): node interfaces get the message as their inbound one, marginals
+        are in the program, the others are notified; ``reads``: one of the others reads the
+        message (a task's watch, such as the free energy's, only schedules its task)."""
         from rxspike.engine.edge import _Marginal
+        from rxspike.engine.free_energy import _EnergyWatch
         from rxspike.engine.node import Interface
+        from rxspike.engine.stream import TaskObserver
 
         index = {base: i for i, (_, base, _, _, _) in enumerate(self.loads)}
-        emits: list[tuple[Any, int, int, int, tuple[Any, ...], tuple[Any, ...]]] = []
+        emits: list[tuple[Any, int, int, int, tuple[Any, ...], tuple[Any, ...], bool]] = []
         append, setdefault = emits.append, index.setdefault
         for stream, base, d, _ in self._emitted:
             i = setdefault(base, len(index))
             observers = stream.observers
             if len(observers) == 1 and type(observers[0]) is Interface:  # most streams
-                append((stream, base, d, i, (observers[0],), ()))
+                append((stream, base, d, i, (observers[0],), (), False))
                 continue
             ifaces, others = [], []
             for observer in observers:
@@ -331,9 +341,59 @@ class Program:
                     ifaces.append(observer)
                 elif kind is not _Marginal:
                     others.append(observer)
-            emits.append((stream, base, d, i, tuple(ifaces), tuple(others)))
+            if self.energy is not None:  # its watches are left out: the program runs it
+                others = [observer for observer in others if type(observer) is not _EnergyWatch]
+            reads = not all(isinstance(observer, TaskObserver) for observer in others)
+            append((stream, base, d, i, tuple(ifaces), tuple(others), reads))
         self._count = len(index)
         return emits
+
+    def _energy(self, energy: Any, ops: list[int]) -> tuple[Any, Any, list[int]] | None:
+        """``(energy, layout, cells)`` when the graph's free energy ``energy`` watches the
+        streams, its sum is its chains' terms and each chain's three messages are in the arena:
+        one instruction per chain (``K.OP_PREDICTIVE``) writes its term into a cell of the
+        arena, ``cells``. None where the free energy runs interpreted."""
+        if energy is None or not energy.watched:
+            return None
+        layout = energy._layout()
+        if layout.rest is not None or not layout.chains:
+            return None
+        dims = {id(load[4]): load[2] for load in self.loads}
+        dims.update((id(stream), d) for stream, _, d, _ in self._emitted)
+        chains = []
+        slots = self._slots
+        for chain in layout.chains:
+            into, density, point = (slots.get(s) for s in (chain.into, chain.sent, chain.point))
+            if into is None or density is None or point is None:
+                return None
+            chains.append((into, density, point, chain))
+        cells = []
+        for into, density, point, chain in chains:
+            cell = self._size
+            self._size += 1
+            cells.append(cell)
+            n, k = dims[id(chain.sent)], dims[id(chain.point)]
+            ops += (K.OP_PREDICTIVE, cell, into, density, n, k, self._param(chain.constants), point)
+        return energy, layout, cells
+
+    def energy_value(self, arena: np.ndarray) -> float | None:
+        """The free energy of the wave just run on ``arena`` (the sum of its chains' terms,
+        :func:`~rxspike.rules.energy.predictive`), or None where the interpreted free energy
+        decides (a missing observation, a source that is no density, a message without
+        moments, the breakdown observed, an error to report, a new structure)."""
+        assert self.energy is not None
+        energy, layout, cells = self.energy
+        graph = energy.graph
+        if (
+            energy.failure is not None
+            or energy.terms.observers
+            or not energy.stream.observers
+            or layout is not energy.layout
+            or layout.key != (graph._version, graph.suppress)
+        ):
+            return None
+        total = float(arena[cells].sum()) if len(cells) > 1 else float(arena[cells[0]])
+        return total if math.isfinite(total) else None  # (NaN, -inf: a chain's test failed)
 
     def run(self) -> bool:
         """Load, run and (on success) emit; False, with nothing changed, if a kernel deferred
@@ -358,11 +418,13 @@ class Program:
         if self.program.shape[0] and K.run(self.program, arena, self.params):
             return False
         arena.setflags(write=False)
+        if self.energy is not None:
+            self.energy_total = self.energy_value(arena)
         notify: list[tuple[Any, Any]] = []
-        for stream, base, d, i, ifaces, others in self.emits:
+        for stream, base, d, i, ifaces, others, reads in self.emits:
             g = made[i]
-            if g is None:  # (a message only interfaces receive is decoded when read)
-                g = made[i] = _view(arena, base, d) if others else _unread_view(arena, base, d)
+            if g is None:  # (a message no observer reads at once is decoded when read)
+                g = made[i] = _view(arena, base, d) if reads else _unread_view(arena, base, d)
             stream.value = g
             for iface in ifaces:
                 if not iface.is_stopped:
@@ -455,7 +517,7 @@ class Planner:
             self.programs[pending] = _REJECTED
             return _REJECTED
         try:
-            program = Program(tasks)
+            program = Program(tasks, self.graph._free_energy)
         except _Reject:
             self.programs[pending] = _REJECTED
             return _REJECTED
@@ -486,6 +548,18 @@ class Planner:
         propagator._pending = 0
         failure = program.failure
         program.failure = None
+        energy = program.energy
+        if energy is not None:  # the free energy, unless the interpreted one decides
+            total, program.energy_total = program.energy_total, None
+            task = energy[0]
+            if total is None or task.scheduled or propagator._pending or propagator._final:
+                propagator.schedule_last(task)
+            else:
+                task.wave = propagator.wave
+                try:
+                    task.stream.on_next(total)
+                except Exception as exc:  # a subscriber's callback
+                    failure = failure or exc
         try:
             if propagator._pending or propagator._final:
                 propagator._run_wave()

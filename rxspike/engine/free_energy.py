@@ -27,7 +27,10 @@ messages to sources whose neighbour lends its belief. Each read stream is watche
 schedules the task), except, on a graph without suppression, a source's message that its
 belief-lending neighbour always relays to a watched stream. On top of that, one small dense
 solve per stochastic node outside the chains, one entropy per remaining edge term and one
-compiled predictive density per chain.
+compiled predictive density per chain. A compiled wave (:mod:`rxspike.engine._plan`) whose
+free energy is its chains' terms computes them as instructions of its program and emits the
+sum itself; this task then runs only where a chain's test fails, the breakdown is observed or
+an error is to be reported.
 """
 
 from __future__ import annotations

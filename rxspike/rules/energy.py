@@ -33,7 +33,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from rxspike._jit import jit
+from rxspike import _kernels as K
 from rxspike.errors import MessageError
 from rxspike.gaussian import Gaussian
 
@@ -61,123 +61,6 @@ _LOG_2PI = math.log(2.0 * math.pi)
 Moments = tuple[np.ndarray, np.ndarray]
 """A Gaussian belief in moment form: ``(mean (d,), covariance (d, d))`` arrays."""
 
-# Scaled Cholesky pivots below this (squared: 1e-7 on the diagonal of the factor of the
-# correlation matrix) count as singular: the belief is not a normalisable Gaussian.
-_PIVOT = 1e-14
-
-
-@jit
-def _cholesky(P: np.ndarray, low: np.ndarray) -> tuple[bool, float]:
-    """``(ok, log det P)`` of a symmetric ``P`` ``(n, n)``, with the lower Cholesky factor of its
-    correlation matrix ``S P S`` (``S = diag(P)^-1/2``) written into the lower triangle of
-    ``low`` (which may be ``P`` itself: each entry is read before it is overwritten); ``ok`` is
-    False unless ``P`` is numerically PD (a scaled pivot of at most :data:`_PIVOT`)."""
-    n = P.shape[0]
-    for i in range(n):
-        if not P[i, i] > 0.0:
-            return False, 0.0
-    logdet = 0.0
-    for j in range(n):
-        sj = 1.0 / math.sqrt(P[j, j])
-        acc = P[j, j] * sj * sj
-        for k in range(j):
-            acc -= low[j, k] * low[j, k]
-        if not acc > _PIVOT:
-            return False, 0.0
-        low[j, j] = math.sqrt(acc)
-        logdet += math.log(acc) - 2.0 * math.log(sj)
-        for i in range(j + 1, n):
-            acc = P[i, j] * (1.0 / math.sqrt(P[i, i])) * sj
-            for k in range(j):
-                acc -= low[i, k] * low[j, k]
-            low[i, j] = acc / low[j, j]
-    return True, logdet
-
-
-@jit
-def _factorise(P: np.ndarray) -> tuple[bool, float, np.ndarray]:
-    """``(ok, log det P, P^-1)`` of a symmetric ``P`` by :func:`_cholesky`; ``ok`` is False
-    unless ``P`` is numerically PD.
-
-    Plain loops: compiled by numba (tiny matrices; numpy's per-call overhead would dominate),
-    run as they are without it."""
-    n = P.shape[0]
-    low = np.zeros((n, n))
-    ok, logdet = _cholesky(P, low)
-    if not ok:
-        return False, 0.0, P
-    linv = np.zeros((n, n))
-    for i in range(n):
-        linv[i, i] = 1.0 / low[i, i]
-        for j in range(i):
-            acc = 0.0
-            for k in range(j, i):
-                acc -= low[i, k] * linv[k, j]
-            linv[i, j] = acc / low[i, i]
-    inv = np.zeros((n, n))
-    for i in range(n):
-        for j in range(i + 1):
-            acc = 0.0
-            for k in range(i, n):
-                acc += linv[k, i] * linv[k, j]
-            inv[i, j] = acc / math.sqrt(P[i, i]) / math.sqrt(P[j, j])
-            inv[j, i] = inv[i, j]
-    return True, logdet, inv
-
-
-@jit
-def _factor_kernel(
-    Wa: np.ndarray,
-    xia: np.ndarray,
-    Wb: np.ndarray,
-    xib: np.ndarray,
-    K: np.ndarray,
-    G: np.ndarray,
-    c: np.ndarray,
-    Lam: np.ndarray,
-) -> tuple[bool, float, float, np.ndarray, np.ndarray]:
-    """``(ok, log det P, E_q[r^T Lam r], mean, cov)`` for ``P = blkdiag(Wa, Wb) + K`` (``K = G^T
-    Lam G``), ``h = (xia, xib) - G^T Lam c``, ``q = N(P^-1 h, P^-1)`` (its mean and covariance;
-    empty arrays when not ok) and ``r = G z + c``."""
-    n = K.shape[0]
-    na = Wa.shape[0]
-    k = c.shape[0]
-    P = K.copy()
-    for i in range(na):
-        for j in range(na):
-            P[i, j] += Wa[i, j]
-    for i in range(n - na):
-        for j in range(n - na):
-            P[na + i, na + j] += Wb[i, j]
-    ok, logdet, cov = _factorise(P)
-    if not ok:
-        return False, 0.0, 0.0, np.zeros(0), np.zeros((0, 0))
-    lc = np.zeros(k)
-    for i in range(k):
-        for j in range(k):
-            lc[i] += Lam[i, j] * c[j]
-    h = np.zeros(n)
-    for i in range(n):
-        h[i] = xia[i] if i < na else xib[i - na]
-        for j in range(k):
-            h[i] -= G[j, i] * lc[j]
-    mu = np.zeros(n)
-    trace = 0.0
-    for i in range(n):
-        for j in range(n):
-            mu[i] += cov[i, j] * h[j]
-            trace += K[i, j] * cov[i, j]
-    e = c.copy()
-    for i in range(k):
-        for j in range(n):
-            e[i] += G[i, j] * mu[j]
-    quad = 0.0
-    for i in range(k):
-        for j in range(k):
-            quad += e[i] * Lam[i, j] * e[j]
-    return True, logdet, trace + quad, mu, cov
-
-
 def _ro(a: np.ndarray) -> np.ndarray:
     """``a`` as a read-only C-contiguous float array (messages' arrays already are): the kernels
     then see one array type, so numba compiles each of them once."""
@@ -195,12 +78,12 @@ def is_density(message: Gaussian) -> bool:
     if message.is_point or not (message.has_moments and message.has_canonical):
         return False
     P = message.precision
-    return bool(_cholesky(_ro(P), np.empty(P.shape))[0])
+    return bool(K._scaled_cholesky(_ro(P), np.empty(P.shape))[0])
 
 
 def logdet_pd(P: np.ndarray, what: str = "matrix") -> float:
     """``log det P`` of a positive definite ``P`` (MessageError if it is not)."""
-    ok, logdet = _cholesky(_ro(P), np.empty(P.shape))
+    ok, logdet = K._scaled_cholesky(_ro(P), np.empty(P.shape))
     if not ok:
         raise MessageError(f"{what} is not positive definite (not a normalisable Gaussian)")
     return logdet
@@ -342,7 +225,7 @@ def gaussian_factor_beliefs(
             )
     a = free[0]
     Wb, xib = (free[1].precision, free[1].xi) if len(free) > 1 else (_EMPTY_W, _EMPTY_XI)
-    ok, logdet, expected, mean, cov = _factor_kernel(
+    ok, logdet, expected, mean, cov = K._factor_kernel(
         _ro(a.precision), _ro(a.xi), _ro(Wb), _ro(xib), plan.K, plan.G, _ro(c), _ro(precision)
     )
     if not ok:
@@ -461,9 +344,9 @@ def predictive(
     factors ending in an observed output (:mod:`rxspike.engine.free_energy`).
 
     None, for the caller to decide, when ``message`` has no moment form, ``point`` is not a
-    point mass, ``A V A^T + Q`` fails the pivot test of :func:`_cholesky`, or ``density``
-    (when given: the source that starts a chain) is not a density with a positive definite
-    covariance and precision by that test.
+    point mass, ``A V A^T + Q`` fails the pivot test of the kernels' scaled Cholesky factor,
+    or ``density`` (when given: the source that starts a chain) is not a density with a
+    positive definite covariance and precision by that test.
 
     Messages that live in slots of arenas (:mod:`rxspike.gaussian.slots`: those the kernels
     make) are read from their slots, without making their arrays: the forms the slots hold
@@ -475,10 +358,10 @@ def predictive(
     if density is not None:
         source, arena = density._arena, message._arena
         if source is not None and arena is not None:
-            value = _predictive_slots(
+            value = K._predictive_slots(
                 source, density._base, density._d, arena, message._base, y, constants
             )
-            if value != _NO_MOMENTS:
+            if value != K.NO_MOMENTS:
                 return None if value != value else value  # NaN: a test failed
     if not message._moments_ok():
         return None
@@ -494,105 +377,8 @@ def predictive(
     m, V = message._m, message._V
     # the forms the flags above say are stored
     assert source_array is not None and m is not None and V is not None
-    value = _predictive(source_array, inverted, m, V, y, constants)
+    value = K._predictive(source_array, inverted, m, V, y, constants)
     return None if value != value else value  # NaN: a test failed
 
 
 _NO_DENSITY = np.ones((1, 1))  # a PD precision: nothing to test
-_NO_MOMENTS = -math.inf  # (from _predictive_slots) the message's slot holds no moments
-
-
-@jit(nogil=False)
-def _predictive_slots(
-    source: np.ndarray,
-    s: int,
-    n: int,
-    arena: np.ndarray,
-    t: int,
-    y: np.ndarray,
-    constants: np.ndarray,
-) -> float:
-    """:func:`_predictive` on the density in the slot at ``s`` of ``source`` (dimension ``n``)
-    and the message in the slot at ``t`` of ``arena`` (the layout of :mod:`rxspike._kernels`:
-    ``[kind, mom, can, native, m, V, xi, W]``): the density's precision if its slot holds it,
-    else its covariance (NaN for a point mass), and the message's moments; ``-inf`` when the
-    message's slot holds no moments (the caller then reads the message's arrays)."""
-    d = int(constants[1])
-    if arena[t + 1] != 1.0:
-        return _NO_MOMENTS
-    if source[s + 2] == 1.0:
-        start = s + 4 + 2 * n + n * n
-        inverted = False
-    elif source[s + 1] == 1.0 and source[s] != 1.0:  # moments, not a point mass
-        start = s + 4 + n
-        inverted = True
-    else:
-        return math.nan
-    density = source[start : start + n * n].reshape((n, n))
-    m = arena[t + 4 : t + 4 + d]
-    V = arena[t + 4 + d : t + 4 + d + d * d].reshape((d, d))
-    return _predictive(density, inverted, m, V, y, constants)
-
-
-@jit(nogil=False)
-def _predictive(
-    source: np.ndarray,
-    inverted: bool,
-    m: np.ndarray,
-    V: np.ndarray,
-    y: np.ndarray,
-    constants: np.ndarray,
-) -> float:
-    """``-log N(y; A m + b, S)``, ``S = A V A^T + Q`` (the kernel of :func:`predictive`,
-    ``constants`` packed by :func:`predictive_constants`): NaN when ``S`` or the source fails
-    :func:`_cholesky`'s pivot test (``source`` the source's precision, or with ``inverted`` its
-    covariance, whose inverse must pass it too). One small scratch array is allocated: the
-    factors are made in it and no inverse is formed."""
-    k = int(constants[0])
-    d = int(constants[1])
-    A = constants[2 : 2 + k * d].reshape((k, d))
-    b = constants[2 + k * d : 2 + k * d + k]
-    Q = constants[2 + k * d + k : 2 + k * d + k + k * k].reshape((k, k))
-    n = source.shape[0]
-    scratch = np.empty(max(n * n, d) + k * k + k)
-    if inverted:
-        ok, _, inv = _factorise(source)
-        if not ok or not _cholesky(inv, scratch[: n * n].reshape((n, n)))[0]:
-            return math.nan
-    elif not _cholesky(source, scratch[: n * n].reshape((n, n)))[0]:
-        return math.nan
-    # the lower triangle of S = A V A^T + Q (symmetrised), column by column from w = V A_j^T,
-    # and the residual r = y - A m - b
-    w = scratch[:d]  # (the source's factor is no longer needed)
-    S = scratch[-k * k - k : -k].reshape((k, k))
-    z = scratch[-k:]
-    for j in range(k):
-        for t in range(d):
-            acc = 0.0
-            for u in range(d):
-                acc += V[t, u] * A[j, u]
-            w[t] = acc
-        for i in range(j, k):
-            acc = 0.5 * (Q[i, j] + Q[j, i])
-            for t in range(d):
-                acc += A[i, t] * w[t]
-            S[i, j] = acc
-    for i in range(k):
-        acc = y[i] - b[i]
-        for j in range(d):
-            acc -= A[i, j] * m[j]
-        if not S[i, i] > 0.0:
-            return math.nan
-        z[i] = acc / math.sqrt(S[i, i])  # scaled as S's correlation matrix
-    ok, logdet = _cholesky(S, S)
-    if not ok:
-        return math.nan
-    quad = 0.0  # r^T S^-1 r = |L^-1 z|^2 (forward substitution in place)
-    for i in range(k):
-        acc = z[i]
-        for j in range(i):
-            acc -= S[i, j] * z[j]
-        z[i] = acc / S[i, i]
-        quad += z[i] * z[i]
-    energy: float = 0.5 * (k * _LOG_2PI + logdet + quad)
-    return energy

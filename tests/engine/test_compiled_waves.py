@@ -228,6 +228,50 @@ def test_the_free_energy_after_a_compiled_wave_equals_the_interpreted_one_and_ra
     assert got[9] == 0.0  # missing: -log of a density's integral
 
 
+def _log_evidence_terms(A, Q, C, R, prior: Gaussian, ys: list[Any]) -> list[float]:
+    """``-log p(y_t | y_1:t-1)`` per step from a textbook numpy Kalman filter (0 if missing)."""
+    m, V = prior.mean, prior.cov
+    terms = []
+    for y in ys:
+        m, V = A @ m, A @ V @ A.T + Q
+        if y is None:
+            terms.append(0.0)
+            continue
+        S = C @ V @ C.T + R
+        r = y - C @ m
+        terms.append(0.5 * (r @ np.linalg.solve(S, r) + np.linalg.slogdet(2 * np.pi * S)[1]))
+        K_gain = np.linalg.solve(S, C @ V).T
+        m, V = m + K_gain @ r, V - K_gain @ S @ K_gain.T
+    return terms
+
+
+@pytest.mark.parametrize("d", [1, 2, 3, 5, 8])
+def test_a_compiled_wave_computes_the_filters_free_energy_as_the_kalman_evidence(d):
+    """The compiled wave of a filter slice computes its free energy in the program (one term
+    per chain): each step's value is ``-log p(y_t | y_1:t-1)`` of a numpy Kalman filter; a
+    missing observation, and an observed breakdown, leave it to the interpreted free energy,
+    with the same values."""
+    A, Q, C, R = _random_system(d, 6)
+    prior = Gaussian(np.zeros(d), 10 * np.eye(d))
+    rng = np.random.default_rng(d)
+    ys = [None if t == 7 else rng.standard_normal(C.shape[0]) for t in range(14)]
+    filt = FilterSlice(A, Q, C, R, prior)
+    got: list[float] = []
+    filt.graph.free_energy.subscribe(got.append)
+    terms: list[Any] = []
+    for t, y in enumerate(ys):
+        if t == 10:  # the breakdown observed from here on: the interpreted sum
+            filt.graph.free_energy_terms.subscribe(terms.append)  # (computed now: step 9's)
+            replay = got.pop()
+            assert replay == pytest.approx(got[-1], rel=1e-12) and terms.pop().total == replay
+        filt.step(y)
+    programs = [p for p in filt.graph._propagator.planner.programs.values() if p is not None]
+    assert any(getattr(p, "energy", None) is not None for p in programs)
+    want = _log_evidence_terms(A, Q, C, R, prior, ys)
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12)
+    assert [t.total for t in terms] == got[10:]  # (one value, two streams)
+
+
 # ---------------------------------------------------------------------- kernels vs mpmath
 mpmath.mp.dps = 50
 
