@@ -914,13 +914,23 @@ def apply(
 ) -> bool:
     """One rule outside a compiled wave, into ``arena`` (``2 slot_size(da) + slot_size(dout)``
     floats): a copy of the slot at ``a_base`` of ``a_src``, one of the slot at ``b_base`` of
-    ``b_src`` (empty ``b_src``: none; the slot is the scratch of ``OP_LG_BWD`` then), and the
-    result of :func:`step` at ``2 slot_size(da)``; False where the rule defers."""
+    ``b_src`` (an empty source: that slot of ``arena`` is written already, or is the scratch
+    of ``OP_LG_BWD``), and the result of :func:`step` at ``2 slot_size(da)``; False where the
+    rule defers."""
     size = 4 + 2 * da + 2 * da * da
-    arena[:size] = a_src[a_base : a_base + size]
+    if a_src.shape[0]:
+        arena[:size] = a_src[a_base : a_base + size]
     if b_src.shape[0]:
         arena[size : 2 * size] = b_src[b_base : b_base + size]
     return step(op, 2 * size, 0, size, da, dout, p, flags, arena, params)
+
+
+@jit(nogil=False)
+def convert(out: _F64, src: _F64, base: int, d: int, want: int) -> int:
+    """The slot at ``base`` of ``src`` copied into ``out`` with its form ``want`` made there
+    (:func:`_ensure`: 1 made or stored, 0 it does not exist, -1 numpy decides)."""
+    out[: 4 + 2 * d + 2 * d * d] = src[base : base + 4 + 2 * d + 2 * d * d]
+    return _ensure(out, 0, d, want)
 
 
 @jit(nogil=False)

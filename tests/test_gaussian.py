@@ -487,7 +487,9 @@ def test_validation_at_mixed_scales(cov, match):
 @pytest.mark.parametrize("d", [1, 2, 3, 4])
 def test_a_message_loaded_into_a_slot_and_viewed_is_the_same_message(d: int) -> None:
     """``_load`` then ``_view`` (how kernels read and make messages) keep the forms, the flags
-    and the native form of every kind of message; a viewed message is copied as one block."""
+    and the native form of every kind of message; a viewed message is copied as one block. A
+    form neither stored is made by the kernel for the view and by numpy for the message: the
+    same to rounding."""
     from rxspike._kernels import slot_size
     from rxspike.gaussian.slots import _load, _view
 
@@ -514,10 +516,16 @@ def test_a_message_loaded_into_a_slot_and_viewed_is_the_same_message(d: int) -> 
             g.is_flat,
             g.native_form,
         )
+        stored = (g._mom is True, g._can is True)
         assert (view.has_moments, view.has_canonical) == (g.has_moments, g.has_canonical)
-        if g.has_moments:
-            np.testing.assert_array_equal(view.mean, g.mean)
-            np.testing.assert_array_equal(view.cov, g.cov)
-        if g.has_canonical:
-            np.testing.assert_array_equal(view.xi, g.xi)
-            np.testing.assert_array_equal(view.precision, g.precision)
+        for (has, made), names in zip(
+            ((g.has_moments, not stored[0]), (g.has_canonical, not stored[1])),
+            (("mean", "cov"), ("xi", "precision")),
+            strict=True,
+        ):
+            for name in names if has else ():
+                got, want = getattr(view, name), getattr(g, name)
+                if made:
+                    np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-15)
+                else:
+                    np.testing.assert_array_equal(got, want)

@@ -375,6 +375,10 @@ class Gaussian:
         """Make sure the moment form is cached if it exists; return whether it exists."""
         if self._mom is not None:
             return self._mom
+        if self._arena is not None and K.ENABLED[0]:  # made in the slot's copy, by the kernel
+            made = _slots._convert(self, K.MOM)
+            if made is not None:
+                return made
         W, xi = self._W, self._xi
         assert W is not None and xi is not None  # moments not made yet: the canonical form is
         res = _inverse_apply(W, xi)
@@ -390,6 +394,10 @@ class Gaussian:
         """Make sure the canonical form is cached if it exists; return whether it exists."""
         if self._can is not None:
             return self._can
+        if self._arena is not None and K.ENABLED[0]:  # (as in _moments_ok)
+            made = _slots._convert(self, K.CAN)
+            if made is not None:
+                return made
         V, m = self._V, self._m
         assert V is not None and m is not None  # canonical form not made yet: the moments are
         res = _inverse_apply(V, m)
@@ -708,3 +716,4 @@ class Gaussian:
 
 # (at the end: products and slots make Gaussians)
 from rxspike.gaussian import products as _products  # noqa: E402
+from rxspike.gaussian import slots as _slots  # noqa: E402

@@ -142,6 +142,34 @@ def _slot(g: Gaussian) -> np.ndarray:
     return arena
 
 
+def _convert(g: Gaussian, want: int) -> bool | None:
+    """Make the form ``want`` (``K.MOM``, ``K.CAN``) of ``g``, a message in a slot, by the
+    kernel: whether it exists, the message then living in a new slot that holds both forms
+    (or in its own, where a rule that read it made the form there already); None where numpy
+    decides (nothing changed)."""
+    arena = g._arena
+    assert arena is not None  # a message in a slot
+    if arena[g._base + want] == 1.0:  # made there already (by a rule that read the message)
+        _decode(g)
+        return True
+    d = g._d
+    out = np.empty(4 + 2 * d + 2 * d * d)
+    done = K.convert(out, arena, g._base, d, want)
+    if done == -1:
+        return None
+    if done == 0:
+        if want == K.MOM:
+            g._mom = False
+        else:
+            g._can = False
+        return False
+    out.setflags(write=False)
+    g._base = 0  # (before the arena: a message with an arena has its base)
+    g._arena = out
+    _decode(g)
+    return True
+
+
 def _apply(
     op: int,
     a: Gaussian,
@@ -159,15 +187,28 @@ def _apply(
     d = a._d
     size = 4 + 2 * d + 2 * d * d
     arena = np.empty(2 * size + 4 + 2 * d_out + 2 * d_out * d_out)
-    slot_a = a._arena
+    # a message in a slot is copied by the kernel; any other is written into its slot of
+    # ``arena`` here, and that slot becomes its own once the rule succeeded
+    slot_a, base_a = a._arena, 0
     if slot_a is None:
-        slot_a = _slot(a)
+        _load(arena, 0, a)
+        slot_a = _NONE
+    else:
+        base_a = a._base
     slot_b: np.ndarray = _NONE
     base_b = 0
     if b is not None:
-        slot_b = _slot(b) if b._arena is None else b._arena
-        base_b = b._base
-    if not K.apply(op, arena, slot_a, a._base, slot_b, base_b, d, d_out, p, flags, params):
+        if b._arena is None:
+            _load(arena, size, b)
+        else:
+            slot_b, base_b = b._arena, b._base
+    if not K.apply(op, arena, slot_a, base_a, slot_b, base_b, d, d_out, p, flags, params):
         return None
     arena.setflags(write=False)
+    if slot_a is _NONE:
+        a._base = 0  # (before the arena: a message with an arena has its base)
+        a._arena = arena
+    if b is not None and slot_b is _NONE:
+        b._base = size
+        b._arena = arena
     return _view(arena, 2 * size, d_out)

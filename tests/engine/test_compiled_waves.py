@@ -309,6 +309,37 @@ def test_the_pd_inverse_kernel_equals_the_extended_precision_inverse(d):
 
 
 @pytest.mark.parametrize("d", range(1, 9))
+def test_a_slot_messages_other_form_is_made_by_the_kernel_as_in_extended_precision(d):
+    """A message in a slot that holds one form makes the other in a new slot of both forms
+    (``V = W^-1``, ``m = V xi`` and back), equal to 50-digit mpmath; a partly flat canonical
+    form has no moments, as numpy decides."""
+    rng = np.random.default_rng(40 + d)
+    D = np.diag(10.0 ** rng.uniform(-3, 3, d))
+    W, xi = D @ _spd(rng, d, 2.0) @ D, rng.standard_normal(d)
+    for g, made in ((Gaussian.from_canonical(xi, W), "moments"), (Gaussian(xi, W), "canonical")):
+        arena = np.empty(K.slot_size(d))
+        _load(arena, 0, g)
+        arena.setflags(write=False)
+        view = _view(arena, 0, d)
+        if made == "moments":
+            got_vec, got_mat, want_mat = view.mean, view.cov, _mp(W) ** -1
+            want_vec = want_mat * _mp(xi.reshape(d, 1))
+        else:
+            got_vec, got_mat, want_mat = view.xi, view.precision, _mp(W) ** -1
+            want_vec = want_mat * _mp(xi.reshape(d, 1))
+        assert view._arena is not arena and view._arena[1] == view._arena[2] == 1.0
+        scale = np.sqrt(np.outer(np.diag(_np(want_mat)), np.diag(_np(want_mat))))
+        cond = np.linalg.cond(W / np.sqrt(np.outer(np.diag(W), np.diag(W))))
+        assert np.abs((got_mat - _np(want_mat)) / scale).max() < 1e-13 * cond
+        assert _rel(got_vec, _np(want_vec).ravel()) < 1e-12 * cond
+    flat = np.diag(np.r_[np.ones(d - 1), 0.0])
+    arena = np.empty(K.slot_size(d))
+    _load(arena, 0, Gaussian.from_canonical(np.zeros(d), flat))
+    arena.setflags(write=False)
+    assert _view(arena, 0, d).has_moments is False
+
+
+@pytest.mark.parametrize("d", range(1, 9))
 def test_the_product_kernel_equals_the_extended_precision_product(d):
     """A moment form times a canonical form (the square-root update where it is chosen, else
     natural parameters): ``V' = (V^-1 + W)^-1``, ``m' = V' (V^-1 m + xi)``."""
