@@ -12,10 +12,10 @@ Every message lives in a *slot* of the arena: a header of four floats and the tw
 Each rule is the regular case of the interpreted rule of the same node (the same formulas and
 the same choices of form, so that a compiled wave and an interpreted one agree to rounding):
 a rule that meets a case it does not handle (a degenerate form, an improper message, a
-conversion that is not safely positive definite, an overflow) returns ``DEFER`` without raising,
-and the wave is run by the interpreted propagator instead, from the unchanged state (the arena
-is scratch until the whole program has succeeded). Conversions between forms write the new form
-into the input's slot, as the interpreted path caches it on the message.
+conversion that is not safely positive definite, an overflow) defers (returns False) without
+raising, and the wave is run by the interpreted propagator instead, from the unchanged state
+(the arena is scratch until the whole program has succeeded). Conversions between forms write
+the new form into the input's slot, as the interpreted path caches it on the message.
 """
 
 from __future__ import annotations
@@ -34,8 +34,6 @@ ENABLED = [AVAILABLE]
 """``ENABLED[0]``: whether the rules of the built-in linear nodes and the message product run
 these kernels (numba is needed): in compiled waves and, one rule per call, in interpreted ones.
 Set it to False for the numpy rules everywhere."""
-
-OK, DEFER = 0, 1
 
 # header fields
 KIND, MOM, CAN, NAT = 0, 1, 2, 3

@@ -60,7 +60,7 @@ class Program:
     (``trace``: the tasks of the wave in order; ``energy``: the graph's free energy, or
     None)."""
 
-    def __init__(self, trace: list[Any], energy: Any = None) -> None:
+    def __init__(self, trace: list[Any], energy: Any) -> None:
         from rxspike.engine.edge import _Marginal
         from rxspike.engine.free_energy import FreeEnergy
         from rxspike.engine.node import Interface
@@ -192,14 +192,11 @@ class Program:
         self._emitted.append((stream, base, d, None))
         return base
 
-    def _input(self, stream: Any, d: int, iface: Any = None) -> int:
+    def _input(self, stream: Any, d: int) -> int:
         base = self._slots.get(stream)
         if base is None:  # computed outside this wave: its current message is loaded
             base = self._slots[stream] = self._alloc(d)
-            if iface is None:
-                self.loads.append((stream, base, d, _STREAM, stream))
-            else:
-                self.loads.append((iface, base, d, _IFACE, stream))
+            self.loads.append((stream, base, d, _STREAM, stream))
         return base
 
     def _param(self, *arrays: np.ndarray | None) -> int:

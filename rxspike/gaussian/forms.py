@@ -387,7 +387,7 @@ class Gaussian:
             return False
         self._V, self._m = res
         self._mom = True
-        self._arena = None  # its slot lacks the new form: a kernel gets a new one (slots._slot)
+        self._arena = None  # its slot lacks the new form: a kernel writes it into a new one
         return True
 
     def _canonical_ok(self) -> bool:

@@ -127,21 +127,6 @@ _NO_PARAMS = np.zeros(1)
 _NO_PARAMS.setflags(write=False)
 
 
-def _slot(g: Gaussian) -> np.ndarray:
-    """The read-only arena that holds ``g`` at ``g._base``: its own slot, made (by
-    :func:`_load`) and kept on first use for a message that has none (a kernel reads messages
-    from slots)."""
-    arena = g._arena
-    if arena is None:
-        d = g._d
-        arena = np.empty(4 + 2 * d + 2 * d * d)
-        _load(arena, 0, g)
-        arena.setflags(write=False)
-        g._base = 0  # (before the arena: a message with an arena has its base)
-        g._arena = arena
-    return arena
-
-
 def _convert(g: Gaussian, want: int) -> bool | None:
     """Make the form ``want`` (``K.MOM``, ``K.CAN``) of ``g``, a message in a slot, by the
     kernel: whether it exists, the message then living in a new slot that holds both forms

@@ -588,7 +588,14 @@ def test_the_compiled_predictive_energy_equals_scipy_and_refuses_what_it_cannot_
     their slots alike, and returns None for a non-point y or a source that is not a density."""
     from scipy import stats
 
-    from rxspike.gaussian.slots import _slot
+    from rxspike import _kernels as K
+    from rxspike.gaussian.slots import _load
+
+    def _slot(g: Gaussian) -> None:  # g moved into a slot of its own (as the kernels make them)
+        arena = np.empty(K.slot_size(g.dim))
+        _load(arena, 0, g)
+        arena.setflags(write=False)
+        g._base, g._arena = 0, arena
     from rxspike.rules import energy
 
     rng = np.random.default_rng(9 + d)
