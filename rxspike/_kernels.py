@@ -194,6 +194,31 @@ def _cholesky(a: _F64, out: _F64) -> bool:
 
 
 @jit(nogil=False)
+def _gram_inverse(L: _F64, out: _F64) -> float:
+    """``out = L^-T L^-1``, the inverse of ``L L^T``, for a lower triangular ``L`` ``(n, n)``
+    (its strict upper triangle is not read), by forward substitution; returns the squared
+    Frobenius norm of ``out``."""
+    n = L.shape[0]
+    Li = np.zeros((n, n))
+    for j in range(n):
+        Li[j, j] = 1.0 / L[j, j]
+        for i in range(j + 1, n):
+            t = 0.0
+            for k in range(j, i):
+                t -= L[i, k] * Li[k, j]
+            Li[i, j] = t / L[i, i]
+    norm2 = 0.0
+    for i in range(n):  # (Li is lower triangular)
+        for j in range(i, n):
+            t = 0.0
+            for k in range(j, n):
+                t += Li[k, i] * Li[k, j]
+            out[i, j] = out[j, i] = t
+            norm2 += t * t if i == j else 2.0 * t * t
+    return norm2
+
+
+@jit(nogil=False)
 def _pd_inverse(a: _F64, out: _F64) -> int:
     """:func:`rxspike.linalg.pd_inverse_or_none` into ``out``: 1 done, 0 where it returns None
     (the same decisions: closed forms for ``n <= 2``, else the Cholesky factor of the scaled
@@ -234,22 +259,7 @@ def _pd_inverse(a: _F64, out: _F64) -> int:
     inv = np.empty((n, n))
     decided = False
     if _cholesky(c, L):
-        Li = np.zeros((n, n))  # L^-1 by forward substitution
-        for j in range(n):
-            Li[j, j] = 1.0 / L[j, j]
-            for i in range(j + 1, n):
-                t = 0.0
-                for k in range(j, i):
-                    t -= L[i, k] * Li[k, j]
-                Li[i, j] = t / L[i, i]
-        norm2 = 0.0
-        for i in range(n):  # C^-1 = L^-T L^-1 (Li is lower triangular)
-            for j in range(i, n):
-                t = 0.0
-                for k in range(j, n):
-                    t += Li[k, i] * Li[k, j]
-                inv[i, j] = inv[j, i] = t
-                norm2 += t * t if i == j else 2.0 * t * t
+        norm2 = _gram_inverse(L, inv)  # C^-1
         # 1 / lambda_min(C) <= ||C^-1||_F and lambda_max(C) <= n: not singular for sure
         decided = n * (_RANK_RTOL * n) * np.sqrt(norm2) < 1.0
     if not decided:  # the eigenvalues decide
@@ -703,21 +713,11 @@ def _factorise(P: np.ndarray) -> tuple[bool, float, np.ndarray]:
     ok, logdet = _scaled_cholesky(P, low)
     if not ok:
         return False, 0.0, P
-    linv = np.zeros((n, n))
-    for i in range(n):
-        linv[i, i] = 1.0 / low[i, i]
-        for j in range(i):
-            acc = 0.0
-            for k in range(j, i):
-                acc -= low[i, k] * linv[k, j]
-            linv[i, j] = acc / low[i, i]
-    inv = np.zeros((n, n))
+    inv = np.empty((n, n))
+    _gram_inverse(low, inv)  # the correlation matrix's inverse, scaled back below
     for i in range(n):
         for j in range(i + 1):
-            acc = 0.0
-            for k in range(i, n):
-                acc += linv[k, i] * linv[k, j]
-            inv[i, j] = acc / math.sqrt(P[i, i]) / math.sqrt(P[j, j])
+            inv[i, j] = inv[i, j] / math.sqrt(P[i, i]) / math.sqrt(P[j, j])
             inv[j, i] = inv[i, j]
     return True, logdet, inv
 
