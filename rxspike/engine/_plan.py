@@ -21,11 +21,13 @@ instruction succeeded emits: the arena becomes read-only and the messages are vi
 stream gets its value, each node interface its inbound message, and then the streams' other
 observers (users, the free energy's watches) are notified in the wave's order; the streams the
 interpreted wave would skip are marked stale. A free energy whose sum is its chains' terms (a
-filter slice's) is computed by the program (one ``OP_PREDICTIVE`` instruction per chain) and
-emitted after those notifications; any other, or one whose chain test fails in a wave, is
-scheduled by them and runs interpreted after it. An instruction that meets a case its kernel
-does not handle defers: nothing outside the arena has changed, and the wave runs interpreted,
-so rule errors (naming node and edge) stay the interpreted path's.
+filter slice's) is computed by the program (one ``OP_PREDICTIVE`` instruction per chain),
+its watches are not notified, and the planner emits it after the notifications, unless the
+interpreted one must decide (a chain's test failed, its breakdown is observed, an error waits,
+or a callback changed the graph or pushed), which the planner then schedules; any other free
+energy is scheduled by its watches and runs interpreted after the wave. An instruction that
+meets a case its kernel does not handle defers: nothing outside the arena has changed, and the
+wave runs interpreted, so rule errors (naming node and edge) stay the interpreted path's.
 
 :data:`ENABLED` turns compiled waves off; ``graph._propagator.planner = None`` does it for one
 graph (the tests compare both paths so).
@@ -56,13 +58,13 @@ class _Reject(Exception):
 
 
 class Program:
-    """One compiled wave: instructions, parameters, the arena's size, what to load and emit
-    (``trace``: the tasks of the wave in order; ``energy``: the graph's free energy, or
-    None)."""
+    """One compiled wave: instructions, parameters, the arena's size, what to load and emit,
+    made from ``trace`` (the tasks of the wave in order) and the graph's free energy (or
+    None); its attribute ``energy`` is ``(free energy, layout, cells)`` when the program
+    computes that free energy (:meth:`_energy`), else None."""
 
     def __init__(self, trace: list[Any], energy: Any) -> None:
         from rxspike.engine.edge import _Marginal
-        from rxspike.engine.free_energy import FreeEnergy
         from rxspike.engine.node import Interface
 
         self._size = 0
@@ -83,7 +85,6 @@ class Program:
         self.loads: list[tuple[Any, int, int, int, Any]] = []
         # (stream, base, d, source node), split by observers into ``emits`` once compiled
         self._emitted: list[tuple[Any, int, int, Any]] = []
-        done_last = False
         task_ = self._task
         slots, sizes, recipes, emitted = self._slots, self._sizes, self._recipes, self._emitted
         kinds = _KINDS or _kinds()
@@ -91,8 +92,6 @@ class Program:
         for task in trace:
             kind = type(task)
             if kind is Interface:
-                if done_last:
-                    raise _Reject
                 # the common instruction inline (one call less per task): a product of two
                 # computed messages (Equality) or a one-input kernel rule whose recipe is
                 # known (a template's copies); everything else (and every check that fails)
@@ -148,8 +147,6 @@ class Program:
                 else:
                     ops += (op, out, a, 0, deps[0].dim, d, p, flags)
             elif kind is _Marginal:
-                if done_last:
-                    raise _Reject
                 edge = task.edge
                 stream = task.stream
                 if task.tracer is not None or task.failure is not None or not stream.observers:
@@ -159,8 +156,6 @@ class Program:
                 b = self._input(edge.backward, d)
                 out = self._output(stream, d)
                 ops += (K.OP_PRODUCT, out, a, b, d, d, 0, 0)
-            elif kind is FreeEnergy:  # left to the interpreted loop, after the emission
-                done_last = True
             else:
                 raise _Reject
         self.energy = self._energy(energy, ops)
@@ -373,24 +368,31 @@ class Program:
             ops += (K.OP_PREDICTIVE, cell, into, density, n, k, self._param(chain.constants), point)
         return energy, layout, cells
 
-    def energy_value(self, arena: np.ndarray) -> float | None:
-        """The free energy of the wave just run on ``arena`` (the sum of its chains' terms,
-        :func:`~rxspike.rules.energy.predictive`), or None where the interpreted free energy
-        decides (a missing observation, a source that is no density, a message without
-        moments, the breakdown observed, an error to report, a new structure)."""
+    def energy_value(self, propagator: Any) -> float | None:
+        """The free energy of the last run (its chains' terms summed in order, as the
+        interpreted sum adds them, :func:`~rxspike.rules.energy.predictive`), asked once that
+        run's observers were notified: None where the interpreted free energy decides (a
+        missing observation, a source that is no density, a message without moments; the
+        breakdown observed, an error to report, a new structure, work that the notifications
+        scheduled)."""
         assert self.energy is not None
-        energy, layout, cells = self.energy
+        energy, layout, _ = self.energy
+        total, self.energy_total = self.energy_total, None
         graph = energy.graph
         if (
-            energy.failure is not None
+            total is None
+            or energy.scheduled
+            or energy.failure is not None
             or energy.terms.observers
             or not energy.stream.observers
             or layout is not energy.layout
             or layout.key != (graph._version, graph.suppress)
+            or propagator._pending
+            or propagator._final
+            or propagator.structure_changed
         ):
             return None
-        total = float(arena[cells].sum()) if len(cells) > 1 else float(arena[cells[0]])
-        return total if math.isfinite(total) else None  # (NaN, -inf: a chain's test failed)
+        return total
 
     def run(self) -> bool:
         """Load, run and (on success) emit; False, with nothing changed, if a kernel deferred
@@ -416,7 +418,10 @@ class Program:
             return False
         arena.setflags(write=False)
         if self.energy is not None:
-            self.energy_total = self.energy_value(arena)
+            total = 0.0
+            for cell in self.energy[2]:
+                total += arena[cell]
+            self.energy_total = total if math.isfinite(total) else None  # (NaN, -inf: a test)
         notify: list[tuple[Any, Any]] = []
         for stream, base, d, i, ifaces, others, reads in self.emits:
             g = made[i]
@@ -541,15 +546,16 @@ class Planner:
             stream.stale = True
             stream.value = None
             propagator.skipped = True
-        bucket.clear()
-        propagator._pending = 0
+        # the wave's tasks leave the queue; what the observers' callbacks pushed stays
+        del bucket[: len(pending)]
+        propagator._pending -= len(pending)
         failure = program.failure
         program.failure = None
         energy = program.energy
         if energy is not None:  # the free energy, unless the interpreted one decides
-            total, program.energy_total = program.energy_total, None
+            total = program.energy_value(propagator)
             task = energy[0]
-            if total is None or task.scheduled or propagator._pending or propagator._final:
+            if total is None:
                 propagator.schedule_last(task)
             else:
                 task.wave = propagator.wave

@@ -228,6 +228,36 @@ def test_the_free_energy_after_a_compiled_wave_equals_the_interpreted_one_and_ra
     assert got[9] == 0.0  # missing: -log of a density's integral
 
 
+def test_a_push_from_a_callback_during_a_compiled_wave_starts_the_next_wave():
+    """A marginal's subscriber that pushes an observation while a compiled wave emits gets it
+    propagated after the wave, as in the interpreted graph, and the source takes later pushes
+    (the compiled wave dequeues its own tasks only); the free energy of each wave is the
+    interpreted one's."""
+    d = 2
+    A, Q, C, R = _random_system(d, 9)
+    prior = Gaussian(np.zeros(d), 10 * np.eye(d))
+    fast, slow = FilterSlice(A, Q, C, R, prior), FilterSlice(A, Q, C, R, prior)
+    slow.graph._propagator.planner = None
+    energies: dict[str, list[float]] = {"fast": [], "slow": []}
+    for name, filt in (("fast", fast), ("slow", slow)):
+        filt.graph.free_energy.subscribe(energies[name].append)
+        pushed: list[bool] = []
+
+        def push_once(_q: Gaussian, filt: FilterSlice = filt, pushed: list[bool] = pushed) -> None:
+            if filt.graph._propagator.wave == 4 and not pushed:
+                pushed.append(True)
+                filt.data_node.push(np.full(C.shape[0], 100.0))
+
+        filt.state.marginal.subscribe(push_once)
+    rng = np.random.default_rng(2)
+    for _ in range(6):
+        y = rng.standard_normal(C.shape[0])
+        _close(fast.step(y), slow.step(y), "step")
+    assert fast.graph._propagator.wave == slow.graph._propagator.wave
+    np.testing.assert_allclose(energies["fast"], energies["slow"], rtol=1e-12, atol=1e-12)
+    assert not fast.data_node._outbounds["in"].scheduled
+
+
 def _log_evidence_terms(A, Q, C, R, prior: Gaussian, ys: list[Any]) -> list[float]:
     """``-log p(y_t | y_1:t-1)`` per step from a textbook numpy Kalman filter (0 if missing)."""
     m, V = prior.mean, prior.cov
@@ -246,11 +276,17 @@ def _log_evidence_terms(A, Q, C, R, prior: Gaussian, ys: list[Any]) -> list[floa
 
 
 @pytest.mark.parametrize("d", [1, 2, 3, 5, 8])
-def test_a_compiled_wave_computes_the_filters_free_energy_as_the_kalman_evidence(d):
+def test_a_compiled_wave_computes_the_filters_free_energy_as_the_kalman_evidence(d, monkeypatch):
     """The compiled wave of a filter slice computes its free energy in the program (one term
-    per chain): each step's value is ``-log p(y_t | y_1:t-1)`` of a numpy Kalman filter; a
-    missing observation, and an observed breakdown, leave it to the interpreted free energy,
-    with the same values."""
+    per chain, no interpreted free-energy task runs): each step's value is ``-log p(y_t |
+    y_1:t-1)`` of a numpy Kalman filter; a missing observation, and an observed breakdown,
+    leave it to the interpreted free energy, with the same values."""
+    from rxspike.engine.free_energy import FreeEnergy
+
+    interpreted: list[int] = []  # the steps in which the interpreted free energy ran
+    now = [-1]
+    run = FreeEnergy.run
+    monkeypatch.setattr(FreeEnergy, "run", lambda self: (interpreted.append(now[0]), run(self))[1])
     A, Q, C, R = _random_system(d, 6)
     prior = Gaussian(np.zeros(d), 10 * np.eye(d))
     rng = np.random.default_rng(d)
@@ -260,13 +296,13 @@ def test_a_compiled_wave_computes_the_filters_free_energy_as_the_kalman_evidence
     filt.graph.free_energy.subscribe(got.append)
     terms: list[Any] = []
     for t, y in enumerate(ys):
+        now[0] = t
         if t == 10:  # the breakdown observed from here on: the interpreted sum
             filt.graph.free_energy_terms.subscribe(terms.append)  # (computed now: step 9's)
             replay = got.pop()
             assert replay == pytest.approx(got[-1], rel=1e-12) and terms.pop().total == replay
         filt.step(y)
-    programs = [p for p in filt.graph._propagator.planner.programs.values() if p is not None]
-    assert any(getattr(p, "energy", None) is not None for p in programs)
+    assert sorted(set(interpreted)) == [-1, 7, 10, 11, 12, 13]  # (-1: on subscription)
     want = _log_evidence_terms(A, Q, C, R, prior, ys)
     np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12)
     assert [t.total for t in terms] == got[10:]  # (one value, two streams)
