@@ -311,11 +311,11 @@ class Program:
         order, then one per other slot it emits), and its observers split (fixed while the
         program is valid): node interfaces get the message as their inbound one, marginals
         are in the program, the others are notified; ``reads``: one of the others reads the
-        message (a task's watch, such as the free energy's, only schedules its task)."""
+        message at once (``DirectObserver._reads``: a task's watch only schedules its task,
+        a :class:`~rxspike.engine.latest.Latest` keeps it)."""
         from rxspike.engine.edge import _Marginal
         from rxspike.engine.free_energy import _EnergyWatch
         from rxspike.engine.node import Interface
-        from rxspike.engine.stream import TaskObserver
 
         index = {base: i for i, (_, base, _, _, _) in enumerate(self.loads)}
         emits: list[tuple[Any, int, int, int, tuple[Any, ...], tuple[Any, ...], bool]] = []
@@ -335,7 +335,7 @@ class Program:
                     others.append(observer)
             if self.energy is not None:  # its watches are left out: the program runs it
                 others = [observer for observer in others if type(observer) is not _EnergyWatch]
-            reads = not all(isinstance(observer, TaskObserver) for observer in others)
+            reads = any(getattr(type(observer), "_reads", True) for observer in others)
             append((stream, base, d, i, tuple(ifaces), tuple(others), reads))
         self._count = len(index)
         return emits

@@ -30,6 +30,7 @@ class Latest(DirectObserver, Generic[_T]):
     """
 
     __slots__ = ("error", "is_stopped", "subscription", "value", "what")
+    _reads = False  # (it keeps the message)
 
     def __init__(self, stream: Any, what: str) -> None:
         self.what = what
@@ -81,6 +82,7 @@ class _Watch(DirectObserver):
     __slots__ = ()
     is_stopped = False
     _role = 1
+    _reads = False
 
     def on_next(self, value: Any) -> None:
         pass

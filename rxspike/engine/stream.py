@@ -53,10 +53,15 @@ class DirectObserver(abc.ObserverBase[Any]):
     (a user's observer, or a :class:`~rxspike.engine.latest.Latest`: notified once the wave
     has succeeded), 1 (engine state: notified at once) or 2 (a node interface: notified at once,
     and its previous inbound message journaled so that a failed wave can restore it).
+
+    ``_reads``: whether ``on_next`` reads the message it gets (False: it only keeps it or
+    ignores it), so that a compiled wave may send a message whose flags are decoded on first
+    read (:func:`~rxspike.gaussian.slots._unread_view`).
     """
 
     __slots__ = ()
     _role = 0
+    _reads = True
 
 
 class TaskObserver(DirectObserver):
@@ -68,6 +73,7 @@ class TaskObserver(DirectObserver):
 
     __slots__ = ("is_stopped", "owner", "schedule", "stream")
     _role = 1
+    _reads = False
 
     def __init__(self, owner: Any, stream: Stream[Any], schedule: Callable[[Any], None]) -> None:
         self.owner = owner

@@ -106,6 +106,38 @@ def test_a_compiled_filter_equals_the_interpreted_one_with_missing_data_and_poin
     assert _replays(fast.graph)
 
 
+def test_a_posterior_sent_undecoded_reads_copies_and_pickles_as_the_interpreted_one():
+    """The filter's posterior, which a compiled wave sends with its flags undecoded (its
+    observer only keeps it), reads, copies, pickles and compares as the interpreted filter's
+    posterior, to 1e-12, however it is first touched."""
+    import copy
+    import pickle
+
+    d = 3
+    A, Q, C, R = _random_system(d, 12)
+    prior = Gaussian(np.zeros(d), 10 * np.eye(d))
+    fast, slow = FilterSlice(A, Q, C, R, prior), FilterSlice(A, Q, C, R, prior)
+    slow.graph._propagator.planner = None
+    rng = np.random.default_rng(5)
+    firsts = [
+        lambda q: q.mean,
+        lambda q: copy.deepcopy(q),
+        lambda q: pickle.loads(pickle.dumps(q)),
+        lambda q: repr(q),
+        lambda q: q.precision,
+        lambda q: q.is_point,
+    ]
+    for k, first in enumerate(firsts):
+        y = rng.standard_normal(C.shape[0])
+        q, want = fast.step(y), slow.step(y)
+        assert type(q).__name__ == "_Unread"  # (the case under test)
+        first(q)
+        assert type(q) is Gaussian
+        for got in (q, copy.deepcopy(q), pickle.loads(pickle.dumps(q))):
+            _close(got, want, f"first touch {k}")
+            np.testing.assert_allclose(got.cov, want.cov, rtol=1e-12, atol=1e-12)
+
+
 def test_a_wave_the_kernels_cannot_run_is_interpreted_from_the_unchanged_state():
     """A degenerate prior (singular covariance) makes the marginal's kernel defer; the wave
     runs interpreted and the next regular wave runs compiled again."""
