@@ -79,7 +79,7 @@ class Program:
         self._recipes: dict[tuple[Any, ...], tuple[int, int, int, int]] = {}
         ops: list[int] = []  # the instructions, 8 ints each, flat
         self.failure: Exception | None = None
-        self.energy_total: float | None = None  # the last run's free energy (energy_value)
+        self.energy_total: float | None = None  # the last run's free energy, if finite
         self.skipped: list[Any] = []
         # (owner, base, d, _SOURCE | _IFACE | _STREAM, stream)
         self.loads: list[tuple[Any, int, int, int, Any]] = []
@@ -368,32 +368,6 @@ class Program:
             ops += (K.OP_PREDICTIVE, cell, into, density, n, k, self._param(chain.constants), point)
         return energy, layout, cells
 
-    def energy_value(self, propagator: Any) -> float | None:
-        """The free energy of the last run (its chains' terms summed in order, as the
-        interpreted sum adds them, :func:`~rxspike.rules.energy.predictive`), asked once that
-        run's observers were notified: None where the interpreted free energy decides (a
-        missing observation, a source that is no density, a message without moments; the
-        breakdown observed, an error to report, a new structure, work that the notifications
-        scheduled)."""
-        assert self.energy is not None
-        energy, layout, _ = self.energy
-        total, self.energy_total = self.energy_total, None
-        graph = energy.graph
-        if (
-            total is None
-            or energy.scheduled
-            or energy.failure is not None
-            or energy.terms.observers
-            or not energy.stream.observers
-            or layout is not energy.layout
-            or layout.key != (graph._version, graph.suppress)
-            or propagator._pending
-            or propagator._final
-            or propagator.structure_changed
-        ):
-            return None
-        return total
-
     def run(self) -> bool:
         """Load, run and (on success) emit; False, with nothing changed, if a kernel deferred
         or an input is missing."""
@@ -553,16 +527,20 @@ class Planner:
         program.failure = None
         energy = program.energy
         if energy is not None:  # the free energy, unless the interpreted one decides
-            total = program.energy_value(propagator)
-            task = energy[0]
-            if total is None:
-                propagator.schedule_last(task)
-            else:
-                task.wave = propagator.wave
+            task, layout, _ = energy
+            total, program.energy_total = program.energy_total, None
+            # not when a chain's test failed, or a callback pushed, changed the graph or
+            # scheduled the task: the interpreted one then runs after that work
+            busy = task.scheduled or propagator._pending or propagator._final
+            emitted = False
+            if total is not None and not (busy or propagator.structure_changed):
                 try:
-                    task.stream.on_next(total)
-                except Exception as exc:  # a subscriber's callback
+                    emitted = task.emit_compiled(total, layout)
+                except Exception as exc:  # a subscriber's callback (the value was emitted)
                     failure = failure or exc
+                    emitted = True
+            if not emitted:
+                propagator.schedule_last(task)
         try:
             if propagator._pending or propagator._final:
                 propagator._run_wave()

@@ -554,6 +554,25 @@ class FreeEnergy:
             stream.on_completed()
             stream.dispose()
 
+    def emit_compiled(self, total: float, layout: _Layout) -> bool:
+        """Emit ``total``, the sum of the chains of ``layout`` that a compiled wave computed
+        (:mod:`rxspike.engine._plan`), as :meth:`run` would; False, with nothing emitted,
+        where :meth:`run` must decide: the breakdown is observed, nobody listens, an error is
+        to be reported, or the structure is no longer ``layout``'s."""
+        graph = self.graph
+        stream = self.stream
+        if (
+            self.failure is not None
+            or self.terms.observers
+            or not stream.observers
+            or layout is not self.layout
+            or layout.key != (graph._version, graph.suppress)
+        ):
+            return False
+        self.wave = graph._propagator.wave
+        stream.on_next(total)
+        return True
+
     def run(self) -> None:
         stream, terms = self.stream, self.terms
         detail = bool(terms.observers)  # the breakdown is observed
